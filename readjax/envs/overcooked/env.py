@@ -1,0 +1,370 @@
+"""Overcooked-AI in pure JAX, step for step the game of overcooked_ai (PyPI ``overcooked`` 0.2.1).
+
+One ``step`` does what ``OvercookedGridworld.get_state_transition`` does, in its order:
+1. interacts, agent 0 first, each seeing what the earlier ones changed (counters, dispensers,
+   pots: add an ingredient, start cooking with an empty-handed interact on a non-empty idle
+   pot, take a ready soup with a dish; delivery at the serving window);
+2. moves: a move into a non-floor cell only turns the agent; if two agents would end on one
+   cell or swap cells, both stay where they were (their new orientations still apply);
+3. cooking: every cooking pot's tick advances by one; a soup is ready at ``cook_time``.
+
+Rewards: the team reward is the delivery value (20 for a soup that matches an order, 0 for
+any other soup), and ``info["shaped_reward"]`` is overcooked_ai's ``shaped_reward_by_agent``
+with its default shaping (3 for an ingredient into a pot, 3 for a useful dish pickup, 5 for
+a soup pickup). The paper's task (and our default): soups of 2 onions, cooked 2 steps, success
+is one matching soup delivered within the horizon (20 steps on cramped_room, 25 on
+forced_coordination), and the episode stops at that delivery.
+
+State layout: cells are flat indices ``y * width + x``; objects on counters and pots are
+small integer codes (see ``EMPTY`` .. ``soup_code``); a held soup is always a ready soup.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from readjax.envs.overcooked import layouts as L
+
+# Object codes. A soup with `o` onions and `t` tomatoes is SOUP_BASE + o + 4 * t (o, t <= 3).
+EMPTY, ONION, TOMATO, DISH = 0, 1, 2, 3
+SOUP_BASE = 4
+N_OBJECT_CODES = SOUP_BASE + 16
+
+# Action ids in overcooked_ai's Action.ALL_ACTIONS order.
+NORTH, SOUTH, EAST, WEST, STAY, INTERACT = range(6)
+ACTION_NAMES = ("north", "south", "east", "west", "stay", "interact")
+
+# Default reward shaping of overcooked_ai (BASE_REW_SHAPING_PARAMS).
+PLACEMENT_IN_POT_REW, DISH_PICKUP_REWARD, SOUP_PICKUP_REWARD = 3.0, 3.0, 5.0
+DELIVERY_REWARD = 20.0
+
+
+def soup_code(onions, tomatoes=0):
+    return SOUP_BASE + onions + 4 * tomatoes
+
+
+def is_soup(code):
+    return code >= SOUP_BASE
+
+
+def soup_onions(code):
+    return jnp.where(is_soup(code), (code - SOUP_BASE) % 4, 0)
+
+
+def soup_tomatoes(code):
+    return jnp.where(is_soup(code), (code - SOUP_BASE) // 4, 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class OvercookedParams:
+    """Game parameters; the defaults are the ReAd paper's (horizon is set per layout)."""
+
+    onions_per_soup: int = 2       # the order, and the pot's capacity (overcooked_ai's max_num_ingredients)
+    cook_time: int = 2
+    horizon: int = 20
+    stop_on_delivery: bool = True  # done at the first rewarded delivery (the paper's success)
+    shaped_reward: bool = True     # compute info["shaped_reward"]
+
+    def __post_init__(self):
+        if not 1 <= self.onions_per_soup <= 3:
+            raise ValueError(f"onions_per_soup must be 1..3 (overcooked_ai's limit), got {self.onions_per_soup}")
+        if self.cook_time < 1 or self.horizon < 1:
+            raise ValueError("cook_time and horizon must be positive")
+
+
+@struct.dataclass
+class OvercookedState:
+    pos: jax.Array        # (n_agents,) flat cell
+    dir: jax.Array        # (n_agents,) 0..3: north, south, east, west
+    held: jax.Array       # (n_agents,) object code
+    objects: jax.Array    # (n_cells,) object code on counters and pots
+    cook_tick: jax.Array  # (n_cells,) pots: -1 idle, else ticks cooked; -1 elsewhere
+    time: jax.Array       # () steps taken
+
+
+# Violation codes of `verify`, one per agent.
+OK, BLOCKED, COLLISION, NOTHING_THERE, HANDS_FULL, COUNTER_OCCUPIED, POT_FULL, SOUP_NOT_READY, \
+    NOTHING_TO_COOK, NOTHING_TO_SERVE, WRONG_ITEM = range(11)
+VIOLATION_NAMES = ("ok", "blocked", "collision", "nothing_there", "hands_full", "counter_occupied",
+                   "pot_full", "soup_not_ready", "nothing_to_cook", "nothing_to_serve", "wrong_item")
+
+
+class Overcooked:
+    """A layout plus parameters; every method is a pure function of its arguments."""
+
+    def __init__(self, layout: L.Layout, params: OvercookedParams = OvercookedParams(), name: str | None = None):
+        self.layout = layout
+        self.params = params
+        self.name = name or f"overcooked/{layout.name}"
+        self.agents = tuple(f"Agent{i}" for i in range(layout.n_agents))
+        n = layout.n_cells
+        t = layout.terrain
+        self._terrain = jnp.asarray(t)
+        self._cells = jnp.arange(n)
+        self._delta = jnp.array([-layout.width, layout.width, 1, -1], jnp.int32)
+        self._is_pot = jnp.asarray(t == L.POT)
+        self._is_counter = jnp.asarray(t == L.COUNTER)
+        orders = np.zeros(N_OBJECT_CODES, bool)
+        orders[soup_code(params.onions_per_soup)] = True
+        self._orders = jnp.asarray(orders)
+
+    # ------------------------------------------------------------------ contract
+    @property
+    def n_agents(self) -> int:
+        return self.layout.n_agents
+
+    def action_names(self, agent: int | str = 0) -> tuple[str, ...]:
+        return ACTION_NAMES
+
+    @property
+    def wait_action(self) -> int:
+        return STAY
+
+    def reset(self, key: jax.Array | None = None) -> OvercookedState:
+        """overcooked_ai's standard start state (deterministic; `key` is accepted for the contract)."""
+        n, a = self.layout.n_cells, self.n_agents
+        return OvercookedState(
+            pos=jnp.asarray(self.layout.start_cells, jnp.int32),
+            dir=jnp.zeros(a, jnp.int32),
+            held=jnp.zeros(a, jnp.int32),
+            objects=jnp.zeros(n, jnp.int32),
+            cook_tick=jnp.full(n, -1, jnp.int32),
+            time=jnp.zeros((), jnp.int32),
+        )
+
+    def reset_random(self, key: jax.Array) -> OvercookedState:
+        """A legal state the expert never starts from: each agent on a random free cell of its
+        start region, random orientations and held items, pots with onions (idle, cooking or
+        ready), and onions, dishes and soups on counters."""
+        lay, p = self.layout, self.params
+        k_pos, k_dir, k_held, k_pot, k_tick, k_cnt, k_cobj = jax.random.split(key, 7)
+        comp = lay.components
+        # Distinct cells: shuffle each agent's region with Gumbel noise, earlier agents take theirs first.
+        noise = jax.random.uniform(k_pos, (self.n_agents, lay.n_cells))
+        pos = []
+        for i in range(self.n_agents):
+            allowed = jnp.asarray(comp == comp[lay.start_cells[i]])
+            for j in pos:
+                allowed = allowed & (self._cells != j)
+            pos.append(jnp.argmax(jnp.where(allowed, noise[i], -1.0)).astype(jnp.int32))
+        pos = jnp.stack(pos)
+        dir_ = jax.random.randint(k_dir, (self.n_agents,), 0, 4)
+        ready_soup = soup_code(p.onions_per_soup)
+        held_choices = jnp.array([EMPTY, EMPTY, ONION, DISH, ready_soup], jnp.int32)
+        held = held_choices[jax.random.randint(k_held, (self.n_agents,), 0, 5)]
+        # Pots: 0..capacity onions; a non-empty pot is idle, cooking or ready.
+        onions = jax.random.randint(k_pot, (lay.n_cells,), 0, p.onions_per_soup + 1)
+        stage = jax.random.randint(k_tick, (lay.n_cells,), -1, p.cook_time + 1)
+        pot_soup = self._is_pot & (onions > 0)
+        objects = jnp.where(pot_soup, soup_code(onions), EMPTY)
+        cook_tick = jnp.where(pot_soup, stage, -1)
+        # Counters: an item on about a quarter of them.
+        counter_items = jnp.array([ONION, ONION, DISH, ready_soup], jnp.int32)
+        item = counter_items[jax.random.randint(k_cobj, (lay.n_cells,), 0, 4)]
+        put = self._is_counter & (jax.random.uniform(k_cnt, (lay.n_cells,)) < 0.25)
+        objects = jnp.where(put, item, objects).astype(jnp.int32)
+        return OvercookedState(pos=pos, dir=dir_.astype(jnp.int32), held=held, objects=objects,
+                               cook_tick=cook_tick.astype(jnp.int32), time=jnp.zeros((), jnp.int32))
+
+    def step(self, state: OvercookedState, joint_action: jax.Array):
+        """Returns (state, reward, done, info) with info = success, shaped_reward (per agent)."""
+        new, sparse, shaped, _ = self._transition(state, jnp.asarray(joint_action, jnp.int32))
+        reward = sparse.sum()
+        success = reward > 0
+        done = new.time >= self.params.horizon
+        if self.params.stop_on_delivery:
+            done = done | success
+        info = {"success": success, "shaped_reward": shaped, "sparse_reward": sparse}
+        return new, reward, done, info
+
+    def verify(self, state: OvercookedState, joint_action: jax.Array) -> jax.Array:
+        """(n_agents,) violation code of each agent's action (OK when it does something)."""
+        return self._transition(state, jnp.asarray(joint_action, jnp.int32))[3]
+
+    def violation_text(self, violations, joint_action) -> list[str]:
+        """RoCo-style feedback lines for the agents whose actions fail."""
+        lines = []
+        for i, (v, a) in enumerate(zip(np.asarray(violations).tolist(), np.asarray(joint_action).tolist())):
+            if v != OK:
+                lines.append(f"Agent{i}'s action {ACTION_NAMES[a]} fails: {VIOLATION_TEXT[v]}.")
+        return lines
+
+    def features(self, state: OvercookedState) -> jax.Array:
+        """Numeric state vector for the critic: agents' cells, orientations, held items (one-hot),
+        per-cell objects (onion / tomato / dish / soup), pot contents and cooking progress, time."""
+        n, p = self.layout.n_cells, self.params
+        pos = jax.nn.one_hot(state.pos, n)
+        dir_ = jax.nn.one_hot(state.dir, 4)
+        held = _item_one_hot(state.held)
+        obj = _item_one_hot(state.objects)
+        cooking = (state.cook_tick >= 0) & self._is_pot
+        progress = jnp.where(cooking, (state.cook_tick + 1) / (p.cook_time + 1), 0.0)
+        onions = soup_onions(state.objects) / p.onions_per_soup
+        pots = jnp.stack([onions, progress], -1)[np.flatnonzero(self.layout.terrain == L.POT)]
+        return jnp.concatenate([pos.ravel(), dir_.ravel(), held.ravel(), obj.ravel(), pots.ravel(),
+                                (state.time / p.horizon)[None]]).astype(jnp.float32)
+
+    # ------------------------------------------------------------------ dynamics
+    def _transition(self, state: OvercookedState, a: jax.Array):
+        p = self.params
+        cells, terrain = self._cells, self._terrain
+        objects, ticks, held = state.objects, state.cook_tick, state.held
+        cap = p.onions_per_soup
+
+        # Pot classes are taken once, before any interact (overcooked_ai's get_pot_states).
+        pot_soup = self._is_pot & is_soup(objects)
+        n_ing = soup_onions(objects) + soup_tomatoes(objects)
+        ready = pot_soup & (ticks >= p.cook_time)
+        cooking = pot_soup & (ticks >= 0) & ~ready
+        partial = pot_soup & (ticks < 0) & (n_ing < cap)
+        n_dish_worthy = (ready | cooking | partial).sum()
+
+        sparse, shaped, violation, new_held = [], [], [], []
+        for i in range(self.n_agents):
+            act, h = a[i], held[i]
+            facing = state.pos[i] + self._delta[state.dir[i]]
+            at = cells == facing
+            t = _pick(terrain, at)
+            o = _pick(objects, at)
+            tick = _pick(ticks, at)
+            interact = act == INTERACT
+            empty_handed = h == EMPTY
+            o_soup = is_soup(o)
+            o_ready = o_soup & (tick >= p.cook_time)
+            o_idle = o_soup & (tick < 0)
+            o_full = o_soup & (~o_idle | (soup_onions(o) + soup_tomatoes(o) >= cap))
+            h_ingredient = (h == ONION) | (h == TOMATO)
+
+            at_counter, at_pot = t == L.COUNTER, t == L.POT
+            drop = interact & at_counter & ~empty_handed & (o == EMPTY)
+            pickup = interact & at_counter & empty_handed & (o != EMPTY)
+            take_onion = interact & (t == L.ONION_DISPENSER) & empty_handed
+            take_tomato = interact & (t == L.TOMATO_DISPENSER) & empty_handed
+            take_dish = interact & (t == L.DISH_DISPENSER) & empty_handed
+            start_cook = interact & at_pot & empty_handed & o_idle
+            take_soup = interact & at_pot & (h == DISH) & o_ready
+            add = interact & at_pot & h_ingredient & ~o_full
+            serve = interact & (t == L.SERVING) & is_soup(h)
+
+            if self.n_agents == 2 and p.shaped_reward:
+                dishes_on_counters = (self._is_counter & (objects == DISH)).sum()
+                dishes_held = (held == DISH).sum()
+                useful_dish = (dishes_on_counters == 0) & (dishes_held < n_dish_worthy)
+            else:
+                useful_dish = False
+            shaped.append(jnp.where(add, PLACEMENT_IN_POT_REW, 0.0)
+                          + jnp.where(take_soup, SOUP_PICKUP_REWARD, 0.0)
+                          + jnp.where(take_dish & useful_dish, DISH_PICKUP_REWARD, 0.0))
+            sparse.append(jnp.where(serve & self._orders[jnp.clip(h, 0, N_OBJECT_CODES - 1)], DELIVERY_REWARD, 0.0))
+
+            added = jnp.where(o_soup, o, SOUP_BASE) + jnp.where(h == ONION, 1, 4)
+            h_new = jnp.select([drop | add | serve, pickup, take_onion, take_tomato, take_dish, take_soup],
+                               [EMPTY, o, ONION, TOMATO, DISH, o], h)
+            o_new = jnp.select([drop, pickup | take_soup, add], [h, EMPTY, added], o)
+            tick_new = jnp.select([start_cook, take_soup], [0, -1], tick)
+            objects = jnp.where(at, o_new, objects)
+            ticks = jnp.where(at, tick_new, ticks)
+            held = held.at[i].set(h_new)
+
+            # What failed, for verify (interacts only; moves are checked below).
+            v = jnp.select(
+                [~interact | drop | pickup | take_onion | take_tomato | take_dish | start_cook
+                 | take_soup | add | serve,
+                 (t == L.FLOOR) | (at_counter & empty_handed),
+                 at_counter,
+                 (t == L.ONION_DISPENSER) | (t == L.TOMATO_DISPENSER) | (t == L.DISH_DISPENSER),
+                 at_pot & empty_handed & ~o_soup,
+                 at_pot & empty_handed,
+                 at_pot & h_ingredient,
+                 at_pot & (h == DISH),
+                 ~empty_handed],
+                [OK, NOTHING_THERE, COUNTER_OCCUPIED, HANDS_FULL, NOTHING_TO_COOK, NOTHING_TO_COOK,
+                 POT_FULL, SOUP_NOT_READY, WRONG_ITEM],
+                NOTHING_TO_SERVE)
+            violation.append(v)
+
+        # Moves.
+        moving = a < 4
+        new_dir = jnp.where(moving, a, state.dir)
+        target = state.pos + self._delta[jnp.clip(a, 0, 3)]
+        target_floor = _pick(terrain[None, :], cells[None, :] == target[:, None]) == L.FLOOR
+        cand = jnp.where(moving & target_floor, target, state.pos)
+        collide = jnp.zeros((), bool)
+        for i in range(self.n_agents):
+            for j in range(i + 1, self.n_agents):
+                collide = collide | (cand[i] == cand[j]) | ((cand[i] == state.pos[j]) & (cand[j] == state.pos[i]))
+        pos = jnp.where(collide, state.pos, cand)
+        violation = jnp.stack(violation)
+        violation = jnp.where(moving & ~target_floor, BLOCKED, violation)
+        violation = jnp.where(moving & target_floor & collide, COLLISION, violation)
+
+        # Cooking.
+        cook = (ticks >= 0) & (ticks < p.cook_time)
+        ticks = jnp.where(cook, ticks + 1, ticks)
+        new = OvercookedState(pos=pos.astype(jnp.int32), dir=new_dir.astype(jnp.int32), held=held.astype(jnp.int32),
+                              objects=objects.astype(jnp.int32), cook_tick=ticks.astype(jnp.int32),
+                              time=state.time + 1)
+        return new, jnp.stack(sparse), jnp.stack(shaped), violation.astype(jnp.int32)
+
+    # ------------------------------------------------------------------ host-side helpers
+    def expert(self, state: OvercookedState) -> jax.Array:
+        from readjax.envs.overcooked.expert import expert_action
+        return expert_action(self, state)
+
+    def describe(self, state: OvercookedState, agent: int | str | None = None) -> str:
+        from readjax.envs.overcooked.text import describe
+        return describe(self, state, agent)
+
+    def parse(self, text: str, agent: int | str | None = None) -> np.ndarray:
+        from readjax.envs.overcooked.text import parse
+        return parse(self, text, agent)
+
+    def render(self, state: OvercookedState, cell_px: int = 48) -> np.ndarray:
+        from readjax.envs.overcooked.render import render
+        return render(self, state, cell_px)
+
+    def __repr__(self) -> str:
+        return f"Overcooked({self.name!r}, {self.params})"
+
+
+VIOLATION_TEXT = {
+    BLOCKED: "the cell in that direction is not floor, so the agent only turns to face it",
+    COLLISION: "the agents would end on the same cell or swap cells, so neither moves",
+    NOTHING_THERE: "there is nothing to interact with in front of the agent",
+    HANDS_FULL: "the agent's hands are full, it cannot pick up another item",
+    COUNTER_OCCUPIED: "the counter in front of the agent is occupied",
+    POT_FULL: "the pot is full or already cooking",
+    SOUP_NOT_READY: "the soup in the pot is not ready",
+    NOTHING_TO_COOK: "the pot cannot start cooking (it is empty, cooking or done)",
+    NOTHING_TO_SERVE: "the agent holds no soup to serve",
+    WRONG_ITEM: "the item the agent holds cannot be used there",
+}
+
+
+def _pick(values, mask):
+    """values[index] written as a masked sum over a one-hot mask (fast for small grids)."""
+    return jnp.where(mask, values, 0).sum(-1)
+
+
+def _item_one_hot(code):
+    return jnp.stack([code == ONION, code == TOMATO, code == DISH, is_soup(code)], -1).astype(jnp.float32)
+
+
+def make(layout: str | L.Layout, **overrides: Any) -> Overcooked:
+    """`readjax.envs.make("overcooked/<layout>", ...)` lands here."""
+    lay = L.LAYOUTS[layout] if isinstance(layout, str) else layout
+    defaults = {"horizon": DEFAULT_HORIZON.get(lay.name, 400)}
+    fields = {f.name for f in dataclasses.fields(OvercookedParams)}
+    unknown = set(overrides) - fields
+    if unknown:
+        raise TypeError(f"unknown Overcooked parameter(s) {sorted(unknown)}; valid: {sorted(fields)}")
+    return Overcooked(lay, OvercookedParams(**{**defaults, **overrides}))
+
+
+DEFAULT_HORIZON = {"cramped_room": 20, "forced_coordination": 25}
