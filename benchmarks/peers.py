@@ -8,7 +8,6 @@ steps/s = batch * steps / seconds. Run as a script to print a table:
 
 from __future__ import annotations
 
-import io
 import random
 import statistics
 import sys
@@ -27,11 +26,10 @@ JAXMARL_PIP = (
 def _jaxmarl_overcooked(layout: str):
     """Build JaxMARL's Overcooked on a named layout (imports jaxmarl lazily)."""
     # jaxmarl.environments/__init__ imports every env (jaxnav needs matplotlib)
-    # and prints a line; its mabrax module also resets sys.stdout/stderr to
-    # sys.__stdout__/__stderr__, which would undo pytest's or Jupyter's capture.
+    # and prints two lines; its mabrax module also resets sys.stdout/stderr to
+    # sys.__stdout__/__stderr__ (undoing pytest's or Jupyter's capture): restore.
     out, err = sys.stdout, sys.stderr
     try:
-        sys.stdout = io.StringIO()
         from flax.core.frozen_dict import FrozenDict
         from jaxmarl.environments.overcooked import Overcooked, overcooked_layouts
     except ImportError as e:
@@ -123,18 +121,20 @@ def reference_steps_per_second(layout: str = "cramped_room", n_steps: int = 2000
 
 def main(batches=(1, 64, 1024, 4096), steps: int = 100, reps: int = 5) -> None:
     """Print a steps/s table for JaxMARL at ``batches`` and the reference."""
+    variants = (("jaxmarl step", True, True), ("jaxmarl step_env", False, True),
+                ("step_env, obs unused", False, False))
     rows = []
     for b in batches:
-        for auto_reset in (True, False):
-            med, comp = time_jitted(jaxmarl_step_fn(b, steps, auto_reset=auto_reset), reps)
-            name = "jaxmarl step" if auto_reset else "jaxmarl step_env"
+        for name, auto_reset, use_obs in variants:
+            run = jaxmarl_step_fn(b, steps, auto_reset=auto_reset, use_obs=use_obs)
+            med, comp = time_jitted(run, reps)
             rows.append((name, b, b * steps / med, comp))
             print(*rows[-1], flush=True)
     rows.append(("reference (python)", 1, reference_steps_per_second(), 0.0))
     print(f"\ndevice: {jax.devices()[0]}  steps={steps} reps={reps}")
-    print(f"{'peer':<20}{'batch':>8}{'steps/s':>14}{'compile s':>11}")
+    print(f"{'peer':<22}{'batch':>8}{'steps/s':>14}{'compile s':>11}")
     for name, b, sps, comp in rows:
-        print(f"{name:<20}{b:>8}{sps:>14,.0f}{comp:>11.2f}")
+        print(f"{name:<22}{b:>8}{sps:>14,.0f}{comp:>11.2f}")
 
 
 if __name__ == "__main__":

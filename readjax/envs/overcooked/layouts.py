@@ -13,6 +13,7 @@ north, as in overcooked_ai's standard start state.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import textwrap
 
 import numpy as np
@@ -26,6 +27,7 @@ TERRAIN_TO_CHAR = {v: k for k, v in TERRAIN_CHARS.items()}
 # Directions in overcooked_ai's order (Direction.ALL_DIRECTIONS): north, south, east, west.
 DIRECTIONS = ((0, -1), (0, 1), (1, 0), (-1, 0))
 DIRECTION_NAMES = ("north", "south", "east", "west")
+UNREACHABLE = 10_000
 
 
 class LayoutError(ValueError):
@@ -108,6 +110,35 @@ class Layout:
                 if self.terrain[n] != FLOOR:
                     out[comp[c], n] = True
         return out
+
+    @functools.cached_property
+    def walk_distance(self) -> np.ndarray:
+        """(n_cells, n_cells): moves between floor cells, ignoring other agents."""
+        nb, floor = self.neighbor, self.terrain == FLOOR
+        walk = np.full((self.n_cells, self.n_cells), UNREACHABLE, np.int32)
+        for start in self.cells_of(FLOOR):
+            walk[start, start], frontier = 0, [start]
+            while frontier:
+                nxt = []
+                for c in frontier:
+                    for n in nb[c]:
+                        if floor[n] and walk[start, n] == UNREACHABLE:
+                            walk[start, n] = walk[start, c] + 1
+                            nxt.append(n)
+                frontier = nxt
+        return walk
+
+    @functools.cached_property
+    def tile_distance(self) -> np.ndarray:
+        """(n_cells, n_cells): moves from a floor cell to a floor cell next to a tile, ignoring
+        other agents (UNREACHABLE when there is none or the start is not floor)."""
+        nb, floor, walk = self.neighbor, self.terrain == FLOOR, self.walk_distance
+        # A tile's distance is the best over the floor cells next to it.
+        next_to = np.zeros((self.n_cells, self.n_cells), bool)   # [floor cell, tile]
+        for c in self.cells_of(FLOOR):
+            next_to[c, nb[c]] = True
+        next_to &= ~floor[None, :]
+        return np.where(next_to[None, :, :], walk[:, :, None], UNREACHABLE).min(1).astype(np.int32)
 
     @classmethod
     def from_grid(cls, grid: str | list[str], name: str = "custom") -> "Layout":

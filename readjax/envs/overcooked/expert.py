@@ -1,0 +1,236 @@
+"""A jittable scripted expert for both agents, for any layout.
+
+Each step every agent picks a subgoal from the state alone (no memory), in priority order:
+deliver a held soup; start cooking a full pot; fetch the onions the target pot still needs
+(agents claim them in index order so two agents don't fetch the same one); fetch a dish
+once the onions are covered; carry what it holds to where it is used. Where its region
+cannot reach the destination (forced_coordination's split kitchen) it drops the item on a
+counter shared with the other region, and the other agent picks it up from there.
+
+Navigation is a breadth-first distance field computed in JAX over the grid, with the other
+agents' cells as obstacles (falling back to a free grid when they block every path). At a
+cell next to the subgoal the agent turns to face it, then interacts.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from readjax.envs.overcooked import env as E
+from readjax.envs.overcooked import layouts as L
+
+_BIG = L.UNREACHABLE
+
+
+def expert_action(env: "E.Overcooked", state: "E.OvercookedState") -> jax.Array:
+    """(n_agents,) action ids of the expert in `state`."""
+    lay, cap = env.layout, env.params.onions_per_soup
+    t = lay.terrain
+    is_pot, is_counter = jnp.asarray(t == L.POT), jnp.asarray(t == L.COUNTER)
+    is_serve = jnp.asarray(t == L.SERVING)
+    is_onion_disp, is_dish_disp = jnp.asarray(t == L.ONION_DISPENSER), jnp.asarray(t == L.DISH_DISPENSER)
+    comp, reach = jnp.asarray(np.maximum(lay.components, 0)), jnp.asarray(lay.reach)
+
+    obj, ticks, held = state.objects, state.cook_tick, state.held
+    soup = is_pot & E.is_soup(obj)
+    n_ing = E.soup_onions(obj) + E.soup_tomatoes(obj)
+    ready = soup & (ticks >= env.params.cook_time)
+    cooking = soup & (ticks >= 0) & ~ready
+    idle_full = soup & (ticks < 0) & (n_ing >= cap)
+    open_pot = is_pot & ~(soup & ((ticks >= 0) | (n_ing >= cap)))
+    empty_counter = is_counter & (obj == E.EMPTY)
+
+    # The pot to finish first: ready > cooking > the idle pot with the most onions.
+    score = jnp.where(is_pot, 1 + n_ing + 10 * (idle_full | cooking) + 20 * ready, 0)
+    target_pot = jnp.arange(lay.n_cells) == jnp.argmax(score)
+    target_idle = ~(target_pot & (cooking | ready)).any()
+    onions_short = jnp.where(target_idle, cap - (n_ing * target_pot).sum(), 0)
+    held_onions, held_dishes = (held == E.ONION).sum(), ((held == E.DISH) | E.is_soup(held)).sum()
+    reachable = reach[comp[state.pos]].any(0)     # tiles some agent can face
+    counter_onions = (reachable & is_counter & (obj == E.ONION)).sum()
+    pot_started = (target_pot & (n_ing > 0)).any()
+    covered = onions_short - held_onions - counter_onions <= 0
+    dish_wanted = (target_pot & (cooking | ready)).any() | (pot_started & covered)
+
+    n_agents, cells = env.n_agents, jnp.arange(lay.n_cells)
+    reaches = [reach[comp[state.pos[i]]] for i in range(n_agents)]
+    blocked = [_others_mask(state.pos, i, cells) for i in range(n_agents)]
+    free = jnp.zeros(lay.n_cells, bool)
+    tile_dist = jnp.asarray(lay.tile_distance)
+
+    # First pass: each agent's own view (what it could fetch, how far, what else it must do).
+    view = []
+    for i in range(n_agents):
+        mine = reaches[i]
+        others = _union([reaches[j] for j in range(n_agents) if j != i], mine)
+        can_pot, can_serve = (mine & is_pot).any(), (mine & is_serve).any()
+        onion_src = mine & (is_onion_disp | (can_pot & is_counter & (obj == E.ONION)))
+        dish_src = mine & (is_dish_disp | (can_pot & is_counter & (obj == E.DISH)))
+        counter_soup = mine & is_counter & E.is_soup(obj) & can_serve
+        busy = (held[i] != E.EMPTY) | counter_soup.any()
+        d_cook = jnp.where(mine & idle_full, tile_dist[state.pos[i]], _BIG).min()
+        # Items already handed over count as supplied for an agent that cannot use them itself.
+        handed = mine & others & is_counter
+        onion_gap = onions_short - held_onions - jnp.where(can_pot, 0, (handed & (obj == E.ONION)).sum())
+        handed_dishes = (handed & ((obj == E.DISH) | E.is_soup(obj))).sum()
+        dish_gap = dish_wanted & (held_dishes + jnp.where(can_pot, 0, handed_dishes) == 0)
+        d_onion = jnp.where(onion_src, tile_dist[state.pos[i]], _BIG).min()
+        d_dish = jnp.where(dish_src, tile_dist[state.pos[i]], _BIG).min()
+        view.append(dict(mine=mine, others=others, can_pot=can_pot, can_serve=can_serve, onion_src=onion_src,
+                         dish_src=dish_src, counter_soup=counter_soup, d_cook=d_cook, cook_ok=~busy & (d_cook < _BIG),
+                         onion_ok=~busy & (onion_gap > 0) & (d_onion < _BIG), onion_gap=onion_gap,
+                         d_onion=d_onion, d_dish=d_dish, dish_ok=~busy & dish_gap & (d_dish < _BIG)))
+
+    # Allocation: the closest free agent starts a full pot, the closest others fetch the missing
+    # onions, then the closest remaining one a dish.
+    cook = [v["cook_ok"] & (_closer_count(view, i, "cook_ok", "d_cook") == 0) for i, v in enumerate(view)]
+    for i, v in enumerate(view):
+        v["onion_ok"] = v["onion_ok"] & ~cook[i]
+    fetch_onion = [v["onion_ok"] & (_closer_count(view, i, "onion_ok", "d_onion") < v["onion_gap"])
+                   for i, v in enumerate(view)]
+    for i, v in enumerate(view):
+        v["dish_ok"] = v["dish_ok"] & ~fetch_onion[i] & ~cook[i]
+    fetch_dish = [v["dish_ok"] & (_closer_count(view, i, "dish_ok", "d_dish") == 0) for i, v in enumerate(view)]
+
+    actions = []
+    for i, v in enumerate(view):
+        mine, others, can_pot, can_serve = v["mine"], v["others"], v["can_pot"], v["can_serve"]
+        others_pot = (others & is_pot).any() & (others != mine).any()
+        # Hand-overs go to the empty shared counter closest to both sides, so that the giver
+        # and the taker head for the same one.
+        split = (others != mine).any()
+        shared = empty_counter & mine & others & split
+        both = tile_dist[state.pos[i]] + _min_over_others(tile_dist, state.pos, i)
+        handover = cells == jnp.argmin(jnp.where(shared, both, 4 * _BIG))
+        drop_spot = jnp.where(shared.any(), handover, empty_counter & mine)
+        h = held[i]
+        waiting = (v["onion_gap"] > 0) | dish_wanted
+        handover = handover & shared.any()
+        empty_choice = [
+            (v["counter_soup"].any(), v["counter_soup"], False),
+            (cook[i], mine & idle_full, False),
+            (fetch_onion[i], v["onion_src"], False),
+            (fetch_dish[i], v["dish_src"], False),
+            (waiting & handover.any(), handover, True),
+        ]
+        # Holding an onion: into an open pot (the target first), else hand it over.
+        pot_for_onion = jnp.where((target_pot & open_pot & mine).any(), target_pot, open_pot & mine)
+        # Holding a dish: to a ready pot, else a cooking one; else free the hands or wait.
+        dish_pot = jnp.where((mine & ready).any(), mine & ready, mine & cooking)
+        must_free = can_pot & ((mine & idle_full).any() | (~others_pot & (onions_short > held_onions)))
+        holding_onion = [(pot_for_onion.any(), pot_for_onion, False), (True, drop_spot, False)]
+        holding_dish = [(dish_pot.any(), dish_pot, False), (must_free | ~can_pot, drop_spot, False),
+                        (True, mine & target_pot, True)]
+        holding_soup = [(can_serve, mine & is_serve, False), (True, drop_spot, False)]
+        holding_other = [(True, empty_counter & mine, False)]
+        is_empty, is_onion, is_dish, is_soup = h == E.EMPTY, h == E.ONION, h == E.DISH, E.is_soup(h)
+        branches = [(is_empty, empty_choice), (is_onion, holding_onion), (is_dish, holding_dish),
+                    (is_soup, holding_soup), (~(is_empty | is_onion | is_dish | is_soup), holding_other)]
+        conds, targets, waits = [], [], []
+        for branch_cond, options in branches:
+            for cond, target, wait in options:
+                conds.append(branch_cond & cond)
+                targets.append(jnp.broadcast_to(target, (lay.n_cells,)))
+                waits.append(wait)
+        chosen = jnp.argmax(jnp.stack(conds + [jnp.asarray(True)]))
+        v["target"] = jnp.stack(targets + [jnp.zeros(lay.n_cells, bool)])[chosen]
+        v["wait"] = jnp.asarray(waits + [True])[chosen]
+        v["idle"] = chosen == len(conds)
+
+    # An agent with nothing to do steps off another agent's shortest path to its goal.
+    fields = [distance_field(lay, v["target"], free) for v in view]
+    walk = jnp.asarray(lay.walk_distance)
+    nbs = jnp.asarray(lay.neighbor)
+    floor = jnp.asarray(lay.terrain == L.FLOOR)
+    moves_to = []
+    for i, v in enumerate(view):
+        action = _navigate(lay, v["target"], v["wait"], state.pos[i], state.dir[i], blocked[i])
+        nb = nbs[state.pos[i]]
+        open_nb = floor[nb] & ~blocked[i][nb]
+        in_way, off_path = jnp.zeros((), bool), open_nb
+        for j in range(n_agents):
+            if j != i:
+                on_path = lambda c: fields[j][c] + walk[state.pos[j], c] <= fields[j][state.pos[j]]  # noqa: E731
+                in_way = in_way | (~view[j]["idle"] & on_path(state.pos[i]) & (fields[j][state.pos[j]] < _BIG))
+                off_path = off_path & ~on_path(nb)
+        aside = jnp.argmax(jnp.where(off_path, 2, jnp.where(open_nb, 1, 0)))
+        action = jnp.where(v["idle"] & in_way & open_nb.any(), aside, action)
+        # Two agents heading for one cell (or swapping) would both stay: the later one yields.
+        dest = jnp.where(action < 4, nbs[state.pos[i], jnp.clip(action, 0, 3)], state.pos[i])
+        dest = jnp.where(floor[dest], dest, state.pos[i])
+        for j, dest_j in enumerate(moves_to):
+            clash = (dest != state.pos[i]) & ((dest == dest_j) | ((dest == state.pos[j]) & (dest_j == state.pos[i])))
+            action = jnp.where(clash, E.STAY, action)
+            dest = jnp.where(clash, state.pos[i], dest)
+        moves_to.append(dest)
+        actions.append(action)
+    return jnp.stack(actions).astype(jnp.int32)
+
+
+def _others_mask(pos, i, cells):
+    mask = jnp.zeros(cells.shape, bool)
+    for j in range(pos.shape[0]):
+        if j != i:
+            mask = mask | (cells == pos[j])
+    return mask
+
+
+def _min_over_others(tile_dist, pos, i):
+    out = jnp.full(tile_dist.shape[1], 2 * _BIG, jnp.int32)
+    for j in range(pos.shape[0]):
+        if j != i:
+            out = jnp.minimum(out, tile_dist[pos[j]])
+    return out
+
+
+def _union(masks, like):
+    out = jnp.zeros_like(like)
+    for m in masks:
+        out = out | m
+    return out
+
+
+def _closer_count(view, i, ok, dist):
+    """How many other eligible agents of the same kind (pot-reaching or not: they fetch from
+    different sources) are closer; ties go to the lower index."""
+    count = 0
+    for j, v in enumerate(view):
+        if j != i:
+            closer = v["can_pot"] == view[i]["can_pot"]
+            closer = closer & ((v[dist] < view[i][dist]) | ((v[dist] == view[i][dist]) & (j < i)))
+            count = count + (v[ok] & closer)
+    return count
+
+
+def distance_field(lay: L.Layout, target: jax.Array, blocked: jax.Array) -> jax.Array:
+    """Steps from every floor cell to a free cell next to any `target` tile (_BIG if none)."""
+    nb = jnp.asarray(lay.neighbor)
+    free = jnp.asarray(lay.terrain == L.FLOOR) & ~blocked
+    goal = free & target[nb].any(-1)
+    dist = jnp.where(goal, 0, _BIG)
+
+    def relax(d, _):
+        best = jnp.min(d[nb], axis=-1) + 1
+        return jnp.where(free, jnp.minimum(d, best), _BIG), None
+
+    return jax.lax.scan(relax, dist, None, length=int((lay.terrain == L.FLOOR).sum()))[0]
+
+
+def _navigate(lay, target, wait, pos, dir_, blocked):
+    nb = jnp.asarray(lay.neighbor)
+    floor = jnp.asarray(lay.terrain == L.FLOOR)
+    faces_target = target[nb[pos]]                       # (4,) which directions face a target tile
+    at_goal = faces_target.any()
+    face = jnp.argmax(faces_target)
+    here = jnp.where(dir_ == face, jnp.where(wait, E.STAY, E.INTERACT), face)
+
+    def step_towards(dist):
+        d = jnp.where(floor[nb[pos]], dist[nb[pos]], _BIG)
+        return jnp.argmin(d), d.min() < _BIG
+
+    move, ok = step_towards(distance_field(lay, target, blocked))
+    free_move, free_ok = step_towards(distance_field(lay, target, jnp.zeros_like(blocked)))
+    travel = jnp.where(ok, move, jnp.where(free_ok, free_move, E.STAY))
+    return jnp.where(at_goal, here, travel)

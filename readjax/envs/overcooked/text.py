@@ -1,0 +1,163 @@
+"""Overcooked state as text for LLMs (the ReAd paper's format) and the parser of their answers.
+
+Coordinates in the text are (row, col), as in the paper's prompts ("Agent0 local: (1, 3)").
+Grid cells follow overcooked_ai's state_string: ``X`` counter, ``P`` pot, ``O`` onions,
+``D`` dishes, ``S`` serving window; an agent is its facing arrow and index (``↑0``); an item
+on a counter or in a hand is appended (``o`` onion, ``t`` tomato, ``d`` dish, ``{øø✓`` a soup
+of two onions, ready; ``{øø1`` cooking for 1 step).
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from readjax.envs.errors import ParseError
+from readjax.envs.overcooked import env as E
+from readjax.envs.overcooked import layouts as L
+
+ARROWS = ("↑", "↓", "→", "←")
+_ITEM_WORDS = {E.EMPTY: "nothing", E.ONION: "onion", E.TOMATO: "tomato", E.DISH: "dish"}
+_LINE = re.compile(r"^\s*NAME\s+(\S+)\s+ACTION\s+(\S+)\s*$", re.IGNORECASE)
+_MAX_TEXT = 1_000_000  # characters inspected; longer answers are rejected, not scanned
+
+
+def _soup_str(code: int, tick: int, cook_time: int) -> str:
+    onions, tomatoes = (code - E.SOUP_BASE) % 4, (code - E.SOUP_BASE) // 4
+    s = "{" + "ø" * onions + "†" * tomatoes
+    if tick >= cook_time:
+        return s + "✓"
+    return s + (str(tick) if tick >= 0 else "")
+
+
+def _item_str(code: int) -> str:
+    return {E.ONION: "o", E.TOMATO: "t", E.DISH: "d"}.get(code, "")
+
+
+def item_words(code: int) -> str:
+    """What a hand or counter holds, in words ("soup (2 onions)")."""
+    code = int(code)
+    if E.is_soup(code):
+        onions, tomatoes = (code - E.SOUP_BASE) % 4, (code - E.SOUP_BASE) // 4
+        parts = [f"{onions} onion{'s' * (onions != 1)}"] + ([f"{tomatoes} tomatoes"] if tomatoes else [])
+        return f"soup ({', '.join(parts)})"
+    return _ITEM_WORDS[code]
+
+
+def _rc(lay: L.Layout, cell) -> str:
+    x, y = lay.xy(int(cell))
+    return f"({y}, {x})"
+
+
+def grid_text(env: "E.Overcooked", state) -> str:
+    lay, ct = env.layout, env.params.cook_time
+    pos, dirs, held = (np.asarray(x).tolist() for x in (state.pos, state.dir, state.held))
+    objects, ticks = np.asarray(state.objects), np.asarray(state.cook_tick)
+    rows = []
+    for y in range(lay.height):
+        cells = []
+        for x in range(lay.width):
+            c = lay.cell(x, y)
+            if c in pos:
+                i = pos.index(c)
+                s = ARROWS[dirs[i]] + str(i)
+                h = held[i]
+                s += _soup_str(h, ct, ct) if E.is_soup(h) else _item_str(h)
+            else:
+                s = L.TERRAIN_TO_CHAR[int(lay.terrain[c])]
+                o = int(objects[c])
+                if E.is_soup(o):
+                    s += _soup_str(o, int(ticks[c]) if lay.terrain[c] == L.POT else ct, ct)
+                else:
+                    s += _item_str(o)
+            cells.append(s.ljust(6))
+        rows.append(" ".join(cells).rstrip())
+    return "\n".join(rows)
+
+
+def describe(env: "E.Overcooked", state, agent: int | str | None = None) -> str:
+    """The state in the paper's format; with `agent`, the same facts with that agent's own line first."""
+    lay, p = env.layout, env.params
+    objects, ticks = np.asarray(state.objects), np.asarray(state.cook_tick)
+    lines = [grid_text(env, state)]
+    for c in lay.cells_of(L.POT):
+        o, tick = int(objects[c]), int(ticks[c])
+        n = (o - E.SOUP_BASE) % 4 if E.is_soup(o) else 0
+        if not E.is_soup(o) or tick < 0:
+            status = "soup has not yet begun to cook"
+        elif tick >= p.cook_time:
+            status = "the soup is ready"
+        else:
+            status = f"the soup has cooked for {tick} of {p.cook_time} time steps"
+        lines.append(f"Cook station local: {_rc(lay, c)}, there are {n} onions on it, {status}")
+    lines.append("Onions local: " + " ".join(_rc(lay, c) for c in lay.cells_of(L.ONION_DISPENSER)))
+    if len(lay.cells_of(L.TOMATO_DISPENSER)):
+        lines.append("Tomatoes local: " + " ".join(_rc(lay, c) for c in lay.cells_of(L.TOMATO_DISPENSER)))
+    lines.append("Dishes local: " + " ".join(_rc(lay, c) for c in lay.cells_of(L.DISH_DISPENSER)))
+    lines.append("Server desk local: " + " ".join(_rc(lay, c) for c in lay.cells_of(L.SERVING)))
+    on_tables = [f"{item_words(objects[c])} at {_rc(lay, c)}" for c in lay.cells_of(L.COUNTER) if objects[c]]
+    lines.append("Items on tables: " + (", ".join(on_tables) if on_tables else "none"))
+    agent_lines = [
+        f"{name} local: {_rc(lay, c)}, direction: {L.DIRECTION_NAMES[d]}, hold: {item_words(h)}"
+        for name, c, d, h in zip(env.agents, np.asarray(state.pos), np.asarray(state.dir), np.asarray(state.held))]
+    if agent is not None:
+        i = agent_index(env, agent)
+        agent_lines.insert(0, agent_lines.pop(i).replace(env.agents[i], f"You are {env.agents[i]}:", 1)
+                           .replace(": local:", ", local:"))
+    lines += agent_lines
+    lines.append(f"Time step: {int(state.time)} of {p.horizon}")
+    return "\n".join(lines)
+
+
+def agent_index(env: "E.Overcooked", agent: int | str) -> int:
+    if isinstance(agent, (int, np.integer)) and 0 <= agent < env.n_agents:
+        return int(agent)
+    if isinstance(agent, str):
+        for i, name in enumerate(env.agents):
+            if name.lower() == agent.strip().lower():
+                return i
+    raise ParseError(f"unknown agent {agent!r}; the agents are {', '.join(env.agents)}")
+
+
+def parse(env: "E.Overcooked", text, agent: int | str | None = None):
+    """Read lines ``NAME <agent> ACTION <action>`` (other lines are ignored).
+
+    Returns the joint action (one id per agent), or with `agent` that agent's single action id.
+    Raises ParseError, and only ParseError, saying what is wrong.
+    """
+    if not isinstance(text, str):
+        raise ParseError(f"expected the answer as text, got {type(text).__name__}")
+    if len(text) > _MAX_TEXT:
+        raise ParseError(f"the answer is {len(text)} characters long; at most {_MAX_TEXT} are read")
+    wanted = list(range(env.n_agents)) if agent is None else [agent_index(env, agent)]
+    found: dict[int, int] = {}
+    for lineno, line in enumerate(text.splitlines(), 1):
+        if not re.match(r"^\s*NAME\b", line, re.IGNORECASE):
+            continue
+        m = _LINE.match(line)
+        if not m:
+            raise ParseError(f"line {lineno} {_quote(line)} is not of the form 'NAME <agent> ACTION <action>'")
+        name, action = m.group(1), m.group(2).strip(".,;").lower()
+        i = agent_index(env, name)
+        if i in found:
+            raise ParseError(f"{env.agents[i]} has more than one ACTION line (line {lineno} {_quote(line)})")
+        if action not in E.ACTION_NAMES:
+            raise ParseError(f"unknown action {action!r} for {env.agents[i]}; "
+                             f"the actions are {', '.join(E.ACTION_NAMES)}")
+        if i not in wanted:
+            raise ParseError(f"expected only {env.agents[wanted[0]]}'s action, got one for {env.agents[i]}")
+        found[i] = E.ACTION_NAMES.index(action)
+    if not found:
+        raise ParseError("no line of the form 'NAME <agent> ACTION <action>', e.g. 'NAME Agent0 ACTION north'")
+    missing = [env.agents[i] for i in wanted if i not in found]
+    if missing:
+        raise ParseError(f"no action for {', '.join(missing)}")
+    if agent is not None:
+        return found[wanted[0]]
+    return np.array([found[i] for i in wanted], np.int32)
+
+
+def _quote(line: str, limit: int = 80) -> str:
+    line = line.strip()
+    return repr(line if len(line) <= limit else line[:limit] + "...")
