@@ -6,6 +6,8 @@ the standard start and from `reset_random` states, plus the expert's episodes. A
 joint step the full state and both rewards must agree.
 """
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,7 +18,8 @@ from overcooked_reference import from_reference, reference_mdp, step_reference, 
 from readjax.envs.overcooked import env as E
 
 SETTINGS = {"paper": {}, "overcooked_ai_defaults": dict(onions_per_soup=3, cook_time=20)}
-EPISODES, LENGTH = 64, 80  # 5,120 random joint steps per layout and setting
+EPISODES, LENGTH = 96, 64  # 6,144 random joint steps per layout and setting
+SEED = int(os.environ.get("READJAX_TEST_SEED", "0"))
 FIELDS = ("pos", "dir", "held", "objects", "cook_tick", "time")
 
 
@@ -47,12 +50,12 @@ def _compare_episode(env, mdp, start, actions, states, sparse, shaped, where):
 def test_random_play_matches_reference(task, setting):
     env = R.make(task, stop_on_delivery=False, **SETTINGS[setting])
     mdp = reference_mdp(env)
-    rng = np.random.default_rng(hash((task, setting)) % 2**32)
+    rng = np.random.default_rng(SEED + len(task) + 10 * len(setting))
     actions = rng.choice(6, size=(EPISODES, LENGTH, env.n_agents), p=[.11, .11, .11, .11, .11, .45])
-    keys = jax.random.split(jax.random.key(7), EPISODES)
+    keys = jax.random.split(jax.random.key(SEED), EPISODES)
     random_starts = jax.vmap(env.reset_random)(keys)
     standard = jax.tree.map(lambda x: jnp.broadcast_to(x, (EPISODES,) + x.shape), env.reset())
-    use_random = jnp.arange(EPISODES) % 2 == 1   # half the episodes start from random states
+    use_random = jnp.arange(EPISODES) % 4 != 0   # three in four episodes start from random states
     starts = jax.tree.map(lambda r, s: jnp.where(use_random.reshape((-1,) + (1,) * (r.ndim - 1)), r, s),
                           random_starts, standard)
     states, sparse, shaped, violations = _rollout_fn(env)(starts, jnp.asarray(actions))
