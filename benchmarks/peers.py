@@ -48,7 +48,7 @@ def jaxmarl_step_fn(batch: int, steps: int = 100, *, layout: str = "cramped_room
                     auto_reset: bool = True, use_obs: bool = True):
     """Return jitted ``run(key) -> scalar`` stepping ``batch`` JaxMARL envs ``steps`` times.
 
-    Uniformly random actions for both agents. ``auto_reset=True`` uses
+    Uniformly random actions for both agents, drawn before the scan. ``auto_reset=True`` uses
     ``env.step`` (step_env + a reset computed every step, selected on done);
     False uses ``env.step_env`` (no reset). Both compute the 26-channel
     observation every step; ``use_obs=True`` folds its sum into the result so
@@ -60,12 +60,11 @@ def jaxmarl_step_fn(batch: int, steps: int = 100, *, layout: str = "cramped_room
     v_reset = jax.vmap(env.reset)
     v_step = jax.vmap(step)
 
-    def body(carry, key):
+    def body(carry, xs):
         state, acc = carry
-        k_act, k_env = jax.random.split(key)
-        acts = jax.random.randint(k_act, (2, batch), 0, n_actions)
-        actions = {"agent_0": acts[0], "agent_1": acts[1]}
-        obs, state, rew, done, info = v_step(jax.random.split(k_env, batch), state, actions)
+        acts, env_keys = xs
+        actions = {"agent_0": acts[:, 0], "agent_1": acts[:, 1]}
+        obs, state, rew, done, info = v_step(env_keys, state, actions)
         acc = acc + rew["agent_0"].sum() + info["shaped_reward"]["agent_0"].sum()
         acc = acc + done["__all__"].sum()
         if use_obs:
@@ -74,10 +73,14 @@ def jaxmarl_step_fn(batch: int, steps: int = 100, *, layout: str = "cramped_room
 
     @jax.jit
     def run(key):
-        k_reset, k_steps = jax.random.split(key)
+        # Random actions (and the per-env keys JaxMARL's step takes) are drawn for all steps at
+        # once before the scan, so the scan body times the environment, not the RNG.
+        k_reset, k_act, k_env = jax.random.split(key, 3)
         _, state = v_reset(jax.random.split(k_reset, batch))
+        acts = jax.random.randint(k_act, (steps, batch, 2), 0, n_actions)
+        env_keys = jax.random.split(k_env, steps * batch).reshape(steps, batch, -1)  # raw uint32 keys
         acc = jnp.zeros((), jnp.float32)
-        (_, acc), _ = jax.lax.scan(body, (state, acc), jax.random.split(k_steps, steps))
+        (_, acc), _ = jax.lax.scan(body, (state, acc), (acts, env_keys))
         return acc
 
     return run

@@ -107,12 +107,9 @@ class Overcooked:
         t = layout.terrain
         self._terrain = jnp.asarray(t)
         self._cells = jnp.arange(n)
-        self._delta = jnp.array([-layout.width, layout.width, 1, -1], jnp.int32)
         self._is_pot = jnp.asarray(t == L.POT)
         self._is_counter = jnp.asarray(t == L.COUNTER)
-        orders = np.zeros(N_OBJECT_CODES, bool)
-        orders[soup_code(params.onions_per_soup)] = True
-        self._orders = jnp.asarray(orders)
+        self._order = soup_code(params.onions_per_soup)  # the one recipe that earns a reward
 
     # ------------------------------------------------------------------ contract
     @property
@@ -212,87 +209,85 @@ class Overcooked:
 
     # ------------------------------------------------------------------ dynamics
     def _transition(self, state: OvercookedState, a: jax.Array):
+        """The transition, written for XLA: masked sums instead of gathers, `where` chains
+        instead of `select`, and counts updated arithmetically between the agents, so the
+        whole step compiles to a handful of fused loops (this is what makes batch 1 fast)."""
         p = self.params
         cells, terrain = self._cells, self._terrain
         objects, ticks, held = state.objects, state.cook_tick, state.held
-        cap = p.onions_per_soup
+        cap, cook_time = p.onions_per_soup, p.cook_time
 
         # Pot classes are taken once, before any interact (overcooked_ai's get_pot_states).
         pot_soup = self._is_pot & is_soup(objects)
         n_ing = soup_onions(objects) + soup_tomatoes(objects)
-        ready = pot_soup & (ticks >= p.cook_time)
-        cooking = pot_soup & (ticks >= 0) & ~ready
-        partial = pot_soup & (ticks < 0) & (n_ing < cap)
-        n_dish_worthy = (ready | cooking | partial).sum()
+        worthy = pot_soup & ((ticks >= 0) | (n_ing < cap))  # ready, cooking or partially full
+        n_dish_worthy = worthy.sum()
+        dishes_on_counters = (self._is_counter & (objects == DISH)).sum()
 
         sparse, shaped, violation, new_held = [], [], [], []
         for i in range(self.n_agents):
             act, h = a[i], held[i]
-            facing = state.pos[i] + self._delta[state.dir[i]]
+            facing = state.pos[i] + _direction_delta(state.dir[i], self.layout.width)
             at = cells == facing
-            t = _pick(terrain, at)
-            o = _pick(objects, at)
-            tick = _pick(ticks, at)
+            # One masked sum reads terrain, object and cook tick of the faced cell.
+            packed = _pick(terrain + (objects << 3) + ((ticks + 1) << 8), at)
+            t, o, tick = packed & 7, (packed >> 3) & 31, (packed >> 8) - 1
             interact = act == INTERACT
             empty_handed = h == EMPTY
             o_soup = is_soup(o)
-            o_ready = o_soup & (tick >= p.cook_time)
+            o_ready = o_soup & (tick >= cook_time)
             o_idle = o_soup & (tick < 0)
             o_full = o_soup & (~o_idle | (soup_onions(o) + soup_tomatoes(o) >= cap))
             h_ingredient = (h == ONION) | (h == TOMATO)
 
-            at_counter, at_pot = t == L.COUNTER, t == L.POT
+            at_counter, at_pot, at_serving = t == L.COUNTER, t == L.POT, t == L.SERVING
+            at_dispenser = (t == L.ONION_DISPENSER) | (t == L.TOMATO_DISPENSER) | (t == L.DISH_DISPENSER)
             drop = interact & at_counter & ~empty_handed & (o == EMPTY)
             pickup = interact & at_counter & empty_handed & (o != EMPTY)
-            take_onion = interact & (t == L.ONION_DISPENSER) & empty_handed
-            take_tomato = interact & (t == L.TOMATO_DISPENSER) & empty_handed
-            take_dish = interact & (t == L.DISH_DISPENSER) & empty_handed
+            take = interact & at_dispenser & empty_handed
+            take_dish = take & (t == L.DISH_DISPENSER)
             start_cook = interact & at_pot & empty_handed & o_idle
             take_soup = interact & at_pot & (h == DISH) & o_ready
             add = interact & at_pot & h_ingredient & ~o_full
-            serve = interact & (t == L.SERVING) & is_soup(h)
+            serve = interact & at_serving & is_soup(h)
 
             if self.n_agents == 2 and p.shaped_reward:
-                dishes_on_counters = (self._is_counter & (objects == DISH)).sum()
-                dishes_held = (held == DISH).sum()
-                useful_dish = (dishes_on_counters == 0) & (dishes_held < n_dish_worthy)
+                others_dish = sum((held[j] == DISH) if j > i else (new_held[j] == DISH)
+                                  for j in range(self.n_agents) if j != i)
+                useful_dish = (dishes_on_counters == 0) & (others_dish < n_dish_worthy)
             else:
                 useful_dish = False
             shaped.append(jnp.where(add, PLACEMENT_IN_POT_REW, 0.0)
                           + jnp.where(take_soup, SOUP_PICKUP_REWARD, 0.0)
                           + jnp.where(take_dish & useful_dish, DISH_PICKUP_REWARD, 0.0))
-            sparse.append(jnp.where(serve & self._orders[jnp.clip(h, 0, N_OBJECT_CODES - 1)], DELIVERY_REWARD, 0.0))
+            sparse.append(jnp.where(serve & (h == self._order), DELIVERY_REWARD, 0.0))
 
+            dispensed = jnp.where(t == L.ONION_DISPENSER, ONION, jnp.where(t == L.TOMATO_DISPENSER, TOMATO, DISH))
             added = jnp.where(o_soup, o, SOUP_BASE) + jnp.where(h == ONION, 1, 4)
-            h_new = jnp.select([drop | add | serve, pickup, take_onion, take_tomato, take_dish, take_soup],
-                               [EMPTY, o, ONION, TOMATO, DISH, o], h)
-            o_new = jnp.select([drop, pickup | take_soup, add], [h, EMPTY, added], o)
-            tick_new = jnp.select([start_cook, take_soup], [0, -1], tick)
+            h_new = jnp.where(drop | add | serve, EMPTY,
+                              jnp.where(pickup | take_soup, o, jnp.where(take, dispensed, h)))
+            o_new = jnp.where(drop, h, jnp.where(pickup | take_soup, EMPTY, jnp.where(add, added, o)))
+            tick_new = jnp.where(start_cook, 0, jnp.where(take_soup, -1, tick))
             objects = jnp.where(at, o_new, objects)
             ticks = jnp.where(at, tick_new, ticks)
-            held = held.at[i].set(h_new)
+            dishes_on_counters = dishes_on_counters + (drop & (h == DISH)) - (pickup & (o == DISH))
+            new_held.append(h_new)
 
             # What failed, for verify (interacts only; moves are checked below).
-            v = jnp.select(
-                [~interact | drop | pickup | take_onion | take_tomato | take_dish | start_cook
-                 | take_soup | add | serve,
-                 (t == L.FLOOR) | (at_counter & empty_handed),
-                 at_counter,
-                 (t == L.ONION_DISPENSER) | (t == L.TOMATO_DISPENSER) | (t == L.DISH_DISPENSER),
-                 at_pot & empty_handed & ~o_soup,
-                 at_pot & empty_handed,
-                 at_pot & h_ingredient,
-                 at_pot & (h == DISH),
-                 ~empty_handed],
-                [OK, NOTHING_THERE, COUNTER_OCCUPIED, HANDS_FULL, NOTHING_TO_COOK, NOTHING_TO_COOK,
-                 POT_FULL, SOUP_NOT_READY, WRONG_ITEM],
-                NOTHING_TO_SERVE)
-            violation.append(v)
+            did = drop | pickup | take | start_cook | take_soup | add | serve
+            v = jnp.where(at_pot & h_ingredient, POT_FULL,
+                          jnp.where(at_pot & (h == DISH), SOUP_NOT_READY, WRONG_ITEM))
+            v = jnp.where(at_pot & empty_handed, NOTHING_TO_COOK, v)
+            v = jnp.where(at_serving & empty_handed, NOTHING_TO_SERVE, v)
+            v = jnp.where(at_dispenser, HANDS_FULL, v)
+            v = jnp.where(at_counter, jnp.where(empty_handed, NOTHING_THERE, COUNTER_OCCUPIED), v)
+            v = jnp.where(t == L.FLOOR, NOTHING_THERE, v)
+            violation.append(jnp.where(~interact | did, OK, v))
 
         # Moves.
         moving = a < 4
         new_dir = jnp.where(moving, a, state.dir)
-        target = state.pos + self._delta[jnp.clip(a, 0, 3)]
+        target = state.pos + _direction_delta(a, self.layout.width)
         target_floor = _pick(terrain[None, :], cells[None, :] == target[:, None]) == L.FLOOR
         cand = jnp.where(moving & target_floor, target, state.pos)
         collide = jnp.zeros((), bool)
@@ -305,11 +300,11 @@ class Overcooked:
         violation = jnp.where(moving & target_floor & collide, COLLISION, violation)
 
         # Cooking.
-        cook = (ticks >= 0) & (ticks < p.cook_time)
+        cook = (ticks >= 0) & (ticks < cook_time)
         ticks = jnp.where(cook, ticks + 1, ticks)
-        new = OvercookedState(pos=pos.astype(jnp.int32), dir=new_dir.astype(jnp.int32), held=held.astype(jnp.int32),
-                              objects=objects.astype(jnp.int32), cook_tick=ticks.astype(jnp.int32),
-                              time=state.time + 1)
+        new = OvercookedState(pos=pos.astype(jnp.int32), dir=new_dir.astype(jnp.int32),
+                              held=jnp.stack(new_held).astype(jnp.int32), objects=objects.astype(jnp.int32),
+                              cook_tick=ticks.astype(jnp.int32), time=state.time + 1)
         return new, jnp.stack(sparse), jnp.stack(shaped), violation.astype(jnp.int32)
 
     # ------------------------------------------------------------------ host-side helpers
@@ -345,6 +340,12 @@ VIOLATION_TEXT = {
     NOTHING_TO_SERVE: "the agent holds no soup to serve",
     WRONG_ITEM: "the item the agent holds cannot be used there",
 }
+
+
+def _direction_delta(direction, width):
+    """Flat-cell offset of a move north, south, east, west (anything else: east, unused)."""
+    return jnp.where(direction == NORTH, -width, jnp.where(direction == SOUTH, width,
+                     jnp.where(direction == WEST, -1, 1)))
 
 
 def _pick(values, mask):
