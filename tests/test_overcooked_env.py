@@ -45,7 +45,7 @@ def test_layouts_match_overcooked_ai():
 
 
 def test_layout_parser_rejects_bad_grids():
-    for grid, msg in [("XXXX\nX1OX\nXPSX", "dish"), ("XPXX\nX1 X\nXDSX", "ragged"), ("XP X\nX1OX\nXDSX", "border"),
+    for grid, msg in [("XXXX\nX1OX\nXPSX", "dish"), ("XPXXX\nX1OX\nXDSX", "ragged"), ("XP X\nX1OX\nXDSX", "border"),
                       ("XPDX\nX2OX\nXXSX", "numbered"), ("XPDQ\nX1OX\nXXSX", "invalid character")]:
         with pytest.raises(L.LayoutError, match=msg):
             L.Layout.from_grid(grid)
