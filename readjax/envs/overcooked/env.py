@@ -98,6 +98,8 @@ VIOLATION_NAMES = ("ok", "blocked", "collision", "nothing_there", "hands_full", 
 class Overcooked:
     """A layout plus parameters; every method is a pure function of its arguments."""
 
+    critic_reward_scale = 1.0 / DELIVERY_REWARD   # the critic sees a delivery as 1
+
     def __init__(self, layout: L.Layout, params: OvercookedParams = OvercookedParams(), name: str | None = None):
         self.layout = layout
         self.params = params

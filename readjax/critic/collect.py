@@ -1,0 +1,107 @@
+"""Batched data collection, entirely in JAX: `vmap` over episodes, `lax.scan` over the horizon.
+
+Behaviour policies: ``expert``, ``random`` (uniform over each agent's actions) and
+``eps-expert`` (each agent follows the expert with probability 1 - eps, else acts at random;
+the default). A fraction ``random_start`` of the episodes starts from ``env.reset_random``:
+the paper's resets to states the behaviour policy would not reach, for coverage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from readjax.critic.dataset import Dataset
+
+Behavior = Literal["eps-expert", "expert", "random"]
+BEHAVIORS = ("eps-expert", "expert", "random")
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectConfig:
+    behavior: Behavior = "eps-expert"
+    eps: float = 0.2             # eps-expert: chance that an agent acts at random instead
+    random_start: float = 0.5    # fraction of episodes started from reset_random
+    gamma: float = 0.95
+
+
+def behavior_policy(env, behavior: str, eps: float = 0.2):
+    """policy(key, state) -> joint action."""
+    if behavior not in BEHAVIORS:
+        raise ValueError(f"unknown behavior {behavior!r}; choose one of {', '.join(BEHAVIORS)}")
+    n_actions = jnp.array([len(env.action_names(i)) for i in range(env.n_agents)])
+
+    def random_actions(key):
+        return jnp.floor(jax.random.uniform(key, (env.n_agents,)) * n_actions).astype(jnp.int32)
+
+    def policy(key, state):
+        if behavior == "random":
+            return random_actions(key)
+        expert = env.expert(state)
+        if behavior == "expert":
+            return expert
+        k_explore, k_act = jax.random.split(key)
+        explore = jax.random.uniform(k_explore, (env.n_agents,)) < eps
+        return jnp.where(explore, random_actions(k_act), expert)
+
+    return policy
+
+
+def reward_scale(env) -> float:
+    """Rewards are scaled so that one unit of task progress is 1 (Overcooked's delivery is 20)."""
+    return float(getattr(env, "critic_reward_scale", 1.0))
+
+
+def make_collect(env, cfg: CollectConfig, with_states: bool = False):
+    """A jitted `collect(key, n_episodes)` returning time-major-per-episode arrays (n, horizon, ...)."""
+    policy = behavior_policy(env, cfg.behavior, cfg.eps)
+    horizon, scale, gamma = env.params.horizon, reward_scale(env), cfg.gamma
+
+    def one(key):
+        k_start, k_which, k_steps = jax.random.split(key, 3)
+        random_start = jax.random.uniform(k_which) < cfg.random_start
+        s0 = jax.tree.map(lambda r, s: jnp.where(random_start, r, s), env.reset_random(k_start), env.reset(k_start))
+
+        def body(carry, k):
+            s, ended = carry
+            a = policy(k, s)
+            s2, r, d, _ = env.step(s, a)
+            out = (env.features(s), a, r * scale, d, ~ended) + ((s,) if with_states else ())
+            return (s2, ended | d), out
+
+        _, out = jax.lax.scan(body, (s0, jnp.array(False)), jax.random.split(k_steps, horizon))
+        feats, acts, rew, done, valid = out[:5]
+        rew = jnp.where(valid, rew, 0.0)
+
+        def back(g, x):
+            r, d = x
+            g = r + gamma * g * (1.0 - d)
+            return g, g
+
+        _, ret = jax.lax.scan(back, jnp.zeros(()), (rew, done.astype(jnp.float32)), reverse=True)
+        return (feats, acts, rew, done, valid, ret) + tuple(out[5:])
+
+    return jax.jit(lambda key, n: jax.vmap(one)(jax.random.split(key, n)), static_argnums=1)
+
+
+def collect(env, key: jax.Array, episodes: int, cfg: CollectConfig = CollectConfig(), task: str | None = None,
+            chunk: int = 4096) -> Dataset:
+    """Roll out `episodes` episodes (in chunks of at most `chunk`) into a flat Dataset."""
+    run = make_collect(env, cfg)
+    parts = []
+    for start in range(0, episodes, chunk):
+        n = min(chunk, episodes - start)
+        key, k = jax.random.split(key)
+        parts.append(jax.device_get(run(k, n)))
+    feats, acts, rew, done, valid, ret = (np.concatenate([p[i] for p in parts]) for i in range(6))
+    ep = np.broadcast_to(np.arange(episodes)[:, None], valid.shape)
+    m = valid.astype(bool)
+    meta = dict(task=task or env.name, behavior=cfg.behavior, eps=cfg.eps, random_start=cfg.random_start,
+                gamma=cfg.gamma, reward_scale=reward_scale(env), episodes=episodes, steps=int(m.sum()),
+                success_rate=float((rew.sum(1) > 0).mean()))
+    return Dataset(feats[m].astype(np.float32), acts[m].astype(np.int32), rew[m].astype(np.float32),
+                   done[m].astype(bool), ret[m].astype(np.float32), ep[m].astype(np.int32), meta)

@@ -1,0 +1,131 @@
+"""Advantage scores from a trained critic, jitted, for the host-side planners.
+
+- ReAd-J: ``joint_advantage(s, a) = Q(s, a) - Q(s, w) / gamma`` with w the all-WAIT action
+  (WAIT changes nothing and earns 0, so Q(s, w) = gamma * V(s)).
+- ReAd-S: ``local_advantage(s, prefix, a_i) = Q^{1:i}(s, a^{1:i-1}, a_i) - Q^{1:i-1}(s, a^{1:i-1})``
+  for agent i = len(prefix) in the planning order (any order works: every subset has a head).
+
+Batched forms score K candidates in one call. Each function compiles once per candidate count
+and prefix length; only the heads a score needs are evaluated.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import readjax.envs
+from readjax.critic import model as M
+
+
+class Critic:
+    def __init__(self, env, graphdef, params, table: np.ndarray, gamma: float, meta: dict | None = None):
+        self.env = env
+        self.graphdef, self.params = graphdef, params
+        self.table = jnp.asarray(table)
+        self.gamma = float(gamma)
+        self.meta = meta or {}
+        self.n_agents = env.n_agents
+        self.masks = jnp.asarray(M.subset_masks(self.n_agents))
+        self.wait = jnp.full((self.n_agents,), env.wait_action, jnp.int32)
+        self.order = tuple(range(self.n_agents))   # the env's planning order
+
+    # ---------------------------------------------------------------- core
+    def _q(self, heads: tuple[int, ...], features, actions):
+        """(len(heads), B) values of the given heads."""
+        params = jax.tree.map(lambda x: x[np.array(heads)], self.params)
+        emb = M.embed_actions(self.table, actions)
+        return M.apply(self.graphdef, params, features, emb, self.masks[np.array(heads)])
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def _joint(self, state, joint_actions):
+        k = joint_actions.shape[0]
+        f = jnp.broadcast_to(self.env.features(state), (k + 1, self.env.features(state).shape[0]))
+        acts = jnp.concatenate([joint_actions, self.wait[None]], 0)
+        q = self._q((2 ** self.n_agents - 1,), f, acts)[0]
+        return q[:k] - q[k] / self.gamma
+
+    @functools.partial(jax.jit, static_argnums=(0, 3))
+    def _local(self, state, prefix, order, actions):
+        i = prefix.shape[0]
+        agent = order[i]
+        before = M.subset_index(order[:i])
+        after = before | (1 << agent)
+        k = actions.shape[0]
+        feats = self.env.features(state)
+        joint = jnp.zeros((k, self.n_agents), jnp.int32)
+        for j, a in enumerate(order[:i]):
+            joint = joint.at[:, a].set(prefix[j])
+        joint = joint.at[:, agent].set(actions)
+        q = self._q((after, before), jnp.broadcast_to(feats, (k,) + feats.shape), joint)
+        return q[0] - q[1]
+
+    # ---------------------------------------------------------------- public
+    def joint_advantages(self, state, joint_actions) -> jax.Array:
+        """(K,) ReAd-J scores of K joint actions (K, n_agents)."""
+        return self._joint(state, jnp.asarray(joint_actions, jnp.int32).reshape(-1, self.n_agents))
+
+    def joint_advantage(self, state, joint_action) -> float:
+        return float(self.joint_advantages(state, jnp.asarray(joint_action)[None])[0])
+
+    def local_advantages(self, state, prefix_actions, actions, order=None) -> jax.Array:
+        """(K,) ReAd-S scores of K candidate actions for agent order[len(prefix_actions)]."""
+        order = tuple(int(a) for a in (order if order is not None else self.order))
+        if sorted(order) != list(range(self.n_agents)):
+            raise ValueError(f"order must be a permutation of the agents 0..{self.n_agents - 1}, got {order}")
+        prefix = jnp.asarray(prefix_actions, jnp.int32).reshape(-1)
+        if prefix.shape[0] >= self.n_agents:
+            raise ValueError(f"{prefix.shape[0]} earlier actions given, but there are only {self.n_agents} agents")
+        return self._local(state, prefix, order, jnp.asarray(actions, jnp.int32).reshape(-1))
+
+    def local_advantage(self, state, prefix_actions, action, order=None) -> float:
+        return float(self.local_advantages(state, prefix_actions, jnp.asarray([action]), order)[0])
+
+    def values(self, state, joint_action) -> np.ndarray:
+        """(2**n,) every head's value of (state, joint action): V(s) first, the joint Q last."""
+        f = self.env.features(state)[None]
+        a = jnp.asarray(joint_action, jnp.int32)[None]
+        return np.asarray(self._q(tuple(range(2 ** self.n_agents)), f, a)[:, 0])
+
+    def __hash__(self):
+        return id(self)
+
+
+def save(directory: str | os.PathLike, graphdef, params, table: np.ndarray, meta: dict) -> None:
+    """The scoring bundle beside the training checkpoints: final params, the embedding table, meta."""
+    import orbax.checkpoint as ocp
+    from readjax.critic.train import _str_keys
+
+    d = Path(directory).absolute()
+    d.mkdir(parents=True, exist_ok=True)
+    np.save(d / "action_embeddings.npy", np.asarray(table))
+    (d / "critic.json").write_text(json.dumps(meta, indent=2))
+    with ocp.StandardCheckpointer() as ck:
+        ck.save(d / "params", _str_keys(jax.device_get(params)), force=True)
+
+
+def load(directory: str | os.PathLike) -> Critic:
+    """`readjax.critic.load(DIR)` for a directory written by `python -m experiments.train_critic`."""
+    import orbax.checkpoint as ocp
+    from readjax.critic.train import _int_keys, _str_keys
+
+    d = Path(directory).absolute()
+    if not (d / "critic.json").exists():
+        raise FileNotFoundError(f"{d} holds no trained critic (critic.json is missing); "
+                                f"train one with: python -m experiments.train_critic --task TASK --out {directory}")
+    meta = json.loads((d / "critic.json").read_text())
+    env = readjax.envs.make(meta["task"], **meta.get("env_overrides", {}))
+    table = np.load(d / "action_embeddings.npy")
+    heads = M.create(env.n_agents, meta["feature_dim"], table.shape[-1], M.ModelConfig(**meta["model"]))
+    from flax import nnx
+    graphdef, state = nnx.split(heads)
+    with ocp.StandardCheckpointer() as ck:
+        target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), _str_keys(nnx.to_pure_dict(state)))
+        params = _int_keys(ck.restore(d / "params", target))
+    return Critic(env, graphdef, params, table, meta["gamma"], meta)

@@ -1,0 +1,185 @@
+"""Monte-Carlo return regression for every subset head at once, PureJaxRL style.
+
+`make_train_chunk` returns a pure, jitted function that runs `steps` Adam steps under one
+`lax.scan`: each step samples one batch and every head regresses the same returns on its own
+masked input. The host loop (`fit`) calls it chunk by chunk for the progress bar, logging and
+orbax checkpoints, and resumes from the newest checkpoint of a stopped run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import nnx, struct
+
+from readjax.critic import model as M
+from readjax.critic.dataset import Dataset
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    lr: float = 1e-3          # the paper's Adam settings
+    batch: int = 32
+    steps: int = 900_000      # the paper's 9e5 iterations
+    chunk: int = 10_000       # steps per jitted call (progress, logging, checkpoint granularity)
+    held_out: float = 0.1     # fraction of episodes kept out for MSE / R^2
+    seed: int = 0
+
+
+@struct.dataclass
+class TrainState:
+    params: Any
+    opt_state: Any
+    key: jax.Array
+    step: jax.Array
+
+
+def make_train_chunk(graphdef, tx, masks, table, data: dict[str, jax.Array], cfg: TrainConfig) -> Callable:
+    """jit(fn(state, steps)) -> (state, per-step mean loss over heads)."""
+    n = data["ret"].shape[0]
+
+    def loss_fn(params, idx):
+        emb = M.embed_actions(table, data["actions"][idx])
+        pred = M.apply(graphdef, params, data["features"][idx], emb, masks)     # (H, B)
+        per_head = jnp.mean((pred - data["ret"][idx][None]) ** 2, axis=1)
+        return per_head.sum(), per_head
+
+    def one_step(state: TrainState, _):
+        key, k = jax.random.split(state.key)
+        idx = jax.random.randint(k, (cfg.batch,), 0, n)
+        (_, per_head), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, idx)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        return TrainState(params, opt_state, key, state.step + 1), per_head.mean()
+
+    def chunk(state, steps):
+        return jax.lax.scan(one_step, state, None, length=steps)
+
+    return jax.jit(chunk, static_argnums=1, donate_argnums=0)
+
+
+def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: M.ModelConfig, cfg: TrainConfig):
+    heads = M.create(n_agents, feature_dim, embed_dim, model_cfg, seed=cfg.seed)
+    graphdef, state = nnx.split(heads)
+    params = nnx.to_pure_dict(state)
+    tx = optax.adam(cfg.lr)
+    return graphdef, tx, TrainState(params, tx.init(params), jax.random.key(cfg.seed + 1), jnp.zeros((), jnp.int32))
+
+
+def evaluate(graphdef, params, masks, table, data: Dataset, chunk: int = 4096) -> dict[str, list[float]]:
+    """Per-head MSE and R^2 of the returns on `data`."""
+    @jax.jit
+    def predict(f, a):
+        return M.apply(graphdef, params, f, M.embed_actions(table, a), masks)
+
+    preds = np.concatenate([np.asarray(predict(data.features[i:i + chunk], data.actions[i:i + chunk]))
+                            for i in range(0, len(data), chunk)], axis=1)
+    err = preds - data.ret[None]
+    mse = (err ** 2).mean(1)
+    var = max(float(data.ret.var()), 1e-12)
+    return {"mse": mse.tolist(), "r2": (1.0 - mse / var).tolist()}
+
+
+class _Checkpoints:
+    """Orbax checkpoints of the train state (params, optimizer, key, step) under `dir/checkpoints`."""
+
+    def __init__(self, directory: str | os.PathLike):
+        import orbax.checkpoint as ocp
+        self._ocp = ocp
+        self.mngr = ocp.CheckpointManager(Path(directory).absolute() / "checkpoints",
+                                          options=ocp.CheckpointManagerOptions(max_to_keep=2))
+
+    @staticmethod
+    def _to_tree(state: TrainState):
+        return {"params": _str_keys(state.params), "opt_state": state.opt_state,
+                "key": jax.random.key_data(state.key), "step": state.step}
+
+    def save(self, state: TrainState) -> None:
+        self.mngr.save(int(state.step), args=self._ocp.args.StandardSave(self._to_tree(state)))
+        self.mngr.wait_until_finished()
+
+    def latest(self) -> int | None:
+        return self.mngr.latest_step()
+
+    def restore(self, template: TrainState) -> TrainState:
+        target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), self._to_tree(template))
+        tree = self.mngr.restore(self.latest(), args=self._ocp.args.StandardRestore(target))
+        return TrainState(_int_keys(tree["params"]), tree["opt_state"], jax.random.wrap_key_data(tree["key"]),
+                          tree["step"])
+
+    def close(self):
+        self.mngr.close()
+
+
+def _str_keys(tree):
+    return {str(k): _str_keys(v) for k, v in tree.items()} if isinstance(tree, dict) else tree
+
+
+def _int_keys(tree):
+    return {(int(k) if isinstance(k, str) and k.isdigit() else k): _int_keys(v) for k, v in tree.items()} \
+        if isinstance(tree, dict) else tree
+
+
+def fit(data: Dataset, table: np.ndarray, model_cfg: M.ModelConfig, cfg: TrainConfig, out: str | os.PathLike,
+        log: Callable[[dict], None] | None = None, progress: bool = True):
+    """Train on `data` (split by episode), checkpointing into `out`; resumes a stopped run.
+
+    Returns (graphdef, params, metrics) where metrics hold the held-out per-head MSE / R^2."""
+    train_set, test_set = data.split(cfg.held_out, seed=cfg.seed)
+    n_agents = data.actions.shape[1]
+    masks = jnp.asarray(M.subset_masks(n_agents))
+    graphdef, tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg)
+    ckpt = _Checkpoints(out)
+    if ckpt.latest() is not None:
+        state = ckpt.restore(state)
+    start = int(state.step)
+    arrays = {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}
+    run = make_train_chunk(graphdef, tx, masks, jnp.asarray(table), arrays, cfg)
+    bar = _progress(cfg.steps, start, progress)
+    t0, losses = time.perf_counter(), []
+    while int(state.step) < cfg.steps:
+        steps = min(cfg.chunk, cfg.steps - int(state.step))
+        state, loss = run(state, steps)
+        loss = float(jnp.mean(loss[-min(steps, 1000):]))
+        losses.append(loss)
+        ckpt.save(state)
+        bar.update(steps)
+        bar.set_postfix(loss=f"{loss:.4g}")
+        if log:
+            log({"train/loss": loss, "train/step": int(state.step)})
+    bar.close()
+    ckpt.close()
+    train_seconds = time.perf_counter() - t0
+    metrics = evaluate(graphdef, state.params, masks, jnp.asarray(table), test_set)
+    metrics.update(train_steps=int(state.step), resumed_from=start, train_seconds=train_seconds,
+                   steps_per_second=(int(state.step) - start) / train_seconds if train_seconds > 0 else None,
+                   final_loss=losses[-1] if losses else None, train_size=len(train_set), held_out_size=len(test_set))
+    return graphdef, state.params, metrics
+
+
+def _progress(total: int, start: int, enabled: bool):
+    from tqdm.auto import tqdm
+    return tqdm(total=total, initial=start, disable=not enabled, unit="step", dynamic_ncols=True, desc="critic")
+
+
+def save_json(path: str | os.PathLike, obj: dict) -> None:
+    tmp = Path(str(path) + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(x):
+    if isinstance(x, (np.generic,)):
+        return x.item()
+    if dataclasses.is_dataclass(x):
+        return dataclasses.asdict(x)
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
