@@ -39,6 +39,7 @@ class TrainCriticConfig:
     behavior: Behavior = "eps-expert"
     eps: float = 0.2
     random_start: float = 0.5
+    explore: float = 1.0
     episodes: Optional[int] = None      # default: the paper's trajectory count for the task
     data: tuple[str, ...] = ()          # .npz datasets or episodes.jsonl logs; no collection then
     gamma: float = 0.95
@@ -107,7 +108,7 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.perf_counter()
 
     # Data: given files, the dataset of a stopped run, or a fresh collection.
-    coll = CollectConfig(cfg.behavior, cfg.eps, cfg.random_start, cfg.gamma)
+    coll = CollectConfig(cfg.behavior, cfg.eps, cfg.random_start, cfg.explore, cfg.gamma)
     data_file = out / "dataset.npz"
     if cfg.data:
         data = _load_data(cfg, env)

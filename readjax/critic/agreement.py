@@ -5,10 +5,13 @@ training data, with fresh keys) and random candidate joint actions, the Monte-Ca
 is Q(s, a) - Q(s, w) / gamma with each Q the mean discounted return of `rollouts` episodes that
 take that action and then follow the behaviour policy, all with the same batched machinery as
 collection. Pairs whose Monte-Carlo advantage is within `tol` of zero have no sign and are left
-out (their share is reported).
+out (their share is reported). Both branches of a pair use the same rollout keys (common random
+numbers), so the exploration noise of the behaviour policy cancels in the difference.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -42,7 +45,7 @@ def mc_q(env, cfg: CollectConfig, rollouts: int):
 
 def held_out_states(env, cfg: CollectConfig, key, n: int):
     """`n` live states visited by the behaviour policy (fresh episodes, random time steps)."""
-    run = make_collect(env, cfg, with_states=True)
+    run = make_collect(env, dataclasses.replace(cfg, explore=0.0), with_states=True)
     k_run, k_pick = jax.random.split(key)
     episodes = max(1, n)
     _, _, _, _, valid, _, states = run(k_run, episodes)
@@ -55,14 +58,14 @@ def held_out_states(env, cfg: CollectConfig, key, n: int):
 def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int = 32,
                    tol: float = 0.01) -> dict:
     env = critic.env
-    k_states, k_act, k_mc, k_w = jax.random.split(key, 4)
+    k_states, k_act, k_mc = jax.random.split(key, 3)
     states = held_out_states(env, cfg, k_states, n_states)
     n_actions = jnp.array([len(env.action_names(i)) for i in range(env.n_agents)])
     actions = jnp.floor(jax.random.uniform(k_act, (n_states, env.n_agents)) * n_actions).astype(jnp.int32)
     waits = jnp.broadcast_to(critic.wait, actions.shape)
     q = mc_q(env, cfg, rollouts)
     q_a = q(jax.random.split(k_mc, n_states), states, actions)
-    q_w = q(jax.random.split(k_w, n_states), states, waits)
+    q_w = q(jax.random.split(k_mc, n_states), states, waits)   # common random numbers: same rollout keys
     mc = np.asarray(q_a - q_w / cfg.gamma)
     pred = np.asarray(jax.jit(jax.vmap(lambda s, a: critic.joint_advantages(s, a[None])[0]))(states, actions))
     signed = np.abs(mc) > tol

@@ -3,7 +3,11 @@
 Behaviour policies: ``expert``, ``random`` (uniform over each agent's actions) and
 ``eps-expert`` (each agent follows the expert with probability 1 - eps, else acts at random;
 the default). A fraction ``random_start`` of the episodes starts from ``env.reset_random``:
-the paper's resets to states the behaviour policy would not reach, for coverage.
+the paper's resets to states the behaviour policy would not reach, for coverage. A fraction
+``explore`` of the episodes takes one uniformly random joint action at a random step and follows
+the behaviour policy before and after it; only the steps from that one on are kept (Monte-Carlo
+"exploring starts" at on-policy states and times): every return in the data is still a sample of
+Q^mu, and the critic sees what non-behaviour actions lead to, which scoring an LLM's proposal needs.
 """
 
 from __future__ import annotations
@@ -26,17 +30,22 @@ class CollectConfig:
     behavior: Behavior = "eps-expert"
     eps: float = 0.2             # eps-expert: chance that an agent acts at random instead
     random_start: float = 0.5    # fraction of episodes started from reset_random
+    explore: float = 1.0         # fraction of episodes with one uniformly random joint action (see above)
     gamma: float = 0.95
+
+
+def random_joint_action(env, key):
+    n_actions = jnp.array([len(env.action_names(i)) for i in range(env.n_agents)])
+    return jnp.floor(jax.random.uniform(key, (env.n_agents,)) * n_actions).astype(jnp.int32)
 
 
 def behavior_policy(env, behavior: str, eps: float = 0.2):
     """policy(key, state) -> joint action."""
     if behavior not in BEHAVIORS:
         raise ValueError(f"unknown behavior {behavior!r}; choose one of {', '.join(BEHAVIORS)}")
-    n_actions = jnp.array([len(env.action_names(i)) for i in range(env.n_agents)])
 
     def random_actions(key):
-        return jnp.floor(jax.random.uniform(key, (env.n_agents,)) * n_actions).astype(jnp.int32)
+        return random_joint_action(env, key)
 
     def policy(key, state):
         if behavior == "random":
@@ -62,18 +71,24 @@ def make_collect(env, cfg: CollectConfig, with_states: bool = False):
     horizon, scale, gamma = env.params.horizon, reward_scale(env), cfg.gamma
 
     def one(key):
-        k_start, k_which, k_steps = jax.random.split(key, 3)
+        k_start, k_which, k_explore, k_first, k_steps = jax.random.split(key, 5)
         random_start = jax.random.uniform(k_which) < cfg.random_start
         s0 = jax.tree.map(lambda r, s: jnp.where(random_start, r, s), env.reset_random(k_start), env.reset(k_start))
+        k_explore, k_when = jax.random.split(k_explore)
+        explore = jax.random.uniform(k_explore) < cfg.explore
+        t_explore = jnp.where(explore, jax.random.randint(k_when, (), 0, horizon), horizon)
+        first = random_joint_action(env, k_first)
 
-        def body(carry, k):
+        def body(carry, x):
             s, ended = carry
-            a = policy(k, s)
+            k, t = x
+            a = jnp.where(t == t_explore, first, policy(k, s))
             s2, r, d, _ = env.step(s, a)
-            out = (env.features(s), a, r * scale, d, ~ended) + ((s,) if with_states else ())
+            keep = ~ended & ((t >= t_explore) | ~explore)   # before the random action: not Q^mu samples
+            out = (env.features(s), a, r * scale, d, keep) + ((s,) if with_states else ())
             return (s2, ended | d), out
 
-        _, out = jax.lax.scan(body, (s0, jnp.array(False)), jax.random.split(k_steps, horizon))
+        _, out = jax.lax.scan(body, (s0, jnp.array(False)), (jax.random.split(k_steps, horizon), jnp.arange(horizon)))
         feats, acts, rew, done, valid = out[:5]
         rew = jnp.where(valid, rew, 0.0)
 
@@ -101,6 +116,7 @@ def collect(env, key: jax.Array, episodes: int, cfg: CollectConfig = CollectConf
     ep = np.broadcast_to(np.arange(episodes)[:, None], valid.shape)
     m = valid.astype(bool)
     meta = dict(task=task or env.name, behavior=cfg.behavior, eps=cfg.eps, random_start=cfg.random_start,
+                explore=cfg.explore,
                 gamma=cfg.gamma, reward_scale=reward_scale(env), episodes=episodes, steps=int(m.sum()),
                 success_rate=float((rew.sum(1) > 0).mean()))
     return Dataset(feats[m].astype(np.float32), acts[m].astype(np.int32), rew[m].astype(np.float32),

@@ -82,10 +82,19 @@ def embed(texts: list[str]) -> np.ndarray:
 
 
 def action_table(env) -> np.ndarray:
-    """(n_agents, max_actions, DIM): the embedding of every action text of every agent (zero padded)."""
+    """(n_agents, max_actions, DIM): every action text of every agent embedded, as the critic's input.
+
+    Sentence vectors of one task's actions share a large common part (cosine similarities of
+    0.5 and more), so the table is centred on its mean, which keeps only what tells actions
+    apart, and scaled to unit norm on average: each agent's action then weighs about as much in
+    a head's input as one one-hot state feature (unit variance per component would let the
+    384 components drown the state in the first layer). The
+padding rows (agents with fewer actions) stay zero."""
     names = [list(env.action_names(i)) for i in range(env.n_agents)]
     width = max(len(n) for n in names)
     flat = embed([text for agent in names for text in agent])
+    flat = flat - flat.mean(0, keepdims=True)
+    flat = flat / max(float(np.sqrt((flat ** 2).sum(1).mean())), 1e-6)
     table = np.zeros((env.n_agents, width, DIM), np.float32)
     k = 0
     for i, agent in enumerate(names):

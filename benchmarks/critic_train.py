@@ -1,0 +1,188 @@
+"""Critic training steps per second with all heads: readjax (JAX) against two PyTorch versions of
+the same critic, in one run; plus data-collection transitions per second.
+
+The critic: a 3-agent task (8 subset heads), input 3*384 + 64 state features, one hidden layer of
+256, batch 32, Adam lr 1e-3, MSE to a return; random data resident on the device.
+  jax           readjax.critic.train.make_train_chunk: all heads in one NNX module under vmap,
+                one jitted step, `chunk` steps per call under lax.scan
+  torch-loop    how the paper's code would be written: one nn.Module + Adam per head, Python
+                loop over steps and heads
+  torch-stacked the strongest PyTorch version: heads stacked into batched matmuls, one Adam
+                (fused / capturable); on CUDA the whole step is captured in a CUDA graph
+
+Usage: python benchmarks/critic_train.py [--jax-steps 20000] [--torch-steps 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS = 3, 384, 64, 256, 32, 65536
+
+
+def jax_steps_per_second(steps: int, reps: int = 3) -> tuple[float, float]:
+    from readjax.critic import model as M
+    from readjax.critic import train as T
+
+    rng = np.random.default_rng(0)
+    data = {"features": jnp.asarray(rng.normal(size=(ROWS, FEATURES)), jnp.float32),
+            "actions": jnp.asarray(rng.integers(0, 10, size=(ROWS, N_AGENTS)), jnp.int32),
+            "ret": jnp.asarray(rng.normal(size=ROWS), jnp.float32)}
+    table = jnp.asarray(rng.normal(size=(N_AGENTS, 10, EMBED)), jnp.float32)
+    cfg = T.TrainConfig(batch=BATCH)
+    graphdef, tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
+    run = T.make_train_chunk(graphdef, tx, jnp.asarray(M.subset_masks(N_AGENTS)), table, data, cfg)
+    t0 = time.perf_counter()
+    state, loss = run(state, steps)
+    jax.block_until_ready(loss)
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        state, loss = run(state, steps)
+        jax.block_until_ready(loss)
+        times.append(time.perf_counter() - t0)
+    return steps / statistics.median(times), compile_s
+
+
+def _torch_data(torch, device):
+    g = torch.Generator(device="cpu").manual_seed(0)
+    x = torch.randn(ROWS, FEATURES + N_AGENTS * EMBED, generator=g).to(device)
+    y = torch.randn(ROWS, generator=g).to(device)
+    masks = torch.tensor([[(h >> i) & 1 for i in range(N_AGENTS)] for h in range(2 ** N_AGENTS)],
+                         dtype=torch.float32, device=device)
+    # Per-head input mask over the action part (features always visible).
+    col = torch.ones(2 ** N_AGENTS, FEATURES + N_AGENTS * EMBED, device=device)
+    col[:, FEATURES:] = masks.repeat_interleave(EMBED, dim=1)
+    return x, y, col
+
+
+def torch_loop_steps_per_second(steps: int, device: str) -> float:
+    import torch
+    x, y, col = _torch_data(torch, device)
+    heads = [torch.nn.Sequential(torch.nn.Linear(x.shape[1], HIDDEN), torch.nn.ReLU(),
+                                 torch.nn.Linear(HIDDEN, 1)).to(device) for _ in range(2 ** N_AGENTS)]
+    opts = [torch.optim.Adam(h.parameters(), lr=1e-3) for h in heads]
+
+    def step():
+        idx = torch.randint(0, ROWS, (BATCH,), device=device)
+        xb, yb = x[idx], y[idx]
+        for h, (head, opt) in enumerate(zip(heads, opts)):
+            opt.zero_grad(set_to_none=True)
+            loss = ((head(xb * col[h]).squeeze(-1) - yb) ** 2).mean()
+            loss.backward()
+            opt.step()
+
+    for _ in range(10):
+        step()
+    _sync(torch, device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
+    _sync(torch, device)
+    return steps / (time.perf_counter() - t0)
+
+
+def torch_stacked_steps_per_second(steps: int, device: str) -> tuple[float, str]:
+    import torch
+    x, y, col = _torch_data(torch, device)
+    h, din = 2 ** N_AGENTS, x.shape[1]
+    w1 = (torch.randn(h, din, HIDDEN, device=device) / din ** 0.5).requires_grad_()
+    b1 = torch.zeros(h, 1, HIDDEN, device=device, requires_grad=True)
+    w2 = (torch.randn(h, HIDDEN, 1, device=device) / HIDDEN ** 0.5).requires_grad_()
+    b2 = torch.zeros(h, 1, 1, device=device, requires_grad=True)
+    params = [w1, b1, w2, b2]
+    cuda = device.startswith("cuda")
+    opt = torch.optim.Adam(params, lr=1e-3, capturable=cuda, foreach=True)
+    static_idx = torch.randint(0, ROWS, (BATCH,), device=device)
+
+    def step():
+        xb = x[static_idx].unsqueeze(0) * col[:, None, :]          # (H, B, din)
+        pred = torch.baddbmm(b2, torch.relu(torch.baddbmm(b1, xb, w1)), w2).squeeze(-1)
+        loss = ((pred - y[static_idx][None]) ** 2).mean(1).sum()
+        opt.zero_grad(set_to_none=False)
+        loss.backward()
+        opt.step()
+        static_idx.copy_(torch.randint(0, ROWS, (BATCH,), device=device))
+
+    mode = "eager"
+    if cuda:
+        s = torch.cuda.Stream()
+        s.wait_stream(torch.cuda.current_stream())
+        with torch.cuda.stream(s):
+            for _ in range(5):
+                step()
+        torch.cuda.current_stream().wait_stream(s)
+        graph = torch.cuda.CUDAGraph()
+        opt.zero_grad(set_to_none=False)
+        with torch.cuda.graph(graph):
+            step()
+        run, mode = graph.replay, "cuda-graph"
+    else:
+        for _ in range(5):
+            step()
+        run = step
+    _sync(torch, device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        run()
+    _sync(torch, device)
+    return steps / (time.perf_counter() - t0), mode
+
+
+def _sync(torch, device):
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def collection_transitions_per_second(batch: int = 4096, reps: int = 3) -> float:
+    import readjax.envs
+    from readjax.critic.collect import CollectConfig, make_collect
+
+    env = readjax.envs.make("overcooked/cramped_room")
+    run = make_collect(env, CollectConfig())
+    jax.block_until_ready(run(jax.random.key(0), batch))
+    times = []
+    for r in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(jax.random.key(r + 1), batch))
+        times.append(time.perf_counter() - t0)
+    return batch * env.params.horizon / statistics.median(times)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--jax-steps", type=int, default=20000)
+    ap.add_argument("--torch-steps", type=int, default=300)
+    ap.add_argument("--collect-batch", type=int, default=4096)
+    args = ap.parse_args(argv)
+    import torch
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    jx, compile_s = jax_steps_per_second(args.jax_steps)
+    print(f"jax: {jx:,.0f} steps/s (compile {compile_s:.1f}s)", flush=True)
+    loop = torch_loop_steps_per_second(args.torch_steps, device)
+    print(f"torch-loop: {loop:,.0f} steps/s", flush=True)
+    stacked, mode = torch_stacked_steps_per_second(args.torch_steps * 10, device)
+    print(f"torch-stacked ({mode}): {stacked:,.0f} steps/s", flush=True)
+    coll = collection_transitions_per_second(args.collect_batch)
+    print(f"\n## Critic training, 3 agents / 8 heads, input {N_AGENTS}*{EMBED}+{FEATURES}, hidden {HIDDEN}, "
+          f"batch {BATCH}; JAX device {jax.devices()[0].device_kind}, torch device {device} "
+          f"(torch {torch.__version__}, jax {jax.__version__})")
+    print("| implementation | steps/s | readjax speed-up |")
+    print("|---|---|---|")
+    for name, v in [("readjax (JAX, lax.scan)", jx), ("PyTorch per-head loop", loop),
+                    (f"PyTorch stacked bmm ({mode})", stacked)]:
+        print(f"| {name} | {v:,.0f} | {jx / v:,.1f}x |")
+    print(f"\n9e5 iterations with readjax: {9e5 / jx:,.1f} s")
+    print(f"eps-expert collection, overcooked/cramped_room, batch {args.collect_batch}: {coll:,.0f} transitions/s")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,183 @@
+"""The critic: data, returns, the encoder cache, exact recovery of Q^mu, scoring identities, resume, CLI."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import readjax.critic
+import readjax.envs
+from readjax.critic import collect as C
+from readjax.critic import model as M
+from readjax.critic import text_encoder
+from readjax.critic.dataset import Dataset, DatasetError, returns_to_go
+from readjax.critic.score import Critic
+from readjax.critic.train import TrainConfig, fit
+from tiny_mdp import GAMMA, HORIZON, USED_STEPS, TinyGame, exact_q
+
+
+def test_returns_to_go_restart_at_episode_ends():
+    r = np.array([0, 1, 0, 2, 0, 0, 1], np.float32)
+    d = np.array([0, 0, 1, 0, 1, 0, 1], bool)
+    np.testing.assert_allclose(returns_to_go(r, d, 0.5), [0.5, 1, 0, 2, 0, 0.5, 1])
+
+
+def test_collection_is_consistent_and_covers_random_starts(cramped):
+    env = cramped.env
+    cfg = C.CollectConfig(behavior="eps-expert", eps=0.2, random_start=0.5, gamma=0.9)
+    data = C.collect(env, jax.random.key(0), 64, cfg)
+    assert data.meta["episodes"] == 64 and data.meta["steps"] == len(data)
+    assert data.features.shape == (len(data), env.features(env.reset()).shape[0])
+    np.testing.assert_allclose(data.ret, returns_to_go(data.reward, data.done, 0.9), rtol=1e-5, atol=1e-6)
+    assert data.done.sum() == 64   # every episode ends (success or horizon) exactly once
+    assert set(np.unique(data.reward)) <= {0.0, 1.0}   # a delivery counts 1 for the critic
+    firsts = data.features[np.r_[0, np.flatnonzero(data.done[:-1]) + 1]]
+    standard = np.asarray(env.features(env.reset()))
+    n_standard = (np.abs(firsts - standard).sum(1) == 0).sum()
+    assert 10 < n_standard < 54   # about half the episodes start from reset_random states
+    with pytest.raises(ValueError, match="unknown behavior"):
+        C.behavior_policy(env, "greedy")
+
+
+def test_dataset_files_and_logged_episodes(tmp_path, cramped):
+    env = cramped.env
+    data = C.collect(env, jax.random.key(1), 8, C.CollectConfig(behavior="random"))
+    back = Dataset.load(data.save(tmp_path / "d.npz"))
+    assert back.meta == data.meta and np.array_equal(back.features, data.features)
+    with pytest.raises(DatasetError, match="no dataset"):
+        Dataset.load(tmp_path / "missing.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(DatasetError, match="not a readjax dataset"):
+        Dataset.load(tmp_path / "junk.npz")
+
+    f = np.asarray(env.features(env.reset())).tolist()
+    episodes = [{"task": "overcooked/cramped_room", "steps": [
+        {"features": f, "joint_action": [0, 5], "reward": 0.0},
+        {"features": f, "joint_action": [4, 4], "reward": 20.0}]},
+        {"task": "overcooked/forced_coordination", "steps": [{"features": [0.0], "joint_action": [0, 0], "reward": 0}]}]
+    log = tmp_path / "episodes.jsonl"
+    log.write_text("\n".join(json.dumps(e) for e in episodes) + "\n")
+    logged = Dataset.from_episodes(log, gamma=0.5, reward_scale=0.05, task="overcooked/cramped_room")
+    assert len(logged) == 2 and logged.actions.tolist() == [[0, 5], [4, 4]]
+    np.testing.assert_allclose(logged.ret, [0.5, 1.0])
+    log.write_text(log.read_text() + "{broken\n")
+    with pytest.raises(DatasetError, match=r"episodes.jsonl:3"):
+        Dataset.from_episodes(log, gamma=0.5)
+
+
+def test_text_encoder_caches_on_disk(tmp_path, monkeypatch):
+    monkeypatch.setenv("READJAX_CACHE", str(tmp_path))
+    first = text_encoder.embed(["north", "interact", "north"])
+    assert first.shape == (3, text_encoder.DIM) and np.allclose(np.linalg.norm(first, axis=1), 1, atol=1e-5)
+    assert np.allclose(first[0], first[2]) and not np.allclose(first[0], first[1])
+    # A second call must read the cache and encode nothing.
+    monkeypatch.setattr(text_encoder._Encoder, "encode", classmethod(lambda cls, t: pytest.fail("re-encoded")))
+    np.testing.assert_array_equal(text_encoder.embed(["interact", "north"]), first[[1, 0]])
+
+
+@pytest.fixture(scope="module")
+def tiny_critic():
+    """A critic trained on the tiny game under the uniform random behaviour (shared by the checks below)."""
+    env = TinyGame()
+    data = C.collect(env, jax.random.key(0), 3000, C.CollectConfig(behavior="random", random_start=0.0,
+                                                                   gamma=GAMMA))
+    early = (np.arange(len(data)) % HORIZON) < USED_STEPS     # drop truncated returns near the end
+    data = data._subset(early)
+    table = text_encoder.action_table(env)
+    graphdef, params, metrics = fit(data, table, M.ModelConfig(hidden=128), TrainConfig(steps=6000, chunk=3000,
+                                    batch=64, held_out=0.1), out=_tmpdir(), progress=False)
+    return Critic(env, graphdef, params, table, GAMMA), metrics
+
+
+def _tmpdir():
+    import tempfile
+    return tempfile.mkdtemp(prefix="tiny_critic_")
+
+
+def test_heads_recover_exact_q_of_the_behaviour(tiny_critic):
+    critic, metrics = tiny_critic
+    q = exact_q()
+    expected = {  # head (subset bits) -> exact value as a function of (k, a0, a1)
+        0: lambda k, a0, a1: q[k].mean(),
+        1: lambda k, a0, a1: q[k, a0].mean(),
+        2: lambda k, a0, a1: q[k, :, a1].mean(),
+        3: lambda k, a0, a1: q[k, a0, a1],
+    }
+    errors = []
+    for k in range(3):
+        for a0 in range(4):
+            for a1 in range(4):
+                got = critic.values(TinyGame().reset().replace(k=jnp.int32(k)), [a0, a1])
+                errors += [abs(got[h] - f(k, a0, a1)) for h, f in expected.items()]
+    # Stated tolerance: every head within 0.08 of the exact value (values span 0 .. 1.5).
+    assert max(errors) < 0.08, max(errors)
+    assert np.mean(errors) < 0.03, np.mean(errors)
+
+
+def test_local_advantages_sum_to_the_joint_advantage(tiny_critic):
+    critic, _ = tiny_critic
+    q = exact_q()
+    for k in range(3):
+        s = TinyGame().reset().replace(k=jnp.int32(k))
+        assert abs(critic.joint_advantage(s, [0, 0])) < 0.05          # A(s, w) ~ 0
+        joint = np.asarray(critic.joint_advantages(s, [[a0, a1] for a0 in range(4) for a1 in range(4)]))
+        for order in [(0, 1), (1, 0)]:
+            for n, (a0, a1) in enumerate([(a0, a1) for a0 in range(4) for a1 in range(4)]):
+                a = (a0, a1)
+                first = critic.local_advantage(s, [], a[order[0]], order=order)
+                second = critic.local_advantage(s, [a[order[0]]], a[order[1]], order=order)
+                assert abs(first + second - joint[n]) < 0.1
+        exact = q[k] - q[k, 0, 0] / GAMMA
+        assert np.corrcoef(joint, exact.ravel())[0, 1] > 0.98
+
+
+def test_batched_scores_match_single_scores(tiny_critic):
+    critic, _ = tiny_critic
+    s = TinyGame().reset().replace(k=jnp.int32(2))
+    batch = np.asarray(critic.local_advantages(s, [3], [0, 1, 2, 3]))
+    single = [critic.local_advantage(s, [3], a) for a in range(4)]
+    np.testing.assert_allclose(batch, single, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="permutation"):
+        critic.local_advantages(s, [], [0], order=(0, 0))
+
+
+def test_training_resumes_exactly_where_it_stopped(tmp_path, cramped):
+    data = C.collect(cramped.env, jax.random.key(2), 32, C.CollectConfig(behavior="random"))
+    table = np.random.default_rng(0).normal(size=(2, 6, 8)).astype(np.float32)
+    small = M.ModelConfig(hidden=16)
+    _, straight, _ = fit(data, table, small, TrainConfig(steps=40, chunk=20), tmp_path / "a", progress=False)
+    fit(data, table, small, TrainConfig(steps=20, chunk=20), tmp_path / "b", progress=False)      # "killed" at 20
+    _, resumed, m = fit(data, table, small, TrainConfig(steps=40, chunk=20), tmp_path / "b", progress=False)
+    assert m["resumed_from"] == 20 and m["train_steps"] == 40
+    for x, y in zip(jax.tree.leaves(straight), jax.tree.leaves(resumed)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+def test_train_critic_command_end_to_end(tmp_path, monkeypatch):
+    from experiments import train_critic
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    out = tmp_path / "run"
+    args = ["--task", "overcooked/cramped_room", "--out", str(out), "--episodes", "64", "--steps", "300",
+            "--chunk", "150", "--agreement-states", "16", "--agreement-rollouts", "4", "--progress", "false"]
+    metrics = train_critic.main(args)
+    for name in ("config.json", "metrics.json", "critic.json", "dataset.npz", "action_embeddings.npy"):
+        assert (out / name).exists(), name
+    saved = json.loads((out / "metrics.json").read_text())
+    assert len(saved["r2"]) == 4 and saved["dataset_steps"] > 0 and "sign_agreement" in saved
+    assert saved["train_steps"] == 300 and metrics["wall_seconds"] > 0
+    assert (out / "wandb").exists()   # offline run files, no network needed
+    critic = readjax.critic.load(out)
+    env = critic.env
+    scores = critic.joint_advantages(env.reset(), [[0, 0], [4, 4], [5, 5]])
+    assert scores.shape == (3,) and np.isfinite(np.asarray(scores)).all()
+    with pytest.raises(train_critic.ConfigMismatch):
+        train_critic.main(args[:-2] + ["--gamma", "0.5"])
+    with pytest.raises(readjax.envs.UnknownTaskError):
+        train_critic.main(["--task", "overcooked/nope", "--out", str(tmp_path / "x")])
+    with pytest.raises(DatasetError, match="no dataset"):
+        train_critic.main(["--task", "overcooked/cramped_room", "--out", str(tmp_path / "y"),
+                           "--data", str(tmp_path / "missing.npz")])
+    with pytest.raises(FileNotFoundError, match="no trained critic"):
+        readjax.critic.load(tmp_path / "empty")

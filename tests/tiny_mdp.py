@@ -1,0 +1,71 @@
+"""A two-agent matrix game with a state, small enough that Q^mu is known exactly (tests only).
+
+State: a colour k in {0, 1, 2}. Each agent picks 0 (WAIT) or 1..3; the team earns 1 when both
+pick k + 1, and k becomes (k + a0 + a1) mod 3, so two WAITs change nothing and earn 0. There is
+no time in the state and the discount is 0.5, so the values are stationary and an episode of 24
+steps truncates a return by at most 0.5**12 for the steps the tests use.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+GAMMA, HORIZON, USED_STEPS = 0.5, 24, 12
+
+
+@struct.dataclass
+class TinyState:
+    k: jax.Array
+    t: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class TinyParams:
+    horizon: int = HORIZON
+
+
+class TinyGame:
+    name = "tiny/colour_match"
+    agents = ("A", "B")
+    n_agents = 2
+    wait_action = 0
+    params = TinyParams()
+
+    def action_names(self, agent=0):
+        return ("wait", "pick red", "pick green", "pick blue")
+
+    def reset(self, key=None):
+        k = jnp.zeros((), jnp.int32) if key is None else jax.random.randint(key, (), 0, 3)
+        return TinyState(k=k, t=jnp.zeros((), jnp.int32))
+
+    reset_random = reset
+
+    def step(self, s, a):
+        a = jnp.asarray(a, jnp.int32)
+        reward = jnp.where((a[0] == s.k + 1) & (a[1] == s.k + 1), 1.0, 0.0)
+        s2 = TinyState(k=(s.k + a[0] + a[1]) % 3, t=s.t + 1)
+        done = s2.t >= HORIZON
+        return s2, reward, done, {"success": reward > 0}
+
+    def features(self, s):
+        return jax.nn.one_hot(s.k, 3)
+
+    def expert(self, s):
+        return jnp.stack([s.k + 1, s.k + 1])
+
+
+def exact_q(gamma: float = GAMMA) -> np.ndarray:
+    """Q^mu[k, a0, a1] under the uniform random behaviour mu, by value iteration."""
+    a = np.arange(4)
+    q = np.zeros((3, 4, 4))
+    for _ in range(200):
+        v = q.mean(axis=(1, 2))
+        r = ((a[:, None] == np.arange(3)[:, None, None] + 1) & (a[None, :] == np.arange(3)[:, None, None] + 1))
+        nxt = (np.arange(3)[:, None, None] + a[:, None] + a[None, :]) % 3
+        q = r + gamma * v[nxt]
+    return q
