@@ -26,7 +26,7 @@ def test_returns_to_go_restart_at_episode_ends():
 
 def test_collection_is_consistent_and_covers_random_starts(cramped):
     env = cramped.env
-    cfg = C.CollectConfig(behavior="eps-expert", eps=0.2, random_start=0.5, gamma=0.9)
+    cfg = C.CollectConfig(behavior="eps-expert", eps=0.2, random_start=0.5, explore=0.0, gamma=0.9)
     data = C.collect(env, jax.random.key(0), 64, cfg)
     assert data.meta["episodes"] == 64 and data.meta["steps"] == len(data)
     assert data.features.shape == (len(data), env.features(env.reset()).shape[0])
@@ -81,13 +81,13 @@ def test_text_encoder_caches_on_disk(tmp_path, monkeypatch):
 def tiny_critic():
     """A critic trained on the tiny game under the uniform random behaviour (shared by the checks below)."""
     env = TinyGame()
-    data = C.collect(env, jax.random.key(0), 3000, C.CollectConfig(behavior="random", random_start=0.0,
-                                                                   gamma=GAMMA))
+    data = C.collect(env, jax.random.key(0), 6000, C.CollectConfig(behavior="random", random_start=0.0,
+                                                                   explore=0.0, gamma=GAMMA))
     early = (np.arange(len(data)) % HORIZON) < USED_STEPS     # drop truncated returns near the end
     data = data._subset(early)
     table = text_encoder.action_table(env)
     graphdef, params, metrics = fit(data, table, M.ModelConfig(hidden=128), TrainConfig(steps=6000, chunk=3000,
-                                    batch=64, held_out=0.1), out=_tmpdir(), progress=False)
+                                    batch=256, held_out=0.1), out=_tmpdir(), progress=False)
     return Critic(env, graphdef, params, table, GAMMA), metrics
 
 
@@ -121,7 +121,9 @@ def test_local_advantages_sum_to_the_joint_advantage(tiny_critic):
     q = exact_q()
     for k in range(3):
         s = TinyGame().reset().replace(k=jnp.int32(k))
-        assert abs(critic.joint_advantage(s, [0, 0])) < 0.05          # A(s, w) ~ 0
+        # A(s, w) ~ 0: exactly 0 for the true Q; the joint head's fit error enters twice, once
+        # divided by gamma = 0.5, against advantages of about 1 for the rewarded actions.
+        assert abs(critic.joint_advantage(s, [0, 0])) < 0.1
         joint = np.asarray(critic.joint_advantages(s, [[a0, a1] for a0 in range(4) for a1 in range(4)]))
         for order in [(0, 1), (1, 0)]:
             for n, (a0, a1) in enumerate([(a0, a1) for a0 in range(4) for a1 in range(4)]):
