@@ -1,0 +1,59 @@
+"""Latency of one advantage score and of 64 candidates in one call, after warm-up.
+
+Usage: python benchmarks/critic_score.py [--critic DIR]   (trains a small critic when none is given)
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+
+import jax
+import numpy as np
+
+import readjax.critic
+
+
+def _median_ms(fn, reps: int = 200) -> float:
+    jax.block_until_ready(fn())           # compile
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(times)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--critic", default=None)
+    args = ap.parse_args(argv)
+    directory = args.critic
+    if directory is None:
+        from experiments import train_critic
+        directory = tempfile.mkdtemp(prefix="critic_bench_")
+        train_critic.main(["--task", "overcooked/cramped_room", "--out", directory, "--episodes", "64", "--steps", "200",
+                           "--agreement-states", "8", "--agreement-rollouts", "2", "--progress", "false",
+                           "--wandb-mode", "disabled"])
+    critic = readjax.critic.load(directory)
+    env = critic.env
+    state = env.reset_random(jax.random.key(0))
+    cands = np.random.default_rng(0).integers(0, 6, size=(64, env.n_agents))
+    rows = [
+        ("joint_advantages, 1 candidate", lambda: critic.joint_advantages(state, cands[:1])),
+        ("joint_advantages, 64 candidates", lambda: critic.joint_advantages(state, cands)),
+        ("local_advantages (agent 1 after agent 0), 1", lambda: critic.local_advantages(state, [3], cands[:1, 1])),
+        ("local_advantages (agent 1 after agent 0), 64", lambda: critic.local_advantages(state, [3], cands[:, 1])),
+    ]
+    print(f"\n## Critic scoring latency, {critic.meta['task']}, hidden {critic.meta['model']['hidden']}, "
+          f"device {jax.devices()[0].device_kind}, median of 200 calls after warm-up")
+    print("| call | median ms |")
+    print("|---|---|")
+    for name, fn in rows:
+        print(f"| {name} | {_median_ms(fn):.3f} |")
+
+
+if __name__ == "__main__":
+    main()
