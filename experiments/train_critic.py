@@ -46,6 +46,7 @@ class TrainCriticConfig:
     steps: int = 900_000
     batch: int = 32
     lr: float = 1e-3
+    lr_schedule: Literal["constant", "cosine"] = "constant"
     chunk: int = 10_000
     hidden: int = 256
     depth: int = 1
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> dict:
     table = text_encoder.action_table(env)
     run = _wandb(cfg)
     log = (lambda d: run.log(d)) if run else None
-    train_cfg = TrainConfig(lr=cfg.lr, batch=cfg.batch, steps=cfg.steps, chunk=cfg.chunk,
+    train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=cfg.chunk,
                             held_out=cfg.held_out, seed=cfg.seed)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
     graphdef, params, metrics = fit(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress)

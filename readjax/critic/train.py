@@ -28,6 +28,7 @@ from readjax.critic.dataset import Dataset
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     lr: float = 1e-3          # the paper's Adam settings
+    lr_schedule: str = "constant"   # or "cosine": decay to 0 over `steps` (sharper final fit)
     batch: int = 32
     steps: int = 900_000      # the paper's 9e5 iterations
     chunk: int = 10_000       # steps per jitted call (progress, logging, checkpoint granularity)
@@ -53,16 +54,18 @@ def make_train_chunk(graphdef, tx, masks, table, data: dict[str, jax.Array], cfg
         per_head = jnp.mean((pred - data["ret"][idx][None]) ** 2, axis=1)
         return per_head.sum(), per_head
 
-    def one_step(state: TrainState, _):
-        key, k = jax.random.split(state.key)
-        idx = jax.random.randint(k, (cfg.batch,), 0, n)
+    def one_step(state: TrainState, idx):
         (_, per_head), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, idx)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        return TrainState(params, opt_state, key, state.step + 1), per_head.mean()
+        return TrainState(params, opt_state, state.key, state.step + 1), per_head.mean()
 
     def chunk(state, steps):
-        return jax.lax.scan(one_step, state, None, length=steps)
+        # The whole chunk's batch indices are drawn up front: one RNG call instead of one per step.
+        key, k = jax.random.split(state.key)
+        idx = jax.random.randint(k, (steps, cfg.batch), 0, n)
+        state, losses = jax.lax.scan(one_step, state.replace(key=key), idx)
+        return state, losses
 
     return jax.jit(chunk, static_argnums=1, donate_argnums=0)
 
@@ -71,7 +74,10 @@ def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: M.ModelConf
     heads = M.create(n_agents, feature_dim, embed_dim, model_cfg, seed=cfg.seed)
     graphdef, state = nnx.split(heads)
     params = nnx.to_pure_dict(state)
-    tx = optax.adam(cfg.lr)
+    if cfg.lr_schedule not in ("constant", "cosine"):
+        raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {cfg.lr_schedule!r}")
+    lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps) if cfg.lr_schedule == "cosine" else cfg.lr
+    tx = optax.adam(lr)
     return graphdef, tx, TrainState(params, tx.init(params), jax.random.key(cfg.seed + 1), jnp.zeros((), jnp.int32))
 
 
