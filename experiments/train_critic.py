@@ -26,8 +26,13 @@ from readjax.critic.dataset import Dataset, DatasetError
 from readjax.critic.model import ModelConfig
 from readjax.critic.train import TrainConfig, fit, save_json
 
-# Trajectories the paper collected for each task's critic (PAPER_NOTES).
+# Trajectories the paper collected for each task's critic (PAPER_NOTES). Its Overcooked data came
+# from a scripted policy too, but it cost an LLM pipeline; here 30,000 episodes take seconds, and
+# the advantage-sign check needs them (docs/critic.md), so that is the default.
 PAPER_EPISODES = {"overcooked/cramped_room": 128, "overcooked/forced_coordination": 2048}
+DEFAULT_EPISODES = 30_000
+# The paper trained its Overcooked critics on expert data; elsewhere the collection default holds.
+DEFAULT_BEHAVIOR = {"overcooked/cramped_room": "expert", "overcooked/forced_coordination": "expert"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,21 +41,21 @@ class TrainCriticConfig:
 
     task: str
     out: str
-    behavior: Behavior = "eps-expert"
-    eps: float = 0.2
-    random_start: float = 0.5
-    explore: float = 1.0
-    episodes: Optional[int] = None      # default: the paper's trajectory count for the task
+    behavior: Optional[Behavior] = None  # default: DEFAULT_BEHAVIOR for the task, else eps-expert
+    eps: float = CollectConfig.eps
+    random_start: float = CollectConfig.random_start
+    explore: float = CollectConfig.explore
+    episodes: Optional[int] = None      # default: DEFAULT_EPISODES for the task
     data: tuple[str, ...] = ()          # .npz datasets or episodes.jsonl logs; no collection then
-    gamma: float = 0.95
-    steps: int = 900_000
-    batch: int = 32
-    lr: float = 1e-3
-    lr_schedule: Literal["constant", "cosine"] = "constant"
-    chunk: int = 10_000
-    hidden: int = 256
-    depth: int = 1
-    held_out: float = 0.1
+    gamma: float = CollectConfig.gamma
+    steps: int = TrainConfig.steps
+    batch: int = TrainConfig.batch
+    lr: float = TrainConfig.lr
+    lr_schedule: Literal["constant", "cosine"] = TrainConfig.lr_schedule
+    chunk: int = TrainConfig.chunk
+    hidden: int = ModelConfig.hidden
+    depth: int = ModelConfig.depth
+    held_out: float = TrainConfig.held_out
     seed: int = 0
     agreement_states: int = 512
     agreement_rollouts: int = 32
@@ -109,14 +114,15 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.perf_counter()
 
     # Data: given files, the dataset of a stopped run, or a fresh collection.
-    coll = CollectConfig(cfg.behavior, cfg.eps, cfg.random_start, cfg.explore, cfg.gamma)
+    behavior = cfg.behavior or DEFAULT_BEHAVIOR.get(cfg.task, CollectConfig.behavior)
+    coll = CollectConfig(behavior, cfg.eps, cfg.random_start, cfg.explore, cfg.gamma)
     data_file = out / "dataset.npz"
     if cfg.data:
         data = _load_data(cfg, env)
     elif data_file.exists():
         data = Dataset.load(data_file)
     else:
-        episodes = cfg.episodes or PAPER_EPISODES.get(cfg.task, 1000)
+        episodes = cfg.episodes or DEFAULT_EPISODES
         data = collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task)
         data.save(data_file)
     print(f"dataset: {len(data)} steps from {data.meta.get('episodes')} episodes "
@@ -132,12 +138,13 @@ def main(argv: list[str] | None = None) -> dict:
 
     meta = dict(task=cfg.task, gamma=cfg.gamma, model=dataclasses.asdict(model_cfg),
                 feature_dim=int(data.features.shape[1]), encoder=text_encoder.MODEL_NAME,
-                reward_scale=reward_scale(env), behavior=cfg.behavior)
+                reward_scale=reward_scale(env), behavior=behavior)
     score.save(out, graphdef, params, table, meta)
     critic = score.load(out)
     check = agreement.sign_agreement(critic, coll, jax.random.key(cfg.seed + 7), cfg.agreement_states,
                                      cfg.agreement_rollouts)
     metrics.update(check, dataset_steps=len(data), dataset_episodes=data.meta.get("episodes"),
+                   paper_episodes=PAPER_EPISODES.get(cfg.task),
                    heads=[f"subset {h:0{env.n_agents}b}" for h in range(2 ** env.n_agents)],
                    wall_seconds=time.perf_counter() - t0, device=jax.devices()[0].device_kind)
     save_json(out / "metrics.json", metrics)

@@ -31,7 +31,7 @@ class CollectConfig:
     eps: float = 0.2             # eps-expert: chance that an agent acts at random instead
     random_start: float = 0.5    # fraction of episodes started from reset_random
     explore: float = 1.0         # fraction of episodes with one uniformly random joint action (see above)
-    gamma: float = 0.95
+    gamma: float = 0.8           # see docs/critic.md: 0.95 hid one-step delays in the fit error
 
 
 def random_joint_action(env, key):

@@ -28,7 +28,7 @@ from readjax.critic.dataset import Dataset
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     lr: float = 1e-3          # the paper's Adam settings
-    lr_schedule: str = "constant"   # or "cosine": decay to 0 over `steps` (sharper final fit)
+    lr_schedule: str = "cosine"     # Adam at 1e-3 decayed to 0 over `steps`, or "constant" (docs/critic.md)
     batch: int = 32
     steps: int = 900_000      # the paper's 9e5 iterations
     chunk: int = 10_000       # steps per jitted call (progress, logging, checkpoint granularity)
