@@ -34,7 +34,6 @@ from readjax.envs.overcooked import layouts as L
 # Object codes. A soup with `o` onions and `t` tomatoes is SOUP_BASE + o + 4 * t (o, t <= 3).
 EMPTY, ONION, TOMATO, DISH = 0, 1, 2, 3
 SOUP_BASE = 4
-N_OBJECT_CODES = SOUP_BASE + 16
 
 # Action ids in overcooked_ai's Action.ALL_ACTIONS order.
 NORTH, SOUTH, EAST, WEST, STAY, INTERACT = range(6)
