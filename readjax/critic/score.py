@@ -100,20 +100,20 @@ class Critic:
 def save(directory: str | os.PathLike, graphdef, params, table: np.ndarray, meta: dict) -> None:
     """The scoring bundle beside the training checkpoints: final params, the embedding table, meta."""
     import orbax.checkpoint as ocp
-    from readjax.critic.train import _str_keys
+    from readjax.critic.train import string_keys
 
     d = Path(directory).absolute()
     d.mkdir(parents=True, exist_ok=True)
     np.save(d / "action_embeddings.npy", np.asarray(table))
     (d / "critic.json").write_text(json.dumps(meta, indent=2))
     with ocp.StandardCheckpointer() as ck:
-        ck.save(d / "params", _str_keys(jax.device_get(params)), force=True)
+        ck.save(d / "params", string_keys(jax.device_get(params)), force=True)
 
 
 def load(directory: str | os.PathLike) -> Critic:
     """`readjax.critic.load(DIR)` for a directory written by `python -m experiments.train_critic`."""
     import orbax.checkpoint as ocp
-    from readjax.critic.train import _int_keys, _str_keys
+    from readjax.critic.train import integer_keys, string_keys
 
     d = Path(directory).absolute()
     if not (d / "critic.json").exists():
@@ -126,6 +126,6 @@ def load(directory: str | os.PathLike) -> Critic:
     from flax import nnx
     graphdef, state = nnx.split(heads)
     with ocp.StandardCheckpointer() as ck:
-        target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), _str_keys(nnx.to_pure_dict(state)))
-        params = _int_keys(ck.restore(d / "params", target))
+        target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), string_keys(nnx.to_pure_dict(state)))
+        params = integer_keys(ck.restore(d / "params", target))
     return Critic(env, graphdef, params, table, meta["gamma"], meta)

@@ -106,7 +106,7 @@ class _Checkpoints:
 
     @staticmethod
     def _to_tree(state: TrainState):
-        return {"params": _str_keys(state.params), "opt_state": state.opt_state,
+        return {"params": string_keys(state.params), "opt_state": state.opt_state,
                 "key": jax.random.key_data(state.key), "step": state.step}
 
     def save(self, state: TrainState) -> None:
@@ -119,19 +119,20 @@ class _Checkpoints:
     def restore(self, template: TrainState) -> TrainState:
         target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), self._to_tree(template))
         tree = self.mngr.restore(self.latest(), args=self._ocp.args.StandardRestore(target))
-        return TrainState(_int_keys(tree["params"]), tree["opt_state"], jax.random.wrap_key_data(tree["key"]),
+        return TrainState(integer_keys(tree["params"]), tree["opt_state"], jax.random.wrap_key_data(tree["key"]),
                           tree["step"])
 
     def close(self):
         self.mngr.close()
 
 
-def _str_keys(tree):
-    return {str(k): _str_keys(v) for k, v in tree.items()} if isinstance(tree, dict) else tree
+def string_keys(tree):
+    """Orbax wants string keys; NNX pure dicts of layer lists use ints."""
+    return {str(k): string_keys(v) for k, v in tree.items()} if isinstance(tree, dict) else tree
 
 
-def _int_keys(tree):
-    return {(int(k) if isinstance(k, str) and k.isdigit() else k): _int_keys(v) for k, v in tree.items()} \
+def integer_keys(tree):
+    return {(int(k) if isinstance(k, str) and k.isdigit() else k): integer_keys(v) for k, v in tree.items()} \
         if isinstance(tree, dict) else tree
 
 
