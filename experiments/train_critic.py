@@ -104,7 +104,10 @@ def main(argv: list[str] | None = None) -> dict:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     config = dataclasses.asdict(cfg)
-    resumable = {k: v for k, v in config.items() if k not in ("steps", "progress", "wandb_mode", "chunk")}
+    # A stopped run may be continued for more steps only under a constant learning rate (a cosine
+    # schedule is laid over the whole run).
+    free = ("progress", "wandb_mode", "chunk") + (("steps",) if cfg.lr_schedule == "constant" else ())
+    resumable = {k: v for k, v in config.items() if k not in free}
     if (out / "config.json").exists():
         old = json.loads((out / "config.json").read_text())
         diff = {k: (old.get(k), v) for k, v in resumable.items() if json.loads(json.dumps(v)) != old.get(k)}

@@ -149,9 +149,15 @@ def test_training_resumes_exactly_where_it_stopped(tmp_path, cramped):
     data = C.collect(cramped.env, jax.random.key(2), 32, C.CollectConfig(behavior="random"))
     table = np.random.default_rng(0).normal(size=(2, 6, 8)).astype(np.float32)
     small = M.ModelConfig(hidden=16)
-    _, straight, _ = fit(data, table, small, TrainConfig(steps=40, chunk=20), tmp_path / "a", progress=False)
-    fit(data, table, small, TrainConfig(steps=20, chunk=20), tmp_path / "b", progress=False)      # "killed" at 20
-    _, resumed, m = fit(data, table, small, TrainConfig(steps=40, chunk=20), tmp_path / "b", progress=False)
+    cfg = TrainConfig(steps=40, chunk=20)
+    _, straight, _ = fit(data, table, small, cfg, tmp_path / "a", progress=False)
+
+    def killed_after_first_chunk(_):
+        raise KeyboardInterrupt   # after the chunk's checkpoint was written, as a real kill would find it
+
+    with pytest.raises(KeyboardInterrupt):
+        fit(data, table, small, cfg, tmp_path / "b", log=killed_after_first_chunk, progress=False)
+    _, resumed, m = fit(data, table, small, cfg, tmp_path / "b", progress=False)
     assert m["resumed_from"] == 20 and m["train_steps"] == 40
     for x, y in zip(jax.tree.leaves(straight), jax.tree.leaves(resumed)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)

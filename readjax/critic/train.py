@@ -153,18 +153,20 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: M.ModelConfig, cfg: TrainCo
     run = make_train_chunk(graphdef, tx, masks, jnp.asarray(table), arrays, cfg)
     bar = _progress(cfg.steps, start, progress)
     t0, losses = time.perf_counter(), []
-    while int(state.step) < cfg.steps:
-        steps = min(cfg.chunk, cfg.steps - int(state.step))
-        state, loss = run(state, steps)
-        loss = float(jnp.mean(loss[-min(steps, 1000):]))
-        losses.append(loss)
-        ckpt.save(state)
-        bar.update(steps)
-        bar.set_postfix(loss=f"{loss:.4g}")
-        if log:
-            log({"train/loss": loss, "train/step": int(state.step)})
-    bar.close()
-    ckpt.close()
+    try:
+        while int(state.step) < cfg.steps:
+            steps = min(cfg.chunk, cfg.steps - int(state.step))
+            state, loss = run(state, steps)
+            loss = float(jnp.mean(loss[-min(steps, 1000):]))
+            losses.append(loss)
+            ckpt.save(state)
+            bar.update(steps)
+            bar.set_postfix(loss=f"{loss:.4g}")
+            if log:
+                log({"train/loss": loss, "train/step": int(state.step)})
+    finally:   # a killed run leaves its last checkpoint complete
+        bar.close()
+        ckpt.close()
     train_seconds = time.perf_counter() - t0
     metrics = evaluate(graphdef, state.params, masks, jnp.asarray(table), test_set)
     metrics.update(train_steps=int(state.step), resumed_from=start, train_seconds=train_seconds,
