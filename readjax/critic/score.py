@@ -46,7 +46,8 @@ class Critic:
     @functools.partial(jax.jit, static_argnums=0)
     def _joint(self, state, joint_actions):
         k = joint_actions.shape[0]
-        f = jnp.broadcast_to(self.env.features(state), (k + 1, self.env.features(state).shape[0]))
+        feats = self.env.features(state)
+        f = jnp.broadcast_to(feats, (k + 1,) + feats.shape)
         acts = jnp.concatenate([joint_actions, self.wait[None]], 0)
         q = self._q((2 ** self.n_agents - 1,), f, acts)[0]
         return q[:k] - q[k] / self.gamma
