@@ -3,19 +3,21 @@ the same critic, in one run; plus data-collection transitions per second.
 
 The critic: a 3-agent task (8 subset heads), input 3*384 + 64 state features, one hidden layer of
 256, batch 32, Adam lr 1e-3, MSE to a return; random data resident on the device.
-  jax           readjax.critic.train.make_train_chunk: all heads in one NNX module under vmap,
-                one jitted step, `chunk` steps per call under lax.scan
+  jax           readjax.critic.train.make_train_chunk: all heads stacked, the factorised first
+                layer (readjax.critic.model.apply), one jitted step, `chunk` steps per call
+                under lax.scan (unrolled; --variants times the alternatives)
   torch-loop    how the paper's code would be written: one nn.Module + Adam per head, Python
                 loop over steps and heads
   torch-stacked the strongest PyTorch version: heads stacked into batched matmuls, one Adam
                 (fused / capturable); on CUDA the whole step is captured in a CUDA graph
 
-Usage: python benchmarks/critic_train.py [--jax-steps 20000] [--torch-steps 300]
+Usage: python benchmarks/critic_train.py [--jax-steps 20000] [--torch-steps 300] [--variants]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import sys
 import time
@@ -27,7 +29,11 @@ import numpy as np
 N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS = 3, 384, 64, 256, 32, 65536
 
 
-def jax_steps_per_second(steps: int, reps: int = 3) -> tuple[float, float]:
+def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, dense: bool = False,
+                         flat_adam: bool = False) -> tuple[float, float]:
+    """readjax's training chunk; `dense` swaps in the paper's literal masked-concatenation forward,
+    `flat_adam` runs Adam on one flattened parameter vector (optax.flatten)."""
+    import optax
     from readjax.critic import model as M
     from readjax.critic import train as T
 
@@ -37,8 +43,14 @@ def jax_steps_per_second(steps: int, reps: int = 3) -> tuple[float, float]:
             "ret": jnp.asarray(rng.normal(size=ROWS), jnp.float32)}
     table = jnp.asarray(rng.normal(size=(N_AGENTS, 10, EMBED)), jnp.float32)
     cfg = T.TrainConfig(batch=BATCH)
-    graphdef, tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
-    run = T.make_train_chunk(graphdef, tx, jnp.asarray(M.subset_masks(N_AGENTS)), table, data, cfg)
+    if unroll is not None:
+        cfg = dataclasses.replace(cfg, unroll=unroll)
+    tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
+    if flat_adam:
+        tx = optax.flatten(tx)
+        state = state.replace(opt_state=tx.init(state.params))
+    run = T.make_train_chunk(tx, jnp.asarray(M.subset_masks(N_AGENTS)), table, data, cfg,
+                             apply=M.reference_apply if dense else M.apply)
     t0 = time.perf_counter()
     state, loss = run(state, steps)
     jax.block_until_ready(loss)
@@ -162,11 +174,21 @@ def main(argv=None):
     ap.add_argument("--jax-steps", type=int, default=20000)
     ap.add_argument("--torch-steps", type=int, default=300)
     ap.add_argument("--collect-batch", type=int, default=4096)
+    ap.add_argument("--variants", action="store_true",
+                    help="also time readjax's design choices: dense forward, scan unroll 1/4/16, flat Adam")
     args = ap.parse_args(argv)
     import torch
     device = "cuda" if torch.cuda.is_available() else "cpu"
     jx, compile_s = jax_steps_per_second(args.jax_steps)
     print(f"jax: {jx:,.0f} steps/s (compile {compile_s:.1f}s)", flush=True)
+    variants = []
+    if args.variants:
+        for name, kw in [("dense masked-concatenation forward (the paper's literal input)", dict(dense=True)),
+                         ("scan unroll 1", dict(unroll=1)), ("scan unroll 4", dict(unroll=4)),
+                         ("scan unroll 16", dict(unroll=16)), ("Adam on one flat vector", dict(flat_adam=True))]:
+            v, c = jax_steps_per_second(args.jax_steps, **kw)
+            print(f"jax variant {name}: {v:,.0f} steps/s (compile {c:.1f}s)", flush=True)
+            variants.append((name, v))
     loop = torch_loop_steps_per_second(args.torch_steps, device)
     print(f"torch-loop: {loop:,.0f} steps/s", flush=True)
     stacked, mode = torch_stacked_steps_per_second(args.torch_steps * 10, device)
@@ -177,9 +199,9 @@ def main(argv=None):
           f"(torch {torch.__version__}, jax {jax.__version__})")
     print("| implementation | steps/s | readjax speed-up |")
     print("|---|---|---|")
-    for name, v in [("readjax (JAX, lax.scan)", jx), ("PyTorch per-head loop", loop),
-                    (f"PyTorch stacked bmm ({mode})", stacked)]:
-        print(f"| {name} | {v:,.0f} | {jx / v:,.1f}x |")
+    for name, v in [("readjax (JAX, lax.scan)", jx)] + [(f"readjax variant: {n}", v) for n, v in variants] + [
+            ("PyTorch per-head loop", loop), (f"PyTorch stacked bmm ({mode})", stacked)]:
+        print(f"| {name} | {v:,.0f} | {jx / v:,.2f}x |")
     print(f"\n9e5 iterations with readjax: {9e5 / jx:,.1f} s")
     print(f"eps-expert collection, overcooked/cramped_room, batch {args.collect_batch}: {coll:,.0f} transitions/s")
 

@@ -1,64 +1,54 @@
-"""The showcase `make demo` runs: Overcooked's scripted expert and a random policy on both
-layouts (success rate and steps, many episodes at once under jit + vmap), and a GIF of one
-expert episode in `outputs/`."""
+"""`make demo`: the whole pipeline, offline, in minutes on a laptop CPU.
+
+1. Train a small ReAd critic on overcooked/cramped_room (expert data, as the paper's).
+2. Evaluate ReAd-J against Central Plan with the embedded SmolLM2-135M on a few seeds.
+3. Print the SR / ES / NQ table and write OUT/eval/summary.{json,md,png}.
+
+The demo's settings are smaller than the paper's (fewer critic steps and seeds, at most
+`max_replans` re-plans per step instead of 15) so that it ends in under 10 minutes on 2 cores;
+`python -m experiments.evaluate` runs the paper's.
+"""
 
 from __future__ import annotations
 
 import dataclasses
-import os
+from pathlib import Path
+from typing import Optional
 
-import jax
-import numpy as np
-
-import readjax.envs
+from experiments import evaluate, train_critic
 from readjax import cli
-from readjax.envs import rollout
-from readjax.envs.gif import write_gif
 
 
 @dataclasses.dataclass(frozen=True)
 class DemoConfig:
-    """Overcooked showcase: expert vs random, and a GIF of the expert."""
+    """The readjax pipeline on overcooked/cramped_room: critic, then ReAd-J vs Central Plan."""
 
-    tasks: tuple[str, ...] = ("overcooked/cramped_room", "overcooked/forced_coordination")
-    episodes: int = 1000
-    seed: int = 0
-    out: str = "outputs"
+    task: str = "overcooked/cramped_room"
+    llm: str = "smollm2"
+    method: tuple[str, ...] = ("read-j", "central")
+    seeds: int = 3
+    max_replans: Optional[int] = 3
+    critic_episodes: int = 10_000
+    critic_steps: int = 4000
+    critic_batch: int = 256
+    out: str = "outputs/demo"
 
 
-def main(argv: list[str] | None = None) -> dict:
+def main(argv: list[str] | None = None):
     cfg = cli.parse(DemoConfig, argv)
-    key = jax.random.key(cfg.seed)
-    results = {}
-    print(f"{cfg.episodes} episodes each; SR = success rate, steps = mean episode length of the successes")
-    print(f"{'task':<34}{'policy':<10}{'start':<8}{'SR':>6}{'steps':>8}")
-    for task in cfg.tasks:
-        env = readjax.envs.make(task)
-        for name, policy, start in (("expert", rollout.expert_policy(env), "reset"),
-                                    ("expert", rollout.expert_policy(env), "random"),
-                                    ("random", rollout.random_policy(env), "reset")):
-            run = jax.jit(lambda k, p=policy, s=start: rollout.episodes(env, p, k, cfg.episodes, start=s))
-            key, k = jax.random.split(key)
-            stats = jax.device_get(run(k))
-            sr = float(np.mean(stats.success))
-            steps = float(np.mean(np.asarray(stats.length)[np.asarray(stats.success)])) if sr > 0 else float("nan")
-            results[task, name, start] = dict(success_rate=sr, mean_steps_when_successful=steps)
-            print(f"{task:<34}{name:<10}{start:<8}{sr:>6.2f}{steps:>8.1f}")
-        gif = _expert_gif(env, os.path.join(cfg.out, f"{task.replace('/', '_')}_expert.gif"))
-        print(f"  wrote {gif}")
-    return results
-
-
-def _expert_gif(env, path: str) -> str:
-    state, frames = env.reset(), []
-    step, expert = jax.jit(env.step), jax.jit(env.expert)
-    frames.append(env.render(state))
-    for _ in range(env.params.horizon):
-        state, _, done, info = step(state, expert(state))
-        frames.append(env.render(state))
-        if done:
-            break
-    return write_gif(frames, path, fps=3)
+    out = Path(cfg.out)
+    critic_dir = out / "critic"
+    if not (critic_dir / "critic.json").exists():
+        print(f"== 1. training a small critic for {cfg.task} ==", flush=True)
+        train_critic.main(["--task", cfg.task, "--out", str(critic_dir), "--episodes", str(cfg.critic_episodes),
+                           "--steps", str(cfg.critic_steps), "--batch", str(cfg.critic_batch), "--chunk", "1000",
+                           "--wandb-mode", "disabled", "--agreement-states", "256"])
+    else:
+        print(f"== 1. reusing the critic in {critic_dir} ==")
+    print(f"== 2. evaluating {', '.join(cfg.method)} with {cfg.llm} on {cfg.seeds} seeds ==", flush=True)
+    return evaluate.main(cfg=evaluate.EvaluateConfig(
+        task=(cfg.task,), method=cfg.method, llm=cfg.llm, critic=(str(critic_dir),), seeds=cfg.seeds,
+        max_replans=cfg.max_replans, out=str(out / "eval")))
 
 
 if __name__ == "__main__":

@@ -137,12 +137,12 @@ def main(argv: list[str] | None = None) -> dict:
     train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=cfg.chunk,
                             held_out=cfg.held_out, seed=cfg.seed)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
-    graphdef, params, metrics = fit(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress)
+    params, metrics = fit(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress)
 
     meta = dict(task=cfg.task, gamma=cfg.gamma, model=dataclasses.asdict(model_cfg),
                 feature_dim=int(data.features.shape[1]), encoder=text_encoder.MODEL_NAME,
                 reward_scale=reward_scale(env), behavior=behavior)
-    score.save(out, graphdef, params, table, meta)
+    score.save(out, params, table, meta)
     critic = score.load(out)
     check = agreement.sign_agreement(critic, coll, jax.random.key(cfg.seed + 7), cfg.agreement_states,
                                      cfg.agreement_rollouts)

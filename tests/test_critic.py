@@ -77,6 +77,24 @@ def test_text_encoder_caches_on_disk(tmp_path, monkeypatch):
     np.testing.assert_array_equal(text_encoder.embed(["interact", "north"]), first[[1, 0]])
 
 
+@pytest.mark.parametrize("depth", [1, 2])
+def test_factorised_heads_equal_the_papers_masked_concatenation(depth):
+    """`apply` splits the first layer; it must equal every head's MLP on its masked n*d+F input."""
+    params = M.init_params(3, 20, 16, M.ModelConfig(hidden=32, depth=depth), seed=3)
+    rng = np.random.default_rng(0)
+    f = jnp.asarray(rng.normal(size=(9, 20)), jnp.float32)
+    a = jnp.asarray(rng.integers(0, 5, (9, 3)), jnp.int32)
+    table = jnp.asarray(rng.normal(size=(3, 5, 16)), jnp.float32)
+    masks = jnp.asarray(M.subset_masks(3))
+    want = M.reference_apply(params, f, a, table, masks)
+    np.testing.assert_allclose(M.apply(params, f, a, table, masks), want, rtol=1e-5, atol=1e-5)
+    # Heads of the empty subset ignore the actions; the joint head does not.
+    other = (a + 1) % 5
+    got = M.apply(params, f, other, table, masks)
+    np.testing.assert_allclose(got[0], want[0], rtol=1e-5, atol=1e-5)
+    assert not np.allclose(got[-1], want[-1])
+
+
 @pytest.fixture(scope="module")
 def tiny_critic():
     """A critic trained on the tiny game under the uniform random behaviour (shared by the checks below)."""
@@ -86,9 +104,9 @@ def tiny_critic():
     early = (np.arange(len(data)) % HORIZON) < USED_STEPS     # drop truncated returns near the end
     data = data._subset(early)
     table = text_encoder.action_table(env)
-    graphdef, params, metrics = fit(data, table, M.ModelConfig(hidden=128), TrainConfig(steps=6000, chunk=3000,
+    params, metrics = fit(data, table, M.ModelConfig(hidden=128), TrainConfig(steps=6000, chunk=3000,
                                     batch=256, held_out=0.1), out=_tmpdir(), progress=False)
-    return Critic(env, graphdef, params, table, GAMMA), metrics
+    return Critic(env, params, table, GAMMA), metrics
 
 
 def _tmpdir():
@@ -150,14 +168,14 @@ def test_training_resumes_exactly_where_it_stopped(tmp_path, cramped):
     table = np.random.default_rng(0).normal(size=(2, 6, 8)).astype(np.float32)
     small = M.ModelConfig(hidden=16)
     cfg = TrainConfig(steps=40, chunk=20)
-    _, straight, _ = fit(data, table, small, cfg, tmp_path / "a", progress=False)
+    straight, _ = fit(data, table, small, cfg, tmp_path / "a", progress=False)
 
     def killed_after_first_chunk(_):
         raise KeyboardInterrupt   # after the chunk's checkpoint was written, as a real kill would find it
 
     with pytest.raises(KeyboardInterrupt):
         fit(data, table, small, cfg, tmp_path / "b", log=killed_after_first_chunk, progress=False)
-    _, resumed, m = fit(data, table, small, cfg, tmp_path / "b", progress=False)
+    resumed, m = fit(data, table, small, cfg, tmp_path / "b", progress=False)
     assert m["resumed_from"] == 20 and m["train_steps"] == 40
     for x, y in zip(jax.tree.leaves(straight), jax.tree.leaves(resumed)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)

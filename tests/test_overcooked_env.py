@@ -114,7 +114,8 @@ def test_verify_reports_what_fails(cramped):
     env, verify = cramped.env, cramped.verify
     N, S, Ea, W, STAY, I = range(6)
     s = env.reset()   # Agent0 at (1,2) facing north (floor), Agent1 at (3,1) facing north (counter)
-    assert verify(s, jnp.array([W, N])).tolist() == [E.BLOCKED, E.BLOCKED]
+    # Agent0 turns to face the counter to its west (an effect); Agent1 already faces its counter.
+    assert verify(s, jnp.array([W, N])).tolist() == [E.OK, E.BLOCKED]
     assert verify(s, jnp.array([I, I])).tolist() == [E.NOTHING_THERE, E.NOTHING_THERE]
     assert verify(s, jnp.array([N, STAY])).tolist() == [E.OK, E.OK]
     # Both step onto (2, 1): neither moves.

@@ -25,9 +25,9 @@ from readjax.critic import model as M
 
 
 class Critic:
-    def __init__(self, env, graphdef, params, table: np.ndarray, gamma: float, meta: dict | None = None):
+    def __init__(self, env, params, table: np.ndarray, gamma: float, meta: dict | None = None):
         self.env = env
-        self.graphdef, self.params = graphdef, params
+        self.params = params
         self.table = jnp.asarray(table)
         self.gamma = float(gamma)
         self.meta = meta or {}
@@ -40,8 +40,7 @@ class Critic:
     def _q(self, heads: tuple[int, ...], features, actions):
         """(len(heads), B) values of the given heads."""
         params = jax.tree.map(lambda x: x[np.array(heads)], self.params)
-        emb = M.embed_actions(self.table, actions)
-        return M.apply(self.graphdef, params, features, emb, self.masks[np.array(heads)])
+        return M.apply(params, features, actions, self.table, self.masks[np.array(heads)])
 
     @functools.partial(jax.jit, static_argnums=0)
     def _joint(self, state, joint_actions):
@@ -98,7 +97,7 @@ class Critic:
         return id(self)
 
 
-def save(directory: str | os.PathLike, graphdef, params, table: np.ndarray, meta: dict) -> None:
+def save(directory: str | os.PathLike, params, table: np.ndarray, meta: dict) -> None:
     """The scoring bundle beside the training checkpoints: final params, the embedding table, meta."""
     import orbax.checkpoint as ocp
     from readjax.critic.train import string_keys
@@ -123,10 +122,8 @@ def load(directory: str | os.PathLike) -> Critic:
     meta = json.loads((d / "critic.json").read_text())
     env = readjax.envs.make(meta["task"], **meta.get("env_overrides", {}))
     table = np.load(d / "action_embeddings.npy")
-    heads = M.create(env.n_agents, meta["feature_dim"], table.shape[-1], M.ModelConfig(**meta["model"]))
-    from flax import nnx
-    graphdef, state = nnx.split(heads)
+    template = M.init_params(env.n_agents, meta["feature_dim"], table.shape[-1], M.ModelConfig(**meta["model"]))
     with ocp.StandardCheckpointer() as ck:
-        target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), string_keys(nnx.to_pure_dict(state)))
+        target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), string_keys(template))
         params = integer_keys(ck.restore(d / "params", target))
-    return Critic(env, graphdef, params, table, meta["gamma"], meta)
+    return Critic(env, params, table, meta["gamma"], meta)

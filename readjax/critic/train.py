@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from flax import nnx, struct
+from flax import struct
 
 from readjax.critic import model as M
 from readjax.critic.dataset import Dataset
@@ -33,6 +33,7 @@ class TrainConfig:
     steps: int = 900_000      # the paper's 9e5 iterations
     chunk: int = 10_000       # steps per jitted call (progress, logging, checkpoint granularity)
     held_out: float = 0.1     # fraction of episodes kept out for MSE / R^2
+    unroll: int = 8           # steps per scan-loop iteration: same results, less GPU loop overhead
     seed: int = 0
 
 
@@ -44,13 +45,14 @@ class TrainState:
     step: jax.Array
 
 
-def make_train_chunk(graphdef, tx, masks, table, data: dict[str, jax.Array], cfg: TrainConfig) -> Callable:
-    """jit(fn(state, steps)) -> (state, per-step mean loss over heads)."""
+def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainConfig,
+                     apply: Callable = M.apply) -> Callable:
+    """jit(fn(state, steps)) -> (state, per-step mean loss over heads). `apply` is the heads' forward
+    (benchmarks pass `model.reference_apply` to compare)."""
     n = data["ret"].shape[0]
 
     def loss_fn(params, idx):
-        emb = M.embed_actions(table, data["actions"][idx])
-        pred = M.apply(graphdef, params, data["features"][idx], emb, masks)     # (H, B)
+        pred = apply(params, data["features"][idx], data["actions"][idx], table, masks)     # (H, B)
         per_head = jnp.mean((pred - data["ret"][idx][None]) ** 2, axis=1)
         return per_head.sum(), per_head
 
@@ -64,28 +66,26 @@ def make_train_chunk(graphdef, tx, masks, table, data: dict[str, jax.Array], cfg
         # The whole chunk's batch indices are drawn up front: one RNG call instead of one per step.
         key, k = jax.random.split(state.key)
         idx = jax.random.randint(k, (steps, cfg.batch), 0, n)
-        state, losses = jax.lax.scan(one_step, state.replace(key=key), idx)
+        state, losses = jax.lax.scan(one_step, state.replace(key=key), idx, unroll=cfg.unroll)
         return state, losses
 
     return jax.jit(chunk, static_argnums=1, donate_argnums=0)
 
 
 def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: M.ModelConfig, cfg: TrainConfig):
-    heads = M.create(n_agents, feature_dim, embed_dim, model_cfg, seed=cfg.seed)
-    graphdef, state = nnx.split(heads)
-    params = nnx.to_pure_dict(state)
+    params = M.init_params(n_agents, feature_dim, embed_dim, model_cfg, seed=cfg.seed)
     if cfg.lr_schedule not in ("constant", "cosine"):
         raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {cfg.lr_schedule!r}")
     lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps) if cfg.lr_schedule == "cosine" else cfg.lr
     tx = optax.adam(lr)
-    return graphdef, tx, TrainState(params, tx.init(params), jax.random.key(cfg.seed + 1), jnp.zeros((), jnp.int32))
+    return tx, TrainState(params, tx.init(params), jax.random.key(cfg.seed + 1), jnp.zeros((), jnp.int32))
 
 
-def evaluate(graphdef, params, masks, table, data: Dataset, chunk: int = 4096) -> dict[str, list[float]]:
+def evaluate(params, masks, table, data: Dataset, chunk: int = 4096) -> dict[str, list[float]]:
     """Per-head MSE and R^2 of the returns on `data`."""
     @jax.jit
     def predict(f, a):
-        return M.apply(graphdef, params, f, M.embed_actions(table, a), masks)
+        return M.apply(params, f, a, table, masks)
 
     preds = np.concatenate([np.asarray(predict(data.features[i:i + chunk], data.actions[i:i + chunk]))
                             for i in range(0, len(data), chunk)], axis=1)
@@ -140,17 +140,17 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: M.ModelConfig, cfg: TrainCo
         log: Callable[[dict], None] | None = None, progress: bool = True):
     """Train on `data` (split by episode), checkpointing into `out`; resumes a stopped run.
 
-    Returns (graphdef, params, metrics) where metrics hold the held-out per-head MSE / R^2."""
+    Returns (params, metrics) where metrics hold the held-out per-head MSE / R^2."""
     train_set, test_set = data.split(cfg.held_out, seed=cfg.seed)
     n_agents = data.actions.shape[1]
     masks = jnp.asarray(M.subset_masks(n_agents))
-    graphdef, tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg)
+    tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg)
     ckpt = _Checkpoints(out)
     if ckpt.latest() is not None:
         state = ckpt.restore(state)
     start = int(state.step)
     arrays = {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}
-    run = make_train_chunk(graphdef, tx, masks, jnp.asarray(table), arrays, cfg)
+    run = make_train_chunk(tx, masks, jnp.asarray(table), arrays, cfg)
     bar = _progress(cfg.steps, start, progress)
     t0, losses = time.perf_counter(), []
     try:
@@ -168,11 +168,11 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: M.ModelConfig, cfg: TrainCo
         bar.close()
         ckpt.close()
     train_seconds = time.perf_counter() - t0
-    metrics = evaluate(graphdef, state.params, masks, jnp.asarray(table), test_set)
+    metrics = evaluate(state.params, masks, jnp.asarray(table), test_set)
     metrics.update(train_steps=int(state.step), resumed_from=start, train_seconds=train_seconds,
                    steps_per_second=(int(state.step) - start) / train_seconds if train_seconds > 0 else None,
                    final_loss=losses[-1] if losses else None, train_size=len(train_set), held_out_size=len(test_set))
-    return graphdef, state.params, metrics
+    return state.params, metrics
 
 
 def _progress(total: int, start: int, enabled: bool):

@@ -297,7 +297,9 @@ class Overcooked:
                 collide = collide | (cand[i] == cand[j]) | ((cand[i] == state.pos[j]) & (cand[j] == state.pos[i]))
         pos = jnp.where(collide, state.pos, cand)
         violation = jnp.stack(violation)
-        violation = jnp.where(moving & ~target_floor, BLOCKED, violation)
+        # Moving into a non-floor cell still turns the agent (the expert does it to face things);
+        # it does nothing only when the agent already faces that way.
+        violation = jnp.where(moving & ~target_floor & (state.dir == a), BLOCKED, violation)
         violation = jnp.where(moving & target_floor & collide, COLLISION, violation)
 
         # Cooking.
@@ -330,7 +332,7 @@ class Overcooked:
 
 
 VIOLATION_TEXT = {
-    BLOCKED: "the cell in that direction is not floor, so the agent only turns to face it",
+    BLOCKED: "the cell in that direction is not floor and the agent already faces it, so nothing happens",
     COLLISION: "the agents would end on the same cell or swap cells, so neither moves",
     NOTHING_THERE: "there is nothing to interact with in front of the agent",
     HANDS_FULL: "the agent's hands are full, it cannot pick up another item",

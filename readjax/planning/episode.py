@@ -1,0 +1,57 @@
+"""The episode runner: a host loop that asks the planner, executes the joint action in the
+simulator, and records everything (what a critic needs to train on the planner's own data, and
+what the metrics need).
+
+SR: the task succeeded within the step limit. ES: steps executed (a failed episode counts the
+full limit). NQ: every LLM request (refinements, dialog turns, reflections, failed queries).
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import numpy as np
+
+
+def step_limit(env) -> int:
+    return int(env.params.horizon)
+
+
+def run_episode(env, planner, seed: int, disturb_at: int | None = None, limit: int | None = None) -> dict:
+    """One episode; returns its JSON-ready record (`episodes.jsonl` holds one per line)."""
+    limit = limit or step_limit(env)
+    step, features = jax.jit(env.step), jax.jit(env.features)
+    state = env.reset(jax.random.key(seed))
+    planner.begin_episode(seed)
+    t0, steps, success = time.perf_counter(), [], False
+    for t in range(limit):
+        if disturb_at is not None and t == disturb_at and t > 0:
+            state = env.reset(jax.random.key(seed + 1_000_003))
+            planner.told_reset(t)
+        plan = planner.plan(state, t)
+        joint = np.asarray(plan.joint_action, np.int32)
+        f = np.asarray(features(state)).round(6).tolist()
+        state, reward, done, info = step(state, joint)
+        reward = float(reward)
+        planner.end_step(t, joint, reward, plan)
+        steps.append({"t": t, "features": f, "joint_action": joint.tolist(), "reward": reward,
+                      "accepted": plan.accepted, "scores": plan.scores, "feedback": plan.feedback,
+                      "queries": plan.queries})
+        if bool(info["success"]):
+            success = True
+            break
+        if bool(done) and disturb_at is None:
+            break
+    queries = [q for s in steps for q in s["queries"]]
+    return {
+        "task": env.name, "method": planner.method, "seed": seed, "disturb_at": disturb_at,
+        "llm": planner.llm.name, "simulated": bool(planner.llm.simulated),
+        "success": success, "es": len(steps) if success else limit, "steps_executed": len(steps),
+        "nq": len(queries), "cache_hits": sum(bool(q["cached"]) for q in queries),
+        "failed_queries": sum(q["error"] is not None for q in queries),
+        "parse_errors": sum("parse_error" in q for q in queries),
+        "prompt_tokens": sum(q["prompt_tokens"] for q in queries),
+        "completion_tokens": sum(q["completion_tokens"] for q in queries),
+        "wall_seconds": round(time.perf_counter() - t0, 3), "steps": steps,
+    }

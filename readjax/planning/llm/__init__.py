@@ -1,0 +1,52 @@
+"""LLM backends behind one interface (`base.Backend`), made from a spec string:
+
+  openai:MODEL              any OpenAI-compatible server (--base-url; key from $OPENAI_API_KEY)
+  smollm2[:FILE.gguf]       the embedded SmolLM2-135M-Instruct via llama-cpp-python (offline default)
+  noisy-oracle[:eps=0.3]    a simulated LLM (expert + plausible mistakes); results say "simulated"
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from readjax.planning.llm.base import Backend, Completion, LLMSpecError, OutputFormat, QueryContext  # noqa: F401
+from readjax.planning.llm.cache import CachedBackend
+
+SPECS = ("openai:MODEL", "smollm2[:FILE.gguf]", "noisy-oracle[:eps=E]")
+
+
+def make(spec: str, base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY", constrain: str = "none",
+         temperature: float | None = None, timeout: float = 60.0, retries: int = 4,
+         cache: str | Path | None = None) -> Backend:
+    """A backend for `spec`; with `cache`, its answers are kept in that SQLite file (not for the
+    simulated oracle, whose answers cost nothing)."""
+    kind, _, arg = spec.partition(":")
+    sampling = {} if temperature is None else {"temperature": temperature}
+    if kind == "openai":
+        from readjax.planning.llm.openai_client import OpenAIBackend, OpenAIConfig
+        if not arg:
+            raise LLMSpecError("openai needs a model name: --llm openai:MODEL, e.g. openai:gpt-4o-mini")
+        cfg = OpenAIConfig(model=arg, base_url=base_url, api_key_env=api_key_env, constrain=constrain,
+                           timeout=timeout, retries=retries, **sampling)
+        backend = OpenAIBackend(cfg)
+        params = {"temperature": cfg.temperature, "max_tokens": cfg.max_tokens, "base_url": base_url}
+    elif kind == "smollm2":
+        from readjax.planning.llm.smollm2 import SmolLM2Backend, SmolLM2Config
+        cfg = SmolLM2Config(model_path=arg or None, **sampling)
+        backend = SmolLM2Backend(cfg)
+        params = {"temperature": cfg.temperature, "max_tokens": cfg.max_tokens}
+    elif kind == "noisy-oracle":
+        from readjax.planning.llm.noisy_oracle import NoisyOracle, NoisyOracleConfig
+        eps = 0.3
+        if arg:
+            key, _, value = arg.partition("=")
+            if key != "eps" or not value:
+                raise LLMSpecError(f"noisy-oracle takes eps=E, e.g. noisy-oracle:eps=0.3; got {arg!r}")
+            try:
+                eps = float(value)
+            except ValueError:
+                raise LLMSpecError(f"noisy-oracle eps must be a number, got {value!r}") from None
+        return NoisyOracle(NoisyOracleConfig(eps=eps))
+    else:
+        raise LLMSpecError(f"unknown LLM spec {spec!r}; use one of: {', '.join(SPECS)}")
+    return CachedBackend(backend, cache, params) if cache else backend

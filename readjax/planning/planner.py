@@ -1,0 +1,126 @@
+"""What every planner shares: the per-step query log, asking the LLM, parsing, and verification.
+
+A planner is host code. Per episode: `begin_episode(seed)`; per step: `plan(state, t)` returns a
+`StepPlan` (the joint action to execute and every query it cost), then `end_step(...)` tells it
+what happened. The runner (`episode.py`) owns the environment; planners never step it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import jax
+import numpy as np
+
+from readjax.envs.errors import ParseError
+from readjax.planning import prompts
+from readjax.planning.llm.base import Completion, OutputFormat, QueryContext
+
+# Per-task refinement thresholds (alpha) in critic units (a delivery is 1 on Overcooked): slightly
+# below zero, where the behaviour policy's own actions score (docs/planning.md has the measurement).
+THRESHOLDS = {"overcooked": -0.02}
+MAX_REPLANS = {"overcooked": 15, "sort": 10}      # per step (paper: 15, 10 on Sort Cubes)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    max_replans: int | None = None      # None: the task's default (MAX_REPLANS, else 15)
+    threshold: float | None = None      # ReAd's alpha; None: the task's default (THRESHOLDS)
+    max_dialog_calls: int = 10          # RoCo: LLM calls per dialog round
+
+    def replans(self, env) -> int:
+        return self.max_replans if self.max_replans is not None else MAX_REPLANS.get(prompts.family(env), 15)
+
+    def alpha(self, env) -> float:
+        return self.threshold if self.threshold is not None else THRESHOLDS.get(prompts.family(env), 0.0)
+
+
+@dataclasses.dataclass
+class StepPlan:
+    joint_action: np.ndarray
+    queries: list[dict]
+    scores: list[float]
+    feedback: list[str]
+    accepted: bool           # a proposal passed every check (else the best or last one is executed)
+
+
+class Planner:
+    method = "planner"
+    needs_critic = False
+    history = "all"          # "all" rounds or the "last" round in the prompt
+
+    def __init__(self, env, llm, critic=None, cfg: PlannerConfig = PlannerConfig()):
+        if self.needs_critic and critic is None:
+            raise ValueError(f"{self.method} scores proposals with a critic: pass --critic DIR "
+                             f"(train one with python -m experiments.train_critic --task {env.name} --out DIR)")
+        self.env, self.llm, self.critic, self.cfg = env, llm, critic, cfg
+        self._verify = jax.jit(env.verify)
+        self.seed, self.rounds, self.notes = 0, [], []
+
+    # ------------------------------------------------------------ episode hooks
+    def begin_episode(self, seed: int) -> None:
+        self.seed, self.rounds, self.notes = seed, [], []
+
+    def end_step(self, t: int, joint_action, reward: float, plan: StepPlan) -> None:
+        line = f"Step {t}: executed {prompts.plan_line(self.env, joint_action)}; team reward {reward:g}."
+        if plan.scores:
+            line += f" Advantage score {plan.scores[-1]:.4f}."
+        self.rounds.append(line)
+
+    def told_reset(self, t: int) -> None:
+        """The environment was reset without the planner's doing (only RoCo-P is told)."""
+
+    def plan(self, state, t: int) -> StepPlan:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------ shared parts
+    def history_text(self) -> str:
+        rounds = self.rounds[-1:] if self.history == "last" else self.rounds
+        return prompts.history_text(self.notes + rounds)
+
+    def ask(self, log: list[dict], messages: list[dict], output: OutputFormat | None, state, t: int,
+            agent: int | None = None, kind: str = "plan") -> Completion:
+        ctx = QueryContext(seed=self.seed, step=t, query=len(log), agent=agent, env=self.env, state=state)
+        c = self.llm.complete(messages, output, ctx)
+        log.append({"kind": kind, "agent": agent, "response": c.text, "error": c.error, "cached": c.cached,
+                    "prompt_tokens": c.prompt_tokens, "completion_tokens": c.completion_tokens,
+                    "seconds": round(c.seconds, 4)})
+        return c
+
+    def read(self, log: list[dict], c: Completion, agent: int | None = None):
+        """The action(s) in an answer, or (None, feedback text) for a failed query or a parse error."""
+        if not c.ok:
+            return None, prompts.failed_query_feedback(c.error)
+        try:
+            return self.env.parse(c.text, agent), None
+        except ParseError as e:
+            log[-1]["parse_error"] = str(e)
+            return None, prompts.parse_feedback(str(e))
+
+    def violations(self, state, joint_action, agents=None) -> list[str]:
+        """RoCo-style physical feedback lines for the actions that would fail (empty when fine)."""
+        v = np.asarray(self._verify(state, np.asarray(joint_action, np.int32)))
+        if agents is not None:
+            only = np.zeros(v.shape, bool)
+            only[list(agents)] = True
+            v = np.where(only, v, 0)
+        return self.env.violation_text(v, joint_action)
+
+    def wait(self) -> np.ndarray:
+        return np.full(self.env.n_agents, self.env.wait_action, np.int32)
+
+    def global_messages(self, state, instruction: str, system_extra: str = "", agents=None) -> list[dict]:
+        body = f"{self.history_text()}\n[Current State]:\n{self.env.describe(state)}\n{instruction}"
+        return [{"role": "system", "content": prompts.system_prompt(self.env, agents, system_extra)},
+                {"role": "user", "content": body}]
+
+
+def relax(alpha: float) -> float:
+    """The threshold after a failed attempt: halved when positive, its magnitude doubled when
+    negative (the paper's Algorithm 2/3 and its run logs); 0 stays 0."""
+    return alpha / 2 if alpha > 0 else alpha * 2
+
+
+def extend(messages: list[dict], answer: str, feedback: str) -> list[dict]:
+    return messages + [{"role": "assistant", "content": answer or "(no answer)"},
+                       {"role": "user", "content": feedback}]
+

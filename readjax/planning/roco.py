@@ -1,0 +1,69 @@
+"""RoCo (Mandi et al.): the robots talk in turn, each from its own view of the state, with the
+whole dialog so far; a robot ends its turn with PROCEED (pass to the next robot) or EXECUTE
+(the plan is agreed), always followed by the joint plan it proposes. At most
+`max_dialog_calls` calls per dialog; the agreed (or last) plan gets RoCo's physical check, and a
+failing plan starts a new dialog with the feedback, at most `max_replans` times per step.
+
+- RoCo-L: only the last round of history in the prompt.
+- RoCo-P: told when the environment was reset (the paper's disturbance test).
+"""
+
+from __future__ import annotations
+
+from readjax.planning import prompts
+from readjax.planning.planner import Planner, StepPlan
+
+TURN = ("You are {who}. Talk with the other robots to agree on the next joint action. Write one line "
+        "'Message: ...' to the others, then PROCEED to let the next robot speak, or EXECUTE when the plan "
+        "is agreed, then the joint action of all robots.")
+
+
+class RoCo(Planner):
+    method, history = "roco", "all"
+
+    def plan(self, state, t: int) -> StepPlan:
+        env, log, feedback = self.env, [], []
+        out = prompts.output_format(env, lead=("Message:",), decision=True)
+        last, problem_text = None, ""
+        for _ in range(self.cfg.replans(env) + 1):
+            dialog, plan = [], None
+            for call in range(self.cfg.max_dialog_calls):
+                agent = call % env.n_agents
+                who = env.agents[agent]
+                user = (f"{self.history_text()}\n[Current State]:\n{env.describe(state, agent)}\n"
+                        + (f"{problem_text}\n" if problem_text else "")
+                        + ("[Dialog]:\n" + "\n".join(dialog) + "\n" if dialog else "") + TURN.format(who=who))
+                messages = [{"role": "system", "content": prompts.system_prompt(env)},
+                            {"role": "user", "content": user}]
+                c = self.ask(log, messages, out, state, t, agent=agent, kind="dialog")
+                joint, problem = self.read(log, c)
+                dialog.append(f"[{who}]: " + (" ".join(c.text.split()) if c.ok else "(no answer)"))
+                if joint is None:
+                    feedback.append(problem)
+                    continue
+                plan = joint
+                if "EXECUTE" in c.text.upper().split():
+                    break
+            if plan is None:
+                problem_text = "[Environment Feedback]: the robots agreed on no plan; agree on one."
+                continue
+            last = plan
+            bad = self.violations(state, plan)
+            if not bad:
+                return StepPlan(plan, log, [], feedback, accepted=True)
+            problem_text = prompts.physical_feedback(bad, prompts.plan_line(env, plan))
+            feedback.append(problem_text)
+            if len(log) >= (self.cfg.replans(env) + 1) * self.cfg.max_dialog_calls:
+                break
+        return StepPlan(last if last is not None else self.wait(), log, [], feedback, accepted=False)
+
+
+class RoCoL(RoCo):
+    method, history = "roco-l", "last"
+
+
+class RoCoP(RoCo):
+    method = "roco-p"
+
+    def told_reset(self, t: int) -> None:
+        self.notes.append(f"[Notice]: the environment was reset to its initial state at step {t}.")

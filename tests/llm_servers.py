@@ -1,0 +1,103 @@
+"""Local HTTP servers for the openai backend's tests: a fault server (500, 429, garbage JSON,
+hangs, flaky, 401) and llama-cpp-python's real OpenAI-compatible server running SmolLM2."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+OK_TEXT = "NAME Agent0 ACTION north\nNAME Agent1 ACTION interact\n"
+
+
+def _ok_body(text=OK_TEXT):
+    return {"id": "x", "object": "chat.completion", "created": 0, "model": "m",
+            "choices": [{"index": 0, "finish_reason": "stop", "message": {"role": "assistant", "content": text}}],
+            "usage": {"prompt_tokens": 11, "completion_tokens": 7, "total_tokens": 18}}
+
+
+class FaultServer:
+    """base_url(mode) -> http://127.0.0.1:PORT/MODE/v1; `hits[mode]` counts requests."""
+
+    def __init__(self):
+        self.hits: dict[str, int] = {}
+        self.headers_seen: list[str] = []
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *a):
+                pass
+
+            def do_POST(self):
+                mode = self.path.strip("/").split("/")[0]
+                server.hits[mode] = server.hits.get(mode, 0) + 1
+                server.headers_seen.append(self.headers.get("Authorization", ""))
+                self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                auth = self.headers.get("Authorization", "")
+                if mode == "hang":
+                    time.sleep(3)
+                    return self._send(200, _ok_body())
+                if mode == "garbage":
+                    return self._send(200, b"{not json at all", raw=True)
+                if mode == "flaky" and server.hits[mode] <= 2:
+                    return self._send(503, {"error": {"message": "overloaded"}})
+                if mode in ("500", "429", "401"):
+                    # A hostile server echoing the caller's key: the backend must not repeat it.
+                    return self._send(int(mode), {"error": {"message": f"fault, your key was {auth}"}})
+                return self._send(200, _ok_body())
+
+            def _send(self, code, body, raw=False):
+                data = body if raw else json.dumps(body).encode()
+                self.send_response(code)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                try:
+                    self.wfile.write(data)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.httpd.daemon_threads = True
+        self.port = self.httpd.server_address[1]
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+    def base_url(self, mode: str) -> str:
+        return f"http://127.0.0.1:{self.port}/{mode}/v1"
+
+    def close(self):
+        self.httpd.shutdown()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_llama_server(model_path: str, timeout: float = 120.0):
+    """llama-cpp-python's OpenAI-compatible server on 127.0.0.1; returns (process, base_url)."""
+    import tempfile
+    port = free_port()
+    log = tempfile.NamedTemporaryFile(prefix="llama_server_", suffix=".log", delete=False)
+    # The server logs a lot: to a file, never a pipe nobody reads (a full pipe blocks it).
+    proc = subprocess.Popen([sys.executable, "-m", "llama_cpp.server", "--model", model_path, "--host", "127.0.0.1",
+                             "--port", str(port), "--n_ctx", "4096", "--model_alias", "smollm2"],
+                            stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if proc.poll() is not None:
+            raise RuntimeError(f"llama_cpp.server exited: {open(log.name).read()[-2000:]}")
+        try:
+            urllib.request.urlopen(url + "/v1/models", timeout=1)
+            return proc, url + "/v1"
+        except OSError:
+            time.sleep(0.5)
+    proc.kill()
+    raise RuntimeError("llama_cpp.server did not start")

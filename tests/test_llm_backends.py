@@ -1,0 +1,125 @@
+"""LLM backends: the openai client against a fault server and against a real OpenAI-compatible
+server (llama-cpp-python's, running SmolLM2) on 127.0.0.1; the embedded smollm2 backend; the
+SQLite cache; the noisy-oracle's format."""
+
+import json
+
+import pytest
+
+import readjax.envs
+from experiments import evaluate
+from readjax.planning import prompts
+from readjax.planning.llm import LLMSpecError, make
+from readjax.planning.llm.base import QueryContext
+from readjax.planning.llm.openai_client import OpenAIBackend, OpenAIConfig
+from llm_servers import OK_TEXT, FaultServer, start_llama_server
+
+SECRET = "sk-test-0123456789abcdef"
+MESSAGES = [{"role": "user", "content": "plan"}]
+
+
+@pytest.fixture(scope="module")
+def faults():
+    s = FaultServer()
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def key(monkeypatch):
+    monkeypatch.setenv("READJAX_TEST_KEY", SECRET)
+
+
+def _backend(url, **kw):
+    cfg = dict(model="m", base_url=url, api_key_env="READJAX_TEST_KEY", retries=2, backoff=0.01, timeout=0.5)
+    cfg.update(kw)
+    return OpenAIBackend(OpenAIConfig(**cfg))
+
+
+@pytest.mark.parametrize("mode,expect,tries", [("500", "HTTP 500", 3), ("429", "HTTP 429", 3),
+                                               ("garbage", "malformed", 3), ("hang", "Timeout", 3),
+                                               ("401", "HTTP 401", 1)])
+def test_faults_become_recorded_failures_after_retries(faults, key, mode, expect, tries):
+    before = faults.hits.get(mode, 0)
+    c = _backend(faults.base_url(mode)).complete(MESSAGES)
+    assert not c.ok and expect in c.error and c.text == ""
+    assert faults.hits[mode] - before == tries
+    assert SECRET not in c.error and SECRET in faults.headers_seen[-1]   # the key went out, never back in
+
+
+def test_retries_heal_a_flaky_server(faults, key):
+    c = _backend(faults.base_url("flaky")).complete(MESSAGES)
+    assert c.ok and c.text == OK_TEXT and (c.prompt_tokens, c.completion_tokens) == (11, 7)
+
+
+def test_a_sweep_against_a_failing_server_records_and_goes_on(faults, key, tmp_path):
+    cfg = evaluate.EvaluateConfig(task=("overcooked/cramped_room",), method=("central",), llm="openai:m",
+                                  base_url=faults.base_url("500"), api_key_env="READJAX_TEST_KEY", seeds=2,
+                                  max_replans=0, llm_retries=0, out=str(tmp_path), progress=False)
+    rows = evaluate.main(cfg=cfg)
+    eps = [json.loads(l) for l in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert len(eps) == 2 and all(e["failed_queries"] == e["nq"] == 20 and not e["success"] for e in eps)
+    assert rows[0]["sr"] == 0.0 and rows[0]["failed_queries"] == 20
+    everything = "".join(p.read_text(errors="ignore") for p in tmp_path.rglob("*") if p.is_file())
+    assert SECRET not in everything
+
+
+def test_missing_key_and_bad_specs_are_clear(monkeypatch):
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    with pytest.raises(LLMSpecError, match="OPENAI_API_KEY"):
+        make("openai:gpt-4o-mini")
+    for spec, msg in [("gpt4", "unknown LLM spec"), ("openai:", "model name"), ("noisy-oracle:eps=x", "number"),
+                      ("noisy-oracle:p=1", "eps=E"), ("noisy-oracle:eps=2", "in \\[0, 1\\]")]:
+        with pytest.raises(LLMSpecError, match=msg):
+            make(spec)
+
+
+def test_cache_replays_answers_and_skips_failures(faults, key, tmp_path):
+    from readjax.planning.llm.cache import CachedBackend
+    cached = CachedBackend(_backend(faults.base_url("ok")), tmp_path / "c.sqlite")
+    before = faults.hits.get("ok", 0)
+    ctx = QueryContext(seed=3, step=1)
+    a, b = cached.complete(MESSAGES, context=ctx), cached.complete(MESSAGES, context=ctx)
+    assert not a.cached and b.cached and a.text == b.text == OK_TEXT and faults.hits["ok"] - before == 1
+    assert not cached.complete(MESSAGES, context=QueryContext(seed=4, step=1)).cached    # another seed samples anew
+    failing = CachedBackend(_backend(faults.base_url("500"), retries=0), tmp_path / "c.sqlite")
+    assert not failing.complete(MESSAGES).ok and not failing.complete(MESSAGES).cached
+
+
+# ------------------------------------------------------------ real LLMs (SmolLM2 via llama.cpp)
+@pytest.fixture(scope="module")
+def smollm2_path():
+    pytest.importorskip("llama_cpp", reason="llama-cpp-python is part of the dev install (make test)")
+    from readjax.planning.llm.smollm2 import default_model_path
+    return str(default_model_path())
+
+
+@pytest.fixture(scope="module")
+def llama_server(smollm2_path):
+    proc, url = start_llama_server(smollm2_path)
+    yield url
+    proc.terminate()
+    proc.wait(10)
+
+
+def test_openai_backend_against_a_real_server(llama_server):
+    env = readjax.envs.make("overcooked/cramped_room")
+    backend = make("openai:smollm2", base_url=llama_server, constrain="llama-cpp", temperature=0.7)
+    messages = [{"role": "system", "content": prompts.system_prompt(env)},
+                {"role": "user", "content": env.describe(env.reset()) + "\nPlan the next joint action."}]
+    c = backend.complete(messages, prompts.output_format(env), QueryContext(seed=0))
+    assert c.ok, c.error
+    assert c.prompt_tokens > 100 and c.completion_tokens > 0
+    joint = env.parse(c.text)           # the grammar made the server answer in the action syntax
+    assert joint.shape == (2,)
+
+
+def test_embedded_smollm2_answers_parse_under_the_grammar(smollm2_path):
+    env = readjax.envs.make("overcooked/cramped_room")
+    llm = make("smollm2")
+    fmt = prompts.output_format(env, lead=("Thought:",))
+    for seed in range(3):
+        c = llm.complete([{"role": "system", "content": prompts.system_prompt(env)},
+                          {"role": "user", "content": env.describe(env.reset())}], fmt, QueryContext(seed=seed))
+        assert c.ok and c.text.startswith("Thought: ")
+        assert env.parse(c.text).shape == (2,)

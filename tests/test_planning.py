@@ -1,0 +1,121 @@
+"""The planning loop end to end with the SIMULATED noisy-oracle LLM: every method, the evaluate
+command (files, resume), and the paper's two claims measured with enough seeds to matter."""
+
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import readjax.envs
+from readjax.critic import collect as C
+from readjax.critic import text_encoder
+from readjax.critic.model import ModelConfig
+from readjax.critic.score import Critic
+from readjax.critic.train import TrainConfig, fit
+from readjax.planning import episode, methods, prompts
+from readjax.planning.llm import make as make_llm
+from readjax.planning.llm.base import OutputFormat
+from readjax.planning.planner import PlannerConfig, relax
+
+TASK = "overcooked/cramped_room"
+
+
+@pytest.fixture(scope="module")
+def critic(tmp_path_factory):
+    """A small critic on expert data (the paper's Overcooked setting), trained here."""
+    env = readjax.envs.make(TASK)
+    cfg = C.CollectConfig(behavior="expert")
+    data = C.collect(env, jax.random.key(0), 6000, cfg)
+    table = text_encoder.action_table(env)
+    params, _ = fit(data, table, ModelConfig(), TrainConfig(steps=3000, chunk=1500, batch=256),
+                    tmp_path_factory.mktemp("critic"), progress=False)
+    return Critic(env, params, table, cfg.gamma)
+
+
+@pytest.fixture(scope="module")
+def oracle():
+    return make_llm("noisy-oracle:eps=0.3")
+
+
+def test_output_format_matches_what_the_parser_reads():
+    env = readjax.envs.make(TASK)
+    fmt = prompts.output_format(env, lead=("Thought:",), decision=True)
+    import re
+    text = "Thought: go\nEXECUTE\nNAME Agent0 ACTION north\nNAME Agent1 ACTION interact\n"
+    assert re.fullmatch(fmt.regex(), text)
+    assert env.parse(text).tolist() == [0, 5]
+    g = fmt.gbnf()
+    assert 'root ::= lead0 decision agent0 agent1' in g and '"NAME Agent1 ACTION "' in g
+    assert isinstance(OutputFormat(("A",), ("x",)).regex(), str)
+
+
+def test_threshold_relaxes_after_failed_attempts():
+    assert relax(0.4) == 0.2 and relax(-0.2) == -0.4 and relax(0.0) == 0.0
+
+
+@pytest.mark.parametrize("method", list(methods.METHODS))
+def test_every_method_runs_a_full_episode(method, critic, oracle):
+    env = critic.env
+    planner = methods.make(method, env, oracle, critic if method in methods.NEEDS_CRITIC else None)
+    ep = episode.run_episode(env, planner, seed=1)
+    assert ep["method"] == method and ep["simulated"] and ep["llm"] == "noisy-oracle:eps=0.3"
+    assert 1 <= ep["steps_executed"] <= 20 and ep["es"] in (ep["steps_executed"], 20)
+    assert ep["nq"] == sum(len(s["queries"]) for s in ep["steps"]) >= ep["steps_executed"]
+    for s in ep["steps"]:
+        assert len(s["joint_action"]) == 2 and all(0 <= a < 6 for a in s["joint_action"])
+        assert len(s["features"]) == 139
+    if method.startswith("read"):
+        assert all(s["scores"] for s in ep["steps"])
+    if method.endswith("single"):   # no refinement: a re-ask only after an unreadable answer
+        assert all(len(s["scores"]) == (2 if method == "read-s-single" else 1) for s in ep["steps"])
+    json.dumps(ep)
+
+
+def test_read_needs_a_critic(oracle):
+    with pytest.raises(ValueError, match="--critic"):
+        methods.make("read-j", readjax.envs.make(TASK), oracle)
+    with pytest.raises(KeyError, match="the methods are"):
+        methods.make("read-x", readjax.envs.make(TASK), oracle)
+
+
+def test_refinement_feedback_uses_the_papers_words(critic, oracle):
+    planner = methods.make("read-j", critic.env, oracle, critic, PlannerConfig(threshold=10.0, max_replans=2))
+    planner.begin_episode(0)
+    plan = planner.plan(critic.env.reset(), 0)
+    assert len(plan.queries) == 3 and not plan.accepted        # nothing passes an unreachable threshold
+    fb = [f for f in plan.feedback if f.startswith("[Evaluation Score]")]
+    assert fb and "The score is low and the plan needs to be changed!" in fb[0]
+    assert "you must change your action to raise the advantage score over 10!" in fb[0]
+    assert "over 5!" in fb[1]            # halved after the failed attempt
+    best = int(np.argmax(plan.scores))   # the best-scoring proposal is executed
+    assert float(critic.joint_advantage(critic.env.reset(), plan.joint_action)) == pytest.approx(plan.scores[best])
+
+
+def _fisher_one_sided(a_succ, a_n, b_succ, b_n) -> float:
+    """P(A's successes >= a_succ) under no difference, for the total successes fixed."""
+    k, n = a_succ + b_succ, a_n + b_n
+    total = math.comb(n, k)
+    return sum(math.comb(a_n, i) * math.comb(b_n, k - i) for i in range(a_succ, min(a_n, k) + 1)) / total
+
+
+def _sr(method, critic, oracle, seeds):
+    eps = [episode.run_episode(critic.env, methods.make(method, critic.env, oracle,
+                                                        critic if method in methods.NEEDS_CRITIC else None), s)
+           for s in range(seeds)]
+    return sum(e["success"] for e in eps), float(np.mean([e["es"] for e in eps])), float(np.mean([e["nq"] for e in eps]))
+
+
+SEEDS = 40
+
+
+def test_read_j_beats_central_plan_and_refinement_beats_single_step(critic, oracle):
+    """The paper's claims on the same simulated LLM (eps = 0.3 per action), one-sided Fisher tests."""
+    j, j_es, j_nq = _sr("read-j", critic, oracle, SEEDS)
+    c, c_es, c_nq = _sr("central", critic, oracle, SEEDS)
+    single, s_es, _ = _sr("read-j-single", critic, oracle, SEEDS)
+    print(f"\nSR over {SEEDS} seeds: read-j {j} (ES {j_es:.1f}, NQ {j_nq:.1f}), central {c} (ES {c_es:.1f}, "
+          f"NQ {c_nq:.1f}), read-j-single {single} (ES {s_es:.1f})")
+    assert _fisher_one_sided(j, SEEDS, c, SEEDS) < 0.05 or (j == c and j_es < c_es)
+    assert _fisher_one_sided(j, SEEDS, single, SEEDS) < 0.05 or (j == single and j_es < s_es)
