@@ -26,10 +26,10 @@ class DemoConfig:
     task: str = "overcooked/cramped_room"
     llm: str = "smollm2"
     method: tuple[str, ...] = ("read-j", "central")
-    seeds: int = 3
-    max_replans: Optional[int] = 3
-    critic_episodes: int = 10_000
-    critic_steps: int = 4000
+    seeds: int = 2
+    max_replans: Optional[int] = 1
+    critic_episodes: int = 5000
+    critic_steps: int = 3000
     critic_batch: int = 256
     out: str = "outputs/demo"
 

@@ -56,6 +56,16 @@ def _key(ep: dict) -> tuple:
     return (ep["task"], ep["method"], int(ep["seed"]), ep.get("disturb_at"), ep["llm"])
 
 
+def drop_partial_line(path: Path) -> None:
+    """A crash mid-write leaves a line without its newline: cut it off (that episode runs again)."""
+    if not path.exists() or path.stat().st_size == 0:
+        return
+    with open(path, "rb+") as fh:
+        data = fh.read()
+        if not data.endswith(b"\n"):
+            fh.truncate(data.rfind(b"\n") + 1)
+
+
 def load_episodes(path: Path) -> list[dict]:
     """Finished episodes; a line cut short by a crash is dropped (its episode runs again)."""
     if not path.exists():
@@ -98,6 +108,7 @@ def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
                    temperature=cfg.temperature, timeout=cfg.llm_timeout, retries=cfg.llm_retries, cache=out / "llm_cache.sqlite" if cfg.cache else None)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
     path = out / "episodes.jsonl"
+    drop_partial_line(path)
     done = {_key(e) for e in load_episodes(path)}
     todo = [(t, m, s) for t in cfg.task for m in cfg.method for s in range(cfg.first_seed, cfg.first_seed + cfg.seeds)
             if (t, m, s, cfg.disturb_at, llm.name) not in done]

@@ -1,6 +1,7 @@
 """The planning loop end to end with the SIMULATED noisy-oracle LLM: every method, the evaluate
 command (files, resume), and the paper's two claims measured with enough seeds to matter."""
 
+import dataclasses
 import json
 import math
 
@@ -119,3 +120,54 @@ def test_read_j_beats_central_plan_and_refinement_beats_single_step(critic, orac
           f"NQ {c_nq:.1f}), read-j-single {single} (ES {s_es:.1f})")
     assert _fisher_one_sided(j, SEEDS, c, SEEDS) < 0.05 or (j == c and j_es < c_es)
     assert _fisher_one_sided(j, SEEDS, single, SEEDS) < 0.05 or (j == single and j_es < s_es)
+
+
+def test_disturbance_resets_the_env_and_only_roco_p_is_told(oracle):
+    env = readjax.envs.make(TASK)
+    start = np.asarray(jax.jit(env.features)(env.reset())).round(6).tolist()
+    for method, told in [("roco-p", True), ("roco", False), ("central", False)]:
+        planner = methods.make(method, env, oracle)
+        ep = episode.run_episode(env, planner, seed=0, disturb_at=3)
+        assert ep["steps"][3]["features"] == start and ep["steps"][2]["features"] != start
+        assert any("reset" in n for n in planner.notes) == told
+        assert ep["disturb_at"] == 3
+
+
+def test_evaluate_writes_results_resumes_and_logs_train_a_critic(tmp_path, oracle):
+    from experiments import evaluate
+    from readjax.critic.dataset import Dataset
+    cfg = evaluate.EvaluateConfig(task=(TASK,), method=("central", "react"), llm="noisy-oracle", seeds=2,
+                                  out=str(tmp_path), progress=False)
+    evaluate.main(cfg=cfg)
+    path = tmp_path / "episodes.jsonl"
+    first = path.read_text().splitlines()
+    assert len(first) == 4
+    # A crash mid-write leaves a cut line; the rerun drops it, keeps the 4 episodes and adds the new seed.
+    with open(path, "a") as fh:
+        fh.write(first[0][: len(first[0]) // 2])
+    rows = evaluate.main(cfg=dataclasses.replace(cfg, seeds=3, concurrency=2))
+    eps = evaluate.load_episodes(path)
+    keys = [evaluate._key(e) for e in eps]
+    assert len(eps) == 6 and len(set(keys)) == 6
+    assert path.read_text().splitlines()[:4] == first          # nothing rewritten
+    assert {r["method"]: r["seeds"] for r in rows} == {"central": 3, "react": 3}
+    summary = json.loads((tmp_path / "summary.json").read_text())["rows"]
+    assert all(r["simulated"] and 0 <= r["sr"] <= 1 and r["nq"] >= 1 for r in summary)
+    assert "SIMULATED" in (tmp_path / "summary.md").read_text()
+    assert (tmp_path / "summary.png").stat().st_size > 1000
+    # The planner's own episodes are critic data (the paper's mu).
+    data = Dataset.from_episodes(path, gamma=0.8, task=TASK)
+    assert len(data) == sum(e["steps_executed"] for e in eps) and data.features.shape[1] == 139
+
+
+def test_evaluate_rejects_bad_input_clearly(tmp_path):
+    from experiments import evaluate
+    with pytest.raises(SystemExit, match="the methods are"):
+        evaluate.main(["--method", "read-x", "--llm", "noisy-oracle", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="need a critic"):
+        evaluate.main(["--method", "read-j", "--llm", "noisy-oracle", "--out", str(tmp_path)])
+    with pytest.raises(KeyError, match="overcooked/cramped_room"):
+        evaluate.main(["--task", "overcooked/cramped", "--llm", "noisy-oracle", "--out", str(tmp_path)])
+    with pytest.raises(FileNotFoundError, match="train_critic"):
+        evaluate.main(["--method", "read-j", "--llm", "noisy-oracle", "--critic", str(tmp_path / "none"),
+                       "--out", str(tmp_path)])

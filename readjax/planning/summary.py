@@ -70,6 +70,8 @@ def figure(rows: list[dict], path: str | Path) -> None:
         ax.set_xticks([i + width * (len(methods) - 1) / 2 for i in range(len(tasks))])
         ax.set_xticklabels([t.split("/")[-1] for t in tasks], rotation=20)
         ax.set_title(label)
+        if key == "sr":
+            ax.set_ylim(0, 1.05)
     axes[0].legend(fontsize=7)
     if any(r["simulated"] for r in rows):
         fig.suptitle("SIMULATED LLM (noisy-oracle)", color="red")

@@ -10,6 +10,7 @@ CMAKE_ARGS="-DGGML_NATIVE=OFF -DGGML_AVX512=OFF -DGGML_AMX_INT8=OFF -DGGML_AMX_T
 from __future__ import annotations
 
 import dataclasses
+import os
 import threading
 import time
 from pathlib import Path
@@ -24,7 +25,7 @@ class SmolLM2Config:
     temperature: float = 0.7
     max_tokens: int = 96
     n_ctx: int = 4096
-    threads: int | None = None
+    threads: int | None = None      # default: every core (llama-cpp-python's own default is half)
 
 
 def default_model_path() -> Path:
@@ -57,7 +58,9 @@ class SmolLM2Backend:
         if not path.exists():
             raise LLMSpecError(f"model file {path} does not exist")
         self.name = "smollm2" if cfg.model_path is None else f"smollm2:{path.name}"
-        self._llm = llama_cpp.Llama(model_path=str(path), n_ctx=cfg.n_ctx, n_threads=cfg.threads, verbose=False)
+        threads = cfg.threads or os.cpu_count() or 1
+        self._llm = llama_cpp.Llama(model_path=str(path), n_ctx=cfg.n_ctx, n_threads=threads,
+                                    n_threads_batch=threads, verbose=False)
         self._grammars: dict[str, object] = {}
         self._lock = threading.Lock()   # one llama context: one query at a time
 
