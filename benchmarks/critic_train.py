@@ -5,7 +5,7 @@ The critic: a 3-agent task (8 subset heads), input 3*384 + 64 state features, on
 256, batch 32, Adam lr 1e-3, MSE to a return; random data resident on the device.
   jax           readjax.critic.train.make_train_chunk: all heads stacked, the factorised first
                 layer (readjax.critic.model.apply), one jitted step, `chunk` steps per call
-                under lax.scan (unrolled; --variants times the alternatives)
+                under lax.scan (--variants times the alternatives)
   torch-loop    how the paper's code would be written: one nn.Module + Adam per head, Python
                 loop over steps and heads
   torch-stacked the strongest PyTorch version: heads stacked into batched matmuls, one Adam
@@ -175,7 +175,7 @@ def main(argv=None):
     ap.add_argument("--torch-steps", type=int, default=300)
     ap.add_argument("--collect-batch", type=int, default=4096)
     ap.add_argument("--variants", action="store_true",
-                    help="also time readjax's design choices: dense forward, scan unroll 1/4/16, flat Adam")
+                    help="also time readjax's design choices: dense forward, scan unroll 4/8/16, flat Adam")
     args = ap.parse_args(argv)
     import torch
     device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -184,7 +184,7 @@ def main(argv=None):
     variants = []
     if args.variants:
         for name, kw in [("dense masked-concatenation forward (the paper's literal input)", dict(dense=True)),
-                         ("scan unroll 1", dict(unroll=1)), ("scan unroll 4", dict(unroll=4)),
+                         ("scan unroll 4", dict(unroll=4)), ("scan unroll 8", dict(unroll=8)),
                          ("scan unroll 16", dict(unroll=16)), ("Adam on one flat vector", dict(flat_adam=True))]:
             v, c = jax_steps_per_second(args.jax_steps, **kw)
             print(f"jax variant {name}: {v:,.0f} steps/s (compile {c:.1f}s)", flush=True)

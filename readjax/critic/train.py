@@ -33,7 +33,7 @@ class TrainConfig:
     steps: int = 900_000      # the paper's 9e5 iterations
     chunk: int = 10_000       # steps per jitted call (progress, logging, checkpoint granularity)
     held_out: float = 0.1     # fraction of episodes kept out for MSE / R^2
-    unroll: int = 8           # steps per scan-loop iteration: same results, less GPU loop overhead
+    unroll: int = 1           # steps per scan-loop iteration (same results; >1 may cut GPU loop overhead)
     seed: int = 0
 
 
