@@ -30,9 +30,10 @@ N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS = 3, 384, 64, 256, 32, 65536
 
 
 def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, dense: bool = False,
-                         flat_adam: bool = False) -> tuple[float, float]:
+                         flat_adam: bool | None = None) -> tuple[float, float]:
     """readjax's training chunk; `dense` swaps in the paper's literal masked-concatenation forward,
-    `flat_adam` runs Adam on one flattened parameter vector (optax.flatten)."""
+    `flat_adam` forces Adam on one flattened parameter vector (optax.flatten) on or off (readjax's
+    default: on for GPUs only); `unroll` overrides readjax's per-backend scan unroll."""
     import optax
     from readjax.critic import model as M
     from readjax.critic import train as T
@@ -46,8 +47,9 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
     if unroll is not None:
         cfg = dataclasses.replace(cfg, unroll=unroll)
     tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
-    if flat_adam:
-        tx = optax.flatten(tx)
+    if flat_adam is not None and flat_adam != T.on_gpu():
+        adam = optax.adam(optax.cosine_decay_schedule(cfg.lr, cfg.steps))
+        tx = optax.flatten(adam) if flat_adam else adam
         state = state.replace(opt_state=tx.init(state.params))
     run = T.make_train_chunk(tx, jnp.asarray(M.subset_masks(N_AGENTS)), table, data, cfg,
                              apply=M.reference_apply if dense else M.apply)
@@ -175,17 +177,26 @@ def main(argv=None):
     ap.add_argument("--torch-steps", type=int, default=300)
     ap.add_argument("--collect-batch", type=int, default=4096)
     ap.add_argument("--variants", action="store_true",
-                    help="also time readjax's design choices: dense forward, scan unroll 4/8/16, flat Adam")
+                    help="also time readjax's design choices: dense forward, scan unroll 1/16, flat Adam")
+    ap.add_argument("--sweep-unroll", type=int, nargs="*", default=[],
+                    help="only time readjax at these scan unrolls, plain and with flat Adam, and exit")
     args = ap.parse_args(argv)
+    if args.sweep_unroll:
+        for u in args.sweep_unroll:
+            for flat in (False, True):
+                v, c = jax_steps_per_second(args.jax_steps, unroll=u, flat_adam=flat)
+                print(f"| unroll {u}{', flat Adam' if flat else ''} | {v:,.0f} | compile {c:.1f}s |", flush=True)
+        return 0
     import torch
     device = "cuda" if torch.cuda.is_available() else "cpu"
     jx, compile_s = jax_steps_per_second(args.jax_steps)
     print(f"jax: {jx:,.0f} steps/s (compile {compile_s:.1f}s)", flush=True)
     variants = []
     if args.variants:
+        gpu = jax.default_backend() == "gpu"
         for name, kw in [("dense masked-concatenation forward (the paper's literal input)", dict(dense=True)),
-                         ("scan unroll 4", dict(unroll=4)), ("scan unroll 8", dict(unroll=8)),
-                         ("scan unroll 16", dict(unroll=16)), ("Adam on one flat vector", dict(flat_adam=True))]:
+                         ("scan unroll 1", dict(unroll=1)), ("scan unroll 16", dict(unroll=16)),
+                         ("Adam per leaf" if gpu else "Adam on one flat vector", dict(flat_adam=not gpu))]:
             v, c = jax_steps_per_second(args.jax_steps, **kw)
             print(f"jax variant {name}: {v:,.0f} steps/s (compile {c:.1f}s)", flush=True)
             variants.append((name, v))

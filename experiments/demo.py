@@ -1,7 +1,7 @@
 """`make demo`: the whole pipeline, offline, in minutes on a laptop CPU.
 
 1. Train a small ReAd critic on overcooked/cramped_room (expert data, as the paper's).
-2. Evaluate ReAd-J against Central Plan with the embedded SmolLM2-135M on a few seeds.
+2. Evaluate ReAd-J against Central Plan with the embedded SmolLM2-135M (`--seeds N` for more).
 3. Print the SR / ES / NQ table and write OUT/eval/summary.{json,md,png}.
 
 The demo's settings are smaller than the paper's (fewer critic steps and seeds, at most
@@ -26,7 +26,7 @@ class DemoConfig:
     task: str = "overcooked/cramped_room"
     llm: str = "smollm2"
     method: tuple[str, ...] = ("read-j", "central")
-    seeds: int = 2
+    seeds: int = 1                  # SmolLM2 takes ~3.5 s a query here: one seed per method fits 10 minutes
     max_replans: Optional[int] = 1
     critic_episodes: int = 5000
     critic_steps: int = 3000

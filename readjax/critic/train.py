@@ -33,7 +33,7 @@ class TrainConfig:
     steps: int = 900_000      # the paper's 9e5 iterations
     chunk: int = 10_000       # steps per jitted call (progress, logging, checkpoint granularity)
     held_out: float = 0.1     # fraction of episodes kept out for MSE / R^2
-    unroll: int = 1           # steps per scan-loop iteration (same results; >1 may cut GPU loop overhead)
+    unroll: int = 0           # steps per scan-loop iteration; 0: by backend (GPU_SETTINGS); same results
     seed: int = 0
 
 
@@ -43,6 +43,15 @@ class TrainState:
     opt_state: Any
     key: jax.Array
     step: jax.Array
+
+
+# Measured on an H100 (docs/benchmarks.md): unrolling 16 steps per loop iteration and running Adam on one
+# flattened vector lift training from 17.2k to 20.0k steps/s; on the CPU both are slower.
+GPU_UNROLL, CPU_UNROLL = 16, 1
+
+
+def on_gpu() -> bool:
+    return jax.default_backend() == "gpu"
 
 
 def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainConfig,
@@ -66,7 +75,8 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
         # The whole chunk's batch indices are drawn up front: one RNG call instead of one per step.
         key, k = jax.random.split(state.key)
         idx = jax.random.randint(k, (steps, cfg.batch), 0, n)
-        state, losses = jax.lax.scan(one_step, state.replace(key=key), idx, unroll=cfg.unroll)
+        unroll = cfg.unroll or (GPU_UNROLL if on_gpu() else CPU_UNROLL)
+        state, losses = jax.lax.scan(one_step, state.replace(key=key), idx, unroll=unroll)
         return state, losses
 
     return jax.jit(chunk, static_argnums=1, donate_argnums=0)
@@ -78,6 +88,8 @@ def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: M.ModelConf
         raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {cfg.lr_schedule!r}")
     lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps) if cfg.lr_schedule == "cosine" else cfg.lr
     tx = optax.adam(lr)
+    if on_gpu():     # the same elementwise update over one vector: fewer kernels per step
+        tx = optax.flatten(tx)
     return tx, TrainState(params, tx.init(params), jax.random.key(cfg.seed + 1), jnp.zeros((), jnp.int32))
 
 
