@@ -8,6 +8,7 @@ what happened. The runner (`episode.py`) owns the environment; planners never st
 from __future__ import annotations
 
 import dataclasses
+
 import jax
 import numpy as np
 
@@ -18,7 +19,7 @@ from readjax.planning.llm.base import Completion, OutputFormat, QueryContext
 # Per-task refinement thresholds (alpha) in critic units (a delivery is 1 on Overcooked): slightly
 # below zero, where the behaviour policy's own actions score (docs/planning.md has the measurement).
 THRESHOLDS = {"overcooked": -0.02}
-MAX_REPLANS = {"overcooked": 15, "sort": 10}      # per step (paper: 15, 10 on Sort Cubes)
+MAX_REPLANS = {"sort": 10}      # per step; the paper's 15 elsewhere
 
 
 @dataclasses.dataclass(frozen=True)

@@ -26,14 +26,19 @@ ASK_AGENT = ("You are {who}. {before}Propose {who}'s next action that maximises 
              "{who}'s action (how much it improves the expected return).")
 
 
-class ReAdJ(Planner):
-    method, needs_critic, history = "read-j", True, "last"
+class _ReAd(Planner):
+    """What both ReAd planners share: a critic, the last round as history, the single-step ablation."""
+    needs_critic, history = True, "last"
 
     def __init__(self, *a, single_step: bool = False, **kw):
         super().__init__(*a, **kw)
         self.single_step = single_step
         if single_step:
-            self.method = "read-j-single"
+            self.method += "-single"
+
+
+class ReAdJ(_ReAd):
+    method = "read-j"
 
     def plan(self, state, t: int) -> StepPlan:
         env, log, scores, feedback = self.env, [], [], []
@@ -66,14 +71,8 @@ class ReAdJ(Planner):
         return StepPlan(best[0] if best else self.wait(), log, scores, feedback, accepted=False)
 
 
-class ReAdS(Planner):
-    method, needs_critic, history = "read-s", True, "last"
-
-    def __init__(self, *a, single_step: bool = False, **kw):
-        super().__init__(*a, **kw)
-        self.single_step = single_step
-        if single_step:
-            self.method = "read-s-single"
+class ReAdS(_ReAd):
+    method = "read-s"
 
     def plan(self, state, t: int) -> StepPlan:
         env, log, scores, feedback = self.env, [], [], []

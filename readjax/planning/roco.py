@@ -53,8 +53,6 @@ class RoCo(Planner):
                 return StepPlan(plan, log, [], feedback, accepted=True)
             problem_text = prompts.physical_feedback(bad, prompts.plan_line(env, plan))
             feedback.append(problem_text)
-            if len(log) >= (self.cfg.replans(env) + 1) * self.cfg.max_dialog_calls:
-                break
         return StepPlan(last if last is not None else self.wait(), log, [], feedback, accepted=False)
 
 
