@@ -39,6 +39,17 @@ def _register_overcooked() -> None:
         register(f"overcooked/{layout}", partial(overcooked.make, layout))
 
 
+def _register_rocobench() -> None:
+    from functools import partial
+
+    from readjax.envs.rocobench import LEVELS, make as roco_make
+
+    for family, levels in LEVELS.items():
+        for level in levels:
+            register(f"{family}/{level}", partial(roco_make, family, level))
+
+
 _register_overcooked()
+_register_rocobench()
 
 __all__ = ["ParseError", "UnknownTaskError", "make", "names", "register"]

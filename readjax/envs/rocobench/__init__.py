@@ -1,0 +1,24 @@
+"""DV-RoCoBench (Sweep Floor, Make Sandwich, Sort Cubes; 14 levels) simulated in MuJoCo / MJX.
+
+Modules are imported lazily by `make`, so importing the registry does not build scenes.
+"""
+
+from __future__ import annotations
+
+import os
+
+# MuJoCo picks its OpenGL backend when it is first imported: headless EGL unless the user chose.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+LEVELS = {
+    "sweep": ("Y1_G1", "Y1_G2", "Y2_G2", "Y2_G3", "Y3_G3"),
+    "sandwich": ("recipe1", "recipe2", "recipe3", "recipe4"),
+    "sort": ("sort1", "sort2", "sort3", "sort4", "sort5"),
+}
+
+
+def make(family: str, level: str, **overrides):
+    """`readjax.envs.make("<family>/<level>", horizon=...)` lands here."""
+    import importlib
+    module = importlib.import_module(f"readjax.envs.rocobench.{family}")
+    return module.make(level, **overrides)

@@ -1,0 +1,35 @@
+"""Offscreen images of a tabletop scene with MuJoCo's renderer.
+
+OpenGL comes from EGL by default (Mesa's software EGL on a CPU machine, the driver's on a GPU),
+or from OSMesa with ``MUJOCO_GL=osmesa``. Where neither works, `render` raises
+`RenderUnavailable` with the reason, and callers (the demo's GIF, tests) skip cleanly.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+
+class RenderUnavailable(RuntimeError):
+    """No offscreen OpenGL context could be made here."""
+
+
+_RENDERERS: dict = {}
+
+
+def render(env, state, width: int = 480, height: int = 360) -> np.ndarray:
+    import mujoco
+    key = (id(env.mj_model), width, height)
+    if key not in _RENDERERS:
+        try:
+            _RENDERERS[key] = mujoco.Renderer(env.mj_model, height, width)
+        except Exception as e:  # no display, no EGL/OSMesa library, no context
+            raise RenderUnavailable(
+                f"offscreen rendering is not available (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}): "
+                f"{type(e).__name__}: {e}. Install Mesa's EGL (libegl-mesa0) or OSMesa (libosmesa6) "
+                "and set MUJOCO_GL=egl or osmesa.") from e
+    r = _RENDERERS[key]
+    r.update_scene(env.mj_data(state), camera="overview")
+    return r.render().copy()
