@@ -74,7 +74,7 @@ def build_xml(spec: SceneSpec) -> str:
   <worldbody>
     <light pos="0 0 2.5" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>
     <light pos="1 -1 2" dir="-0.4 0.4 -1" diffuse="0.3 0.3 0.3"/>
-    <camera name="overview" pos="0 -1.35 1.35" xyaxes="1 0 0 0 0.7 0.7"/>
+    <camera name="overview" pos="0 -1.05 1.0" xyaxes="1 0 0 0 0.72 0.69"/>
     <geom name="table" type="plane" size="1.2 1.0 0.05" material="table" contype="1" conaffinity="2"/>
     {spec.decor}
     {"".join(bodies)}

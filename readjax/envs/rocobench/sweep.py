@@ -237,7 +237,12 @@ class SweepFloor(B.RocoEnv):
         lines.append(f"Time step: {int(state.time)} of {self.params.horizon}")
         return "\n".join(lines)
 
+    def extra_targets(self):
+        return ("dustpan", "broom", "trash_bin", "table")
+
     def shape_hint(self, words):
+        if words[0] in ("move", "sweep"):
+            return f"the target of {words[0].upper()} must be a cube, e.g. '{words[0].upper()} yellow_cube_1'"
         return "e.g. 'MOVE yellow_cube_1', 'SWEEP yellow_cube_1', 'DUMP'"
 
     def violation_line(self, agent, action, code) -> str:
