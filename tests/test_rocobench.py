@@ -1,0 +1,283 @@
+"""DV-RoCoBench in MuJoCo: every level resets, verifies and steps; the expert solves every level in
+its fewest steps; each rule violation is detected and not simulated; MJX (jit + vmap) and C MuJoCo
+give the same symbolic outcome; reset_random states are legal, varied and solvable; parse errors
+say what is wrong. Episodes step in C MuJoCo (`step_host`); MJX is compiled once per family."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import readjax.envs as E
+from readjax.envs.errors import ParseError
+from readjax.envs.rocobench import LEVELS, base as B
+
+FEWEST_STEPS = {
+    "sweep/Y1_G1": 5, "sweep/Y1_G2": 7, "sweep/Y2_G2": 9, "sweep/Y2_G3": 11, "sweep/Y3_G3": 13,
+    "sandwich/recipe1": 4, "sandwich/recipe2": 6, "sandwich/recipe3": 8, "sandwich/recipe4": 10,
+    "sort/sort1": 1, "sort/sort2": 2, "sort/sort3": 2, "sort/sort4": 3, "sort/sort5": 4,
+}
+ALL = tuple(f"{f}/{lv}" for f, lvs in LEVELS.items() for lv in lvs)
+
+
+@functools.lru_cache(maxsize=None)
+def env_of(name):
+    env = E.make(name)
+    env._jit = {"expert": jax.jit(env.expert), "verify": jax.jit(env.verify), "sym": jax.jit(env.symbolic),
+                "features": jax.jit(env.features), "reset_random": jax.jit(env.reset_random)}
+    return env
+
+
+def run_expert(env, state, limit=15):
+    for t in range(limit):
+        state, reward, done, info = env.step_host(state, env._jit["expert"](state))
+        assert not np.asarray(info["violations"]).any(), "the expert broke a rule"
+        if bool(info["success"]):
+            return t + 1, state
+    return None, state
+
+
+def test_registry_lists_all_14_levels():
+    assert set(ALL) <= set(E.names()) and len(ALL) == 14
+    with pytest.raises(KeyError, match="valid names"):
+        E.make("sweep/Y9_G9")
+    with pytest.raises(TypeError, match="unknown parameter"):
+        E.make("sort/sort1", horizn=3)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_expert_solves_every_level_in_its_fewest_steps(name):
+    env = env_of(name)
+    for seed in range(3):
+        s0 = env.reset(jax.random.key(seed))
+        assert env.params.horizon == 15 and int(s0.time) == 0
+        assert not env.solved(env._jit["sym"](s0))
+        steps, final = run_expert(env, s0)
+        assert steps == FEWEST_STEPS[name], (name, seed, steps)
+        assert int(final.time) == steps
+        assert env._jit["features"](final).shape == env._jit["features"](s0).shape
+
+
+@pytest.mark.parametrize("family", tuple(LEVELS))
+def test_seeds_randomise_placements(family):
+    env = env_of(f"{family}/{LEVELS[family][-1]}")
+    qpos = [np.asarray(env.reset(jax.random.key(k)).qpos) for k in range(4)]
+    assert all(not np.allclose(qpos[0], q) for q in qpos[1:])
+
+
+@pytest.mark.parametrize("family", tuple(LEVELS))
+def test_all_wait_changes_nothing_and_earns_zero(family):
+    env = env_of(f"{family}/{LEVELS[family][0]}")
+    s = env.reset(jax.random.key(0))
+    s2, r, done, info = env.step_host(s, np.zeros(env.n_agents, np.int32))
+    assert float(r) == 0.0 and not bool(info["success"])
+    np.testing.assert_array_equal(np.asarray(s2.qpos), np.asarray(s.qpos))
+    np.testing.assert_array_equal(np.asarray(s2.mocap), np.asarray(s.mocap))
+    assert int(s2.time) == 1
+
+
+@pytest.mark.parametrize("family", tuple(LEVELS))
+def test_reset_random_states_are_legal_varied_and_solvable(family):
+    env = env_of(f"{family}/{LEVELS[family][-1]}")
+    states = [env._jit["reset_random"](jax.random.key(k)) for k in range(12)]
+    feats = np.stack([np.asarray(env._jit["features"](s)) for s in states])
+    assert len({f.tobytes() for f in feats}) == 12
+    syms = [jax.device_get(env._jit["sym"](s)) for s in states]
+    if family == "sweep":
+        assert any(s.in_pan.any() for s in syms) and any(s.in_bin.any() for s in syms)
+        assert all(not (s.in_pan | s.in_bin)[~np.asarray(env.target)].any() for s in syms)
+    elif family == "sandwich":
+        assert any(s.prefix > 0 for s in syms) and any((s.held_by >= 0).any() for s in syms)
+        assert all(s.prefix == s.on_board.sum() for s in syms)          # stacks are correct prefixes
+    else:
+        assert all((s.panel >= 0).all() and len(set(s.panel.tolist())) == 3 for s in syms)
+        assert len({tuple(s.panel.tolist()) for s in syms}) > 3
+    for s in states[:3]:
+        steps, _ = run_expert(env, s)
+        assert steps is not None
+
+
+# ------------------------------------------------------------------ violations
+def codes(env, state, text):
+    a = env.parse(text)
+    return np.asarray(env._jit["verify"](state, a)).tolist(), a
+
+
+def assert_not_simulated(env, state, a):
+    s2, r, _, info = env.step_host(state, a)
+    assert np.asarray(info["violations"]).any() and float(r) == 0.0
+    np.testing.assert_array_equal(np.asarray(s2.qpos), np.asarray(state.qpos))
+    np.testing.assert_array_equal(np.asarray(s2.eq), np.asarray(state.eq))
+
+
+def test_sweep_violations():
+    env = env_of("sweep/Y1_G1")
+    s = env.reset(jax.random.key(0))
+    v, a = codes(env, s, "NAME Alice ACTION SWEEP yellow_cube_1\nNAME Bob ACTION DUMP")
+    assert v == [B.CANNOT_DO, B.CANNOT_DO]
+    assert_not_simulated(env, s, a)
+    assert codes(env, s, "NAME Alice ACTION DUMP\nNAME Bob ACTION WAIT")[0] == [B.NOTHING_TO_DUMP, B.OK]
+    assert codes(env, s, "NAME Alice ACTION WAIT\nNAME Bob ACTION SWEEP yellow_cube_1")[0] == [B.OK, B.TOOLS_NOT_AT_CUBE]
+    # Only the broom beside the cube is not enough either.
+    s1, *_ = env.step_host(s, env.parse("NAME Alice ACTION MOVE green_cube_1\nNAME Bob ACTION MOVE yellow_cube_1"))
+    assert codes(env, s1, "NAME Alice ACTION WAIT\nNAME Bob ACTION SWEEP yellow_cube_1")[0] == [B.OK, B.TOOLS_NOT_AT_CUBE]
+    s2, *_ = env.step_host(s, env.parse("NAME Alice ACTION MOVE yellow_cube_1\nNAME Bob ACTION MOVE yellow_cube_1"))
+    assert codes(env, s2, "NAME Alice ACTION MOVE green_cube_1\nNAME Bob ACTION SWEEP yellow_cube_1")[0] == [B.MUST_WAIT, B.OK]
+    s3, r, *_ = env.step_host(s2, env.parse("NAME Alice ACTION WAIT\nNAME Bob ACTION SWEEP yellow_cube_1"))
+    assert float(r) == 1.0                               # the paper's reward: a target cube swept in
+    assert codes(env, s3, "NAME Alice ACTION MOVE yellow_cube_1\nNAME Bob ACTION WAIT")[0] == [B.ALREADY_DONE, B.OK]
+    assert "both the dustpan and the broom" in " ".join(env.violation_text([B.OK, B.TOOLS_NOT_AT_CUBE], [0, 2]))
+
+
+def test_sweep_distractor_is_penalised_and_blocks_success():
+    env = env_of("sweep/Y1_G1")
+    s = env.reset(jax.random.key(1))
+    s, *_ = env.step_host(s, env.parse("NAME Alice ACTION MOVE pink_cube_1\nNAME Bob ACTION MOVE pink_cube_1"))
+    s, r, *_ = env.step_host(s, env.parse("NAME Alice ACTION WAIT\nNAME Bob ACTION SWEEP pink_cube_1"))
+    assert float(r) == -1.0
+    steps, final = run_expert(env, s)             # the expert dumps the targets, and the pink cube with them
+    sym = jax.device_get(env._jit["sym"](final))
+    assert steps is None and sym.in_bin[np.asarray(env.target)].all() and sym.in_bin[env.object_names.index("pink_cube_1")]
+
+
+def test_sandwich_violations():
+    env = env_of("sandwich/recipe1")
+    s = env.reset(jax.random.key(0))
+    sym = jax.device_get(env._jit["sym"](s))
+    right = [f for f, x in zip(env.object_names, sym.xyz[:, 0]) if x > 0]
+    left = [f for f, x in zip(env.object_names, sym.xyz[:, 0]) if x < 0]
+    v, a = codes(env, s, f"NAME Chad ACTION PICK {left[0]}\nNAME Dave ACTION PUT {left[0]} on cutting_board")
+    assert v == [B.UNREACHABLE, B.NOT_HOLDING]
+    assert_not_simulated(env, s, a)
+    assert codes(env, s, f"NAME Chad ACTION PICK {right[0]}\nNAME Dave ACTION PICK {right[0]}")[0] == [B.COLLISION, B.COLLISION]
+    s1, *_ = env.step_host(s, env.parse(f"NAME Chad ACTION PICK {right[0]}\nNAME Dave ACTION PICK {left[0]}"))
+    assert codes(env, s1, f"NAME Chad ACTION PICK {right[1]}\nNAME Dave ACTION WAIT")[0] == [B.HANDS_FULL, B.OK]
+    two = f"NAME Chad ACTION PUT {right[0]} on cutting_board\nNAME Dave ACTION PUT {left[0]} on table"
+    assert codes(env, s1, two)[0] == [B.TWO_PUTS, B.TWO_PUTS]
+    s2, *_ = env.step_host(s1, env.parse(f"NAME Chad ACTION PUT {right[0]} on cutting_board\nNAME Dave ACTION WAIT"))
+    sym2 = jax.device_get(env._jit["sym"](s2))
+    assert sym2.on_board[env.object_names.index(right[0])] and (sym2.held_by == -1).sum() == len(env.object_names) - 1
+    v, a = codes(env, s2, f"NAME Chad ACTION WAIT\nNAME Dave ACTION PUT {left[0]} on cutting_board")
+    assert v == [B.OK, B.OCCUPIED]                     # the board has food: put it on the top food
+    s3, *_ = env.step_host(s2, env.parse(f"NAME Chad ACTION WAIT\nNAME Dave ACTION PUT {left[0]} on {right[0]}"))
+    assert codes(env, s3, f"NAME Chad ACTION PICK {right[0]}\nNAME Dave ACTION WAIT")[0] == [B.OCCUPIED, B.OK]
+    stack = sorted((l, f) for f, l in zip(env.object_names, jax.device_get(env._jit["sym"](s3)).level) if l >= 0)
+    assert [f for _, f in stack] == [right[0], left[0]]
+
+
+def test_sort_violations():
+    env = env_of("sort/sort4")
+    s = env.reset(jax.random.key(0))
+    sym = jax.device_get(env._jit["sym"](s))
+    panel = {c: int(p) + 1 for c, p in zip(env.object_names, sym.panel)}
+    far = next(c for c, p in panel.items() if p > 3)     # a cube outside Alice's reach
+    v, a = codes(env, s, f"NAME Alice ACTION PICK {far} PLACE panel1\nNAME Bob ACTION WAIT\nNAME Chad ACTION WAIT")
+    assert v == [B.UNREACHABLE, B.OK, B.OK]
+    assert_not_simulated(env, s, a)
+    near = [c for c, p in panel.items() if 5 <= p <= 7]
+    if near:
+        c = near[0]
+        t = "panel4" if c != "pink_polygon" else "panel2"
+        assert codes(env, s, f"NAME Alice ACTION WAIT\nNAME Bob ACTION WAIT\nNAME Chad ACTION PICK {c} PLACE panel4")[0][2] \
+            in (B.UNREACHABLE, B.TARGET_PANEL)
+    # Bob may not put a cube on panel4 unless it is the pink one, nor on an occupied panel.
+    cfg = jnp.array([2, 4, 6])                             # blue on panel3, pink on panel5, yellow on panel7
+    s = s.replace(qpos=env.reset(jax.random.key(0)).qpos)
+    xyz, mocap, eq = env._place(jax.random.key(1), cfg), env._home, jnp.zeros(9, bool)
+    s = env._state(xyz, mocap, eq)
+    assert codes(env, s, "NAME Alice ACTION WAIT\nNAME Bob ACTION PICK blue_square PLACE panel4\nNAME Chad ACTION WAIT")[0] \
+        == [B.OK, B.TARGET_PANEL, B.OK]
+    assert codes(env, s, "NAME Alice ACTION WAIT\nNAME Bob ACTION PICK blue_square PLACE panel5\nNAME Chad ACTION WAIT")[0] \
+        == [B.OK, B.OCCUPIED, B.OK]
+    v = codes(env, s, "NAME Alice ACTION PICK blue_square PLACE panel2\nNAME Bob ACTION PICK blue_square PLACE panel4\n"
+                      "NAME Chad ACTION WAIT")[0]
+    assert v[0] == B.COLLISION and v[1] == B.COLLISION
+    s2, r, *_ = env.step_host(s, env.parse("NAME Alice ACTION PICK blue_square PLACE panel2\n"
+                                           "NAME Bob ACTION PICK pink_polygon PLACE panel4\nNAME Chad ACTION PICK yellow_trapezoid PLACE panel6"))
+    assert float(r) == 3.0
+    sym2 = jax.device_get(env._jit["sym"](s2))
+    assert sym2.panel.tolist() == [1, 3, 5] and env.solved(sym2)
+
+
+# ------------------------------------------------------------------ text
+def test_parse_errors_say_what_is_wrong():
+    sweep, sandwich, sort = env_of("sweep/Y1_G1"), env_of("sandwich/recipe1"), env_of("sort/sort1")
+    cases = [
+        (sweep, "NAME Alice ACTION MOVE trash_bin\nNAME Bob ACTION WAIT", "must be a cube"),
+        (sweep, "NAME Alice ACTION JUMP\nNAME Bob ACTION WAIT", "unknown action 'jump'"),
+        (sweep, "NAME Alice ACTION MOVE purple_cube_1\nNAME Bob ACTION WAIT", "unknown object 'purple_cube_1'"),
+        (sweep, "NAME Alice ACTION WAIT", "no action for Bob"),
+        (sweep, "NAME Carol ACTION WAIT\nNAME Bob ACTION WAIT", "unknown robot"),
+        (sandwich, "NAME Chad ACTION PUT ham on ham\nNAME Dave ACTION WAIT", "cannot be put on itself"),
+        (sandwich, "NAME Chad ACTION PICK pizza\nNAME Dave ACTION WAIT", "unknown object 'pizza'"),
+        (sort, "NAME Alice ACTION PICK blue_square\nNAME Bob ACTION WAIT\nNAME Chad ACTION WAIT", "PICK <cube> PLACE <panel>"),
+        (sort, "EXECUTE\nno plan here", "no line of the form"),
+    ]
+    for env, text, message in cases:
+        with pytest.raises(ParseError, match=message):
+            env.parse(text)
+    # RoCo's format with EXECUTE, brackets, case and punctuation are fine; one robot's line alone too.
+    a = sort.parse("EXECUTE\nNAME alice ACTION pick [blue_square] place [panel2].\nNAME Bob ACTION WAIT\nNAME Chad ACTION WAIT")
+    assert [sort.action_names()[i] for i in a] == ["PICK blue_square PLACE panel2", "WAIT", "WAIT"]
+    assert sandwich.action_names()[sandwich.parse("NAME Dave ACTION PUT ham on cutting_board", "Dave")] == \
+        "PUT ham on cutting_board"
+
+
+def test_describe_gives_each_robot_its_partial_view():
+    env = env_of("sort/sort4")
+    s = env.reset(jax.random.key(0))
+    full, bob = env.describe(s), env.describe(s, "Bob")
+    assert "Alice must put blue_square on panel2" in full and "Time step: 0 of 15" in full
+    assert bob.splitlines()[1].startswith("You are Bob") and "you cannot reach it" in bob
+    sweep = env_of("sweep/Y2_G3")
+    text = sweep.describe(sweep.reset(jax.random.key(0)), "Alice")
+    assert "yellow_cube_2" in text.splitlines()[0] and "You are Alice" in text
+
+
+# ------------------------------------------------------------------ MJX against C MuJoCo
+@pytest.mark.parametrize("name", ("sort/sort4", "sweep/Y1_G1", "sandwich/recipe1"))
+def test_mjx_batched_and_c_mujoco_agree(name):
+    """The expert from reset and random actions from reset_random, 4 steps, 4 envs under jit(vmap):
+    the symbolic state after every step equals C MuJoCo's for each env stepped alone."""
+    env = env_of(name)
+    n_env, steps = 4, 4
+    keys = jax.random.split(jax.random.key(7), n_env)
+    starts = [env.reset(keys[0]), env.reset(keys[1]), env._jit["reset_random"](keys[2]), env._jit["reset_random"](keys[3])]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *starts)
+    step = jax.jit(jax.vmap(env.step))
+    rng = np.random.default_rng(0)
+    host = list(starts)
+    n_actions = len(env.action_names())
+    legal_random = 0
+    for t in range(steps):
+        actions = []
+        for i in range(n_env):
+            a = np.asarray(env._jit["expert"](host[i]))
+            if i >= 2 and t % 2 == 0:
+                a = rng.integers(0, n_actions, env.n_agents).astype(np.int32)
+                legal_random += not np.asarray(env._jit["verify"](host[i], a)).any()
+            actions.append(a)
+        batch, r_b, _, info_b = step(batch, jnp.asarray(np.stack(actions)))
+        for i in range(n_env):
+            host[i], r_h, _, info_h = env.step_host(host[i], actions[i])
+            sym_b = jax.device_get(env._jit["sym"](jax.tree.map(lambda x: x[i], batch)))
+            sym_h = jax.device_get(env._jit["sym"](host[i]))
+            for field in ("panel", "held", "in_pan", "in_bin", "on_table", "alice_at", "bob_at", "held_by",
+                          "on_board", "covered", "level", "prefix"):
+                if hasattr(sym_h, field):
+                    np.testing.assert_array_equal(getattr(sym_b, field), getattr(sym_h, field), err_msg=f"{name} env {i} step {t} {field}")
+            assert float(r_b[i]) == float(r_h)
+            np.testing.assert_array_equal(np.asarray(info_b["violations"][i]), np.asarray(info_h["violations"]))
+            np.testing.assert_allclose(np.asarray(batch.qpos[i]), np.asarray(host[i].qpos), atol=0.02)
+
+
+def test_render_gives_an_image_or_skips_with_the_reason():
+    from readjax.envs.rocobench.render import RenderUnavailable
+    env = env_of("sort/sort1")
+    try:
+        img = env.render(env.reset(jax.random.key(0)), 160, 120)
+    except RenderUnavailable as e:
+        pytest.skip(str(e))
+    assert img.shape == (120, 160, 3) and img.dtype == np.uint8 and img.std() > 5
