@@ -51,7 +51,7 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
         adam = optax.adam(optax.cosine_decay_schedule(cfg.lr, cfg.steps))
         tx = optax.flatten(adam) if flat_adam else adam
         state = state.replace(opt_state=tx.init(state.params))
-    run = T.make_train_chunk(tx, jnp.asarray(M.subset_masks(N_AGENTS)), table, data, cfg,
+    run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg,
                              apply=M.reference_apply if dense else M.apply)
     t0 = time.perf_counter()
     state, loss = run(state, steps)

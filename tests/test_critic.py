@@ -93,6 +93,11 @@ def test_factorised_heads_equal_the_papers_masked_concatenation(depth):
     got = M.apply(params, f, other, table, masks)
     np.testing.assert_allclose(got[0], want[0], rtol=1e-5, atol=1e-5)
     assert not np.allclose(got[-1], want[-1])
+    # Only each head's own agents have kernels (3 * 2**2 pairs), and selected heads give their rows.
+    assert params["action_kernel"].shape == (12, 16, 32)
+    heads = (6, 0, 5)
+    np.testing.assert_allclose(M.apply(M.select(params, heads), f, a, table, M.subset_masks(3)[list(heads)]),
+                               np.asarray(want)[list(heads)], rtol=1e-5, atol=1e-5)
 
 
 @pytest.fixture(scope="module")

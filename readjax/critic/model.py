@@ -6,10 +6,13 @@ each agent slot, that agent's action embedding when the agent is in S and zeros 
 paper's n*768+SS input, with 384-d MiniLM embeddings).
 
 The first layer's kernel over that input is stored in two parts, the rows that read the state
-features (``state_kernel``, F x hidden) and those that read each agent's embedding
-(``action_kernel``, n x d x hidden), so that `apply` never builds the masked input: it projects
-the small action-embedding table once per call instead of every sample (docs/critic.md).
-`reference_apply` is the paper's literal form and the tests hold the two equal.
+features (``state_kernel``, F x hidden per head) and those that read an agent's embedding
+(``action_kernel``, d x hidden) for each (head, agent in that head's subset) pair only: the
+rows of agents outside S always multiply zeros, so they never change an output and are not
+stored, trained or checkpointed (half of the first layer: n * 2**(n-1) pairs instead of n * 2**n).
+`apply` never builds the masked input: it projects the small action-embedding table once per
+call instead of every sample (docs/critic.md). `reference_apply` is the paper's literal form and
+the tests hold the two equal.
 """
 
 from __future__ import annotations
@@ -65,9 +68,20 @@ def create(n_agents: int, feature_dim: int, embed_dim: int, cfg: ModelConfig, se
     return make(nnx.Rngs(seed))
 
 
+def pairs(n_agents: int) -> tuple[np.ndarray, np.ndarray]:
+    """(head, agent) of every stored action kernel: each head's own agents, heads in order."""
+    masks = subset_masks(n_agents)
+    head, agent = np.nonzero(masks)
+    return head.astype(np.int32), agent.astype(np.int32)
+
+
 def init_params(n_agents: int, feature_dim: int, embed_dim: int, cfg: ModelConfig, seed: int = 0) -> dict:
-    """The stacked heads' parameters as a pure dict (what `apply`, training and checkpoints use)."""
-    return nnx.to_pure_dict(nnx.state(create(n_agents, feature_dim, embed_dim, cfg, seed)))
+    """The stacked heads' parameters as a pure dict (what `apply`, training and checkpoints use),
+    with ``action_kernel`` (P, d, hidden) kept for the `pairs` only."""
+    params = nnx.to_pure_dict(nnx.state(create(n_agents, feature_dim, embed_dim, cfg, seed)))
+    head, agent = pairs(n_agents)
+    params["action_kernel"] = params["action_kernel"][head, agent]
+    return params
 
 
 def _rest(params, x):
@@ -80,28 +94,49 @@ def _rest(params, x):
     return jnp.einsum("hbk,hko->hbo", x, out["kernel"])[..., 0] + out["bias"]
 
 
-def apply(params, features, actions, table, masks):
-    """(H, B) values of every head in `masks`' order; `params` (a pure dict of stacked heads) may hold
-    a subset of the heads, matching `masks`' rows.
+def select(params, heads) -> dict:
+    """The parameters of some heads (a static tuple of head ids, in that order), for `apply`."""
+    heads = np.asarray(heads, np.int32)
+    n_agents = int(np.log2(params["state_kernel"].shape[0]))
+    ph, _ = pairs(n_agents)
+    keep = np.concatenate([np.flatnonzero(ph == h) for h in heads]).astype(np.int32)
+    out = jax.tree.map(lambda x: x[heads], {k: v for k, v in params.items() if k != "action_kernel"})
+    out["action_kernel"] = params["action_kernel"][keep]
+    return out
 
-    features (B, F); actions (B, n) action ids; table (n, A, d) action embeddings. Agent i's part of
-    the first layer is row a_i of table_i @ W_i, picked by a one-hot matmul and masked by the head's
-    subset: n*A projected rows per call instead of B*n*d inputs per head."""
-    h = masks.shape[0]
-    tables = jnp.broadcast_to(table[None], (h,) + table.shape)                    # (H, n, A, d)
-    proj = jnp.einsum("hnad,hndk->hnak", tables, params["action_kernel"])         # (H, n, A, hidden)
-    picks = jax.nn.one_hot(actions, table.shape[1], dtype=proj.dtype)[None] * masks[:, None, :, None]
+
+def apply(params, features, actions, table, masks):
+    """(H, B) values of the heads whose subsets are `masks`' rows (all heads, or `select`ed ones).
+
+    features (B, F); actions (B, n) action ids; table (n, A, d) action embeddings. A pair's part of
+    the first layer is row a_i of table_i @ W_pair, picked by a one-hot matmul and summed into its
+    head: P*A projected rows per call instead of B*n*d inputs per head."""
+    head, agent = (jnp.asarray(x) for x in _pair_index(masks))
+    proj = jnp.einsum("pad,pdk->pak", table[agent], params["action_kernel"])       # (P, A, hidden)
+    picks = jax.nn.one_hot(actions[:, agent], table.shape[1], dtype=proj.dtype)    # (B, P, A)
+    seg = jax.nn.one_hot(head, masks.shape[0], dtype=proj.dtype)                  # (P, H)
     x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
-         + jnp.einsum("hbna,hnak->hbk", picks, proj))
+         + jnp.einsum("ph,bpa,pak->hbk", seg, picks, proj))
     return _rest(params, jax.nn.relu(x))
+
+
+def _pair_index(masks):
+    """(row in masks, agent) of the stored pairs of the heads in `masks`, which must be concrete
+    (numpy, or a jax array made outside the jitted function): the pairs fix the shapes."""
+    m = np.asarray(masks) > 0
+    head, agent = np.nonzero(m)
+    return head.astype(np.int32), agent.astype(np.int32)
 
 
 def reference_apply(params, features, actions, table, masks):
     """The paper's literal form: each head's first layer on [features, masked embeddings]."""
     h, b = masks.shape[0], features.shape[0]
+    n, d, hidden = table.shape[0], table.shape[-1], params["bias"].shape[-1]
+    head, agent = _pair_index(masks)
+    dense = jnp.zeros((h, n, d, hidden)).at[head, agent].set(params["action_kernel"])
     emb = embed_actions(table, actions)[None] * masks[:, None, :, None]           # (H, B, n, d)
     x = jnp.concatenate([jnp.broadcast_to(features[None], (h,) + features.shape), emb.reshape(h, b, -1)], -1)
-    kernel = jnp.concatenate([params["state_kernel"], params["action_kernel"].reshape(h, -1, params["bias"].shape[-1])], 1)
+    kernel = jnp.concatenate([params["state_kernel"], dense.reshape(h, -1, hidden)], 1)
     return _rest(params, jax.nn.relu(jnp.einsum("hbi,hik->hbk", x, kernel) + params["bias"][:, None]))
 
 

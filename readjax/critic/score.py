@@ -32,15 +32,14 @@ class Critic:
         self.gamma = float(gamma)
         self.meta = meta or {}
         self.n_agents = env.n_agents
-        self.masks = jnp.asarray(M.subset_masks(self.n_agents))
+        self.masks = M.subset_masks(self.n_agents)      # numpy: `apply` reads the heads' pairs from it
         self.wait = jnp.full((self.n_agents,), env.wait_action, jnp.int32)
         self.order = tuple(range(self.n_agents))   # the env's planning order
 
     # ---------------------------------------------------------------- core
     def _q(self, heads: tuple[int, ...], features, actions):
         """(len(heads), B) values of the given heads."""
-        params = jax.tree.map(lambda x: x[np.array(heads)], self.params)
-        return M.apply(params, features, actions, self.table, self.masks[np.array(heads)])
+        return M.apply(M.select(self.params, heads), features, actions, self.table, self.masks[np.array(heads)])
 
     @functools.partial(jax.jit, static_argnums=0)
     def _joint(self, state, joint_actions):

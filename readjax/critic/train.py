@@ -155,7 +155,7 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: M.ModelConfig, cfg: TrainCo
     Returns (params, metrics) where metrics hold the held-out per-head MSE / R^2."""
     train_set, test_set = data.split(cfg.held_out, seed=cfg.seed)
     n_agents = data.actions.shape[1]
-    masks = jnp.asarray(M.subset_masks(n_agents))
+    masks = M.subset_masks(n_agents)
     tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg)
     ckpt = _Checkpoints(out)
     if ckpt.latest() is not None:
