@@ -29,11 +29,25 @@ import numpy as np
 N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS = 3, 384, 64, 256, 32, 65536
 
 
+def _all_slots_apply(params, features, actions, table, masks):
+    """The factorised forward with a kernel for every (head, agent) slot, used or not (readjax's
+    layout before it kept only each head's own agents): the `all_slots` variant."""
+    from readjax.critic import model as M
+    h = masks.shape[0]
+    tables = jnp.broadcast_to(table[None], (h,) + table.shape)
+    proj = jnp.einsum("hnad,hndk->hnak", tables, params["action_kernel"])
+    picks = jax.nn.one_hot(actions, table.shape[1], dtype=proj.dtype)[None] * masks[:, None, :, None]
+    x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
+         + jnp.einsum("hbna,hnak->hbk", picks, proj))
+    return M._rest(params, jax.nn.relu(x))
+
+
 def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, dense: bool = False,
-                         flat_adam: bool | None = None) -> tuple[float, float]:
+                         flat_adam: bool | None = None, all_slots: bool = False) -> tuple[float, float]:
     """readjax's training chunk; `dense` swaps in the paper's literal masked-concatenation forward,
     `flat_adam` forces Adam on one flattened parameter vector (optax.flatten) on or off (readjax's
-    default: on for GPUs only); `unroll` overrides readjax's per-backend scan unroll."""
+    default: on for GPUs only); `unroll` overrides readjax's per-backend scan unroll; `all_slots`
+    stores and trains a first-layer kernel for every (head, agent) slot, as before the pairs."""
     import optax
     from readjax.critic import model as M
     from readjax.critic import train as T
@@ -47,12 +61,18 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
     if unroll is not None:
         cfg = dataclasses.replace(cfg, unroll=unroll)
     tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
+    apply = M.reference_apply if dense else M.apply
+    if all_slots:
+        head, agent = M.pairs(N_AGENTS)
+        full = jnp.zeros((2 ** N_AGENTS, N_AGENTS, EMBED, HIDDEN)).at[head, agent].set(state.params["action_kernel"])
+        params = {**state.params, "action_kernel": full}
+        state = state.replace(params=params, opt_state=tx.init(params))
+        apply = _all_slots_apply
     if flat_adam is not None and flat_adam != T.on_gpu():
         adam = optax.adam(optax.cosine_decay_schedule(cfg.lr, cfg.steps))
         tx = optax.flatten(adam) if flat_adam else adam
         state = state.replace(opt_state=tx.init(state.params))
-    run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg,
-                             apply=M.reference_apply if dense else M.apply)
+    run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply)
     t0 = time.perf_counter()
     state, loss = run(state, steps)
     jax.block_until_ready(loss)
@@ -177,7 +197,7 @@ def main(argv=None):
     ap.add_argument("--torch-steps", type=int, default=300)
     ap.add_argument("--collect-batch", type=int, default=4096)
     ap.add_argument("--variants", action="store_true",
-                    help="also time readjax's design choices: dense forward, scan unroll 1/16, flat Adam")
+                    help="also time readjax's design choices: dense forward, all slots, scan unroll 1/16, flat Adam")
     ap.add_argument("--sweep-unroll", type=int, nargs="*", default=[],
                     help="only time readjax at these scan unrolls, plain and with flat Adam, and exit")
     args = ap.parse_args(argv)
@@ -195,6 +215,7 @@ def main(argv=None):
     if args.variants:
         gpu = jax.default_backend() == "gpu"
         for name, kw in [("dense masked-concatenation forward (the paper's literal input)", dict(dense=True)),
+                         ("kernels for all n*2^n (head, agent) slots, not only the pairs", dict(all_slots=True)),
                          ("scan unroll 1", dict(unroll=1)), ("scan unroll 16", dict(unroll=16)),
                          ("Adam per leaf" if gpu else "Adam on one flat vector", dict(flat_adam=not gpu))]:
             v, c = jax_steps_per_second(args.jax_steps, **kw)
