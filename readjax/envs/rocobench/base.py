@@ -115,15 +115,20 @@ class RocoEnv:
         qpos, qvel = self.physics.run(state.qpos, state.qvel, mocap, eq)
         return self._finish(state, sym, violations, run, qpos, qvel, mocap[-1], eq[-1])
 
-    def step_host(self, state: RocoState, joint_action):
-        """`step` for one environment with the physics in C MuJoCo (same motion, same rules)."""
+    def step_host(self, state: RocoState, joint_action, frames: list | None = None, frame_every: int = 3):
+        """`step` for one environment with the physics in C MuJoCo (same motion, same rules).
+        With `frames` (a list), a rendered image of every `frame_every`-th substep is appended."""
         if self._host is None:
             self._host = (P.HostPhysics(self.mj_model), jax.jit(self._plan), jax.jit(self._finish))
         host, plan, finish = self._host
         a = jnp.asarray(joint_action, jnp.int32)
         sym, violations, run, mocap, eq = plan(state, a)
         if bool(run):
-            qpos, qvel = host.run(state.qpos, state.qvel, mocap, eq)
+            record = None
+            if frames is not None:
+                from readjax.envs.rocobench.render import render_data
+                record = lambda i, d: frames.append(render_data(self, d)) if i % frame_every == 0 else None
+            qpos, qvel = host.run(state.qpos, state.qvel, mocap, eq, on_substep=record)
         else:
             qpos, qvel = state.qpos, state.qvel
         return finish(state, sym, violations, run, jnp.asarray(qpos), jnp.asarray(qvel), mocap[-1], eq[-1])

@@ -88,14 +88,17 @@ class HostPhysics:
         self.model = model
         self.data = mujoco.MjData(model)
 
-    def run(self, qpos, qvel, mocap_seq, eq_seq):
+    def run(self, qpos, qvel, mocap_seq, eq_seq, on_substep=None):
+        """`on_substep(i, data)` (optional) sees the simulation after every substep, e.g. to render."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         d.qpos[:] = np.asarray(qpos)
         d.qvel[:] = np.asarray(qvel)
         mocap_seq, eq_seq = np.asarray(mocap_seq), np.asarray(eq_seq)
-        for mp, eq in zip(mocap_seq, eq_seq):
+        for i, (mp, eq) in enumerate(zip(mocap_seq, eq_seq)):
             d.mocap_pos[:] = mp
             d.eq_active[:] = eq
             mujoco.mj_step(m, d)
+            if on_substep is not None:
+                on_substep(i, d)
         return d.qpos.astype(np.float32).copy(), d.qvel.astype(np.float32).copy()

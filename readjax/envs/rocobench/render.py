@@ -20,6 +20,11 @@ _RENDERERS: dict = {}
 
 
 def render(env, state, width: int = 480, height: int = 360) -> np.ndarray:
+    return render_data(env, env.mj_data(state), width, height)
+
+
+def render_data(env, data, width: int = 480, height: int = 360) -> np.ndarray:
+    """An image of C MuJoCo data of `env`'s scene (used mid-motion by `step_host(frames=...)`)."""
     import mujoco
     key = (id(env.mj_model), width, height)
     if key not in _RENDERERS:
@@ -31,5 +36,5 @@ def render(env, state, width: int = 480, height: int = 360) -> np.ndarray:
                 f"{type(e).__name__}: {e}. Install Mesa's EGL (libegl-mesa0) or OSMesa (libosmesa6) "
                 "and set MUJOCO_GL=egl or osmesa.") from e
     r = _RENDERERS[key]
-    r.update_scene(env.mj_data(state), camera="overview")
+    r.update_scene(data, camera="overview")
     return r.render().copy()
