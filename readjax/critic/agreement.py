@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from readjax.critic.collect import CollectConfig, behavior_policy, make_collect, reward_scale
+from readjax.critic.collect import (CollectConfig, behavior_policy, make_collect, make_collect_host, reward_scale,
+                                   use_host_physics)
 
 
 def mc_q(env, cfg: CollectConfig, rollouts: int):
@@ -43,9 +44,35 @@ def mc_q(env, cfg: CollectConfig, rollouts: int):
     return jax.jit(jax.vmap(q))
 
 
+def mc_q_host(env, cfg: CollectConfig, rollouts: int):
+    """`mc_q` with the physics of `env.step_host`, one rollout at a time (tabletop tasks on a CPU)."""
+    policy = jax.jit(behavior_policy(env, cfg.behavior, cfg.eps))
+    scale, gamma, horizon = reward_scale(env), cfg.gamma, env.params.horizon
+
+    def q(keys, states, actions):
+        out = []
+        for i, key in enumerate(keys):
+            state = jax.tree.map(lambda x: x[i], states)
+            total = 0.0
+            for k in jax.random.split(key, rollouts):
+                s, r, d, _ = env.step_host(state, actions[i])
+                g, disc = float(r) * scale, gamma
+                for kt in jax.random.split(k, horizon):
+                    if bool(d):
+                        break
+                    s, r, d, _ = env.step_host(s, policy(kt, s))
+                    g, disc = g + disc * float(r) * scale, disc * gamma
+                total += g
+            out.append(total / rollouts)
+        return np.asarray(out, np.float32)
+
+    return q
+
+
 def held_out_states(env, cfg: CollectConfig, key, n: int):
     """`n` live states visited by the behaviour policy (fresh episodes, random time steps)."""
-    run = make_collect(env, dataclasses.replace(cfg, explore=0.0), with_states=True)
+    make = make_collect_host if use_host_physics(env) else make_collect
+    run = make(env, dataclasses.replace(cfg, explore=0.0), with_states=True)
     k_run, k_pick = jax.random.split(key)
     episodes = max(1, n)
     _, _, _, _, valid, _, states = run(k_run, episodes)
@@ -63,7 +90,7 @@ def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollout
     n_actions = jnp.array([len(env.action_names(i)) for i in range(env.n_agents)])
     actions = jnp.floor(jax.random.uniform(k_act, (n_states, env.n_agents)) * n_actions).astype(jnp.int32)
     waits = jnp.broadcast_to(critic.wait, actions.shape)
-    q = mc_q(env, cfg, rollouts)
+    q = (mc_q_host if use_host_physics(env) else mc_q)(env, cfg, rollouts)
     q_a = q(jax.random.split(k_mc, n_states), states, actions)
     q_w = q(jax.random.split(k_mc, n_states), states, waits)   # common random numbers: same rollout keys
     mc = np.asarray(q_a - q_w / cfg.gamma)

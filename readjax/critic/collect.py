@@ -65,19 +65,35 @@ def reward_scale(env) -> float:
     return float(getattr(env, "critic_reward_scale", 1.0))
 
 
+def _episode_start(env, cfg: CollectConfig, key):
+    """An episode's random draws: its start state, whether and when it takes its one random joint
+    action (and which), and the per-step keys of the behaviour policy."""
+    k_start, k_which, k_explore, k_first, k_steps = jax.random.split(key, 5)
+    random_start = jax.random.uniform(k_which) < cfg.random_start
+    s0 = jax.tree.map(lambda r, s: jnp.where(random_start, r, s), env.reset_random(k_start), env.reset(k_start))
+    k_explore, k_when = jax.random.split(k_explore)
+    explore = jax.random.uniform(k_explore) < cfg.explore
+    t_explore = jnp.where(explore, jax.random.randint(k_when, (), 0, env.params.horizon), env.params.horizon)
+    return s0, explore, t_explore, random_joint_action(env, k_first), jax.random.split(k_steps, env.params.horizon)
+
+
+def _returns(rew, done, gamma):
+    """Discounted returns-to-go of one episode (time-major arrays)."""
+    def back(g, x):
+        r, d = x
+        g = r + gamma * g * (1.0 - d)
+        return g, g
+
+    return jax.lax.scan(back, jnp.zeros(()), (rew, done.astype(jnp.float32)), reverse=True)[1]
+
+
 def make_collect(env, cfg: CollectConfig, with_states: bool = False):
     """A jitted `collect(key, n_episodes)` returning time-major-per-episode arrays (n, horizon, ...)."""
     policy = behavior_policy(env, cfg.behavior, cfg.eps)
-    horizon, scale, gamma = env.params.horizon, reward_scale(env), cfg.gamma
+    horizon, scale = env.params.horizon, reward_scale(env)
 
     def one(key):
-        k_start, k_which, k_explore, k_first, k_steps = jax.random.split(key, 5)
-        random_start = jax.random.uniform(k_which) < cfg.random_start
-        s0 = jax.tree.map(lambda r, s: jnp.where(random_start, r, s), env.reset_random(k_start), env.reset(k_start))
-        k_explore, k_when = jax.random.split(k_explore)
-        explore = jax.random.uniform(k_explore) < cfg.explore
-        t_explore = jnp.where(explore, jax.random.randint(k_when, (), 0, horizon), horizon)
-        first = random_joint_action(env, k_first)
+        s0, explore, t_explore, first, step_keys = _episode_start(env, cfg, key)
 
         def body(carry, x):
             s, ended = carry
@@ -88,25 +104,65 @@ def make_collect(env, cfg: CollectConfig, with_states: bool = False):
             out = (env.features(s), a, r * scale, d, keep) + ((s,) if with_states else ())
             return (s2, ended | d), out
 
-        _, out = jax.lax.scan(body, (s0, jnp.array(False)), (jax.random.split(k_steps, horizon), jnp.arange(horizon)))
+        _, out = jax.lax.scan(body, (s0, jnp.array(False)), (step_keys, jnp.arange(horizon)))
         feats, acts, rew, done, valid = out[:5]
         rew = jnp.where(valid, rew, 0.0)
-
-        def back(g, x):
-            r, d = x
-            g = r + gamma * g * (1.0 - d)
-            return g, g
-
-        _, ret = jax.lax.scan(back, jnp.zeros(()), (rew, done.astype(jnp.float32)), reverse=True)
-        return (feats, acts, rew, done, valid, ret) + tuple(out[5:])
+        return (feats, acts, rew, done, valid, _returns(rew, done, cfg.gamma)) + tuple(out[5:])
 
     return jax.jit(lambda key, n: jax.vmap(one)(jax.random.split(key, n)), static_argnums=1)
+
+
+def make_collect_host(env, cfg: CollectConfig, with_states: bool = False):
+    """The same episodes as `make_collect`, one at a time with the physics of `env.step_host`
+    (C MuJoCo): on a CPU that is far faster than MJX under vmap for the tabletop tasks. With
+    `with_states`, also the states (a pytree of (n, horizon, ...) arrays)."""
+    policy = behavior_policy(env, cfg.behavior, cfg.eps)
+    act = jax.jit(lambda k, s: (policy(k, s), env.features(s)))
+    starts = jax.jit(lambda key, n: jax.vmap(lambda k: _episode_start(env, cfg, k))(jax.random.split(key, n)),
+                     static_argnums=1)
+    returns = jax.jit(jax.vmap(_returns, in_axes=(0, 0, None)))
+    horizon, scale = env.params.horizon, reward_scale(env)
+
+    def run(key, n):
+        s0, explore, t_explore, first, step_keys = starts(key, n)
+        explore, t_explore, first = jax.device_get((explore, t_explore, first))
+        feats = None
+        acts = np.zeros((n, horizon, env.n_agents), np.int32)
+        rew = np.zeros((n, horizon), np.float32)
+        done = np.ones((n, horizon), bool)      # steps after the end: done, masked out (as the scan's)
+        valid = np.zeros((n, horizon), bool)
+        states = jax.tree.map(lambda x: np.repeat(np.asarray(x)[:, None], horizon, 1), s0) if with_states else None
+        for e in range(n):
+            s = jax.tree.map(lambda x: x[e], s0)
+            for t in range(horizon):
+                if with_states:
+                    jax.tree.map(lambda buf, x: buf.__setitem__((e, t), np.asarray(x)), states, s)
+                a, f = act(step_keys[e, t], s)
+                a = first[e] if t == t_explore[e] else np.asarray(a)
+                if feats is None:
+                    feats = np.zeros((n, horizon) + f.shape, np.float32)
+                feats[e, t], acts[e, t] = f, a
+                s, r, d, _ = env.step_host(s, a)
+                valid[e, t] = keep = bool(t >= t_explore[e] or not explore[e])
+                rew[e, t] = float(r) * scale if keep else 0.0
+                done[e, t] = bool(d)
+                if done[e, t]:
+                    break
+        out = (feats, acts, rew, done, valid, np.asarray(returns(rew, done, cfg.gamma)))
+        return out + ((states,) if with_states else ())
+
+    return run
+
+
+def use_host_physics(env) -> bool:
+    """Tabletop tasks on a CPU collect with C MuJoCo (measured: MJX under vmap there is ~20 transitions/s)."""
+    return jax.default_backend() == "cpu" and hasattr(env, "step_host")
 
 
 def collect(env, key: jax.Array, episodes: int, cfg: CollectConfig = CollectConfig(), task: str | None = None,
             chunk: int = 4096) -> Dataset:
     """Roll out `episodes` episodes (in chunks of at most `chunk`) into a flat Dataset."""
-    run = make_collect(env, cfg)
+    run = make_collect_host(env, cfg) if use_host_physics(env) else make_collect(env, cfg)
     parts = []
     for start in range(0, episodes, chunk):
         n = min(chunk, episodes - start)

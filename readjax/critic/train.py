@@ -96,10 +96,10 @@ def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: M.ModelConf
 def evaluate(params, masks, table, data: Dataset, chunk: int = 4096) -> dict[str, list[float]]:
     """Per-head MSE and R^2 of the returns on `data`."""
     @jax.jit
-    def predict(f, a):
+    def predict(params, f, a):       # params as an argument: closed over, XLA would constant-fold them
         return M.apply(params, f, a, table, masks)
 
-    preds = np.concatenate([np.asarray(predict(data.features[i:i + chunk], data.actions[i:i + chunk]))
+    preds = np.concatenate([np.asarray(predict(params, data.features[i:i + chunk], data.actions[i:i + chunk]))
                             for i in range(0, len(data), chunk)], axis=1)
     err = preds - data.ret[None]
     mse = (err ** 2).mean(1)
