@@ -281,3 +281,14 @@ def test_render_gives_an_image_or_skips_with_the_reason():
     except RenderUnavailable as e:
         pytest.skip(str(e))
     assert img.shape == (120, 160, 3) and img.dtype == np.uint8 and img.std() > 5
+
+
+def test_sandwich_expert_takes_wrong_layers_off_first():
+    env = env_of("sandwich/recipe2")
+    s = env.reset(jax.random.key(0))
+    for text in ("NAME Chad ACTION PICK bacon\nNAME Dave ACTION PICK ham",
+                 "NAME Chad ACTION PUT bacon on cutting_board\nNAME Dave ACTION WAIT"):
+        s, *_ = env.step_host(s, env.parse(text))
+    assert int(jax.device_get(env._jit["sym"](s)).prefix) == 0          # bacon is not the bottom layer
+    steps, _ = run_expert(env, s, limit=13)
+    assert steps is not None

@@ -16,9 +16,13 @@ from readjax.envs.errors import ParseError
 from readjax.planning import prompts
 from readjax.planning.llm.base import Completion, OutputFormat, QueryContext
 
-# Per-task refinement thresholds (alpha) in critic units (a delivery is 1 on Overcooked): slightly
-# below zero, where the behaviour policy's own actions score (docs/planning.md has the measurement).
-THRESHOLDS = {"overcooked": -0.02}
+# Per-task refinement thresholds (alpha) in critic units: one unit of task progress is 1 (a
+# delivery on Overcooked; a target cube swept or binned, a correct sandwich layer, a cube on its
+# target panel on DV-RoCoBench). Each is slightly below where the behaviour policy's own actions
+# score, measured by scoring every joint action along the expert's episodes (docs/planning.md):
+# Overcooked's on cramped_room, Sort's on sort/sort4. Sweep's and sandwich's copy Sort's
+# (same reward unit and gamma) until they are measured the same way on their own critics.
+THRESHOLDS = {"overcooked": -0.02, "sort": -0.02, "sweep": -0.02, "sandwich": -0.02}
 MAX_REPLANS = {"sort": 10}      # per step; the paper's 15 elsewhere
 
 

@@ -84,7 +84,10 @@ class RocoEnv:
     @property
     def physics(self) -> P.MjxPhysics:
         if self._mjx is None:
-            self._mjx = P.MjxPhysics(self.mj_model)
+            # Made concrete even when first touched inside a trace (jit of `step`), so later traces
+            # do not capture that trace's arrays.
+            with jax.ensure_compile_time_eval():
+                self._mjx = P.MjxPhysics(self.mj_model)
         return self._mjx
 
     def reset(self, key: jax.Array) -> RocoState:

@@ -257,7 +257,8 @@ class MakeSandwich(B.RocoEnv):
 
     def expert(self, state):
         """The robot holding the next layer PUTs it on the stack; a free robot PICKs the next layer
-        (or the one after, while the other robot brings the next); a useless food goes back to the table."""
+        (or the one after, while the other robot brings the next); a useless food goes back to the
+        table; wrong layers on the board are taken off first, top down."""
         sym = self.symbolic(state)
         n, L = self.n_foods, len(self.recipe)
         p = jnp.minimum(sym.prefix, L - 1)
@@ -266,6 +267,7 @@ class MakeSandwich(B.RocoEnv):
         need_kind = kinds[p]
         next_kind = kinds[jnp.minimum(p + 1, L - 1)]
         has_next = p + 1 < L
+        wrong = sym.on_board.sum() > sym.prefix              # layers above the correct prefix
         top = jnp.argmax(jnp.where(sym.on_board, sym.level, -1))
         put_target = jnp.where(sym.on_board.any(), top, n)
         need_held = ((self._kind == need_kind) & (sym.held_by >= 0)).any()
@@ -285,9 +287,14 @@ class MakeSandwich(B.RocoEnv):
             a_pick_next = self.pick_id(jnp.argmax(cand_next))
             free_act = jnp.where(~need_held & cand_need.any(), a_pick_need,
                                  jnp.where(cand_next.any() & (need_held | other_reach_need), a_pick_next, B.WAIT))
+            useful = (self._kind[h] == need_kind) | (has_next & (self._kind[h] == next_kind))
             held_act = jnp.where(self._kind[h] == need_kind, a_put,
                                  jnp.where(has_next & (self._kind[h] == next_kind), B.WAIT, a_table))
-            acts.append(jnp.where(holding, held_act, free_act))
+            # A wrong stack: the first free robot lifts its top layer; robots keep useful food meanwhile.
+            first_free = (r == 0) | (sym.held_by == 0).any()
+            fix_act = jnp.where(holding, jnp.where(useful, B.WAIT, a_table),
+                                jnp.where(first_free, self.pick_id(top), B.WAIT))
+            acts.append(jnp.where(wrong, fix_act, jnp.where(holding, held_act, free_act)))
         # One PUT per step: Chad's goes first.
         dave_put = acts[1] > n
         acts[1] = jnp.where((acts[0] > n) & dave_put, B.WAIT, acts[1])
