@@ -29,8 +29,13 @@ from readjax.critic.train import TrainConfig, fit, save_json
 # Trajectories the paper collected for each task's critic (PAPER_NOTES). Its Overcooked data came
 # from a scripted policy too, but it cost an LLM pipeline; here 30,000 episodes take seconds, and
 # the advantage-sign check needs them (docs/critic.md), so that is the default.
-PAPER_EPISODES = {"overcooked/cramped_room": 128, "overcooked/forced_coordination": 2048}
-DEFAULT_EPISODES = 30_000
+PAPER_EPISODES = {"overcooked/cramped_room": 128, "overcooked/forced_coordination": 2048,
+                  "sweep/Y1_G1": 70, "sweep/Y1_G2": 120, "sweep/Y2_G2": 240, "sweep/Y2_G3": 600, "sweep/Y3_G3": 1400,
+                  **{f"sandwich/recipe{k}": 60 for k in range(1, 5)},
+                  "sort/sort1": 230, "sort/sort2": 240, "sort/sort3": 300, "sort/sort4": 400, "sort/sort5": 510}
+# Per task family. The tabletop tasks simulate physics: 2,000 episodes take minutes with C MuJoCo
+# on a CPU (seconds with MJX on a GPU), still more than the paper's counts above.
+DEFAULT_EPISODES = {"overcooked": 30_000, "sweep": 2_000, "sandwich": 2_000, "sort": 2_000}
 # The paper trained its Overcooked critics on expert data; elsewhere the collection default holds.
 DEFAULT_BEHAVIOR = {"overcooked/cramped_room": "expert", "overcooked/forced_coordination": "expert"}
 
@@ -125,7 +130,7 @@ def main(argv: list[str] | None = None) -> dict:
     elif data_file.exists():
         data = Dataset.load(data_file)
     else:
-        episodes = cfg.episodes or DEFAULT_EPISODES
+        episodes = cfg.episodes or DEFAULT_EPISODES.get(cfg.task.split("/")[0], 30_000)
         data = collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task)
         data.save(data_file)
     print(f"dataset: {len(data)} steps from {data.meta.get('episodes')} episodes "
