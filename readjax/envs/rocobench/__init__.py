@@ -5,10 +5,16 @@ Modules are imported lazily by `make`, so importing the registry does not build 
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 
-# MuJoCo picks its OpenGL backend when it is first imported: headless EGL unless the user chose.
-os.environ.setdefault("MUJOCO_GL", "egl")
+# MuJoCo picks its OpenGL backend when it is first imported: headless EGL (else OSMesa) unless the
+# user chose. With MUJOCO_GL=egl and no libEGL, `import mujoco` itself fails, so only name what is here.
+if "MUJOCO_GL" not in os.environ:
+    for _backend, _lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        if ctypes.util.find_library(_lib):
+            os.environ["MUJOCO_GL"] = _backend
+            break
 
 LEVELS = {
     "sweep": ("Y1_G1", "Y1_G2", "Y2_G2", "Y2_G3", "Y3_G3"),
