@@ -9,18 +9,15 @@ of two onions, ready; ``{øø1`` cooking for 1 step).
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
+from readjax.envs import plan_text
 from readjax.envs.errors import ParseError
 from readjax.envs.overcooked import env as E
 from readjax.envs.overcooked import layouts as L
 
 ARROWS = ("↑", "↓", "→", "←")
 _ITEM_WORDS = {E.EMPTY: "nothing", E.ONION: "onion", E.TOMATO: "tomato", E.DISH: "dish"}
-_LINE = re.compile(r"^\s*NAME\s+(\S+)\s+ACTION\s+(\S+)\s*$", re.IGNORECASE)
-_MAX_TEXT = 1_000_000  # characters inspected; longer answers are rejected, not scanned
 
 
 def _soup_str(code: int, tick: int, cook_time: int) -> str:
@@ -111,13 +108,7 @@ def describe(env: "E.Overcooked", state, agent: int | str | None = None) -> str:
 
 
 def agent_index(env: "E.Overcooked", agent: int | str) -> int:
-    if isinstance(agent, (int, np.integer)) and 0 <= agent < env.n_agents:
-        return int(agent)
-    if isinstance(agent, str):
-        for i, name in enumerate(env.agents):
-            if name.lower() == agent.strip().lower():
-                return i
-    raise ParseError(f"unknown agent {agent!r}; the agents are {', '.join(env.agents)}")
+    return plan_text.agent_index(env.agents, agent)
 
 
 def parse(env: "E.Overcooked", text, agent: int | str | None = None):
@@ -126,38 +117,10 @@ def parse(env: "E.Overcooked", text, agent: int | str | None = None):
     Returns the joint action (one id per agent), or with `agent` that agent's single action id.
     Raises ParseError, and only ParseError, saying what is wrong.
     """
-    if not isinstance(text, str):
-        raise ParseError(f"expected the answer as text, got {type(text).__name__}")
-    if len(text) > _MAX_TEXT:
-        raise ParseError(f"the answer is {len(text)} characters long; at most {_MAX_TEXT} are read")
-    wanted = list(range(env.n_agents)) if agent is None else [agent_index(env, agent)]
-    found: dict[int, int] = {}
-    for lineno, line in enumerate(text.splitlines(), 1):
-        if not re.match(r"^\s*NAME\b", line, re.IGNORECASE):
-            continue
-        m = _LINE.match(line)
-        if not m:
-            raise ParseError(f"line {lineno} {_quote(line)} is not of the form 'NAME <agent> ACTION <action>'")
-        name, action = m.group(1), m.group(2).strip(".,;").lower()
-        i = agent_index(env, name)
-        if i in found:
-            raise ParseError(f"{env.agents[i]} has more than one ACTION line (line {lineno} {_quote(line)})")
-        if action not in E.ACTION_NAMES:
-            raise ParseError(f"unknown action {action!r} for {env.agents[i]}; "
-                             f"the actions are {', '.join(E.ACTION_NAMES)}")
-        if i not in wanted:
-            raise ParseError(f"expected only {env.agents[wanted[0]]}'s action, got one for {env.agents[i]}")
-        found[i] = E.ACTION_NAMES.index(action)
-    if not found:
-        raise ParseError("no line of the form 'NAME <agent> ACTION <action>', e.g. 'NAME Agent0 ACTION north'")
-    missing = [env.agents[i] for i in wanted if i not in found]
-    if missing:
-        raise ParseError(f"no action for {', '.join(missing)}")
-    if agent is not None:
-        return found[wanted[0]]
-    return np.array([found[i] for i in wanted], np.int32)
+    def action(i: int, words: str) -> int:
+        name = words.strip(".,;").lower()
+        if name not in E.ACTION_NAMES:
+            raise ParseError(f"unknown action {name!r} for {env.agents[i]}; the actions are {', '.join(E.ACTION_NAMES)}")
+        return E.ACTION_NAMES.index(name)
 
-
-def _quote(line: str, limit: int = 80) -> str:
-    line = line.strip()
-    return repr(line if len(line) <= limit else line[:limit] + "...")
+    return plan_text.parse_plan(text, env.agents, action, agent, example="north")

@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from readjax.envs import plan_text
 from readjax.envs.errors import ParseError
 from readjax.envs.rocobench import physics as P
 from readjax.envs.rocobench import scene as S
@@ -156,9 +157,7 @@ class RocoEnv:
     def features(self, state: RocoState) -> jax.Array:
         """Numeric state for the critic: object positions, robot positions, active welds (what is
         held / in the dustpan), the task's symbolic facts (`sym_features`) and the time."""
-        n = len(self.spec.objects)
-        xyz = state.qpos.reshape(n, 7)[:, :3]
-        return jnp.concatenate([xyz.ravel(), state.mocap.ravel(), state.eq.astype(jnp.float32),
+        return jnp.concatenate([self.object_xyz(state).ravel(), state.mocap.ravel(), state.eq.astype(jnp.float32),
                                 self.sym_features(self.symbolic(state)),
                                 (state.time / self.params.horizon)[None]]).astype(jnp.float32)
 
@@ -189,13 +188,7 @@ class RocoEnv:
         return lines
 
     def agent_index(self, agent) -> int:
-        if isinstance(agent, (int, np.integer)) and 0 <= agent < self.n_agents:
-            return int(agent)
-        if isinstance(agent, str):
-            for i, name in enumerate(self.agents):
-                if name.lower() == agent.strip().lower():
-                    return i
-        raise ParseError(f"unknown robot {agent!r}; the robots are {', '.join(self.agents)}")
+        return plan_text.agent_index(self.agents, agent, "robot")
 
     def parse_action(self, text: str) -> int:
         """One action's text ("PICK cheese", "PUT ham on cutting_board") -> its id, or a ParseError
@@ -226,33 +219,7 @@ class RocoEnv:
     def parse(self, text, agent: int | str | None = None):
         """RoCo's syntax: ``NAME <robot> ACTION <action>`` lines (an ``EXECUTE`` line and any other
         text are ignored). Returns the joint action, or with `agent` that robot's action id alone."""
-        if not isinstance(text, str):
-            raise ParseError(f"expected the answer as text, got {type(text).__name__}")
-        if len(text) > _MAX_TEXT:
-            raise ParseError(f"the answer is {len(text)} characters long; at most {_MAX_TEXT} are read")
-        wanted = list(range(self.n_agents)) if agent is None else [self.agent_index(agent)]
-        found: dict[int, int] = {}
-        for lineno, line in enumerate(text.splitlines(), 1):
-            if not re.match(r"^\s*NAME\b", line, re.IGNORECASE):
-                continue
-            m = _LINE.match(line)
-            if not m:
-                raise ParseError(f"line {lineno} {_quote(line)} is not of the form 'NAME <robot> ACTION <action>'")
-            i = self.agent_index(m.group(1))
-            if i in found:
-                raise ParseError(f"{self.agents[i]} has more than one ACTION line (line {lineno} {_quote(line)})")
-            if i not in wanted:
-                raise ParseError(f"expected only {self.agents[wanted[0]]}'s action, got one for {self.agents[i]}")
-            found[i] = self.parse_action(m.group(2))
-        if not found:
-            raise ParseError(f"no line of the form 'NAME <robot> ACTION <action>', e.g. "
-                             f"'NAME {self.agents[0]} ACTION WAIT'")
-        missing = [self.agents[i] for i in wanted if i not in found]
-        if missing:
-            raise ParseError(f"no action for {', '.join(missing)}")
-        if agent is not None:
-            return found[wanted[0]]
-        return np.array([found[i] for i in wanted], np.int32)
+        return plan_text.parse_plan(text, self.agents, lambda i, words: self.parse_action(words), agent, "robot")
 
     # ------------------------------------------------------------------ images
     def render(self, state: RocoState, width: int = 480, height: int = 360) -> np.ndarray:
@@ -275,20 +242,11 @@ class RocoEnv:
         return f"{type(self).__name__}({self.name!r})"
 
 
-_LINE = re.compile(r"^\s*NAME\s+(\S+)\s+ACTION\s+(.+?)\s*$", re.IGNORECASE)
-_MAX_TEXT = 1_000_000
-
-
 def _norm(text: str) -> str:
     """Case, surrounding punctuation, brackets and repeated spaces do not matter."""
     t = text.strip().strip(".,;").replace("[", "").replace("]", "")
     t = re.sub(r"\s+", " ", t).lower()
     return t
-
-
-def _quote(line: str, limit: int = 80) -> str:
-    line = line.strip()
-    return repr(line if len(line) <= limit else line[:limit] + "...")
 
 
 def make_params(overrides: dict[str, Any]) -> RocoParams:
