@@ -292,3 +292,20 @@ def test_sandwich_expert_takes_wrong_layers_off_first():
     assert int(jax.device_get(env._jit["sym"](s)).prefix) == 0          # bacon is not the bottom layer
     steps, _ = run_expert(env, s, limit=13)
     assert steps is not None
+
+
+def test_collected_success_rate_is_the_tasks_success_not_any_progress():
+    """A tabletop reward is per unit of progress: the dataset's success_rate counts solved episodes."""
+    from readjax.critic import collect as C
+    env = env_of("sort/sort5")
+    data = C.collect(env, jax.random.key(0), 16, C.CollectConfig(eps=0.6, random_start=0.0, explore=0.0))
+    total = np.bincount(data.episode, weights=data.reward, minlength=16)
+    state, solved_total = env.reset(jax.random.key(0)), 0.0
+    for _ in range(15):       # the expert's total reward from the same start: all of the progress
+        state, r, done, info = env.step_host(state, env._jit["expert"](state))
+        solved_total += float(r) * C.reward_scale(env)
+        if bool(info["success"]):
+            break
+    solved = np.isclose(total, solved_total)
+    assert 0 < data.meta["success_rate"] < (total > 0).mean()
+    assert data.meta["success_rate"] == pytest.approx(solved.mean())

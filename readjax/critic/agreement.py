@@ -75,7 +75,8 @@ def held_out_states(env, cfg: CollectConfig, key, n: int):
     run = make(env, dataclasses.replace(cfg, explore=0.0), with_states=True)
     k_run, k_pick = jax.random.split(key)
     episodes = max(1, n)
-    _, _, _, _, valid, _, states = run(k_run, episodes)
+    out = run(k_run, episodes)
+    valid, states = out[4], out[7]
     valid = np.asarray(valid)
     rng = np.random.default_rng(int(jax.random.randint(k_pick, (), 0, 2 ** 30)))
     t = np.array([rng.choice(np.flatnonzero(v)) for v in valid])

@@ -88,7 +88,9 @@ def _returns(rew, done, gamma):
 
 
 def make_collect(env, cfg: CollectConfig, with_states: bool = False):
-    """A jitted `collect(key, n_episodes)` returning time-major-per-episode arrays (n, horizon, ...)."""
+    """A jitted `collect(key, n_episodes)` returning per-episode arrays (n, horizon, ...): features,
+    actions, reward, done, valid, return-to-go, success (the env's info["success"], every step from
+    the episode's start, kept or not), then the states when `with_states`."""
     policy = behavior_policy(env, cfg.behavior, cfg.eps)
     horizon, scale = env.params.horizon, reward_scale(env)
 
@@ -99,15 +101,15 @@ def make_collect(env, cfg: CollectConfig, with_states: bool = False):
             s, ended = carry
             k, t = x
             a = jnp.where(t == t_explore, first, policy(k, s))
-            s2, r, d, _ = env.step(s, a)
+            s2, r, d, info = env.step(s, a)
             keep = ~ended & ((t >= t_explore) | ~explore)   # before the random action: not Q^mu samples
-            out = (env.features(s), a, r * scale, d, keep) + ((s,) if with_states else ())
+            out = (env.features(s), a, r * scale, d, keep, ~ended & info["success"]) + ((s,) if with_states else ())
             return (s2, ended | d), out
 
         _, out = jax.lax.scan(body, (s0, jnp.array(False)), (step_keys, jnp.arange(horizon)))
-        feats, acts, rew, done, valid = out[:5]
+        feats, acts, rew, done, valid, success = out[:6]
         rew = jnp.where(valid, rew, 0.0)
-        return (feats, acts, rew, done, valid, _returns(rew, done, cfg.gamma)) + tuple(out[5:])
+        return (feats, acts, rew, done, valid, _returns(rew, done, cfg.gamma), success) + tuple(out[6:])
 
     return jax.jit(lambda key, n: jax.vmap(one)(jax.random.split(key, n)), static_argnums=1)
 
@@ -131,6 +133,7 @@ def make_collect_host(env, cfg: CollectConfig, with_states: bool = False):
         rew = np.zeros((n, horizon), np.float32)
         done = np.ones((n, horizon), bool)      # steps after the end: done, masked out (as the scan's)
         valid = np.zeros((n, horizon), bool)
+        success = np.zeros((n, horizon), bool)
         states = jax.tree.map(lambda x: np.repeat(np.asarray(x)[:, None], horizon, 1), s0) if with_states else None
         for e in range(n):
             s = jax.tree.map(lambda x: x[e], s0)
@@ -142,13 +145,14 @@ def make_collect_host(env, cfg: CollectConfig, with_states: bool = False):
                 if feats is None:
                     feats = np.zeros((n, horizon) + f.shape, np.float32)
                 feats[e, t], acts[e, t] = f, a
-                s, r, d, _ = env.step_host(s, a)
+                s, r, d, info = env.step_host(s, a)
+                success[e, t] = bool(info["success"])
                 valid[e, t] = keep = bool(t >= t_explore[e] or not explore[e])
                 rew[e, t] = float(r) * scale if keep else 0.0
                 done[e, t] = bool(d)
                 if done[e, t]:
                     break
-        out = (feats, acts, rew, done, valid, np.asarray(returns(rew, done, cfg.gamma)))
+        out = (feats, acts, rew, done, valid, np.asarray(returns(rew, done, cfg.gamma)), success)
         return out + ((states,) if with_states else ())
 
     return run
@@ -168,12 +172,12 @@ def collect(env, key: jax.Array, episodes: int, cfg: CollectConfig = CollectConf
         n = min(chunk, episodes - start)
         key, k = jax.random.split(key)
         parts.append(jax.device_get(run(k, n)))
-    feats, acts, rew, done, valid, ret = (np.concatenate([p[i] for p in parts]) for i in range(6))
+    feats, acts, rew, done, valid, ret, success = (np.concatenate([p[i] for p in parts]) for i in range(7))
     ep = np.broadcast_to(np.arange(episodes)[:, None], valid.shape)
     m = valid.astype(bool)
     meta = dict(task=task or env.name, behavior=cfg.behavior, eps=cfg.eps, random_start=cfg.random_start,
                 explore=cfg.explore,
                 gamma=cfg.gamma, reward_scale=reward_scale(env), episodes=episodes, steps=int(m.sum()),
-                success_rate=float((rew.sum(1) > 0).mean()))
+                success_rate=float(success.any(1).mean()))   # the env's own success, within the horizon
     return Dataset(feats[m].astype(np.float32), acts[m].astype(np.int32), rew[m].astype(np.float32),
                    done[m].astype(bool), ret[m].astype(np.float32), ep[m].astype(np.int32), meta)
