@@ -123,27 +123,15 @@ def host_row(env, n_steps: int):
     jax.block_until_ready(env.step_host(state, expert(state)))       # jit of plan / finish / expert
     jax.block_until_ready(reset(jax.random.fold_in(key, 2**31)))         # and of the reset-on-done path
     first = time.perf_counter() - t0
-    host = getattr(env, "_host", None)
-    spent = [0.0]
-    if host is not None:                                            # time the C substeps apart
-        physics, inner = host[0], host[0].run
-
-        def timed(*a, **kw):
-            t = time.perf_counter()
-            out = inner(*a, **kw)
-            spent[0] += time.perf_counter() - t
-            return out
-        physics.run = timed
+    timings = {"physics_s": 0.0}                                     # the C substeps' share
     t0 = time.perf_counter()
     for i in range(n_steps):
-        state, _, done, _ = env.step_host(state, expert(state))
+        state, _, done, _ = env.step_host(state, expert(state), timings=timings)
         if bool(done):
             state = reset(jax.random.fold_in(key, i))
     jax.block_until_ready(state)
     total = time.perf_counter() - t0
-    if host is not None:
-        del physics.run
-    return n_steps / total, first, (spent[0] / total if host is not None else float("nan"))
+    return n_steps / total, first, timings["physics_s"] / total
 
 
 def make_task(name: str):

@@ -71,11 +71,15 @@ def test_seeds_randomise_placements(family):
 def test_all_wait_changes_nothing_and_earns_zero(family):
     env = env_of(f"{family}/{LEVELS[family][0]}")
     s = env.reset(jax.random.key(0))
-    s2, r, done, info = env.step_host(s, np.zeros(env.n_agents, np.int32))
+    timings = {}
+    s2, r, done, info = env.step_host(s, np.zeros(env.n_agents, np.int32), timings=timings)
     assert float(r) == 0.0 and not bool(info["success"])
     np.testing.assert_array_equal(np.asarray(s2.qpos), np.asarray(s.qpos))
     np.testing.assert_array_equal(np.asarray(s2.mocap), np.asarray(s.mocap))
     assert int(s2.time) == 1
+    assert "physics_s" not in timings             # not simulated at all
+    env.step_host(s, env._jit["expert"](s), timings=timings)
+    assert timings["physics_s"] > 0
 
 
 @pytest.mark.parametrize("family", tuple(LEVELS))

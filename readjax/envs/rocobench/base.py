@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import time
 from typing import Any
 
 import jax
@@ -119,9 +120,11 @@ class RocoEnv:
         qpos, qvel = self.physics.run(state.qpos, state.qvel, mocap, eq)
         return self._finish(state, sym, violations, run, qpos, qvel, mocap[-1], eq[-1])
 
-    def step_host(self, state: RocoState, joint_action, frames: list | None = None, frame_every: int = 3):
+    def step_host(self, state: RocoState, joint_action, frames: list | None = None, frame_every: int = 3,
+                  timings: dict | None = None):
         """`step` for one environment with the physics in C MuJoCo (same motion, same rules).
-        With `frames` (a list), a rendered image of every `frame_every`-th substep is appended."""
+        With `frames` (a list), a rendered image of every `frame_every`-th substep is appended; with
+        `timings` (a dict), the seconds spent in the C substeps are added to its "physics_s"."""
         if self._host is None:
             self._host = (P.HostPhysics(self.mj_model), jax.jit(self._plan), jax.jit(self._finish))
         host, plan, finish = self._host
@@ -132,7 +135,10 @@ class RocoEnv:
             if frames is not None:
                 from readjax.envs.rocobench.render import render_data
                 record = lambda i, d: frames.append(render_data(self, d)) if i % frame_every == 0 else None
+            t0 = time.perf_counter()
             qpos, qvel = host.run(state.qpos, state.qvel, mocap, eq, on_substep=record)
+            if timings is not None:
+                timings["physics_s"] = timings.get("physics_s", 0.0) + time.perf_counter() - t0
         else:
             qpos, qvel = state.qpos, state.qvel
         return finish(state, sym, violations, run, jnp.asarray(qpos), jnp.asarray(qvel), mocap[-1], eq[-1])
