@@ -73,6 +73,12 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
         tx = optax.flatten(adam) if flat_adam else adam
         state = state.replace(opt_state=tx.init(state.params))
     run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply)
+    sps, compile_s, _, _ = time_chunks(run, state, steps, reps)
+    return sps, compile_s
+
+
+def time_chunks(run, state, steps: int, reps: int):
+    """(steps/s of the median of `reps` calls, compile s, final state, mean loss of the last 100 steps)."""
     t0 = time.perf_counter()
     state, loss = run(state, steps)
     jax.block_until_ready(loss)
@@ -83,7 +89,7 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
         state, loss = run(state, steps)
         jax.block_until_ready(loss)
         times.append(time.perf_counter() - t0)
-    return steps / statistics.median(times), compile_s
+    return steps / statistics.median(times), compile_s, state, float(jnp.mean(loss[-100:]))
 
 
 def _torch_data(torch, device):

@@ -1,0 +1,176 @@
+"""Where one critic training step's time goes on a GPU, and what shortens it.
+
+Times readjax's training chunk (the `critic_train.py` setup: 3 agents, 8 heads, input 3*384+64,
+hidden 256, batch 32, Adam) in variants that change how the step is computed but not what it
+computes, then traces a short chunk of the default and of the fastest variant with the JAX
+profiler and prints each one's GPU kernels (count and microseconds per training step).
+
+  default        readjax.critic.train as configured for the backend
+  fused-grad     the action kernels' gradient written as an elementwise sum over the few actions
+                 (custom VJP), which XLA can fuse into Adam's update instead of a GEMM + a pass
+  flat-params    parameters kept as one flat vector while training (Adam over one leaf, no
+                 flatten / unflatten per step); the forward reads them through static slices
+  both           fused-grad and flat-params
+  gather         the first layer's action part read by indexing the projected table (backward: a
+                 scatter-add) instead of a one-hot matmul
+  sgd            plain SGD instead of Adam: the floor that the forward and backward alone set
+
+Usage: python3 benchmarks/critic_step_profile.py [--steps 20000] [--trace-steps 200] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import json
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.flatten_util import ravel_pytree
+
+from critic_train import time_chunks  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from readjax.critic import model as M
+from readjax.critic import train as T
+
+N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS, ACTIONS = 3, 384, 64, 256, 32, 65536, 10
+
+
+def _data():
+    rng = np.random.default_rng(0)
+    data = {"features": jnp.asarray(rng.normal(size=(ROWS, FEATURES)), jnp.float32),
+            "actions": jnp.asarray(rng.integers(0, ACTIONS, size=(ROWS, N_AGENTS)), jnp.int32),
+            "ret": jnp.asarray(rng.normal(size=ROWS), jnp.float32)}
+    return data, jnp.asarray(rng.normal(size=(N_AGENTS, ACTIONS, EMBED)), jnp.float32)
+
+
+def build(variant: str, steps_total: int = 900_000):
+    """(run, state) for one variant; run(state, steps) -> (state, losses)."""
+    data, table = _data()
+    cfg = T.TrainConfig(batch=BATCH, steps=steps_total)
+    tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
+    apply = M.apply
+    if variant in ("fused-grad", "both"):
+        apply = M.apply_fused_grad if hasattr(M, "apply_fused_grad") else _apply_fused_grad
+    if variant == "gather":
+        apply = _apply_gather
+    lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps)
+    if variant == "sgd":
+        tx = optax.sgd(lr)
+        state = state.replace(opt_state=tx.init(state.params))
+    if variant in ("flat-params", "both"):
+        flat, unravel = ravel_pytree(state.params)
+        inner = apply
+        apply = lambda p, f, a, t, m: inner(unravel(p), f, a, t, m)     # noqa: E731
+        tx = optax.adam(lr)
+        state = state.replace(params=flat, opt_state=tx.init(flat))
+    run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply)
+    return run, state
+
+
+@jax.custom_vjp
+def _project(tables, kernels):
+    return jnp.einsum("pad,pdk->pak", tables, kernels)
+
+
+def _project_fwd(tables, kernels):
+    return _project(tables, kernels), (tables, kernels)
+
+
+def _project_bwd(res, g):
+    tables, kernels = res
+    # dW[p] = sum_a tables[p, a]^T g[p, a]: a handful of outer products, elementwise for XLA.
+    dw = sum(tables[:, a, :, None] * g[:, a, None, :] for a in range(tables.shape[1]))
+    return jnp.einsum("pak,pdk->pad", g, kernels), dw
+
+
+_project.defvjp(_project_fwd, _project_bwd)
+
+
+def _apply_fused_grad(params, features, actions, table, masks):
+    head, agent = (jnp.asarray(x) for x in M._pair_index(masks))
+    proj = _project(table[agent], params["action_kernel"])
+    picks = jax.nn.one_hot(actions[:, agent], table.shape[1], dtype=proj.dtype)
+    seg = jax.nn.one_hot(head, masks.shape[0], dtype=proj.dtype)
+    x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
+         + jnp.einsum("ph,bpa,pak->hbk", seg, picks, proj))
+    return M._rest(params, jax.nn.relu(x))
+
+
+def _apply_gather(params, features, actions, table, masks):
+    head, agent = (jnp.asarray(x) for x in M._pair_index(masks))
+    proj = jnp.einsum("pad,pdk->pak", table[agent], params["action_kernel"])       # (P, A, hidden)
+    rows = proj[jnp.arange(proj.shape[0])[None, :], actions[:, agent]]             # (B, P, hidden)
+    seg = jax.nn.one_hot(head, masks.shape[0], dtype=proj.dtype)
+    x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
+         + jnp.einsum("ph,bpk->hbk", seg, rows))
+    return M._rest(params, jax.nn.relu(x))
+
+
+def kernel_table(run, state, steps: int, logdir: str, top: int = 25):
+    """GPU kernels of `steps` training steps from a profiler trace: name -> (count, us) per step."""
+    state, loss = run(state, steps)      # same shape as traced: compiled already
+    jax.block_until_ready(loss)
+    with jax.profiler.trace(logdir, create_perfetto_trace=True):
+        state, loss = run(state, steps)
+        jax.block_until_ready(loss)
+    files = sorted(glob.glob(f"{logdir}/**/*perfetto_trace.json.gz", recursive=True))
+    if not files:
+        return None
+    with gzip.open(files[-1]) as f:
+        trace = json.load(f)
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    pids = {e["pid"]: e.get("args", {}).get("name", "") for e in events if e.get("ph") == "M"
+            and e.get("name") == "process_name"}
+    gpu = {p for p, n in pids.items() if "/device:GPU" in n}
+    agg = collections.defaultdict(lambda: [0, 0.0])
+    for e in events:
+        if e.get("ph") == "X" and e.get("pid") in gpu:
+            a = agg[e["name"]]
+            a[0] += 1
+            a[1] += e.get("dur", 0.0)
+    rows = sorted(agg.items(), key=lambda kv: -kv[1][1])
+    total = sum(v[1] for _, v in rows)
+    return [(n[:90], c / steps, us / steps) for n, (c, us) in rows[:top]], total / steps, \
+        sum(v[0] for _, v in rows) / steps
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--trace-steps", type=int, default=320)
+    ap.add_argument("--variants", default="default,fused-grad,flat-params,both,gather,sgd")
+    ap.add_argument("--out", default="/tmp/critic_profile")
+    args = ap.parse_args(argv)
+    print(f"JAX {jax.__version__} on {jax.devices()[0].device_kind}", flush=True)
+    results = {}
+    for v in args.variants.split(","):
+        run, state = build(v)
+        sps, c, state, loss = time_chunks(run, state, args.steps, args.reps)
+        results[v] = (sps, run, state)
+        print(f"| {v} | {sps:,.0f} steps/s | {1e6 / sps:.1f} us/step | compile {c:.1f} s | loss {loss:.4f} |",
+              flush=True)
+    best = max((k for k in results if k != "sgd"), key=lambda k: results[k][0])
+    for v in dict.fromkeys(["default", best]):
+        if v not in results or jax.default_backend() != "gpu":
+            continue
+        _, run, state = results[v]
+        out = kernel_table(run, state, args.trace_steps, f"{args.out}/{v}")
+        if out is None:
+            print(f"{v}: no perfetto trace written", flush=True)
+            continue
+        rows, us, count = out
+        print(f"\n### {v}: {count:.1f} GPU kernels, {us:.1f} us of kernel time per step")
+        print("| kernel | per step | us per step |\n|---|---|---|")
+        for name, c, t in rows:
+            print(f"| `{name}` | {c:.2f} | {t:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
