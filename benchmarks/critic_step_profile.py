@@ -157,7 +157,7 @@ def main(argv=None):
               flush=True)
     best = max((k for k in results if k != "sgd"), key=lambda k: results[k][0])
     for v in dict.fromkeys(["default", best]):
-        if v not in results or jax.default_backend() != "gpu":
+        if v not in results or jax.default_backend() != "gpu" or args.trace_steps < 1:
             continue
         _, run, state = results[v]
         out = kernel_table(run, state, args.trace_steps, f"{args.out}/{v}")
