@@ -13,6 +13,10 @@ profiler and prints each one's GPU kernels (count and microseconds per training 
   both           fused-grad and flat-params
   gather         the first layer's action part read by indexing the projected table (backward: a
                  scatter-add) instead of a one-hot matmul
+  wide           the whole first layer of all heads as one GEMM: [features, one-hot actions]
+                 (B, F + n*A) times one (F + n*A, H*hidden) kernel assembled from the state kernels
+                 and the projected action table (zeros where an agent is not in a head's subset)
+  wide-both      wide, fused-grad and flat-params together
   sgd            plain SGD instead of Adam: the floor that the forward and backward alone set
 
 Usage: python3 benchmarks/critic_step_profile.py [--steps 20000] [--trace-steps 200] [--out DIR]
@@ -58,11 +62,13 @@ def build(variant: str, steps_total: int = 900_000):
         apply = M.apply_fused_grad if hasattr(M, "apply_fused_grad") else _apply_fused_grad
     if variant == "gather":
         apply = _apply_gather
+    if variant in ("wide", "wide-both"):
+        apply = _apply_wide(variant == "wide-both")
     lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps)
     if variant == "sgd":
         tx = optax.sgd(lr)
         state = state.replace(opt_state=tx.init(state.params))
-    if variant in ("flat-params", "both"):
+    if variant in ("flat-params", "both", "wide-both"):
         flat, unravel = ravel_pytree(state.params)
         inner = apply
         apply = lambda p, f, a, t, m: inner(unravel(p), f, a, t, m)     # noqa: E731
@@ -111,6 +117,29 @@ def _apply_gather(params, features, actions, table, masks):
     return M._rest(params, jax.nn.relu(x))
 
 
+def _apply_wide(fused_grad: bool):
+    project = _project if fused_grad else (lambda t, w: jnp.einsum("pad,pdk->pak", t, w))
+
+    def apply(params, features, actions, table, masks):
+        head, agent = M._pair_index(masks)
+        h, (n, a, _), k = masks.shape[0], table.shape, params["bias"].shape[-1]
+        proj = project(table[jnp.asarray(agent)], params["action_kernel"])          # (P, A, k)
+        zeros = jnp.zeros((a, k), proj.dtype)
+        where = {(int(hh), int(i)): p for p, (hh, i) in enumerate(zip(head, agent))}
+        action_rows = jnp.stack([jnp.stack([proj[where[hh, i]] if (hh, i) in where else zeros
+                                            for hh in range(h)], 1) for i in range(n)])   # (n, A, H, k)
+        kernel = jnp.concatenate([jnp.transpose(params["state_kernel"], (1, 0, 2)).reshape(-1, h * k),
+                                  action_rows.reshape(n * a, h * k)], 0)
+        x = jnp.concatenate([features, jax.nn.one_hot(actions, a, dtype=features.dtype).reshape(-1, n * a)], 1)
+        hid = jax.nn.relu(x @ kernel + params["bias"].reshape(-1)).reshape(-1, h, k)     # (B, H, k)
+        out = params["out"]
+        if "hidden" in params and params["hidden"]:
+            return M._rest(params, jnp.transpose(hid, (1, 0, 2)))
+        return (jnp.einsum("bhk,hk->hb", hid, out["kernel"][..., 0]) + out["bias"])
+
+    return apply
+
+
 def kernel_table(run, state, steps: int, logdir: str, top: int = 25):
     """GPU kernels of `steps` training steps from a profiler trace: name -> (count, us) per step."""
     state, loss = run(state, steps)      # same shape as traced: compiled already
@@ -144,7 +173,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--trace-steps", type=int, default=320)
-    ap.add_argument("--variants", default="default,fused-grad,flat-params,both,gather,sgd")
+    ap.add_argument("--variants", default="default,fused-grad,flat-params,both,gather,wide,wide-both,sgd")
     ap.add_argument("--out", default="/tmp/critic_profile")
     args = ap.parse_args(argv)
     print(f"JAX {jax.__version__} on {jax.devices()[0].device_kind}", flush=True)
