@@ -5,19 +5,15 @@ hidden 256, batch 32, Adam) in variants that change how the step is computed but
 computes, then traces a short chunk of the default and of the fastest variant with the JAX
 profiler and prints each one's GPU kernels (count and microseconds per training step).
 
-  default        readjax.critic.train as configured for the backend
-  fused-grad     the action kernels' gradient written as an elementwise sum over the few actions
-                 (custom VJP), which XLA can fuse into Adam's update instead of a GEMM + a pass
-  flat-params    parameters kept as one flat vector while training (Adam over one leaf, no
-                 flatten / unflatten per step); the forward reads them through static slices
-  both           fused-grad and flat-params
-  gather         the first layer's action part read by indexing the projected table (backward: a
-                 scatter-add) instead of a one-hot matmul
-  wide           the whole first layer of all heads as one GEMM: [features, one-hot actions]
-                 (B, F + n*A) times one (F + n*A, H*hidden) kernel assembled from the state kernels
-                 and the projected action table (zeros where an agent is not in a head's subset)
-  wide-both      wide, fused-grad and flat-params together
+A variant is "default" (readjax.critic.train as configured for the backend) or parts joined by "+":
+  per-head       the first layer as one matmul per head (readjax's forward before the one-GEMM layer)
+  fused-grad     (with per-head) the action kernels' gradient written as an elementwise sum over the
+                 few actions (custom VJP), which XLA can fuse into Adam's update
+  flat-params    parameters kept as one flat vector while training (Adam over one leaf); the forward
+                 reads them through static slices
+  flat-adam      Adam on one flattened vector (optax.flatten; readjax's GPU default before)
   sgd            plain SGD instead of Adam: the floor that the forward and backward alone set
+docs/benchmarks.md has what each measured.
 
 Usage: python3 benchmarks/critic_step_profile.py [--steps 20000] [--trace-steps 200] [--out DIR]
 """
@@ -37,11 +33,12 @@ import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 
-from critic_train import time_chunks  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from critic_train import _per_head_apply, time_chunks  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from readjax.critic import model as M
 from readjax.critic import train as T
 
 N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS, ACTIONS = 3, 384, 64, 256, 32, 65536, 10
+PARTS = ("per-head", "fused-grad", "flat-params", "flat-adam", "sgd")
 
 
 def _data():
@@ -53,27 +50,30 @@ def _data():
 
 
 def build(variant: str, steps_total: int = 900_000):
-    """(run, state) for one variant; run(state, steps) -> (state, losses)."""
+    """(run, state) for a variant; run(state, steps) -> (state, losses)."""
+    parts = set(variant.split("+")) - {"default"}
+    unknown = parts - set(PARTS)
+    if unknown:
+        raise SystemExit(f"unknown variant part(s) {sorted(unknown)}; choose from {', '.join(PARTS)}")
     data, table = _data()
     cfg = T.TrainConfig(batch=BATCH, steps=steps_total)
     tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
     apply = M.apply
-    if variant in ("fused-grad", "both"):
-        apply = M.apply_fused_grad if hasattr(M, "apply_fused_grad") else _apply_fused_grad
-    if variant == "gather":
-        apply = _apply_gather
-    if variant in ("wide", "wide-both"):
-        apply = _apply_wide(variant == "wide-both")
+    if "per-head" in parts:
+        apply = _per_head_fused_grad_apply if "fused-grad" in parts else _per_head_apply
     lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps)
-    if variant == "sgd":
+    if "sgd" in parts:
         tx = optax.sgd(lr)
         state = state.replace(opt_state=tx.init(state.params))
-    if variant in ("flat-params", "both", "wide-both"):
+    if "flat-params" in parts:
         flat, unravel = ravel_pytree(state.params)
         inner = apply
         apply = lambda p, f, a, t, m: inner(unravel(p), f, a, t, m)     # noqa: E731
         tx = optax.adam(lr)
         state = state.replace(params=flat, opt_state=tx.init(flat))
+    elif "flat-adam" in parts:
+        tx = optax.flatten(optax.adam(lr))
+        state = state.replace(opt_state=tx.init(state.params))
     run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply)
     return run, state
 
@@ -97,7 +97,7 @@ def _project_bwd(res, g):
 _project.defvjp(_project_fwd, _project_bwd)
 
 
-def _apply_fused_grad(params, features, actions, table, masks):
+def _per_head_fused_grad_apply(params, features, actions, table, masks):
     head, agent = (jnp.asarray(x) for x in M._pair_index(masks))
     proj = _project(table[agent], params["action_kernel"])
     picks = jax.nn.one_hot(actions[:, agent], table.shape[1], dtype=proj.dtype)
@@ -105,39 +105,6 @@ def _apply_fused_grad(params, features, actions, table, masks):
     x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
          + jnp.einsum("ph,bpa,pak->hbk", seg, picks, proj))
     return M._rest(params, jax.nn.relu(x))
-
-
-def _apply_gather(params, features, actions, table, masks):
-    head, agent = (jnp.asarray(x) for x in M._pair_index(masks))
-    proj = jnp.einsum("pad,pdk->pak", table[agent], params["action_kernel"])       # (P, A, hidden)
-    rows = proj[jnp.arange(proj.shape[0])[None, :], actions[:, agent]]             # (B, P, hidden)
-    seg = jax.nn.one_hot(head, masks.shape[0], dtype=proj.dtype)
-    x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
-         + jnp.einsum("ph,bpk->hbk", seg, rows))
-    return M._rest(params, jax.nn.relu(x))
-
-
-def _apply_wide(fused_grad: bool):
-    project = _project if fused_grad else (lambda t, w: jnp.einsum("pad,pdk->pak", t, w))
-
-    def apply(params, features, actions, table, masks):
-        head, agent = M._pair_index(masks)
-        h, (n, a, _), k = masks.shape[0], table.shape, params["bias"].shape[-1]
-        proj = project(table[jnp.asarray(agent)], params["action_kernel"])          # (P, A, k)
-        zeros = jnp.zeros((a, k), proj.dtype)
-        where = {(int(hh), int(i)): p for p, (hh, i) in enumerate(zip(head, agent))}
-        action_rows = jnp.stack([jnp.stack([proj[where[hh, i]] if (hh, i) in where else zeros
-                                            for hh in range(h)], 1) for i in range(n)])   # (n, A, H, k)
-        kernel = jnp.concatenate([jnp.transpose(params["state_kernel"], (1, 0, 2)).reshape(-1, h * k),
-                                  action_rows.reshape(n * a, h * k)], 0)
-        x = jnp.concatenate([features, jax.nn.one_hot(actions, a, dtype=features.dtype).reshape(-1, n * a)], 1)
-        hid = jax.nn.relu(x @ kernel + params["bias"].reshape(-1)).reshape(-1, h, k)     # (B, H, k)
-        out = params["out"]
-        if "hidden" in params and params["hidden"]:
-            return M._rest(params, jnp.transpose(hid, (1, 0, 2)))
-        return (jnp.einsum("bhk,hk->hb", hid, out["kernel"][..., 0]) + out["bias"])
-
-    return apply
 
 
 def kernel_table(run, state, steps: int, logdir: str, top: int = 25):
@@ -173,7 +140,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--trace-steps", type=int, default=320)
-    ap.add_argument("--variants", default="default,fused-grad,flat-params,both,gather,wide,wide-both,sgd")
+    ap.add_argument("--variants", default="default,flat-adam,flat-params,per-head,per-head+flat-adam,sgd")
     ap.add_argument("--out", default="/tmp/critic_profile")
     args = ap.parse_args(argv)
     print(f"JAX {jax.__version__} on {jax.devices()[0].device_kind}", flush=True)
@@ -184,7 +151,7 @@ def main(argv=None):
         results[v] = (sps, run, state)
         print(f"| {v} | {sps:,.0f} steps/s | {1e6 / sps:.1f} us/step | compile {c:.1f} s | loss {loss:.4f} |",
               flush=True)
-    best = max((k for k in results if k != "sgd"), key=lambda k: results[k][0])
+    best = max((k for k in results if "sgd" not in k), key=lambda k: results[k][0])
     for v in dict.fromkeys(["default", best]):
         if v not in results or jax.default_backend() != "gpu" or args.trace_steps < 1:
             continue

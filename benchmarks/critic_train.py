@@ -4,8 +4,8 @@ the same critic, in one run; plus data-collection transitions per second.
 The critic: a 3-agent task (8 subset heads), input 3*384 + 64 state features, one hidden layer of
 256, batch 32, Adam lr 1e-3, MSE to a return; random data resident on the device.
   jax           readjax.critic.train.make_train_chunk: all heads stacked, the factorised first
-                layer (readjax.critic.model.apply), one jitted step, `chunk` steps per call
-                under lax.scan (--variants times the alternatives)
+                layer of all heads as one matmul (readjax.critic.model.apply), one jitted step,
+                `chunk` steps per call under lax.scan (--variants times the alternatives)
   torch-loop    how the paper's code would be written: one nn.Module + Adam per head, Python
                 loop over steps and heads
   torch-stacked the strongest PyTorch version: heads stacked into batched matmuls, one Adam
@@ -29,8 +29,21 @@ import numpy as np
 N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS = 3, 384, 64, 256, 32, 65536
 
 
+def _per_head_apply(params, features, actions, table, masks):
+    """The factorised forward with one first-layer matmul per head (readjax's `apply` before the
+    one-GEMM first layer): the `per_head` variant."""
+    from readjax.critic import model as M
+    head, agent = (jnp.asarray(x) for x in M._pair_index(masks))
+    proj = jnp.einsum("pad,pdk->pak", table[agent], params["action_kernel"])       # (P, A, hidden)
+    picks = jax.nn.one_hot(actions[:, agent], table.shape[1], dtype=proj.dtype)    # (B, P, A)
+    seg = jax.nn.one_hot(head, masks.shape[0], dtype=proj.dtype)                  # (P, H)
+    x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
+         + jnp.einsum("ph,bpa,pak->hbk", seg, picks, proj))
+    return M._rest(params, jax.nn.relu(x))
+
+
 def _all_slots_apply(params, features, actions, table, masks):
-    """The factorised forward with a kernel for every (head, agent) slot, used or not (readjax's
+    """The per-head forward with a kernel for every (head, agent) slot, used or not (readjax's
     layout before it kept only each head's own agents): the `all_slots` variant."""
     from readjax.critic import model as M
     h = masks.shape[0]
@@ -43,11 +56,12 @@ def _all_slots_apply(params, features, actions, table, masks):
 
 
 def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, dense: bool = False,
-                         flat_adam: bool | None = None, all_slots: bool = False) -> tuple[float, float]:
+                         flat_adam: bool = False, all_slots: bool = False, per_head: bool = False
+                         ) -> tuple[float, float]:
     """readjax's training chunk; `dense` swaps in the paper's literal masked-concatenation forward,
-    `flat_adam` forces Adam on one flattened parameter vector (optax.flatten) on or off (readjax's
-    default: on for GPUs only); `unroll` overrides readjax's per-backend scan unroll; `all_slots`
-    stores and trains a first-layer kernel for every (head, agent) slot, as before the pairs."""
+    `per_head` the factorised forward with one first-layer matmul per head, `all_slots` that with a
+    first-layer kernel for every (head, agent) slot (as before the pairs); `flat_adam` runs Adam on
+    one flattened parameter vector (optax.flatten); `unroll` overrides the per-backend scan unroll."""
     import optax
     from readjax.critic import model as M
     from readjax.critic import train as T
@@ -61,16 +75,15 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
     if unroll is not None:
         cfg = dataclasses.replace(cfg, unroll=unroll)
     tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
-    apply = M.reference_apply if dense else M.apply
+    apply = M.reference_apply if dense else _per_head_apply if per_head else M.apply
     if all_slots:
         head, agent = M.pairs(N_AGENTS)
         full = jnp.zeros((2 ** N_AGENTS, N_AGENTS, EMBED, HIDDEN)).at[head, agent].set(state.params["action_kernel"])
         params = {**state.params, "action_kernel": full}
         state = state.replace(params=params, opt_state=tx.init(params))
         apply = _all_slots_apply
-    if flat_adam is not None and flat_adam != T.on_gpu():
-        adam = optax.adam(optax.cosine_decay_schedule(cfg.lr, cfg.steps))
-        tx = optax.flatten(adam) if flat_adam else adam
+    if flat_adam:
+        tx = optax.flatten(optax.adam(optax.cosine_decay_schedule(cfg.lr, cfg.steps)))
         state = state.replace(opt_state=tx.init(state.params))
     run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply)
     sps, compile_s, _, _ = time_chunks(run, state, steps, reps)
@@ -203,7 +216,7 @@ def main(argv=None):
     ap.add_argument("--torch-steps", type=int, default=300)
     ap.add_argument("--collect-batch", type=int, default=4096)
     ap.add_argument("--variants", action="store_true",
-                    help="also time readjax's design choices: dense forward, all slots, scan unroll 1/16, flat Adam")
+                    help="also time readjax's design choices: dense / per-head / all-slots forward, scan unroll 1/16, flat Adam")
     ap.add_argument("--sweep-unroll", type=int, nargs="*", default=[],
                     help="only time readjax at these scan unrolls, plain and with flat Adam, and exit")
     args = ap.parse_args(argv)
@@ -219,11 +232,11 @@ def main(argv=None):
     print(f"jax: {jx:,.0f} steps/s (compile {compile_s:.1f}s)", flush=True)
     variants = []
     if args.variants:
-        gpu = jax.default_backend() == "gpu"
         for name, kw in [("dense masked-concatenation forward (the paper's literal input)", dict(dense=True)),
-                         ("kernels for all n*2^n (head, agent) slots, not only the pairs", dict(all_slots=True)),
+                         ("one first-layer matmul per head", dict(per_head=True)),
+                         ("per head, kernels for all n*2^n (head, agent) slots", dict(all_slots=True)),
                          ("scan unroll 1", dict(unroll=1)), ("scan unroll 16", dict(unroll=16)),
-                         ("Adam per leaf" if gpu else "Adam on one flat vector", dict(flat_adam=not gpu))]:
+                         ("Adam on one flat vector", dict(flat_adam=True))]:
             v, c = jax_steps_per_second(args.jax_steps, **kw)
             print(f"jax variant {name}: {v:,.0f} steps/s (compile {c:.1f}s)", flush=True)
             variants.append((name, v))

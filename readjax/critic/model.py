@@ -11,7 +11,7 @@ features (``state_kernel``, F x hidden per head) and those that read an agent's 
 rows of agents outside S always multiply zeros, so they never change an output and are not
 stored, trained or checkpointed (half of the first layer: n * 2**(n-1) pairs instead of n * 2**n).
 `apply` never builds the masked input: it projects the small action-embedding table once per
-call instead of every sample (docs/critic.md). `reference_apply` is the paper's literal form and
+call instead of every sample, and runs all heads' first layers as one matmul (docs/critic.md). `reference_apply` is the paper's literal form and
 the tests hold the two equal.
 """
 
@@ -108,16 +108,33 @@ def select(params, heads) -> dict:
 def apply(params, features, actions, table, masks):
     """(H, B) values of the heads whose subsets are `masks`' rows (all heads, or `select`ed ones).
 
-    features (B, F); actions (B, n) action ids; table (n, A, d) action embeddings. A pair's part of
-    the first layer is row a_i of table_i @ W_pair, picked by a one-hot matmul and summed into its
-    head: P*A projected rows per call instead of B*n*d inputs per head."""
-    head, agent = (jnp.asarray(x) for x in _pair_index(masks))
-    proj = jnp.einsum("pad,pdk->pak", table[agent], params["action_kernel"])       # (P, A, hidden)
-    picks = jax.nn.one_hot(actions[:, agent], table.shape[1], dtype=proj.dtype)    # (B, P, A)
-    seg = jax.nn.one_hot(head, masks.shape[0], dtype=proj.dtype)                  # (P, H)
-    x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
-         + jnp.einsum("ph,bpa,pak->hbk", seg, picks, proj))
-    return _rest(params, jax.nn.relu(x))
+    features (B, F); actions (B, n) action ids; table (n, A, d) action embeddings. The first layer
+    of every head is one matmul: [features, one-hot actions] (B, F + n*A) times a (F + n*A, H*hidden)
+    kernel assembled from the state kernels and each pair's projected table rows table_i @ W_pair
+    (zeros where agent i is not in the head's subset): P*A projected rows per call instead of
+    B*n*d inputs per head, and one GEMM instead of one per head (docs/critic.md)."""
+    h, (n, a, _), k = masks.shape[0], table.shape, params["bias"].shape[-1]
+    x = jnp.concatenate([features, jax.nn.one_hot(actions, a, dtype=features.dtype).reshape(-1, n * a)], 1)
+    hid = jax.nn.relu(x @ first_layer_kernel(params, table, masks) + params["bias"].reshape(-1))
+    hid = hid.reshape(-1, h, k)                                                        # (B, H, hidden)
+    if params.get("hidden"):
+        return _rest(params, jnp.transpose(hid, (1, 0, 2)))
+    out = params["out"]
+    return jnp.einsum("bhk,hk->hb", hid, out["kernel"][..., 0]) + out["bias"]
+
+
+def first_layer_kernel(params, table, masks):
+    """(F + n*A, H*hidden): rows of the state features, then of each agent's one-hot action;
+    column block h is head h's first layer (an agent outside the subset reads zeros)."""
+    head, agent = _pair_index(masks)
+    h, (n, a, _), k = masks.shape[0], table.shape, params["bias"].shape[-1]
+    proj = jnp.einsum("pad,pdk->pak", table[jnp.asarray(agent)], params["action_kernel"])   # (P, A, hidden)
+    pair = {(int(hh), int(i)): p for p, (hh, i) in enumerate(zip(head, agent))}
+    zeros = jnp.zeros((a, k), proj.dtype)
+    rows = jnp.stack([jnp.stack([proj[pair[hh, i]] if (hh, i) in pair else zeros for hh in range(h)], 1)
+                      for i in range(n)])                                                   # (n, A, H, hidden)
+    state = jnp.transpose(params["state_kernel"], (1, 0, 2)).reshape(-1, h * k)
+    return jnp.concatenate([state, rows.reshape(n * a, h * k)], 0)
 
 
 def _pair_index(masks):

@@ -45,8 +45,9 @@ class TrainState:
     step: jax.Array
 
 
-# Measured on an H100 (docs/benchmarks.md): unrolling 16 steps per loop iteration and running Adam on one
-# flattened vector lift training from 17.2k to 20.0k steps/s; on the CPU both are slower.
+# Measured (docs/benchmarks.md): on GPUs, unrolling 16 steps per scan-loop iteration is faster; on the CPU
+# it is slower. Adam runs per parameter leaf on both (with the one-GEMM first layer, flattening the
+# parameters for Adam became slower on the GPU too: 27.9k vs 31.9k steps/s on an H200).
 GPU_UNROLL, CPU_UNROLL = 16, 1
 
 
@@ -88,8 +89,6 @@ def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: M.ModelConf
         raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {cfg.lr_schedule!r}")
     lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps) if cfg.lr_schedule == "cosine" else cfg.lr
     tx = optax.adam(lr)
-    if on_gpu():     # the same elementwise update over one vector: fewer kernels per step
-        tx = optax.flatten(tx)
     return tx, TrainState(params, tx.init(params), jax.random.key(cfg.seed + 1), jnp.zeros((), jnp.int32))
 
 
