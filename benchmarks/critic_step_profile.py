@@ -12,6 +12,7 @@ A variant is "default" (readjax.critic.train as configured for the backend) or p
   flat-params    parameters kept as one flat vector while training (Adam over one leaf); the forward
                  reads them through static slices
   flat-adam      Adam on one flattened vector (optax.flatten; readjax's GPU default before)
+  fused          loss and gradients from the one-kernel Pallas forward + backward (fused_heads)
   sgd            plain SGD instead of Adam: the floor that the forward and backward alone set
 docs/benchmarks.md has what each measured.
 
@@ -38,7 +39,7 @@ from readjax.critic import model as M
 from readjax.critic import train as T
 
 N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS, ACTIONS = 3, 384, 64, 256, 32, 65536, 10
-PARTS = ("per-head", "fused-grad", "flat-params", "flat-adam", "sgd")
+PARTS = ("per-head", "fused-grad", "flat-params", "flat-adam", "fused", "sgd")
 
 
 def _data():
@@ -74,7 +75,8 @@ def build(variant: str, steps_total: int = 900_000):
     elif "flat-adam" in parts:
         tx = optax.flatten(optax.adam(lr))
         state = state.replace(opt_state=tx.init(state.params))
-    run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply)
+    run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply, fused="fused" in parts,
+                             interpret="fused" in parts and not T.on_gpu())
     return run, state
 
 
@@ -140,14 +142,18 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--trace-steps", type=int, default=320)
-    ap.add_argument("--variants", default="default,flat-adam,flat-params,per-head,per-head+flat-adam,sgd")
+    ap.add_argument("--variants", default="default,fused,flat-adam,per-head,sgd")
     ap.add_argument("--out", default="/tmp/critic_profile")
     args = ap.parse_args(argv)
     print(f"JAX {jax.__version__} on {jax.devices()[0].device_kind}", flush=True)
     results = {}
     for v in args.variants.split(","):
-        run, state = build(v)
-        sps, c, state, loss = time_chunks(run, state, args.steps, args.reps)
+        try:
+            run, state = build(v)
+            sps, c, state, loss = time_chunks(run, state, args.steps, args.reps)
+        except Exception as e:     # a Pallas / Triton lowering failure must not lose the other rows
+            print(f"| {v} | failed: {type(e).__name__}: {str(e)[:300]} |", flush=True)
+            continue
         results[v] = (sps, run, state)
         print(f"| {v} | {sps:,.0f} steps/s | {1e6 / sps:.1f} us/step | compile {c:.1f} s | loss {loss:.4f} |",
               flush=True)

@@ -56,12 +56,13 @@ def _all_slots_apply(params, features, actions, table, masks):
 
 
 def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, dense: bool = False,
-                         flat_adam: bool = False, all_slots: bool = False, per_head: bool = False
-                         ) -> tuple[float, float]:
+                         flat_adam: bool = False, all_slots: bool = False, per_head: bool = False,
+                         fused: bool = False) -> tuple[float, float]:
     """readjax's training chunk; `dense` swaps in the paper's literal masked-concatenation forward,
     `per_head` the factorised forward with one first-layer matmul per head, `all_slots` that with a
     first-layer kernel for every (head, agent) slot (as before the pairs); `flat_adam` runs Adam on
-    one flattened parameter vector (optax.flatten); `unroll` overrides the per-backend scan unroll."""
+    one flattened parameter vector (optax.flatten); `unroll` overrides the per-backend scan unroll;
+    `fused` takes the loss and gradients from the one-kernel Pallas forward + backward (GPU)."""
     import optax
     from readjax.critic import model as M
     from readjax.critic import train as T
@@ -85,7 +86,7 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
     if flat_adam:
         tx = optax.flatten(optax.adam(optax.cosine_decay_schedule(cfg.lr, cfg.steps)))
         state = state.replace(opt_state=tx.init(state.params))
-    run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply)
+    run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply, fused=fused)
     sps, compile_s, _, _ = time_chunks(run, state, steps, reps)
     return sps, compile_s
 
@@ -232,12 +233,20 @@ def main(argv=None):
     print(f"jax: {jx:,.0f} steps/s (compile {compile_s:.1f}s)", flush=True)
     variants = []
     if args.variants:
-        for name, kw in [("dense masked-concatenation forward (the paper's literal input)", dict(dense=True)),
-                         ("one first-layer matmul per head", dict(per_head=True)),
-                         ("per head, kernels for all n*2^n (head, agent) slots", dict(all_slots=True)),
-                         ("scan unroll 1", dict(unroll=1)), ("scan unroll 16", dict(unroll=16)),
-                         ("Adam on one flat vector", dict(flat_adam=True))]:
-            v, c = jax_steps_per_second(args.jax_steps, **kw)
+        gpu = jax.default_backend() == "gpu"
+        choices = [("dense masked-concatenation forward (the paper's literal input)", dict(dense=True)),
+                   ("one first-layer matmul per head", dict(per_head=True)),
+                   ("per head, kernels for all n*2^n (head, agent) slots", dict(all_slots=True)),
+                   ("scan unroll 1", dict(unroll=1)), ("scan unroll 16", dict(unroll=16)),
+                   ("Adam on one flat vector", dict(flat_adam=True))]
+        if gpu:
+            choices.append(("forward + backward in one Pallas kernel", dict(fused=True)))
+        for name, kw in choices:
+            try:
+                v, c = jax_steps_per_second(args.jax_steps, **kw)
+            except Exception as e:          # a Pallas / Triton lowering failure must not lose the table
+                print(f"jax variant {name}: failed: {type(e).__name__}: {str(e)[:300]}", flush=True)
+                continue
             print(f"jax variant {name}: {v:,.0f} steps/s (compile {c:.1f}s)", flush=True)
             variants.append((name, v))
     loop = torch_loop_steps_per_second(args.torch_steps, device)

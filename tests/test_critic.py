@@ -100,6 +100,43 @@ def test_factorised_heads_equal_the_papers_masked_concatenation(depth):
                                np.asarray(want)[list(heads)], rtol=1e-5, atol=1e-5)
 
 
+def test_fused_kernel_gives_the_autodiff_loss_and_gradients():
+    """The GPU step's one-kernel forward + backward (run here in Pallas interpret mode) equals jax.grad
+    of `apply`, for all heads and parameters, and so does a few steps of training with it."""
+    from readjax.critic import fused_heads
+    from readjax.critic.train import TrainState, fused_loss_grads, init, make_train_chunk
+    rng = np.random.default_rng(1)
+    params = M.init_params(3, 20, 16, M.ModelConfig(hidden=32), seed=4)
+    params["bias"] = params["bias"] + 0.1 * jnp.asarray(rng.normal(size=params["bias"].shape), jnp.float32)
+    f = jnp.asarray(rng.normal(size=(16, 20)), jnp.float32)
+    a = jnp.asarray(rng.integers(0, 5, (16, 3)), jnp.int32)
+    y = jnp.asarray(rng.normal(size=16), jnp.float32)
+    table = jnp.asarray(rng.normal(size=(3, 5, 16)), jnp.float32)
+    masks = M.subset_masks(3)
+
+    def loss(p):
+        per_head = jnp.mean((M.apply(p, f, a, table, masks) - y[None]) ** 2, axis=1)
+        return per_head.sum(), per_head
+
+    (_, want_loss), want = jax.value_and_grad(loss, has_aux=True)(params)
+    got_loss, got = fused_loss_grads(params, f, a, y, table, masks, interpret=True)
+    np.testing.assert_allclose(got_loss, want_loss, rtol=1e-5, atol=1e-6)
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        assert g.shape == w.shape and np.abs(np.asarray(w)).max() > 0
+        np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-6)
+    assert fused_heads.supported(params, 16) and not fused_heads.supported(params, 24)
+    assert not fused_heads.supported(M.init_params(3, 20, 16, M.ModelConfig(hidden=32, depth=2)), 16)
+
+    data = {"features": f, "actions": a, "ret": y}
+    cfg = TrainConfig(batch=16, steps=20)
+    tx, state = init(3, 20, 16, M.ModelConfig(hidden=32), cfg)
+    copy = TrainState(*jax.tree.map(jnp.copy, (state.params, state.opt_state, state.key, state.step)))
+    plain = make_train_chunk(tx, masks, table, data, cfg)(state, 5)          # donates `state`
+    fused = make_train_chunk(tx, masks, table, data, cfg, fused=True, interpret=True)(copy, 5)
+    np.testing.assert_allclose(fused[1], plain[1], rtol=1e-4, atol=1e-6)
+
+
 @pytest.fixture(scope="module")
 def tiny_critic():
     """A critic trained on the tiny game under the uniform random behaviour (shared by the checks below)."""

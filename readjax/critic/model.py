@@ -113,14 +113,20 @@ def apply(params, features, actions, table, masks):
     kernel assembled from the state kernels and each pair's projected table rows table_i @ W_pair
     (zeros where agent i is not in the head's subset): P*A projected rows per call instead of
     B*n*d inputs per head, and one GEMM instead of one per head (docs/critic.md)."""
-    h, (n, a, _), k = masks.shape[0], table.shape, params["bias"].shape[-1]
-    x = jnp.concatenate([features, jax.nn.one_hot(actions, a, dtype=features.dtype).reshape(-1, n * a)], 1)
+    h, k = masks.shape[0], params["bias"].shape[-1]
+    x = first_layer_input(features, actions, table)
     hid = jax.nn.relu(x @ first_layer_kernel(params, table, masks) + params["bias"].reshape(-1))
     hid = hid.reshape(-1, h, k)                                                        # (B, H, hidden)
     if params.get("hidden"):
         return _rest(params, jnp.transpose(hid, (1, 0, 2)))
     out = params["out"]
     return jnp.einsum("bhk,hk->hb", hid, out["kernel"][..., 0]) + out["bias"]
+
+
+def first_layer_input(features, actions, table):
+    """(B, F + n*A): the state features, then each agent's one-hot action."""
+    n, a = table.shape[:2]
+    return jnp.concatenate([features, jax.nn.one_hot(actions, a, dtype=features.dtype).reshape(-1, n * a)], 1)
 
 
 def first_layer_kernel(params, table, masks):

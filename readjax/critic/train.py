@@ -21,6 +21,7 @@ import numpy as np
 import optax
 from flax import struct
 
+from readjax.critic import fused_heads as FH
 from readjax.critic import model as M
 from readjax.critic.dataset import Dataset
 
@@ -56,9 +57,11 @@ def on_gpu() -> bool:
 
 
 def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainConfig,
-                     apply: Callable = M.apply) -> Callable:
+                     apply: Callable = M.apply, fused: bool = False, interpret: bool = False) -> Callable:
     """jit(fn(state, steps)) -> (state, per-step mean loss over heads). `apply` is the heads' forward
-    (benchmarks pass `model.reference_apply` to compare)."""
+    (benchmarks pass `model.reference_apply` to compare); `fused` computes the loss and gradients with
+    the one-kernel forward + backward of `fused_heads` instead of autodiff of `apply` (GPUs;
+    `interpret` runs that kernel on the CPU)."""
     n = data["ret"].shape[0]
 
     def loss_fn(params, idx):
@@ -66,8 +69,18 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
         per_head = jnp.mean((pred - data["ret"][idx][None]) ** 2, axis=1)
         return per_head.sum(), per_head
 
+    def loss_grads(params, idx):
+        if fused:
+            if not FH.supported(params, cfg.batch):
+                raise ValueError("the fused kernel needs one hidden layer and power-of-two batch and hidden "
+                                 f"sizes >= 16; got batch {cfg.batch}, hidden {params['bias'].shape[-1]}")
+            return fused_loss_grads(params, data["features"][idx], data["actions"][idx], data["ret"][idx],
+                                    table, masks, interpret)
+        (_, per_head), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, idx)
+        return per_head, grads
+
     def one_step(state: TrainState, idx):
-        (_, per_head), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, idx)
+        per_head, grads = loss_grads(state.params, idx)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         return TrainState(params, opt_state, state.key, state.step + 1), per_head.mean()
@@ -81,6 +94,25 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
         return state, losses
 
     return jax.jit(chunk, static_argnums=1, donate_argnums=0)
+
+
+def fused_loss_grads(params, features, actions, ret, table, masks, interpret: bool = False):
+    """(per-head MSE, gradients) of one batch: the heads' MLPs forward and backward in one Pallas
+    kernel (`fused_heads`), the chain rule through `model.first_layer_kernel` by `jax.vjp`."""
+    x = M.first_layer_input(features, actions, table)
+    pad = FH.padded(x.shape[1]) - x.shape[1]
+    x = jnp.pad(x, ((0, 0), (0, pad)))
+
+    def kernel(state_kernel, action_kernel):
+        p = {**params, "state_kernel": state_kernel, "action_kernel": action_kernel}
+        return jnp.pad(M.first_layer_kernel(p, table, masks), ((0, pad), (0, 0)))
+
+    k, back = jax.vjp(kernel, params["state_kernel"], params["action_kernel"])
+    per_head, (dk, db, dwo, dbo) = FH.heads_loss_grads(x, k, params["bias"], params["out"]["kernel"],
+                                                       params["out"]["bias"], ret, interpret=interpret)
+    d_state, d_action = back(dk)
+    return per_head, {**params, "state_kernel": d_state, "action_kernel": d_action, "bias": db,
+                      "out": {"kernel": dwo, "bias": dbo}}
 
 
 def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: M.ModelConfig, cfg: TrainConfig):
