@@ -61,6 +61,7 @@ class TrainCriticConfig:
     hidden: int = ModelConfig.hidden
     depth: int = ModelConfig.depth
     held_out: float = TrainConfig.held_out
+    fused: bool = TrainConfig.fused     # GPU: all heads' forward + backward in one Pallas kernel
     seed: int = 0
     agreement_states: int = 512
     agreement_rollouts: int = 32
@@ -111,7 +112,7 @@ def main(argv: list[str] | None = None) -> dict:
     config = dataclasses.asdict(cfg)
     # A stopped run may be continued for more steps only under a constant learning rate (a cosine
     # schedule is laid over the whole run).
-    free = ("progress", "wandb_mode", "chunk") + (("steps",) if cfg.lr_schedule == "constant" else ())
+    free = ("progress", "wandb_mode", "chunk", "fused") + (("steps",) if cfg.lr_schedule == "constant" else ())
     resumable = {k: v for k, v in config.items() if k not in free}
     if (out / "config.json").exists():
         old = json.loads((out / "config.json").read_text())
@@ -140,7 +141,7 @@ def main(argv: list[str] | None = None) -> dict:
     run = _wandb(cfg)
     log = (lambda d: run.log(d)) if run else None
     train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=cfg.chunk,
-                            held_out=cfg.held_out, seed=cfg.seed)
+                            held_out=cfg.held_out, seed=cfg.seed, fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
     params, metrics = fit(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress)
 

@@ -34,7 +34,8 @@ class TrainConfig:
     steps: int = 900_000      # the paper's 9e5 iterations
     chunk: int = 10_000       # steps per jitted call (progress, logging, checkpoint granularity)
     held_out: float = 0.1     # fraction of episodes kept out for MSE / R^2
-    unroll: int = 0           # steps per scan-loop iteration; 0: by backend (GPU_SETTINGS); same results
+    unroll: int = 0           # steps per scan-loop iteration; 0: by backend (GPU_UNROLL, CPU_UNROLL); same results
+    fused: bool = False       # loss and gradients from one Pallas kernel (fused_heads); GPUs (interpreted on CPUs)
     seed: int = 0
 
 
@@ -193,7 +194,7 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: M.ModelConfig, cfg: TrainCo
         state = ckpt.restore(state)
     start = int(state.step)
     arrays = {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}
-    run = make_train_chunk(tx, masks, jnp.asarray(table), arrays, cfg)
+    run = make_train_chunk(tx, masks, jnp.asarray(table), arrays, cfg, fused=cfg.fused, interpret=not on_gpu())
     bar = _progress(cfg.steps, start, progress)
     t0, losses = time.perf_counter(), []
     try:
