@@ -113,10 +113,14 @@ def apply(params, features, actions, table, masks):
     kernel assembled from the state kernels and each pair's projected table rows table_i @ W_pair
     (zeros where agent i is not in the head's subset): P*A projected rows per call instead of
     B*n*d inputs per head, and one GEMM instead of one per head (docs/critic.md)."""
-    h, k = masks.shape[0], params["bias"].shape[-1]
-    x = first_layer_input(features, actions, table)
-    hid = jax.nn.relu(x @ first_layer_kernel(params, table, masks) + params["bias"].reshape(-1))
-    hid = hid.reshape(-1, h, k)                                                        # (B, H, hidden)
+    return heads_forward(params, first_layer_kernel(params, table, masks), first_layer_input(features, actions, table))
+
+
+def heads_forward(params, kernel, x):
+    """(H, B) values from the first-layer input x (B, F + n*A) and `first_layer_kernel` (F + n*A, H*hidden)
+    of the same heads; a scorer whose parameters do not change computes that kernel once."""
+    h, k = params["bias"].shape
+    hid = jax.nn.relu(x @ kernel + params["bias"].reshape(-1)).reshape(-1, h, k)      # (B, H, hidden)
     if params.get("hidden"):
         return _rest(params, jnp.transpose(hid, (1, 0, 2)))
     out = params["out"]

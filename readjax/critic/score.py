@@ -35,24 +35,28 @@ class Critic:
         self.masks = M.subset_masks(self.n_agents)      # numpy: `apply` reads the heads' pairs from it
         self.wait = jnp.full((self.n_agents,), env.wait_action, jnp.int32)
         self.order = tuple(range(self.n_agents))   # the env's planning order
+        # Every head's first-layer kernel, once: the scores below only slice it (the params are fixed).
+        self.kernel = jax.jit(lambda p, t: M.first_layer_kernel(p, t, self.masks))(params, self.table)
 
     # ---------------------------------------------------------------- core
-    def _q(self, params, heads: tuple[int, ...], features, actions):
-        """(len(heads), B) values of the given heads."""
-        return M.apply(M.select(params, heads), features, actions, self.table, self.masks[np.array(heads)])
+    def _q(self, params, kernel, heads: tuple[int, ...], features, actions):
+        """(len(heads), B) values of the given heads, from `self.kernel` (passed as `kernel`)."""
+        hidden = params["bias"].shape[-1]
+        cols = kernel.reshape(kernel.shape[0], -1, hidden)[:, np.array(heads)].reshape(kernel.shape[0], -1)
+        return M.heads_forward(M.select(params, heads), cols, M.first_layer_input(features, actions, self.table))
 
     # The jitted scores take the params as an argument: closed over, XLA would constant-fold them.
     @functools.partial(jax.jit, static_argnums=0)
-    def _joint(self, params, state, joint_actions):
+    def _joint(self, params, kernel, state, joint_actions):
         k = joint_actions.shape[0]
         feats = self.env.features(state)
         f = jnp.broadcast_to(feats, (k + 1,) + feats.shape)
         acts = jnp.concatenate([joint_actions, self.wait[None]], 0)
-        q = self._q(params, (2 ** self.n_agents - 1,), f, acts)[0]
+        q = self._q(params, kernel, (2 ** self.n_agents - 1,), f, acts)[0]
         return q[:k] - q[k] / self.gamma
 
-    @functools.partial(jax.jit, static_argnums=(0, 4))
-    def _local(self, params, state, prefix, order, actions):
+    @functools.partial(jax.jit, static_argnums=(0, 5))
+    def _local(self, params, kernel, state, prefix, order, actions):
         i = prefix.shape[0]
         agent = order[i]
         before = M.subset_index(order[:i])
@@ -63,13 +67,13 @@ class Critic:
         for j, a in enumerate(order[:i]):
             joint = joint.at[:, a].set(prefix[j])
         joint = joint.at[:, agent].set(actions)
-        q = self._q(params, (after, before), jnp.broadcast_to(feats, (k,) + feats.shape), joint)
+        q = self._q(params, kernel, (after, before), jnp.broadcast_to(feats, (k,) + feats.shape), joint)
         return q[0] - q[1]
 
     # ---------------------------------------------------------------- public
     def joint_advantages(self, state, joint_actions) -> jax.Array:
         """(K,) ReAd-J scores of K joint actions (K, n_agents)."""
-        return self._joint(self.params, state, jnp.asarray(joint_actions, jnp.int32).reshape(-1, self.n_agents))
+        return self._joint(self.params, self.kernel, state, jnp.asarray(joint_actions, jnp.int32).reshape(-1, self.n_agents))
 
     def joint_advantage(self, state, joint_action) -> float:
         return float(self.joint_advantages(state, jnp.asarray(joint_action)[None])[0])
@@ -82,7 +86,7 @@ class Critic:
         prefix = jnp.asarray(prefix_actions, jnp.int32).reshape(-1)
         if prefix.shape[0] >= self.n_agents:
             raise ValueError(f"{prefix.shape[0]} earlier actions given, but there are only {self.n_agents} agents")
-        return self._local(self.params, state, prefix, order, jnp.asarray(actions, jnp.int32).reshape(-1))
+        return self._local(self.params, self.kernel, state, prefix, order, jnp.asarray(actions, jnp.int32).reshape(-1))
 
     def local_advantage(self, state, prefix_actions, action, order=None) -> float:
         return float(self.local_advantages(state, prefix_actions, jnp.asarray([action]), order)[0])
@@ -91,7 +95,7 @@ class Critic:
         """(2**n,) every head's value of (state, joint action): V(s) first, the joint Q last."""
         f = self.env.features(state)[None]
         a = jnp.asarray(joint_action, jnp.int32)[None]
-        return np.asarray(self._q(self.params, tuple(range(2 ** self.n_agents)), f, a)[:, 0])
+        return np.asarray(self._q(self.params, self.kernel, tuple(range(2 ** self.n_agents)), f, a)[:, 0])
 
     def __hash__(self):
         return id(self)
