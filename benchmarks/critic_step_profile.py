@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import glob
 import gzip
 import json
@@ -61,7 +62,7 @@ def build(variant: str, steps_total: int = 900_000):
     tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
     apply = M.apply
     if "per-head" in parts:
-        apply = _per_head_fused_grad_apply if "fused-grad" in parts else _per_head_apply
+        apply = functools.partial(_per_head_apply, project=_project) if "fused-grad" in parts else _per_head_apply
     lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps)
     if "sgd" in parts:
         tx = optax.sgd(lr)
@@ -97,16 +98,6 @@ def _project_bwd(res, g):
 
 
 _project.defvjp(_project_fwd, _project_bwd)
-
-
-def _per_head_fused_grad_apply(params, features, actions, table, masks):
-    head, agent = (jnp.asarray(x) for x in M._pair_index(masks))
-    proj = _project(table[agent], params["action_kernel"])
-    picks = jax.nn.one_hot(actions[:, agent], table.shape[1], dtype=proj.dtype)
-    seg = jax.nn.one_hot(head, masks.shape[0], dtype=proj.dtype)
-    x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
-         + jnp.einsum("ph,bpa,pak->hbk", seg, picks, proj))
-    return M._rest(params, jax.nn.relu(x))
 
 
 def kernel_table(run, state, steps: int, logdir: str, top: int = 25):

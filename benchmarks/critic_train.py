@@ -29,12 +29,13 @@ import numpy as np
 N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS = 3, 384, 64, 256, 32, 65536
 
 
-def _per_head_apply(params, features, actions, table, masks):
+def _per_head_apply(params, features, actions, table, masks, project=None):
     """The factorised forward with one first-layer matmul per head (readjax's `apply` before the
-    one-GEMM first layer): the `per_head` variant."""
+    one-GEMM first layer): the `per_head` variant. `project(tables, kernels)` replaces the table
+    projection (critic_step_profile's custom-VJP variant)."""
     from readjax.critic import model as M
     head, agent = (jnp.asarray(x) for x in M._pair_index(masks))
-    proj = jnp.einsum("pad,pdk->pak", table[agent], params["action_kernel"])       # (P, A, hidden)
+    proj = (project or (lambda t, w: jnp.einsum("pad,pdk->pak", t, w)))(table[agent], params["action_kernel"])
     picks = jax.nn.one_hot(actions[:, agent], table.shape[1], dtype=proj.dtype)    # (B, P, A)
     seg = jax.nn.one_hot(head, masks.shape[0], dtype=proj.dtype)                  # (P, H)
     x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]

@@ -62,12 +62,12 @@ def heads_loss_grads(x, kernel, bias, out_kernel, out_bias, y, interpret: bool =
     if interpret:
         def dot(a, c, trans_a=False):
             return jnp.dot(a.T if trans_a else a, c, preferred_element_type=jnp.float32)
+        kw = {}
     else:
         from jax.experimental.pallas import triton as plt
-        dot = plt.dot
+        dot, kw = plt.dot, dict(compiler_params=plt.CompilerParams(num_warps=8, num_stages=1))
     row = lambda i: (i, 0)            # noqa: E731  (block i of an (H, ...) array)
     col = lambda i: (0, i)            # noqa: E731  (column block i of a (D, H*hidden) array)
-    kw = {} if interpret else dict(compiler_params=_triton_params())
     dk, db, dwo, stats = pl.pallas_call(
         functools.partial(_kernel, dot=dot),
         grid=(h,),
@@ -82,7 +82,3 @@ def heads_loss_grads(x, kernel, bias, out_kernel, out_bias, y, interpret: bool =
     )(x, kernel, bias, out_kernel[..., 0], bo, y)
     return stats[:, 0], (dk, db, dwo.reshape(out_kernel.shape), stats[:, 1].reshape(out_bias.shape))
 
-
-def _triton_params():
-    from jax.experimental.pallas import triton as plt
-    return plt.CompilerParams(num_warps=8, num_stages=1)

@@ -11,8 +11,8 @@ features (``state_kernel``, F x hidden per head) and those that read an agent's 
 rows of agents outside S always multiply zeros, so they never change an output and are not
 stored, trained or checkpointed (half of the first layer: n * 2**(n-1) pairs instead of n * 2**n).
 `apply` never builds the masked input: it projects the small action-embedding table once per
-call instead of every sample, and runs all heads' first layers as one matmul (docs/critic.md). `reference_apply` is the paper's literal form and
-the tests hold the two equal.
+call instead of every sample, and runs all heads' first layers as one matmul (docs/critic.md).
+`reference_apply` is the paper's literal form and the tests hold the two equal.
 """
 
 from __future__ import annotations
