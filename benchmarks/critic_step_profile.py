@@ -6,6 +6,8 @@ computes, then traces a short chunk of the default and of the fastest variant wi
 profiler and prints each one's GPU kernels (count and microseconds per training step).
 
 A variant is "default" (readjax.critic.train as configured for the backend) or parts joined by "+":
+  input-per-step each batch's [features, one-hot actions] built inside the step (readjax before the
+                 rows were built once per dataset)
   per-head       the first layer as one matmul per head (readjax's forward before the one-GEMM layer)
   fused-grad     (with per-head) the action kernels' gradient written as an elementwise sum over the
                  few actions (custom VJP), which XLA can fuse into Adam's update
@@ -16,7 +18,7 @@ A variant is "default" (readjax.critic.train as configured for the backend) or p
   sgd            plain SGD instead of Adam: the floor that the forward and backward alone set
 docs/benchmarks.md has what each measured.
 
-Usage: python3 benchmarks/critic_step_profile.py [--steps 20000] [--trace-steps 200] [--out DIR]
+Usage: python3 benchmarks/critic_step_profile.py [--steps 20000] [--trace-steps 200] [--rows N] [--out DIR]
 """
 
 from __future__ import annotations
@@ -40,27 +42,27 @@ from readjax.critic import model as M
 from readjax.critic import train as T
 
 N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS, ACTIONS = 3, 384, 64, 256, 32, 65536, 10
-PARTS = ("per-head", "fused-grad", "flat-params", "flat-adam", "fused", "sgd")
+PARTS = ("input-per-step", "per-head", "fused-grad", "flat-params", "flat-adam", "fused", "sgd")
 
 
-def _data():
+def _data(rows: int = ROWS):
     rng = np.random.default_rng(0)
-    data = {"features": jnp.asarray(rng.normal(size=(ROWS, FEATURES)), jnp.float32),
-            "actions": jnp.asarray(rng.integers(0, ACTIONS, size=(ROWS, N_AGENTS)), jnp.int32),
-            "ret": jnp.asarray(rng.normal(size=ROWS), jnp.float32)}
+    data = {"features": jnp.asarray(rng.normal(size=(rows, FEATURES)), jnp.float32),
+            "actions": jnp.asarray(rng.integers(0, ACTIONS, size=(rows, N_AGENTS)), jnp.int32),
+            "ret": jnp.asarray(rng.normal(size=rows), jnp.float32)}
     return data, jnp.asarray(rng.normal(size=(N_AGENTS, ACTIONS, EMBED)), jnp.float32)
 
 
-def build(variant: str, steps_total: int = 900_000):
+def build(variant: str, steps_total: int = 900_000, rows: int = ROWS):
     """(run, state) for a variant; run(state, steps) -> (state, losses)."""
     parts = set(variant.split("+")) - {"default"}
     unknown = parts - set(PARTS)
     if unknown:
         raise SystemExit(f"unknown variant part(s) {sorted(unknown)}; choose from {', '.join(PARTS)}")
-    data, table = _data()
+    data, table = _data(rows)
     cfg = T.TrainConfig(batch=BATCH, steps=steps_total)
     tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
-    apply = M.apply
+    apply = M.apply if "input-per-step" in parts else None
     if "per-head" in parts:
         apply = functools.partial(_per_head_apply, project=_project) if "fused-grad" in parts else _per_head_apply
     lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps)
@@ -69,7 +71,7 @@ def build(variant: str, steps_total: int = 900_000):
         state = state.replace(opt_state=tx.init(state.params))
     if "flat-params" in parts:
         flat, unravel = ravel_pytree(state.params)
-        inner = apply
+        inner = apply or M.apply
         apply = lambda p, f, a, t, m: inner(unravel(p), f, a, t, m)     # noqa: E731
         tx = optax.adam(lr)
         state = state.replace(params=flat, opt_state=tx.init(flat))
@@ -98,6 +100,26 @@ def _project_bwd(res, g):
 
 
 _project.defvjp(_project_fwd, _project_bwd)
+
+
+def check_fused() -> str:
+    """Largest relative error of the fused kernel's loss and gradients against jax.grad of `apply` on
+    one batch of the benchmark's shape (compiled for this backend, interpret mode on a CPU)."""
+    data, table = _data()
+    params = M.init_params(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), seed=0)
+    f, a, y = (data[k][:BATCH] for k in ("features", "actions", "ret"))
+    masks = M.subset_masks(N_AGENTS)
+
+    def loss(p):
+        per_head = jnp.mean((M.apply(p, f, a, table, masks) - y[None]) ** 2, axis=1)
+        return per_head.sum(), per_head
+
+    (_, want_loss), want = jax.jit(jax.value_and_grad(loss, has_aux=True))(params)
+    x = M.first_layer_input(f, a, table)
+    got_loss, got = jax.jit(lambda p: T.fused_loss_grads(p, x, y, table, masks, interpret=not T.on_gpu()))(params)
+    rel = lambda g, w: float(jnp.max(jnp.abs(g - w)) / (jnp.max(jnp.abs(w)) + 1e-12))   # noqa: E731
+    errs = [rel(g, w) for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want))]
+    return f"loss rel err {rel(got_loss, want_loss):.2e}, gradient rel err max {max(errs):.2e} over {len(errs)} leaves"
 
 
 def kernel_table(run, state, steps: int, logdir: str, top: int = 25):
@@ -135,12 +157,19 @@ def main(argv=None):
     ap.add_argument("--trace-steps", type=int, default=320)
     ap.add_argument("--variants", default="default,fused,flat-adam,per-head,sgd")
     ap.add_argument("--out", default="/tmp/critic_profile")
+    ap.add_argument("--rows", type=int, default=ROWS, help="dataset rows (compile time grew with them when the "
+                    "data was a closed-over constant)")
     args = ap.parse_args(argv)
     print(f"JAX {jax.__version__} on {jax.devices()[0].device_kind}", flush=True)
     results = {}
+    if any("fused" in v.split("+") for v in args.variants.split(",")):
+        try:
+            print(f"fused kernel vs jax.grad (batch {BATCH}, hidden {HIDDEN}): {check_fused()}", flush=True)
+        except Exception as e:
+            print(f"fused kernel check failed: {type(e).__name__}: {str(e)[:300]}", flush=True)
     for v in args.variants.split(","):
         try:
-            run, state = build(v)
+            run, state = build(v, rows=args.rows)
             sps, c, state, loss = time_chunks(run, state, args.steps, args.reps)
         except Exception as e:     # a Pallas / Triton lowering failure must not lose the other rows
             print(f"| {v} | failed: {type(e).__name__}: {str(e)[:300]} |", flush=True)

@@ -58,12 +58,14 @@ def _all_slots_apply(params, features, actions, table, masks):
 
 def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, dense: bool = False,
                          flat_adam: bool = False, all_slots: bool = False, per_head: bool = False,
-                         fused: bool = False) -> tuple[float, float]:
+                         fused: bool = False, input_per_step: bool = False) -> tuple[float, float]:
     """readjax's training chunk; `dense` swaps in the paper's literal masked-concatenation forward,
     `per_head` the factorised forward with one first-layer matmul per head, `all_slots` that with a
     first-layer kernel for every (head, agent) slot (as before the pairs); `flat_adam` runs Adam on
     one flattened parameter vector (optax.flatten); `unroll` overrides the per-backend scan unroll;
-    `fused` takes the loss and gradients from the one-kernel Pallas forward + backward (GPU)."""
+    `fused` takes the loss and gradients from the one-kernel Pallas forward + backward (GPU);
+    `input_per_step` builds each batch's [features, one-hot actions] input inside the step (readjax
+    before the rows were built once per dataset)."""
     import optax
     from readjax.critic import model as M
     from readjax.critic import train as T
@@ -77,7 +79,7 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
     if unroll is not None:
         cfg = dataclasses.replace(cfg, unroll=unroll)
     tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
-    apply = M.reference_apply if dense else _per_head_apply if per_head else M.apply
+    apply = M.reference_apply if dense else _per_head_apply if per_head else M.apply if input_per_step else None
     if all_slots:
         head, agent = M.pairs(N_AGENTS)
         full = jnp.zeros((2 ** N_AGENTS, N_AGENTS, EMBED, HIDDEN)).at[head, agent].set(state.params["action_kernel"])
@@ -239,7 +241,8 @@ def main(argv=None):
                    ("one first-layer matmul per head", dict(per_head=True)),
                    ("per head, kernels for all n*2^n (head, agent) slots", dict(all_slots=True)),
                    ("scan unroll 1", dict(unroll=1)), ("scan unroll 16", dict(unroll=16)),
-                   ("Adam on one flat vector", dict(flat_adam=True))]
+                   ("Adam on one flat vector", dict(flat_adam=True)),
+                   ("first-layer input built per step", dict(input_per_step=True))]
         if gpu:
             choices.append(("forward + backward in one Pallas kernel", dict(fused=True)))
         for name, kw in choices:

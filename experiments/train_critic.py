@@ -27,15 +27,16 @@ from readjax.critic.model import ModelConfig
 from readjax.critic.train import TrainConfig, fit, save_json
 
 # Trajectories the paper collected for each task's critic (PAPER_NOTES). Its Overcooked data came
-# from a scripted policy too, but it cost an LLM pipeline; here 30,000 episodes take seconds, and
-# the advantage-sign check needs them (docs/critic.md), so that is the default.
+# from a scripted policy too, but it cost an LLM pipeline; here 300,000 episodes take under a minute
+# even on a 2-core CPU, and the paper's 9e5 iterations overfit fewer: on cramped_room the sign
+# agreement was 0.80-0.83 with 30,000 episodes, 0.885 with 100,000, 0.94 with 300,000 (docs/critic.md).
 PAPER_EPISODES = {"overcooked/cramped_room": 128, "overcooked/forced_coordination": 2048,
                   "sweep/Y1_G1": 70, "sweep/Y1_G2": 120, "sweep/Y2_G2": 240, "sweep/Y2_G3": 600, "sweep/Y3_G3": 1400,
                   **{f"sandwich/recipe{k}": 60 for k in range(1, 5)},
                   "sort/sort1": 230, "sort/sort2": 240, "sort/sort3": 300, "sort/sort4": 400, "sort/sort5": 510}
 # Per task family. The tabletop tasks simulate physics: 2,000 episodes take minutes with C MuJoCo
 # on a CPU (seconds with MJX on a GPU), still more than the paper's counts above.
-DEFAULT_EPISODES = {"overcooked": 30_000, "sweep": 2_000, "sandwich": 2_000, "sort": 2_000}
+DEFAULT_EPISODES = {"overcooked": 300_000, "sweep": 2_000, "sandwich": 2_000, "sort": 2_000}
 # The paper trained its Overcooked critics on expert data; elsewhere the collection default holds.
 DEFAULT_BEHAVIOR = {"overcooked/cramped_room": "expert", "overcooked/forced_coordination": "expert"}
 
@@ -58,6 +59,7 @@ class TrainCriticConfig:
     lr: float = TrainConfig.lr
     lr_schedule: Literal["constant", "cosine"] = TrainConfig.lr_schedule
     chunk: int = TrainConfig.chunk
+    checkpoint_seconds: float = TrainConfig.checkpoint_seconds
     hidden: int = ModelConfig.hidden
     depth: int = ModelConfig.depth
     held_out: float = TrainConfig.held_out
@@ -112,7 +114,7 @@ def main(argv: list[str] | None = None) -> dict:
     config = dataclasses.asdict(cfg)
     # A stopped run may be continued for more steps only under a constant learning rate (a cosine
     # schedule is laid over the whole run).
-    free = ("progress", "wandb_mode", "chunk", "fused") + (("steps",) if cfg.lr_schedule == "constant" else ())
+    free = ("progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused") + (("steps",) if cfg.lr_schedule == "constant" else ())
     resumable = {k: v for k, v in config.items() if k not in free}
     if (out / "config.json").exists():
         old = json.loads((out / "config.json").read_text())
@@ -131,7 +133,7 @@ def main(argv: list[str] | None = None) -> dict:
     elif data_file.exists():
         data = Dataset.load(data_file)
     else:
-        episodes = cfg.episodes or DEFAULT_EPISODES.get(cfg.task.split("/")[0], 30_000)
+        episodes = cfg.episodes or DEFAULT_EPISODES.get(cfg.task.split("/")[0], 300_000)
         data = collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task)
         data.save(data_file)
     print(f"dataset: {len(data)} steps from {data.meta.get('episodes')} episodes "
@@ -141,7 +143,8 @@ def main(argv: list[str] | None = None) -> dict:
     run = _wandb(cfg)
     log = (lambda d: run.log(d)) if run else None
     train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=cfg.chunk,
-                            held_out=cfg.held_out, seed=cfg.seed, fused=cfg.fused)
+                            checkpoint_seconds=cfg.checkpoint_seconds, held_out=cfg.held_out, seed=cfg.seed,
+                            fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
     params, metrics = fit(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress)
 

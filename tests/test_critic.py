@@ -1,5 +1,6 @@
 """The critic: data, returns, the encoder cache, exact recovery of Q^mu, scoring identities, resume, CLI."""
 
+import dataclasses
 import json
 
 import jax
@@ -12,6 +13,7 @@ import readjax.envs
 from readjax.critic import collect as C
 from readjax.critic import model as M
 from readjax.critic import text_encoder
+from readjax.critic import train as T
 from readjax.critic.dataset import Dataset, DatasetError, returns_to_go
 from readjax.critic.score import Critic
 from readjax.critic.train import TrainConfig, fit
@@ -119,7 +121,7 @@ def test_fused_kernel_gives_the_autodiff_loss_and_gradients():
         return per_head.sum(), per_head
 
     (_, want_loss), want = jax.value_and_grad(loss, has_aux=True)(params)
-    got_loss, got = fused_loss_grads(params, f, a, y, table, masks, interpret=True)
+    got_loss, got = fused_loss_grads(params, M.first_layer_input(f, a, table), y, table, masks, interpret=True)
     np.testing.assert_allclose(got_loss, want_loss, rtol=1e-5, atol=1e-6)
     assert jax.tree.structure(got) == jax.tree.structure(want)
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
@@ -211,9 +213,12 @@ def test_training_resumes_exactly_where_it_stopped(tmp_path, cramped):
     small = M.ModelConfig(hidden=16)
     cfg = TrainConfig(steps=40, chunk=20)
     straight, _ = fit(data, table, small, cfg, tmp_path / "a", progress=False)
+    assert T._Checkpoints(tmp_path / "a").mngr.all_steps() == [40]      # within checkpoint_seconds: at the end only
+    fit(data, table, small, dataclasses.replace(cfg, checkpoint_seconds=0), tmp_path / "every", progress=False)
+    assert T._Checkpoints(tmp_path / "every").mngr.all_steps() == [20, 40]
 
     def killed_after_first_chunk(_):
-        raise KeyboardInterrupt   # after the chunk's checkpoint was written, as a real kill would find it
+        raise KeyboardInterrupt   # a stop after the first chunk: its state is saved on the way out
 
     with pytest.raises(KeyboardInterrupt):
         fit(data, table, small, cfg, tmp_path / "b", log=killed_after_first_chunk, progress=False)

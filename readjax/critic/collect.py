@@ -165,19 +165,23 @@ def use_host_physics(env) -> bool:
 
 def collect(env, key: jax.Array, episodes: int, cfg: CollectConfig = CollectConfig(), task: str | None = None,
             chunk: int = 4096) -> Dataset:
-    """Roll out `episodes` episodes (in chunks of at most `chunk`) into a flat Dataset."""
+    """Roll out `episodes` episodes (in chunks of at most `chunk`) into a flat Dataset. Each chunk is
+    cut to its valid steps as it arrives: the padded (episodes, horizon) arrays of a large collection
+    would be several times the dataset's size."""
     run = make_collect_host(env, cfg) if use_host_physics(env) else make_collect(env, cfg)
-    parts = []
+    parts, solved = [], []
     for start in range(0, episodes, chunk):
         n = min(chunk, episodes - start)
         key, k = jax.random.split(key)
-        parts.append(jax.device_get(run(k, n)))
-    feats, acts, rew, done, valid, ret, success = (np.concatenate([p[i] for p in parts]) for i in range(7))
-    ep = np.broadcast_to(np.arange(episodes)[:, None], valid.shape)
-    m = valid.astype(bool)
+        feats, acts, rew, done, valid, ret, success = jax.device_get(run(k, n))
+        m = valid.astype(bool)
+        ep = np.broadcast_to(np.arange(start, start + n)[:, None], m.shape)
+        parts.append((feats[m].astype(np.float32), acts[m].astype(np.int32), rew[m].astype(np.float32),
+                      done[m].astype(bool), ret[m].astype(np.float32), ep[m].astype(np.int32)))
+        solved.append(np.asarray(success).any(1))
+    feats, acts, rew, done, ret, ep = (np.concatenate([p[i] for p in parts]) for i in range(6))
     meta = dict(task=task or env.name, behavior=cfg.behavior, eps=cfg.eps, random_start=cfg.random_start,
                 explore=cfg.explore,
-                gamma=cfg.gamma, reward_scale=reward_scale(env), episodes=episodes, steps=int(m.sum()),
-                success_rate=float(success.any(1).mean()))   # the env's own success, within the horizon
-    return Dataset(feats[m].astype(np.float32), acts[m].astype(np.int32), rew[m].astype(np.float32),
-                   done[m].astype(bool), ret[m].astype(np.float32), ep[m].astype(np.int32), meta)
+                gamma=cfg.gamma, reward_scale=reward_scale(env), episodes=episodes, steps=len(ret),
+                success_rate=float(np.concatenate(solved).mean()))   # the env's own success, within the horizon
+    return Dataset(feats, acts, rew, done, ret, ep, meta)

@@ -32,7 +32,8 @@ class TrainConfig:
     lr_schedule: str = "cosine"     # Adam at 1e-3 decayed to 0 over `steps`, or "constant" (docs/critic.md)
     batch: int = 32
     steps: int = 900_000      # the paper's 9e5 iterations
-    chunk: int = 10_000       # steps per jitted call (progress, logging, checkpoint granularity)
+    chunk: int = 10_000       # steps per jitted call (progress and logging granularity)
+    checkpoint_seconds: float = 60.0   # wall seconds between checkpoints (also at the end and when stopped); 0: every chunk
     held_out: float = 0.1     # fraction of episodes kept out for MSE / R^2
     unroll: int = 0           # steps per scan-loop iteration; 0: by backend (GPU_UNROLL, CPU_UNROLL); same results
     fused: bool = False       # loss and gradients from one Pallas kernel (fused_heads); GPUs (interpreted on CPUs)
@@ -58,35 +59,56 @@ def on_gpu() -> bool:
 
 
 def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainConfig,
-                     apply: Callable = M.apply, fused: bool = False, interpret: bool = False) -> Callable:
-    """jit(fn(state, steps)) -> (state, per-step mean loss over heads). `apply` is the heads' forward
-    (benchmarks pass `model.reference_apply` to compare); `fused` computes the loss and gradients with
-    the one-kernel forward + backward of `fused_heads` instead of autodiff of `apply` (GPUs;
-    `interpret` runs that kernel on the CPU)."""
-    n = data["ret"].shape[0]
+                     apply: Callable | None = None, fused: bool = False, interpret: bool = False) -> Callable:
+    """jit(fn(state, steps)) -> (state, per-step mean loss over heads).
 
-    def loss_fn(params, idx):
-        pred = apply(params, data["features"][idx], data["actions"][idx], table, masks)     # (H, B)
-        per_head = jnp.mean((pred - data["ret"][idx][None]) ** 2, axis=1)
+    By default every row's first-layer input and return, [features, one-hot actions, return], is
+    built once here, so a step gathers one array and runs `model.heads_forward` on it. `apply`
+    (params, features, actions, table, masks) -> (H, B) replaces that forward (benchmarks compare
+    alternatives). `fused` computes the loss and gradients with the one-kernel forward + backward
+    of `fused_heads` instead of autodiff (GPUs; `interpret` runs that kernel on the CPU)."""
+    n = data["ret"].shape[0]
+    if apply is None:
+        arrays = jnp.concatenate([M.first_layer_input(data["features"], data["actions"], table),
+                                  data["ret"][:, None]], 1)
+
+        def batch(rows, idx):
+            r = rows[idx]
+            return r[:, :-1], r[:, -1]
+
+        def forward(params, x):
+            return M.heads_forward(params, M.first_layer_kernel(params, table, masks), x)
+    else:
+        if fused:
+            raise ValueError("the fused kernel computes readjax's own forward; it takes no `apply`")
+        arrays = dict(data)
+
+        def batch(d, idx):
+            return (d["features"][idx], d["actions"][idx]), d["ret"][idx]
+
+        def forward(params, x):
+            return apply(params, *x, table, masks)
+
+    def loss_fn(params, x, ret):
+        per_head = jnp.mean((forward(params, x) - ret[None]) ** 2, axis=1)     # (H,)
         return per_head.sum(), per_head
 
-    def loss_grads(params, idx):
+    def loss_grads(params, x, ret):
         if fused:
             if not FH.supported(params, cfg.batch):
                 raise ValueError("the fused kernel needs one hidden layer and power-of-two batch and hidden "
                                  f"sizes >= 16; got batch {cfg.batch}, hidden {params['bias'].shape[-1]}")
-            return fused_loss_grads(params, data["features"][idx], data["actions"][idx], data["ret"][idx],
-                                    table, masks, interpret)
-        (_, per_head), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, idx)
+            return fused_loss_grads(params, x, ret, table, masks, interpret)
+        (_, per_head), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, x, ret)
         return per_head, grads
 
-    def one_step(state: TrainState, idx):
-        per_head, grads = loss_grads(state.params, idx)
-        updates, opt_state = tx.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
-        return TrainState(params, opt_state, state.key, state.step + 1), per_head.mean()
+    def chunk(state, arrays, steps):
+        def one_step(state: TrainState, idx):
+            per_head, grads = loss_grads(state.params, *batch(arrays, idx))
+            updates, opt_state = tx.update(grads, state.opt_state, state.params)
+            params = optax.apply_updates(state.params, updates)
+            return TrainState(params, opt_state, state.key, state.step + 1), per_head.mean()
 
-    def chunk(state, steps):
         # The whole chunk's batch indices are drawn up front: one RNG call instead of one per step.
         key, k = jax.random.split(state.key)
         idx = jax.random.randint(k, (steps, cfg.batch), 0, n)
@@ -94,13 +116,16 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
         state, losses = jax.lax.scan(one_step, state.replace(key=key), idx, unroll=unroll)
         return state, losses
 
-    return jax.jit(chunk, static_argnums=1, donate_argnums=0)
+    # The data is an argument, not a closed-over constant: XLA would fold a constant into the program
+    # (a 2M-row dataset compiled in 24 s instead of 3 s on the CPU).
+    jitted = jax.jit(chunk, static_argnums=2, donate_argnums=0)
+    return lambda state, steps: jitted(state, arrays, steps)
 
 
-def fused_loss_grads(params, features, actions, ret, table, masks, interpret: bool = False):
-    """(per-head MSE, gradients) of one batch: the heads' MLPs forward and backward in one Pallas
-    kernel (`fused_heads`), the chain rule through `model.first_layer_kernel` by `jax.vjp`."""
-    x = M.first_layer_input(features, actions, table)
+def fused_loss_grads(params, x, ret, table, masks, interpret: bool = False):
+    """(per-head MSE, gradients) of one batch with first-layer input x (`model.first_layer_input`):
+    the heads' MLPs forward and backward in one Pallas kernel (`fused_heads`), the chain rule through
+    `model.first_layer_kernel` by `jax.vjp`."""
     pad = FH.padded(x.shape[1]) - x.shape[1]
     x = jnp.pad(x, ((0, 0), (0, pad)))
 
@@ -197,18 +222,28 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: M.ModelConfig, cfg: TrainCo
     run = make_train_chunk(tx, masks, jnp.asarray(table), arrays, cfg, fused=cfg.fused, interpret=not on_gpu())
     bar = _progress(cfg.steps, start, progress)
     t0, losses = time.perf_counter(), []
+    saved_step, saved_at = start, t0
     try:
         while int(state.step) < cfg.steps:
             steps = min(cfg.chunk, cfg.steps - int(state.step))
             state, loss = run(state, steps)
             loss = float(jnp.mean(loss[-min(steps, 1000):]))
             losses.append(loss)
-            ckpt.save(state)
+            # A synchronous save costs ~0.2 s, several chunks' worth on a GPU: save on a wall-clock interval.
+            if time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps:
+                ckpt.save(state)
+                saved_step, saved_at = int(state.step), time.perf_counter()
             bar.update(steps)
             bar.set_postfix(loss=f"{loss:.4g}")
             if log:
                 log({"train/loss": loss, "train/step": int(state.step)})
-    finally:   # a killed run leaves its last checkpoint complete
+    finally:   # a stopped run keeps its last finished chunk; a killed one its last interval's checkpoint
+        try:
+            if int(state.step) > saved_step:
+                ckpt.save(state)
+        except Exception as e:     # the state's buffers were donated to a chunk that did not finish
+            print(f"critic: could not checkpoint step {saved_step}+ on stopping ({type(e).__name__}); "
+                  f"the run resumes from step {saved_step}")
         bar.close()
         ckpt.close()
     train_seconds = time.perf_counter() - t0
