@@ -33,24 +33,15 @@ import sys
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 
-from critic_train import _per_head_apply, time_chunks  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from critic_train import (  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+    BATCH, EMBED, FEATURES, HIDDEN, N_AGENTS, ROWS, _per_head_apply, random_data, time_chunks)
 from readjax.critic import model as M
 from readjax.critic import train as T
 
-N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS, ACTIONS = 3, 384, 64, 256, 32, 65536, 10
 PARTS = ("input-per-step", "per-head", "fused-grad", "flat-params", "flat-adam", "fused", "sgd")
-
-
-def _data(rows: int = ROWS):
-    rng = np.random.default_rng(0)
-    data = {"features": jnp.asarray(rng.normal(size=(rows, FEATURES)), jnp.float32),
-            "actions": jnp.asarray(rng.integers(0, ACTIONS, size=(rows, N_AGENTS)), jnp.int32),
-            "ret": jnp.asarray(rng.normal(size=rows), jnp.float32)}
-    return data, jnp.asarray(rng.normal(size=(N_AGENTS, ACTIONS, EMBED)), jnp.float32)
 
 
 def build(variant: str, steps_total: int = 900_000, rows: int = ROWS):
@@ -59,7 +50,7 @@ def build(variant: str, steps_total: int = 900_000, rows: int = ROWS):
     unknown = parts - set(PARTS)
     if unknown:
         raise SystemExit(f"unknown variant part(s) {sorted(unknown)}; choose from {', '.join(PARTS)}")
-    data, table = _data(rows)
+    data, table = random_data(rows)
     cfg = T.TrainConfig(batch=BATCH, steps=steps_total)
     tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
     apply = M.apply if "input-per-step" in parts else None
@@ -105,7 +96,7 @@ _project.defvjp(_project_fwd, _project_bwd)
 def check_fused() -> str:
     """Largest relative error of the fused kernel's loss and gradients against jax.grad of `apply` on
     one batch of the benchmark's shape (compiled for this backend, interpret mode on a CPU)."""
-    data, table = _data()
+    data, table = random_data()
     params = M.init_params(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), seed=0)
     f, a, y = (data[k][:BATCH] for k in ("features", "actions", "ret"))
     masks = M.subset_masks(N_AGENTS)

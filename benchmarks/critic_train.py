@@ -26,7 +26,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS = 3, 384, 64, 256, 32, 65536
+N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS, ACTIONS = 3, 384, 64, 256, 32, 65536, 10
+
+
+def random_data(rows: int = ROWS):
+    """(data dict of `rows` random training rows, (n, A, d) action-embedding table) on the device."""
+    rng = np.random.default_rng(0)
+    data = {"features": jnp.asarray(rng.normal(size=(rows, FEATURES)), jnp.float32),
+            "actions": jnp.asarray(rng.integers(0, ACTIONS, size=(rows, N_AGENTS)), jnp.int32),
+            "ret": jnp.asarray(rng.normal(size=rows), jnp.float32)}
+    return data, jnp.asarray(rng.normal(size=(N_AGENTS, ACTIONS, EMBED)), jnp.float32)
 
 
 def _per_head_apply(params, features, actions, table, masks, project=None):
@@ -70,11 +79,7 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
     from readjax.critic import model as M
     from readjax.critic import train as T
 
-    rng = np.random.default_rng(0)
-    data = {"features": jnp.asarray(rng.normal(size=(ROWS, FEATURES)), jnp.float32),
-            "actions": jnp.asarray(rng.integers(0, 10, size=(ROWS, N_AGENTS)), jnp.int32),
-            "ret": jnp.asarray(rng.normal(size=ROWS), jnp.float32)}
-    table = jnp.asarray(rng.normal(size=(N_AGENTS, 10, EMBED)), jnp.float32)
+    data, table = random_data()
     cfg = T.TrainConfig(batch=BATCH)
     if unroll is not None:
         cfg = dataclasses.replace(cfg, unroll=unroll)

@@ -114,7 +114,8 @@ def main(argv: list[str] | None = None) -> dict:
     config = dataclasses.asdict(cfg)
     # A stopped run may be continued for more steps only under a constant learning rate (a cosine
     # schedule is laid over the whole run).
-    free = ("progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused") + (("steps",) if cfg.lr_schedule == "constant" else ())
+    free = ("progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused")
+    free += ("steps",) if cfg.lr_schedule == "constant" else ()
     resumable = {k: v for k, v in config.items() if k not in free}
     if (out / "config.json").exists():
         old = json.loads((out / "config.json").read_text())

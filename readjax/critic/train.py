@@ -49,8 +49,9 @@ class TrainState:
 
 
 # Measured (docs/benchmarks.md): on GPUs, unrolling 16 steps per scan-loop iteration is faster; on the CPU
-# it is slower. Adam runs per parameter leaf on both (with the one-GEMM first layer, flattening the
-# parameters for Adam became slower on the GPU too: 27.9k vs 31.9k steps/s on an H200).
+# it is slower. Adam runs per parameter leaf on both (with the one-GEMM first layer, Adam on one
+# flattened vector was slower on the GPU too: 21.3k vs 31.9k steps/s on an H200, 19.0k vs 30.3-30.6k
+# in one H100 run, though 30.2k vs 29.5k in another).
 GPU_UNROLL, CPU_UNROLL = 16, 1
 
 
@@ -218,8 +219,10 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: M.ModelConfig, cfg: TrainCo
     if ckpt.latest() is not None:
         state = ckpt.restore(state)
     start = int(state.step)
-    arrays = {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}
-    run = make_train_chunk(tx, masks, jnp.asarray(table), arrays, cfg, fused=cfg.fused, interpret=not on_gpu())
+    # Not kept in a local: the chunk keeps only the rows it builds from these columns.
+    run = make_train_chunk(tx, masks, jnp.asarray(table),
+                           {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}, cfg,
+                           fused=cfg.fused, interpret=not on_gpu())
     bar = _progress(cfg.steps, start, progress)
     t0, losses = time.perf_counter(), []
     saved_step, saved_at = start, t0
