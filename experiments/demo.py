@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Optional
 
 from experiments import evaluate, train_critic
-from readjax import cli
+from readjax import cli, compilation_cache
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +61,7 @@ def expert_gif(task: str, path: Path, seed: int = 0) -> str | None:
 
 def main(argv: list[str] | None = None):
     cfg = cli.parse(DemoConfig, argv)
+    compilation_cache.enable()
     out = Path(cfg.out)
     critic_dir = out / "critic"
     if not (critic_dir / "critic.json").exists():

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Optional
 
 import readjax.envs
-from readjax import cli
+from readjax import cli, compilation_cache
 from readjax.planning import episode, methods, summary
 from readjax.planning.llm import make as make_llm
 from readjax.planning.planner import PlannerConfig
@@ -79,15 +79,20 @@ def load_episodes(path: Path) -> list[dict]:
     return eps
 
 
-def _critics(cfg: EvaluateConfig) -> dict:
+def _critics(cfg: EvaluateConfig, envs: dict) -> dict:
+    """The critic of each evaluated task, scoring the evaluated task object itself (its parameters
+    and actions are checked against the critic's)."""
     if not any(m in methods.NEEDS_CRITIC for m in cfg.method):
         return {}
-    from readjax.critic import load
+    from readjax.critic import score
     found = {}
     for d in cfg.critic:
-        c = load(d)
-        found[c.env.name] = c
-    missing = [t for t in cfg.task if t not in found]
+        task = score.read_meta(d)["task"]
+        try:
+            found[task] = score.load(d, envs[task]) if task in envs else None
+        except score.CriticMismatch as e:
+            raise SystemExit(f"--critic {d}: {e}") from None
+    missing = [t for t in cfg.task if found.get(t) is None]
     if missing:
         raise SystemExit(f"ReAd methods need a critic for {', '.join(missing)}: pass --critic DIR "
                          f"(python -m experiments.train_critic --task {missing[0]} --out DIR); "
@@ -97,11 +102,12 @@ def _critics(cfg: EvaluateConfig) -> dict:
 
 def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
     cfg = cfg or cli.parse(EvaluateConfig, argv)
+    compilation_cache.enable()
     for m in cfg.method:
         if m not in methods.METHODS:
             raise SystemExit(f"unknown method {m!r}; the methods are {', '.join(methods.METHODS)}")
     envs = {t: readjax.envs.make(t) for t in cfg.task}     # unknown task names fail here, listing the names
-    critics = _critics(cfg)
+    critics = _critics(cfg, envs)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     llm = make_llm(cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env, constrain=cfg.constrain,

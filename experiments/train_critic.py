@@ -19,27 +19,12 @@ from typing import Literal, Optional
 import jax
 
 import readjax.envs
-from readjax import cli
+from readjax import cli, compilation_cache
 from readjax.critic import agreement, score, text_encoder
 from readjax.critic.collect import Behavior, CollectConfig, collect, reward_scale
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.critic.model import ModelConfig
 from readjax.critic.train import TrainConfig, fit, save_json
-
-# Trajectories the paper collected for each task's critic (PAPER_NOTES). Its Overcooked data came
-# from a scripted policy too, but it cost an LLM pipeline; here 300,000 episodes take under a minute
-# even on a 2-core CPU, and the paper's 9e5 iterations overfit fewer: on cramped_room the sign
-# agreement was 0.80-0.83 with 30,000 episodes, 0.885 with 100,000, 0.94 with 300,000 (docs/critic.md).
-PAPER_EPISODES = {"overcooked/cramped_room": 128, "overcooked/forced_coordination": 2048,
-                  "sweep/Y1_G1": 70, "sweep/Y1_G2": 120, "sweep/Y2_G2": 240, "sweep/Y2_G3": 600, "sweep/Y3_G3": 1400,
-                  **{f"sandwich/recipe{k}": 60 for k in range(1, 5)},
-                  "sort/sort1": 230, "sort/sort2": 240, "sort/sort3": 300, "sort/sort4": 400, "sort/sort5": 510}
-# Per task family. The tabletop tasks simulate physics: 2,000 episodes take minutes with C MuJoCo
-# on a CPU (seconds with MJX on a GPU), still more than the paper's counts above.
-DEFAULT_EPISODES = {"overcooked": 300_000, "sweep": 2_000, "sandwich": 2_000, "sort": 2_000}
-# The paper trained its Overcooked critics on expert data; elsewhere the collection default holds.
-DEFAULT_BEHAVIOR = {"overcooked/cramped_room": "expert", "overcooked/forced_coordination": "expert"}
-
 
 @dataclasses.dataclass(frozen=True)
 class TrainCriticConfig:
@@ -47,11 +32,11 @@ class TrainCriticConfig:
 
     task: str
     out: str
-    behavior: Optional[Behavior] = None  # default: DEFAULT_BEHAVIOR for the task, else eps-expert
+    behavior: Optional[Behavior] = None  # default: the task profile's (expert on Overcooked, else eps-expert)
     eps: float = CollectConfig.eps
     random_start: float = CollectConfig.random_start
     explore: float = CollectConfig.explore
-    episodes: Optional[int] = None      # default: DEFAULT_EPISODES for the task
+    episodes: Optional[int] = None      # default: the task profile's (300,000 on Overcooked, else 2,000)
     data: tuple[str, ...] = ()          # .npz datasets or episodes.jsonl logs; no collection then
     gamma: float = CollectConfig.gamma
     steps: int = TrainConfig.steps
@@ -108,6 +93,7 @@ def _wandb(cfg: TrainCriticConfig):
 
 def main(argv: list[str] | None = None) -> dict:
     cfg = cli.parse(TrainCriticConfig, argv, description=__doc__.split("\n")[0])
+    compilation_cache.enable()
     env = readjax.envs.make(cfg.task)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -126,7 +112,7 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.perf_counter()
 
     # Data: given files, the dataset of a stopped run, or a fresh collection.
-    behavior = cfg.behavior or DEFAULT_BEHAVIOR.get(cfg.task, CollectConfig.behavior)
+    behavior = cfg.behavior or env.profile.behavior
     coll = CollectConfig(behavior, cfg.eps, cfg.random_start, cfg.explore, cfg.gamma)
     data_file = out / "dataset.npz"
     if cfg.data:
@@ -134,7 +120,7 @@ def main(argv: list[str] | None = None) -> dict:
     elif data_file.exists():
         data = Dataset.load(data_file)
     else:
-        episodes = cfg.episodes or DEFAULT_EPISODES.get(cfg.task.split("/")[0], 300_000)
+        episodes = cfg.episodes or env.profile.episodes
         data = collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task)
         data.save(data_file)
     print(f"dataset: {len(data)} steps from {data.meta.get('episodes')} episodes "
@@ -149,15 +135,15 @@ def main(argv: list[str] | None = None) -> dict:
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
     params, metrics = fit(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress)
 
-    meta = dict(task=cfg.task, gamma=cfg.gamma, model=dataclasses.asdict(model_cfg),
+    meta = dict(score.task_config(env), gamma=cfg.gamma, model=dataclasses.asdict(model_cfg),
                 feature_dim=int(data.features.shape[1]), encoder=text_encoder.MODEL_NAME,
                 reward_scale=reward_scale(env), behavior=behavior)
     score.save(out, params, table, meta)
-    critic = score.load(out)
+    critic = score.load(out, env)
     check = agreement.sign_agreement(critic, coll, jax.random.key(cfg.seed + 7), cfg.agreement_states,
                                      cfg.agreement_rollouts)
     metrics.update(check, dataset_steps=len(data), dataset_episodes=data.meta.get("episodes"),
-                   paper_episodes=PAPER_EPISODES.get(cfg.task),
+                   paper_episodes=env.profile.paper_episodes.get(cfg.task),
                    heads=[f"subset {h:0{env.n_agents}b}" for h in range(2 ** env.n_agents)],
                    wall_seconds=time.perf_counter() - t0, device=jax.devices()[0].device_kind)
     save_json(out / "metrics.json", metrics)

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from readjax.critic.dataset import Dataset
+from readjax.envs.compiled import host_stepping
 
 Behavior = Literal["eps-expert", "expert", "random"]
 BEHAVIORS = ("eps-expert", "expert", "random")
@@ -61,8 +62,9 @@ def behavior_policy(env, behavior: str, eps: float = 0.2):
 
 
 def reward_scale(env) -> float:
-    """Rewards are scaled so that one unit of task progress is 1 (Overcooked's delivery is 20)."""
-    return float(getattr(env, "critic_reward_scale", 1.0))
+    """Rewards are scaled so that one unit of task progress is 1 (the task profile's; Overcooked's
+    delivery is 20)."""
+    return float(env.profile.reward_scale)
 
 
 def _episode_start(env, cfg: CollectConfig, key):
@@ -160,7 +162,7 @@ def make_collect_host(env, cfg: CollectConfig, with_states: bool = False):
 
 def use_host_physics(env) -> bool:
     """Tabletop tasks on a CPU collect with C MuJoCo (measured: MJX under vmap there is ~20 transitions/s)."""
-    return jax.default_backend() == "cpu" and hasattr(env, "step_host")
+    return host_stepping(env)
 
 
 def collect(env, key: jax.Array, episodes: int, cfg: CollectConfig = CollectConfig(), task: str | None = None,

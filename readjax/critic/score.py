@@ -11,6 +11,7 @@ and prefix length; only the heads a score needs are evaluated.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -22,6 +23,7 @@ import numpy as np
 
 import readjax.envs
 from readjax.critic import model as M
+from readjax.envs.base import Task
 
 
 class Critic:
@@ -114,17 +116,55 @@ def save(directory: str | os.PathLike, params, table: np.ndarray, meta: dict) ->
         ck.save(d / "params", string_keys(jax.device_get(params)), force=True)
 
 
-def load(directory: str | os.PathLike) -> Critic:
-    """`readjax.critic.load(DIR)` for a directory written by `python -m experiments.train_critic`."""
+class CriticMismatch(ValueError):
+    """A critic trained on another task, or on the same task with other parameters or actions."""
+
+
+def task_config(env: Task) -> dict:
+    """What a critic's inputs depend on: the task name, its parameters and every agent's action texts
+    (saved in critic.json; `load(DIR, env)` checks them against the task it will score)."""
+    return {"task": env.name, "env_params": dataclasses.asdict(env.params),
+            "actions": [list(env.action_names(i)) for i in range(env.n_agents)]}
+
+
+def check_task(meta: dict, env: Task, where: str = "the critic") -> None:
+    """Raise CriticMismatch naming the first field in which `env` differs from the critic's task."""
+    mine = task_config(env)
+    if meta.get("task") != mine["task"]:
+        raise CriticMismatch(f"{where} was trained on {meta.get('task')!r}, not {mine['task']!r}")
+    for name, value in meta.get("env_params", {}).items():
+        if mine["env_params"].get(name, "(none)") != value:
+            raise CriticMismatch(f"{where} was trained on {mine['task']} with {name}={value!r}; the task "
+                                 f"scored has {name}={mine['env_params'].get(name, '(none)')!r}")
+    for i, (old, new) in enumerate(zip(meta.get("actions", mine["actions"]), mine["actions"])):
+        if old != new:
+            raise CriticMismatch(f"{where} was trained on other action texts for {env.agents[i]} "
+                                 f"({len(old)} actions, now {len(new)})")
+
+
+def read_meta(directory: str | os.PathLike) -> dict:
+    """A critic directory's critic.json (task, its parameters and actions, gamma, model)."""
+    f = Path(directory).absolute() / "critic.json"
+    if not f.exists():
+        raise FileNotFoundError(f"{f.parent} holds no trained critic (critic.json is missing); "
+                                f"train one with: python -m experiments.train_critic --task TASK --out {directory}")
+    return json.loads(f.read_text())
+
+
+def load(directory: str | os.PathLike, env: Task | None = None) -> Critic:
+    """`readjax.critic.load(DIR)` for a directory written by `python -m experiments.train_critic`.
+
+    With `env`, the critic scores that task object (the planner's own, so both share its compiled
+    functions) after checking that it is the task the critic was trained on (CriticMismatch says
+    which field differs); without, the task is made from critic.json."""
     import orbax.checkpoint as ocp
     from readjax.critic.train import integer_keys, string_keys
 
     d = Path(directory).absolute()
-    if not (d / "critic.json").exists():
-        raise FileNotFoundError(f"{d} holds no trained critic (critic.json is missing); "
-                                f"train one with: python -m experiments.train_critic --task TASK --out {directory}")
-    meta = json.loads((d / "critic.json").read_text())
-    env = readjax.envs.make(meta["task"], **meta.get("env_overrides", {}))
+    meta = read_meta(directory)
+    if env is None:
+        env = readjax.envs.make(meta["task"], **meta.get("env_params", {}))
+    check_task(meta, env, f"the critic in {directory}")
     table = np.load(d / "action_embeddings.npy")
     template = M.init_params(env.n_agents, meta["feature_dim"], table.shape[-1], M.ModelConfig(**meta["model"]))
     with ocp.StandardCheckpointer() as ck:

@@ -1,55 +1,80 @@
-"""Task registry: `make(name, **overrides)` and `names()`.
+"""Task registry: `register(name, factory, profile)`, `make(name, **overrides)`, `names()`, `profile(name)`.
 
-Names follow ``family/level``. Each family registers a factory that takes the level and the
-parameter overrides, so per-task defaults live beside the task (MuJoCo Playground style).
+Names follow ``family/level``. A family registers a factory per name and its `TaskProfile`
+(thresholds, prompt rules, critic data defaults), kept beside its env code; a family without a
+profile cannot register, so nothing downstream falls back to a silent default. `make` checks that
+what the factory built offers the `Task` interface (readjax/envs/base.py).
 """
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any, Callable
 
+from readjax.envs.base import HostSteppedTask, Task, TaskProfile, family_of, missing_members
 from readjax.envs.errors import ParseError, UnknownTaskError
 
-_FACTORIES: dict[str, Callable[..., Any]] = {}
+_REGISTRY: dict[str, tuple[Callable[..., Any], TaskProfile]] = {}
 
 
-def register(name: str, factory: Callable[..., Any]) -> None:
-    _FACTORIES[name] = factory
+def register(name: str, factory: Callable[..., Any], profile: TaskProfile) -> None:
+    """Register task `name` ("family/level"): `factory(**overrides)` builds it, `profile` is its
+    family's settings."""
+    if not isinstance(name, str) or name.count("/") != 1 or not all(name.split("/")):
+        raise ValueError(f"task names are 'family/level', got {name!r}")
+    if not isinstance(profile, TaskProfile):
+        raise TypeError(f"register({name!r}, ...) needs the family's TaskProfile (readjax.envs.base), "
+                        f"got {type(profile).__name__}")
+    if profile.family != family_of(name):
+        raise ValueError(f"{name!r} is of family {family_of(name)!r} but its profile is {profile.family!r}'s")
+    _REGISTRY[name] = (factory, profile)
 
 
 def names() -> list[str]:
     """Every registered task name."""
-    return sorted(_FACTORIES)
+    return sorted(_REGISTRY)
 
 
-def make(name: str, **overrides: Any):
-    """Build a task by name; `overrides` replace fields of its default parameters."""
-    if name not in _FACTORIES:
+def _entry(name: str):
+    if name not in _REGISTRY:
         raise UnknownTaskError(f"unknown task {name!r}; valid names: {', '.join(names())}")
-    return _FACTORIES[name](**overrides)
+    return _REGISTRY[name]
 
 
-def _register_overcooked() -> None:
-    from functools import partial
+def profile(name: str) -> TaskProfile:
+    """The profile task `name` was registered with."""
+    return _entry(name)[1]
 
-    from readjax.envs.overcooked import env as overcooked
+
+def make(name: str, **overrides: Any) -> Task:
+    """Build a task by name; `overrides` replace fields of its default parameters."""
+    factory, prof = _entry(name)
+    env = factory(**overrides)
+    env.profile = prof
+    if not isinstance(env, Task):
+        raise TypeError(f"the factory of {name!r} built a {type(env).__name__} without the Task interface "
+                        f"(readjax.envs.base.Task); missing: {', '.join(missing_members(env))}")
+    return env
+
+
+def _register_builtin() -> None:
     from readjax.envs.overcooked.layouts import LAYOUTS
+    from readjax.envs.overcooked.profile import PROFILE as OVERCOOKED
+    from readjax.envs.rocobench import profiles as roco
 
     for layout in LAYOUTS:
-        register(f"overcooked/{layout}", partial(overcooked.make, layout))
-
-
-def _register_rocobench() -> None:
-    from functools import partial
-
-    from readjax.envs.rocobench import LEVELS, make as roco_make
-
-    for family, levels in LEVELS.items():
+        register(f"overcooked/{layout}", partial(_make_overcooked, layout), OVERCOOKED)
+    for family, levels in roco.LEVELS.items():
         for level in levels:
-            register(f"{family}/{level}", partial(roco_make, family, level))
+            register(f"{family}/{level}", partial(roco.make, family, level), roco.PROFILES[family])
 
 
-_register_overcooked()
-_register_rocobench()
+def _make_overcooked(layout: str, **overrides):
+    from readjax.envs.overcooked.env import make as make_overcooked
+    return make_overcooked(layout, **overrides)
 
-__all__ = ["ParseError", "UnknownTaskError", "make", "names", "register"]
+
+_register_builtin()
+
+__all__ = ["HostSteppedTask", "ParseError", "Task", "TaskProfile", "UnknownTaskError", "make", "names",
+           "profile", "register"]

@@ -8,38 +8,26 @@ full limit). NQ: every LLM request (refinements, dialog turns, reflections, fail
 
 from __future__ import annotations
 
-import threading
 import time
 
 import jax
 import numpy as np
 
+from readjax.envs.base import Task
+from readjax.envs.compiled import compiled
 
-def step_limit(env) -> int:
+
+def step_limit(env: Task) -> int:
     return int(env.params.horizon)
 
 
-_host_locks: dict[int, threading.Lock] = {}
-
-
-def stepper(env):
-    """The step function of the single-env loop: on a CPU, an env's `step_host` (C MuJoCo: no MJX
-    compile per task, and faster for one env); elsewhere the jitted `step`. `step_host` reuses one
-    MjData per env, so concurrent episodes of an env (evaluate --concurrency) take turns."""
-    if jax.default_backend() != "cpu" or not hasattr(env, "step_host"):
-        return jax.jit(env.step)
-    lock = _host_locks.setdefault(id(env), threading.Lock())
-
-    def step(state, joint_action):
-        with lock:
-            return env.step_host(state, joint_action)
-    return step
-
-
-def run_episode(env, planner, seed: int, disturb_at: int | None = None, limit: int | None = None) -> dict:
-    """One episode; returns its JSON-ready record (`episodes.jsonl` holds one per line)."""
+def run_episode(env: Task, planner, seed: int, disturb_at: int | None = None, limit: int | None = None) -> dict:
+    """One episode; returns its JSON-ready record (`episodes.jsonl` holds one per line). The task's
+    jitted functions are shared by every episode (`compiled`); on a CPU a task with a host simulator
+    steps there (`compiled.host_stepping`)."""
     limit = limit or step_limit(env)
-    step, features = stepper(env), jax.jit(env.features)
+    fns = compiled(env)
+    step, features = fns.step_one, fns.features
     state = env.reset(jax.random.key(seed))
     planner.begin_episode(seed)
     t0, steps, success = time.perf_counter(), [], False

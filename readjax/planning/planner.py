@@ -9,34 +9,25 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import numpy as np
 
+from readjax.envs.base import Task
+from readjax.envs.compiled import compiled
 from readjax.envs.errors import ParseError
 from readjax.planning import prompts
 from readjax.planning.llm.base import Completion, OutputFormat, QueryContext
 
-# Per-task refinement thresholds (alpha) in critic units: one unit of task progress is 1 (a
-# delivery on Overcooked; a target cube swept or binned, a correct sandwich layer, a cube on its
-# target panel on DV-RoCoBench). Each is slightly below where the behaviour policy's own actions
-# score, measured by scoring every joint action along the expert's episodes (docs/planning.md):
-# Overcooked's on cramped_room, Sort's on sort/sort4. Sweep's and sandwich's copy Sort's
-# (same reward unit and gamma) until they are measured the same way on their own critics.
-THRESHOLDS = {"overcooked": -0.02, "sort": -0.02, "sweep": -0.02, "sandwich": -0.02}
-MAX_REPLANS = {"sort": 10}      # per step; the paper's 15 elsewhere
-
-
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig:
-    max_replans: int | None = None      # None: the task's default (MAX_REPLANS, else 15)
-    threshold: float | None = None      # ReAd's alpha; None: the task's default (THRESHOLDS)
+    max_replans: int | None = None      # None: the task profile's (the paper's 15; 10 on Sort Cubes)
+    threshold: float | None = None      # ReAd's alpha in critic units; None: the task profile's
     max_dialog_calls: int = 10          # RoCo: LLM calls per dialog round
 
-    def replans(self, env) -> int:
-        return self.max_replans if self.max_replans is not None else MAX_REPLANS.get(prompts.family(env), 15)
+    def replans(self, env: Task) -> int:
+        return self.max_replans if self.max_replans is not None else env.profile.max_replans
 
-    def alpha(self, env) -> float:
-        return self.threshold if self.threshold is not None else THRESHOLDS.get(prompts.family(env), 0.0)
+    def alpha(self, env: Task) -> float:
+        return self.threshold if self.threshold is not None else env.profile.threshold
 
 
 @dataclasses.dataclass
@@ -53,12 +44,12 @@ class Planner:
     needs_critic = False
     history = "all"          # "all" rounds or the "last" round in the prompt
 
-    def __init__(self, env, llm, critic=None, cfg: PlannerConfig = PlannerConfig()):
+    def __init__(self, env: Task, llm, critic=None, cfg: PlannerConfig = PlannerConfig()):
         if self.needs_critic and critic is None:
             raise ValueError(f"{self.method} scores proposals with a critic: pass --critic DIR "
                              f"(train one with python -m experiments.train_critic --task {env.name} --out DIR)")
         self.env, self.llm, self.critic, self.cfg = env, llm, critic, cfg
-        self._verify = jax.jit(env.verify)
+        self._verify = compiled(env).verify
         self.seed, self.rounds, self.notes = 0, [], []
 
     # ------------------------------------------------------------ episode hooks

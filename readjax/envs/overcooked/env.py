@@ -30,6 +30,7 @@ import numpy as np
 from flax import struct
 
 from readjax.envs.overcooked import layouts as L
+from readjax.envs.overcooked.profile import PROFILE
 
 # Object codes. A soup with `o` onions and `t` tomatoes is SOUP_BASE + o + 4 * t (o, t <= 3).
 EMPTY, ONION, TOMATO, DISH = 0, 1, 2, 3
@@ -97,7 +98,7 @@ VIOLATION_NAMES = ("ok", "blocked", "collision", "nothing_there", "hands_full", 
 class Overcooked:
     """A layout plus parameters; every method is a pure function of its arguments."""
 
-    critic_reward_scale = 1.0 / DELIVERY_REWARD   # the critic sees a delivery as 1
+    profile = PROFILE
 
     def __init__(self, layout: L.Layout, params: OvercookedParams = OvercookedParams(), name: str | None = None):
         self.layout = layout

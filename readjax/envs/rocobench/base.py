@@ -21,14 +21,17 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from flax import struct
 
 from readjax.envs import plan_text
+from readjax.envs.base import TaskProfile
 from readjax.envs.errors import ParseError
 from readjax.envs.rocobench import physics as P
+from readjax.envs.rocobench.render import import_mujoco
 from readjax.envs.rocobench import scene as S
+
+mujoco = import_mujoco()
 
 # Violation codes of `verify`, one per agent.
 (OK, CANNOT_DO, UNREACHABLE, COLLISION, NOT_HOLDING, HANDS_FULL, TWO_PUTS, TARGET_PANEL, OCCUPIED,
@@ -57,8 +60,7 @@ class RocoEnv:
     """Base of the tabletop tasks; see the module docstring. Subclasses set `spec`, `agents`,
     `_actions` (texts, WAIT first) and implement the task hooks."""
 
-    family = "roco"
-    critic_reward_scale = 1.0
+    profile: TaskProfile          # each task class sets its family's (profiles.py); make() sets it too
     verbs: dict[str, str] = {}           # verb -> syntax, for parse errors ("MOVE": "MOVE <cube>")
 
     def __init__(self, name: str, spec: S.SceneSpec, agents: tuple[str, ...], actions: tuple[str, ...],

@@ -19,10 +19,13 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
+
+from readjax.envs.rocobench.render import import_mujoco
+
+mujoco = import_mujoco()
+from mujoco import mjx  # noqa: E402
 
 APPROACH, CARRY, HOLD, DROP = 8, 16, 10, 8
 SUBSTEPS = APPROACH + CARRY + HOLD + DROP

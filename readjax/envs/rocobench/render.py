@@ -7,6 +7,7 @@ or from OSMesa with ``MUJOCO_GL=osmesa``. Where neither works, `render` raises
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 
 import numpy as np
@@ -19,13 +20,27 @@ class RenderUnavailable(RuntimeError):
 _RENDERERS: dict = {}
 
 
+def import_mujoco():
+    """`import mujoco` with an offscreen OpenGL backend named first: EGL, else OSMesa, whichever is
+    installed, unless the user set MUJOCO_GL. MuJoCo reads MUJOCO_GL once, at its first import, so
+    the tabletop modules import it through here (with MUJOCO_GL=egl and no libEGL the import itself
+    would fail). Nothing else in readjax sets MUJOCO_GL."""
+    if "MUJOCO_GL" not in os.environ:
+        for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+            if ctypes.util.find_library(lib):
+                os.environ["MUJOCO_GL"] = backend
+                break
+    import mujoco
+    return mujoco
+
+
 def render(env, state, width: int = 480, height: int = 360) -> np.ndarray:
     return render_data(env, env.mj_data(state), width, height)
 
 
 def render_data(env, data, width: int = 480, height: int = 360) -> np.ndarray:
     """An image of C MuJoCo data of `env`'s scene (used mid-motion by `step_host(frames=...)`)."""
-    import mujoco
+    mujoco = import_mujoco()
     key = (id(env.mj_model), width, height)
     if key not in _RENDERERS:
         try:

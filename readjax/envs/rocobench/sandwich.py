@@ -25,6 +25,7 @@ from flax import struct
 
 from readjax.envs.rocobench import base as B
 from readjax.envs.rocobench import physics as P
+from readjax.envs.rocobench import profiles
 from readjax.envs.rocobench import scene as S
 
 AGENTS = ("Chad", "Dave")
@@ -66,7 +67,7 @@ class SandwichSym:
 
 
 class MakeSandwich(B.RocoEnv):
-    family = "sandwich"
+    profile = profiles.SANDWICH
     verbs = {"pick": "PICK <food>", "put": "PUT <food> on <food|cutting_board|table>", "wait": "WAIT"}
 
     def __init__(self, level: str, params: B.RocoParams = B.RocoParams()):

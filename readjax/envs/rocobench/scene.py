@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import dataclasses
 
-import mujoco
 import numpy as np
+
+from readjax.envs.rocobench.render import import_mujoco
+
+mujoco = import_mujoco()
 
 TIMESTEP = 0.01     # s; one high-level action is `physics.SUBSTEPS` of these
 

@@ -28,6 +28,7 @@ from flax import struct
 
 from readjax.envs.rocobench import base as B
 from readjax.envs.rocobench import physics as P
+from readjax.envs.rocobench import profiles
 from readjax.envs.rocobench import scene as S
 
 AGENTS = ("Alice", "Bob", "Chad")
@@ -134,7 +135,7 @@ class SortSym:
 
 
 class SortCubes(B.RocoEnv):
-    family = "sort"
+    profile = profiles.SORT
     verbs = {"pick": "PICK <cube> PLACE <panel>", "wait": "WAIT"}
 
     def __init__(self, level: str, params: B.RocoParams = B.RocoParams()):

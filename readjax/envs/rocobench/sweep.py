@@ -27,6 +27,7 @@ from flax import struct
 
 from readjax.envs.rocobench import base as B
 from readjax.envs.rocobench import physics as P
+from readjax.envs.rocobench import profiles
 from readjax.envs.rocobench import scene as S
 
 AGENTS = ("Alice", "Bob")
@@ -63,7 +64,7 @@ class SweepSym:
 
 
 class SweepFloor(B.RocoEnv):
-    family = "sweep"
+    profile = profiles.SWEEP
     verbs = {"move": "MOVE <cube>", "sweep": "SWEEP <cube>", "dump": "DUMP", "wait": "WAIT"}
 
     def __init__(self, level: str, params: B.RocoParams = B.RocoParams()):

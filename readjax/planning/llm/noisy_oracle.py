@@ -16,8 +16,9 @@ import dataclasses
 import random
 from typing import Sequence
 
-import jax
 import numpy as np
+
+from readjax.envs.compiled import compiled
 
 from readjax.planning.llm.base import Completion, LLMSpecError, Message, OutputFormat, QueryContext
 
@@ -39,12 +40,11 @@ class NoisyOracle:
     def __init__(self, cfg: NoisyOracleConfig = NoisyOracleConfig()):
         self.cfg = cfg
         self.name = f"noisy-oracle:eps={cfg.eps:g}"
-        self._jitted: dict[int, tuple] = {}
 
-    def _fns(self, env):
-        if id(env) not in self._jitted:
-            self._jitted[id(env)] = (env, jax.jit(env.expert), jax.jit(env.verify))
-        return self._jitted[id(env)][1:]
+    @staticmethod
+    def _fns(env):
+        fns = compiled(env)
+        return fns.expert, fns.verify
 
     def complete(self, messages: Sequence[Message], output: OutputFormat | None = None,
                  context: QueryContext | None = None) -> Completion:

@@ -1,0 +1,124 @@
+"""The task interface: what every task offers (`Task`), what tasks with a host simulator add
+(`HostSteppedTask`), and the per-family settings every family registers with (`TaskProfile`).
+
+The planners, the critic and the episode runner are written against these and nothing else, so a
+new task family is its own module(s) plus one `readjax.envs.register(name, factory, profile)` line.
+The jittable members (reset, reset_random, step, verify, features, expert) are pure functions of
+their array arguments; `describe`, `parse`, `violation_text` and `render` are host code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Any, Mapping, Optional, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskProfile:
+    """One task family's settings, kept beside its env code (MuJoCo Playground's `default_config`).
+
+    Planning: `threshold` is ReAd's alpha in critic units (one unit of task progress is 1) and
+    `max_replans` the re-plans per step; `rules` and `action_help` are the prompt's task text
+    (`rules` is formatted with `agents` and the fields of the task's params). Critic data:
+    `behavior` and `episodes` are `train_critic`'s defaults, `paper_episodes` the paper's counts
+    per task, `reward_scale` maps the env's reward to critic units. `disturbance` is the level and
+    reset steps of the paper's disturbance test on this family (none when it has none)."""
+
+    family: str
+    rules: str
+    action_help: str
+    threshold: float
+    max_replans: int = 15                      # the paper's, except Sort Cubes (10)
+    behavior: str = "eps-expert"               # critic data: "eps-expert", "expert" or "random"
+    episodes: int = 2_000                      # critic data: collected episodes by default
+    paper_episodes: Mapping[str, int] = dataclasses.field(default_factory=dict)
+    reward_scale: float = 1.0
+    disturbance: Optional[tuple[str, tuple[int, ...]]] = None   # (level, reset steps) of the paper's test
+
+    def __post_init__(self):
+        if not self.family or "/" in self.family:
+            raise ValueError(f"a profile's family is a name without '/', got {self.family!r}")
+        if not isinstance(self.rules, str) or not self.rules.strip():
+            raise ValueError(f"the {self.family} profile needs the prompt's task rules")
+        if not np.isfinite(self.threshold):
+            raise ValueError(f"the {self.family} profile's threshold must be finite, got {self.threshold}")
+        if self.max_replans < 0 or self.episodes < 1 or not self.reward_scale > 0:
+            raise ValueError(f"the {self.family} profile needs max_replans >= 0, episodes >= 1 and "
+                             f"reward_scale > 0")
+        if self.behavior not in ("eps-expert", "expert", "random"):
+            raise ValueError(f"the {self.family} profile's behavior must be eps-expert, expert or random, "
+                             f"got {self.behavior!r}")
+
+
+@runtime_checkable
+class Task(Protocol):
+    """What every task offers; `readjax.envs.make(name)` returns one.
+
+    State is a pytree (a `flax.struct` dataclass); a joint action is an int array with one action id
+    per agent, in the order of `agents` (the planning order). `params` is a frozen dataclass with at
+    least `horizon` (the step limit)."""
+
+    name: str
+    agents: tuple[str, ...]
+    params: Any
+    profile: TaskProfile
+
+    @property
+    def n_agents(self) -> int: ...
+
+    @property
+    def wait_action(self) -> int:
+        """The action id that leaves the state unchanged and earns 0, for every agent."""
+
+    def action_names(self, agent: int | str = 0) -> tuple[str, ...]:
+        """The text of each action id of `agent`."""
+
+    def reset(self, key) -> Any: ...
+
+    def reset_random(self, key) -> Any:
+        """A legal state the behaviour policy would not start from (the critic's coverage)."""
+
+    def step(self, state, joint_action) -> tuple[Any, Any, Any, dict]:
+        """(state, reward, done, info); info holds at least "success"."""
+
+    def verify(self, state, joint_action) -> Any:
+        """(n_agents,) violation codes, 0 where the action can run."""
+
+    def violation_text(self, violations, joint_action) -> list[str]:
+        """RoCo-style feedback lines for the failing actions."""
+
+    def features(self, state) -> Any:
+        """The critic's numeric state vector."""
+
+    def expert(self, state) -> Any:
+        """A jittable scripted joint action."""
+
+    def describe(self, state, agent: int | str | None = None) -> str: ...
+
+    def parse(self, text: str, agent: int | str | None = None) -> Any:
+        """The joint action (or `agent`'s action id) in an LLM's answer; raises ParseError only."""
+
+    def render(self, state) -> np.ndarray:
+        """An (H, W, 3) uint8 image."""
+
+
+@runtime_checkable
+class HostSteppedTask(Task, Protocol):
+    """A task that can also step one environment on the host (C MuJoCo), which is faster than the
+    jitted `step` for a single environment on a CPU."""
+
+    def step_host(self, state, joint_action, frames: list | None = None, frame_every: int = 3,
+                  timings: dict | None = None) -> tuple[Any, Any, Any, dict]: ...
+
+
+def family_of(name: str) -> str:
+    return name.split("/")[0]
+
+
+def missing_members(obj, protocol=Task) -> list[str]:
+    """The members of `protocol` that `obj` lacks (empty when it implements the interface)."""
+    members = getattr(protocol, "__protocol_attrs__", None) or typing._get_protocol_attrs(protocol)
+    return sorted(m for m in members if not hasattr(obj, m))

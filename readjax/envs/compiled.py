@@ -1,0 +1,58 @@
+"""Each task's jitted functions, built once per task object and shared by every episode, planner,
+scorer and thread; and the one place that decides whether a single environment steps on the host.
+
+A fresh `jax.jit(env.step)` is a new function to JAX and traces again: building the wrappers per
+episode or per planner paid the trace (and, for MJX tasks, the compile) every time.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import jax
+
+from readjax.envs.base import HostSteppedTask, Task
+
+
+def host_stepping(env: Task) -> bool:
+    """Whether one environment of `env` steps on the host (`step_host`, C MuJoCo) rather than
+    through the jitted `step`: on a CPU, for tasks that have a host simulator (C MuJoCo for one
+    environment is faster there than MJX, and needs no MJX compile; docs/benchmarks.md)."""
+    return jax.default_backend() == "cpu" and isinstance(env, HostSteppedTask)
+
+
+class CompiledTask:
+    """`env`'s jittable functions under one `jax.jit` each, plus `step_one`, the single-environment
+    step of the episode runner and the host-side rollouts (`host_stepping` picks which)."""
+
+    def __init__(self, env: Task):
+        self.env = env
+        self.reset = jax.jit(env.reset)
+        self.reset_random = jax.jit(env.reset_random)
+        self.step = jax.jit(env.step)
+        self.verify = jax.jit(env.verify)
+        self.features = jax.jit(env.features)
+        self.expert = jax.jit(env.expert)
+        self.host = host_stepping(env)
+        # step_host reuses one MjData per env: concurrent episodes of one env take turns.
+        self._host_lock = threading.Lock()
+
+    def step_one(self, state, joint_action):
+        """(state, reward, done, info) of one environment."""
+        if not self.host:
+            return self.step(state, joint_action)
+        with self._host_lock:
+            return self.env.step_host(state, joint_action)
+
+
+_LOCK = threading.Lock()
+
+
+def compiled(env: Task) -> CompiledTask:
+    """The CompiledTask of `env`, made on first use and kept on the task object (it lives and dies
+    with it)."""
+    with _LOCK:
+        c = vars(env).get("_compiled")
+        if c is None:
+            c = vars(env)["_compiled"] = CompiledTask(env)
+        return c
