@@ -1,0 +1,65 @@
+"""Every jitted function of a task is traced once per task object, however many episodes, planners
+and scores use it (JAX's compile log counts the traces)."""
+
+import collections
+import contextlib
+import logging
+import re
+
+import jax
+import pytest
+
+import readjax.envs
+from readjax.critic import model, text_encoder
+from readjax.critic.score import Critic
+from readjax.envs.compiled import compiled
+from readjax.planning import episode, methods
+from readjax.planning.llm import make as make_llm
+
+TRACED = re.compile(r"^Finished tracing (?:\+ transforming )?(\S+) for ")
+
+
+@contextlib.contextmanager
+def traces():
+    """Counts of traced function names while the block runs."""
+    counts: collections.Counter = collections.Counter()
+
+    class Handler(logging.Handler):
+        def emit(self, record):
+            m = TRACED.match(record.getMessage())
+            if m:
+                counts[m.group(1)] += 1
+
+    logger, handler = logging.getLogger("jax"), Handler(logging.DEBUG)
+    old_level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG)
+    jax.config.update("jax_log_compiles", True)
+    try:
+        yield counts
+    finally:
+        jax.config.update("jax_log_compiles", False)
+        logger.removeHandler(handler)
+        logger.setLevel(old_level)
+
+
+@pytest.mark.parametrize("task", ["overcooked/cramped_room", "sort/sort1"])
+def test_three_episodes_trace_each_function_once(task):
+    env = readjax.envs.make(task)          # a fresh task object: nothing traced yet
+    table = text_encoder.action_table(env)
+    params = model.init_params(env.n_agents, int(env.features(env.reset(jax.random.key(0))).shape[0]),
+                               table.shape[-1], model.ModelConfig(hidden=32))
+    critic = Critic(env, params, table, 0.8)
+    llm = make_llm("noisy-oracle:eps=0.3")
+    with traces() as counts:
+        for seed in range(3):
+            for method in ("read-j", "read-s", "central"):
+                episode.run_episode(env, methods.make(method, env, llm, critic), seed, limit=4)
+    fns = compiled(env)
+    assert counts["features"] == 1 and counts["verify"] == 1 and counts["expert"] == 1, counts
+    if fns.host:                           # C MuJoCo steps: the plan and the finish are jitted once
+        assert counts["_plan"] == 1 and counts["_finish"] == 1 and counts["step"] == 0, counts
+    else:
+        assert counts["step"] == 1, counts
+    assert counts["_joint"] == 1, counts   # one candidate per call
+    assert counts["_local"] == env.n_agents, counts   # once per prefix length

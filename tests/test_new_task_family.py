@@ -1,0 +1,132 @@
+"""A new task family needs its own code and one `register` line, nothing else: a small game, its
+profile and its expert are defined here, registered, and taken through `train_critic` and
+`evaluate` (SIMULATED noisy-oracle) end to end, without editing a library file.
+
+The game ("lamps"): a lamp shows one of three colours; the team scores when both agents press
+that colour's button in the same step, and the lamp then changes colour. Two scores win.
+"""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+import readjax.envs
+from readjax.envs import plan_text
+from readjax.envs.base import TaskProfile
+
+COLOURS = ("red", "green", "blue")
+ACTIONS = ("WAIT",) + tuple(f"PRESS {c}" for c in COLOURS)
+WINS = 2
+
+
+@struct.dataclass
+class LampState:
+    lamp: jax.Array      # () colour index
+    score: jax.Array     # () times both pressed the lit colour
+    time: jax.Array      # () steps taken
+
+
+@dataclasses.dataclass(frozen=True)
+class LampParams:
+    horizon: int = 6
+
+
+class Lamps:
+    agents = ("Ann", "Ben")
+    n_agents = 2
+    wait_action = 0
+
+    def __init__(self, params: LampParams = LampParams()):
+        self.name, self.params = "lamps/two", params
+
+    def action_names(self, agent=0):
+        return ACTIONS
+
+    def reset(self, key):
+        return LampState(jax.random.randint(key, (), 0, 3), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+    def reset_random(self, key):
+        k1, k2 = jax.random.split(key)
+        return self.reset(k1).replace(score=jax.random.randint(k2, (), 0, WINS))
+
+    def step(self, s, a):
+        a = jnp.asarray(a, jnp.int32)
+        hit = (a[0] == s.lamp + 1) & (a[1] == s.lamp + 1)
+        s2 = LampState(jnp.where(hit, (s.lamp + 1) % 3, s.lamp), s.score + hit, s.time + 1)
+        success = s2.score >= WINS
+        return s2, hit.astype(jnp.float32), success | (s2.time >= self.params.horizon), {"success": success}
+
+    def verify(self, s, a):
+        return jnp.zeros(self.n_agents, jnp.int32)      # every button can be pressed
+
+    def violation_text(self, violations, joint_action):
+        return [f"{self.agents[i]}'s action cannot run." for i, v in enumerate(np.asarray(violations)) if v]
+
+    def features(self, s):
+        return jnp.concatenate([jax.nn.one_hot(s.lamp, 3), jnp.stack([s.score / WINS, s.time / self.params.horizon])])
+
+    def expert(self, s):
+        return jnp.stack([s.lamp + 1, s.lamp + 1]).astype(jnp.int32)
+
+    def describe(self, s, agent=None):
+        you = f"You are {self.agents[agent if isinstance(agent, int) else 0]}. " if agent is not None else ""
+        return (f"{you}The lamp is {COLOURS[int(s.lamp)]}. Score {int(s.score)} of {WINS}. "
+                f"Time step: {int(s.time)} of {self.params.horizon}")
+
+    def parse(self, text, agent=None):
+        def action(i, words):
+            key = " ".join(words.split()).upper()
+            if key not in [a.upper() for a in ACTIONS]:
+                raise readjax.envs.ParseError(f"unknown action {words!r}; the actions are {', '.join(ACTIONS)}")
+            return [a.upper() for a in ACTIONS].index(key)
+        return plan_text.parse_plan(text, self.agents, action, agent)
+
+    def render(self, s):
+        img = np.zeros((8, 8, 3), np.uint8)
+        img[..., int(s.lamp)] = 255
+        return img
+
+
+PROFILE = TaskProfile(
+    family="lamps",
+    rules=("You control {agents}. A lamp shows a colour; the team scores when both press that colour's "
+           "button in the same step. Score twice within {horizon} steps."),
+    action_help="PRESS <colour> presses a button, WAIT does nothing.",
+    threshold=-0.05, max_replans=3, behavior="eps-expert", episodes=400)
+
+
+@pytest.fixture
+def lamps():
+    readjax.envs.register("lamps/two", lambda **overrides: Lamps(LampParams(**overrides)), PROFILE)
+    yield "lamps/two"
+    readjax.envs._REGISTRY.pop("lamps/two")
+
+
+def test_a_new_family_trains_a_critic_and_evaluates_end_to_end(lamps, tmp_path):
+    from experiments import evaluate, train_critic
+
+    critic_dir = tmp_path / "critic"
+    metrics = train_critic.main(["--task", lamps, "--out", str(critic_dir), "--steps", "3000", "--batch", "64",
+                                 "--agreement-states", "64", "--agreement-rollouts", "8", "--progress", "false",
+                                 "--wandb-mode", "disabled"])
+    config = json.loads((critic_dir / "critic.json").read_text())
+    assert config["task"] == lamps and config["env_params"] == {"horizon": 6}
+    assert metrics["dataset_episodes"] == PROFILE.episodes            # the profile's default
+    assert metrics["sign_agreement"] is not None and metrics["sign_agreement"] > 0.7
+
+    out = tmp_path / "eval"
+    rows = evaluate.main(["--task", lamps, "--method", "read-j", "read-s", "central", "--llm", "noisy-oracle:eps=0.3",
+                          "--critic", str(critic_dir), "--seeds", "3", "--out", str(out), "--progress", "false"])
+    assert {r["method"] for r in rows} == {"read-j", "read-s", "central"}
+    episodes = evaluate.load_episodes(out / "episodes.jsonl")
+    assert len(episodes) == 9 and all(e["task"] == lamps and e["simulated"] for e in episodes)
+    # The profile reached the planners: ReAd's threshold in the feedback, at most 1 + 3 queries per decision.
+    read_j = [e for e in episodes if e["method"] == "read-j"]
+    assert all(len(s["queries"]) <= 1 + PROFILE.max_replans for e in read_j for s in e["steps"])
+    assert any("-0.05" in f for e in read_j for s in e["steps"] for f in s["feedback"]) or \
+        all(s["accepted"] for e in read_j for s in e["steps"])
