@@ -10,10 +10,10 @@ import numpy as np
 from overcooked.mdp.actions import Action, Direction
 from overcooked.mdp.overcooked_mdp import ObjectState, OvercookedGridworld, OvercookedState, PlayerState, SoupState
 
-from readjax.envs.overcooked import env as E
+from readjax.envs.overcooked import Overcooked, core
 
 
-def reference_mdp(env: E.Overcooked) -> OvercookedGridworld:
+def reference_mdp(env: Overcooked) -> OvercookedGridworld:
     """The overcooked_ai gridworld with the same layout, recipe and cook time as `env`."""
     p = env.params
     kwargs = {}
@@ -24,26 +24,26 @@ def reference_mdp(env: E.Overcooked) -> OvercookedGridworld:
 
 
 def _object(code: int, xy, tick: int | None = None):
-    if code == E.ONION:
+    if code == core.ONION:
         return ObjectState("onion", xy)
-    if code == E.TOMATO:
+    if code == core.TOMATO:
         return ObjectState("tomato", xy)
-    if code == E.DISH:
+    if code == core.DISH:
         return ObjectState("dish", xy)
-    onions, tomatoes = (code - E.SOUP_BASE) % 4, (code - E.SOUP_BASE) // 4
+    onions, tomatoes = (code - core.SOUP_BASE) % 4, (code - core.SOUP_BASE) // 4
     if tick is None:  # held or on a counter: always a ready soup
         return SoupState.get_soup(xy, num_onions=onions, num_tomatoes=tomatoes, finished=True)
     return SoupState.get_soup(xy, num_onions=onions, num_tomatoes=tomatoes, cooking_tick=tick)
 
 
-def to_reference(env: E.Overcooked, mdp: OvercookedGridworld, state) -> OvercookedState:
+def to_reference(env: Overcooked, mdp: OvercookedGridworld, state) -> OvercookedState:
     lay = env.layout
     pos, dirs, held = (np.asarray(x) for x in (state.pos, state.dir, state.held))
     objects, ticks = np.asarray(state.objects), np.asarray(state.cook_tick)
     players = []
     for c, d, h in zip(pos, dirs, held):
         xy = lay.xy(c)
-        players.append(PlayerState(xy, Direction.ALL_DIRECTIONS[d], None if h == E.EMPTY else _object(h, xy)))
+        players.append(PlayerState(xy, Direction.ALL_DIRECTIONS[d], None if h == core.EMPTY else _object(h, xy)))
     objs = {}
     for c in np.flatnonzero(objects):
         xy = lay.xy(c)
@@ -54,14 +54,14 @@ def to_reference(env: E.Overcooked, mdp: OvercookedGridworld, state) -> Overcook
 
 def _code(obj) -> int:
     if obj is None:
-        return E.EMPTY
+        return core.EMPTY
     if obj.name == "soup":
         ing = obj.ingredients
-        return E.soup_code(ing.count("onion"), ing.count("tomato"))
-    return {"onion": E.ONION, "tomato": E.TOMATO, "dish": E.DISH}[obj.name]
+        return core.soup_code(ing.count("onion"), ing.count("tomato"))
+    return {"onion": core.ONION, "tomato": core.TOMATO, "dish": core.DISH}[obj.name]
 
 
-def from_reference(env: E.Overcooked, ref: OvercookedState) -> dict[str, np.ndarray]:
+def from_reference(env: Overcooked, ref: OvercookedState) -> dict[str, np.ndarray]:
     """The reference state as readjax's arrays (cook ticks only at pots)."""
     lay = env.layout
     objects = np.zeros(lay.n_cells, np.int32)

@@ -13,9 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import readjax.envs as R
+import readjax.envs
 from overcooked_reference import from_reference, reference_mdp, step_reference, to_reference
-from readjax.envs.overcooked import env as E
+from readjax.envs.overcooked import core
 
 SETTINGS = {"paper": {}, "overcooked_ai_defaults": dict(onions_per_soup=3, cook_time=20)}
 EPISODES, LENGTH = 96, 64  # 6,144 random joint steps per layout and setting
@@ -48,7 +48,7 @@ def _compare_episode(env, mdp, start, actions, states, sparse, shaped, where):
 @pytest.mark.parametrize("setting", SETTINGS)
 @pytest.mark.parametrize("task", ["overcooked/cramped_room", "overcooked/forced_coordination"])
 def test_random_play_matches_reference(task, setting):
-    env = R.make(task, stop_on_delivery=False, **SETTINGS[setting])
+    env = readjax.envs.make(task, stop_on_delivery=False, **SETTINGS[setting])
     mdp = reference_mdp(env)
     rng = np.random.default_rng(SEED + len(task) + 10 * len(setting))
     actions = rng.choice(6, size=(EPISODES, LENGTH, env.n_agents), p=[.11, .11, .11, .11, .11, .45])
@@ -67,16 +67,16 @@ def test_random_play_matches_reference(task, setting):
 
     # The sequences must have exercised the rules being compared.
     assert (sparse > 0).sum() >= 1, "no rewarded delivery happened"
-    assert (shaped == E.SOUP_PICKUP_REWARD).sum() >= 1, "no soup pickup happened"
-    assert (shaped == E.PLACEMENT_IN_POT_REW).sum() >= 10, "too few ingredients potted / dishes taken"
-    assert (np.asarray(violations) == E.COLLISION).sum() >= 1 or task.endswith("forced_coordination")
+    assert (shaped == core.SOUP_PICKUP_REWARD).sum() >= 1, "no soup pickup happened"
+    assert (shaped == core.PLACEMENT_IN_POT_REW).sum() >= 10, "too few ingredients potted / dishes taken"
+    assert (np.asarray(violations) == core.COLLISION).sum() >= 1 or task.endswith("forced_coordination")
     held = np.asarray(states.held)
-    assert (held == E.DISH).any() and (held == E.ONION).any() and E.is_soup(held).any()
+    assert (held == core.DISH).any() and (held == core.ONION).any() and core.is_soup(held).any()
 
 
 @pytest.mark.parametrize("task", ["overcooked/cramped_room", "overcooked/forced_coordination"])
 def test_expert_episode_matches_reference(task):
-    env = R.make(task)
+    env = readjax.envs.make(task)
     mdp = reference_mdp(env)
     state = env.reset()
     ref = to_reference(env, mdp, state)
@@ -95,7 +95,7 @@ def test_expert_episode_matches_reference(task):
 
 
 def test_reference_bridge_roundtrip():
-    env = R.make("overcooked/cramped_room")
+    env = readjax.envs.make("overcooked/cramped_room")
     mdp = reference_mdp(env)
     for k in range(20):
         s = env.reset_random(jax.random.key(k))

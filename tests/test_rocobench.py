@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import readjax.envs as E
+import readjax.envs
 from readjax.envs.errors import ParseError
-from readjax.envs.rocobench import LEVELS, base as B
+from readjax.envs.rocobench import LEVELS, base
 
 FEWEST_STEPS = {
     "sweep/Y1_G1": 5, "sweep/Y1_G2": 7, "sweep/Y2_G2": 9, "sweep/Y2_G3": 11, "sweep/Y3_G3": 13,
@@ -24,7 +24,7 @@ ALL = tuple(f"{f}/{lv}" for f, lvs in LEVELS.items() for lv in lvs)
 
 @functools.lru_cache(maxsize=None)
 def env_of(name):
-    env = E.make(name)
+    env = readjax.envs.make(name)
     env._jit = {"expert": jax.jit(env.expert), "verify": jax.jit(env.verify), "sym": jax.jit(env.symbolic),
                 "features": jax.jit(env.features), "reset_random": jax.jit(env.reset_random)}
     return env
@@ -40,11 +40,11 @@ def run_expert(env, state, limit=15):
 
 
 def test_registry_lists_all_14_levels():
-    assert set(ALL) <= set(E.names()) and len(ALL) == 14
+    assert set(ALL) <= set(readjax.envs.names()) and len(ALL) == 14
     with pytest.raises(KeyError, match="valid names"):
-        E.make("sweep/Y9_G9")
+        readjax.envs.make("sweep/Y9_G9")
     with pytest.raises(TypeError, match="unknown parameter"):
-        E.make("sort/sort1", horizn=3)
+        readjax.envs.make("sort/sort1", horizn=3)
 
 
 @pytest.mark.parametrize("name", ALL)
@@ -120,19 +120,19 @@ def test_sweep_violations():
     env = env_of("sweep/Y1_G1")
     s = env.reset(jax.random.key(0))
     v, a = codes(env, s, "NAME Alice ACTION SWEEP yellow_cube_1\nNAME Bob ACTION DUMP")
-    assert v == [B.CANNOT_DO, B.CANNOT_DO]
+    assert v == [base.CANNOT_DO, base.CANNOT_DO]
     assert_not_simulated(env, s, a)
-    assert codes(env, s, "NAME Alice ACTION DUMP\nNAME Bob ACTION WAIT")[0] == [B.NOTHING_TO_DUMP, B.OK]
-    assert codes(env, s, "NAME Alice ACTION WAIT\nNAME Bob ACTION SWEEP yellow_cube_1")[0] == [B.OK, B.TOOLS_NOT_AT_CUBE]
+    assert codes(env, s, "NAME Alice ACTION DUMP\nNAME Bob ACTION WAIT")[0] == [base.NOTHING_TO_DUMP, base.OK]
+    assert codes(env, s, "NAME Alice ACTION WAIT\nNAME Bob ACTION SWEEP yellow_cube_1")[0] == [base.OK, base.TOOLS_NOT_AT_CUBE]
     # Only the broom beside the cube is not enough either.
     s1, *_ = env.step_host(s, env.parse("NAME Alice ACTION MOVE green_cube_1\nNAME Bob ACTION MOVE yellow_cube_1"))
-    assert codes(env, s1, "NAME Alice ACTION WAIT\nNAME Bob ACTION SWEEP yellow_cube_1")[0] == [B.OK, B.TOOLS_NOT_AT_CUBE]
+    assert codes(env, s1, "NAME Alice ACTION WAIT\nNAME Bob ACTION SWEEP yellow_cube_1")[0] == [base.OK, base.TOOLS_NOT_AT_CUBE]
     s2, *_ = env.step_host(s, env.parse("NAME Alice ACTION MOVE yellow_cube_1\nNAME Bob ACTION MOVE yellow_cube_1"))
-    assert codes(env, s2, "NAME Alice ACTION MOVE green_cube_1\nNAME Bob ACTION SWEEP yellow_cube_1")[0] == [B.MUST_WAIT, B.OK]
+    assert codes(env, s2, "NAME Alice ACTION MOVE green_cube_1\nNAME Bob ACTION SWEEP yellow_cube_1")[0] == [base.MUST_WAIT, base.OK]
     s3, r, *_ = env.step_host(s2, env.parse("NAME Alice ACTION WAIT\nNAME Bob ACTION SWEEP yellow_cube_1"))
     assert float(r) == 1.0                               # the paper's reward: a target cube swept in
-    assert codes(env, s3, "NAME Alice ACTION MOVE yellow_cube_1\nNAME Bob ACTION WAIT")[0] == [B.ALREADY_DONE, B.OK]
-    assert "both the dustpan and the broom" in " ".join(env.violation_text([B.OK, B.TOOLS_NOT_AT_CUBE], [0, 2]))
+    assert codes(env, s3, "NAME Alice ACTION MOVE yellow_cube_1\nNAME Bob ACTION WAIT")[0] == [base.ALREADY_DONE, base.OK]
+    assert "both the dustpan and the broom" in " ".join(env.violation_text([base.OK, base.TOOLS_NOT_AT_CUBE], [0, 2]))
 
 
 def test_sweep_distractor_is_penalised_and_blocks_success():
@@ -153,20 +153,20 @@ def test_sandwich_violations():
     right = [f for f, x in zip(env.object_names, sym.xyz[:, 0]) if x > 0]
     left = [f for f, x in zip(env.object_names, sym.xyz[:, 0]) if x < 0]
     v, a = codes(env, s, f"NAME Chad ACTION PICK {left[0]}\nNAME Dave ACTION PUT {left[0]} on cutting_board")
-    assert v == [B.UNREACHABLE, B.NOT_HOLDING]
+    assert v == [base.UNREACHABLE, base.NOT_HOLDING]
     assert_not_simulated(env, s, a)
-    assert codes(env, s, f"NAME Chad ACTION PICK {right[0]}\nNAME Dave ACTION PICK {right[0]}")[0] == [B.COLLISION, B.COLLISION]
+    assert codes(env, s, f"NAME Chad ACTION PICK {right[0]}\nNAME Dave ACTION PICK {right[0]}")[0] == [base.COLLISION, base.COLLISION]
     s1, *_ = env.step_host(s, env.parse(f"NAME Chad ACTION PICK {right[0]}\nNAME Dave ACTION PICK {left[0]}"))
-    assert codes(env, s1, f"NAME Chad ACTION PICK {right[1]}\nNAME Dave ACTION WAIT")[0] == [B.HANDS_FULL, B.OK]
+    assert codes(env, s1, f"NAME Chad ACTION PICK {right[1]}\nNAME Dave ACTION WAIT")[0] == [base.HANDS_FULL, base.OK]
     two = f"NAME Chad ACTION PUT {right[0]} on cutting_board\nNAME Dave ACTION PUT {left[0]} on table"
-    assert codes(env, s1, two)[0] == [B.TWO_PUTS, B.TWO_PUTS]
+    assert codes(env, s1, two)[0] == [base.TWO_PUTS, base.TWO_PUTS]
     s2, *_ = env.step_host(s1, env.parse(f"NAME Chad ACTION PUT {right[0]} on cutting_board\nNAME Dave ACTION WAIT"))
     sym2 = jax.device_get(env._jit["sym"](s2))
     assert sym2.on_board[env.object_names.index(right[0])] and (sym2.held_by == -1).sum() == len(env.object_names) - 1
     v, a = codes(env, s2, f"NAME Chad ACTION WAIT\nNAME Dave ACTION PUT {left[0]} on cutting_board")
-    assert v == [B.OK, B.OCCUPIED]                     # the board has food: put it on the top food
+    assert v == [base.OK, base.OCCUPIED]               # the board has food: put it on the top food
     s3, *_ = env.step_host(s2, env.parse(f"NAME Chad ACTION WAIT\nNAME Dave ACTION PUT {left[0]} on {right[0]}"))
-    assert codes(env, s3, f"NAME Chad ACTION PICK {right[0]}\nNAME Dave ACTION WAIT")[0] == [B.OCCUPIED, B.OK]
+    assert codes(env, s3, f"NAME Chad ACTION PICK {right[0]}\nNAME Dave ACTION WAIT")[0] == [base.OCCUPIED, base.OK]
     stack = sorted((l, f) for f, l in zip(env.object_names, jax.device_get(env._jit["sym"](s3)).level) if l >= 0)
     assert [f for _, f in stack] == [right[0], left[0]]
 
@@ -178,26 +178,26 @@ def test_sort_violations():
     panel = {c: int(p) + 1 for c, p in zip(env.object_names, sym.panel)}
     far = next(c for c, p in panel.items() if p > 3)     # a cube outside Alice's reach
     v, a = codes(env, s, f"NAME Alice ACTION PICK {far} PLACE panel1\nNAME Bob ACTION WAIT\nNAME Chad ACTION WAIT")
-    assert v == [B.UNREACHABLE, B.OK, B.OK]
+    assert v == [base.UNREACHABLE, base.OK, base.OK]
     assert_not_simulated(env, s, a)
     near = [c for c, p in panel.items() if 5 <= p <= 7]
     if near:
         c = near[0]
         t = "panel4" if c != "pink_polygon" else "panel2"
         assert codes(env, s, f"NAME Alice ACTION WAIT\nNAME Bob ACTION WAIT\nNAME Chad ACTION PICK {c} PLACE panel4")[0][2] \
-            in (B.UNREACHABLE, B.TARGET_PANEL)
+            in (base.UNREACHABLE, base.TARGET_PANEL)
     # Bob may not put a cube on panel4 unless it is the pink one, nor on an occupied panel.
     cfg = jnp.array([2, 4, 6])                             # blue on panel3, pink on panel5, yellow on panel7
     s = s.replace(qpos=env.reset(jax.random.key(0)).qpos)
     xyz, mocap, eq = env._place(jax.random.key(1), cfg), env._home, jnp.zeros(9, bool)
     s = env._state(xyz, mocap, eq)
     assert codes(env, s, "NAME Alice ACTION WAIT\nNAME Bob ACTION PICK blue_square PLACE panel4\nNAME Chad ACTION WAIT")[0] \
-        == [B.OK, B.TARGET_PANEL, B.OK]
+        == [base.OK, base.TARGET_PANEL, base.OK]
     assert codes(env, s, "NAME Alice ACTION WAIT\nNAME Bob ACTION PICK blue_square PLACE panel5\nNAME Chad ACTION WAIT")[0] \
-        == [B.OK, B.OCCUPIED, B.OK]
+        == [base.OK, base.OCCUPIED, base.OK]
     v = codes(env, s, "NAME Alice ACTION PICK blue_square PLACE panel2\nNAME Bob ACTION PICK blue_square PLACE panel4\n"
                       "NAME Chad ACTION WAIT")[0]
-    assert v[0] == B.COLLISION and v[1] == B.COLLISION
+    assert v[0] == base.COLLISION and v[1] == base.COLLISION
     s2, r, *_ = env.step_host(s, env.parse("NAME Alice ACTION PICK blue_square PLACE panel2\n"
                                            "NAME Bob ACTION PICK pink_polygon PLACE panel4\nNAME Chad ACTION PICK yellow_trapezoid PLACE panel6"))
     assert float(r) == 3.0
@@ -300,14 +300,14 @@ def test_sandwich_expert_takes_wrong_layers_off_first():
 
 def test_collected_success_rate_is_the_tasks_success_not_any_progress():
     """A tabletop reward is per unit of progress: the dataset's success_rate counts solved episodes."""
-    from readjax.critic import collect as C
+    from readjax.critic import collect
     env = env_of("sort/sort5")
-    data = C.collect(env, jax.random.key(0), 16, C.CollectConfig(eps=0.6, random_start=0.0, explore=0.0))
+    data = collect.collect(env, jax.random.key(0), 16, collect.CollectConfig(eps=0.6, random_start=0.0, explore=0.0))
     total = np.bincount(data.episode, weights=data.reward, minlength=16)
     state, solved_total = env.reset(jax.random.key(0)), 0.0
     for _ in range(15):       # the expert's total reward from the same start: all of the progress
         state, r, done, info = env.step_host(state, env._jit["expert"](state))
-        solved_total += float(r) * C.reward_scale(env)
+        solved_total += float(r) * collect.reward_scale(env)
         if bool(info["success"]):
             break
     solved = np.isclose(total, solved_total)

@@ -16,7 +16,7 @@ is one matching soup delivered within the horizon (20 steps on cramped_room, 25 
 forced_coordination), and the episode stops at that delivery.
 
 State layout: cells are flat indices ``y * width + x``; objects on counters and pots are
-small integer codes (see ``EMPTY`` .. ``soup_code``); a held soup is always a ready soup.
+small integer codes (see ``EMPTY`` .. ``soup_code`` in core.py); a held soup is always a ready soup.
 """
 
 from __future__ import annotations
@@ -27,72 +27,18 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
-from readjax.envs.overcooked import layouts as L
+from readjax.envs.overcooked import layouts
+from readjax.envs.overcooked.core import (  # noqa: F401  (VIOLATION_NAMES: re-exported)
+    ACTION_NAMES, BLOCKED, COLLISION, COUNTER_OCCUPIED, DELIVERY_REWARD, DISH, DISH_PICKUP_REWARD, EMPTY,
+    HANDS_FULL, INTERACT, NORTH, NOTHING_THERE, NOTHING_TO_COOK, NOTHING_TO_SERVE, OK, ONION,
+    PLACEMENT_IN_POT_REW, POT_FULL, SOUP_BASE, SOUP_NOT_READY, SOUP_PICKUP_REWARD, SOUTH, STAY, TOMATO,
+    VIOLATION_NAMES, VIOLATION_TEXT, WEST, WRONG_ITEM, OvercookedParams, OvercookedState, is_soup, soup_code,
+    soup_onions, soup_tomatoes)
+from readjax.envs.overcooked.expert import expert_action
 from readjax.envs.overcooked.profile import PROFILE
-
-# Object codes. A soup with `o` onions and `t` tomatoes is SOUP_BASE + o + 4 * t (o, t <= 3).
-EMPTY, ONION, TOMATO, DISH = 0, 1, 2, 3
-SOUP_BASE = 4
-
-# Action ids in overcooked_ai's Action.ALL_ACTIONS order.
-NORTH, SOUTH, EAST, WEST, STAY, INTERACT = range(6)
-ACTION_NAMES = ("north", "south", "east", "west", "stay", "interact")
-
-# Default reward shaping of overcooked_ai (BASE_REW_SHAPING_PARAMS).
-PLACEMENT_IN_POT_REW, DISH_PICKUP_REWARD, SOUP_PICKUP_REWARD = 3.0, 3.0, 5.0
-DELIVERY_REWARD = 20.0
-
-
-def soup_code(onions, tomatoes=0):
-    return SOUP_BASE + onions + 4 * tomatoes
-
-
-def is_soup(code):
-    return code >= SOUP_BASE
-
-
-def soup_onions(code):
-    return jnp.where(is_soup(code), (code - SOUP_BASE) % 4, 0)
-
-
-def soup_tomatoes(code):
-    return jnp.where(is_soup(code), (code - SOUP_BASE) // 4, 0)
-
-
-@dataclasses.dataclass(frozen=True)
-class OvercookedParams:
-    """Game parameters; the defaults are the ReAd paper's (horizon is set per layout)."""
-
-    onions_per_soup: int = 2       # the order, and the pot's capacity (overcooked_ai's max_num_ingredients)
-    cook_time: int = 2
-    horizon: int = 20
-    stop_on_delivery: bool = True  # done at the first rewarded delivery (the paper's success)
-    shaped_reward: bool = True     # compute info["shaped_reward"]
-
-    def __post_init__(self):
-        if not 1 <= self.onions_per_soup <= 3:
-            raise ValueError(f"onions_per_soup must be 1..3 (overcooked_ai's limit), got {self.onions_per_soup}")
-        if self.cook_time < 1 or self.horizon < 1:
-            raise ValueError("cook_time and horizon must be positive")
-
-
-@struct.dataclass
-class OvercookedState:
-    pos: jax.Array        # (n_agents,) flat cell
-    dir: jax.Array        # (n_agents,) 0..3: north, south, east, west
-    held: jax.Array       # (n_agents,) object code
-    objects: jax.Array    # (n_cells,) object code on counters and pots
-    cook_tick: jax.Array  # (n_cells,) pots: -1 idle, else ticks cooked; -1 elsewhere
-    time: jax.Array       # () steps taken
-
-
-# Violation codes of `verify`, one per agent.
-OK, BLOCKED, COLLISION, NOTHING_THERE, HANDS_FULL, COUNTER_OCCUPIED, POT_FULL, SOUP_NOT_READY, \
-    NOTHING_TO_COOK, NOTHING_TO_SERVE, WRONG_ITEM = range(11)
-VIOLATION_NAMES = ("ok", "blocked", "collision", "nothing_there", "hands_full", "counter_occupied",
-                   "pot_full", "soup_not_ready", "nothing_to_cook", "nothing_to_serve", "wrong_item")
+from readjax.envs.overcooked.render import render
+from readjax.envs.overcooked.text import describe, parse
 
 
 class Overcooked:
@@ -100,7 +46,7 @@ class Overcooked:
 
     profile = PROFILE
 
-    def __init__(self, layout: L.Layout, params: OvercookedParams = OvercookedParams(), name: str | None = None):
+    def __init__(self, layout: layouts.Layout, params: OvercookedParams = OvercookedParams(), name: str | None = None):
         self.layout = layout
         self.params = params
         self.name = name or f"overcooked/{layout.name}"
@@ -109,8 +55,8 @@ class Overcooked:
         t = layout.terrain
         self._terrain = jnp.asarray(t)
         self._cells = jnp.arange(n)
-        self._is_pot = jnp.asarray(t == L.POT)
-        self._is_counter = jnp.asarray(t == L.COUNTER)
+        self._is_pot = jnp.asarray(t == layouts.POT)
+        self._is_counter = jnp.asarray(t == layouts.COUNTER)
         self._order = soup_code(params.onions_per_soup)  # the one recipe that earns a reward
 
     # ------------------------------------------------------------------ contract
@@ -205,7 +151,7 @@ class Overcooked:
         cooking = (state.cook_tick >= 0) & self._is_pot
         progress = jnp.where(cooking, (state.cook_tick + 1) / (p.cook_time + 1), 0.0)
         onions = soup_onions(state.objects) / p.onions_per_soup
-        pots = jnp.stack([onions, progress], -1)[np.flatnonzero(self.layout.terrain == L.POT)]
+        pots = jnp.stack([onions, progress], -1)[np.flatnonzero(self.layout.terrain == layouts.POT)]
         return jnp.concatenate([pos.ravel(), dir_.ravel(), held.ravel(), obj.ravel(), pots.ravel(),
                                 (state.time / p.horizon)[None]]).astype(jnp.float32)
 
@@ -242,12 +188,13 @@ class Overcooked:
             o_full = o_soup & (~o_idle | (soup_onions(o) + soup_tomatoes(o) >= cap))
             h_ingredient = (h == ONION) | (h == TOMATO)
 
-            at_counter, at_pot, at_serving = t == L.COUNTER, t == L.POT, t == L.SERVING
-            at_dispenser = (t == L.ONION_DISPENSER) | (t == L.TOMATO_DISPENSER) | (t == L.DISH_DISPENSER)
+            at_counter, at_pot, at_serving = t == layouts.COUNTER, t == layouts.POT, t == layouts.SERVING
+            at_dispenser = ((t == layouts.ONION_DISPENSER) | (t == layouts.TOMATO_DISPENSER)
+                            | (t == layouts.DISH_DISPENSER))
             drop = interact & at_counter & ~empty_handed & (o == EMPTY)
             pickup = interact & at_counter & empty_handed & (o != EMPTY)
             take = interact & at_dispenser & empty_handed
-            take_dish = take & (t == L.DISH_DISPENSER)
+            take_dish = take & (t == layouts.DISH_DISPENSER)
             start_cook = interact & at_pot & empty_handed & o_idle
             take_soup = interact & at_pot & (h == DISH) & o_ready
             add = interact & at_pot & h_ingredient & ~o_full
@@ -264,7 +211,8 @@ class Overcooked:
                           + jnp.where(take_dish & useful_dish, DISH_PICKUP_REWARD, 0.0))
             sparse.append(jnp.where(serve & (h == self._order), DELIVERY_REWARD, 0.0))
 
-            dispensed = jnp.where(t == L.ONION_DISPENSER, ONION, jnp.where(t == L.TOMATO_DISPENSER, TOMATO, DISH))
+            dispensed = jnp.where(t == layouts.ONION_DISPENSER, ONION,
+                                  jnp.where(t == layouts.TOMATO_DISPENSER, TOMATO, DISH))
             added = jnp.where(o_soup, o, SOUP_BASE) + jnp.where(h == ONION, 1, 4)
             h_new = jnp.where(drop | add | serve, EMPTY,
                               jnp.where(pickup | take_soup, o, jnp.where(take, dispensed, h)))
@@ -283,14 +231,14 @@ class Overcooked:
             v = jnp.where(at_serving & empty_handed, NOTHING_TO_SERVE, v)
             v = jnp.where(at_dispenser, HANDS_FULL, v)
             v = jnp.where(at_counter, jnp.where(empty_handed, NOTHING_THERE, COUNTER_OCCUPIED), v)
-            v = jnp.where(t == L.FLOOR, NOTHING_THERE, v)
+            v = jnp.where(t == layouts.FLOOR, NOTHING_THERE, v)
             violation.append(jnp.where(~interact | did, OK, v))
 
         # Moves.
         moving = a < 4
         new_dir = jnp.where(moving, a, state.dir)
         target = state.pos + _direction_delta(a, self.layout.width)
-        target_floor = _pick(terrain[None, :], cells[None, :] == target[:, None]) == L.FLOOR
+        target_floor = _pick(terrain[None, :], cells[None, :] == target[:, None]) == layouts.FLOOR
         cand = jnp.where(moving & target_floor, target, state.pos)
         collide = jnp.zeros((), bool)
         for i in range(self.n_agents):
@@ -313,37 +261,19 @@ class Overcooked:
 
     # ------------------------------------------------------------------ host-side helpers
     def expert(self, state: OvercookedState) -> jax.Array:
-        from readjax.envs.overcooked.expert import expert_action
         return expert_action(self, state)
 
     def describe(self, state: OvercookedState, agent: int | str | None = None) -> str:
-        from readjax.envs.overcooked.text import describe
         return describe(self, state, agent)
 
     def parse(self, text: str, agent: int | str | None = None) -> np.ndarray:
-        from readjax.envs.overcooked.text import parse
         return parse(self, text, agent)
 
     def render(self, state: OvercookedState, cell_px: int = 48) -> np.ndarray:
-        from readjax.envs.overcooked.render import render
         return render(self, state, cell_px)
 
     def __repr__(self) -> str:
         return f"Overcooked({self.name!r}, {self.params})"
-
-
-VIOLATION_TEXT = {
-    BLOCKED: "the cell in that direction is not floor and the agent already faces it, so nothing happens",
-    COLLISION: "the agents would end on the same cell or swap cells, so neither moves",
-    NOTHING_THERE: "there is nothing to interact with in front of the agent",
-    HANDS_FULL: "the agent's hands are full, it cannot pick up another item",
-    COUNTER_OCCUPIED: "the counter in front of the agent is occupied",
-    POT_FULL: "the pot is full or already cooking",
-    SOUP_NOT_READY: "the soup in the pot is not ready",
-    NOTHING_TO_COOK: "the pot cannot start cooking (it is empty, cooking or done)",
-    NOTHING_TO_SERVE: "the agent holds no soup to serve",
-    WRONG_ITEM: "the item the agent holds cannot be used there",
-}
 
 
 def _direction_delta(direction, width):
@@ -361,15 +291,15 @@ def _item_one_hot(code):
     return jnp.stack([code == ONION, code == TOMATO, code == DISH, is_soup(code)], -1).astype(jnp.float32)
 
 
-def make(layout: str | L.Layout, **overrides: Any) -> Overcooked:
+DEFAULT_HORIZON = {"cramped_room": 20, "forced_coordination": 25}
+
+
+def make(layout: str | layouts.Layout, **overrides: Any) -> Overcooked:
     """`readjax.envs.make("overcooked/<layout>", ...)` lands here."""
-    lay = L.LAYOUTS[layout] if isinstance(layout, str) else layout
+    lay = layouts.LAYOUTS[layout] if isinstance(layout, str) else layout
     defaults = {"horizon": DEFAULT_HORIZON.get(lay.name, 400)}
     fields = {f.name for f in dataclasses.fields(OvercookedParams)}
     unknown = set(overrides) - fields
     if unknown:
         raise TypeError(f"unknown Overcooked parameter(s) {sorted(unknown)}; valid: {sorted(fields)}")
     return Overcooked(lay, OvercookedParams(**{**defaults, **overrides}))
-
-
-DEFAULT_HORIZON = {"cramped_room": 20, "forced_coordination": 25}

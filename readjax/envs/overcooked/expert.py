@@ -14,42 +14,46 @@ cell next to the subgoal the agent turns to face it, then interacts.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from readjax.envs.overcooked import env as E
-from readjax.envs.overcooked import layouts as L
+from readjax.envs.overcooked import core, layouts
 
-_BIG = L.UNREACHABLE
+if TYPE_CHECKING:
+    from readjax.envs.overcooked.env import Overcooked
+
+_BIG = layouts.UNREACHABLE
 
 
-def expert_action(env: "E.Overcooked", state: "E.OvercookedState") -> jax.Array:
+def expert_action(env: Overcooked, state: core.OvercookedState) -> jax.Array:
     """(n_agents,) action ids of the expert in `state`."""
     lay, cap = env.layout, env.params.onions_per_soup
     t = lay.terrain
-    is_pot, is_counter = jnp.asarray(t == L.POT), jnp.asarray(t == L.COUNTER)
-    is_serve = jnp.asarray(t == L.SERVING)
-    is_onion_disp, is_dish_disp = jnp.asarray(t == L.ONION_DISPENSER), jnp.asarray(t == L.DISH_DISPENSER)
+    is_pot, is_counter = jnp.asarray(t == layouts.POT), jnp.asarray(t == layouts.COUNTER)
+    is_serve = jnp.asarray(t == layouts.SERVING)
+    is_onion_disp, is_dish_disp = jnp.asarray(t == layouts.ONION_DISPENSER), jnp.asarray(t == layouts.DISH_DISPENSER)
     comp, reach = jnp.asarray(np.maximum(lay.components, 0)), jnp.asarray(lay.reach)
 
     obj, ticks, held = state.objects, state.cook_tick, state.held
-    soup = is_pot & E.is_soup(obj)
-    n_ing = E.soup_onions(obj) + E.soup_tomatoes(obj)
+    soup = is_pot & core.is_soup(obj)
+    n_ing = core.soup_onions(obj) + core.soup_tomatoes(obj)
     ready = soup & (ticks >= env.params.cook_time)
     cooking = soup & (ticks >= 0) & ~ready
     idle_full = soup & (ticks < 0) & (n_ing >= cap)
     open_pot = is_pot & ~(soup & ((ticks >= 0) | (n_ing >= cap)))
-    empty_counter = is_counter & (obj == E.EMPTY)
+    empty_counter = is_counter & (obj == core.EMPTY)
 
     # The pot to finish first: ready > cooking > the idle pot with the most onions.
     score = jnp.where(is_pot, 1 + n_ing + 10 * (idle_full | cooking) + 20 * ready, 0)
     target_pot = jnp.arange(lay.n_cells) == jnp.argmax(score)
     target_idle = ~(target_pot & (cooking | ready)).any()
     onions_short = jnp.where(target_idle, cap - (n_ing * target_pot).sum(), 0)
-    held_onions, held_dishes = (held == E.ONION).sum(), ((held == E.DISH) | E.is_soup(held)).sum()
+    held_onions, held_dishes = (held == core.ONION).sum(), ((held == core.DISH) | core.is_soup(held)).sum()
     reachable = reach[comp[state.pos]].any(0)     # tiles some agent can face
-    counter_onions = (reachable & is_counter & (obj == E.ONION)).sum()
+    counter_onions = (reachable & is_counter & (obj == core.ONION)).sum()
     pot_started = (target_pot & (n_ing > 0)).any()
     covered = onions_short - held_onions - counter_onions <= 0
     dish_wanted = (target_pot & (cooking | ready)).any() | (pot_started & covered)
@@ -66,15 +70,15 @@ def expert_action(env: "E.Overcooked", state: "E.OvercookedState") -> jax.Array:
         mine = reaches[i]
         others = _union([reaches[j] for j in range(n_agents) if j != i], mine)
         can_pot, can_serve = (mine & is_pot).any(), (mine & is_serve).any()
-        onion_src = mine & (is_onion_disp | (can_pot & is_counter & (obj == E.ONION)))
-        dish_src = mine & (is_dish_disp | (can_pot & is_counter & (obj == E.DISH)))
-        counter_soup = mine & is_counter & E.is_soup(obj) & can_serve
-        busy = (held[i] != E.EMPTY) | counter_soup.any()
+        onion_src = mine & (is_onion_disp | (can_pot & is_counter & (obj == core.ONION)))
+        dish_src = mine & (is_dish_disp | (can_pot & is_counter & (obj == core.DISH)))
+        counter_soup = mine & is_counter & core.is_soup(obj) & can_serve
+        busy = (held[i] != core.EMPTY) | counter_soup.any()
         d_cook = jnp.where(mine & idle_full, tile_dist[state.pos[i]], _BIG).min()
         # Items already handed over count as supplied for an agent that cannot use them itself.
         handed = mine & others & is_counter
-        onion_gap = onions_short - held_onions - jnp.where(can_pot, 0, (handed & (obj == E.ONION)).sum())
-        handed_dishes = (handed & ((obj == E.DISH) | E.is_soup(obj))).sum()
+        onion_gap = onions_short - held_onions - jnp.where(can_pot, 0, (handed & (obj == core.ONION)).sum())
+        handed_dishes = (handed & ((obj == core.DISH) | core.is_soup(obj))).sum()
         dish_gap = dish_wanted & (held_dishes + jnp.where(can_pot, 0, handed_dishes) == 0)
         d_onion = jnp.where(onion_src, tile_dist[state.pos[i]], _BIG).min()
         d_dish = jnp.where(dish_src, tile_dist[state.pos[i]], _BIG).min()
@@ -125,7 +129,7 @@ def expert_action(env: "E.Overcooked", state: "E.OvercookedState") -> jax.Array:
                         (True, mine & target_pot, True)]
         holding_soup = [(can_serve, mine & is_serve, False), (True, drop_spot, False)]
         holding_other = [(True, empty_counter & mine, False)]
-        is_empty, is_onion, is_dish, is_soup = h == E.EMPTY, h == E.ONION, h == E.DISH, E.is_soup(h)
+        is_empty, is_onion, is_dish, is_soup = h == core.EMPTY, h == core.ONION, h == core.DISH, core.is_soup(h)
         branches = [(is_empty, empty_choice), (is_onion, holding_onion), (is_dish, holding_dish),
                     (is_soup, holding_soup), (~(is_empty | is_onion | is_dish | is_soup), holding_other)]
         conds, targets, waits = [], [], []
@@ -143,7 +147,7 @@ def expert_action(env: "E.Overcooked", state: "E.OvercookedState") -> jax.Array:
     fields = [distance_field(lay, v["target"], free) for v in view]
     walk = jnp.asarray(lay.walk_distance)
     nbs = jnp.asarray(lay.neighbor)
-    floor = jnp.asarray(lay.terrain == L.FLOOR)
+    floor = jnp.asarray(lay.terrain == layouts.FLOOR)
     moves_to = []
     for i, v in enumerate(view):
         action = _navigate(lay, v["target"], v["wait"], state.pos[i], state.dir[i], blocked[i])
@@ -162,7 +166,7 @@ def expert_action(env: "E.Overcooked", state: "E.OvercookedState") -> jax.Array:
         dest = jnp.where(floor[dest], dest, state.pos[i])
         for j, dest_j in enumerate(moves_to):
             clash = (dest != state.pos[i]) & ((dest == dest_j) | ((dest == state.pos[j]) & (dest_j == state.pos[i])))
-            action = jnp.where(clash, E.STAY, action)
+            action = jnp.where(clash, core.STAY, action)
             dest = jnp.where(clash, state.pos[i], dest)
         moves_to.append(dest)
         actions.append(action)
@@ -204,10 +208,10 @@ def _closer_count(view, i, ok, dist):
     return count
 
 
-def distance_field(lay: L.Layout, target: jax.Array, blocked: jax.Array) -> jax.Array:
+def distance_field(lay: layouts.Layout, target: jax.Array, blocked: jax.Array) -> jax.Array:
     """Steps from every floor cell to a free cell next to any `target` tile (_BIG if none)."""
     nb = jnp.asarray(lay.neighbor)
-    free = jnp.asarray(lay.terrain == L.FLOOR) & ~blocked
+    free = jnp.asarray(lay.terrain == layouts.FLOOR) & ~blocked
     goal = free & target[nb].any(-1)
     dist = jnp.where(goal, 0, _BIG)
 
@@ -215,16 +219,16 @@ def distance_field(lay: L.Layout, target: jax.Array, blocked: jax.Array) -> jax.
         best = jnp.min(d[nb], axis=-1) + 1
         return jnp.where(free, jnp.minimum(d, best), _BIG), None
 
-    return jax.lax.scan(relax, dist, None, length=int((lay.terrain == L.FLOOR).sum()))[0]
+    return jax.lax.scan(relax, dist, None, length=int((lay.terrain == layouts.FLOOR).sum()))[0]
 
 
 def _navigate(lay, target, wait, pos, dir_, blocked):
     nb = jnp.asarray(lay.neighbor)
-    floor = jnp.asarray(lay.terrain == L.FLOOR)
+    floor = jnp.asarray(lay.terrain == layouts.FLOOR)
     faces_target = target[nb[pos]]                       # (4,) which directions face a target tile
     at_goal = faces_target.any()
     face = jnp.argmax(faces_target)
-    here = jnp.where(dir_ == face, jnp.where(wait, E.STAY, E.INTERACT), face)
+    here = jnp.where(dir_ == face, jnp.where(wait, core.STAY, core.INTERACT), face)
 
     def step_towards(dist):
         d = jnp.where(floor[nb[pos]], dist[nb[pos]], _BIG)
@@ -232,5 +236,5 @@ def _navigate(lay, target, wait, pos, dir_, blocked):
 
     move, ok = step_towards(distance_field(lay, target, blocked))
     free_move, free_ok = step_towards(distance_field(lay, target, jnp.zeros_like(blocked)))
-    travel = jnp.where(ok, move, jnp.where(free_ok, free_move, E.STAY))
+    travel = jnp.where(ok, move, jnp.where(free_ok, free_move, core.STAY))
     return jnp.where(at_goal, here, travel)

@@ -75,12 +75,6 @@ class Layout:
         return out
 
     @property
-    def move(self) -> np.ndarray:
-        """(n_cells, 4): where a move lands ignoring other agents (blocked -> stay)."""
-        nb = self.neighbor
-        return np.where(self.terrain[nb] == FLOOR, nb, np.arange(self.n_cells)[:, None]).astype(np.int32)
-
-    @property
     def components(self) -> np.ndarray:
         """(n_cells,) connected-component id of each floor cell (-1 elsewhere)."""
         comp = np.full(self.n_cells, -1, np.int32)

@@ -7,32 +7,37 @@ they hold.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from PIL import Image, ImageDraw
 
-from readjax.envs.overcooked import env as E
-from readjax.envs.overcooked import layouts as L
+from readjax.envs.overcooked import core, layouts
+
+if TYPE_CHECKING:
+    from readjax.envs.overcooked.env import Overcooked
 
 FLOOR_RGB, COUNTER_RGB, LINE_RGB = (238, 232, 220), (150, 140, 128), (90, 84, 76)
-ITEM_RGB = {E.ONION: (236, 196, 64), E.TOMATO: (214, 56, 48), E.DISH: (250, 250, 250)}
+ITEM_RGB = {core.ONION: (236, 196, 64), core.TOMATO: (214, 56, 48), core.DISH: (250, 250, 250)}
 SOUP_RGB = (196, 112, 40)
 AGENT_RGB = ((52, 110, 200), (60, 160, 80), (170, 80, 170), (200, 120, 40))
-TERRAIN_RGB = {L.ONION_DISPENSER: ITEM_RGB[E.ONION], L.TOMATO_DISPENSER: ITEM_RGB[E.TOMATO],
-               L.DISH_DISPENSER: (210, 210, 220), L.POT: (60, 60, 60), L.SERVING: (120, 190, 120)}
-LABELS = {L.ONION_DISPENSER: "O", L.TOMATO_DISPENSER: "T", L.DISH_DISPENSER: "D", L.SERVING: "S"}
+TERRAIN_RGB = {layouts.ONION_DISPENSER: ITEM_RGB[core.ONION], layouts.TOMATO_DISPENSER: ITEM_RGB[core.TOMATO],
+               layouts.DISH_DISPENSER: (210, 210, 220), layouts.POT: (60, 60, 60), layouts.SERVING: (120, 190, 120)}
+LABELS = {layouts.ONION_DISPENSER: "O", layouts.TOMATO_DISPENSER: "T", layouts.DISH_DISPENSER: "D",
+          layouts.SERVING: "S"}
 
 
 def _item(draw: ImageDraw.ImageDraw, code: int, cx: float, cy: float, r: float) -> None:
-    if code == E.EMPTY:
+    if code == core.EMPTY:
         return
-    fill = SOUP_RGB if E.is_soup(code) else ITEM_RGB[code]
-    if code == E.DISH or E.is_soup(code):
-        draw.ellipse([cx - r, cy - r, cx + r, cy + r], fill=ITEM_RGB[E.DISH], outline=LINE_RGB)
+    fill = SOUP_RGB if core.is_soup(code) else ITEM_RGB[code]
+    if code == core.DISH or core.is_soup(code):
+        draw.ellipse([cx - r, cy - r, cx + r, cy + r], fill=ITEM_RGB[core.DISH], outline=LINE_RGB)
         r *= 0.65
     draw.ellipse([cx - r, cy - r, cx + r, cy + r], fill=fill, outline=LINE_RGB)
 
 
-def render(env: "E.Overcooked", state, cell_px: int = 48) -> np.ndarray:
+def render(env: Overcooked, state, cell_px: int = 48) -> np.ndarray:
     """(height*cell_px, width*cell_px, 3) uint8 image of one (unbatched) state."""
     lay, ct = env.layout, env.params.cook_time
     pos, dirs, held = (np.asarray(x).tolist() for x in (state.pos, state.dir, state.held))
@@ -45,7 +50,7 @@ def render(env: "E.Overcooked", state, cell_px: int = 48) -> np.ndarray:
         box = [x0, y0, x0 + cell_px - 1, y0 + cell_px - 1]
         t = int(lay.terrain[c])
         cx, cy = x0 + cell_px / 2, y0 + cell_px / 2
-        if t == L.FLOOR:
+        if t == layouts.FLOOR:
             draw.rectangle(box, outline=(225, 218, 204))
             continue
         draw.rectangle(box, fill=COUNTER_RGB, outline=LINE_RGB)
@@ -55,22 +60,22 @@ def render(env: "E.Overcooked", state, cell_px: int = 48) -> np.ndarray:
         if t in LABELS:
             draw.text((x0 + 3, y0 + 2), LABELS[t], fill=(20, 20, 20))
         o = int(objects[c])
-        if t == L.POT and E.is_soup(o):
-            onions = (o - E.SOUP_BASE) % 4
+        if t == layouts.POT and core.is_soup(o):
+            onions, _ = core.soup_ingredients(o)
             for k in range(onions):
-                _item(draw, E.ONION, x0 + cell_px * (0.3 + 0.2 * k), cy, cell_px * 0.1)
+                _item(draw, core.ONION, x0 + cell_px * (0.3 + 0.2 * k), cy, cell_px * 0.1)
             tick = int(ticks[c])
             if tick >= 0:  # progress bar, full and green when ready
                 frac = min(tick / ct, 1.0)
                 colour = (80, 200, 80) if tick >= ct else (230, 120, 40)
                 draw.rectangle([x0 + 4, y0 + cell_px - 9, x0 + 4 + (cell_px - 8) * frac, y0 + cell_px - 4], fill=colour)
-        elif o != E.EMPTY:
+        elif o != core.EMPTY:
             _item(draw, o, cx, cy, cell_px * 0.22)
     for i, (c, d, h) in enumerate(zip(pos, dirs, held)):
         x, y = lay.xy(c)
         cx, cy, r = (x + 0.5) * cell_px, (y + 0.5) * cell_px, cell_px * 0.32
         draw.ellipse([cx - r, cy - r, cx + r, cy + r], fill=AGENT_RGB[i % len(AGENT_RGB)], outline=LINE_RGB)
-        dx, dy = L.DIRECTIONS[d]
+        dx, dy = layouts.DIRECTIONS[d]
         tip = (cx + dx * r * 1.35, cy + dy * r * 1.35)
         side = (-dy * r * 0.5, dx * r * 0.5)
         base = (cx + dx * r * 0.7, cy + dy * r * 0.7)

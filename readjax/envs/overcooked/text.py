@@ -9,19 +9,23 @@ of two onions, ready; ``{øø1`` cooking for 1 step).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from readjax.envs import plan_text
 from readjax.envs.errors import ParseError
-from readjax.envs.overcooked import env as E
-from readjax.envs.overcooked import layouts as L
+from readjax.envs.overcooked import core, layouts
+
+if TYPE_CHECKING:
+    from readjax.envs.overcooked.env import Overcooked
 
 ARROWS = ("↑", "↓", "→", "←")
-_ITEM_WORDS = {E.EMPTY: "nothing", E.ONION: "onion", E.TOMATO: "tomato", E.DISH: "dish"}
+_ITEM_WORDS = {core.EMPTY: "nothing", core.ONION: "onion", core.TOMATO: "tomato", core.DISH: "dish"}
 
 
 def _soup_str(code: int, tick: int, cook_time: int) -> str:
-    onions, tomatoes = (code - E.SOUP_BASE) % 4, (code - E.SOUP_BASE) // 4
+    onions, tomatoes = core.soup_ingredients(code)
     s = "{" + "ø" * onions + "†" * tomatoes
     if tick >= cook_time:
         return s + "✓"
@@ -29,25 +33,25 @@ def _soup_str(code: int, tick: int, cook_time: int) -> str:
 
 
 def _item_str(code: int) -> str:
-    return {E.ONION: "o", E.TOMATO: "t", E.DISH: "d"}.get(code, "")
+    return {core.ONION: "o", core.TOMATO: "t", core.DISH: "d"}.get(code, "")
 
 
 def item_words(code: int) -> str:
     """What a hand or counter holds, in words ("soup (2 onions)")."""
     code = int(code)
-    if E.is_soup(code):
-        onions, tomatoes = (code - E.SOUP_BASE) % 4, (code - E.SOUP_BASE) // 4
+    if core.is_soup(code):
+        onions, tomatoes = core.soup_ingredients(code)
         parts = [f"{onions} onion{'s' * (onions != 1)}"] + ([f"{tomatoes} tomatoes"] if tomatoes else [])
         return f"soup ({', '.join(parts)})"
     return _ITEM_WORDS[code]
 
 
-def _rc(lay: L.Layout, cell) -> str:
+def _rc(lay: layouts.Layout, cell) -> str:
     x, y = lay.xy(int(cell))
     return f"({y}, {x})"
 
 
-def grid_text(env: "E.Overcooked", state) -> str:
+def grid_text(env: Overcooked, state) -> str:
     lay, ct = env.layout, env.params.cook_time
     pos, dirs, held = (np.asarray(x).tolist() for x in (state.pos, state.dir, state.held))
     objects, ticks = np.asarray(state.objects), np.asarray(state.cook_tick)
@@ -60,12 +64,12 @@ def grid_text(env: "E.Overcooked", state) -> str:
                 i = pos.index(c)
                 s = ARROWS[dirs[i]] + str(i)
                 h = held[i]
-                s += _soup_str(h, ct, ct) if E.is_soup(h) else _item_str(h)
+                s += _soup_str(h, ct, ct) if core.is_soup(h) else _item_str(h)
             else:
-                s = L.TERRAIN_TO_CHAR[int(lay.terrain[c])]
+                s = layouts.TERRAIN_TO_CHAR[int(lay.terrain[c])]
                 o = int(objects[c])
-                if E.is_soup(o):
-                    s += _soup_str(o, int(ticks[c]) if lay.terrain[c] == L.POT else ct, ct)
+                if core.is_soup(o):
+                    s += _soup_str(o, int(ticks[c]) if lay.terrain[c] == layouts.POT else ct, ct)
                 else:
                     s += _item_str(o)
             cells.append(s.ljust(6))
@@ -73,30 +77,30 @@ def grid_text(env: "E.Overcooked", state) -> str:
     return "\n".join(rows)
 
 
-def describe(env: "E.Overcooked", state, agent: int | str | None = None) -> str:
+def describe(env: Overcooked, state, agent: int | str | None = None) -> str:
     """The state in the paper's format; with `agent`, the same facts with that agent's own line first."""
     lay, p = env.layout, env.params
     objects, ticks = np.asarray(state.objects), np.asarray(state.cook_tick)
     lines = [grid_text(env, state)]
-    for c in lay.cells_of(L.POT):
+    for c in lay.cells_of(layouts.POT):
         o, tick = int(objects[c]), int(ticks[c])
-        n = (o - E.SOUP_BASE) % 4 if E.is_soup(o) else 0
-        if not E.is_soup(o) or tick < 0:
+        n = core.soup_ingredients(o)[0] if core.is_soup(o) else 0
+        if not core.is_soup(o) or tick < 0:
             status = "soup has not yet begun to cook"
         elif tick >= p.cook_time:
             status = "the soup is ready"
         else:
             status = f"the soup has cooked for {tick} of {p.cook_time} time steps"
         lines.append(f"Cook station local: {_rc(lay, c)}, there are {n} onions on it, {status}")
-    lines.append("Onions local: " + " ".join(_rc(lay, c) for c in lay.cells_of(L.ONION_DISPENSER)))
-    if len(lay.cells_of(L.TOMATO_DISPENSER)):
-        lines.append("Tomatoes local: " + " ".join(_rc(lay, c) for c in lay.cells_of(L.TOMATO_DISPENSER)))
-    lines.append("Dishes local: " + " ".join(_rc(lay, c) for c in lay.cells_of(L.DISH_DISPENSER)))
-    lines.append("Server desk local: " + " ".join(_rc(lay, c) for c in lay.cells_of(L.SERVING)))
-    on_tables = [f"{item_words(objects[c])} at {_rc(lay, c)}" for c in lay.cells_of(L.COUNTER) if objects[c]]
+    lines.append("Onions local: " + " ".join(_rc(lay, c) for c in lay.cells_of(layouts.ONION_DISPENSER)))
+    if len(lay.cells_of(layouts.TOMATO_DISPENSER)):
+        lines.append("Tomatoes local: " + " ".join(_rc(lay, c) for c in lay.cells_of(layouts.TOMATO_DISPENSER)))
+    lines.append("Dishes local: " + " ".join(_rc(lay, c) for c in lay.cells_of(layouts.DISH_DISPENSER)))
+    lines.append("Server desk local: " + " ".join(_rc(lay, c) for c in lay.cells_of(layouts.SERVING)))
+    on_tables = [f"{item_words(objects[c])} at {_rc(lay, c)}" for c in lay.cells_of(layouts.COUNTER) if objects[c]]
     lines.append("Items on tables: " + (", ".join(on_tables) if on_tables else "none"))
     agent_lines = [
-        f"{name} local: {_rc(lay, c)}, direction: {L.DIRECTION_NAMES[d]}, hold: {item_words(h)}"
+        f"{name} local: {_rc(lay, c)}, direction: {layouts.DIRECTION_NAMES[d]}, hold: {item_words(h)}"
         for name, c, d, h in zip(env.agents, np.asarray(state.pos), np.asarray(state.dir), np.asarray(state.held))]
     if agent is not None:
         i = agent_index(env, agent)
@@ -107,11 +111,11 @@ def describe(env: "E.Overcooked", state, agent: int | str | None = None) -> str:
     return "\n".join(lines)
 
 
-def agent_index(env: "E.Overcooked", agent: int | str) -> int:
+def agent_index(env: Overcooked, agent: int | str) -> int:
     return plan_text.agent_index(env.agents, agent)
 
 
-def parse(env: "E.Overcooked", text, agent: int | str | None = None):
+def parse(env: Overcooked, text, agent: int | str | None = None):
     """Read lines ``NAME <agent> ACTION <action>`` (other lines are ignored).
 
     Returns the joint action (one id per agent), or with `agent` that agent's single action id.
@@ -119,8 +123,9 @@ def parse(env: "E.Overcooked", text, agent: int | str | None = None):
     """
     def action(i: int, words: str) -> int:
         name = words.strip(".,;").lower()
-        if name not in E.ACTION_NAMES:
-            raise ParseError(f"unknown action {name!r} for {env.agents[i]}; the actions are {', '.join(E.ACTION_NAMES)}")
-        return E.ACTION_NAMES.index(name)
+        if name not in core.ACTION_NAMES:
+            raise ParseError(f"unknown action {name!r} for {env.agents[i]}; "
+                             f"the actions are {', '.join(core.ACTION_NAMES)}")
+        return core.ACTION_NAMES.index(name)
 
     return plan_text.parse_plan(text, env.agents, action, agent, example="north")

@@ -27,9 +27,8 @@ from flax import struct
 from readjax.envs import plan_text
 from readjax.envs.base import TaskProfile
 from readjax.envs.errors import ParseError
-from readjax.envs.rocobench import physics as P
+from readjax.envs.rocobench import physics, scene
 from readjax.envs.rocobench.render import import_mujoco
-from readjax.envs.rocobench import scene as S
 
 mujoco = import_mujoco()
 
@@ -63,11 +62,11 @@ class RocoEnv:
     profile: TaskProfile          # each task class sets its family's (profiles.py); make() sets it too
     verbs: dict[str, str] = {}           # verb -> syntax, for parse errors ("MOVE": "MOVE <cube>")
 
-    def __init__(self, name: str, spec: S.SceneSpec, agents: tuple[str, ...], actions: tuple[str, ...],
+    def __init__(self, name: str, spec: scene.SceneSpec, agents: tuple[str, ...], actions: tuple[str, ...],
                  params: RocoParams = RocoParams()):
         self.name, self.spec, self.agents, self.params = name, spec, agents, params
         self._actions = actions
-        self.mj_model = S.build_model(spec)
+        self.mj_model = scene.build_model(spec)
         self.object_names = tuple(o.name for o in spec.objects)
         self._mjx = None
         self._host = None
@@ -86,12 +85,12 @@ class RocoEnv:
         return self._actions
 
     @property
-    def physics(self) -> P.MjxPhysics:
+    def physics(self) -> physics.MjxPhysics:
         if self._mjx is None:
             # Made concrete even when first touched inside a trace (jit of `step`), so later traces
             # do not capture that trace's arrays.
             with jax.ensure_compile_time_eval():
-                self._mjx = P.MjxPhysics(self.mj_model)
+                self._mjx = physics.MjxPhysics(self.mj_model)
         return self._mjx
 
     def reset(self, key: jax.Array) -> RocoState:
@@ -128,7 +127,7 @@ class RocoEnv:
         With `frames` (a list), a rendered image of every `frame_every`-th substep is appended; with
         `timings` (a dict), the seconds spent in the C substeps are added to its "physics_s"."""
         if self._host is None:
-            self._host = (P.HostPhysics(self.mj_model), jax.jit(self._plan), jax.jit(self._finish))
+            self._host = (physics.HostPhysics(self.mj_model), jax.jit(self._plan), jax.jit(self._finish))
         host, plan, finish = self._host
         a = jnp.asarray(joint_action, jnp.int32)
         sym, violations, run, mocap, eq = plan(state, a)
@@ -149,7 +148,7 @@ class RocoEnv:
         sym = self.symbolic(state)
         violations = self.check(sym, a)
         run = jnp.all(violations == OK) & jnp.any(a != WAIT)
-        mocap, eq = P.schedule(self.motion(sym, state, a), state.mocap, state.eq)
+        mocap, eq = physics.schedule(self.motion(sym, state, a), state.mocap, state.eq)
         return sym, violations, run, mocap, eq
 
     def _finish(self, state, sym, violations, run, qpos, qvel, mocap, eq):
@@ -178,7 +177,7 @@ class RocoEnv:
     def sample_unusual(self, key): raise NotImplementedError
     def symbolic(self, state): raise NotImplementedError
     def check(self, sym, a): raise NotImplementedError
-    def motion(self, sym, state, a) -> P.Motion: raise NotImplementedError
+    def motion(self, sym, state, a) -> physics.Motion: raise NotImplementedError
     def progress(self, sym): raise NotImplementedError
     def solved(self, sym): raise NotImplementedError
     def sym_features(self, sym): raise NotImplementedError

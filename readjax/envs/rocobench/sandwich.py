@@ -23,10 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from readjax.envs.rocobench import base as B
-from readjax.envs.rocobench import physics as P
-from readjax.envs.rocobench import profiles
-from readjax.envs.rocobench import scene as S
+from readjax.envs.rocobench import base, physics, profiles, scene
 
 AGENTS = ("Chad", "Dave")
 SIDE_SIGN = (1.0, -1.0)                   # Chad: right (x > 0), Dave: left
@@ -66,11 +63,11 @@ class SandwichSym:
     prefix: jax.Array     # () layers of the recipe correctly stacked from the bottom
 
 
-class MakeSandwich(B.RocoEnv):
+class MakeSandwich(base.RocoEnv):
     profile = profiles.SANDWICH
     verbs = {"pick": "PICK <food>", "put": "PUT <food> on <food|cutting_board|table>", "wait": "WAIT"}
 
-    def __init__(self, level: str, params: B.RocoParams = B.RocoParams()):
+    def __init__(self, level: str, params: base.RocoParams = base.RocoParams()):
         if level not in RECIPES:
             raise KeyError(f"unknown sandwich level {level!r}; levels: {', '.join(RECIPES)}")
         self.level = level
@@ -80,14 +77,14 @@ class MakeSandwich(B.RocoEnv):
         self._kind = jnp.asarray([kinds.index(kind(f)) for f in foods])
         self._recipe_kind = jnp.asarray([kinds.index(kind(f)) for f in self.recipe])
         self._recipe_idx = np.array([foods.index(f) for f in self.recipe])
-        objects = tuple(S.Obj(f, HALF, RGBA[kind(f)]) for f in foods)
-        welds = tuple(S.Weld(a, k, (0.0, 0.0, -HOLD)) for a in AGENTS for k in range(n))
-        decor = S.visual_box("cutting_board", (0, 0, 0.001), (BOARD_HALF, BOARD_HALF, 0.001), (0.55, 0.35, 0.2, 1))
+        objects = tuple(scene.Obj(f, HALF, RGBA[kind(f)]) for f in foods)
+        welds = tuple(scene.Weld(a, k, (0.0, 0.0, -HOLD)) for a in AGENTS for k in range(n))
+        decor = scene.visual_box("cutting_board", (0, 0, 0.001), (BOARD_HALF, BOARD_HALF, 0.001), (0.55, 0.35, 0.2, 1))
         hand = ('<geom type="box" size="0.03 0.012 0.012" rgba="{}" contype="0" conaffinity="0"/>'
                 '<geom type="cylinder" pos="0 0 0.1" size="0.008 0.09" rgba="0.3 0.3 0.3 1" contype="0" conaffinity="0"/>')
-        spec = S.SceneSpec(f"sandwich_{level}", objects, AGENTS,
-                           (hand.format("0.9 0.4 0.3 1"), hand.format("0.3 0.5 0.9 1")), welds, decor,
-                           stack_objects=True)
+        spec = scene.SceneSpec(f"sandwich_{level}", objects, AGENTS,
+                               (hand.format("0.9 0.4 0.3 1"), hand.format("0.3 0.5 0.9 1")), welds, decor,
+                               stack_objects=True)
         # ids: 0 WAIT, 1..n PICK f, then PUT f on (each other food, cutting_board, table), f-major.
         self._targets = foods + ("cutting_board", "table")
         actions = ["WAIT"] + [f"PICK {f}" for f in foods]
@@ -196,22 +193,22 @@ class MakeSandwich(B.RocoEnv):
         for r, (is_pick, is_put, f, t) in enumerate(dec):
             holding = (sym.held_by == r).any()
             # PICK
-            vp = jnp.where(~self._reaches(r, sym.xyz[f, 0]), B.UNREACHABLE, B.OK)
-            vp = jnp.where(sym.covered[f], B.OCCUPIED, vp)
-            vp = jnp.where((sym.held_by[f] >= 0) & (sym.held_by[f] != r), B.UNREACHABLE, vp)
-            vp = jnp.where(holding, B.HANDS_FULL, vp)
+            vp = jnp.where(~self._reaches(r, sym.xyz[f, 0]), base.UNREACHABLE, base.OK)
+            vp = jnp.where(sym.covered[f], base.OCCUPIED, vp)
+            vp = jnp.where((sym.held_by[f] >= 0) & (sym.held_by[f] != r), base.UNREACHABLE, vp)
+            vp = jnp.where(holding, base.HANDS_FULL, vp)
             other = dec[1 - r]
-            vp = jnp.where(other[0] & (other[2] == f), B.COLLISION, vp)
+            vp = jnp.where(other[0] & (other[2] == f), base.COLLISION, vp)
             # PUT
             tg = jnp.clip(t, 0, n - 1)
             on_food = t < n
-            vt = jnp.where(on_food & (sym.covered[tg] | (sym.held_by[tg] >= 0)), B.OCCUPIED, B.OK)
-            vt = jnp.where(on_food & ~self._reaches(r, sym.xyz[tg, 0]), B.UNREACHABLE, vt)
-            vt = jnp.where((t == n) & ~board_empty, B.OCCUPIED, vt)
-            vt = jnp.where(on_food & other[0] & (other[2] == tg), B.COLLISION, vt)
-            vt = jnp.where(n_puts > 1, B.TWO_PUTS, vt)
-            vt = jnp.where(sym.held_by[f] != r, B.NOT_HOLDING, vt)
-            codes.append(jnp.where(is_pick, vp, jnp.where(is_put, vt, B.OK)))
+            vt = jnp.where(on_food & (sym.covered[tg] | (sym.held_by[tg] >= 0)), base.OCCUPIED, base.OK)
+            vt = jnp.where(on_food & ~self._reaches(r, sym.xyz[tg, 0]), base.UNREACHABLE, vt)
+            vt = jnp.where((t == n) & ~board_empty, base.OCCUPIED, vt)
+            vt = jnp.where(on_food & other[0] & (other[2] == tg), base.COLLISION, vt)
+            vt = jnp.where(n_puts > 1, base.TWO_PUTS, vt)
+            vt = jnp.where(sym.held_by[f] != r, base.NOT_HOLDING, vt)
+            codes.append(jnp.where(is_pick, vp, jnp.where(is_put, vt, base.OK)))
         return jnp.stack(codes).astype(jnp.int32)
 
     def _table_spot(self, sym, r):
@@ -220,7 +217,7 @@ class MakeSandwich(B.RocoEnv):
         busy = (jnp.abs(spots[:, None, :] - sym.xyz[None, :, :2]).max(-1) < 2 * HALF[0] + 0.01).any(-1)
         return spots[jnp.argmin(busy)]
 
-    def motion(self, sym: SandwichSym, state, a) -> P.Motion:
+    def motion(self, sym: SandwichSym, state, a) -> physics.Motion:
         n = self.n_foods
         pick, place, lift = [], [], []
         grasp, release = jnp.zeros((2, n), bool), jnp.zeros((2, n), bool)
@@ -242,8 +239,8 @@ class MakeSandwich(B.RocoEnv):
             lift.append(jnp.where(is_put, 0.08, 0.0))
             grasp = grasp.at[r, f].set(is_pick)
             release = release.at[r, f].set(is_put)
-        return P.Motion(pick=jnp.stack(pick), place=jnp.stack(place), lift=jnp.stack(lift),
-                        grasp=grasp.reshape(-1), release=release.reshape(-1), attach=jnp.zeros(2 * n, bool))
+        return physics.Motion(pick=jnp.stack(pick), place=jnp.stack(place), lift=jnp.stack(lift),
+                              grasp=grasp.reshape(-1), release=release.reshape(-1), attach=jnp.zeros(2 * n, bool))
 
     def progress(self, sym: SandwichSym):
         return sym.prefix
@@ -287,18 +284,18 @@ class MakeSandwich(B.RocoEnv):
             a_pick_need = self.pick_id(jnp.argmax(cand_need))
             a_pick_next = self.pick_id(jnp.argmax(cand_next))
             free_act = jnp.where(~need_held & cand_need.any(), a_pick_need,
-                                 jnp.where(cand_next.any() & (need_held | other_reach_need), a_pick_next, B.WAIT))
+                                 jnp.where(cand_next.any() & (need_held | other_reach_need), a_pick_next, base.WAIT))
             useful = (self._kind[h] == need_kind) | (has_next & (self._kind[h] == next_kind))
             held_act = jnp.where(self._kind[h] == need_kind, a_put,
-                                 jnp.where(has_next & (self._kind[h] == next_kind), B.WAIT, a_table))
+                                 jnp.where(has_next & (self._kind[h] == next_kind), base.WAIT, a_table))
             # A wrong stack: the first free robot lifts its top layer; robots keep useful food meanwhile.
             first_free = (r == 0) | (sym.held_by == 0).any()
-            fix_act = jnp.where(holding, jnp.where(useful, B.WAIT, a_table),
-                                jnp.where(first_free, self.pick_id(top), B.WAIT))
+            fix_act = jnp.where(holding, jnp.where(useful, base.WAIT, a_table),
+                                jnp.where(first_free, self.pick_id(top), base.WAIT))
             acts.append(jnp.where(wrong, fix_act, jnp.where(holding, held_act, free_act)))
         # One PUT per step: Chad's goes first.
         dave_put = acts[1] > n
-        acts[1] = jnp.where((acts[0] > n) & dave_put, B.WAIT, acts[1])
+        acts[1] = jnp.where((acts[0] > n) & dave_put, base.WAIT, acts[1])
         done = self.solved(sym)
         return jnp.where(done, 0, jnp.stack(acts)).astype(jnp.int32)
 
@@ -348,15 +345,15 @@ class MakeSandwich(B.RocoEnv):
         who = AGENTS[agent]
         side = "right" if agent == 0 else "left"
         why = {
-            B.UNREACHABLE: f"{who} can only reach food on the {side} side and on the cutting_board",
-            B.OCCUPIED: "something is on top of it (or the cutting_board already has food: put it on the top food)",
-            B.HANDS_FULL: f"{who} already holds a food; PUT it first",
-            B.NOT_HOLDING: f"{who} does not hold that food; PICK it first",
-            B.TWO_PUTS: "only one robot may PUT in a step",
-            B.COLLISION: "the other robot works on the same food in this step; the arms would collide",
-        }.get(code, B.VIOLATION_NAMES[code])
+            base.UNREACHABLE: f"{who} can only reach food on the {side} side and on the cutting_board",
+            base.OCCUPIED: "something is on top of it (or the cutting_board already has food: put it on the top food)",
+            base.HANDS_FULL: f"{who} already holds a food; PUT it first",
+            base.NOT_HOLDING: f"{who} does not hold that food; PICK it first",
+            base.TWO_PUTS: "only one robot may PUT in a step",
+            base.COLLISION: "the other robot works on the same food in this step; the arms would collide",
+        }.get(code, base.VIOLATION_NAMES[code])
         return f"{who}'s action {action} fails: {why}."
 
 
 def make(level: str, **overrides) -> MakeSandwich:
-    return MakeSandwich(level, B.make_params(overrides))
+    return MakeSandwich(level, base.make_params(overrides))

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
 from readjax.envs.rocobench.render import import_mujoco
 
 mujoco = import_mujoco()
@@ -96,11 +94,3 @@ def visual_box(name: str, pos, half, rgba) -> str:
     return (f'<geom name="{name}" type="box" pos="{_fmt(pos)}" size="{_fmt(half)}" rgba="{_fmt(rgba)}" '
             f'contype="0" conaffinity="0"/>')
 
-
-def qpos_of(objects_xyz: np.ndarray) -> np.ndarray:
-    """Free-joint qpos (position + identity quaternion) of every object, concatenated."""
-    n = objects_xyz.shape[0]
-    q = np.zeros((n, 7), np.float32)
-    q[:, :3] = objects_xyz
-    q[:, 3] = 1.0
-    return q.reshape(-1)

@@ -26,10 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from readjax.envs.rocobench import base as B
-from readjax.envs.rocobench import physics as P
-from readjax.envs.rocobench import profiles
-from readjax.envs.rocobench import scene as S
+from readjax.envs.rocobench import base, physics, profiles, scene
 
 AGENTS = ("Alice", "Bob", "Chad")
 CUBES = ("blue_square", "pink_polygon", "yellow_trapezoid")
@@ -134,24 +131,24 @@ class SortSym:
     xyz: jax.Array       # (3, 3)
 
 
-class SortCubes(B.RocoEnv):
+class SortCubes(base.RocoEnv):
     profile = profiles.SORT
     verbs = {"pick": "PICK <cube> PLACE <panel>", "wait": "WAIT"}
 
-    def __init__(self, level: str, params: B.RocoParams = B.RocoParams()):
+    def __init__(self, level: str, params: base.RocoParams = base.RocoParams()):
         if level not in LEVEL_STEPS:
             raise KeyError(f"unknown sort level {level!r}; levels: {', '.join(LEVEL_STEPS)}")
         self.level = level
         self._configs = jnp.asarray(level_configs(level))
         self._table = jnp.asarray(solver()[2])
-        objects = tuple(S.Obj(c, (CUBE_HALF,) * 3, COLORS[c]) for c in CUBES)
-        welds = tuple(S.Weld(a, c, (0.0, 0.0, -HOLD)) for a in AGENTS for c in range(len(CUBES)))
-        decor = "".join(S.visual_box(p, (x, PANEL_Y, 0.001), (PANEL_HALF, PANEL_HALF, 0.001), rgba)
+        objects = tuple(scene.Obj(c, (CUBE_HALF,) * 3, COLORS[c]) for c in CUBES)
+        welds = tuple(scene.Weld(a, c, (0.0, 0.0, -HOLD)) for a in AGENTS for c in range(len(CUBES)))
+        decor = "".join(scene.visual_box(p, (x, PANEL_Y, 0.001), (PANEL_HALF, PANEL_HALF, 0.001), rgba)
                         for p, x, rgba in zip(PANELS, PANEL_X, PANEL_RGBA))
         gripper = ('<geom type="box" size="0.03 0.012 0.012" rgba="{}" contype="0" conaffinity="0"/>'
                    '<geom type="cylinder" pos="0 0 0.1" size="0.008 0.09" rgba="0.3 0.3 0.3 1" contype="0" conaffinity="0"/>')
         tints = ("0.2 0.6 0.9 1", "0.9 0.4 0.3 1", "0.4 0.8 0.4 1")
-        spec = S.SceneSpec(f"sort_{level}", objects, AGENTS, tuple(gripper.format(t) for t in tints), welds, decor)
+        spec = scene.SceneSpec(f"sort_{level}", objects, AGENTS, tuple(gripper.format(t) for t in tints), welds, decor)
         super().__init__(f"sort/{level}", spec, AGENTS, _actions(), params)
         self._panel_xyz = jnp.asarray(np.stack([PANEL_X, np.full(7, PANEL_Y), np.zeros(7)], -1), jnp.float32)
         self._home = jnp.asarray([[PANEL_X[1], -0.25, 0.3], [PANEL_X[3], 0.25, 0.3], [PANEL_X[5], -0.25, 0.3]],
@@ -205,16 +202,16 @@ class SortCubes(B.RocoEnv):
             for j, (pj, cj, qj) in enumerate(picks):
                 if j != i:
                     same = same | (pj & ((cj == c) | (qj == p)))
-            v = B.OK
-            v = jnp.where(occupied, B.OCCUPIED, v)
-            v = jnp.where((target_of[p] >= 0) & (target_of[p] != c), B.TARGET_PANEL, v)
-            v = jnp.where(~reach[i, p] | ~reach_cube, B.UNREACHABLE, v)
-            v = jnp.where(other_holder, B.UNREACHABLE, v)
-            v = jnp.where(same, B.COLLISION, v)
-            codes.append(jnp.where(is_pick, v, B.OK))
+            v = base.OK
+            v = jnp.where(occupied, base.OCCUPIED, v)
+            v = jnp.where((target_of[p] >= 0) & (target_of[p] != c), base.TARGET_PANEL, v)
+            v = jnp.where(~reach[i, p] | ~reach_cube, base.UNREACHABLE, v)
+            v = jnp.where(other_holder, base.UNREACHABLE, v)
+            v = jnp.where(same, base.COLLISION, v)
+            codes.append(jnp.where(is_pick, v, base.OK))
         return jnp.stack(codes).astype(jnp.int32)
 
-    def motion(self, sym: SortSym, state, a) -> P.Motion:
+    def motion(self, sym: SortSym, state, a) -> physics.Motion:
         n_eq = len(AGENTS) * len(CUBES)
         pick, place, lift = [], [], []
         grasp = jnp.zeros(n_eq, bool)
@@ -228,8 +225,8 @@ class SortCubes(B.RocoEnv):
             place.append(jnp.where(is_pick, on_panel, here))
             lift.append(jnp.where(is_pick, 0.15, 0.0))
             grasp = grasp.at[self.weld(i, c)].set(grasp[self.weld(i, c)] | is_pick)
-        return P.Motion(pick=jnp.stack(pick), place=jnp.stack(place), lift=jnp.stack(lift),
-                        grasp=grasp, release=grasp, attach=jnp.zeros(n_eq, bool))
+        return physics.Motion(pick=jnp.stack(pick), place=jnp.stack(place), lift=jnp.stack(lift),
+                              grasp=grasp, release=grasp, attach=jnp.zeros(n_eq, bool))
 
     def progress(self, sym: SortSym):
         return (sym.panel == jnp.asarray(TARGET)).sum()
@@ -287,14 +284,14 @@ class SortCubes(B.RocoEnv):
     def violation_line(self, agent, action, code) -> str:
         who = AGENTS[agent]
         why = {
-            B.UNREACHABLE: f"{who} cannot reach that cube or panel (reach: "
+            base.UNREACHABLE: f"{who} cannot reach that cube or panel (reach: "
                            + ", ".join(PANELS[p] for p in REACH[agent]) + ")",
-            B.TARGET_PANEL: "that panel is another cube's target and cannot be used",
-            B.OCCUPIED: "that panel already has a cube on it",
-            B.COLLISION: "another robot picks the same cube or places on the same panel in this step; the arms would collide",
-        }.get(code, B.VIOLATION_NAMES[code])
+            base.TARGET_PANEL: "that panel is another cube's target and cannot be used",
+            base.OCCUPIED: "that panel already has a cube on it",
+            base.COLLISION: "another robot picks the same cube or places on the same panel in this step; the arms would collide",
+        }.get(code, base.VIOLATION_NAMES[code])
         return f"{who}'s action {action} fails: {why}."
 
 
 def make(level: str, **overrides) -> SortCubes:
-    return SortCubes(level, B.make_params(overrides))
+    return SortCubes(level, base.make_params(overrides))

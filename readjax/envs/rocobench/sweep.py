@@ -18,17 +18,12 @@ target (MOVE both tools, SWEEP) plus one DUMP: 5, 7, 9, 11 and 13 on the five le
 
 from __future__ import annotations
 
-import itertools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from readjax.envs.rocobench import base as B
-from readjax.envs.rocobench import physics as P
-from readjax.envs.rocobench import profiles
-from readjax.envs.rocobench import scene as S
+from readjax.envs.rocobench import base, physics, profiles, scene
 
 AGENTS = ("Alice", "Bob")
 LEVELS = {"Y1_G1": (1, 1, 7), "Y1_G2": (1, 2, 7), "Y2_G2": (2, 2, 7), "Y2_G3": (2, 3, 9), "Y3_G3": (3, 3, 9)}
@@ -63,24 +58,24 @@ class SweepSym:
     bob_at: jax.Array       # (n,) the broom is beside this cube
 
 
-class SweepFloor(B.RocoEnv):
+class SweepFloor(base.RocoEnv):
     profile = profiles.SWEEP
     verbs = {"move": "MOVE <cube>", "sweep": "SWEEP <cube>", "dump": "DUMP", "wait": "WAIT"}
 
-    def __init__(self, level: str, params: B.RocoParams = B.RocoParams()):
+    def __init__(self, level: str, params: base.RocoParams = base.RocoParams()):
         if level not in LEVELS:
             raise KeyError(f"unknown sweep level {level!r}; levels: {', '.join(LEVELS)}")
         self.level = level
         names = cube_names(level)
         n = self.n_cubes = len(names)
         self.target = jnp.asarray([c.startswith(("yellow", "green")) for c in names])
-        objects = tuple(S.Obj(c, (CUBE,) * 3, RGBA[c.split("_")[0]]) for c in names)
-        welds = tuple(S.Weld("Bob", k, tuple(-BROOM_AT)) for k in range(n)) + \
-            tuple(S.Weld("Alice", k, tuple(SLOTS[k])) for k in range(n))
+        objects = tuple(scene.Obj(c, (CUBE,) * 3, RGBA[c.split("_")[0]]) for c in names)
+        welds = tuple(scene.Weld("Bob", k, tuple(-BROOM_AT)) for k in range(n)) + \
+            tuple(scene.Weld("Alice", k, tuple(SLOTS[k])) for k in range(n))
         wall = "0.35 0.35 0.38 1"
-        decor = (S.visual_box("bin_floor", (*BIN_XY, 0.001), (BIN_HALF, BIN_HALF, 0.001), (0.25, 0.25, 0.28, 1))
-                 + "".join(S.visual_box(f"bin_wall{k}", (BIN_XY[0] + dx, BIN_XY[1] + dy, 0.05), (hx, hy, 0.05),
-                                        tuple(map(float, wall.split())))
+        decor = (scene.visual_box("bin_floor", (*BIN_XY, 0.001), (BIN_HALF, BIN_HALF, 0.001), (0.25, 0.25, 0.28, 1))
+                 + "".join(scene.visual_box(f"bin_wall{k}", (BIN_XY[0] + dx, BIN_XY[1] + dy, 0.05), (hx, hy, 0.05),
+                                            tuple(map(float, wall.split())))
                            for k, (dx, dy, hx, hy) in enumerate([(BIN_HALF, 0, 0.005, BIN_HALF), (-BIN_HALF, 0, 0.005, BIN_HALF),
                                                                  (0, BIN_HALF, BIN_HALF, 0.005), (0, -BIN_HALF, BIN_HALF, 0.005)])))
         pan = ('<geom type="box" pos="0 0 0.002" size="0.075 0.075 0.002" rgba="0.2 0.45 0.8 1" contype="0" conaffinity="0"/>'
@@ -88,7 +83,7 @@ class SweepFloor(B.RocoEnv):
                '<geom type="cylinder" pos="0 -0.16 0.06" euler="60 0 0" size="0.008 0.1" rgba="0.3 0.3 0.3 1" contype="0" conaffinity="0"/>')
         broom = ('<geom type="box" pos="0 0.01 -0.02" size="0.08 0.012 0.02" rgba="0.6 0.4 0.2 1" contype="0" conaffinity="0"/>'
                  '<geom type="cylinder" pos="0 0.09 0.05" euler="-60 0 0" size="0.008 0.12" rgba="0.3 0.3 0.3 1" contype="0" conaffinity="0"/>')
-        spec = S.SceneSpec(f"sweep_{level}", objects, AGENTS, (pan, broom), welds, decor)
+        spec = scene.SceneSpec(f"sweep_{level}", objects, AGENTS, (pan, broom), welds, decor)
         actions = ("WAIT", "DUMP") + tuple(f"MOVE {c}" for c in names) + tuple(f"SWEEP {c}" for c in names)
         super().__init__(f"sweep/{level}", spec, AGENTS, actions, params)
         self._home = jnp.asarray([[0.0, -0.42, 0.15], [0.0, 0.42, 0.15]], jnp.float32)
@@ -147,9 +142,9 @@ class SweepFloor(B.RocoEnv):
         carried = state.eq[:n]
         in_bin = (jnp.abs(xyz[:, :2] - BIN_XY).max(-1) < BIN_HALF) & ~in_pan & ~carried
         on_table = ~in_pan & ~in_bin & ~carried
-        base = xyz - jnp.array([0, 0, CUBE + 0.0005])
-        alice_at = on_table & (jnp.abs(state.mocap[0][None, :2] - (base[:, :2] + PAN_AT[:2])).max(-1) < AT_TOL)
-        bob_at = on_table & (jnp.abs(state.mocap[1][None, :2] - (base[:, :2] + BROOM_AT[:2])).max(-1) < AT_TOL)
+        bottom = xyz - jnp.array([0, 0, CUBE + 0.0005])
+        alice_at = on_table & (jnp.abs(state.mocap[0][None, :2] - (bottom[:, :2] + PAN_AT[:2])).max(-1) < AT_TOL)
+        bob_at = on_table & (jnp.abs(state.mocap[1][None, :2] - (bottom[:, :2] + BROOM_AT[:2])).max(-1) < AT_TOL)
         return SweepSym(xyz=xyz, in_pan=in_pan, in_bin=in_bin, on_table=on_table, alice_at=alice_at, bob_at=bob_at)
 
     def check(self, sym: SweepSym, a):
@@ -157,38 +152,39 @@ class SweepFloor(B.RocoEnv):
         codes = []
         for i in range(2):
             c = cube[i]
-            v = jnp.where((move[i] | sweep[i]) & ~sym.on_table[c], B.ALREADY_DONE, B.OK)
+            v = jnp.where((move[i] | sweep[i]) & ~sym.on_table[c], base.ALREADY_DONE, base.OK)
             if i == 0:
-                v = jnp.where(dump[0] & ~sym.in_pan.any(), B.NOTHING_TO_DUMP, v)
-                v = jnp.where(sweep[0], B.CANNOT_DO, v)
-                v = jnp.where(sweep[1] & (a[0] != B.WAIT), B.MUST_WAIT, v)
+                v = jnp.where(dump[0] & ~sym.in_pan.any(), base.NOTHING_TO_DUMP, v)
+                v = jnp.where(sweep[0], base.CANNOT_DO, v)
+                v = jnp.where(sweep[1] & (a[0] != base.WAIT), base.MUST_WAIT, v)
             else:
-                v = jnp.where(sweep[1] & sym.on_table[c] & ~(sym.alice_at[c] & sym.bob_at[c]), B.TOOLS_NOT_AT_CUBE, v)
-                v = jnp.where(dump[1], B.CANNOT_DO, v)
+                v = jnp.where(sweep[1] & sym.on_table[c] & ~(sym.alice_at[c] & sym.bob_at[c]),
+                              base.TOOLS_NOT_AT_CUBE, v)
+                v = jnp.where(dump[1], base.CANNOT_DO, v)
             codes.append(v)
         return jnp.stack(codes).astype(jnp.int32)
 
-    def motion(self, sym: SweepSym, state, a) -> P.Motion:
+    def motion(self, sym: SweepSym, state, a) -> physics.Motion:
         n = self.n_cubes
         dump0, move0, _, c0 = self._decode(a[0])
         _, move1, sweep1, c1 = self._decode(a[1])
-        base = sym.xyz - jnp.array([0, 0, CUBE + 0.0005])
+        bottom = sym.xyz - jnp.array([0, 0, CUBE + 0.0005])
         here = state.mocap
         # Alice: MOVE -> beside the cube (end of the approach); DUMP -> over the bin (end of the carry).
-        pan_to = jnp.where(move0, base[c0] + PAN_AT, here[0])
+        pan_to = jnp.where(move0, bottom[c0] + PAN_AT, here[0])
         over_bin = jnp.array([BIN_XY[0], BIN_XY[1], 0.07])
         pan_place = jnp.where(dump0, over_bin, pan_to)
         # Bob: MOVE -> beside the cube; SWEEP -> carry it into its dustpan slot.
-        broom_to = jnp.where(move1, base[c1] + BROOM_AT, here[1])
+        broom_to = jnp.where(move1, bottom[c1] + BROOM_AT, here[1])
         slot = here[0] + jnp.asarray(SLOTS)[c1]
         broom_place = jnp.where(sweep1, slot + BROOM_AT - jnp.array([0, 0, CUBE]), broom_to)
         eye = jnp.eye(n, dtype=bool)
         grasp = jnp.concatenate([eye[c1] & sweep1, jnp.zeros(n, bool)])
         release = jnp.concatenate([eye[c1] & sweep1, state.eq[n:] & dump0])
         attach = jnp.concatenate([jnp.zeros(n, bool), eye[c1] & sweep1])
-        return P.Motion(pick=jnp.stack([pan_to, broom_to]), place=jnp.stack([pan_place, broom_place]),
-                        lift=jnp.stack([jnp.where(dump0, 0.1, 0.0), jnp.where(sweep1, 0.015, 0.0)]),
-                        grasp=grasp, release=release, attach=attach)
+        return physics.Motion(pick=jnp.stack([pan_to, broom_to]), place=jnp.stack([pan_place, broom_place]),
+                              lift=jnp.stack([jnp.where(dump0, 0.1, 0.0), jnp.where(sweep1, 0.015, 0.0)]),
+                              grasp=grasp, release=release, attach=attach)
 
     def progress(self, sym: SweepSym):
         sign = jnp.where(self.target, 1, -1)
@@ -207,8 +203,8 @@ class SweepFloor(B.RocoEnv):
         left = self.target & sym.on_table
         k = jnp.argmax(left)
         ready = sym.alice_at[k] & sym.bob_at[k]
-        act = jnp.where(ready, jnp.array([B.WAIT, self._sweep(k)]), jnp.array([self._move(k), self._move(k)]))
-        dump = jnp.array([1, B.WAIT])
+        act = jnp.where(ready, jnp.array([base.WAIT, self._sweep(k)]), jnp.array([self._move(k), self._move(k)]))
+        dump = jnp.array([1, base.WAIT])
         act = jnp.where(left.any(), act, jnp.where((sym.in_pan & self.target).any(), dump, jnp.zeros(2, jnp.int32)))
         return act.astype(jnp.int32)
 
@@ -249,14 +245,14 @@ class SweepFloor(B.RocoEnv):
     def violation_line(self, agent, action, code) -> str:
         who = AGENTS[agent]
         why = {
-            B.CANNOT_DO: f"{who} holds the {'dustpan' if agent == 0 else 'broom'} and cannot do that",
-            B.ALREADY_DONE: "that cube is no longer on the table",
-            B.NOTHING_TO_DUMP: "the dustpan is empty",
-            B.MUST_WAIT: "Alice must WAIT while Bob SWEEPs",
-            B.TOOLS_NOT_AT_CUBE: "both the dustpan and the broom must be beside the cube first (MOVE both to it)",
-        }.get(code, B.VIOLATION_NAMES[code])
+            base.CANNOT_DO: f"{who} holds the {'dustpan' if agent == 0 else 'broom'} and cannot do that",
+            base.ALREADY_DONE: "that cube is no longer on the table",
+            base.NOTHING_TO_DUMP: "the dustpan is empty",
+            base.MUST_WAIT: "Alice must WAIT while Bob SWEEPs",
+            base.TOOLS_NOT_AT_CUBE: "both the dustpan and the broom must be beside the cube first (MOVE both to it)",
+        }.get(code, base.VIOLATION_NAMES[code])
         return f"{who}'s action {action} fails: {why}."
 
 
 def make(level: str, **overrides) -> SweepFloor:
-    return SweepFloor(level, B.make_params(overrides))
+    return SweepFloor(level, base.make_params(overrides))
