@@ -15,13 +15,15 @@ import numpy as np
 
 from readjax.envs.base import Task
 from readjax.envs.compiled import compiled
+from readjax.planning.planner import Planner, Query
 
 
 def step_limit(env: Task) -> int:
     return int(env.params.horizon)
 
 
-def run_episode(env: Task, planner, seed: int, disturb_at: int | None = None, limit: int | None = None) -> dict:
+def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None = None,
+                limit: int | None = None) -> dict:
     """One episode; returns its JSON-ready record (`episodes.jsonl` holds one per line). The task's
     jitted functions are shared by every episode (`compiled`); on a CPU a task with a host simulator
     steps there (`compiled.host_stepping`)."""
@@ -31,6 +33,7 @@ def run_episode(env: Task, planner, seed: int, disturb_at: int | None = None, li
     state = env.reset(jax.random.key(seed))
     planner.begin_episode(seed)
     t0, steps, success = time.perf_counter(), [], False
+    queries: list[Query] = []
     for t in range(limit):
         if disturb_at is not None and t == disturb_at and t > 0:
             state = env.reset(jax.random.key(seed + 1_000_003))
@@ -43,21 +46,21 @@ def run_episode(env: Task, planner, seed: int, disturb_at: int | None = None, li
         planner.end_step(t, joint, reward, plan)
         steps.append({"t": t, "features": f, "joint_action": joint.tolist(), "reward": reward,
                       "accepted": plan.accepted, "scores": plan.scores, "feedback": plan.feedback,
-                      "queries": plan.queries})
+                      "queries": [q.to_json() for q in plan.queries]})
+        queries += plan.queries
         if bool(info["success"]):
             success = True
             break
         if bool(done) and disturb_at is None:
             break
-    queries = [q for s in steps for q in s["queries"]]
     return {
         "task": env.name, "method": planner.method, "seed": seed, "disturb_at": disturb_at,
         "llm": planner.llm.name, "simulated": bool(planner.llm.simulated),
         "success": success, "es": len(steps) if success else limit, "steps_executed": len(steps),
-        "nq": len(queries), "cache_hits": sum(bool(q["cached"]) for q in queries),
-        "failed_queries": sum(q["error"] is not None for q in queries),
-        "parse_errors": sum("parse_error" in q for q in queries),
-        "prompt_tokens": sum(q["prompt_tokens"] for q in queries),
-        "completion_tokens": sum(q["completion_tokens"] for q in queries),
+        "nq": len(queries), "cache_hits": sum(bool(q.cached) for q in queries),
+        "failed_queries": sum(q.error is not None for q in queries),
+        "parse_errors": sum(q.parse_error is not None for q in queries),
+        "prompt_tokens": sum(q.prompt_tokens for q in queries),
+        "completion_tokens": sum(q.completion_tokens for q in queries),
         "wall_seconds": round(time.perf_counter() - t0, 3), "steps": steps,
     }

@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import functools
+from typing import TYPE_CHECKING
 
+from readjax.envs.base import Task
+from readjax.planning.advantage_planners import ReAdJ, ReAdS
 from readjax.planning.central import CentralPlan
+from readjax.planning.llm.base import Backend
 from readjax.planning.mindagent import MindAgent
+from readjax.planning.planner import Planner, PlannerConfig
 from readjax.planning.react import ReAct
-from readjax.planning.read import ReAdJ, ReAdS
 from readjax.planning.reflexion import Reflexion
 from readjax.planning.roco import RoCo, RoCoL, RoCoP
+
+if TYPE_CHECKING:
+    from readjax.critic.score import Critic
 
 METHODS = {
     "read-j": ReAdJ,
@@ -32,8 +39,8 @@ class UnknownMethodError(KeyError):
         return self.args[0]
 
 
-def make(method: str, env, llm, critic=None, cfg=None):
+def make(method: str, env: Task, llm: Backend, critic: Critic | None = None,
+         cfg: PlannerConfig | None = None) -> Planner:
     if method not in METHODS:
         raise UnknownMethodError(f"unknown method {method!r}; the methods are {', '.join(METHODS)}")
-    from readjax.planning.planner import PlannerConfig
     return METHODS[method](env, llm, critic, cfg or PlannerConfig())

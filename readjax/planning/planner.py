@@ -1,13 +1,15 @@
 """What every planner shares: the per-step query log, asking the LLM, parsing, and verification.
 
 A planner is host code. Per episode: `begin_episode(seed)`; per step: `plan(state, t)` returns a
-`StepPlan` (the joint action to execute and every query it cost), then `end_step(...)` tells it
-what happened. The runner (`episode.py`) owns the environment; planners never step it.
+`StepPlan` (the joint action to execute and every query it cost, as `Query` records), then
+`end_step(...)` tells it what happened. The runner (`episode.py`) owns the environment; planners
+never step it. How a proposal is refined within a step is `refine.py`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -15,25 +17,69 @@ from readjax.envs.base import Task
 from readjax.envs.compiled import compiled
 from readjax.envs.errors import ParseError
 from readjax.planning import prompts
-from readjax.planning.llm.base import Completion, OutputFormat, QueryContext
+from readjax.planning.llm.base import Backend, Completion, Message, OutputFormat, QueryContext
+
+if TYPE_CHECKING:
+    from readjax.critic.score import Critic
+
 
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig:
-    max_replans: int | None = None      # None: the task profile's (the paper's 15; 10 on Sort Cubes)
+    max_replans: int | None = None      # None: the task profile's `max_replans`
     threshold: float | None = None      # ReAd's alpha in critic units; None: the task profile's
     max_dialog_calls: int = 10          # RoCo: LLM calls per dialog round
 
     def replans(self, env: Task) -> int:
         return self.max_replans if self.max_replans is not None else env.profile.max_replans
 
+    def attempts(self, env: Task) -> int:
+        """Proposals per step at the most: the first and its re-plans."""
+        return self.replans(env) + 1
+
     def alpha(self, env: Task) -> float:
         return self.threshold if self.threshold is not None else env.profile.threshold
 
 
 @dataclasses.dataclass
+class Query:
+    """One LLM request of a step, as `episodes.jsonl` records it (`to_json`). `parse_error` is set
+    when the answer could not be read, `score` when the parsed proposal was scored; each appears
+    in the record only when set."""
+    kind: str                       # "plan", "dialog" (RoCo) or "reflect" (Reflexion)
+    agent: int | None               # the agent asked; None: the joint plan
+    response: str
+    error: str | None               # the backend's failure, None when answered
+    cached: bool
+    prompt_tokens: int
+    completion_tokens: int
+    seconds: float
+    parse_error: str | None = None
+    score: float | None = None
+
+    @classmethod
+    def from_completion(cls, c: Completion, kind: str = "plan", agent: int | None = None) -> Query:
+        return cls(kind, agent, c.text, c.error, c.cached, c.prompt_tokens, c.completion_tokens,
+                   round(c.seconds, 4))
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+    def to_json(self) -> dict:
+        record = {"kind": self.kind, "agent": self.agent, "response": self.response, "error": self.error,
+                  "cached": self.cached, "prompt_tokens": self.prompt_tokens,
+                  "completion_tokens": self.completion_tokens, "seconds": self.seconds}
+        if self.parse_error is not None:
+            record["parse_error"] = self.parse_error
+        if self.score is not None:
+            record["score"] = self.score
+        return record
+
+
+@dataclasses.dataclass
 class StepPlan:
     joint_action: np.ndarray
-    queries: list[dict]
+    queries: list[Query]
     scores: list[float]
     feedback: list[str]
     accepted: bool           # a proposal passed every check (else the best or last one is executed)
@@ -44,7 +90,7 @@ class Planner:
     needs_critic = False
     history = "all"          # "all" rounds or the "last" round in the prompt
 
-    def __init__(self, env: Task, llm, critic=None, cfg: PlannerConfig = PlannerConfig()):
+    def __init__(self, env: Task, llm: Backend, critic: Critic | None = None, cfg: PlannerConfig = PlannerConfig()):
         if self.needs_critic and critic is None:
             raise ValueError(f"{self.method} scores proposals with a critic: pass --critic DIR "
                              f"(train one with python -m experiments.train_critic --task {env.name} --out DIR)")
@@ -73,23 +119,23 @@ class Planner:
         rounds = self.rounds[-1:] if self.history == "last" else self.rounds
         return prompts.history_text(self.notes + rounds)
 
-    def ask(self, log: list[dict], messages: list[dict], output: OutputFormat | None, state, t: int,
-            agent: int | None = None, kind: str = "plan") -> Completion:
+    def ask(self, log: list[Query], messages: list[Message], output: OutputFormat | None, state, t: int,
+            agent: int | None = None, kind: str = "plan") -> Query:
+        """One LLM request, appended to the step's `log`; its sample key numbers it within the step."""
         ctx = QueryContext(seed=self.seed, step=t, query=len(log), agent=agent, env=self.env, state=state)
-        c = self.llm.complete(messages, output, ctx)
-        log.append({"kind": kind, "agent": agent, "response": c.text, "error": c.error, "cached": c.cached,
-                    "prompt_tokens": c.prompt_tokens, "completion_tokens": c.completion_tokens,
-                    "seconds": round(c.seconds, 4)})
-        return c
+        q = Query.from_completion(self.llm.complete(messages, output, ctx), kind, agent)
+        log.append(q)
+        return q
 
-    def read(self, log: list[dict], c: Completion, agent: int | None = None):
-        """The action(s) in an answer, or (None, feedback text) for a failed query or a parse error."""
-        if not c.ok:
-            return None, prompts.failed_query_feedback(c.error)
+    def parse_answer(self, q: Query, agent: int | None = None) -> tuple[Any, str | None]:
+        """The joint action (or `agent`'s action) in an answer, or (None, feedback text) for a failed
+        query or a parse error (recorded on the query)."""
+        if not q.ok:
+            return None, prompts.failed_query_feedback(q.error)
         try:
-            return self.env.parse(c.text, agent), None
+            return self.env.parse(q.response, agent), None
         except ParseError as e:
-            log[-1]["parse_error"] = str(e)
+            q.parse_error = str(e)
             return None, prompts.parse_feedback(str(e))
 
     def violations(self, state, joint_action, agents=None) -> list[str]:
@@ -104,8 +150,12 @@ class Planner:
     def wait(self) -> np.ndarray:
         return np.full(self.env.n_agents, self.env.wait_action, np.int32)
 
-    def global_messages(self, state, instruction: str, system_extra: str = "", agents=None) -> list[dict]:
-        body = f"{self.history_text()}\n[Current State]:\n{self.env.describe(state)}\n{instruction}"
+    def messages(self, state, instruction: str, view: int | None = None, agents: tuple[str, ...] | None = None,
+                 system_extra: str = "") -> list[Message]:
+        """The system prompt (the rules and the action syntax for `agents`, all when None) and the
+        user turn: the history, the state (as agent `view` sees it; None: the global state), then
+        the instruction."""
+        body = f"{self.history_text()}\n[Current State]:\n{self.env.describe(state, view)}\n{instruction}"
         return [{"role": "system", "content": prompts.system_prompt(self.env, agents, system_extra)},
                 {"role": "user", "content": body}]
 
@@ -116,7 +166,6 @@ def relax(alpha: float) -> float:
     return alpha / 2 if alpha > 0 else alpha * 2
 
 
-def extend(messages: list[dict], answer: str, feedback: str) -> list[dict]:
+def extend(messages: list[Message], answer: str, feedback: str) -> list[Message]:
     return messages + [{"role": "assistant", "content": answer or "(no answer)"},
                        {"role": "user", "content": feedback}]
-

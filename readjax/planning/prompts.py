@@ -14,7 +14,7 @@ from readjax.envs.base import Task
 from readjax.planning.llm.base import OutputFormat
 
 # Vocabularies larger than this are described by their verb patterns and object names: listing
-# ~100 multi-word actions would fill the prompt of a small model.
+# every multi-word action of a large vocabulary would fill the prompt of a small model.
 ENUMERATE_UP_TO = 30
 SLOT_LABELS = ("object", "target")
 
@@ -57,7 +57,7 @@ def action_patterns(actions) -> str:
     return "; ".join(patterns) + (f"; where {where}" if where else "")
 
 
-def action_syntax(env, agents: tuple[str, ...]) -> str:
+def action_syntax(env: Task, agents: tuple[str, ...]) -> str:
     names = env.action_names(0)
     acts = ", ".join(names) if len(names) <= ENUMERATE_UP_TO else action_patterns(names)
     lines = "\n".join(f"NAME {a} ACTION <action>" for a in agents)
@@ -65,19 +65,19 @@ def action_syntax(env, agents: tuple[str, ...]) -> str:
             f"End your answer with exactly these lines, one per robot:\n{lines}")
 
 
-def output_format(env, agents: tuple[str, ...] | None = None, lead: tuple[str, ...] = (),
+def output_format(env: Task, agents: tuple[str, ...] | None = None, lead: tuple[str, ...] = (),
                   decision: bool = False) -> OutputFormat:
     return OutputFormat(agents=tuple(agents or env.agents), actions=tuple(env.action_names(0)), lead=lead,
                         decision=decision)
 
 
-def system_prompt(env, agents: tuple[str, ...] | None = None, extra: str = "") -> str:
+def system_prompt(env: Task, agents: tuple[str, ...] | None = None, extra: str = "") -> str:
     agents = tuple(agents or env.agents)
     text = rules(env) + "\n" + action_syntax(env, agents)
     return text + ("\n" + extra if extra else "")
 
 
-def plan_line(env, joint_action) -> str:
+def plan_line(env: Task, joint_action) -> str:
     return ", ".join(f"NAME {env.agents[i]} ACTION {env.action_names(i)[int(a)]}" for i, a in enumerate(joint_action))
 
 

@@ -4,6 +4,7 @@ failure signal is RoCo's physical verification, there is no separate evaluator."
 
 from readjax.planning import prompts
 from readjax.planning.central import CentralPlan
+from readjax.planning.planner import Query
 
 REFLECT = ("Your plan failed. In one or two sentences, reflect on why it failed and what you will do "
            "differently. Do not give actions.")
@@ -20,10 +21,10 @@ class Reflexion(CentralPlan):
         mem = "\n".join(f"[Reflection]: {m}" for m in self.memory[-5:])
         return super().history_text() + ("\n" + mem if mem else "")
 
-    def on_failed_plan(self, state, t, log, answer: str, problem: str) -> None:
+    def on_failed_plan(self, state, t: int, log: list[Query], answer: str, problem: str) -> None:
         messages = [{"role": "system", "content": prompts.system_prompt(self.env)},
                     {"role": "user", "content": f"[Current State]:\n{self.env.describe(state)}\n"
                                                 f"Your plan:\n{answer}\n{problem}\n{REFLECT}"}]
-        c = self.ask(log, messages, None, state, t, kind="reflect")
-        if c.ok and c.text.strip():
-            self.memory.append(" ".join(c.text.split())[:400])
+        q = self.ask(log, messages, None, state, t, kind="reflect")
+        if q.ok and q.response.strip():
+            self.memory.append(" ".join(q.response.split())[:400])

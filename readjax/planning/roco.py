@@ -11,7 +11,7 @@ failing plan starts a new dialog with the feedback, at most `max_replans` times 
 from __future__ import annotations
 
 from readjax.planning import prompts
-from readjax.planning.planner import Planner, StepPlan
+from readjax.planning.planner import Planner, Query, StepPlan
 
 TURN = ("You are {who}. Talk with the other robots to agree on the next joint action. Write one line "
         "'Message: ...' to the others, then PROCEED to let the next robot speak, or EXECUTE when the plan "
@@ -22,27 +22,25 @@ class RoCo(Planner):
     method, history = "roco", "all"
 
     def plan(self, state, t: int) -> StepPlan:
-        env, log, feedback = self.env, [], []
+        env, feedback = self.env, []
+        log: list[Query] = []
         out = prompts.output_format(env, lead=("Message:",), decision=True)
         last, problem_text = None, ""
-        for _ in range(self.cfg.replans(env) + 1):
+        for _ in range(self.cfg.attempts(env)):
             dialog, plan = [], None
             for call in range(self.cfg.max_dialog_calls):
                 agent = call % env.n_agents
                 who = env.agents[agent]
-                user = (f"{self.history_text()}\n[Current State]:\n{env.describe(state, agent)}\n"
-                        + (f"{problem_text}\n" if problem_text else "")
+                turn = ((f"{problem_text}\n" if problem_text else "")
                         + ("[Dialog]:\n" + "\n".join(dialog) + "\n" if dialog else "") + TURN.format(who=who))
-                messages = [{"role": "system", "content": prompts.system_prompt(env)},
-                            {"role": "user", "content": user}]
-                c = self.ask(log, messages, out, state, t, agent=agent, kind="dialog")
-                joint, problem = self.read(log, c)
-                dialog.append(f"[{who}]: " + (" ".join(c.text.split()) if c.ok else "(no answer)"))
+                q = self.ask(log, self.messages(state, turn, view=agent), out, state, t, agent=agent, kind="dialog")
+                joint, problem = self.parse_answer(q)
+                dialog.append(f"[{who}]: " + (" ".join(q.response.split()) if q.ok else "(no answer)"))
                 if joint is None:
                     feedback.append(problem)
                     continue
                 plan = joint
-                if "EXECUTE" in c.text.upper().split():
+                if "EXECUTE" in q.response.upper().split():
                     break
             if plan is None:
                 problem_text = "[Environment Feedback]: the robots agreed on no plan; agree on one."

@@ -1,0 +1,82 @@
+"""ReAd: the LLM's proposals scored by the critic's advantages and refined while the score is low.
+
+- ReAd-J (Algorithm 3): one joint plan from the global state; S = critic.joint_advantage.
+- ReAd-S (Algorithm 2): agents in planning order, each from its own view of the state and the
+  earlier agents' choices; S = critic.local_advantage.
+Refinement (`refine.py`): accept when S > alpha; otherwise feed the score back in the paper's
+words, relax alpha (`planner.relax`) and ask again, at most `max_replans` times; if nothing
+passes, execute the best-scoring proposal. RoCo's physical check still applies to what passes
+the score. `single_step=True` is the paper's ablation: one proposal, executed, its score only
+shown in the history. The prompt holds the last round only.
+
+Departure: alpha starts from the task's threshold at every step (the paper's listing carries it
+across steps, doubling it at each); per step the sequence of thresholds is the same.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from readjax.planning import prompts
+from readjax.planning.planner import Planner, Query, StepPlan
+from readjax.planning.refine import Proposal, Scoring, refine, refine_joint
+
+ASK_JOINT = ("Propose the next joint action that maximises the team's advantage score (how much it "
+             "improves the expected return), and that makes progress toward the goal.")
+ASK_AGENT = ("You are {who}. {before}Propose {who}'s next action that maximises the advantage score of "
+             "{who}'s action (how much it improves the expected return).")
+
+
+class _ReAd(Planner):
+    """What both ReAd planners share: a critic, the last round as history, the single-step ablation."""
+    needs_critic, history = True, "last"
+
+    def __init__(self, *a, single_step: bool = False, **kw):
+        super().__init__(*a, **kw)
+        self.single_step = single_step
+        if single_step:
+            self.method += "-single"
+
+
+class ReAdJ(_ReAd):
+    method = "read-j"
+
+    def plan(self, state, t: int) -> StepPlan:
+        env = self.env
+        return refine_joint(
+            self, state, t, Proposal(self.messages(state, ASK_JOINT), prompts.output_format(env)),
+            scoring=Scoring(lambda joint: self.critic.joint_advantage(state, joint), self.cfg.alpha(env),
+                            who=env.agents[0], joint=True),
+            check=lambda joint: self.violations(state, joint), single_step=self.single_step)
+
+
+class ReAdS(_ReAd):
+    method = "read-s"
+
+    def plan(self, state, t: int) -> StepPlan:
+        env, order = self.env, self.critic.order
+        log: list[Query] = []
+        joint, accepted, scores, feedback = self.wait(), True, [], []
+        for i, agent in enumerate(order):
+            who, prefix = env.agents[agent], [int(joint[j]) for j in order[:i]]
+            before = "".join(f"{env.agents[j]} will {env.action_names(j)[int(joint[j])]}. " for j in order[:i])
+            proposal = Proposal(self.messages(state, ASK_AGENT.format(who=who, before=before), view=agent,
+                                              agents=(who,)),
+                                prompts.output_format(env, agents=(who,)), agent=agent)
+            r = refine(self, log, state, t, proposal,
+                       scoring=Scoring(lambda a: self.critic.local_advantage(state, prefix, a, order=order),
+                                       self.cfg.alpha(env), who=who),
+                       check=lambda a: self.violations(state, _with(joint, agent, a), agents=[agent]),
+                       single_step=self.single_step)
+            scores += r.scores
+            feedback += r.feedback
+            accepted = accepted and r.accepted
+            joint[agent] = r.proposal if r.proposal is not None else env.wait_action
+        return StepPlan(np.asarray(joint, np.int32), log, scores, feedback, accepted)
+
+
+def _with(joint: np.ndarray, agent: int, action) -> np.ndarray:
+    """`joint` with `agent`'s action replaced."""
+    trial = joint.copy()
+    trial[agent] = action
+    return trial

@@ -1,0 +1,110 @@
+"""The refinement loop of a planning step: propose -> parse -> score -> check -> feedback.
+
+Each turn asks the LLM (`Proposal`: the prompt, the answer's format, the agent asked), parses the
+answer, scores the parsed proposal (`Scoring`: a critic advantage against a threshold alpha that
+relaxes after every low score; no scoring for the baselines), checks it (RoCo's physical
+verification, `check`), and on any failure sends the reason back as the next user turn. The loop
+ends at the first proposal that passes both, or when `budget` queries are spent (counted in the
+step's log since the loop began, so queries a hook adds count too); then the best-scoring
+proposal (scored) or the last parsed one (unscored) is the fallback, not accepted.
+
+`single_step=True` is ReAd's ablation: the first parsed proposal is taken whatever its score and
+check say (accepted when the check passes); only an unreadable answer is asked again.
+
+ReAd-J and Central Plan (and the baselines built on it) refine one joint plan (`refine_joint`);
+ReAd-S refines each agent's action in turn, sharing the step's log. RoCo's dialog is its own loop
+(`roco.py`): a proposal there is a whole dialog.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING, Any, Callable
+
+from readjax.planning import prompts
+from readjax.planning.llm.base import Message, OutputFormat
+from readjax.planning.planner import Query, StepPlan, extend, relax
+
+if TYPE_CHECKING:
+    from readjax.planning.planner import Planner
+
+
+@dataclasses.dataclass(frozen=True)
+class Proposal:
+    """How a method asks: the first prompt (each feedback turn extends it), the answer's format,
+    and the agent asked (None: the joint plan; else that agent's own action is parsed)."""
+    messages: list[Message]
+    output: OutputFormat | None
+    agent: int | None = None
+    kind: str = "plan"
+
+
+@dataclasses.dataclass(frozen=True)
+class Scoring:
+    """How proposals are scored: a proposal passes when `advantage(proposal) > alpha`; a lower
+    score gets the paper's feedback on `who`'s plan (`joint`) or action, and alpha relaxes."""
+    advantage: Callable[[Any], float]
+    alpha: float
+    who: str
+    joint: bool = False
+    relax: Callable[[float], float] = relax
+
+    def feedback(self, score: float, alpha: float, answer: str) -> str:
+        return prompts.advantage_feedback(self.who, score, alpha, answer, passed=False, joint=self.joint)
+
+
+@dataclasses.dataclass
+class Refined:
+    proposal: Any | None     # the accepted proposal, else the fallback; None when no answer parsed
+    accepted: bool
+    scores: list[float]      # of every scored proposal, in order
+    feedback: list[str]      # every feedback turn, in order
+
+
+Check = Callable[[Any], list[str]]                     # a proposal -> its physical feedback lines
+FailedCheckHook = Callable[[list[Query], Query, str], None]   # (log, query, physical feedback)
+
+
+def refine(planner: Planner, log: list[Query], state, t: int, proposal: Proposal, *,
+           scoring: Scoring | None = None, check: Check | None = None,
+           on_failed_check: FailedCheckHook | None = None, single_step: bool = False,
+           budget: int | None = None) -> Refined:
+    """Refine one proposal; every query is appended to `log`. `budget`: queries at the most, None:
+    the planner's `cfg.attempts`. `on_failed_check` runs after a proposal fails the check (before
+    its feedback is sent back), e.g. Reflexion's self-reflection."""
+    budget = planner.cfg.attempts(planner.env) if budget is None else budget
+    messages, start = proposal.messages, len(log)
+    alpha = scoring.alpha if scoring is not None else None
+    scores, feedback, best, last = [], [], None, None
+    while len(log) - start < budget:
+        q = planner.ask(log, messages, proposal.output, state, t, agent=proposal.agent, kind=proposal.kind)
+        action, problem = planner.parse_answer(q, proposal.agent)
+        if action is not None:
+            last, passed = action, True
+            if scoring is not None:
+                s = q.score = float(scoring.advantage(action))
+                scores.append(s)
+                if best is None or s > best[1]:
+                    best = (action, s)
+                passed = s > alpha or single_step
+            if passed:
+                bad = check(action) if check is not None else []
+                if not bad or single_step:
+                    return Refined(action, not bad, scores, feedback)
+                problem = prompts.physical_feedback(bad, q.response)
+                if on_failed_check is not None:
+                    on_failed_check(log, q, problem)
+            else:
+                problem = scoring.feedback(s, alpha, q.response)
+                alpha = scoring.relax(alpha)
+        feedback.append(problem)
+        messages = extend(messages, q.response, problem)
+    return Refined(best[0] if best is not None else last, False, scores, feedback)
+
+
+def refine_joint(planner: Planner, state, t: int, proposal: Proposal, **kw) -> StepPlan:
+    """A step that refines one joint plan (`refine`'s keywords); all WAIT when no answer parsed."""
+    log: list[Query] = []
+    r = refine(planner, log, state, t, proposal, **kw)
+    joint = r.proposal if r.proposal is not None else planner.wait()
+    return StepPlan(joint, log, r.scores, r.feedback, r.accepted)
