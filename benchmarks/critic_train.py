@@ -206,10 +206,10 @@ def _sync(torch, device):
 
 def collection_transitions_per_second(batch: int = 4096, reps: int = 3) -> float:
     import readjax.envs
-    from readjax.critic.collect import CollectConfig, make_collect
+    from readjax.critic.collect import CollectConfig, behavior_rollouts
 
     env = readjax.envs.make("overcooked/cramped_room")
-    run = make_collect(env, CollectConfig())
+    run = behavior_rollouts(env, CollectConfig())
     jax.block_until_ready(run(jax.random.key(0), batch))
     times = []
     for r in range(reps):

@@ -28,7 +28,7 @@ class DemoConfig:
     task: str = "overcooked/cramped_room"
     llm: str = "smollm2"
     method: tuple[str, ...] = ("read-j", "central")
-    seeds: int = 1                  # SmolLM2 takes ~3.5 s a query here: one seed per method fits 10 minutes
+    seeds: int = 1                  # one seed per method keeps the demo within minutes on a 2-core CPU (docs/planning.md)
     max_replans: Optional[int] = 1
     critic_episodes: int = 5000
     critic_steps: int = 3000

@@ -1,28 +1,24 @@
-"""Shared fixtures: envs and their jitted functions are built once per session (compiles are
-the slow part of this suite)."""
+"""Shared fixtures: envs and their jitted functions (`readjax.envs.compiled`) are built once per
+session (compiles are the slow part of this suite)."""
 
-import jax
 import pytest
 
 import readjax.envs
+from readjax import compilation_cache
+import readjax.envs.compiled
+
+# As the commands do: a rerun of the suite on the same machine loads the MJX programs instead of
+# compiling them again (READJAX_COMPILATION_CACHE=off turns it off).
+compilation_cache.enable()
 
 TASKS = ("overcooked/cramped_room", "overcooked/forced_coordination")
 
 
-class Compiled:
-    def __init__(self, env):
-        self.env = env
-        self.step = jax.jit(env.step)
-        self.verify = jax.jit(env.verify)
-        self.expert = jax.jit(env.expert)
-        self.reset_random = jax.jit(env.reset_random)
-
-
 @pytest.fixture(scope="session", params=TASKS)
 def compiled(request):
-    return Compiled(readjax.envs.make(request.param))
+    return readjax.envs.compiled.compiled(readjax.envs.make(request.param))
 
 
 @pytest.fixture(scope="session")
 def cramped():
-    return Compiled(readjax.envs.make("overcooked/cramped_room"))
+    return readjax.envs.compiled.compiled(readjax.envs.make("overcooked/cramped_room"))

@@ -10,13 +10,11 @@ import pytest
 
 import readjax.critic
 import readjax.envs
-from readjax.critic import collect as C
-from readjax.critic import model as M
-from readjax.critic import text_encoder
-from readjax.critic import train as T
-from readjax.critic.dataset import Dataset, DatasetError, returns_to_go
+from readjax.critic import checkpoint, collect, model, text_encoder
+from readjax.critic.dataset import Dataset, DatasetError
 from readjax.critic.score import Critic
 from readjax.critic.train import TrainConfig, fit
+from readjax.envs.rollout import returns_to_go
 from tiny_mdp import GAMMA, HORIZON, USED_STEPS, TinyGame, exact_q
 
 
@@ -28,8 +26,8 @@ def test_returns_to_go_restart_at_episode_ends():
 
 def test_collection_is_consistent_and_covers_random_starts(cramped):
     env = cramped.env
-    cfg = C.CollectConfig(behavior="eps-expert", eps=0.2, random_start=0.5, explore=0.0, gamma=0.9)
-    data = C.collect(env, jax.random.key(0), 64, cfg)
+    cfg = collect.CollectConfig(behavior="eps-expert", eps=0.2, random_start=0.5, explore=0.0, gamma=0.9)
+    data = collect.collect(env, jax.random.key(0), 64, cfg)
     assert data.meta["episodes"] == 64 and data.meta["steps"] == len(data)
     assert data.features.shape == (len(data), env.features(env.reset()).shape[0])
     np.testing.assert_allclose(data.ret, returns_to_go(data.reward, data.done, 0.9), rtol=1e-5, atol=1e-6)
@@ -40,12 +38,12 @@ def test_collection_is_consistent_and_covers_random_starts(cramped):
     n_standard = (np.abs(firsts - standard).sum(1) == 0).sum()
     assert 10 < n_standard < 54   # about half the episodes start from reset_random states
     with pytest.raises(ValueError, match="unknown behavior"):
-        C.behavior_policy(env, "greedy")
+        collect.behavior_policy(env, "greedy")
 
 
 def test_dataset_files_and_logged_episodes(tmp_path, cramped):
     env = cramped.env
-    data = C.collect(env, jax.random.key(1), 8, C.CollectConfig(behavior="random"))
+    data = collect.collect(env, jax.random.key(1), 8, collect.CollectConfig(behavior="random"))
     back = Dataset.load(data.save(tmp_path / "d.npz"))
     assert back.meta == data.meta and np.array_equal(back.features, data.features)
     with pytest.raises(DatasetError, match="no dataset"):
@@ -82,24 +80,25 @@ def test_text_encoder_caches_on_disk(tmp_path, monkeypatch):
 @pytest.mark.parametrize("depth", [1, 2])
 def test_factorised_heads_equal_the_papers_masked_concatenation(depth):
     """`apply` splits the first layer; it must equal every head's MLP on its masked n*d+F input."""
-    params = M.init_params(3, 20, 16, M.ModelConfig(hidden=32, depth=depth), seed=3)
+    params = model.init_params(3, 20, 16, model.ModelConfig(hidden=32, depth=depth), seed=3)
     rng = np.random.default_rng(0)
     f = jnp.asarray(rng.normal(size=(9, 20)), jnp.float32)
     a = jnp.asarray(rng.integers(0, 5, (9, 3)), jnp.int32)
     table = jnp.asarray(rng.normal(size=(3, 5, 16)), jnp.float32)
-    masks = jnp.asarray(M.subset_masks(3))
-    want = M.reference_apply(params, f, a, table, masks)
-    np.testing.assert_allclose(M.apply(params, f, a, table, masks), want, rtol=1e-5, atol=1e-5)
+    masks = jnp.asarray(model.subset_masks(3))
+    want = model.reference_apply(params, f, a, table, masks)
+    np.testing.assert_allclose(model.apply(params, f, a, table, masks), want, rtol=1e-5, atol=1e-5)
     # Heads of the empty subset ignore the actions; the joint head does not.
     other = (a + 1) % 5
-    got = M.apply(params, f, other, table, masks)
+    got = model.apply(params, f, other, table, masks)
     np.testing.assert_allclose(got[0], want[0], rtol=1e-5, atol=1e-5)
     assert not np.allclose(got[-1], want[-1])
     # Only each head's own agents have kernels (3 * 2**2 pairs), and selected heads give their rows.
     assert params["action_kernel"].shape == (12, 16, 32)
     heads = (6, 0, 5)
-    np.testing.assert_allclose(M.apply(M.select(params, heads), f, a, table, M.subset_masks(3)[list(heads)]),
-                               np.asarray(want)[list(heads)], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        model.apply(model.select(params, heads), f, a, table, model.subset_masks(3)[list(heads)]),
+        np.asarray(want)[list(heads)], rtol=1e-5, atol=1e-5)
 
 
 def test_fused_kernel_gives_the_autodiff_loss_and_gradients():
@@ -108,31 +107,31 @@ def test_fused_kernel_gives_the_autodiff_loss_and_gradients():
     from readjax.critic import fused_heads
     from readjax.critic.train import TrainState, fused_loss_grads, init, make_train_chunk
     rng = np.random.default_rng(1)
-    params = M.init_params(3, 20, 16, M.ModelConfig(hidden=32), seed=4)
+    params = model.init_params(3, 20, 16, model.ModelConfig(hidden=32), seed=4)
     params["bias"] = params["bias"] + 0.1 * jnp.asarray(rng.normal(size=params["bias"].shape), jnp.float32)
     f = jnp.asarray(rng.normal(size=(16, 20)), jnp.float32)
     a = jnp.asarray(rng.integers(0, 5, (16, 3)), jnp.int32)
     y = jnp.asarray(rng.normal(size=16), jnp.float32)
     table = jnp.asarray(rng.normal(size=(3, 5, 16)), jnp.float32)
-    masks = M.subset_masks(3)
+    masks = model.subset_masks(3)
 
     def loss(p):
-        per_head = jnp.mean((M.apply(p, f, a, table, masks) - y[None]) ** 2, axis=1)
+        per_head = jnp.mean((model.apply(p, f, a, table, masks) - y[None]) ** 2, axis=1)
         return per_head.sum(), per_head
 
     (_, want_loss), want = jax.value_and_grad(loss, has_aux=True)(params)
-    got_loss, got = fused_loss_grads(params, M.first_layer_input(f, a, table), y, table, masks, interpret=True)
+    got_loss, got = fused_loss_grads(params, model.first_layer_input(f, a, table), y, table, masks, interpret=True)
     np.testing.assert_allclose(got_loss, want_loss, rtol=1e-5, atol=1e-6)
     assert jax.tree.structure(got) == jax.tree.structure(want)
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         assert g.shape == w.shape and np.abs(np.asarray(w)).max() > 0
         np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-6)
     assert fused_heads.supported(params, 16) and not fused_heads.supported(params, 24)
-    assert not fused_heads.supported(M.init_params(3, 20, 16, M.ModelConfig(hidden=32, depth=2)), 16)
+    assert not fused_heads.supported(model.init_params(3, 20, 16, model.ModelConfig(hidden=32, depth=2)), 16)
 
     data = {"features": f, "actions": a, "ret": y}
     cfg = TrainConfig(batch=16, steps=20)
-    tx, state = init(3, 20, 16, M.ModelConfig(hidden=32), cfg)
+    tx, state = init(3, 20, 16, model.ModelConfig(hidden=32), cfg)
     copy = TrainState(*jax.tree.map(jnp.copy, (state.params, state.opt_state, state.key, state.step)))
     plain = make_train_chunk(tx, masks, table, data, cfg)(state, 5)          # donates `state`
     fused = make_train_chunk(tx, masks, table, data, cfg, fused=True, interpret=True)(copy, 5)
@@ -143,12 +142,12 @@ def test_fused_kernel_gives_the_autodiff_loss_and_gradients():
 def tiny_critic():
     """A critic trained on the tiny game under the uniform random behaviour (shared by the checks below)."""
     env = TinyGame()
-    data = C.collect(env, jax.random.key(0), 6000, C.CollectConfig(behavior="random", random_start=0.0,
-                                                                   explore=0.0, gamma=GAMMA))
+    data = collect.collect(env, jax.random.key(0), 6000, collect.CollectConfig(behavior="random", random_start=0.0,
+                                                                               explore=0.0, gamma=GAMMA))
     early = (np.arange(len(data)) % HORIZON) < USED_STEPS     # drop truncated returns near the end
     data = data._subset(early)
     table = text_encoder.action_table(env)
-    params, metrics = fit(data, table, M.ModelConfig(hidden=128), TrainConfig(steps=6000, chunk=3000,
+    params, metrics = fit(data, table, model.ModelConfig(hidden=128), TrainConfig(steps=6000, chunk=3000,
                                     batch=256, held_out=0.1), out=_tmpdir(), progress=False)
     return Critic(env, params, table, GAMMA), metrics
 
@@ -208,14 +207,14 @@ def test_batched_scores_match_single_scores(tiny_critic):
 
 
 def test_training_resumes_exactly_where_it_stopped(tmp_path, cramped):
-    data = C.collect(cramped.env, jax.random.key(2), 32, C.CollectConfig(behavior="random"))
+    data = collect.collect(cramped.env, jax.random.key(2), 32, collect.CollectConfig(behavior="random"))
     table = np.random.default_rng(0).normal(size=(2, 6, 8)).astype(np.float32)
-    small = M.ModelConfig(hidden=16)
+    small = model.ModelConfig(hidden=16)
     cfg = TrainConfig(steps=40, chunk=20)
     straight, _ = fit(data, table, small, cfg, tmp_path / "a", progress=False)
-    assert T._Checkpoints(tmp_path / "a").mngr.all_steps() == [40]      # within checkpoint_seconds: at the end only
+    assert checkpoint.TrainCheckpoints(tmp_path / "a").all_steps() == [40]  # within checkpoint_seconds: at the end only
     fit(data, table, small, dataclasses.replace(cfg, checkpoint_seconds=0), tmp_path / "every", progress=False)
-    assert T._Checkpoints(tmp_path / "every").mngr.all_steps() == [20, 40]
+    assert checkpoint.TrainCheckpoints(tmp_path / "every").all_steps() == [20, 40]
 
     def killed_after_first_chunk(_):
         raise KeyboardInterrupt   # a stop after the first chunk: its state is saved on the way out

@@ -9,8 +9,7 @@ import readjax.envs
 from overcooked_reference import reference_mdp, to_reference
 from readjax.envs import rollout
 from readjax.envs.gif import write_gif
-from readjax.envs.overcooked import env as E
-from readjax.envs.overcooked import layouts as L
+from readjax.envs.overcooked import Overcooked, core, layouts
 
 
 def test_registry_names_and_unknown_task():
@@ -33,11 +32,11 @@ def test_paper_defaults_and_overrides():
 
 
 def test_layouts_match_overcooked_ai():
-    for name, lay in L.LAYOUTS.items():
+    for name, lay in layouts.LAYOUTS.items():
         mdp = reference_mdp(readjax.envs.make(f"overcooked/{name}"))
         assert [lay.xy(c) for c in lay.start_cells] == list(mdp.start_player_positions)
         ref_terrain = ["".join(row) for row in mdp.terrain_mtx]
-        ours = ["".join(L.TERRAIN_TO_CHAR[int(t)] for t in lay.terrain[y * lay.width:(y + 1) * lay.width])
+        ours = ["".join(layouts.TERRAIN_TO_CHAR[int(t)] for t in lay.terrain[y * lay.width:(y + 1) * lay.width])
                 for y in range(lay.height)]
         assert ours == ref_terrain
     # Every player starts facing north, as in overcooked_ai's standard start state.
@@ -47,10 +46,10 @@ def test_layouts_match_overcooked_ai():
 def test_layout_parser_rejects_bad_grids():
     for grid, msg in [("XXXX\nX1OX\nXPSX", "dish"), ("XPXXX\nX1OX\nXDSX", "ragged"), ("XP X\nX1OX\nXDSX", "border"),
                       ("XPDX\nX2OX\nXXSX", "numbered"), ("XPDQ\nX1OX\nXXSX", "invalid character")]:
-        with pytest.raises(L.LayoutError, match=msg):
-            L.Layout.from_grid(grid)
-    lay = L.Layout.from_grid("XPDX\nX12X\nXOSX", name="tiny")
-    env = E.Overcooked(lay, E.OvercookedParams(horizon=10))
+        with pytest.raises(layouts.LayoutError, match=msg):
+            layouts.Layout.from_grid(grid)
+    lay = layouts.Layout.from_grid("XPDX\nX12X\nXOSX", name="tiny")
+    env = Overcooked(lay, core.OvercookedParams(horizon=10))
     assert env.n_agents == 2 and env.reset().pos.tolist() == [5, 6]
 
 
@@ -86,19 +85,19 @@ def test_reset_random_states_are_legal_and_varied(compiled):
         s = jax.tree.map(lambda x: x[k], states)
         assert len(set(s.pos.tolist())) == env.n_agents
         assert all(comp[c] == comp[lay.start_cells[i]] for i, c in enumerate(s.pos))
-        not_holdable = (lay.terrain != L.COUNTER) & (lay.terrain != L.POT)
+        not_holdable = (lay.terrain != layouts.COUNTER) & (lay.terrain != layouts.POT)
         assert not s.objects[not_holdable].any()
-        pots = lay.terrain == L.POT
-        assert np.all(E.is_soup(s.objects[pots]) | (s.objects[pots] == 0))
+        pots = lay.terrain == layouts.POT
+        assert np.all(core.is_soup(s.objects[pots]) | (s.objects[pots] == 0))
         assert np.all((s.cook_tick[~pots] == -1)) and np.all(s.cook_tick <= env.params.cook_time)
-        assert np.all((s.cook_tick[pots] == -1) | E.is_soup(s.objects[pots]))
+        assert np.all((s.cook_tick[pots] == -1) | core.is_soup(s.objects[pots]))
         mdp._check_valid_state(to_reference(env, mdp, s))   # overcooked_ai's own legality check
     # Varied, and covering what the expert never starts from.
     assert len({(tuple(p), tuple(o)) for p, o in zip(states.pos, states.objects)}) > 150
-    assert (states.held == E.DISH).any() and E.is_soup(states.held).any() and (states.held == E.ONION).any()
-    pots = lay.terrain == L.POT
+    assert (states.held == core.DISH).any() and core.is_soup(states.held).any() and (states.held == core.ONION).any()
+    pots = lay.terrain == layouts.POT
     assert (states.cook_tick[:, pots] >= env.params.cook_time).any() and (states.cook_tick[:, pots] == 1).any()
-    assert (states.objects[:, lay.terrain == L.COUNTER] != 0).any()
+    assert (states.objects[:, lay.terrain == layouts.COUNTER] != 0).any()
 
 
 def _state(env, cells_dirs, held=(0, 0), objects=None, ticks=None):
@@ -115,23 +114,23 @@ def test_verify_reports_what_fails(cramped):
     N, S, Ea, W, STAY, I = range(6)
     s = env.reset()   # Agent0 at (1,2) facing north (floor), Agent1 at (3,1) facing north (counter)
     # Agent0 turns to face the counter to its west (an effect); Agent1 already faces its counter.
-    assert verify(s, jnp.array([W, N])).tolist() == [E.OK, E.BLOCKED]
-    assert verify(s, jnp.array([I, I])).tolist() == [E.NOTHING_THERE, E.NOTHING_THERE]
-    assert verify(s, jnp.array([N, STAY])).tolist() == [E.OK, E.OK]
+    assert verify(s, jnp.array([W, N])).tolist() == [core.OK, core.BLOCKED]
+    assert verify(s, jnp.array([I, I])).tolist() == [core.NOTHING_THERE, core.NOTHING_THERE]
+    assert verify(s, jnp.array([N, STAY])).tolist() == [core.OK, core.OK]
     # Both step onto (2, 1): neither moves.
     s2 = _state(env, [((1, 1), 0), ((2, 2), 0)])
-    assert verify(s2, jnp.array([Ea, N])).tolist() == [E.COLLISION, E.COLLISION]
+    assert verify(s2, jnp.array([Ea, N])).tolist() == [core.COLLISION, core.COLLISION]
     # Full hands at a dispenser; onion into a full pot; dish at a pot that is not ready; serving a non-soup.
     objects = np.zeros(20, np.int32)
-    objects[2] = E.soup_code(2)
+    objects[2] = core.soup_code(2)
     ticks = np.full(20, -1, np.int32)
     ticks[2] = 1
-    s3 = _state(env, [((1, 1), 3), ((2, 1), 0)], held=(E.ONION, E.DISH), objects=objects, ticks=ticks)
-    assert verify(s3, jnp.array([I, I])).tolist() == [E.HANDS_FULL, E.SOUP_NOT_READY]
-    s4 = _state(env, [((1, 1), 3), ((2, 1), 0)], held=(E.EMPTY, E.ONION), objects=objects, ticks=ticks)
-    assert verify(s4, jnp.array([I, I])).tolist() == [E.OK, E.POT_FULL]
-    s5 = _state(env, [((3, 2), 1), ((1, 2), 1)], held=(E.ONION, E.DISH))
-    assert verify(s5, jnp.array([I, I])).tolist() == [E.WRONG_ITEM, E.HANDS_FULL]
+    s3 = _state(env, [((1, 1), 3), ((2, 1), 0)], held=(core.ONION, core.DISH), objects=objects, ticks=ticks)
+    assert verify(s3, jnp.array([I, I])).tolist() == [core.HANDS_FULL, core.SOUP_NOT_READY]
+    s4 = _state(env, [((1, 1), 3), ((2, 1), 0)], held=(core.EMPTY, core.ONION), objects=objects, ticks=ticks)
+    assert verify(s4, jnp.array([I, I])).tolist() == [core.OK, core.POT_FULL]
+    s5 = _state(env, [((3, 2), 1), ((1, 2), 1)], held=(core.ONION, core.DISH))
+    assert verify(s5, jnp.array([I, I])).tolist() == [core.WRONG_ITEM, core.HANDS_FULL]
     text = env.violation_text(verify(s5, jnp.array([I, I])), [I, I])
     assert text[0].startswith("Agent0's action interact fails") and "cannot be used" in text[0]
     assert "hands are full" in text[1]
@@ -149,7 +148,7 @@ def test_failed_actions_change_nothing_but_orientation(cramped):
 def test_stay_is_a_no_op_with_zero_reward(compiled):
     env = compiled.env
     s = compiled.reset_random(jax.random.key(4))
-    s2, r, _, info = compiled.step(s, jnp.array([E.STAY, E.STAY]))
+    s2, r, _, info = compiled.step(s, jnp.array([core.STAY, core.STAY]))
     for f in ("pos", "dir", "held", "objects"):
         assert np.array_equal(np.asarray(getattr(s, f)), np.asarray(getattr(s2, f)))
     assert float(r) == 0.0 and float(np.abs(info["shaped_reward"]).sum()) == 0.0

@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 import readjax.envs
-from readjax.critic import collect as C
-from readjax.critic import text_encoder
+from readjax.critic import collect, text_encoder
 from readjax.critic.model import ModelConfig
 from readjax.critic.score import Critic
 from readjax.critic.train import TrainConfig, fit
@@ -27,8 +26,8 @@ TASK = "overcooked/cramped_room"
 def critic(tmp_path_factory):
     """A small critic on expert data (the paper's Overcooked setting), trained here."""
     env = readjax.envs.make(TASK)
-    cfg = C.CollectConfig(behavior="expert")
-    data = C.collect(env, jax.random.key(0), 6000, cfg)
+    cfg = collect.CollectConfig(behavior="expert")
+    data = collect.collect(env, jax.random.key(0), 6000, cfg)
     table = text_encoder.action_table(env)
     params, _ = fit(data, table, ModelConfig(), TrainConfig(steps=3000, chunk=1500, batch=256),
                     tmp_path_factory.mktemp("critic"), progress=False)

@@ -17,7 +17,7 @@ from readjax.critic.train import TrainConfig, fit
 from readjax.planning import episode, methods, prompts
 from readjax.planning.llm import make as make_llm
 from readjax.planning.llm.base import Completion
-from readjax.planning.planner import PlannerConfig
+from readjax.planning.planner import PlannerConfig, Query
 
 TASK = "sort/sort2"    # two joint steps from every start
 
@@ -86,9 +86,10 @@ def test_a_perfect_oracle_solves_sort_in_the_fewest_steps(env):
 
 def test_parse_errors_of_multi_word_actions_are_fed_back(env, central_episodes):
     planner = methods.make("central", env, make_llm("noisy-oracle:eps=0"))
-    log = [{}]
-    joint, fb = planner.read(log, Completion("NAME Alice ACTION PICK blue_square PLACE panel9\n"
+    query = Query.from_completion(Completion("NAME Alice ACTION PICK blue_square PLACE panel9\n"
                                              "NAME Bob ACTION WAIT\nNAME Chad ACTION WAIT\n"))
+    joint, fb = planner.parse_answer(query)
+    log = [query.to_json()]        # the query's episodes.jsonl record
     assert joint is None and fb.startswith("[Format Feedback]") and "unknown object 'panel9'" in fb
     assert "panel9" in log[0]["parse_error"]
     # In the sloppy oracle's episodes every unreadable answer got the format feedback, and failed checks RoCo's.

@@ -15,6 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from readjax.envs.base import TaskProfile
+
 GAMMA, HORIZON, USED_STEPS = 0.5, 24, 12
 
 
@@ -35,6 +37,7 @@ class TinyGame:
     n_agents = 2
     wait_action = 0
     params = TinyParams()
+    profile = TaskProfile(family="tiny", rules="Match the colour, {agents}.", action_help="", threshold=0.0)
 
     def action_names(self, agent=0):
         return ("wait", "pick red", "pick green", "pick blue")

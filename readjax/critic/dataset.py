@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from readjax.envs.rollout import returns_to_go
+
 
 class DatasetError(ValueError):
     """A dataset file that is missing, malformed or does not match the task."""
@@ -119,16 +121,4 @@ class Dataset:
         meta = dict(task=task, behavior="logged", source=str(path), gamma=gamma, reward_scale=reward_scale,
                     episodes=n_eps, steps=int(len(reward)))
         return cls(np.concatenate(feats), np.concatenate(acts), reward, done,
-                   returns_to_go(reward, done, gamma), np.concatenate(eps), meta)
-
-
-def returns_to_go(reward: np.ndarray, done: np.ndarray, gamma: float) -> np.ndarray:
-    """Discounted Monte-Carlo return from each step to the end of its episode (flat, episodes in order)."""
-    out = np.zeros_like(reward, dtype=np.float32)
-    acc = 0.0
-    for t in range(len(reward) - 1, -1, -1):
-        if done[t]:
-            acc = 0.0
-        acc = reward[t] + gamma * acc
-        out[t] = acc
-    return out
+                   np.asarray(returns_to_go(reward, done, gamma)), np.concatenate(eps), meta)

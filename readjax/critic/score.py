@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import readjax.envs
-from readjax.critic import model as M
+from readjax.critic import checkpoint, model
 from readjax.envs.base import Task
 
 
@@ -34,18 +34,19 @@ class Critic:
         self.gamma = float(gamma)
         self.meta = meta or {}
         self.n_agents = env.n_agents
-        self.masks = M.subset_masks(self.n_agents)      # numpy: `apply` reads the heads' pairs from it
+        self.masks = model.subset_masks(self.n_agents)   # numpy: `apply` reads the heads' pairs from it
         self.wait = jnp.full((self.n_agents,), env.wait_action, jnp.int32)
         self.order = tuple(range(self.n_agents))   # the env's planning order
         # Every head's first-layer kernel, once: the scores below only slice it (the params are fixed).
-        self.kernel = jax.jit(lambda p, t: M.first_layer_kernel(p, t, self.masks))(params, self.table)
+        self.kernel = jax.jit(lambda p, t: model.first_layer_kernel(p, t, self.masks))(params, self.table)
 
     # ---------------------------------------------------------------- core
     def _q(self, params, kernel, heads: tuple[int, ...], features, actions):
         """(len(heads), B) values of the given heads, from `self.kernel` (passed as `kernel`)."""
         hidden = params["bias"].shape[-1]
         cols = kernel.reshape(kernel.shape[0], -1, hidden)[:, np.array(heads)].reshape(kernel.shape[0], -1)
-        return M.heads_forward(M.select(params, heads), cols, M.first_layer_input(features, actions, self.table))
+        return model.heads_forward(model.select(params, heads), cols,
+                                   model.first_layer_input(features, actions, self.table))
 
     # The jitted scores take the params as an argument: closed over, XLA would constant-fold them.
     @functools.partial(jax.jit, static_argnums=0)
@@ -61,7 +62,7 @@ class Critic:
     def _local(self, params, kernel, state, prefix, order, actions):
         i = prefix.shape[0]
         agent = order[i]
-        before = M.subset_index(order[:i])
+        before = model.subset_index(order[:i])
         after = before | (1 << agent)
         k = actions.shape[0]
         feats = self.env.features(state)
@@ -105,15 +106,11 @@ class Critic:
 
 def save(directory: str | os.PathLike, params, table: np.ndarray, meta: dict) -> None:
     """The scoring bundle beside the training checkpoints: final params, the embedding table, meta."""
-    import orbax.checkpoint as ocp
-    from readjax.critic.train import string_keys
-
     d = Path(directory).absolute()
     d.mkdir(parents=True, exist_ok=True)
     np.save(d / "action_embeddings.npy", np.asarray(table))
     (d / "critic.json").write_text(json.dumps(meta, indent=2))
-    with ocp.StandardCheckpointer() as ck:
-        ck.save(d / "params", string_keys(jax.device_get(params)), force=True)
+    checkpoint.save_params(d / "params", params)
 
 
 class CriticMismatch(ValueError):
@@ -157,17 +154,12 @@ def load(directory: str | os.PathLike, env: Task | None = None) -> Critic:
     With `env`, the critic scores that task object (the planner's own, so both share its compiled
     functions) after checking that it is the task the critic was trained on (CriticMismatch says
     which field differs); without, the task is made from critic.json."""
-    import orbax.checkpoint as ocp
-    from readjax.critic.train import integer_keys, string_keys
-
     d = Path(directory).absolute()
     meta = read_meta(directory)
     if env is None:
         env = readjax.envs.make(meta["task"], **meta.get("env_params", {}))
     check_task(meta, env, f"the critic in {directory}")
     table = np.load(d / "action_embeddings.npy")
-    template = M.init_params(env.n_agents, meta["feature_dim"], table.shape[-1], M.ModelConfig(**meta["model"]))
-    with ocp.StandardCheckpointer() as ck:
-        target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), string_keys(template))
-        params = integer_keys(ck.restore(d / "params", target))
-    return Critic(env, params, table, meta["gamma"], meta)
+    template = model.init_params(env.n_agents, meta["feature_dim"], table.shape[-1],
+                                 model.ModelConfig(**meta["model"]))
+    return Critic(env, checkpoint.load_params(d / "params", template), table, meta["gamma"], meta)

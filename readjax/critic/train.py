@@ -21,8 +21,8 @@ import numpy as np
 import optax
 from flax import struct
 
-from readjax.critic import fused_heads as FH
-from readjax.critic import model as M
+from readjax.critic import fused_heads, model
+from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.dataset import Dataset
 
 
@@ -48,10 +48,9 @@ class TrainState:
     step: jax.Array
 
 
-# Measured (docs/benchmarks.md): on GPUs, unrolling 16 steps per scan-loop iteration is faster; on the CPU
-# it is slower. Adam runs per parameter leaf on both (with the one-GEMM first layer, Adam on one
-# flattened vector was slower on the GPU too: 21.3k vs 31.9k steps/s on an H200, 19.0k vs 30.3-30.6k
-# in one H100 run, though 30.2k vs 29.5k in another).
+# On GPUs, unrolling 16 steps per scan-loop iteration is faster; on the CPU it is slower. Adam runs
+# per parameter leaf on both (with the one-GEMM first layer, Adam on one flattened vector was mostly
+# slower on the GPU too). Measurements: docs/benchmarks.md, "Critic training and collection".
 GPU_UNROLL, CPU_UNROLL = 16, 1
 
 
@@ -70,7 +69,7 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
     of `fused_heads` instead of autodiff (GPUs; `interpret` runs that kernel on the CPU)."""
     n = data["ret"].shape[0]
     if apply is None:
-        arrays = jnp.concatenate([M.first_layer_input(data["features"], data["actions"], table),
+        arrays = jnp.concatenate([model.first_layer_input(data["features"], data["actions"], table),
                                   data["ret"][:, None]], 1)
 
         def batch(rows, idx):
@@ -78,7 +77,7 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
             return r[:, :-1], r[:, -1]
 
         def forward(params, x):
-            return M.heads_forward(params, M.first_layer_kernel(params, table, masks), x)
+            return model.heads_forward(params, model.first_layer_kernel(params, table, masks), x)
     else:
         if fused:
             raise ValueError("the fused kernel computes readjax's own forward; it takes no `apply`")
@@ -96,7 +95,7 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
 
     def loss_grads(params, x, ret):
         if fused:
-            if not FH.supported(params, cfg.batch):
+            if not fused_heads.supported(params, cfg.batch):
                 raise ValueError("the fused kernel needs one hidden layer and power-of-two batch and hidden "
                                  f"sizes >= 16; got batch {cfg.batch}, hidden {params['bias'].shape[-1]}")
             return fused_loss_grads(params, x, ret, table, masks, interpret)
@@ -117,8 +116,9 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
         state, losses = jax.lax.scan(one_step, state.replace(key=key), idx, unroll=unroll)
         return state, losses
 
-    # The data is an argument, not a closed-over constant: XLA would fold a constant into the program
-    # (a 2M-row dataset compiled in 24 s instead of 3 s on the CPU).
+    # The data is an argument, not a closed-over constant: XLA would fold a constant into the program,
+    # and the compile time grows with the dataset (docs/benchmarks.md: "The H100, the one-GEMM first
+    # layer and the fused kernel").
     jitted = jax.jit(chunk, static_argnums=2, donate_argnums=0)
     return lambda state, steps: jitted(state, arrays, steps)
 
@@ -127,23 +127,23 @@ def fused_loss_grads(params, x, ret, table, masks, interpret: bool = False):
     """(per-head MSE, gradients) of one batch with first-layer input x (`model.first_layer_input`):
     the heads' MLPs forward and backward in one Pallas kernel (`fused_heads`), the chain rule through
     `model.first_layer_kernel` by `jax.vjp`."""
-    pad = FH.padded(x.shape[1]) - x.shape[1]
+    pad = fused_heads.padded(x.shape[1]) - x.shape[1]
     x = jnp.pad(x, ((0, 0), (0, pad)))
 
     def kernel(state_kernel, action_kernel):
         p = {**params, "state_kernel": state_kernel, "action_kernel": action_kernel}
-        return jnp.pad(M.first_layer_kernel(p, table, masks), ((0, pad), (0, 0)))
+        return jnp.pad(model.first_layer_kernel(p, table, masks), ((0, pad), (0, 0)))
 
     k, back = jax.vjp(kernel, params["state_kernel"], params["action_kernel"])
-    per_head, (dk, db, dwo, dbo) = FH.heads_loss_grads(x, k, params["bias"], params["out"]["kernel"],
+    per_head, (dk, db, dwo, dbo) = fused_heads.heads_loss_grads(x, k, params["bias"], params["out"]["kernel"],
                                                        params["out"]["bias"], ret, interpret=interpret)
     d_state, d_action = back(dk)
     return per_head, {**params, "state_kernel": d_state, "action_kernel": d_action, "bias": db,
                       "out": {"kernel": dwo, "bias": dbo}}
 
 
-def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: M.ModelConfig, cfg: TrainConfig):
-    params = M.init_params(n_agents, feature_dim, embed_dim, model_cfg, seed=cfg.seed)
+def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: model.ModelConfig, cfg: TrainConfig):
+    params = model.init_params(n_agents, feature_dim, embed_dim, model_cfg, seed=cfg.seed)
     if cfg.lr_schedule not in ("constant", "cosine"):
         raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {cfg.lr_schedule!r}")
     lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps) if cfg.lr_schedule == "cosine" else cfg.lr
@@ -155,7 +155,7 @@ def evaluate(params, masks, table, data: Dataset, chunk: int = 4096) -> dict[str
     """Per-head MSE and R^2 of the returns on `data`."""
     @jax.jit
     def predict(params, f, a):       # params as an argument: closed over, XLA would constant-fold them
-        return M.apply(params, f, a, table, masks)
+        return model.apply(params, f, a, table, masks)
 
     preds = np.concatenate([np.asarray(predict(params, data.features[i:i + chunk], data.actions[i:i + chunk]))
                             for i in range(0, len(data), chunk)], axis=1)
@@ -165,57 +165,16 @@ def evaluate(params, masks, table, data: Dataset, chunk: int = 4096) -> dict[str
     return {"mse": mse.tolist(), "r2": (1.0 - mse / var).tolist()}
 
 
-class _Checkpoints:
-    """Orbax checkpoints of the train state (params, optimizer, key, step) under `dir/checkpoints`."""
-
-    def __init__(self, directory: str | os.PathLike):
-        import orbax.checkpoint as ocp
-        self._ocp = ocp
-        self.mngr = ocp.CheckpointManager(Path(directory).absolute() / "checkpoints",
-                                          options=ocp.CheckpointManagerOptions(max_to_keep=2))
-
-    @staticmethod
-    def _to_tree(state: TrainState):
-        return {"params": string_keys(state.params), "opt_state": state.opt_state,
-                "key": jax.random.key_data(state.key), "step": state.step}
-
-    def save(self, state: TrainState) -> None:
-        self.mngr.save(int(state.step), args=self._ocp.args.StandardSave(self._to_tree(state)))
-        self.mngr.wait_until_finished()
-
-    def latest(self) -> int | None:
-        return self.mngr.latest_step()
-
-    def restore(self, template: TrainState) -> TrainState:
-        target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), self._to_tree(template))
-        tree = self.mngr.restore(self.latest(), args=self._ocp.args.StandardRestore(target))
-        return TrainState(integer_keys(tree["params"]), tree["opt_state"], jax.random.wrap_key_data(tree["key"]),
-                          tree["step"])
-
-    def close(self):
-        self.mngr.close()
-
-
-def string_keys(tree):
-    """Orbax wants string keys; NNX pure dicts of layer lists use ints."""
-    return {str(k): string_keys(v) for k, v in tree.items()} if isinstance(tree, dict) else tree
-
-
-def integer_keys(tree):
-    return {(int(k) if isinstance(k, str) and k.isdigit() else k): integer_keys(v) for k, v in tree.items()} \
-        if isinstance(tree, dict) else tree
-
-
-def fit(data: Dataset, table: np.ndarray, model_cfg: M.ModelConfig, cfg: TrainConfig, out: str | os.PathLike,
+def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, out: str | os.PathLike,
         log: Callable[[dict], None] | None = None, progress: bool = True):
     """Train on `data` (split by episode), checkpointing into `out`; resumes a stopped run.
 
     Returns (params, metrics) where metrics hold the held-out per-head MSE / R^2."""
     train_set, test_set = data.split(cfg.held_out, seed=cfg.seed)
     n_agents = data.actions.shape[1]
-    masks = M.subset_masks(n_agents)
+    masks = model.subset_masks(n_agents)
     tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg)
-    ckpt = _Checkpoints(out)
+    ckpt = TrainCheckpoints(out)
     if ckpt.latest() is not None:
         state = ckpt.restore(state)
     start = int(state.step)
@@ -232,7 +191,8 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: M.ModelConfig, cfg: TrainCo
             state, loss = run(state, steps)
             loss = float(jnp.mean(loss[-min(steps, 1000):]))
             losses.append(loss)
-            # A synchronous save costs ~0.2 s, several chunks' worth on a GPU: save on a wall-clock interval.
+            # A synchronous save costs several chunks' worth on a GPU (docs/benchmarks.md): save on a
+            # wall-clock interval.
             if time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps:
                 ckpt.save(state)
                 saved_step, saved_at = int(state.step), time.perf_counter()

@@ -1,7 +1,14 @@
-"""Batched episodes of any env under a jittable policy: `lax.scan` over the horizon, `vmap` over episodes.
+"""The one episode engine, `runner(env, policy)(starts)`: batches of episodes of a policy from given
+start states, on the device (`jit` + `vmap` over episodes + `lax.scan` over the steps) or on the host
+(one environment at a time with `compiled(env).step_one`), as `readjax.envs.compiled.host_stepping`
+decides; either way the result is the same `Transition` record. Plus the policies every caller
+shares (uniform random, expert), the discounted returns-to-go, and `episodes` (per-episode
+success, length and return).
 
-A policy is ``policy(key, state) -> joint_action``. Steps after an episode's end are still
-computed (that is what keeps the scan static) but masked out of every statistic.
+A policy is ``policy(key, state) -> joint_action``. An episode may take one given joint action at
+one given step instead of the policy's (`Starts.forced_step` / `forced_action`): the critic's
+exploring starts and its Monte-Carlo Q(s, a) estimates both do. Every episode runs all the steps
+of its keys (that keeps the scan static); steps after its end are marked invalid.
 """
 
 from __future__ import annotations
@@ -10,9 +17,144 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
+from readjax.envs.base import Task
+from readjax.envs.compiled import compiled, host_stepping
+
 Policy = Callable[[jax.Array, Any], jax.Array]
+
+
+@struct.dataclass
+class Transition:
+    """Per-step records, (episodes, steps, ...) arrays. On invalid steps (after the episode's end)
+    reward is 0, done is True, valid and success are False, and the other fields are unspecified."""
+
+    action: Any           # (..., n_agents) the joint action taken
+    reward: Any           # (...,) the env's reward (unscaled)
+    done: Any             # (...,) bool: the episode has ended by the end of this step
+    valid: Any            # (...,) bool: the step was taken before the episode's end
+    success: Any          # (...,) bool: the env's info["success"] after this step
+    features: Any = None  # (..., F) env.features of the state the step was taken from, when asked
+    state: Any = None     # the state the step was taken from (a pytree), when asked
+
+
+@struct.dataclass
+class Starts:
+    """A batch of episodes to run: start states, the policy's key of every step (the number of steps
+    is `keys.shape[1]`), and the one joint action each episode takes instead of the policy's at
+    step `forced_step` (none where forced_step >= the number of steps)."""
+
+    state: Any                 # (n, ...) pytree
+    keys: jax.Array            # (n, steps) keys
+    forced_step: jax.Array     # (n,) int32
+    forced_action: jax.Array   # (n, n_agents) int32
+
+    @classmethod
+    def plain(cls, env: Task, state, keys) -> "Starts":
+        """Episodes that follow the policy at every step."""
+        n, steps = keys.shape[:2]
+        return cls(state, keys, jnp.full((n,), steps, jnp.int32), jnp.zeros((n, env.n_agents), jnp.int32))
+
+
+def random_joint_action(env: Task, key, shape: tuple[int, ...] = ()) -> jax.Array:
+    """(*shape, n_agents) actions uniform over each agent's actions."""
+    n_actions = jnp.array([len(env.action_names(i)) for i in range(env.n_agents)])
+    return jnp.floor(jax.random.uniform(key, shape + (env.n_agents,)) * n_actions).astype(jnp.int32)
+
+
+def random_policy(env: Task) -> Policy:
+    """Uniform over each agent's actions."""
+    return lambda key, state: random_joint_action(env, key)
+
+
+def expert_policy(env: Task) -> Policy:
+    return lambda key, state: env.expert(state)
+
+
+@jax.jit
+def returns_to_go(reward, done, gamma):
+    """Discounted returns-to-go along the last (time) axis, restarting after every done step: one
+    batch of episodes (..., steps) or a flat dataset of whole episodes in order. Usable under vmap
+    and jit."""
+    reward = jnp.moveaxis(jnp.asarray(reward, jnp.float32), -1, 0)
+    done = jnp.moveaxis(jnp.asarray(done).astype(jnp.float32), -1, 0)
+
+    def back(g, x):
+        r, d = x
+        g = r + gamma * g * (1.0 - d)
+        return g, g
+
+    _, out = jax.lax.scan(back, jnp.zeros(reward.shape[1:], jnp.float32), (reward, done), reverse=True)
+    return jnp.moveaxis(out, 0, -1)
+
+
+def _run_device(env: Task, policy: Policy, starts: Starts, features: bool, states: bool) -> Transition:
+    """Every episode of `starts` under `vmap`, its steps under `lax.scan` (pure, jittable)."""
+    steps = starts.keys.shape[1]
+
+    def one(start: Starts) -> Transition:
+        def body(carry, x):
+            s, ended = carry
+            k, t = x
+            a = jnp.where(t == start.forced_step, start.forced_action, policy(k, s))
+            s2, r, d, info = env.step(s, a)
+            live = ~ended
+            record = Transition(action=a, reward=jnp.where(live, r, 0.0), done=ended | d, valid=live,
+                                success=live & info["success"], features=env.features(s) if features else None,
+                                state=s if states else None)
+            return (s2, ended | d), record
+
+        _, out = jax.lax.scan(body, (start.state, jnp.array(False)), (start.keys, jnp.arange(steps)))
+        return out
+
+    return jax.vmap(one)(starts)
+
+
+def _run_host(env: Task, act: Callable, starts: Starts, features: bool, states: bool) -> Transition:
+    """The episodes of `starts` one at a time, each step by `compiled(env).step_one` (C MuJoCo for
+    the tasks with a host simulator); `act`, jitted, gives the policy's action (and the features);
+    numpy arrays."""
+    step = compiled(env).step_one
+    n, n_steps = starts.keys.shape[:2]
+    forced_step, forced_action = jax.device_get((starts.forced_step, starts.forced_action))
+    actions = np.zeros((n, n_steps, env.n_agents), np.int32)
+    reward = np.zeros((n, n_steps), np.float32)
+    done = np.ones((n, n_steps), bool)
+    valid = np.zeros((n, n_steps), bool)
+    success = np.zeros((n, n_steps), bool)
+    feats = None
+    trace = jax.tree.map(lambda x: np.zeros((n, n_steps) + x.shape[1:], x.dtype), starts.state) if states else None
+    for e in range(n):
+        s = jax.tree.map(lambda x: x[e], starts.state)
+        for t in range(n_steps):
+            if states:
+                jax.tree.map(lambda buf, x: buf.__setitem__((e, t), np.asarray(x)), trace, s)
+            a, f = act(starts.keys[e, t], s)
+            a = forced_action[e] if t == forced_step[e] else np.asarray(a)
+            if features:
+                if feats is None:
+                    feats = np.zeros((n, n_steps) + f.shape, np.float32)
+                feats[e, t] = f
+            actions[e, t] = a
+            s, r, d, info = step(s, a)
+            reward[e, t], done[e, t], valid[e, t], success[e, t] = float(r), bool(d), True, bool(info["success"])
+            if done[e, t]:
+                break
+    return Transition(action=actions, reward=reward, done=done, valid=valid, success=success, features=feats,
+                      state=trace)
+
+
+def runner(env: Task, policy: Policy, features: bool = True, states: bool = False) -> Callable[[Starts], Transition]:
+    """`run(starts) -> Transition`: the episodes of `starts` under `policy`, recording env.features
+    (`features`) and the states (`states`) of every step. Jitted on the device (vmap over episodes,
+    lax.scan over steps), or one environment at a time on the host where `host_stepping(env)` says
+    so; the same record either way. Made once per policy, it compiles once per batch shape."""
+    if host_stepping(env):
+        act = jax.jit(lambda k, s: (policy(k, s), env.features(s) if features else None))
+        return lambda starts: _run_host(env, act, starts, features, states)
+    return jax.jit(lambda starts: _run_device(env, policy, starts, features, states))
 
 
 @struct.dataclass
@@ -22,43 +164,16 @@ class EpisodeStats:
     ret: jax.Array       # (episodes,) undiscounted team return
 
 
-def random_policy(env) -> Policy:
-    """Uniform over each agent's actions."""
-    n_actions = [len(env.action_names(a)) for a in range(env.n_agents)]
-
-    def policy(key, state):
-        keys = jax.random.split(key, env.n_agents)
-        return jnp.stack([jax.random.randint(k, (), 0, n) for k, n in zip(keys, n_actions)])
-    return policy
-
-
-def expert_policy(env) -> Policy:
-    return lambda key, state: env.expert(state)
-
-
-def episodes(env, policy: Policy, key: jax.Array, n: int, start: str = "reset", trajectory: bool = False):
-    """Run `n` episodes from `env.reset` (start="reset") or `env.reset_random` ("random").
-
-    Returns EpisodeStats, and with `trajectory=True` also (states, actions) stacked over time.
-    """
+def episodes(env: Task, policy: Policy, key: jax.Array, n: int, start: str = "reset") -> EpisodeStats:
+    """`n` episodes of at most the horizon from `env.reset` (start="reset") or `env.reset_random`
+    ("random"). Traceable under an outer `jit` for device-stepped tasks."""
     reset = {"reset": env.reset, "random": env.reset_random}[start]
-    horizon = env.params.horizon
 
-    def one(key):
+    def draw(key):
         k0, k1 = jax.random.split(key)
-        s0 = reset(k0)
+        return reset(k0), jax.random.split(k1, env.params.horizon)
 
-        def body(carry, k):
-            s, done, ok, length, ret = carry
-            a = policy(k, s)
-            s2, r, d, info = env.step(s, a)
-            live = ~done
-            carry = (s2, done | d, ok | (live & info["success"]), length + live, ret + jnp.where(live, r, 0.0))
-            return carry, ((s, a) if trajectory else None)
-
-        init = (s0, jnp.array(False), jnp.array(False), jnp.array(0), jnp.array(0.0))
-        (_, _, ok, length, ret), traj = jax.lax.scan(body, init, jax.random.split(k1, horizon))
-        return EpisodeStats(success=ok, length=length, ret=ret), traj
-
-    stats, traj = jax.vmap(one)(jax.random.split(key, n))
-    return (stats, traj) if trajectory else stats
+    state, keys = jax.vmap(draw)(jax.random.split(key, n))
+    steps = runner(env, policy, features=False)(Starts.plain(env, state, keys))
+    return EpisodeStats(success=jnp.any(steps.success, 1), length=jnp.sum(steps.valid, 1),
+                        ret=jnp.sum(steps.reward, 1))

@@ -28,9 +28,9 @@ from readjax.envs import plan_text
 from readjax.envs.base import TaskProfile
 from readjax.envs.errors import ParseError
 from readjax.envs.rocobench import physics, scene
-from readjax.envs.rocobench.render import import_mujoco
+from readjax.envs.rocobench import render as rendering
 
-mujoco = import_mujoco()
+mujoco = rendering.import_mujoco()
 
 # Violation codes of `verify`, one per agent.
 (OK, CANNOT_DO, UNREACHABLE, COLLISION, NOT_HOLDING, HANDS_FULL, TWO_PUTS, TARGET_PANEL, OCCUPIED,
@@ -134,8 +134,7 @@ class RocoEnv:
         if bool(run):
             record = None
             if frames is not None:
-                from readjax.envs.rocobench.render import render_data
-                record = lambda i, d: frames.append(render_data(self, d)) if i % frame_every == 0 else None
+                record = lambda i, d: frames.append(rendering.render_data(self, d)) if i % frame_every == 0 else None
             t0 = time.perf_counter()
             qpos, qvel = host.run(state.qpos, state.qvel, mocap, eq, on_substep=record)
             if timings is not None:
@@ -232,8 +231,7 @@ class RocoEnv:
     def render(self, state: RocoState, width: int = 480, height: int = 360) -> np.ndarray:
         """An RGB image of the scene from the overview camera (offscreen OpenGL: EGL by default,
         OSMesa with MUJOCO_GL=osmesa). Raises RenderUnavailable with the reason when there is none."""
-        from readjax.envs.rocobench.render import render
-        return render(self, state, width, height)
+        return rendering.render(self, state, width, height)
 
     def mj_data(self, state: RocoState) -> mujoco.MjData:
         """The state as C MuJoCo data (positions computed), for rendering and inspection."""

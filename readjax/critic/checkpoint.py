@@ -1,0 +1,72 @@
+"""The critic's orbax checkpoints: the training state under DIR/checkpoints (what a stopped run
+resumes from) and the final params of the scoring bundle under DIR/params."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+
+
+def string_keys(tree):
+    """Orbax wants string keys; NNX pure dicts of layer lists use ints."""
+    return {str(k): string_keys(v) for k, v in tree.items()} if isinstance(tree, dict) else tree
+
+
+def integer_keys(tree):
+    return {(int(k) if isinstance(k, str) and k.isdigit() else k): integer_keys(v) for k, v in tree.items()} \
+        if isinstance(tree, dict) else tree
+
+
+def _abstract(tree):
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), tree)
+
+
+class TrainCheckpoints:
+    """Orbax checkpoints of a train state (params, optimizer, key, step: `train.TrainState`) under
+    `dir/checkpoints`, the newest two kept."""
+
+    def __init__(self, directory: str | os.PathLike):
+        import orbax.checkpoint as ocp
+        self._ocp = ocp
+        self.mngr = ocp.CheckpointManager(Path(directory).absolute() / "checkpoints",
+                                          options=ocp.CheckpointManagerOptions(max_to_keep=2))
+
+    @staticmethod
+    def _to_tree(state):
+        return {"params": string_keys(state.params), "opt_state": state.opt_state,
+                "key": jax.random.key_data(state.key), "step": state.step}
+
+    def save(self, state) -> None:
+        self.mngr.save(int(state.step), args=self._ocp.args.StandardSave(self._to_tree(state)))
+        self.mngr.wait_until_finished()
+
+    def latest(self) -> int | None:
+        return self.mngr.latest_step()
+
+    def all_steps(self) -> list[int]:
+        return list(self.mngr.all_steps())
+
+    def restore(self, template):
+        """The newest checkpoint, as a state of `template`'s type and shapes."""
+        tree = self.mngr.restore(self.latest(), args=self._ocp.args.StandardRestore(_abstract(self._to_tree(template))))
+        return template.replace(params=integer_keys(tree["params"]), opt_state=tree["opt_state"],
+                                key=jax.random.wrap_key_data(tree["key"]), step=tree["step"])
+
+    def close(self):
+        self.mngr.close()
+
+
+def save_params(path: str | os.PathLike, params) -> None:
+    """`params` (a pytree of arrays) as one orbax checkpoint at `path`, replacing any there."""
+    import orbax.checkpoint as ocp
+    with ocp.StandardCheckpointer() as ck:
+        ck.save(Path(path).absolute(), string_keys(jax.device_get(params)), force=True)
+
+
+def load_params(path: str | os.PathLike, template):
+    """The params saved at `path`, with the structure, shapes and dtypes of `template`."""
+    import orbax.checkpoint as ocp
+    with ocp.StandardCheckpointer() as ck:
+        return integer_keys(ck.restore(Path(path).absolute(), _abstract(string_keys(template))))
