@@ -36,20 +36,23 @@ class EvaluateConfig:
     base_url: Optional[str] = None       # an OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1
     api_key_env: str = "OPENAI_API_KEY"  # the variable holding the key (never logged)
     constrain: str = "none"              # openai: pass the action syntax as vllm guided_regex / llama-cpp grammar
-    temperature: Optional[float] = None  # default: the backend's
-    llm_timeout: float = 60.0            # seconds per server request
-    llm_retries: int = 4                 # retries (exponential backoff) before a query is recorded as failed
+    temperature: Optional[float] = cli.arg(None, lo=0.0, hi=2.0)   # default: the backend's
+    llm_timeout: float = cli.arg(60.0, lo=0.0, lo_open=True)   # seconds per server request
+    llm_retries: int = cli.arg(4, lo=0, hi=20)   # retries (exponential backoff) before a query is recorded as failed
     critic: tuple[str, ...] = ()         # critic directories (experiments.train_critic --out), one per task
-    seeds: int = 10
-    first_seed: int = 0
+    seeds: int = cli.arg(10, lo=1, hi=1_000_000)
+    first_seed: int = cli.arg(0, lo=0)
     out: str = "outputs/eval"
-    disturb_at: Optional[int] = None     # reset the env at this step without telling the planner
-    max_replans: Optional[int] = None    # default: the task's (15; 10 on Sort Cubes)
+    disturb_at: Optional[int] = cli.arg(None, lo=0)   # reset the env at this step without telling the planner
+    max_replans: Optional[int] = cli.arg(None, lo=0, hi=1000)   # default: the task's (15; 10 on Sort Cubes)
     threshold: Optional[float] = None    # ReAd's alpha; default: the task's
-    concurrency: int = 1                 # episodes in flight (server backends)
+    concurrency: int = cli.arg(1, lo=1, hi=256)   # episodes in flight (server backends)
     cache: bool = True
     wandb: str = "disabled"              # online | offline | disabled ($WANDB_MODE wins)
     progress: bool = True
+
+    def __post_init__(self):
+        cli.validate(self)
 
 
 def _key(ep: dict) -> tuple:
@@ -168,4 +171,4 @@ def _wandb(cfg: EvaluateConfig):
 
 
 if __name__ == "__main__":
-    main()
+    cli.guard(main)

@@ -25,6 +25,7 @@ from readjax.critic.collect import Behavior, CollectConfig, collect, reward_scal
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.critic.model import ModelConfig
 from readjax.critic.train import TrainConfig, fit, save_json
+from readjax.errors import UserError
 
 @dataclasses.dataclass(frozen=True)
 class TrainCriticConfig:
@@ -33,31 +34,34 @@ class TrainCriticConfig:
     task: str
     out: str
     behavior: Optional[Behavior] = None  # default: the task profile's (expert on Overcooked, else eps-expert)
-    eps: float = CollectConfig.eps
-    random_start: float = CollectConfig.random_start
-    explore: float = CollectConfig.explore
-    episodes: Optional[int] = None      # default: the task profile's (300,000 on Overcooked, else 2,000)
+    eps: float = cli.arg(CollectConfig.eps, lo=0.0, hi=1.0)
+    random_start: float = cli.arg(CollectConfig.random_start, lo=0.0, hi=1.0)
+    explore: float = cli.arg(CollectConfig.explore, lo=0.0, hi=1.0)
+    episodes: Optional[int] = cli.arg(None, lo=1, hi=100_000_000)   # default: the task profile's (300,000 on Overcooked, else 2,000)
     data: tuple[str, ...] = ()          # .npz datasets or episodes.jsonl logs; no collection then
-    gamma: float = CollectConfig.gamma
-    steps: int = TrainConfig.steps
-    batch: int = TrainConfig.batch
-    lr: float = TrainConfig.lr
+    gamma: float = cli.arg(CollectConfig.gamma, lo=0.0, hi=1.0, lo_open=True)
+    steps: int = cli.arg(TrainConfig.steps, lo=1)
+    batch: int = cli.arg(TrainConfig.batch, lo=1, hi=1_000_000)
+    lr: float = cli.arg(TrainConfig.lr, lo=0.0, lo_open=True, hi=1.0)
     lr_schedule: Literal["constant", "cosine"] = TrainConfig.lr_schedule
-    chunk: int = TrainConfig.chunk
-    checkpoint_seconds: float = TrainConfig.checkpoint_seconds
-    hidden: int = ModelConfig.hidden
-    depth: int = ModelConfig.depth
-    held_out: float = TrainConfig.held_out
+    chunk: int = cli.arg(TrainConfig.chunk, lo=1)
+    checkpoint_seconds: float = cli.arg(TrainConfig.checkpoint_seconds, lo=0.0)
+    hidden: int = cli.arg(ModelConfig.hidden, lo=1, hi=65536)
+    depth: int = cli.arg(ModelConfig.depth, lo=1, hi=16)
+    held_out: float = cli.arg(TrainConfig.held_out, lo=0.0, hi=0.9, lo_open=True)
     fused: bool = TrainConfig.fused     # GPU: all heads' forward + backward in one Pallas kernel
-    seed: int = 0
-    agreement_states: int = 512
-    agreement_rollouts: int = 32
+    seed: int = cli.arg(0, lo=0)
+    agreement_states: int = cli.arg(512, lo=1)
+    agreement_rollouts: int = cli.arg(32, lo=1)
     wandb_mode: Literal["offline", "online", "disabled"] = "offline"   # $WANDB_MODE wins when set
     wandb_project: str = "readjax"
     progress: bool = True
 
+    def __post_init__(self):
+        cli.validate(self)
 
-class ConfigMismatch(ValueError):
+
+class ConfigMismatch(UserError, ValueError):
     pass
 
 
@@ -158,4 +162,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.guard(main)

@@ -17,10 +17,12 @@ from typing import Any
 
 import numpy as np
 
+from readjax.errors import UserError
+
 from readjax.envs.rollout import returns_to_go
 
 
-class DatasetError(ValueError):
+class DatasetError(UserError, ValueError):
     """A dataset file that is missing, malformed or does not match the task."""
 
 

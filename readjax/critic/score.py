@@ -24,6 +24,7 @@ import numpy as np
 import readjax.envs
 from readjax.critic import checkpoint, model
 from readjax.envs.base import Task
+from readjax.errors import UserError
 
 
 class Critic:
@@ -113,7 +114,7 @@ def save(directory: str | os.PathLike, params, table: np.ndarray, meta: dict) ->
     checkpoint.save_params(d / "params", params)
 
 
-class CriticMismatch(ValueError):
+class CriticMismatch(UserError, ValueError):
     """A critic trained on another task, or on the same task with other parameters or actions."""
 
 

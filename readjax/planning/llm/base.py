@@ -15,6 +15,8 @@ import dataclasses
 import re
 from typing import Any, Protocol, Sequence
 
+from readjax.errors import UserError
+
 Message = dict   # {"role": "system" | "user" | "assistant", "content": str}
 
 
@@ -100,5 +102,5 @@ class Backend(Protocol):
                  context: QueryContext | None = None) -> Completion: ...
 
 
-class LLMSpecError(ValueError):
+class LLMSpecError(UserError, ValueError):
     """A --llm spec that names no backend, or a backend that cannot start (with what to do)."""
