@@ -1,5 +1,7 @@
 """Local HTTP servers for the openai backend's tests: a fault server (500, 429, garbage JSON,
-hangs, flaky, 401) and llama-cpp-python's real OpenAI-compatible server running SmolLM2."""
+hangs, flaky, 401, a key echoed in the answer or half of it in a 500 body, a 1 MB answer, a body
+or headers trickled one byte every 0.5 s) and llama-cpp-python's real OpenAI-compatible server
+running SmolLM2."""
 
 from __future__ import annotations
 
@@ -13,6 +15,9 @@ import urllib.request
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 OK_TEXT = "NAME Agent0 ACTION north\nNAME Agent1 ACTION interact\n"
+BIG_CHARS = 1_000_000       # the answer of mode "big"
+TRICKLE_SECONDS = 0.5       # modes "trickle" / "trickle-headers": one byte this often ...
+TRICKLE_BYTES = 16          # ... for this many bytes (8 s), then the rest at once
 
 
 def _ok_body(text=OK_TEXT):
@@ -27,6 +32,7 @@ class FaultServer:
     def __init__(self):
         self.hits: dict[str, int] = {}
         self.headers_seen: list[str] = []
+        self.cut: dict[str, int] = {}      # trickled answers the client hung up on, by mode
         server = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -39,6 +45,17 @@ class FaultServer:
                 server.headers_seen.append(self.headers.get("Authorization", ""))
                 self.rfile.read(int(self.headers.get("Content-Length", 0)))
                 auth = self.headers.get("Authorization", "")
+                key = auth.removeprefix("Bearer ")
+                if mode == "echo":          # a debugging proxy that hands the key back inside the answer
+                    return self._send(200, _ok_body(OK_TEXT + f"(debug: you sent {auth!r}, key={key})\n"))
+                if mode == "500-partial":   # an error body quoting all but the last 2 characters of the key
+                    return self._send(500, {"error": {"message": f"invalid key {key[:-2]}.."}})
+                if mode == "big":
+                    return self._send(200, _ok_body(OK_TEXT + "x" * (BIG_CHARS - len(OK_TEXT))))
+                if mode == "huge":          # a body past any limit (9 MB)
+                    return self._send(200, _ok_body(OK_TEXT + "x" * 9_000_000))
+                if mode in ("trickle", "trickle-headers"):
+                    return self._trickle(mode, _ok_body(), headers=mode == "trickle-headers")
                 if mode == "hang":
                     time.sleep(3)
                     return self._send(200, _ok_body())
@@ -50,6 +67,22 @@ class FaultServer:
                     # A hostile server echoing the caller's key: the backend must not repeat it.
                     return self._send(int(mode), {"error": {"message": f"fault, your key was {auth}"}})
                 return self._send(200, _ok_body())
+
+            def _trickle(self, mode, body, headers):
+                """Every byte arrives well within any per-read timeout, the whole takes 8 s."""
+                data = json.dumps(body).encode()
+                head = (f"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\n"
+                        f"Content-Length: {len(data)}\r\n\r\n").encode()
+                wire, start = head + data, 0 if headers else len(head)
+                try:
+                    self.wfile.write(wire[:start])
+                    for i in range(start, start + TRICKLE_BYTES):
+                        self.wfile.write(wire[i:i + 1])
+                        time.sleep(TRICKLE_SECONDS)
+                    self.wfile.write(wire[start + TRICKLE_BYTES:])
+                except (BrokenPipeError, ConnectionResetError):
+                    server.cut[mode] = server.cut.get(mode, 0) + 1
+                self.close_connection = True
 
             def _send(self, code, body, raw=False):
                 data = body if raw else json.dumps(body).encode()

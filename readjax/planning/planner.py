@@ -43,8 +43,9 @@ class PlannerConfig:
 @dataclasses.dataclass
 class Query:
     """One LLM request of a step, as `episodes.jsonl` records it (`to_json`). `parse_error` is set
-    when the answer could not be read, `score` when the parsed proposal was scored; each appears
-    in the record only when set."""
+    when the answer could not be read, `score` when the parsed proposal was scored, `truncated` /
+    `original_chars` when the backend capped the answer's size; each appears in the record only
+    when set."""
     kind: str                       # "plan", "dialog" (RoCo) or "reflect" (Reflexion)
     agent: int | None               # the agent asked; None: the joint plan
     response: str
@@ -55,11 +56,12 @@ class Query:
     seconds: float
     parse_error: str | None = None
     score: float | None = None
+    original_chars: int | None = None   # set when the backend cut the answer at its size cap
 
     @classmethod
     def from_completion(cls, c: Completion, kind: str = "plan", agent: int | None = None) -> Query:
         return cls(kind, agent, c.text, c.error, c.cached, c.prompt_tokens, c.completion_tokens,
-                   round(c.seconds, 4))
+                   round(c.seconds, 4), original_chars=c.original_chars if c.truncated else None)
 
     @property
     def ok(self) -> bool:
@@ -73,6 +75,8 @@ class Query:
             record["parse_error"] = self.parse_error
         if self.score is not None:
             record["score"] = self.score
+        if self.original_chars is not None:
+            record["truncated"], record["original_chars"] = True, self.original_chars
         return record
 
 

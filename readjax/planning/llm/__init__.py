@@ -10,31 +10,37 @@ from __future__ import annotations
 from pathlib import Path
 
 from readjax.planning.llm.base import Backend, Completion, LLMSpecError, OutputFormat, QueryContext  # noqa: F401
-from readjax.planning.llm.cache import CachedBackend
+from readjax.planning.llm.cache import CachedBackend, prepare_cache
 
 SPECS = ("openai:MODEL", "smollm2[:FILE.gguf]", "noisy-oracle[:eps=E]")
 
 
 def make(spec: str, base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY", constrain: str = "none",
          temperature: float | None = None, timeout: float = 60.0, retries: int = 4,
-         cache: str | Path | None = None) -> Backend:
+         cache: str | Path | None = None, max_response_chars: int | None = None) -> Backend:
     """A backend for `spec`; with `cache`, its answers are kept in that SQLite file (not for the
-    simulated oracle, whose answers cost nothing)."""
+    simulated oracle, whose answers cost nothing). `timeout` is the deadline of one attempt (seconds,
+    > 0), `retries` in [0, 20]; answers longer than `max_response_chars` (default 16,000) are cut and
+    flagged. Out-of-range values and an unusable cache file are an LLMSpecError (a UserError)."""
     kind, _, arg = spec.partition(":")
-    sampling = {} if temperature is None else {"temperature": temperature}
+    overrides = {} if temperature is None else {"temperature": temperature}
+    if max_response_chars is not None:
+        overrides["max_response_chars"] = max_response_chars
     if kind == "openai":
         from readjax.planning.llm.openai_client import OpenAIBackend, OpenAIConfig
         if not arg:
             raise LLMSpecError("openai needs a model name: --llm openai:MODEL, e.g. openai:gpt-4o-mini")
         cfg = OpenAIConfig(model=arg, base_url=base_url, api_key_env=api_key_env, constrain=constrain,
-                           timeout=timeout, retries=retries, **sampling)
-        backend = OpenAIBackend(cfg)
-        params = {"temperature": cfg.temperature, "max_tokens": cfg.max_tokens, "base_url": base_url}
+                           timeout=timeout, retries=retries, **overrides)
+        params = {"temperature": cfg.temperature, "max_tokens": cfg.max_tokens, "base_url": base_url,
+                  "constrain": cfg.constrain, "max_response_chars": cfg.max_response_chars}
+        backend_class = OpenAIBackend
     elif kind == "smollm2":
         from readjax.planning.llm.smollm2 import SmolLM2Backend, SmolLM2Config
-        cfg = SmolLM2Config(model_path=arg or None, **sampling)
-        backend = SmolLM2Backend(cfg)
-        params = {"temperature": cfg.temperature, "max_tokens": cfg.max_tokens}
+        cfg = SmolLM2Config(model_path=arg or None, **overrides)
+        params = {"temperature": cfg.temperature, "max_tokens": cfg.max_tokens,
+                  "max_response_chars": cfg.max_response_chars}
+        backend_class = SmolLM2Backend
     elif kind == "noisy-oracle":
         from readjax.planning.llm.noisy_oracle import NoisyOracle, NoisyOracleConfig
         eps = 0.3
@@ -49,4 +55,7 @@ def make(spec: str, base_url: str | None = None, api_key_env: str = "OPENAI_API_
         return NoisyOracle(NoisyOracleConfig(eps=eps))
     else:
         raise LLMSpecError(f"unknown LLM spec {spec!r}; use one of: {', '.join(SPECS)}")
+    if cache:
+        prepare_cache(cache)      # an unusable file fails here, before a model is loaded
+    backend = backend_class(cfg)
     return CachedBackend(backend, cache, params) if cache else backend

@@ -6,12 +6,15 @@ llama.cpp, a regex for servers with guided decoding); `context` carries the simu
 the simulated `noisy-oracle` only; real models see nothing but the messages.
 
 A backend never raises for a failed query: it returns a Completion with `error` set, so a sweep
-records the failure and goes on.
+records the failure and goes on. An answer longer than the backend's `max_response_chars` is cut
+to that length and flagged (`truncated`, `original_chars`): what is stored stays small.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 import re
 from typing import Any, Protocol, Sequence
 
@@ -28,6 +31,8 @@ class Completion:
     cached: bool = False
     error: str | None = None        # set when the query failed after its retries
     seconds: float = 0.0
+    truncated: bool = False         # the answer was longer than the backend's max_response_chars and was cut
+    original_chars: int | None = None   # its length before the cut (None when not truncated)
 
     @property
     def ok(self) -> bool:
@@ -95,6 +100,8 @@ class QueryContext:
 
 
 class Backend(Protocol):
+    """A backend that holds a secret (openai) also has ``scrub(text) -> text`` (scrub.Scrubber); it
+    applies it to everything it returns, and the cache applies it again to what it stores."""
     name: str      # the spec it was made from, e.g. "openai:gpt-4o" (never a key)
     simulated: bool
 
@@ -104,3 +111,45 @@ class Backend(Protocol):
 
 class LLMSpecError(UserError, ValueError):
     """A --llm spec that names no backend, or a backend that cannot start (with what to do)."""
+
+
+# A stored answer is cut at this many characters. A plan is a few lines (a free-text line of at
+# most 200 characters per lead, a PROCEED/EXECUTE line, ~40 characters per agent), and an
+# unconstrained answer of max_tokens=256 tokens is about 1,000 characters: 16,000 keeps every
+# real answer whole (also at max_tokens of a few thousand) and bounds a runaway server at 16 kB a
+# query instead of megabytes.
+DEFAULT_MAX_RESPONSE_CHARS = 16_000
+MIN_RESPONSE_CHARS = 1_000      # below this even a legal plan could be cut
+
+
+def cap_text(text: str, limit: int) -> tuple[str, bool, int | None]:
+    """(text cut to `limit` characters, whether it was cut, its length before the cut or None)."""
+    if len(text) <= limit:
+        return text, False, None
+    return text[:limit], True, len(text)
+
+
+def _num(x) -> str:
+    return f"{x:,}" if isinstance(x, numbers.Integral) else f"{x:g}"
+
+
+def check_number(owner: str, name: str, value: Any, lo: float | None = None, hi: float | None = None,
+                 lo_open: bool = False, integer: bool = False, none_ok: bool = False, hint: str = "") -> None:
+    """Raise an LLMSpecError naming `owner`'s field `name` and its range when `value` is not a finite
+    number (an integer with `integer`) in [lo, hi] (lo excluded with `lo_open`)."""
+    if value is None and none_ok:
+        return
+    if lo is not None and hi is not None:
+        rng = f"in {'(' if lo_open else '['}{_num(lo)}, {_num(hi)}]"
+    elif lo is not None:
+        rng = f"{'>' if lo_open else '>='} {_num(lo)}"
+    else:
+        rng = f"<= {_num(hi)}"
+    what = f"{owner} {name} must be {'an integer' if integer else 'a number'} {rng}{hint}"
+    wanted = numbers.Integral if integer else numbers.Real
+    if isinstance(value, bool) or not isinstance(value, wanted):
+        raise LLMSpecError(f"{what}, got {value!r}")
+    if not math.isfinite(value):
+        raise LLMSpecError(f"{what}, got {value}")
+    if (lo is not None and (value < lo or (lo_open and value == lo))) or (hi is not None and value > hi):
+        raise LLMSpecError(f"{what}, got {_num(value)}")

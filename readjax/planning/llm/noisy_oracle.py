@@ -20,7 +20,7 @@ import numpy as np
 
 from readjax.envs.compiled import compiled
 
-from readjax.planning.llm.base import Completion, LLMSpecError, Message, OutputFormat, QueryContext
+from readjax.planning.llm.base import Completion, Message, OutputFormat, QueryContext, check_number
 
 MISTAKES = ("wrong", "impossible", "wait", "malformed")
 
@@ -30,8 +30,7 @@ class NoisyOracleConfig:
     eps: float = 0.3
 
     def __post_init__(self):
-        if not 0.0 <= self.eps <= 1.0:
-            raise LLMSpecError(f"noisy-oracle eps must be in [0, 1], got {self.eps}")
+        check_number("noisy-oracle", "eps", self.eps, 0.0, 1.0)
 
 
 class NoisyOracle:

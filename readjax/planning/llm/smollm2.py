@@ -16,7 +16,8 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from readjax.planning.llm.base import Completion, LLMSpecError, Message, OutputFormat, QueryContext
+from readjax.planning.llm.base import (DEFAULT_MAX_RESPONSE_CHARS, MIN_RESPONSE_CHARS, Completion, LLMSpecError,
+                                       Message, OutputFormat, QueryContext, cap_text, check_number)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,6 +27,14 @@ class SmolLM2Config:
     max_tokens: int = 160           # a 200-character message and three multi-word action lines (RoCo's dialog)
     n_ctx: int = 4096
     threads: int | None = None      # default: every core (llama-cpp-python's own default is half)
+    max_response_chars: int = DEFAULT_MAX_RESPONSE_CHARS   # longer answers are cut and flagged
+
+    def __post_init__(self):
+        check_number("smollm2", "temperature", self.temperature, 0.0, 2.0, hint=" (--temperature)")
+        check_number("smollm2", "max_tokens", self.max_tokens, 1, integer=True)
+        check_number("smollm2", "n_ctx", self.n_ctx, 256, integer=True)
+        check_number("smollm2", "threads", self.threads, 1, 4096, integer=True, none_ok=True)
+        check_number("smollm2", "max_response_chars", self.max_response_chars, MIN_RESPONSE_CHARS, integer=True)
 
 
 def default_model_path() -> Path:
@@ -80,7 +89,11 @@ class SmolLM2Backend:
                     grammar=self._grammar(output) if output else None,
                     seed=context.sampling_seed() if context else None)
             u = r.get("usage", {})
-            return Completion(r["choices"][0]["message"]["content"] or "", u.get("prompt_tokens", 0),
-                              u.get("completion_tokens", 0), seconds=time.perf_counter() - t0)
+            text, truncated, original = cap_text(r["choices"][0]["message"]["content"] or "",
+                                                 self.cfg.max_response_chars)
+            return Completion(text, u.get("prompt_tokens", 0), u.get("completion_tokens", 0),
+                              seconds=time.perf_counter() - t0, truncated=truncated, original_chars=original)
         except Exception as e:   # a context overflow or a runtime fault is one failed query
-            return Completion("", error=f"{type(e).__name__}: {e}", seconds=time.perf_counter() - t0)
+            error = " ".join(f"{type(e).__name__}: {e}".split())
+            return Completion("", error=error if len(error) <= 500 else error[:500] + "...",
+                              seconds=time.perf_counter() - t0)
