@@ -7,23 +7,51 @@ Every finished episode is appended to OUT/episodes.jsonl at once; a rerun with t
 skips finished episodes (kill it, start it again: nothing lost, nothing counted twice). Then
 OUT/summary.json, summary.md and summary.png are written. LLM answers are cached in
 OUT/llm_cache.sqlite (a rerun from scratch costs no queries; NQ still counts them).
+
+Results are never silently wrong (docs/planning.md, "Resume, run identity, incomplete episodes"):
+- A run is its result-affecting config (`RUN_IDENTITY`, and a fingerprint of each critic used),
+  kept in OUT/run.json. A rerun into the same --out with another one is refused, naming what
+  differs; `--new-run true` puts it in OUT/run-N beside the first instead (resuming the run-N of
+  the same config if there is one). OUT/config.json is the config that created the run; every
+  invocation is appended to OUT/invocations.jsonl. Seeds, tasks and methods may grow.
+- An episode whose queries failed for server reasons beyond `--max-failed-fraction` (default 0:
+  any failed query) is recorded with "complete": false, left out of SR / ES / NQ, listed in the
+  summary, and run again by the next invocation (its record stays in the file; the last complete
+  record of a key is the one that counts). The command exits with code 3 while any remain.
+- One process per --out: OUT/.lock (flock) is held for the whole run; a second process stops at
+  once naming the holder's pid, host and start time.
+- A malformed line of episodes.jsonl is moved to OUT/episodes.rejected.jsonl (with its line
+  number and the reason) and counted in the summary; a cut last line (a crash mid-write) is cut off.
+- Everything written is strict JSON (NaN and infinities become null).
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import dataclasses
+import datetime
+import fcntl
+import hashlib
 import json
 import os
+import re
+import socket
+import sys
+import tempfile
 import threading
+from contextlib import ExitStack
 from pathlib import Path
-from typing import Optional
+from typing import Iterator, Optional
 
 import readjax.envs
 from readjax import cli, compilation_cache
+from readjax.errors import UserError
 from readjax.planning import episode, methods, summary
 from readjax.planning.llm import make as make_llm
 from readjax.planning.planner import PlannerConfig
+
+EPISODES, REJECTED, RUN, LOCK = "episodes.jsonl", "episodes.rejected.jsonl", "run.json", ".lock"
+CRITIC_FILES = ("critic.json", "action_embeddings.npy", "params")    # what a critic scores with
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,7 +65,7 @@ class EvaluateConfig:
     api_key_env: str = "OPENAI_API_KEY"  # the variable holding the key (never logged)
     constrain: str = "none"              # openai: pass the action syntax as vllm guided_regex / llama-cpp grammar
     temperature: Optional[float] = cli.arg(None, lo=0.0, hi=2.0)   # default: the backend's
-    llm_timeout: float = cli.arg(60.0, lo=0.0, lo_open=True)   # seconds per server request
+    llm_timeout: float = cli.arg(60.0, lo=0.0, lo_open=True)   # seconds: the deadline of one request attempt
     llm_retries: int = cli.arg(4, lo=0, hi=20)   # retries (exponential backoff) before a query is recorded as failed
     critic: tuple[str, ...] = ()         # critic directories (experiments.train_critic --out), one per task
     seeds: int = cli.arg(10, lo=1, hi=1_000_000)
@@ -50,15 +78,71 @@ class EvaluateConfig:
     cache: bool = True
     wandb: str = "disabled"              # online | offline | disabled ($WANDB_MODE wins)
     progress: bool = True
+    # An episode whose failed queries (server errors after the retries) exceed this fraction of its
+    # NQ is incomplete: not counted, run again on resume. 0: any failed query; 1: never.
+    max_failed_fraction: float = cli.arg(0.0, lo=0.0, hi=1.0)
+    new_run: bool = False                # --out holds a run of another config: run this one in OUT/run-N
 
     def __post_init__(self):
+        for name in ("task", "method", "critic"):        # duplicates dropped, order kept
+            value = getattr(self, name)
+            object.__setattr__(self, name, tuple(dict.fromkeys((value,) if isinstance(value, str) else value)))
         cli.validate(self)
 
 
+# The fields that decide an episode's result: equal in every episode of a run (OUT/run.json).
+# Critics are in a run's identity too, by content (`critic_fingerprint`), per task.
+RUN_IDENTITY = ("llm", "base_url", "temperature", "constrain", "threshold", "max_replans", "disturb_at",
+                "max_failed_fraction")
+# The others, and why a run may continue with another value.
+NOT_IDENTITY = {
+    "task": "part of an episode's key: a run may add tasks",
+    "method": "part of an episode's key: a run may add methods",
+    "seeds": "the seed range: a run may add seeds", "first_seed": "the seed range",
+    "critic": "in the identity by content: a fingerprint per task (run.json 'critics'), not the path",
+    "api_key_env": "names the variable holding the key: changes who pays, not an answer",
+    "llm_timeout": "decides whether a query fails, never what an answer says; failures make an episode "
+                   "incomplete (run again), so a run may continue with a longer timeout",
+    "llm_retries": "as llm_timeout",
+    "concurrency": "scheduling", "cache": "a replayed answer is the answer that was given",
+    "wandb": "logging", "progress": "display", "out": "where the run is", "new_run": "where the run is",
+}
+_unclassified = {f.name for f in dataclasses.fields(EvaluateConfig)} ^ (set(RUN_IDENTITY) | set(NOT_IDENTITY))
+assert not _unclassified, f"EvaluateConfig fields to classify as RUN_IDENTITY or NOT_IDENTITY: {_unclassified}"
+
+
+def run_identity(cfg: EvaluateConfig) -> dict:
+    ident = {k: getattr(cfg, k) for k in RUN_IDENTITY}
+    if ident["base_url"]:
+        ident["base_url"] = ident["base_url"].rstrip("/")
+    return ident
+
+
+def critic_fingerprint(directory: str | os.PathLike) -> str:
+    """sha256 over a critic's files (critic.json, action_embeddings.npy, every file under params/):
+    retraining into the same directory changes it, copying the directory does not."""
+    d = Path(directory)
+    h = hashlib.sha256()
+    for name in CRITIC_FILES:
+        p = d / name
+        files = sorted(x for x in p.rglob("*") if x.is_file()) if p.is_dir() else [p] if p.is_file() else []
+        for f in files:
+            h.update(f"{f.relative_to(d).as_posix()}\0{f.stat().st_size}\0".encode())
+            with open(f, "rb") as fh:
+                for chunk in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(chunk)
+    return h.hexdigest()
+
+
 def _key(ep: dict) -> tuple:
-    return (ep["task"], ep["method"], int(ep["seed"]), ep.get("disturb_at"), ep["llm"])
+    return summary.key(ep)
 
 
+def _now() -> str:
+    return datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+
+
+# ------------------------------------------------------------------ episodes.jsonl
 def drop_partial_line(path: Path) -> None:
     """A crash mid-write leaves a line without its newline: cut it off (that episode runs again)."""
     if not path.exists() or path.stat().st_size == 0:
@@ -69,28 +153,296 @@ def drop_partial_line(path: Path) -> None:
             fh.truncate(data.rfind(b"\n") + 1)
 
 
+def _parse(raw: bytes):
+    """(record, None) or (None, why the line is not an episode record)."""
+    try:
+        rec = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        return None, "not UTF-8 text"
+    except (json.JSONDecodeError, RecursionError) as e:
+        return None, f"not JSON ({getattr(e, 'msg', type(e).__name__)})"
+    why = summary.record_problem(rec)
+    return (None, why) if why else (rec, None)
+
+
 def load_episodes(path: Path) -> list[dict]:
-    """Finished episodes; a line cut short by a crash is dropped (its episode runs again)."""
+    """The episode records of a file; a line cut short by a crash or a malformed line is skipped
+    (`main` moves malformed lines to episodes.rejected.jsonl)."""
+    path = Path(path)
     if not path.exists():
         return []
-    eps = []
-    for line in path.read_text().splitlines():
+    with open(path, "rb") as fh:
+        return [rec for rec, _ in map(_parse, fh) if rec is not None]
+
+
+def scan_episodes(path: Path, rejected: Path) -> list[dict]:
+    """Every episode record of `path` without its steps (what resuming and the summary need); a
+    malformed line (not JSON, not an object, a missing or mistyped field) is appended to `rejected`
+    with its line number and reason, and removed from `path` (its other lines are kept byte for byte)."""
+    drop_partial_line(path)
+    if not path.exists():
+        return []
+    records, bad = [], []
+    with open(path, "rb") as fh:
+        for n, raw in enumerate(fh, 1):
+            if not raw.strip():
+                continue
+            rec, why = _parse(raw)
+            if why:
+                bad.append((n, raw, why))
+                continue
+            light = {k: v for k, v in rec.items() if k != "steps"}
+            if not summary.is_complete(rec):
+                light["first_error"] = summary.first_error(rec)
+            records.append(light)
+    if bad:
+        when = _now()
+        with open(rejected, "a") as fh:
+            for n, raw, why in bad:
+                fh.write(summary.dumps({"line": n, "reason": why, "set_aside": when, "file": path.name,
+                                        "text": raw.decode("utf-8", "replace").rstrip("\r\n")}) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        lines = {n for n, _, _ in bad}
+        tmp = path.with_name(path.name + ".tmp")
+        with open(path, "rb") as src, open(tmp, "wb") as dst:
+            for n, raw in enumerate(src, 1):
+                if n not in lines:
+                    dst.write(raw)
+            dst.flush()
+            os.fsync(dst.fileno())
+        os.replace(tmp, path)
+        print(f"warning: set aside {len(bad)} malformed line(s) of {path} in {rejected} "
+              f"(line {', '.join(str(n) for n in sorted(lines)[:10])}{', ...' if len(lines) > 10 else ''}: "
+              f"{bad[0][2]})", file=sys.stderr)
+    return records
+
+
+def _count_lines(path: Path) -> int:
+    if not path.exists():
+        return 0
+    with open(path, "rb") as fh:
+        return sum(1 for line in fh if line.strip())
+
+
+# ------------------------------------------------------------------ the grid, lazily
+class Grid:
+    """The episodes an invocation asks for: tasks x methods x seeds at its disturb_at and LLM."""
+
+    def __init__(self, cfg: EvaluateConfig, llm_name: str):
+        self.tasks, self.methods = cfg.task, cfg.method
+        self.seeds = range(cfg.first_seed, cfg.first_seed + cfg.seeds)
+        self.disturb_at, self.llm = cfg.disturb_at, llm_name
+        self.size = len(self.tasks) * len(self.methods) * len(self.seeds)
+
+    def __contains__(self, ep: dict) -> bool:
+        return (ep["task"] in self.tasks and ep["method"] in self.methods and int(ep["seed"]) in self.seeds
+                and ep.get("disturb_at") == self.disturb_at and ep["llm"] == self.llm)
+
+    def jobs(self, done=frozenset()) -> Iterator[tuple[str, str, int]]:
+        """(task, method, seed) not in `done`, generated one at a time; seed by seed, so that a run
+        stopped early has every task and method on the same seeds."""
+        for s in self.seeds:
+            for t in self.tasks:
+                for m in self.methods:
+                    if (t, m, s, self.disturb_at, self.llm) not in done:
+                        yield t, m, s
+
+
+def jobs(cfg: EvaluateConfig, llm_name: str, done=frozenset()) -> Iterator[tuple[str, str, int]]:
+    return Grid(cfg, llm_name).jobs(done)
+
+
+def _run_all(todo, one, concurrency: int, finished) -> None:
+    """`one(job)` for every job of the iterator `todo`; with concurrency > 1 at most 2 x
+    concurrency futures exist at a time (the jobs are never held in a list)."""
+    if concurrency <= 1:
+        for job in todo:
+            finished(one(job))
+        return
+    with cf.ThreadPoolExecutor(concurrency) as pool:
+        pending: set = set()
         try:
-            eps.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return eps
+            for job in todo:
+                pending.add(pool.submit(one, job))
+                if len(pending) >= 2 * concurrency:
+                    done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+                    for f in done:
+                        finished(f.result())
+            for f in cf.as_completed(pending):
+                finished(f.result())
+        finally:
+            for f in pending:
+                f.cancel()
 
 
-def _critics(cfg: EvaluateConfig, envs: dict) -> dict:
+# ------------------------------------------------------------------ --out: lock and run identity
+def _why(e: OSError) -> str:
+    return e.strerror or type(e).__name__
+
+
+def _lock(folder: Path, stack: ExitStack) -> None:
+    """Create `folder`, check it is writable and hold folder/.lock (flock) until `stack` closes."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"--out {folder}: cannot create that folder ({_why(e)}); pass a folder you can write to") from None
+    fh = None
+    try:
+        fh = open(folder / LOCK, "a+")
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as e:
+        if fh is not None:
+            fh.close()
+        raise UserError(f"--out {folder}: cannot write in that folder ({_why(e)}); pass a folder you can write to") from None
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.seek(0)
+        text = fh.read()
+        fh.close()
+        try:
+            h = json.loads(text)
+            holder = f"pid {h['pid']} on {h['host']}, started {h['started']}"
+        except (ValueError, KeyError, TypeError):
+            holder = "its pid is not written yet"
+        raise UserError(f"--out {folder} is in use by another evaluate ({holder}): wait for it to finish, "
+                        f"or pass another --out") from None
+    except OSError as e:
+        fh.close()
+        raise UserError(f"--out {folder}: cannot lock {folder / LOCK} ({_why(e)}); pass a folder on a local disk") from None
+    stack.callback(fh.close)         # closing releases the lock
+    fh.seek(0)
+    fh.truncate()
+    fh.write(summary.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": _now(),
+                            "argv": sys.argv}) + "\n")
+    fh.flush()
+
+
+def _has_episodes(folder: Path) -> bool:
+    p = folder / EPISODES
+    if not p.is_file():
+        return False
+    with open(p, "rb") as fh:
+        return any(line.strip() and _parse(line)[0] is not None for line in fh)
+
+
+def _read_run(folder: Path):
+    """run.json's content; None when there is none; "unreadable" when it is not a run record."""
+    p = folder / RUN
+    if not p.exists():
+        return None
+    try:
+        run = json.loads(p.read_text())
+        if isinstance(run, dict) and isinstance(run.get("identity"), dict) and isinstance(run.get("critics", {}), dict):
+            return run
+    except (OSError, ValueError):
+        pass
+    return "unreadable"
+
+
+def _show(v) -> str:
+    return "unset" if v is None else repr(v)
+
+
+_MISSING = object()
+
+
+def conflicts(folder: Path, ident: dict, critics: dict) -> list[str]:
+    """What differs between the run in `folder` and this one (empty: the folder can take it, as a
+    continuation, or because it holds no episodes yet)."""
+    if not _has_episodes(folder):
+        return []
+    run = _read_run(folder)
+    if run is None:
+        return [f"its {EPISODES} was written before runs recorded their config (no {RUN})"]
+    if run == "unreadable":
+        return [f"its {RUN} is damaged"]
+    old = run["identity"]
+    diffs = [f"{cli.flag(k)} {_show(old.get(k))} there, {_show(ident.get(k))} here"
+             for k in dict.fromkeys(list(ident) + list(old)) if old.get(k, _MISSING) != ident.get(k, _MISSING)]
+    for task, c in critics.items():
+        was = run.get("critics", {}).get(task)
+        if isinstance(was, dict) and was.get("sha256") != c["sha256"]:
+            same = " (retrained into the same folder?)" if was.get("dir") == c["dir"] else ""
+            diffs.append(f"--critic for {task}: other critic files there ({was.get('dir')}, sha256 "
+                         f"{str(was.get('sha256'))[:12]}) than here ({c['dir']}, sha256 {c['sha256'][:12]}){same}")
+    return diffs
+
+
+def choose_run(out: Path, ident: dict, critics: dict, new_run: bool) -> Path:
+    """The folder of this invocation's run: `out` when it holds no run or one of this config; else,
+    with `new_run`, the first out/run-N of this config or the next new out/run-N; else a UserError
+    naming what differs."""
+    diffs = conflicts(out, ident, critics)
+    if not diffs:
+        return out
+    numbered = sorted((int(m.group(1)), p) for p in out.iterdir()
+                      if p.is_dir() and (m := re.fullmatch(r"run-(\d+)", p.name)))
+    match = next((p for _, p in numbered if not conflicts(p, ident, critics)), None)
+    target = match or out / f"run-{max([n for n, _ in numbered], default=1) + 1}"
+    if new_run:
+        return target
+    resume = match is not None and _has_episodes(match)
+    raise UserError(f"--out {out} holds a run of another config ({'; '.join(diffs)}); its episodes, config.json "
+                    f"and summary are kept as they are. Pass --new-run true to {'resume' if resume else 'start'} "
+                    f"this config's run in {target} beside it, or pass another --out")
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(summary.dumps(obj, indent=2))
+    tmp.replace(path)
+
+
+def record_run(folder: Path, cfg: EvaluateConfig, ident: dict, critics: dict) -> None:
+    """run.json (identity and critics) and config.json when the run starts (a folder without
+    episodes takes this config); later only a critic of a task new to the run is added. Every
+    invocation is appended to invocations.jsonl."""
+    run = _read_run(folder)
+    fresh = not _has_episodes(folder) or not isinstance(run, dict)
+    if fresh:
+        run = {"identity": ident, "critics": dict(critics), "created": _now(),
+               "identity_fields": list(RUN_IDENTITY),
+               "note": "a rerun into this folder with another identity or critic is refused (experiments.evaluate)"}
+        _write_json(folder / RUN, run)
+        _write_json(folder / "config.json", dataclasses.asdict(cfg))
+    else:
+        new = {t: c for t, c in critics.items() if t not in run.get("critics", {})}
+        if new:
+            run.setdefault("critics", {}).update(new)
+            _write_json(folder / RUN, run)
+    with open(folder / "invocations.jsonl", "a") as fh:
+        fh.write(summary.dumps({"started": _now(), "pid": os.getpid(), "host": socket.gethostname(),
+                                "config": dataclasses.asdict(cfg)}) + "\n")
+
+
+# ------------------------------------------------------------------ main
+def _check_disturb(cfg: EvaluateConfig, envs: dict) -> None:
+    if cfg.disturb_at is None:
+        return
+    for t, env in envs.items():
+        h = episode.step_limit(env)
+        if cfg.disturb_at >= h:
+            raise UserError(f"--disturb-at {cfg.disturb_at} is never reached on {t}: its horizon is {h} steps "
+                            f"(steps 0-{h - 1}); pass a step below {h}")
+
+
+def _critics(cfg: EvaluateConfig, envs: dict) -> tuple[dict, dict]:
     """The critic of each evaluated task, scoring the evaluated task object itself (its parameters
-    and actions are checked against the critic's)."""
+    and actions are checked against the critic's), and each one's directory and fingerprint."""
     if not any(m in methods.NEEDS_CRITIC for m in cfg.method):
-        return {}
+        return {}, {}
     from readjax.critic import score
-    found = {}
+    found, where = {}, {}
     for d in cfg.critic:
         task = score.read_meta(d)["task"]
+        if task in where:
+            if Path(where[task]).resolve() == Path(d).resolve():
+                continue
+            raise UserError(f"--critic {where[task]} and {d} are both critics of {task}: pass one per task")
+        where[task] = d
         try:
             found[task] = score.load(d, envs[task]) if task in envs else None
         except score.CriticMismatch as e:
@@ -100,7 +452,8 @@ def _critics(cfg: EvaluateConfig, envs: dict) -> dict:
         raise SystemExit(f"ReAd methods need a critic for {', '.join(missing)}: pass --critic DIR "
                          f"(python -m experiments.train_critic --task {missing[0]} --out DIR); "
                          f"given critics are for: {', '.join(found) or 'none'}")
-    return found
+    prints = {t: {"dir": str(Path(where[t]).resolve()), "sha256": critic_fingerprint(where[t])} for t in cfg.task}
+    return found, prints
 
 
 def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
@@ -110,65 +463,86 @@ def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
         if m not in methods.METHODS:
             raise SystemExit(f"unknown method {m!r}; the methods are {', '.join(methods.METHODS)}")
     envs = {t: readjax.envs.make(t) for t in cfg.task}     # unknown task names fail here, listing the names
-    critics = _critics(cfg, envs)
+    _check_disturb(cfg, envs)
+    critics, fingerprints = _critics(cfg, envs)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    llm = make_llm(cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env, constrain=cfg.constrain,
-                   temperature=cfg.temperature, timeout=cfg.llm_timeout, retries=cfg.llm_retries, cache=out / "llm_cache.sqlite" if cfg.cache else None)
-    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
-    path = out / "episodes.jsonl"
-    drop_partial_line(path)
-    done = {_key(e) for e in load_episodes(path)}
-    todo = [(t, m, s) for t in cfg.task for m in cfg.method for s in range(cfg.first_seed, cfg.first_seed + cfg.seeds)
-            if (t, m, s, cfg.disturb_at, llm.name) not in done]
+    with ExitStack() as stack:
+        _lock(out, stack)
+        ident = run_identity(cfg)
+        folder = choose_run(out, ident, fingerprints, cfg.new_run)
+        if folder != out:
+            _lock(folder, stack)
+            print(f"--out {out} holds a run of another config: this config's run is in {folder}", file=sys.stderr)
+        llm = make_llm(cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env, constrain=cfg.constrain,
+                       temperature=cfg.temperature, timeout=cfg.llm_timeout, retries=cfg.llm_retries,
+                       cache=folder / "llm_cache.sqlite" if cfg.cache else None)
+        record_run(folder, cfg, ident, fingerprints)
+        return _evaluate(cfg, folder, envs, critics, llm)
+
+
+def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm) -> list[dict]:
+    path, rejected = folder / EPISODES, folder / REJECTED
+    grid = Grid(cfg, llm.name)
+    done = {_key(e) for e in scan_episodes(path, rejected) if summary.is_complete(e) and e in grid}
     pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold)
-    run = _wandb(cfg)
+    run = _wandb(cfg, folder)
     lock = threading.Lock()
+    counts = {"incomplete": 0}
 
     def one(job):
         task, method, seed = job
         planner = methods.make(method, envs[task], llm, critics.get(task), pcfg)
-        ep = episode.run_episode(envs[task], planner, seed, cfg.disturb_at)
+        ep = episode.run_episode(envs[task], planner, seed, cfg.disturb_at,
+                                 max_failed_fraction=cfg.max_failed_fraction)
+        line = summary.dumps(ep) + "\n"
         with lock, open(path, "a") as fh:
-            fh.write(json.dumps(ep) + "\n")
+            fh.write(line)
             fh.flush()
             os.fsync(fh.fileno())
         if run:
-            run.log({f"{task}/{method}/{k}": ep[k] for k in ("success", "es", "nq")})
+            run.log({f"{task}/{method}/{k}": ep[k] for k in ("success", "es", "nq", "failed_queries", "complete")})
         return ep
 
     from tqdm.auto import tqdm
-    bar = tqdm(total=len(todo), disable=not cfg.progress, desc="episodes", dynamic_ncols=True)
+    bar = tqdm(total=grid.size - len(done), disable=not cfg.progress, desc="episodes", dynamic_ncols=True)
+
+    def finished(ep):
+        counts["incomplete"] += not ep["complete"]
+        bar.update()
+        bar.set_postfix(last=f"{ep['method']} sr={int(ep['success'])} nq={ep['nq']}", incomplete=counts["incomplete"])
+
     try:
-        if cfg.concurrency > 1:
-            with cf.ThreadPoolExecutor(cfg.concurrency) as pool:
-                for ep in pool.map(one, todo):
-                    bar.update(), bar.set_postfix(last=f"{ep['method']} sr={int(ep['success'])} nq={ep['nq']}")
-        else:
-            for job in todo:
-                ep = one(job)
-                bar.update(), bar.set_postfix(last=f"{ep['method']} sr={int(ep['success'])} nq={ep['nq']}")
+        _run_all(grid.jobs(done), one, cfg.concurrency, finished)
     finally:
         bar.close()
         if run:
             run.finish()
-    wanted = {(t, m, s, cfg.disturb_at, llm.name) for t in cfg.task for m in cfg.method
-              for s in range(cfg.first_seed, cfg.first_seed + cfg.seeds)}
-    eps = [e for e in load_episodes(path) if _key(e) in wanted]
-    rows = summary.write(out, eps)
-    print(summary.markdown(rows))
-    print(f"wrote {path}, {out / 'summary.json'}, {out / 'summary.md'}, {out / 'summary.png'}")
+    eps = [e for e in scan_episodes(path, rejected) if e in grid]
+    rows = summary.write(folder, eps, rejected_lines=_count_lines(rejected))
+    print((folder / "summary.md").read_text())
+    print(f"wrote {path}, {folder / 'summary.json'}, {folder / 'summary.md'}, {folder / 'summary.png'}")
+    left = sum(r["incomplete"] for r in rows)
+    if left:
+        print(f"warning: {left} episode(s) incomplete (queries failed for server reasons; not counted in SR/ES/NQ, "
+              f"listed in {folder / 'summary.md'}): run the same command again to retry them", file=sys.stderr)
     return rows
 
 
-def _wandb(cfg: EvaluateConfig):
+def _wandb(cfg: EvaluateConfig, folder: Path):
     mode = os.environ.get("WANDB_MODE", cfg.wandb)
     if mode == "disabled":
         return None
     import wandb
-    return wandb.init(project="readjax", job_type="evaluate", mode=mode, dir=cfg.out,
+    return wandb.init(project="readjax", job_type="evaluate", mode=mode, dir=str(folder),
                       config={k: v for k, v in dataclasses.asdict(cfg).items() if k != "api_key_env"})
 
 
+def cli_main(argv: list[str] | None = None) -> int:
+    """The command: exit code 0, 2 for a user error (one line on stderr), 3 when episodes are
+    left incomplete (everything else was written)."""
+    rows = cli.guard(main, argv)
+    return 3 if any(r["incomplete"] for r in rows) else 0
+
+
 if __name__ == "__main__":
-    cli.guard(main)
+    sys.exit(cli_main())

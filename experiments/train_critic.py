@@ -4,7 +4,9 @@ checkpoint, config.json and metrics.json.
     python -m experiments.train_critic --task overcooked/cramped_room --out runs/critic_cramped
 
 A stopped run started again with the same --out resumes where it stopped (the collected
-dataset is reused and training continues from the newest checkpoint).
+dataset is reused and training continues from the newest checkpoint); a finished one is left as
+it is. Every check that bad input can fail (flags, WANDB_MODE, the task, --data, a different
+configuration in --out) runs before config.json is written, so a corrected command is not refused.
 """
 
 from __future__ import annotations
@@ -21,11 +23,15 @@ import jax
 import readjax.envs
 from readjax import cli, compilation_cache
 from readjax.critic import agreement, score, text_encoder
+from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.collect import Behavior, CollectConfig, collect, reward_scale
 from readjax.critic.dataset import Dataset, DatasetError
+from readjax.critic.jsonio import plain
 from readjax.critic.model import ModelConfig
 from readjax.critic.train import TrainConfig, fit, save_json
 from readjax.errors import UserError
+
+WANDB_MODES = ("offline", "online", "disabled")
 
 @dataclasses.dataclass(frozen=True)
 class TrainCriticConfig:
@@ -62,28 +68,89 @@ class TrainCriticConfig:
 
 
 class ConfigMismatch(UserError, ValueError):
-    pass
+    """--out holds a run of another configuration (config.json); the message names the flags."""
+
+
+def _vocabulary(env) -> tuple[list[int], int]:
+    """(each agent's number of actions, the number of state features) of the task."""
+    return [len(env.action_names(i)) for i in range(env.n_agents)], score.feature_dim(env)
 
 
 def _load_data(cfg: TrainCriticConfig, env) -> Dataset:
+    """The --data files, each checked against the task (DatasetError names the file and the row)."""
+    n_actions, features = _vocabulary(env)
     parts = []
     for path in cfg.data:
         if str(path).endswith(".jsonl"):
-            parts.append(Dataset.from_episodes(path, gamma=cfg.gamma, reward_scale=reward_scale(env), task=cfg.task))
+            parts.append(Dataset.from_episodes(path, gamma=cfg.gamma, reward_scale=reward_scale(env), task=cfg.task,
+                                               n_actions=n_actions, feature_dim=features))
         else:
             part = Dataset.load(path)
             if part.meta.get("task") not in (None, cfg.task):
                 raise DatasetError(f"{path} holds data of {part.meta['task']}, not {cfg.task}")
-            parts.append(part)
-    data = Dataset.concatenate(parts)
-    if data.features.shape[1] != env.features(env.reset()).shape[0] or data.actions.shape[1] != env.n_agents:
-        raise DatasetError(f"the data's features ({data.features.shape[1]}) or agents ({data.actions.shape[1]}) "
-                           f"do not match {cfg.task}")
-    return data
+            parts.append(part.validate(n_actions, features))
+    return Dataset.concatenate(parts).validate(n_actions, features)
 
 
-def _wandb(cfg: TrainCriticConfig):
-    mode = os.environ.get("WANDB_MODE", cfg.wandb_mode)
+def wandb_mode(cfg: TrainCriticConfig) -> str:
+    """$WANDB_MODE when set (it must be one of WANDB_MODES), else --wandb-mode."""
+    if "WANDB_MODE" not in os.environ:
+        return cfg.wandb_mode
+    mode = os.environ["WANDB_MODE"]
+    if mode not in WANDB_MODES:
+        raise UserError(f"the environment variable WANDB_MODE is {mode!r}; train_critic runs wandb in one of "
+                        f"{', '.join(WANDB_MODES)}: set WANDB_MODE to one of them, or unset it to use "
+                        f"--wandb-mode ({cfg.wandb_mode})")
+    return mode
+
+
+def _check_config(out: Path, config: dict, resumable: dict) -> None:
+    """ConfigMismatch when `out` holds a run of another configuration (a resumable field differs)."""
+    path = out / "config.json"
+    if not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text())
+        if not isinstance(old, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, ValueError) as e:
+        raise ConfigMismatch(f"{path} cannot be read ({type(e).__name__}: {e}); it is not the config.json of a "
+                             f"train_critic run: use another --out") from e
+    diff = {k: (old.get(k), v) for k, v in plain(resumable).items() if v != old.get(k)}
+    if diff:
+        shown = "; ".join(f"{cli.flag(k)} {a!r} there, {b!r} now" for k, (a, b) in diff.items())
+        raise ConfigMismatch(f"{path} holds a run with another configuration ({shown}): use another --out, "
+                             f"or the same flags to resume that run")
+
+
+def _finished(out: Path, cfg: TrainCriticConfig) -> dict | None:
+    """The metrics of a finished run in `out` (critic.json and metrics.json written, the newest
+    checkpoint at --steps), else None."""
+    if not ((out / "metrics.json").exists() and (out / "critic.json").exists() and (out / "checkpoints").is_dir()):
+        return None
+    try:
+        metrics = json.loads((out / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None
+    ckpt = TrainCheckpoints(out)
+    try:
+        latest = ckpt.latest()
+    finally:
+        ckpt.close()
+    if not isinstance(metrics, dict) or latest != cfg.steps or metrics.get("train_steps") != cfg.steps:
+        return None
+    return metrics
+
+
+def _previous_metrics(out: Path) -> dict:
+    try:
+        old = json.loads((out / "metrics.json").read_text())
+        return old if isinstance(old, dict) else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def _wandb(cfg: TrainCriticConfig, mode: str):
     if mode == "disabled":
         return None
     try:
@@ -97,41 +164,63 @@ def _wandb(cfg: TrainCriticConfig):
 
 def main(argv: list[str] | None = None) -> dict:
     cfg = cli.parse(TrainCriticConfig, argv, description=__doc__.split("\n")[0])
+    mode = wandb_mode(cfg)      # before anything slow: a bad WANDB_MODE would fail after the collection
     compilation_cache.enable()
     env = readjax.envs.make(cfg.task)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
     config = dataclasses.asdict(cfg)
     # A stopped run may be continued for more steps only under a constant learning rate (a cosine
     # schedule is laid over the whole run).
-    free = ("progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused")
+    free = ("out", "progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused")   # out: a moved run resumes
     free += ("steps",) if cfg.lr_schedule == "constant" else ()
-    resumable = {k: v for k, v in config.items() if k not in free}
-    if (out / "config.json").exists():
-        old = json.loads((out / "config.json").read_text())
-        diff = {k: (old.get(k), v) for k, v in resumable.items() if json.loads(json.dumps(v)) != old.get(k)}
-        if diff:
-            raise ConfigMismatch(f"{out} holds a run with a different configuration {diff}; use another --out")
-    save_json(out / "config.json", config)
+    _check_config(out, config, {k: v for k, v in config.items() if k not in free})
+    done = _finished(out, cfg)
+    if done is not None:
+        print(f"the run in {out} is complete ({cfg.steps} steps; critic.json and metrics.json kept as they are); "
+              f"use another --out to train another critic")
+        return done
     t0 = time.perf_counter()
 
-    # Data: given files, the dataset of a stopped run, or a fresh collection.
-    behavior = cfg.behavior or env.profile.behavior
+    # Data: given files, the dataset of a stopped run, or a fresh collection (after config.json).
+    behavior = cfg.behavior if cfg.behavior is not None else env.profile.behavior
+    episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes   # 0 is refused by its range
     coll = CollectConfig(behavior, cfg.eps, cfg.random_start, cfg.explore, cfg.gamma)
     data_file = out / "dataset.npz"
     if cfg.data:
-        data = _load_data(cfg, env)
+        data = _load_data(cfg, env).check_split(cfg.held_out)
     elif data_file.exists():
-        data = Dataset.load(data_file)
+        data = Dataset.load(data_file).validate(*_vocabulary(env)).check_split(cfg.held_out)
     else:
-        episodes = cfg.episodes or env.profile.episodes
+        data = None
+        if max(1, int(round(cfg.held_out * episodes))) >= episodes:
+            raise UserError(f"--episodes {episodes}: the held-out split (--held-out {cfg.held_out:g} of the episodes, "
+                            f"at least one) would leave none to train on; collect more episodes")
+    if cfg.fused and not (cfg.depth == 1 and all(n >= 16 and n & (n - 1) == 0 for n in (cfg.batch, cfg.hidden))):
+        raise UserError(f"--fused true needs --depth 1 and power-of-two --batch and --hidden >= 16; got depth "
+                        f"{cfg.depth}, batch {cfg.batch}, hidden {cfg.hidden}")
+    table = text_encoder.action_table(env)
+    out.mkdir(parents=True, exist_ok=True)
+    run = _wandb(cfg, mode)
+    save_json(out / "config.json", config)       # the run starts here: every check of the input has passed
+    try:
+        return _train(cfg, env, out, data, table, run, coll, episodes, behavior, t0)
+    except BaseException:
+        if run:
+            run.finish(exit_code=1)
+        raise
+
+
+def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset | None, table, run, coll: CollectConfig,
+           episodes: int, behavior: str, t0: float) -> dict:
+    """Collect (unless `data` is given), train, save the critic, check its advantage signs, write metrics."""
+    data_file = out / "dataset.npz"
+    if data is None:
         data = collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task)
         data.save(data_file)
+        data.validate(*_vocabulary(env)).check_split(cfg.held_out)
     print(f"dataset: {len(data)} steps from {data.meta.get('episodes')} episodes "
           f"({data.meta.get('behavior')}, success rate {data.meta.get('success_rate', float('nan')):.2f})")
 
-    table = text_encoder.action_table(env)
-    run = _wandb(cfg)
     log = (lambda d: run.log(d)) if run else None
     train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=cfg.chunk,
                             checkpoint_seconds=cfg.checkpoint_seconds, held_out=cfg.held_out, seed=cfg.seed,
@@ -150,6 +239,9 @@ def main(argv: list[str] | None = None) -> dict:
                    paper_episodes=env.profile.paper_episodes.get(cfg.task),
                    heads=[f"subset {h:0{env.n_agents}b}" for h in range(2 ** env.n_agents)],
                    wall_seconds=time.perf_counter() - t0, device=jax.devices()[0].device_kind)
+    old = _previous_metrics(out)
+    if metrics.get("final_loss") is None and old.get("train_steps") == metrics["train_steps"]:
+        metrics["final_loss"] = old.get("final_loss")    # a rerun that trained no step keeps the run's loss
     save_json(out / "metrics.json", metrics)
     if run:
         run.summary.update({k: v for k, v in metrics.items() if isinstance(v, (int, float))})

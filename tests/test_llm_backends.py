@@ -59,8 +59,8 @@ def test_a_sweep_against_a_failing_server_records_and_goes_on(faults, key, tmp_p
     rows = evaluate.main(cfg=cfg)
     eps = [json.loads(l) for l in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert len(eps) == 2 and all(e["failed_queries"] == e["nq"] == 20 and not e["success"] for e in eps)
-    # SR over no complete episode: 0.0, or None where summary.py leaves incomplete episodes out
-    assert rows[0]["sr"] in (0.0, None) and rows[0]["failed_queries"] == 20
+    # Every query failed: both episodes are incomplete, and SR over no complete episode is null
+    assert rows[0]["sr"] is None and rows[0]["incomplete"] == 2 and rows[0]["failed_queries"] == 20
     everything = "".join(p.read_text(errors="ignore") for p in tmp_path.rglob("*") if p.is_file())
     assert SECRET not in everything
 

@@ -119,6 +119,8 @@ def collect(env: Task, key: jax.Array, episodes: int, cfg: CollectConfig = Colle
     """Roll out `episodes` episodes (in chunks of at most `chunk`) into a flat Dataset. Each chunk is
     cut to its kept steps as it arrives: the padded (episodes, horizon) arrays of a large collection
     would be several times the dataset's size."""
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise ValueError(f"collect needs a whole number of episodes >= 1, got {episodes!r}")
     run = behavior_rollouts(env, cfg)
     parts, solved = [], []
     for start in range(0, episodes, chunk):

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import readjax.envs
-from readjax.critic import checkpoint, model
+from readjax.critic import checkpoint, jsonio, model
 from readjax.envs.base import Task
 from readjax.errors import UserError
 
@@ -105,17 +105,32 @@ class Critic:
         return id(self)
 
 
+def _finite(tree) -> bool:
+    return all(bool(np.isfinite(np.asarray(x)).all()) for x in jax.tree.leaves(tree))
+
+
 def save(directory: str | os.PathLike, params, table: np.ndarray, meta: dict) -> None:
-    """The scoring bundle beside the training checkpoints: final params, the embedding table, meta."""
+    """The scoring bundle beside the training checkpoints: final params, the embedding table, meta.
+    critic.json (strict JSON) is written last, so a directory with one holds a whole critic; NaN or
+    infinite params or embeddings are refused (a diverged training run is no critic)."""
+    if not _finite(params) or not np.isfinite(np.asarray(table)).all():
+        raise ValueError(f"refusing to save a critic with NaN or infinite parameters or embeddings into {directory}")
     d = Path(directory).absolute()
     d.mkdir(parents=True, exist_ok=True)
-    np.save(d / "action_embeddings.npy", np.asarray(table))
-    (d / "critic.json").write_text(json.dumps(meta, indent=2))
+    tmp = d / "action_embeddings.tmp.npy"
+    np.save(tmp, np.asarray(table))
+    os.replace(tmp, d / "action_embeddings.npy")
     checkpoint.save_params(d / "params", params)
+    jsonio.save_json(d / "critic.json", meta)
 
 
 class CriticMismatch(UserError, ValueError):
-    """A critic trained on another task, or on the same task with other parameters or actions."""
+    """A critic trained on another task, or on the same task with other parameters, actions,
+    feature or agent counts."""
+
+
+class CriticFileError(UserError, ValueError):
+    """A critic directory's file that is damaged (truncated, not what train_critic writes) or missing."""
 
 
 def task_config(env: Task) -> dict:
@@ -130,6 +145,9 @@ def check_task(meta: dict, env: Task, where: str = "the critic") -> None:
     mine = task_config(env)
     if meta.get("task") != mine["task"]:
         raise CriticMismatch(f"{where} was trained on {meta.get('task')!r}, not {mine['task']!r}")
+    if "actions" in meta and len(meta["actions"]) != env.n_agents:
+        raise CriticMismatch(f"{where} was trained for {len(meta['actions'])} agents; {mine['task']} has "
+                             f"{env.n_agents} ({', '.join(env.agents)})")
     for name, value in meta.get("env_params", {}).items():
         if mine["env_params"].get(name, "(none)") != value:
             raise CriticMismatch(f"{where} was trained on {mine['task']} with {name}={value!r}; the task "
@@ -140,13 +158,67 @@ def check_task(meta: dict, env: Task, where: str = "the critic") -> None:
                                  f"({len(old)} actions, now {len(new)})")
 
 
+def _retrain(directory, task: str | None = None) -> str:
+    return (f"retrain the critic into a fresh --out (python -m experiments.train_critic --task {task or 'TASK'} "
+            f"--out NEW_DIR) or restore {directory} from a copy")
+
+
+def _damaged(path: Path, directory, e: Exception, task: str | None = None) -> CriticFileError:
+    if isinstance(e, FileNotFoundError) or not path.exists():
+        return CriticFileError(f"{path} is missing, so {directory} holds no whole critic; {_retrain(directory, task)}")
+    text = " ".join(str(e).split())
+    return CriticFileError(f"{path} is damaged or not a readjax critic file ({type(e).__name__}: "
+                           f"{text[:300]}{'...' if len(text) > 300 else ''}); {_retrain(directory, task)}")
+
+
 def read_meta(directory: str | os.PathLike) -> dict:
-    """A critic directory's critic.json (task, its parameters and actions, gamma, model)."""
+    """A critic directory's critic.json (task, its parameters and actions, gamma, model, features);
+    CriticFileError naming the file when it is not valid JSON or lacks a field."""
     f = Path(directory).absolute() / "critic.json"
     if not f.exists():
         raise FileNotFoundError(f"{f.parent} holds no trained critic (critic.json is missing); "
                                 f"train one with: python -m experiments.train_critic --task TASK --out {directory}")
-    return json.loads(f.read_text())
+    try:
+        meta = json.loads(f.read_text())
+        if not isinstance(meta, dict):
+            raise ValueError(f"a JSON {type(meta).__name__}, not an object")
+        missing = [k for k in ("task", "feature_dim", "gamma", "model") if k not in meta]
+        if missing:
+            raise KeyError(f"no {', '.join(missing)}")
+        meta["model"] = dataclasses.asdict(model.ModelConfig(**meta["model"]))
+        meta["feature_dim"], meta["gamma"] = int(meta["feature_dim"]), float(meta["gamma"])
+        if not 0 < meta["gamma"] <= 1 or meta["feature_dim"] < 1:
+            raise ValueError(f"gamma {meta['gamma']} (must be in (0, 1]) or feature_dim {meta['feature_dim']} (>= 1)")
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise _damaged(f, directory, e) from e
+    return meta
+
+
+def feature_dim(env: Task) -> int:
+    """The length of `env.features` of a reset state (from shapes alone where the task traces)."""
+    try:
+        return int(jax.eval_shape(lambda key: env.features(env.reset(key)), jax.random.key(0)).shape[0])
+    except Exception:      # a task whose reset does not trace
+        return int(np.asarray(env.features(env.reset(jax.random.key(0)))).shape[0])
+
+
+def check_inputs(meta: dict, env: Task, where: str = "the critic") -> None:
+    """Raise CriticMismatch when the critic's state features (critic.json's feature_dim) are not the
+    task's (`env.features` of a reset state)."""
+    mine = feature_dim(env)
+    if meta["feature_dim"] != mine:
+        raise CriticMismatch(f"{where} takes {meta['feature_dim']} state features, but {env.name} gives {mine} "
+                             f"(a critic of another task or of an older version of it); train one for this task")
+
+
+def check_table(table: np.ndarray, env: Task, path, directory) -> None:
+    """CriticMismatch when the embedding table is not (agents, most actions of an agent, d) of `env`."""
+    want = (env.n_agents, max(len(env.action_names(i)) for i in range(env.n_agents)))
+    if table.ndim != 3 or table.shape[:2] != want:
+        raise CriticMismatch(f"{path} holds an action table of shape {table.shape}; {env.name} needs "
+                             f"({want[0]} agents, {want[1]} actions, embedding size); {_retrain(directory, env.name)}")
+    if not np.isfinite(table).all():
+        raise CriticFileError(f"{path} holds NaN or infinite embeddings; {_retrain(directory, env.name)}")
 
 
 def load(directory: str | os.PathLike, env: Task | None = None) -> Critic:
@@ -154,13 +226,29 @@ def load(directory: str | os.PathLike, env: Task | None = None) -> Critic:
 
     With `env`, the critic scores that task object (the planner's own, so both share its compiled
     functions) after checking that it is the task the critic was trained on (CriticMismatch says
-    which field differs); without, the task is made from critic.json."""
+    which field differs: task, parameters, actions, agents, features, the embedding table's shape);
+    without, the task is made from critic.json. A file that cannot be read (critic.json,
+    action_embeddings.npy, params) is a CriticFileError naming it."""
     d = Path(directory).absolute()
     meta = read_meta(directory)
     if env is None:
         env = readjax.envs.make(meta["task"], **meta.get("env_params", {}))
-    check_task(meta, env, f"the critic in {directory}")
-    table = np.load(d / "action_embeddings.npy")
+    where = f"the critic in {directory}"
+    check_task(meta, env, where)
+    check_inputs(meta, env, where)
+    path = d / "action_embeddings.npy"
+    try:
+        table = np.load(path, allow_pickle=False)
+    except Exception as e:
+        raise _damaged(path, directory, e, env.name) from e
+    check_table(table, env, path, directory)
     template = model.init_params(env.n_agents, meta["feature_dim"], table.shape[-1],
                                  model.ModelConfig(**meta["model"]))
-    return Critic(env, checkpoint.load_params(d / "params", template), table, meta["gamma"], meta)
+    path = d / "params"
+    try:
+        params = checkpoint.load_params(path, template)
+    except Exception as e:
+        raise _damaged(path, directory, e, env.name) from e
+    if not _finite(params):
+        raise CriticFileError(f"{path} holds NaN or infinite parameters; {_retrain(directory, env.name)}")
+    return Critic(env, params, table, meta["gamma"], meta)

@@ -21,9 +21,24 @@ import numpy as np
 import optax
 from flax import struct
 
-from readjax.critic import fused_heads, model
+from readjax.critic import fused_heads, jsonio, model
 from readjax.critic.checkpoint import TrainCheckpoints
-from readjax.critic.dataset import Dataset
+from readjax.critic.dataset import Dataset, DatasetError
+from readjax.errors import UserError
+
+save_json = jsonio.save_json     # strict JSON (NaN and inf as null), replaced atomically
+
+
+class TrainingDiverged(UserError, ArithmeticError):
+    """The training loss or the parameters became NaN or infinite; nothing of the diverged state is
+    saved (the last finite checkpoint stays)."""
+
+
+class CheckpointError(UserError, ValueError):
+    """A training checkpoint of a stopped run that cannot be read."""
+
+
+PROGRESS = "train_loss.json"    # beside the checkpoints: the loss at the newest checkpoint's step
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,18 +180,67 @@ def evaluate(params, masks, table, data: Dataset, chunk: int = 4096) -> dict[str
     return {"mse": mse.tolist(), "r2": (1.0 - mse / var).tolist()}
 
 
+@jax.jit
+def all_finite(tree) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+
+
+def _diverged(losses: np.ndarray, params, first_step: int, cfg: TrainConfig, data: Dataset, saved_step: int,
+              out) -> TrainingDiverged | None:
+    """The error to raise when a chunk that started at `first_step` left a non-finite loss or
+    parameters, else None."""
+    bad = ~np.isfinite(losses)
+    if not bad.any() and bool(all_finite(params)):
+        return None
+    i = int(np.flatnonzero(bad)[0]) if bad.any() else len(losses) - 1
+    what = f"the loss is {losses[i]}" if bad.any() else "the parameters became NaN or infinite"
+    biggest = float(np.max(np.abs(data.ret))) if len(data) else float("nan")
+    kept = (f"the last finite checkpoint (step {saved_step}) in {out}/checkpoints is kept" if saved_step
+            else "no checkpoint was written")
+    return TrainingDiverged(
+        f"critic training diverged at step {first_step + i + 1}: {what} (lr {cfg.lr:g}, batch {cfg.batch}; the "
+        f"largest |return| in the data is {biggest:.3g}); nothing of it was saved as a critic, {kept}. Check the "
+        f"data's rewards and returns or lower --lr, and train into a fresh --out")
+
+
+def _read_progress(out: Path, step: int) -> float | None:
+    try:
+        p = json.loads((out / PROGRESS).read_text())
+        return float(p["loss"]) if int(p["step"]) == step and p["loss"] is not None else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, out: str | os.PathLike,
         log: Callable[[dict], None] | None = None, progress: bool = True):
     """Train on `data` (split by episode), checkpointing into `out`; resumes a stopped run.
 
+    The data is checked first (`Dataset.validate`, against the embedding table's agents and actions).
+    A loss or parameters that become NaN or infinite stop training with TrainingDiverged (naming the
+    step and the loss) before anything of that state is checkpointed.
+
     Returns (params, metrics) where metrics hold the held-out per-head MSE / R^2."""
+    out = Path(out)
+    n_agents = data.actions.shape[1] if np.ndim(data.actions) == 2 else -1
+    if n_agents != table.shape[0]:
+        raise DatasetError(f"{data.source or 'the dataset'}: actions of {n_agents} agents per row, the action "
+                           f"table has {table.shape[0]} agents")
+    data.validate(n_actions=[table.shape[1]] * n_agents).check_split(cfg.held_out)
     train_set, test_set = data.split(cfg.held_out, seed=cfg.seed)
-    n_agents = data.actions.shape[1]
     masks = model.subset_masks(n_agents)
     tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg)
     ckpt = TrainCheckpoints(out)
     if ckpt.latest() is not None:
-        state = ckpt.restore(state)
+        where = out / "checkpoints" / str(ckpt.latest())
+        try:
+            state = ckpt.restore(state)
+        except Exception as e:
+            ckpt.close()
+            raise CheckpointError(f"{where} cannot be restored ({type(e).__name__}: {' '.join(str(e).split())[:300]}); "
+                                  f"delete it to resume from an earlier one, or train into a fresh --out") from e
+        if not bool(all_finite(state.params)):
+            ckpt.close()
+            raise TrainingDiverged(f"{where} holds NaN or infinite parameters; train into a fresh --out")
     start = int(state.step)
     # Not kept in a local: the chunk keeps only the rows it builds from these columns.
     run = make_train_chunk(tx, masks, jnp.asarray(table),
@@ -185,16 +249,28 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
     bar = _progress(cfg.steps, start, progress)
     t0, losses = time.perf_counter(), []
     saved_step, saved_at = start, t0
+    diverged = False
+
+    def save(state):
+        ckpt.save(state)
+        save_json(out / PROGRESS, {"step": int(state.step), "loss": losses[-1] if losses else None})
+
     try:
         while int(state.step) < cfg.steps:
-            steps = min(cfg.chunk, cfg.steps - int(state.step))
-            state, loss = run(state, steps)
-            loss = float(jnp.mean(loss[-min(steps, 1000):]))
+            first = int(state.step)
+            steps = min(cfg.chunk, cfg.steps - first)
+            state, chunk_losses = run(state, steps)
+            chunk_losses = np.asarray(chunk_losses)
+            error = _diverged(chunk_losses, state.params, first, cfg, data, saved_step, out)
+            if error is not None:
+                diverged = True
+                raise error
+            loss = float(np.mean(chunk_losses[-min(steps, 1000):]))
             losses.append(loss)
             # A synchronous save costs several chunks' worth on a GPU (docs/benchmarks.md): save on a
             # wall-clock interval.
             if time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps:
-                ckpt.save(state)
+                save(state)
                 saved_step, saved_at = int(state.step), time.perf_counter()
             bar.update(steps)
             bar.set_postfix(loss=f"{loss:.4g}")
@@ -202,8 +278,8 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
                 log({"train/loss": loss, "train/step": int(state.step)})
     finally:   # a stopped run keeps its last finished chunk; a killed one its last interval's checkpoint
         try:
-            if int(state.step) > saved_step:
-                ckpt.save(state)
+            if not diverged and int(state.step) > saved_step:
+                save(state)
         except Exception as e:     # the state's buffers were donated to a chunk that did not finish
             print(f"critic: could not checkpoint step {saved_step}+ on stopping ({type(e).__name__}); "
                   f"the run resumes from step {saved_step}")
@@ -213,7 +289,8 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
     metrics = evaluate(state.params, masks, jnp.asarray(table), test_set)
     metrics.update(train_steps=int(state.step), resumed_from=start, train_seconds=train_seconds,
                    steps_per_second=(int(state.step) - start) / train_seconds if train_seconds > 0 else None,
-                   final_loss=losses[-1] if losses else None, train_size=len(train_set), held_out_size=len(test_set))
+                   final_loss=losses[-1] if losses else _read_progress(out, int(state.step)),
+                   train_size=len(train_set), held_out_size=len(test_set))
     return state.params, metrics
 
 
@@ -221,16 +298,3 @@ def _progress(total: int, start: int, enabled: bool):
     from tqdm.auto import tqdm
     return tqdm(total=total, initial=start, disable=not enabled, unit="step", dynamic_ncols=True, desc="critic")
 
-
-def save_json(path: str | os.PathLike, obj: dict) -> None:
-    tmp = Path(str(path) + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
-    os.replace(tmp, path)
-
-
-def _json_default(x):
-    if isinstance(x, (np.generic,)):
-        return x.item()
-    if dataclasses.is_dataclass(x):
-        return dataclasses.asdict(x)
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")

@@ -4,6 +4,13 @@ what the metrics need).
 
 SR: the task succeeded within the step limit. ES: steps executed (a failed episode counts the
 full limit). NQ: every LLM request (refinements, dialog turns, reflections, failed queries).
+
+Complete or not: a query that failed for server reasons (the backend's `error`, after its retries:
+HTTP 5xx/429, timeouts, connection errors, malformed responses) says nothing about the planner. An
+episode whose failed queries exceed `max_failed_fraction` of its NQ is recorded with
+`"complete": false` (default 0: any failed query); `summary.py` leaves it out of SR / ES / NQ and
+lists it, and `experiments.evaluate` runs it again on resume. Parse errors are the LLM's own
+answers and never make an episode incomplete.
 """
 
 from __future__ import annotations
@@ -22,12 +29,21 @@ def step_limit(env: Task) -> int:
     return int(env.params.horizon)
 
 
+def is_complete(failed_queries: int, nq: int, max_failed_fraction: float = 0.0) -> bool:
+    """An episode counts when at most `max_failed_fraction` of its queries failed (0: none may fail;
+    1: always, the behaviour before episodes could be incomplete)."""
+    return failed_queries <= max_failed_fraction * nq
+
+
 def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None = None,
-                limit: int | None = None) -> dict:
-    """One episode; returns its JSON-ready record (`episodes.jsonl` holds one per line). The task's
+                limit: int | None = None, max_failed_fraction: float = 0.0) -> dict:
+    """One episode; returns its JSON-ready record (`episodes.jsonl` holds one per line; NaN or
+    infinite numbers are made null when it is written). The task's
     jitted functions are shared by every episode (`compiled`); on a CPU a task with a host simulator
     steps there (`compiled.host_stepping`)."""
     limit = limit or step_limit(env)
+    if disturb_at is not None and disturb_at >= limit:
+        raise ValueError(f"disturb_at={disturb_at} is never reached: {env.name} stops after {limit} steps")
     fns = compiled(env)
     step, features = fns.step_one, fns.features
     state = env.reset(jax.random.key(seed))
@@ -53,12 +69,13 @@ def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None =
             break
         if bool(done) and disturb_at is None:
             break
+    failed = sum(q.error is not None for q in queries)
     return {
         "task": env.name, "method": planner.method, "seed": seed, "disturb_at": disturb_at,
         "llm": planner.llm.name, "simulated": bool(planner.llm.simulated),
         "success": success, "es": len(steps) if success else limit, "steps_executed": len(steps),
         "nq": len(queries), "cache_hits": sum(bool(q.cached) for q in queries),
-        "failed_queries": sum(q.error is not None for q in queries),
+        "failed_queries": failed, "complete": is_complete(failed, len(queries), max_failed_fraction),
         "parse_errors": sum(q.parse_error is not None for q in queries),
         "prompt_tokens": sum(q.prompt_tokens for q in queries),
         "completion_tokens": sum(q.completion_tokens for q in queries),
