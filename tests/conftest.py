@@ -22,3 +22,12 @@ def compiled(request):
 @pytest.fixture(scope="session")
 def cramped():
     return readjax.envs.compiled.compiled(readjax.envs.make("overcooked/cramped_room"))
+
+
+@pytest.fixture(scope="module")
+def faults():
+    """The fault-injecting OpenAI-compatible server of llm_servers.py on 127.0.0.1."""
+    from llm_servers import FaultServer
+    s = FaultServer()
+    yield s
+    s.close()

@@ -134,3 +134,12 @@ def start_llama_server(model_path: str, timeout: float = 120.0):
             time.sleep(0.5)
     proc.kill()
     raise RuntimeError("llama_cpp.server did not start")
+
+
+KEY_ENV = "READJAX_TEST_KEY"    # the variable the tests put their fake key in
+
+
+def openai_backend(url, **cfg):
+    """The openai backend against a local server, its key read from KEY_ENV."""
+    from readjax.planning.llm.openai_client import OpenAIBackend, OpenAIConfig
+    return OpenAIBackend(OpenAIConfig(**{"model": "m", "base_url": url, "api_key_env": KEY_ENV, **cfg}))

@@ -12,17 +12,10 @@ from readjax.planning import prompts
 from readjax.planning.llm import LLMSpecError, make
 from readjax.planning.llm.base import QueryContext
 from readjax.planning.llm.openai_client import OpenAIBackend, OpenAIConfig
-from llm_servers import OK_TEXT, FaultServer, start_llama_server
+from llm_servers import OK_TEXT, openai_backend, start_llama_server
 
 SECRET = "sk-test-0123456789abcdef"
 MESSAGES = [{"role": "user", "content": "plan"}]
-
-
-@pytest.fixture(scope="module")
-def faults():
-    s = FaultServer()
-    yield s
-    s.close()
 
 
 @pytest.fixture
@@ -31,9 +24,7 @@ def key(monkeypatch):
 
 
 def _backend(url, **kw):
-    cfg = dict(model="m", base_url=url, api_key_env="READJAX_TEST_KEY", retries=2, backoff=0.01, timeout=0.5)
-    cfg.update(kw)
-    return OpenAIBackend(OpenAIConfig(**cfg))
+    return openai_backend(url, **{**dict(retries=2, backoff=0.01, timeout=0.5), **kw})
 
 
 @pytest.mark.parametrize("mode,expect,tries", [("500", "HTTP 500", 3), ("429", "HTTP 429", 3),

@@ -17,17 +17,10 @@ from readjax.planning.llm.noisy_oracle import NoisyOracleConfig
 from readjax.planning.llm.openai_client import OpenAIBackend, OpenAIConfig
 from readjax.planning.llm.scrub import MIN_FRAGMENT, Scrubber
 from readjax.planning.llm.smollm2 import SmolLM2Config
-from llm_servers import BIG_CHARS, OK_TEXT, FaultServer
+from llm_servers import BIG_CHARS, OK_TEXT, openai_backend
 
 SECRET = "sk-test-0123456789abcdefXYZ"
 MESSAGES = [{"role": "user", "content": "plan"}]
-
-
-@pytest.fixture(scope="module")
-def faults():
-    s = FaultServer()
-    yield s
-    s.close()
 
 
 @pytest.fixture
@@ -36,9 +29,7 @@ def key(monkeypatch):
 
 
 def _backend(url, **kw):
-    cfg = dict(model="m", base_url=url, api_key_env="READJAX_TEST_KEY", retries=0, backoff=0.0, timeout=2.0)
-    cfg.update(kw)
-    return OpenAIBackend(OpenAIConfig(**cfg))
+    return openai_backend(url, **{**dict(retries=0, backoff=0.0, timeout=2.0), **kw})
 
 
 def _fragments(secret=SECRET, n=MIN_FRAGMENT):
