@@ -41,7 +41,7 @@ import tempfile
 import threading
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Iterator, Optional
+from typing import Iterator, Literal, Optional
 
 import readjax.envs
 from readjax import cli, compilation_cache
@@ -76,7 +76,7 @@ class EvaluateConfig:
     threshold: Optional[float] = None    # ReAd's alpha; default: the task's
     concurrency: int = cli.arg(1, lo=1, hi=256)   # episodes in flight (server backends)
     cache: bool = True
-    wandb: str = "disabled"              # online | offline | disabled ($WANDB_MODE wins)
+    wandb: Literal["offline", "online", "disabled"] = "disabled"   # $WANDB_MODE wins when set
     progress: bool = True
     # An episode whose failed queries (server errors after the retries) exceed this fraction of its
     # NQ is incomplete: not counted, run again on resume. 0: any failed query; 1: never.
@@ -458,6 +458,7 @@ def _critics(cfg: EvaluateConfig, envs: dict) -> tuple[dict, dict]:
 
 def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
     cfg = cfg or cli.parse(EvaluateConfig, argv)
+    cli.wandb_mode(cfg.wandb, "--wandb")     # a bad $WANDB_MODE fails now, not after the episodes
     compilation_cache.enable()
     for m in cfg.method:
         if m not in methods.METHODS:
@@ -529,7 +530,7 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
 
 
 def _wandb(cfg: EvaluateConfig, folder: Path):
-    mode = os.environ.get("WANDB_MODE", cfg.wandb)
+    mode = cli.wandb_mode(cfg.wandb, "--wandb")
     if mode == "disabled":
         return None
     import wandb

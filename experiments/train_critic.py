@@ -31,7 +31,6 @@ from readjax.critic.model import ModelConfig
 from readjax.critic.train import TrainConfig, fit, save_json
 from readjax.errors import UserError
 
-WANDB_MODES = ("offline", "online", "disabled")
 
 @dataclasses.dataclass(frozen=True)
 class TrainCriticConfig:
@@ -93,15 +92,7 @@ def _load_data(cfg: TrainCriticConfig, env) -> Dataset:
 
 
 def wandb_mode(cfg: TrainCriticConfig) -> str:
-    """$WANDB_MODE when set (it must be one of WANDB_MODES), else --wandb-mode."""
-    if "WANDB_MODE" not in os.environ:
-        return cfg.wandb_mode
-    mode = os.environ["WANDB_MODE"]
-    if mode not in WANDB_MODES:
-        raise UserError(f"the environment variable WANDB_MODE is {mode!r}; train_critic runs wandb in one of "
-                        f"{', '.join(WANDB_MODES)}: set WANDB_MODE to one of them, or unset it to use "
-                        f"--wandb-mode ({cfg.wandb_mode})")
-    return mode
+    return cli.wandb_mode(cfg.wandb_mode)
 
 
 def _check_config(out: Path, config: dict, resumable: dict) -> None:

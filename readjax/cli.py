@@ -131,3 +131,20 @@ def guard(main: Callable[[list[str] | None], Any], argv: list[str] | None = None
             print(f"error: {' '.join(e.code.split())}", file=sys.stderr)
             raise SystemExit(2) from None
         raise
+
+
+WANDB_MODES = ("offline", "online", "disabled")
+
+
+def wandb_mode(flag_value: str, flag_name: str = "--wandb-mode") -> str:
+    """$WANDB_MODE when set (it must be one of WANDB_MODES), else the flag's value; checked before
+    any work, so a typo does not fail after minutes of collection."""
+    import os
+    if "WANDB_MODE" not in os.environ:
+        return flag_value
+    mode = os.environ["WANDB_MODE"]
+    if mode not in WANDB_MODES:
+        raise UserError(f"the environment variable WANDB_MODE is {mode!r}; readjax runs wandb in one of "
+                        f"{', '.join(WANDB_MODES)}: set WANDB_MODE to one of them, or unset it to use "
+                        f"{flag_name} ({flag_value})")
+    return mode

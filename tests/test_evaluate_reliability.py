@@ -299,3 +299,11 @@ def test_an_unwritable_out_is_one_line_naming_it(tmp_path):
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=dict(os.environ, WANDB_MODE="disabled"))
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     assert p.stderr.strip().splitlines() == [p.stderr.strip()] and p.stderr.startswith(f"error: --out {target}: cannot ")
+
+
+def test_an_invalid_wandb_mode_fails_before_any_episode(tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "bogus")
+    with pytest.raises(UserError, match="WANDB_MODE is 'bogus'.*offline, online, disabled"):
+        evaluate.main(["--llm", "noisy-oracle", "--method", "central", "--seeds", "1", "--out", str(tmp_path / "o"),
+                       "--progress", "false"])
+    assert not (tmp_path / "o").exists()
