@@ -38,8 +38,8 @@ from jax.flatten_util import ravel_pytree
 
 from critic_train import (  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
     BATCH, EMBED, FEATURES, HIDDEN, N_AGENTS, ROWS, _per_head_apply, random_data, time_chunks)
-from readjax.critic import model as M
-from readjax.critic import train as T
+from readjax.critic import model
+from readjax.critic import train
 
 PARTS = ("input-per-step", "per-head", "fused-grad", "flat-params", "flat-adam", "fused", "sgd")
 
@@ -51,9 +51,9 @@ def build(variant: str, steps_total: int = 900_000, rows: int = ROWS):
     if unknown:
         raise SystemExit(f"unknown variant part(s) {sorted(unknown)}; choose from {', '.join(PARTS)}")
     data, table = random_data(rows)
-    cfg = T.TrainConfig(batch=BATCH, steps=steps_total)
-    tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
-    apply = M.apply if "input-per-step" in parts else None
+    cfg = train.TrainConfig(batch=BATCH, steps=steps_total)
+    tx, state = train.init(N_AGENTS, FEATURES, EMBED, model.ModelConfig(hidden=HIDDEN), cfg)
+    apply = model.apply if "input-per-step" in parts else None
     if "per-head" in parts:
         apply = functools.partial(_per_head_apply, project=_project) if "fused-grad" in parts else _per_head_apply
     lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps)
@@ -62,15 +62,15 @@ def build(variant: str, steps_total: int = 900_000, rows: int = ROWS):
         state = state.replace(opt_state=tx.init(state.params))
     if "flat-params" in parts:
         flat, unravel = ravel_pytree(state.params)
-        inner = apply or M.apply
+        inner = apply or model.apply
         apply = lambda p, f, a, t, m: inner(unravel(p), f, a, t, m)     # noqa: E731
         tx = optax.adam(lr)
         state = state.replace(params=flat, opt_state=tx.init(flat))
     elif "flat-adam" in parts:
         tx = optax.flatten(optax.adam(lr))
         state = state.replace(opt_state=tx.init(state.params))
-    run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply, fused="fused" in parts,
-                             interpret="fused" in parts and not T.on_gpu())
+    run = train.make_train_chunk(tx, model.subset_masks(N_AGENTS), table, data, cfg, apply=apply, fused="fused" in parts,
+                             interpret="fused" in parts and not train.on_gpu())
     return run, state
 
 
@@ -97,17 +97,17 @@ def check_fused() -> str:
     """Largest relative error of the fused kernel's loss and gradients against jax.grad of `apply` on
     one batch of the benchmark's shape (compiled for this backend, interpret mode on a CPU)."""
     data, table = random_data()
-    params = M.init_params(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), seed=0)
+    params = model.init_params(N_AGENTS, FEATURES, EMBED, model.ModelConfig(hidden=HIDDEN), seed=0)
     f, a, y = (data[k][:BATCH] for k in ("features", "actions", "ret"))
-    masks = M.subset_masks(N_AGENTS)
+    masks = model.subset_masks(N_AGENTS)
 
     def loss(p):
-        per_head = jnp.mean((M.apply(p, f, a, table, masks) - y[None]) ** 2, axis=1)
+        per_head = jnp.mean((model.apply(p, f, a, table, masks) - y[None]) ** 2, axis=1)
         return per_head.sum(), per_head
 
     (_, want_loss), want = jax.jit(jax.value_and_grad(loss, has_aux=True))(params)
-    x = M.first_layer_input(f, a, table)
-    got_loss, got = jax.jit(lambda p: T.fused_loss_grads(p, x, y, table, masks, interpret=not T.on_gpu()))(params)
+    x = model.first_layer_input(f, a, table)
+    got_loss, got = jax.jit(lambda p: train.fused_loss_grads(p, x, y, table, masks, interpret=not train.on_gpu()))(params)
     rel = lambda g, w: float(jnp.max(jnp.abs(g - w)) / (jnp.max(jnp.abs(w)) + 1e-12))   # noqa: E731
     errs = [rel(g, w) for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want))]
     return f"loss rel err {rel(got_loss, want_loss):.2e}, gradient rel err max {max(errs):.2e} over {len(errs)} leaves"

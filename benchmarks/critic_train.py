@@ -42,27 +42,27 @@ def _per_head_apply(params, features, actions, table, masks, project=None):
     """The factorised forward with one first-layer matmul per head (readjax's `apply` before the
     one-GEMM first layer): the `per_head` variant. `project(tables, kernels)` replaces the table
     projection (critic_step_profile's custom-VJP variant)."""
-    from readjax.critic import model as M
-    head, agent = (jnp.asarray(x) for x in M._pair_index(masks))
+    from readjax.critic import model
+    head, agent = (jnp.asarray(x) for x in model._pair_index(masks))
     proj = (project or (lambda t, w: jnp.einsum("pad,pdk->pak", t, w)))(table[agent], params["action_kernel"])
     picks = jax.nn.one_hot(actions[:, agent], table.shape[1], dtype=proj.dtype)    # (B, P, A)
     seg = jax.nn.one_hot(head, masks.shape[0], dtype=proj.dtype)                  # (P, H)
     x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
          + jnp.einsum("ph,bpa,pak->hbk", seg, picks, proj))
-    return M._rest(params, jax.nn.relu(x))
+    return model._rest(params, jax.nn.relu(x))
 
 
 def _all_slots_apply(params, features, actions, table, masks):
     """The per-head forward with a kernel for every (head, agent) slot, used or not (readjax's
     layout before it kept only each head's own agents): the `all_slots` variant."""
-    from readjax.critic import model as M
+    from readjax.critic import model
     h = masks.shape[0]
     tables = jnp.broadcast_to(table[None], (h,) + table.shape)
     proj = jnp.einsum("hnad,hndk->hnak", tables, params["action_kernel"])
     picks = jax.nn.one_hot(actions, table.shape[1], dtype=proj.dtype)[None] * masks[:, None, :, None]
     x = (jnp.einsum("bf,hfk->hbk", features, params["state_kernel"]) + params["bias"][:, None]
          + jnp.einsum("hbna,hnak->hbk", picks, proj))
-    return M._rest(params, jax.nn.relu(x))
+    return model._rest(params, jax.nn.relu(x))
 
 
 def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, dense: bool = False,
@@ -76,17 +76,17 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
     `input_per_step` builds each batch's [features, one-hot actions] input inside the step (readjax
     before the rows were built once per dataset)."""
     import optax
-    from readjax.critic import model as M
-    from readjax.critic import train as T
+    from readjax.critic import model
+    from readjax.critic import train
 
     data, table = random_data()
-    cfg = T.TrainConfig(batch=BATCH)
+    cfg = train.TrainConfig(batch=BATCH)
     if unroll is not None:
         cfg = dataclasses.replace(cfg, unroll=unroll)
-    tx, state = T.init(N_AGENTS, FEATURES, EMBED, M.ModelConfig(hidden=HIDDEN), cfg)
-    apply = M.reference_apply if dense else _per_head_apply if per_head else M.apply if input_per_step else None
+    tx, state = train.init(N_AGENTS, FEATURES, EMBED, model.ModelConfig(hidden=HIDDEN), cfg)
+    apply = model.reference_apply if dense else _per_head_apply if per_head else model.apply if input_per_step else None
     if all_slots:
-        head, agent = M.pairs(N_AGENTS)
+        head, agent = model.pairs(N_AGENTS)
         full = jnp.zeros((2 ** N_AGENTS, N_AGENTS, EMBED, HIDDEN)).at[head, agent].set(state.params["action_kernel"])
         params = {**state.params, "action_kernel": full}
         state = state.replace(params=params, opt_state=tx.init(params))
@@ -94,7 +94,7 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
     if flat_adam:
         tx = optax.flatten(optax.adam(optax.cosine_decay_schedule(cfg.lr, cfg.steps)))
         state = state.replace(opt_state=tx.init(state.params))
-    run = T.make_train_chunk(tx, M.subset_masks(N_AGENTS), table, data, cfg, apply=apply, fused=fused)
+    run = train.make_train_chunk(tx, model.subset_masks(N_AGENTS), table, data, cfg, apply=apply, fused=fused)
     sps, compile_s, _, _ = time_chunks(run, state, steps, reps)
     return sps, compile_s
 

@@ -40,7 +40,7 @@ import peers  # noqa: E402
 
 import readjax.envs  # noqa: E402
 from readjax import cli  # noqa: E402
-from readjax.envs.rocobench import physics as P  # noqa: E402
+from readjax.envs.rocobench import physics  # noqa: E402
 
 CPU_BATCHES = (1, 16, 64, 256)
 GPU_BATCHES = (1024, 4096, 16384)
@@ -100,9 +100,9 @@ def mjx_physics_fn(env, batch: int, steps: int):
         s0 = jax.tree.map(lambda x: x[0], state)
         n_rob = s0.mocap.shape[0]
         target = jnp.broadcast_to(s0.qpos[:3] + jnp.array([0.0, 0.0, 0.05]), (n_rob, 3))
-        motion = P.Motion(pick=target, place=s0.mocap, lift=jnp.full((n_rob,), 0.1),
+        motion = physics.Motion(pick=target, place=s0.mocap, lift=jnp.full((n_rob,), 0.1),
                           grasp=jnp.zeros_like(s0.eq), release=jnp.zeros_like(s0.eq), attach=jnp.zeros_like(s0.eq))
-        mocap, eq = P.schedule(motion, s0.mocap, s0.eq)
+        mocap, eq = physics.schedule(motion, s0.mocap, s0.eq)
 
         def body(c, _):
             qpos, qvel = v_run(c[0], c[1], mocap, eq)
@@ -151,21 +151,21 @@ def main(argv=None) -> int:
     gpu = jax.default_backend() == "gpu"
     batches = tuple(int(b) for b in cfg.batches.split(",") if b.strip()) or (GPU_BATCHES if gpu else CPU_BATCHES)
     device = f"{jax.devices()[0].device_kind} ({jax.default_backend()})"
-    print(f"device {device}, jax {jax.__version__}, SUBSTEPS {P.SUBSTEPS}, {cfg.steps} steps per call, "
+    print(f"device {device}, jax {jax.__version__}, SUBSTEPS {physics.SUBSTEPS}, {cfg.steps} steps per call, "
           f"median of {cfg.reps}", flush=True)
     rows = []
 
     def save():
         if cfg.json:
             with open(cfg.json, "w") as f:
-                json.dump(dict(device=device, jax=jax.__version__, substeps=P.SUBSTEPS, steps=cfg.steps,
+                json.dump(dict(device=device, jax=jax.__version__, substeps=physics.SUBSTEPS, steps=cfg.steps,
                                reps=cfg.reps, rows=rows), f, indent=1)
 
     def add(task, backend, batch, tps, compile_s, **extra):
         rows.append(dict(task=task, backend=backend, batch=batch, transitions_per_s=tps,
-                         substeps_per_s=tps * P.SUBSTEPS, compile_s=compile_s, **extra))
+                         substeps_per_s=tps * physics.SUBSTEPS, compile_s=compile_s, **extra))
         save()                                   # after every row, so a run cut short keeps what it has
-        print(f"{task:<18}{backend:<14}{batch:>7}{tps:>14,.0f} transitions/s{tps * P.SUBSTEPS:>14,.0f} substeps/s"
+        print(f"{task:<18}{backend:<14}{batch:>7}{tps:>14,.0f} transitions/s{tps * physics.SUBSTEPS:>14,.0f} substeps/s"
               f"  compile {compile_s:.1f}s", flush=True)
 
     for name in (t.strip() for t in cfg.tasks.split(",") if t.strip()):
@@ -187,7 +187,7 @@ def main(argv=None) -> int:
                 add(name, "mjx physics", b, b * cfg.steps / med, first - med, run_s=med, first_call_s=first)
 
     print(f"\n## DV-RoCoBench transitions/s, device {device}, jax {jax.__version__}; "
-          f"1 transition = {P.SUBSTEPS} substeps; mjx: expert policy, {cfg.steps} steps under lax.scan, "
+          f"1 transition = {physics.SUBSTEPS} substeps; mjx: expert policy, {cfg.steps} steps under lax.scan, "
           f"reset on done, median of {cfg.reps}\n")
     print("| task | backend | batch | transitions/s | substeps/s | compile s |")
     print("|---|---|---|---|---|---|")

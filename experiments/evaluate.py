@@ -65,6 +65,8 @@ class EvaluateConfig:
     api_key_env: str = "OPENAI_API_KEY"  # the variable holding the key (never logged)
     constrain: str = "none"              # openai: pass the action syntax as vllm guided_regex / llama-cpp grammar
     temperature: Optional[float] = cli.arg(None, lo=0.0, hi=2.0)   # default: the backend's
+    max_tokens: Optional[int] = cli.arg(None, lo=1, hi=32768)   # default: the backend's (openai 256, smollm2 160; RoCo 1000)
+    top_p: Optional[float] = cli.arg(None, lo=0.0, hi=1.0, lo_open=True)   # default: the backend's (openai: not sent)
     llm_timeout: float = cli.arg(60.0, lo=0.0, lo_open=True)   # seconds: the deadline of one request attempt
     llm_retries: int = cli.arg(4, lo=0, hi=20)   # retries (exponential backoff) before a query is recorded as failed
     critic: tuple[str, ...] = ()         # critic directories (experiments.train_critic --out), one per task
@@ -92,8 +94,10 @@ class EvaluateConfig:
 
 # The fields that decide an episode's result: equal in every episode of a run (OUT/run.json).
 # Critics are in a run's identity too, by content (`critic_fingerprint`), per task.
-RUN_IDENTITY = ("llm", "base_url", "temperature", "constrain", "threshold", "max_replans", "disturb_at",
-                "max_failed_fraction")
+RUN_IDENTITY = ("llm", "base_url", "temperature", "max_tokens", "top_p", "constrain", "threshold", "max_replans",
+                "disturb_at", "max_failed_fraction")
+# Identity fields newer than the first run.json: a run recorded without one ran with this value.
+IDENTITY_ADDED = {"max_tokens": None, "top_p": None}
 # The others, and why a run may continue with another value.
 NOT_IDENTITY = {
     "task": "part of an episode's key: a run may add tasks",
@@ -359,7 +363,7 @@ def conflicts(folder: Path, ident: dict, critics: dict) -> list[str]:
         return [f"its {EPISODES} was written before runs recorded their config (no {RUN})"]
     if run == "unreadable":
         return [f"its {RUN} is damaged"]
-    old = run["identity"]
+    old = {**IDENTITY_ADDED, **run["identity"]}
     diffs = [f"{cli.flag(k)} {_show(old.get(k))} there, {_show(ident.get(k))} here"
              for k in dict.fromkeys(list(ident) + list(old)) if old.get(k, _MISSING) != ident.get(k, _MISSING)]
     for task, c in critics.items():
@@ -476,6 +480,7 @@ def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
             print(f"--out {out} holds a run of another config: this config's run is in {folder}", file=sys.stderr)
         llm = make_llm(cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env, constrain=cfg.constrain,
                        temperature=cfg.temperature, timeout=cfg.llm_timeout, retries=cfg.llm_retries,
+                       max_tokens=cfg.max_tokens, top_p=cfg.top_p,
                        cache=folder / "llm_cache.sqlite" if cfg.cache else None)
         record_run(folder, cfg, ident, fingerprints)
         return _evaluate(cfg, folder, envs, critics, llm)
@@ -519,7 +524,8 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
         if run:
             run.finish()
     eps = [e for e in scan_episodes(path, rejected) if e in grid]
-    rows = summary.write(folder, eps, rejected_lines=_count_lines(rejected))
+    rows = summary.write(folder, eps, rejected_lines=_count_lines(rejected),
+                         llm_settings=getattr(llm, "settings", None))
     print((folder / "summary.md").read_text())
     print(f"wrote {path}, {folder / 'summary.json'}, {folder / 'summary.md'}, {folder / 'summary.png'}")
     left = sum(r["incomplete"] for r in rows)

@@ -27,11 +27,13 @@ def _ok_body(text=OK_TEXT):
 
 
 class FaultServer:
-    """base_url(mode) -> http://127.0.0.1:PORT/MODE/v1; `hits[mode]` counts requests."""
+    """base_url(mode) -> http://127.0.0.1:PORT/MODE/v1; `hits[mode]` counts requests; `bodies[mode]` is
+    the JSON body of that mode's last request (None when it was not JSON)."""
 
     def __init__(self):
         self.hits: dict[str, int] = {}
         self.headers_seen: list[str] = []
+        self.bodies: dict[str, dict | None] = {}
         self.cut: dict[str, int] = {}      # trickled answers the client hung up on, by mode
         server = self
 
@@ -43,7 +45,11 @@ class FaultServer:
                 mode = self.path.strip("/").split("/")[0]
                 server.hits[mode] = server.hits.get(mode, 0) + 1
                 server.headers_seen.append(self.headers.get("Authorization", ""))
-                self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                raw = self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                try:
+                    server.bodies[mode] = json.loads(raw)
+                except ValueError:
+                    server.bodies[mode] = None
                 auth = self.headers.get("Authorization", "")
                 key = auth.removeprefix("Bearer ")
                 if mode == "echo":          # a debugging proxy that hands the key back inside the answer

@@ -78,6 +78,58 @@ def test_cache_replays_answers_and_skips_failures(faults, key, tmp_path):
     assert not failing.complete(MESSAGES).ok and not failing.complete(MESSAGES).cached
 
 
+def test_max_tokens_and_top_p_reach_the_server_only_when_given(faults, key):
+    """Issue 14.7: max_tokens was fixed at 256 and top_p could not be set."""
+    given = make("openai:m", base_url=faults.base_url("sampling"), api_key_env="READJAX_TEST_KEY", retries=0,
+                 temperature=0.0, max_tokens=1000, top_p=0.1)
+    assert given.complete(MESSAGES).ok
+    body = faults.bodies["sampling"]
+    assert (body["max_tokens"], body["top_p"], body["temperature"]) == (1000, 0.1, 0.0)
+    assert given.settings == {"temperature": 0.0, "max_tokens": 1000, "top_p": 0.1}
+    default = make("openai:m", base_url=faults.base_url("sampling"), api_key_env="READJAX_TEST_KEY", retries=0)
+    assert default.complete(MESSAGES).ok
+    body = faults.bodies["sampling"]
+    assert body["max_tokens"] == 256 and "top_p" not in body       # unset: the server's own top_p
+    assert default.settings == {"temperature": 0.0, "max_tokens": 256, "top_p": None}
+
+
+def test_max_tokens_and_top_p_are_part_of_the_cache_key(faults, key, tmp_path):
+    path, ctx = tmp_path / "c.sqlite", QueryContext(seed=0)
+
+    def ask(**kw):
+        llm = make("openai:m", base_url=faults.base_url("ok"), api_key_env="READJAX_TEST_KEY", retries=0,
+                   cache=path, **kw)
+        return llm.complete(MESSAGES, context=ctx).cached
+
+    assert [ask(), ask()] == [False, True]
+    assert [ask(top_p=0.1), ask(top_p=0.1), ask(top_p=0.2)] == [False, True, False]
+    assert [ask(max_tokens=1000), ask(max_tokens=1000), ask(max_tokens=1000, top_p=0.1)] == [False, True, False]
+    assert ask()            # unset top_p: the key of a cache written before top_p existed (no "top_p" param)
+
+
+def test_smollm2_passes_max_tokens_and_top_p_to_llama_cpp(monkeypatch, tmp_path):
+    """Without loading a model: llama_cpp.Llama is replaced by a recorder."""
+    llama_cpp = pytest.importorskip("llama_cpp")
+    seen = []
+
+    class FakeLlama:
+        def __init__(self, **kw):
+            pass
+
+        def create_chat_completion(self, **kw):
+            seen.append(kw)
+            return {"choices": [{"message": {"content": OK_TEXT}}], "usage": {}}
+
+    monkeypatch.setattr(llama_cpp, "Llama", FakeLlama)
+    model = tmp_path / "m.gguf"
+    model.write_bytes(b"")
+    llm = make(f"smollm2:{model}", max_tokens=1000, top_p=0.1, temperature=0.0)
+    assert llm.complete(MESSAGES).ok and llm.settings == {"temperature": 0.0, "max_tokens": 1000, "top_p": 0.1}
+    assert (seen[-1]["max_tokens"], seen[-1]["top_p"], seen[-1]["temperature"]) == (1000, 0.1, 0.0)
+    assert make(f"smollm2:{model}").complete(MESSAGES).ok
+    assert seen[-1]["max_tokens"] == 160 and "top_p" not in seen[-1]     # unset: llama-cpp-python's default
+
+
 # ------------------------------------------------------------ real LLMs (SmolLM2 via llama.cpp)
 @pytest.fixture(scope="module")
 def smollm2_path():

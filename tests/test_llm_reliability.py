@@ -2,6 +2,7 @@
 configs or cache files that are wrong. One test per finding; each failed on the code before the
 fix (noted in its docstring)."""
 
+import dataclasses
 import json
 import sqlite3
 import time
@@ -140,7 +141,10 @@ BAD = [
     (OpenAIConfig, "retries", 1.5), (OpenAIConfig, "retries", True), (OpenAIConfig, "temperature", -0.1),
     (OpenAIConfig, "temperature", 2.5), (OpenAIConfig, "max_tokens", 0), (OpenAIConfig, "backoff", -1),
     (OpenAIConfig, "max_response_chars", 10), (OpenAIConfig, "timeout", "60"),
+    (OpenAIConfig, "max_tokens", 32769), (OpenAIConfig, "max_tokens", 1.5), (OpenAIConfig, "top_p", 0.0),
+    (OpenAIConfig, "top_p", 1.01), (OpenAIConfig, "top_p", float("nan")), (OpenAIConfig, "top_p", "0.1"),
     (SmolLM2Config, "temperature", 3.0), (SmolLM2Config, "max_tokens", 0), (SmolLM2Config, "n_ctx", 0),
+    (SmolLM2Config, "max_tokens", 40_000), (SmolLM2Config, "top_p", 0.0), (SmolLM2Config, "top_p", 2.0),
     (SmolLM2Config, "threads", 0), (SmolLM2Config, "max_response_chars", 0),
     (NoisyOracleConfig, "eps", float("nan")), (NoisyOracleConfig, "eps", "0.3"), (NoisyOracleConfig, "eps", -0.5),
 ]
@@ -207,3 +211,65 @@ def test_no_output_file_holds_the_key_after_a_sweep_against_an_echoing_server(fa
     assert b"NAME Agent0 ACTION north" in stored and not _leaks(stored)
     eps = [json.loads(l) for l in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert len(eps) == 1 and eps[0]["nq"] > 0
+
+
+# ------------------------------------------------------------------ sampling settings (issue 14.7)
+def _eval_cfg(out, **kw):
+    base = dict(task=("overcooked/cramped_room",), method=("central",), llm="noisy-oracle", seeds=1, out=str(out),
+                progress=False)
+    return evaluate.EvaluateConfig(**{**base, **kw})
+
+
+def test_another_top_p_or_max_tokens_is_another_run(tmp_path):
+    from readjax.errors import UserError
+    cfg = _eval_cfg(tmp_path, top_p=0.1)
+    evaluate.main(cfg=cfg)
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["identity"]["top_p"] == 0.1 and run["identity"]["max_tokens"] is None
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert config["top_p"] == 0.1 and config["max_tokens"] is None
+    for change, flag in [(dict(top_p=0.2), "--top-p 0.1 there, 0.2 here"), (dict(top_p=None), "--top-p 0.1 there, unset"),
+                         (dict(max_tokens=1000), "--max-tokens unset there, 1000 here")]:
+        with pytest.raises(UserError, match=f"holds a run of another config.*{flag}.*--new-run true"):
+            evaluate.main(cfg=dataclasses.replace(cfg, **change))
+    evaluate.main(cfg=dataclasses.replace(cfg, seeds=2))     # the same settings continue the run
+
+
+def test_a_run_recorded_before_the_sampling_flags_resumes_with_them_unset(tmp_path):
+    cfg = _eval_cfg(tmp_path)
+    evaluate.main(cfg=cfg)
+    run = json.loads((tmp_path / "run.json").read_text())
+    for k in ("max_tokens", "top_p"):
+        del run["identity"][k]
+    (tmp_path / "run.json").write_text(json.dumps(run))
+    assert evaluate.main(cfg=dataclasses.replace(cfg, seeds=2))[0]["seeds"] == 2
+    with pytest.raises(evaluate.UserError, match="--top-p unset there, 0.1 here"):
+        evaluate.main(cfg=dataclasses.replace(cfg, top_p=0.1))
+
+
+@pytest.mark.parametrize("argv,msg", [(["--top-p", "0"], r"--top-p must be in \(0, 1\]"),
+                                      (["--top-p", "1.5"], r"--top-p must be in \(0, 1\]"),
+                                      (["--max-tokens", "0"], r"--max-tokens must be in \[1, 32,768\]"),
+                                      (["--max-tokens", "40000"], r"--max-tokens must be in \[1, 32,768\]")])
+def test_sampling_flags_out_of_range_are_refused(argv, msg):
+    from readjax.errors import UserError
+    with pytest.raises(UserError, match=msg):
+        cli.parse(evaluate.EvaluateConfig, argv)
+
+
+def test_summary_records_the_sampling_settings_and_the_server_sees_them(faults, key, tmp_path):
+    cfg = _eval_cfg(tmp_path, llm="openai:m", base_url=faults.base_url("settings"), api_key_env="READJAX_TEST_KEY",
+                    max_replans=0, llm_retries=0, temperature=0.0, top_p=0.1, max_tokens=1000)
+    evaluate.main(cfg=cfg)
+    body = faults.bodies["settings"]
+    assert (body["temperature"], body["top_p"], body["max_tokens"]) == (0.0, 0.1, 1000)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["llm_settings"] == {"temperature": 0.0, "max_tokens": 1000, "top_p": 0.1}
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert (config["temperature"], config["top_p"], config["max_tokens"]) == (0.0, 0.1, 1000)
+    other = tmp_path / "defaults"           # unset: the backend's values as used; top_p not sent
+    evaluate.main(cfg=_eval_cfg(other, llm="openai:m", base_url=faults.base_url("defaults"),
+                                api_key_env="READJAX_TEST_KEY", max_replans=0, llm_retries=0))
+    assert "top_p" not in faults.bodies["defaults"]
+    assert json.loads((other / "summary.json").read_text())["llm_settings"] == \
+        {"temperature": 0.0, "max_tokens": 256, "top_p": None}

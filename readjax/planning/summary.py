@@ -220,15 +220,17 @@ def figure(rows: list[dict], path: str | Path) -> None:
     plt.close(fig)
 
 
-def write(out: str | Path, episodes, rejected_lines: int = 0) -> list[dict]:
-    """summary.json ({"rows", "incomplete", "rejected_lines"}), summary.md and summary.png in `out`."""
+def write(out: str | Path, episodes, rejected_lines: int = 0, llm_settings: dict | None = None) -> list[dict]:
+    """summary.json ({"rows", "incomplete", "rejected_lines", "llm_settings"}), summary.md and summary.png
+    in `out`. `llm_settings`: the sampling values the backend used (temperature, max_tokens, top_p;
+    None: the backend's or server's own default, or not used by a simulated LLM)."""
     out = Path(out)
     episodes = list(episodes)
     rows = summarize(episodes)
     bad = incomplete(episodes)
     tmp = out / "summary.json.tmp"
     tmp.write_text(dumps({"rows": rows, "incomplete": bad, "incomplete_episodes": len(bad),
-                          "rejected_lines": rejected_lines}, indent=2))
+                          "rejected_lines": rejected_lines, "llm_settings": llm_settings}, indent=2))
     tmp.replace(out / "summary.json")
     (out / "summary.md").write_text(markdown(rows, bad, rejected_lines))
     figure(rows, out / "summary.png")

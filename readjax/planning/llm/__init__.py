@@ -17,15 +17,20 @@ SPECS = ("openai:MODEL", "smollm2[:FILE.gguf]", "noisy-oracle[:eps=E]")
 
 def make(spec: str, base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY", constrain: str = "none",
          temperature: float | None = None, timeout: float = 60.0, retries: int = 4,
-         cache: str | Path | None = None, max_response_chars: int | None = None) -> Backend:
+         cache: str | Path | None = None, max_response_chars: int | None = None,
+         max_tokens: int | None = None, top_p: float | None = None) -> Backend:
     """A backend for `spec`; with `cache`, its answers are kept in that SQLite file (not for the
     simulated oracle, whose answers cost nothing). `timeout` is the deadline of one attempt (seconds,
     > 0), `retries` in [0, 20]; answers longer than `max_response_chars` (default 16,000) are cut and
-    flagged. Out-of-range values and an unusable cache file are an LLMSpecError (a UserError)."""
+    flagged. `temperature`, `max_tokens` (in [1, 32768]) and `top_p` (in (0, 1]) default to the
+    backend's (None); top_p unset is not sent at all. The backend's `settings` are the sampling values
+    it uses ({"temperature", "max_tokens", "top_p"}; top_p None: the server's / llama.cpp's default;
+    all None for the simulated oracle, which samples no text). Out-of-range values and an unusable
+    cache file are an LLMSpecError (a UserError)."""
     kind, _, arg = spec.partition(":")
-    overrides = {} if temperature is None else {"temperature": temperature}
-    if max_response_chars is not None:
-        overrides["max_response_chars"] = max_response_chars
+    given = {"temperature": temperature, "max_response_chars": max_response_chars, "max_tokens": max_tokens,
+             "top_p": top_p}
+    overrides = {k: v for k, v in given.items() if v is not None}
     if kind == "openai":
         from readjax.planning.llm.openai_client import OpenAIBackend, OpenAIConfig
         if not arg:
@@ -52,10 +57,15 @@ def make(spec: str, base_url: str | None = None, api_key_env: str = "OPENAI_API_
                 eps = float(value)
             except ValueError:
                 raise LLMSpecError(f"noisy-oracle eps must be a number, got {value!r}") from None
-        return NoisyOracle(NoisyOracleConfig(eps=eps))
+        oracle = NoisyOracle(NoisyOracleConfig(eps=eps))
+        oracle.settings = {"temperature": None, "max_tokens": None, "top_p": None}
+        return oracle
     else:
         raise LLMSpecError(f"unknown LLM spec {spec!r}; use one of: {', '.join(SPECS)}")
+    if cfg.top_p is not None:     # only when set: the keys of caches written before top_p stay the same
+        params["top_p"] = cfg.top_p
     if cache:
         prepare_cache(cache)      # an unusable file fails here, before a model is loaded
     backend = backend_class(cfg)
+    backend.settings = {"temperature": cfg.temperature, "max_tokens": cfg.max_tokens, "top_p": cfg.top_p}
     return CachedBackend(backend, cache, params) if cache else backend

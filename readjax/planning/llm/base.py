@@ -120,6 +120,7 @@ class LLMSpecError(UserError, ValueError):
 # query instead of megabytes.
 DEFAULT_MAX_RESPONSE_CHARS = 16_000
 MIN_RESPONSE_CHARS = 1_000      # below this even a legal plan could be cut
+MAX_TOKENS = 32_768             # the largest --max-tokens (RoCo asks for 1,000; the default is each backend's)
 
 
 def cap_text(text: str, limit: int) -> tuple[str, bool, int | None]:

@@ -1,8 +1,8 @@
 """A response cache on disk (SQLite): re-running an evaluation costs no queries.
 
-Keyed by a SHA-256 hash of backend, model, messages, output format, sampling parameters (with
-the answer cap `max_response_chars`) and the query's sample key (seed, step, query, agent): the
-key itself holds none of them. Failed queries are never cached. Text is scrubbed of the API key
+Keyed by a SHA-256 hash of backend, model, messages, output format, sampling parameters
+(temperature, max_tokens, top_p when set; with the answer cap `max_response_chars`) and the
+query's sample key (seed, step, query, agent): the key itself holds none of them. Failed queries are never cached. Text is scrubbed of the API key
 (the backend's `scrub`, when it has one) before it is written and again when it is read. Safe
 for concurrent episodes (one connection per call, WAL journal).
 
@@ -33,6 +33,7 @@ class CachedBackend:
     def __init__(self, backend, path: str | Path, params: dict | None = None):
         self.backend = backend
         self.name, self.simulated = backend.name, backend.simulated
+        self.settings = getattr(backend, "settings", None)
         self.params = dict(params or {})
         self.path = Path(path)
         self._scrub = getattr(backend, "scrub", None) or (lambda text: text)

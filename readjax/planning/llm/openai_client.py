@@ -32,7 +32,7 @@ import threading
 import time
 from typing import Sequence
 
-from readjax.planning.llm.base import (DEFAULT_MAX_RESPONSE_CHARS, MIN_RESPONSE_CHARS, Completion, LLMSpecError,
+from readjax.planning.llm.base import (DEFAULT_MAX_RESPONSE_CHARS, MAX_TOKENS, MIN_RESPONSE_CHARS, Completion, LLMSpecError,
                                        Message, OutputFormat, QueryContext, cap_text, check_number)
 from readjax.planning.llm.scrub import NO_SECRET, Scrubber
 
@@ -47,7 +47,8 @@ class OpenAIConfig:
     base_url: str | None = None
     api_key_env: str = "OPENAI_API_KEY"
     temperature: float = 0.0
-    max_tokens: int = 256
+    max_tokens: int = 256           # --max-tokens, in [1, 32768] (RoCo uses 1000)
+    top_p: float | None = None      # --top-p, in (0, 1]; None: not sent (the server's default)
     timeout: float = 60.0           # seconds for one attempt, start to last byte (a deadline, not per read)
     retries: int = 4                # after the first try
     backoff: float = 1.0            # seconds before the first retry, doubled each time (with jitter)
@@ -58,7 +59,8 @@ class OpenAIConfig:
         if self.constrain not in CONSTRAIN_MODES:
             raise LLMSpecError(f"constrain must be one of {', '.join(CONSTRAIN_MODES)}, got {self.constrain!r}")
         check_number("openai", "temperature", self.temperature, 0.0, 2.0, hint=" (--temperature)")
-        check_number("openai", "max_tokens", self.max_tokens, 1, integer=True)
+        check_number("openai", "max_tokens", self.max_tokens, 1, MAX_TOKENS, integer=True, hint=" (--max-tokens)")
+        check_number("openai", "top_p", self.top_p, 0.0, 1.0, lo_open=True, none_ok=True, hint=" (--top-p)")
         check_number("openai", "timeout", self.timeout, 0.0, lo_open=True,
                      hint=" seconds (the deadline of one attempt; --llm-timeout)")
         check_number("openai", "retries", self.retries, 0, MAX_RETRIES, integer=True, hint=" (--llm-retries)")
@@ -158,6 +160,8 @@ class OpenAIBackend:
         kwargs = dict(model=self.cfg.model, messages=list(messages), temperature=self.cfg.temperature,
                       max_tokens=self.cfg.max_tokens, seed=context.sampling_seed() if context else None,
                       extra_body=self._extra(output) or None)
+        if self.cfg.top_p is not None:      # unset: not in the request, the server's default applies
+            kwargs["top_p"] = self.cfg.top_p
 
         def work():
             _attempt.deadline = deadline
