@@ -57,9 +57,12 @@ class TaskProfile:
 class Task(Protocol):
     """What every task offers; `readjax.envs.make(name)` returns one.
 
-    State is a pytree (a `flax.struct` dataclass); a joint action is an int array with one action id
-    per agent, in the order of `agents` (the planning order). `params` is a frozen dataclass with at
-    least `horizon` (the step limit)."""
+    State is a pytree (a `flax.struct` dataclass) with at least a `time` field: the () int steps
+    taken (0 after `reset`, +1 per `step`; `describe` shows it as the time step and `features` may
+    use it). The episode runner may set it (`state.replace(time=...)`): the disturbance test puts
+    the initial state back with `time` still counting. A joint action is an int array with one
+    action id per agent, in the order of `agents` (the planning order). `params` is a frozen
+    dataclass with at least `horizon` (the step limit)."""
 
     name: str
     agents: tuple[str, ...]

@@ -11,6 +11,18 @@ episode whose failed queries exceed `max_failed_fraction` of its NQ is recorded 
 `"complete": false` (default 0: any failed query); `summary.py` leaves it out of SR / ES / NQ and
 lists it, and `experiments.evaluate` runs it again on resume. Parse errors are the LLM's own
 answers and never make an episode incomplete.
+
+Disturbance (the paper's Table 1: "we reset the task and reinitialize the state without giving any
+hints about this resetting"): with `disturb_at=n`, after n executed steps (before the planner plans
+step n) the environment goes back to the state this episode started in (the state
+`env.reset(jax.random.key(seed))` gave at t=0: the same layout and object positions, not a new
+random one), except that its `time` (steps taken) is set to n, so the step counter the planner
+sees keeps counting ("Time step: n", and the critic's time feature) and gives no hint. Only RoCo-P
+is told (`Planner.told_reset`), in true words. n counts executed steps before the reset, so n = 0
+(the first of the paper's n = 0..3) resets before the first step: the state already is the
+initial state, nothing changes, no planner is told, and the record says `"reset_at": null` (the
+undisturbed baseline of the test); for n >= 1 it says `"reset_at": n`. `"disturb_at"` stays the
+asked-for n (part of the episode's key).
 """
 
 from __future__ import annotations
@@ -18,6 +30,7 @@ from __future__ import annotations
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from readjax.envs.base import Task
@@ -35,6 +48,11 @@ def is_complete(failed_queries: int, nq: int, max_failed_fraction: float = 0.0) 
     return failed_queries <= max_failed_fraction * nq
 
 
+def reset_to_start(initial, t: int):
+    """The episode's initial state with its step counter (`time`, steps taken) set to `t`."""
+    return initial.replace(time=jnp.asarray(t, jnp.asarray(initial.time).dtype))
+
+
 def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None = None,
                 limit: int | None = None, max_failed_fraction: float = 0.0) -> dict:
     """One episode; returns its JSON-ready record (`episodes.jsonl` holds one per line; NaN or
@@ -46,13 +64,14 @@ def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None =
         raise ValueError(f"disturb_at={disturb_at} is never reached: {env.name} stops after {limit} steps")
     fns = compiled(env)
     step, features = fns.step_one, fns.features
-    state = env.reset(jax.random.key(seed))
+    state = initial = env.reset(jax.random.key(seed))
     planner.begin_episode(seed)
-    t0, steps, success = time.perf_counter(), [], False
+    t0, steps, success, reset_at = time.perf_counter(), [], False, None
     queries: list[Query] = []
     for t in range(limit):
         if disturb_at is not None and t == disturb_at and t > 0:
-            state = env.reset(jax.random.key(seed + 1_000_003))
+            state = reset_to_start(initial, t)
+            reset_at = t
             planner.told_reset(t)
         plan = planner.plan(state, t)
         joint = np.asarray(plan.joint_action, np.int32)
@@ -67,11 +86,12 @@ def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None =
         if bool(info["success"]):
             success = True
             break
-        if bool(done) and disturb_at is None:
+        if bool(done):
             break
     failed = sum(q.error is not None for q in queries)
     return {
         "task": env.name, "method": planner.method, "seed": seed, "disturb_at": disturb_at,
+        "reset_at": reset_at,
         "llm": planner.llm.name, "simulated": bool(planner.llm.simulated),
         "success": success, "es": len(steps) if success else limit, "steps_executed": len(steps),
         "nq": len(queries), "cache_hits": sum(bool(q.cached) for q in queries),

@@ -113,7 +113,9 @@ class Planner:
         self.rounds.append(line)
 
     def told_reset(self, t: int) -> None:
-        """The environment was reset without the planner's doing (only RoCo-P is told)."""
+        """The episode runner reset the environment before step `t` to the state the episode started
+        in (its step counter still at `t`), without the planner's doing; only RoCo-P is told, the
+        other methods ignore it (the paper's disturbance test gives them no hint)."""
 
     def plan(self, state, t: int) -> StepPlan:
         raise NotImplementedError

@@ -5,7 +5,8 @@ whole dialog so far; a robot ends its turn with PROCEED (pass to the next robot)
 failing plan starts a new dialog with the feedback, at most `max_replans` times per step.
 
 - RoCo-L: only the last round of history in the prompt.
-- RoCo-P: told when the environment was reset (the paper's disturbance test).
+- RoCo-P: told when the environment was reset (the paper's disturbance test): a note in its
+  history saying at which step the environment went back to the state it started the episode in.
 """
 
 from __future__ import annotations
@@ -62,4 +63,5 @@ class RoCoP(RoCo):
     method = "roco-p"
 
     def told_reset(self, t: int) -> None:
-        self.notes.append(f"[Notice]: the environment was reset to its initial state at step {t}.")
+        self.notes.append(f"[Notice]: at step {t} the environment was reset to the state it started "
+                          f"the episode in.")

@@ -161,7 +161,7 @@ def markdown(rows: list[dict], incomplete_eps: list[dict] | None = None, rejecte
               "parse errors | tokens (prompt+completion) | cache hits |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        task = r["task"] + (f" (reset at step {r['disturb_at']})" if r["disturb_at"] is not None else "")
+        task = r["task"] + _disturbance(r["disturb_at"])
         tokens = None if r["prompt_tokens"] is None else r["prompt_tokens"] + r["completion_tokens"]
         lines.append(f"| {task} | {r['method']} | {r['llm']} | {r['seeds']} | "
                      f"{r['incomplete']} ({r['incomplete_failed_queries']}) | "
@@ -235,3 +235,10 @@ def write(out: str | Path, episodes, rejected_lines: int = 0, llm_settings: dict
     (out / "summary.md").write_text(markdown(rows, bad, rejected_lines))
     figure(rows, out / "summary.png")
     return rows
+
+
+def _disturbance(n) -> str:
+    """The paper's n: the steps executed before the reset; n = 0 resets nothing (its baseline)."""
+    if n is None:
+        return ""
+    return " (n = 0: no reset)" if n == 0 else f" (reset at step {n})"
