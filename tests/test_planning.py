@@ -11,7 +11,7 @@ import pytest
 
 import readjax.envs
 from readjax.critic import collect, text_encoder
-from readjax.critic.model import ModelConfig
+from readjax.critic.model import ModelConfig, init_params
 from readjax.critic.score import Critic
 from readjax.critic.train import TrainConfig, fit
 from readjax.planning import episode, methods, prompts
@@ -68,8 +68,10 @@ def test_every_method_runs_a_full_episode(method, critic, oracle):
         assert len(s["features"]) == 139
     if method.startswith("read"):
         assert all(s["scores"] for s in ep["steps"])
-    if method.endswith("single"):   # no refinement: a re-ask only after an unreadable answer
-        assert all(len(s["scores"]) == (2 if method == "read-s-single" else 1) for s in ep["steps"])
+    if method.endswith("single"):   # no refinement: every parsed proposal scored, none rejected for its score
+        for s in ep["steps"]:
+            assert not any(f.startswith("[Evaluation Score]") for f in s["feedback"])
+            assert len(s["scores"]) == sum("score" in q for q in s["queries"]) >= (2 if method == "read-s-single" else 1)
     json.dumps(ep)
 
 
@@ -100,25 +102,63 @@ def _fisher_one_sided(a_succ, a_n, b_succ, b_n) -> float:
     return sum(math.comb(a_n, i) * math.comb(b_n, k - i) for i in range(a_succ, min(a_n, k) + 1)) / total
 
 
+def _episodes(method, critic, oracle, seeds):
+    return [episode.run_episode(critic.env, methods.make(method, critic.env, oracle,
+                                                         critic if method in methods.NEEDS_CRITIC else None), s)
+            for s in range(seeds)]
+
+
 def _sr(method, critic, oracle, seeds):
-    eps = [episode.run_episode(critic.env, methods.make(method, critic.env, oracle,
-                                                        critic if method in methods.NEEDS_CRITIC else None), s)
-           for s in range(seeds)]
+    eps = _episodes(method, critic, oracle, seeds)
     return sum(e["success"] for e in eps), float(np.mean([e["es"] for e in eps])), float(np.mean([e["nq"] for e in eps]))
 
 
 SEEDS = 40
 
 
-def test_read_j_beats_central_plan_and_refinement_beats_single_step(critic, oracle):
-    """The paper's claims on the same simulated LLM (eps = 0.3 per action), one-sided Fisher tests."""
+@pytest.fixture(scope="module")
+def random_critic(critic):
+    """The control: the trained critic's table and gamma, its parameters freshly initialised (another seed)."""
+    params = init_params(critic.env.n_agents, int(critic.env.features(critic.env.reset()).shape[-1]),
+                         critic.table.shape[-1], ModelConfig(), seed=1)
+    return Critic(critic.env, params, np.asarray(critic.table), critic.gamma)
+
+
+def test_read_j_beats_central_plan(critic, oracle):
+    """The paper's first claim on the same simulated LLM (eps = 0.3 per action), one-sided Fisher test."""
     j, j_es, j_nq = _sr("read-j", critic, oracle, SEEDS)
     c, c_es, c_nq = _sr("central", critic, oracle, SEEDS)
-    single, s_es, _ = _sr("read-j-single", critic, oracle, SEEDS)
     print(f"\nSR over {SEEDS} seeds: read-j {j} (ES {j_es:.1f}, NQ {j_nq:.1f}), central {c} (ES {c_es:.1f}, "
-          f"NQ {c_nq:.1f}), read-j-single {single} (ES {s_es:.1f})")
+          f"NQ {c_nq:.1f})")
     assert _fisher_one_sided(j, SEEDS, c, SEEDS) < 0.05 or (j == c and j_es < c_es)
-    assert _fisher_one_sided(j, SEEDS, single, SEEDS) < 0.05 or (j == single and j_es < s_es)
+
+
+ABLATION_SEEDS = 80
+
+
+def test_critic_refinement_beats_single_step_and_a_random_critic_does_not(critic, random_critic, oracle):
+    """Table 2's ablation measures the critic's refinement, not the physical check: single-step
+    keeps the check and its re-plans (it plans exactly as Central Plan on this oracle, whose
+    answers ignore the prompt text), so ReAd-J beats it only through the scores. With the trained
+    critic the margin is significant (one-sided Fisher p < 0.05); with a random critic of the same
+    shape it is not, and the trained critic beats the random one significantly."""
+    n = ABLATION_SEEDS
+    single_eps = _episodes("read-j-single", critic, oracle, n)
+    central_eps = _episodes("central", critic, oracle, n)
+    for a, b in zip(single_eps, central_eps):     # the same verification and re-plans as Central Plan
+        assert [s["joint_action"] for s in a["steps"]] == [s["joint_action"] for s in b["steps"]]
+    assert any(f.startswith("[Environment Feedback]") for e in single_eps for s in e["steps"] for f in s["feedback"])
+    single = sum(e["success"] for e in single_eps)
+    j, j_es, _ = _sr("read-j", critic, oracle, n)
+    r, r_es, _ = _sr("read-j", random_critic, oracle, n)
+    p_trained, p_random, p_vs = (_fisher_one_sided(j, n, single, n), _fisher_one_sided(r, n, single, n),
+                                 _fisher_one_sided(j, n, r, n))
+    print(f"\nSR over {n} seeds: read-j {j} (ES {j_es:.1f}), read-j with a random critic {r} (ES {r_es:.1f}), "
+          f"read-j-single {single}; p trained vs single {p_trained:.2g}, random vs single {p_random:.2g}, "
+          f"trained vs random {p_vs:.2g}")
+    assert p_trained < 0.05
+    assert p_random >= 0.05
+    assert p_vs < 0.05
 
 
 def test_disturbance_resets_the_env_and_only_roco_p_is_told(oracle):
@@ -127,9 +167,12 @@ def test_disturbance_resets_the_env_and_only_roco_p_is_told(oracle):
     for method, told in [("roco-p", True), ("roco", False), ("central", False)]:
         planner = methods.make(method, env, oracle)
         ep = episode.run_episode(env, planner, seed=0, disturb_at=3)
-        assert ep["steps"][3]["features"] == start and ep["steps"][2]["features"] != start
+        # Back to the start, except the time feature (last): the step counter keeps counting.
+        after = ep["steps"][3]["features"]
+        assert after[:-1] == start[:-1] and after[-1] == pytest.approx(3 / env.params.horizon, abs=1e-6)
+        assert ep["steps"][2]["features"] != start
         assert any("reset" in n for n in planner.notes) == told
-        assert ep["disturb_at"] == 3
+        assert ep["disturb_at"] == 3 and ep["reset_at"] == 3
 
 
 def test_evaluate_writes_results_resumes_and_logs_train_a_critic(tmp_path, oracle):

@@ -6,8 +6,11 @@
 Refinement (`refine.py`): accept when S > alpha; otherwise feed the score back in the paper's
 words, relax alpha (`planner.relax`) and ask again, at most `max_replans` times; if nothing
 passes, execute the best-scoring proposal. RoCo's physical check still applies to what passes
-the score. `single_step=True` is the paper's ablation: one proposal, executed, its score only
-shown in the history. The prompt holds the last round only.
+the score. `single_step=True` is the paper's ablation (Table 2, refinement removed): the first
+parsed proposal is taken whatever its score (still computed, recorded and shown in the history),
+but it still goes through RoCo's physical check, and a failing one gets the physical feedback and
+a re-plan within the same budget, exactly as in Central Plan; only the advantage refinement (score
+feedback, alpha relaxing, the best-score fallback) goes. The prompt holds the last round only.
 
 Departure: alpha starts from the task's threshold at every step (the paper's listing carries it
 across steps, doubling it at each); per step the sequence of thresholds is the same.

@@ -8,8 +8,13 @@ ends at the first proposal that passes both, or when `budget` queries are spent 
 step's log since the loop began, so queries a hook adds count too); then the best-scoring
 proposal (scored) or the last parsed one (unscored) is the fallback, not accepted.
 
-`single_step=True` is ReAd's ablation: the first parsed proposal is taken whatever its score and
-check say (accepted when the check passes); only an unreadable answer is asked again.
+`single_step=True` is ReAd's ablation (the paper's Table 2: the critic's second role, refinement,
+removed): every parsed proposal is still scored (the score is recorded, and shown in the history),
+but the score never rejects it and sends no feedback, and alpha never relaxes. The physical check
+stays exactly as in Central Plan: a proposal that fails it gets RoCo's physical feedback and is
+re-planned within the same budget, an unreadable answer is asked again, and if the budget runs
+out the last parsed proposal is the fallback (not the best-scoring one: choosing by score would
+be the critic's refinement again).
 
 ReAd-J and Central Plan (and the baselines built on it) refine one joint plan (`refine_joint`);
 ReAd-S refines each agent's action in turn, sharing the step's log. RoCo's dialog is its own loop
@@ -71,7 +76,8 @@ def refine(planner: Planner, log: list[Query], state, t: int, proposal: Proposal
            budget: int | None = None) -> Refined:
     """Refine one proposal; every query is appended to `log`. `budget`: queries at the most, None:
     the planner's `cfg.attempts`. `on_failed_check` runs after a proposal fails the check (before
-    its feedback is sent back), e.g. Reflexion's self-reflection."""
+    its feedback is sent back), e.g. Reflexion's self-reflection. `single_step`: scores are
+    recorded but never gate (the module's docstring); the check and its re-plans still apply."""
     budget = planner.cfg.attempts(planner.env) if budget is None else budget
     messages, start = proposal.messages, len(log)
     alpha = scoring.alpha if scoring is not None else None
@@ -86,11 +92,11 @@ def refine(planner: Planner, log: list[Query], state, t: int, proposal: Proposal
                 scores.append(s)
                 if best is None or s > best[1]:
                     best = (action, s)
-                passed = s > alpha or single_step
+                passed = single_step or s > alpha
             if passed:
                 bad = check(action) if check is not None else []
-                if not bad or single_step:
-                    return Refined(action, not bad, scores, feedback)
+                if not bad:
+                    return Refined(action, True, scores, feedback)
                 problem = prompts.physical_feedback(bad, q.response)
                 if on_failed_check is not None:
                     on_failed_check(log, q, problem)
@@ -99,7 +105,8 @@ def refine(planner: Planner, log: list[Query], state, t: int, proposal: Proposal
                 alpha = scoring.relax(alpha)
         feedback.append(problem)
         messages = extend(messages, q.response, problem)
-    return Refined(best[0] if best is not None else last, False, scores, feedback)
+    fallback = best[0] if best is not None and not single_step else last
+    return Refined(fallback, False, scores, feedback)
 
 
 def refine_joint(planner: Planner, state, t: int, proposal: Proposal, **kw) -> StepPlan:
