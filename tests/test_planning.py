@@ -70,7 +70,7 @@ def test_every_method_runs_a_full_episode(method, critic, oracle):
         assert all(s["scores"] for s in ep["steps"])
     if method.endswith("single"):   # no refinement: every parsed proposal scored, none rejected for its score
         for s in ep["steps"]:
-            assert not any(f.startswith("[Evaluation Score]") for f in s["feedback"])
+            assert not any("[Evaluation Score]" in f for f in s["feedback"]) and not s["evaluations"]
             assert len(s["scores"]) == sum("score" in q for q in s["queries"]) >= (2 if method == "read-s-single" else 1)
     json.dumps(ep)
 
@@ -87,12 +87,100 @@ def test_refinement_feedback_uses_the_papers_words(critic, oracle):
     planner.begin_episode(0)
     plan = planner.plan(critic.env.reset(), 0)
     assert len(plan.queries) == 3 and not plan.accepted        # nothing passes an unreachable threshold
-    fb = [f for f in plan.feedback if f.startswith("[Evaluation Score]")]
+    fb = [f for f in plan.feedback if f.startswith("[Advantage Feedback]:\n[Evaluation Score]")]
     assert fb and "The score is low and the plan needs to be changed!" in fb[0]
     assert "you must change your action to raise the advantage score over 10!" in fb[0]
     assert "over 5!" in fb[1]            # halved after the failed attempt
     best = int(np.argmax(plan.scores))   # the best-scoring proposal is executed
     assert float(critic.joint_advantage(critic.env.reset(), plan.joint_action)) == pytest.approx(plan.scores[best])
+
+
+class _Recording:
+    """A backend that records every prompt it is sent (the noisy-oracle ignores prompt text, so the
+    answers are the same as without it)."""
+
+    def __init__(self, llm):
+        self.llm, self.prompts = llm, []
+
+    def __getattr__(self, name):
+        return getattr(self.llm, name)
+
+    def complete(self, messages, output, ctx):
+        self.prompts.append([dict(m) for m in messages])
+        return self.llm.complete(messages, output, ctx)
+
+
+def test_advantage_feedback_header_and_pass_message_are_where_the_paper_puts_them(critic, oracle):
+    """Appendix H: every advantage feedback starts "[Advantage Feedback]:" then "[Evaluation Score]:";
+    an accepted proposal's dialog ends "The advantage score is high enough." (ReAd-J: H <- {d}, the
+    next step's history; ReAd-S: H <- H u {d}, the next agent's prompt with the earlier answer)."""
+    env, state = critic.env, critic.env.reset()
+    llm = _Recording(oracle)
+    low = methods.make("read-j", env, llm, critic, PlannerConfig(threshold=10.0, max_replans=1))
+    low.begin_episode(0)
+    low.plan(state, 0)
+    resent = llm.prompts[1][-1]["content"]           # the re-plan turn after the low score
+    assert resent.startswith("[Advantage Feedback]:\n[Evaluation Score]:\nThe advantage score of ")
+    assert "[Improve Feedback]" in resent and prompts.PASS_MESSAGE not in resent
+
+    llm = _Recording(oracle)
+    high = methods.make("read-j", env, llm, critic, PlannerConfig(threshold=-100.0))
+    high.begin_episode(0)
+    plan = high.plan(state, 0)
+    assert plan.accepted and len(plan.queries) == 1
+    assert plan.evaluations and plan.evaluations[0].startswith("[Advantage Feedback]:\n[Evaluation Score]:")
+    assert plan.evaluations[0].endswith("The advantage score is high enough.")
+    high.end_step(0, plan.joint_action, 0.0, plan)
+    high.plan(state, 1)
+    assert "The advantage score is high enough." in llm.prompts[-1][-1]["content"]
+
+
+def test_read_s_later_agents_see_the_earlier_agents_dialog(critic, oracle):
+    """Algorithm 2's H <- H u {d}: the second agent's prompt holds the first agent's accepted
+    answer and its evaluation ("... is high enough.", appendix H)."""
+    env, state = critic.env, critic.env.reset()
+    llm = _Recording(oracle)
+    seq = methods.make("read-s", env, llm, critic, PlannerConfig(threshold=-100.0))
+    seq.begin_episode(0)
+    plan = seq.plan(state, 0)
+    first, second = critic.order[0], critic.order[1]
+    assert [q.agent for q in plan.queries] == [first, second]
+    later = llm.prompts[1][-1]["content"]             # the second agent's prompt
+    assert f"[{env.agents[first]} Response]:\n" in later
+    assert plan.queries[0].response.strip()[-300:] in later
+    assert (f"[Advantage Feedback]:\n[Evaluation Score]:\nThe advantage score of {env.agents[first]}'s action is "
+            in later and "The advantage score is high enough." in later)
+    assert "[Advantage Feedback]" not in llm.prompts[0][-1]["content"]
+
+
+def test_history_line_records_the_executed_actions_score(critic, oracle):
+    """When nothing passes, the best-scoring proposal is executed: the history line (and
+    `executed_scores`) give its score, not the last proposal's; ReAd-S gives each agent's."""
+    env, state = critic.env, critic.env.reset()
+    cfg = PlannerConfig(threshold=10.0, max_replans=1)
+    for seed in range(20):       # a seed whose last proposal is not the executed one
+        planner = methods.make("read-j", env, oracle, critic, cfg)
+        planner.begin_episode(seed)
+        plan = planner.plan(state, 0)
+        if plan.scores[-1] != max(plan.scores):
+            break
+    assert not plan.accepted and plan.scores[-1] != max(plan.scores)
+    executed = float(critic.joint_advantage(state, plan.joint_action))
+    planner.end_step(0, plan.joint_action, 0.0, plan)
+    assert f"Advantage score {executed:.4f}." in planner.rounds[-1]
+    assert prompts.PASS_MESSAGE not in planner.rounds[-1]
+    assert plan.executed_scores == {"joint": pytest.approx(executed)} and not plan.evaluations
+
+    planner = methods.make("read-s", env, oracle, critic, cfg)
+    planner.begin_episode(0)
+    plan = planner.plan(state, 0)
+    order = critic.order
+    want = {env.agents[a]: float(critic.local_advantage(state, [int(plan.joint_action[j]) for j in order[:i]],
+                                                        int(plan.joint_action[a]), order=order))
+            for i, a in enumerate(order)}
+    assert plan.executed_scores == {k: pytest.approx(v, abs=1e-5) for k, v in want.items()}
+    planner.end_step(0, plan.joint_action, 0.0, plan)
+    assert "Advantage scores: " + ", ".join(f"{k} {v:.4f}" for k, v in plan.executed_scores.items()) in planner.rounds[-1]
 
 
 def _fisher_one_sided(a_succ, a_n, b_succ, b_n) -> float:

@@ -2,18 +2,40 @@
 
 - ReAd-J (Algorithm 3): one joint plan from the global state; S = critic.joint_advantage.
 - ReAd-S (Algorithm 2): agents in planning order, each from its own view of the state and the
-  earlier agents' choices; S = critic.local_advantage.
+  earlier agents' dialog; S = critic.local_advantage.
 Refinement (`refine.py`): accept when S > alpha; otherwise feed the score back in the paper's
-words, relax alpha (`planner.relax`) and ask again, at most `max_replans` times; if nothing
-passes, execute the best-scoring proposal. RoCo's physical check still applies to what passes
-the score. `single_step=True` is the paper's ablation (Table 2, refinement removed): the first
-parsed proposal is taken whatever its score (still computed, recorded and shown in the history),
-but it still goes through RoCo's physical check, and a failing one gets the physical feedback and
-a re-plan within the same budget, exactly as in Central Plan; only the advantage refinement (score
-feedback, alpha relaxing, the best-score fallback) goes. The prompt holds the last round only.
+words (appendix H: "[Advantage Feedback]:", "[Evaluation Score]:", "[Improve Feedback]"), relax
+alpha (`planner.relax`) and ask again; if nothing passes, execute the best-scoring proposal.
+RoCo's physical check still applies to what passes the score.
 
-Departure: alpha starts from the task's threshold at every step (the paper's listing carries it
-across steps, doubling it at each); per step the sequence of thresholds is the same.
+The re-plan budget (`max_replans`, so `max_replans` + 1 queries at the most) is per step for
+ReAd-J (one refinement of the joint plan) and per agent for ReAd-S (one refinement per agent, so
+a step costs up to n_agents * (`max_replans` + 1) queries). alpha starts from the task's threshold
+at every step, and in ReAd-S at every agent as well.
+
+Appendix H: "If the advantage score of the action is higher than a threshold, the response will
+only contain [Evaluation Score]" -- the dialog of an accepted action ends with "[Advantage
+Feedback]: [Evaluation Score]: The advantage score of Alice's action is 17.376! The advantage
+score is high enough." ReAd-S's later agents see the earlier agents' dialogs (Algorithm 2:
+"H <- H u {d}" after each agent): each earlier agent's executed answer (its last
+`prompts.DIALOG_CHARS` characters) and that evaluation (`prompts.accepted_dialog`), then the
+summary "Alice will X.". ReAd-J's next step sees the last round (Algorithm 3: "H <- {d}"; the
+paper's H = {(s, a_t, A(s_t, a_t))}): the history line with the executed plan's score and, when
+it passed, the pass message (`Planner.end_step`).
+
+`single_step=True` is the paper's ablation (Table 2, refinement removed): the first parsed
+proposal is taken whatever its score (still computed, recorded and shown in the history), but it
+still goes through RoCo's physical check, and a failing one gets the physical feedback and a
+re-plan within the same budget, exactly as in Central Plan; only the advantage refinement (score
+feedback and pass message, alpha relaxing, the best-score fallback) goes. The prompt holds the
+last round only.
+
+Departures: alpha starts from the task's threshold at every step (the paper's listings carry it
+across steps, doubling it at each: "set alpha <- 2 alpha" at the top of the step loop); per step
+the sequence of thresholds is the same for ReAd-J. In ReAd-S the paper relaxes one alpha through
+all agents of a step (its "alpha <- alpha/2" is inside the agents' loop, the doubling outside);
+here each agent starts again from the threshold. The paper initialises H = {} at each step of
+ReAd-S; here the prompt also holds the last round's history line.
 """
 
 from __future__ import annotations
@@ -60,9 +82,12 @@ class ReAdS(_ReAd):
         env, order = self.env, self.critic.order
         log: list[Query] = []
         joint, accepted, scores, feedback = self.wait(), True, [], []
+        dialogs, executed, evaluations = [], {}, []       # the step's H, each agent's executed score
         for i, agent in enumerate(order):
             who, prefix = env.agents[agent], [int(joint[j]) for j in order[:i]]
             before = "".join(f"{env.agents[j]} will {env.action_names(j)[int(joint[j])]}. " for j in order[:i])
+            if dialogs:
+                before = "[Dialog]:\n" + "\n".join(dialogs) + "\n" + before
             proposal = Proposal(self.messages(state, ASK_AGENT.format(who=who, before=before), view=agent,
                                               agents=(who,)),
                                 prompts.output_format(env, agents=(who,)), agent=agent)
@@ -75,7 +100,16 @@ class ReAdS(_ReAd):
             feedback += r.feedback
             accepted = accepted and r.accepted
             joint[agent] = r.proposal if r.proposal is not None else env.wait_action
-        return StepPlan(np.asarray(joint, np.int32), log, scores, feedback, accepted)
+            executed[who] = r.score
+            if r.evaluation:
+                evaluations.append(r.evaluation)
+            if r.proposal is not None:        # H <- H u {d}: the answer executed and its evaluation
+                shown = r.evaluation or (prompts.evaluation_score(who, r.score)
+                                         if r.score is not None and not self.single_step else None)
+                dialogs.append(prompts.accepted_dialog(who, r.response, shown))
+        return StepPlan(np.asarray(joint, np.int32), log, scores, feedback, accepted,
+                        executed_scores=executed if any(s is not None for s in executed.values()) else {},
+                        evaluations=evaluations)
 
 
 def _with(joint: np.ndarray, agent: int, action) -> np.ndarray:

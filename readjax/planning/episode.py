@@ -81,6 +81,7 @@ def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None =
         planner.end_step(t, joint, reward, plan)
         steps.append({"t": t, "features": f, "joint_action": joint.tolist(), "reward": reward,
                       "accepted": plan.accepted, "scores": plan.scores, "feedback": plan.feedback,
+                      "executed_scores": plan.executed_scores, "evaluations": plan.evaluations,
                       "queries": [q.to_json() for q in plan.queries]})
         queries += plan.queries
         if bool(info["success"]):

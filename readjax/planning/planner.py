@@ -82,11 +82,20 @@ class Query:
 
 @dataclasses.dataclass
 class StepPlan:
+    """A step's plan. `scores`: every scored proposal's score, in order (unchanged meaning);
+    `executed_scores`: the score of what is executed, {"joint": s} for a joint plan (ReAd-J), else
+    {agent name: s} in planning order for each agent's executed action (ReAd-S; None for an agent
+    with no scored proposal), empty when unscored; when nothing passed it is the fallback's score,
+    not `scores[-1]`. `evaluations`: the paper's pass message ("[Advantage Feedback]: ... The
+    advantage score is high enough.") of each accepted proposal, in order (never sent as a turn, so
+    not in `feedback`, the turns sent)."""
     joint_action: np.ndarray
     queries: list[Query]
     scores: list[float]
     feedback: list[str]
     accepted: bool           # a proposal passed every check (else the best or last one is executed)
+    executed_scores: dict[str, float | None] = dataclasses.field(default_factory=dict)
+    evaluations: list[str] = dataclasses.field(default_factory=list)
 
 
 class Planner:
@@ -107,9 +116,18 @@ class Planner:
         self.seed, self.rounds, self.notes = seed, [], []
 
     def end_step(self, t: int, joint_action, reward: float, plan: StepPlan) -> None:
+        """The history line of the step: what was executed, its reward, and the executed action's
+        score(s) (`plan.executed_scores`: the joint plan's, or each agent's for ReAd-S), with the
+        paper's pass message when the executed joint plan passed the score (ReAd-J's H <- {d})."""
         line = f"Step {t}: executed {prompts.plan_line(self.env, joint_action)}; team reward {reward:g}."
-        if plan.scores:
-            line += f" Advantage score {plan.scores[-1]:.4f}."
+        scores = plan.executed_scores
+        if list(scores) == ["joint"]:
+            line += f" Advantage score {scores['joint']:.4f}."
+            if plan.evaluations:
+                line += " " + prompts.PASS_MESSAGE
+        elif scores:
+            line += " Advantage scores: " + ", ".join(
+                f"{who} {'none' if s is None else f'{s:.4f}'}" for who, s in scores.items()) + "."
         self.rounds.append(line)
 
     def told_reset(self, t: int) -> None:

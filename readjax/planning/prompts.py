@@ -82,17 +82,65 @@ def plan_line(env: Task, joint_action) -> str:
 
 
 # ---------------------------------------------------------------- feedback (paper appendix H)
+ADVANTAGE_HEADER = "[Advantage Feedback]:"
+PASS_MESSAGE = "The advantage score is high enough."
+DIALOG_CHARS = 600       # an earlier agent's answer in ReAd-S's dialog: its last this many characters
+
+
 def advantage_feedback(who: str, score: float, threshold: float, previous: str, passed: bool,
                        joint: bool = False) -> str:
-    subject = f"{who}'s plan" if joint else f"{who}'s action"
-    head = f"[Evaluation Score]:\nThe advantage score of {subject} is {score:.4f}!\n"
+    """The paper's advantage feedback on `who`'s action (`joint`: "`who`'s plan"), appendix H:
+
+        "The Advantage Feedback comprises of [Evaluation Score] and [Improvement Feedback]. If the
+        advantage score of the action is higher than a threshold, the response will only contain
+        [Evaluation Score]. Otherwise, we perform a re-plan to improve the previous action, and the
+        response will include both [Evaluation Score] and [Improvement Feedback]."
+
+    and its examples, after each "[Bob Response]":
+
+        [Advantage Feedback]:
+        [Evaluation Score]:
+        The advantage score of Bob's action is -3.2211!
+        The score is low and the plan needs to be changed!
+        [Improve Feedback]
+        Bob's previous response:
+        ...
+        The advantage score score is -3.221, it is too low to run, the answer may contain a
+        misunderstanding of the state of the environment, you must change your action to raise the
+        advantage score over -0.2!
+
+    and, when it passes, "[Advantage Feedback]: [Evaluation Score]: The advantage score of Bob's
+    action is 0.6383! The advantage score is high enough." (the examples' typo "score score" is
+    not copied). A low score's text is sent to the LLM as the re-plan turn; a passing score's text
+    ends the agent's dialog (`accepted_dialog`), which ReAd-S's later agents see."""
+    head = evaluation_score(who, score, joint) + "\n"
     if passed:
-        return head + "The advantage score is high enough."
+        return head + PASS_MESSAGE
     return (head + "The score is low and the plan needs to be changed!\n[Improve Feedback]\n"
             f"{who}'s previous response:\n{previous.strip()}\n"
             f"The advantage score is {score:.3f}, it is too low to run, the answer may contain a misunderstanding "
             f"of the state of the environment, you must change your action to raise the advantage score over "
             f"{threshold:.3g}!")
+
+
+def evaluation_score(who: str, score: float, joint: bool = False) -> str:
+    """The header and the [Evaluation Score] line of the advantage feedback, alone: what ReAd-S's
+    later agents see of an earlier agent whose proposals all scored too low (the best-scoring one
+    is executed; the paper's loop never ends without a pass, so it gives no text for this)."""
+    subject = f"{who}'s plan" if joint else f"{who}'s action"
+    return f"{ADVANTAGE_HEADER}\n[Evaluation Score]:\nThe advantage score of {subject} is {score:.4f}!"
+
+
+def accepted_dialog(who: str, response: str, evaluation: str | None = None, limit: int = DIALOG_CHARS) -> str:
+    """An agent's dialog d as appendix H lays it out ("[Alice Response]: ...", then the advantage
+    feedback that accepted it), for ReAd-S's later agents (Algorithm 2: H <- H u {d}). The answer
+    keeps its last `limit` characters (its NAME ... ACTION line is last); `evaluation`: the
+    feedback that ended the dialog (`advantage_feedback(..., passed=True)`; for a fallback that
+    never passed, its `evaluation_score` alone), None: none (the single-step ablation)."""
+    text = response.strip()
+    if len(text) > limit:
+        text = "..." + text[-limit:]
+    return f"[{who} Response]:\n{text}" + (f"\n{evaluation}" if evaluation else "")
 
 
 def physical_feedback(lines: list[str], previous: str) -> str:
