@@ -28,7 +28,7 @@ from readjax.errors import UserError
 
 
 class Critic:
-    def __init__(self, env, params, table: np.ndarray, gamma: float, meta: dict | None = None):
+    def __init__(self, env: Task, params, table: np.ndarray, gamma: float, meta: dict | None = None):
         self.env = env
         self.params = params
         self.table = jnp.asarray(table)
