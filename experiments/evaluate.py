@@ -75,7 +75,7 @@ class EvaluateConfig:
     out: str = "outputs/eval"
     disturb_at: Optional[int] = cli.arg(None, lo=0)   # reset the env at this step without telling the planner
     max_replans: Optional[int] = cli.arg(None, lo=0, hi=1000)   # default: the task's (15; 10 on Sort Cubes)
-    threshold: Optional[float] = None    # ReAd's alpha; default: the task's
+    threshold: Optional[float] = None    # ReAd's alpha; default: the critic's calibrated (experiments.calibrate), else the task's
     concurrency: int = cli.arg(1, lo=1, hi=256)   # episodes in flight (server backends)
     cache: bool = True
     wandb: Literal["offline", "online", "disabled"] = "disabled"   # $WANDB_MODE wins when set
@@ -400,26 +400,42 @@ def _write_json(path: Path, obj) -> None:
     tmp.replace(path)
 
 
-def record_run(folder: Path, cfg: EvaluateConfig, ident: dict, critics: dict) -> None:
+def record_run(folder: Path, cfg: EvaluateConfig, ident: dict, critics: dict, alphas: dict | None = None) -> None:
     """run.json (identity and critics) and config.json when the run starts (a folder without
     episodes takes this config); later only a critic of a task new to the run is added. Every
-    invocation is appended to invocations.jsonl."""
+    invocation is appended to invocations.jsonl. `alphas`: each ReAd task's starting alpha and its
+    source (`task_alphas`), kept in run.json's "alpha" (it follows from the identity and critics)."""
     run = _read_run(folder)
     fresh = not _has_episodes(folder) or not isinstance(run, dict)
     if fresh:
         run = {"identity": ident, "critics": dict(critics), "created": _now(),
                "identity_fields": list(RUN_IDENTITY),
                "note": "a rerun into this folder with another identity or critic is refused (experiments.evaluate)"}
+        if alphas:
+            run["alpha"] = dict(alphas)
         _write_json(folder / RUN, run)
         _write_json(folder / "config.json", dataclasses.asdict(cfg))
     else:
         new = {t: c for t, c in critics.items() if t not in run.get("critics", {})}
-        if new:
+        new_alphas = {t: a for t, a in (alphas or {}).items() if t not in run.get("alpha", {})}
+        if new or new_alphas:
             run.setdefault("critics", {}).update(new)
+            if new_alphas:
+                run.setdefault("alpha", {}).update(new_alphas)
             _write_json(folder / RUN, run)
     with open(folder / "invocations.jsonl", "a") as fh:
         fh.write(summary.dumps({"started": _now(), "pid": os.getpid(), "host": socket.gethostname(),
-                                "config": dataclasses.asdict(cfg)}) + "\n")
+                                "config": dataclasses.asdict(cfg), "alpha": alphas or {}}) + "\n")
+
+
+def task_alphas(cfg: EvaluateConfig, envs: dict, critics: dict) -> dict:
+    """{task: {"alpha", "source"}} where ReAd runs: --threshold, else the critic's calibrated alpha
+    (experiments.calibrate), else the task profile's ("--threshold", "critic", "profile")."""
+    if not any(m in methods.NEEDS_CRITIC for m in cfg.method):
+        return {}
+    pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold)
+    found = {t: pcfg.alpha_and_source(envs[t], critics.get(t)) for t in cfg.task}
+    return {t: {"alpha": a, "source": src} for t, (a, src) in found.items()}
 
 
 # ------------------------------------------------------------------ main
@@ -482,7 +498,10 @@ def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
                        temperature=cfg.temperature, timeout=cfg.llm_timeout, retries=cfg.llm_retries,
                        max_tokens=cfg.max_tokens, top_p=cfg.top_p,
                        cache=folder / "llm_cache.sqlite" if cfg.cache else None)
-        record_run(folder, cfg, ident, fingerprints)
+        alphas = task_alphas(cfg, envs, critics)
+        for t, a in alphas.items():
+            print(f"{t}: ReAd's alpha {a['alpha']:g} ({a['source']})", file=sys.stderr)
+        record_run(folder, cfg, ident, fingerprints, alphas)
         return _evaluate(cfg, folder, envs, critics, llm)
 
 

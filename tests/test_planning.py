@@ -10,14 +10,13 @@ import numpy as np
 import pytest
 
 import readjax.envs
-from readjax.critic import collect, text_encoder
 from readjax.critic.model import ModelConfig, init_params
 from readjax.critic.score import Critic
-from readjax.critic.train import TrainConfig, fit
 from readjax.planning import episode, methods, prompts
 from readjax.planning.llm import make as make_llm
 from readjax.planning.llm.base import OutputFormat
 from readjax.planning.planner import PlannerConfig, relax
+from expert_critic import train_expert_critic
 
 TASK = "overcooked/cramped_room"
 
@@ -25,13 +24,7 @@ TASK = "overcooked/cramped_room"
 @pytest.fixture(scope="module")
 def critic(tmp_path_factory):
     """A small critic on expert data (the paper's Overcooked setting), trained here."""
-    env = readjax.envs.make(TASK)
-    cfg = collect.CollectConfig(behavior="expert")
-    data = collect.collect(env, jax.random.key(0), 6000, cfg)
-    table = text_encoder.action_table(env)
-    params, _ = fit(data, table, ModelConfig(), TrainConfig(steps=3000, chunk=1500, batch=256),
-                    tmp_path_factory.mktemp("critic"), progress=False)
-    return Critic(env, params, table, cfg.gamma)
+    return train_expert_critic(readjax.envs.make(TASK), 6000, 3000, 256, tmp_path_factory.mktemp("critic"))[0]
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,7 @@ RoCo's physical check still applies to what passes the score.
 The re-plan budget (`max_replans`, so `max_replans` + 1 queries at the most) is per step for
 ReAd-J (one refinement of the joint plan) and per agent for ReAd-S (one refinement per agent, so
 a step costs up to n_agents * (`max_replans` + 1) queries). alpha starts from the task's threshold
+(`PlannerConfig.alpha`: --threshold, else the critic's calibrated alpha, else the task profile's)
 at every step, and in ReAd-S at every agent as well.
 
 Appendix H: "If the advantage score of the action is higher than a threshold, the response will
@@ -70,7 +71,7 @@ class ReAdJ(_ReAd):
         env = self.env
         return refine_joint(
             self, state, t, Proposal(self.messages(state, ASK_JOINT), prompts.output_format(env)),
-            scoring=Scoring(lambda joint: self.critic.joint_advantage(state, joint), self.cfg.alpha(env),
+            scoring=Scoring(lambda joint: self.critic.joint_advantage(state, joint), self.cfg.alpha(env, self.critic),
                             who=env.agents[0], joint=True),
             check=lambda joint: self.violations(state, joint), single_step=self.single_step)
 
@@ -93,7 +94,7 @@ class ReAdS(_ReAd):
                                 prompts.output_format(env, agents=(who,)), agent=agent)
             r = refine(self, log, state, t, proposal,
                        scoring=Scoring(lambda a: self.critic.local_advantage(state, prefix, a, order=order),
-                                       self.cfg.alpha(env), who=who),
+                                       self.cfg.alpha(env, self.critic), who=who),
                        check=lambda a: self.violations(state, _with(joint, agent, a), agents=[agent]),
                        single_step=self.single_step)
             scores += r.scores

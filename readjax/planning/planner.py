@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig:
     max_replans: int | None = None      # None: the task profile's `max_replans`
-    threshold: float | None = None      # ReAd's alpha in critic units; None: the task profile's
+    threshold: float | None = None      # ReAd's alpha in critic units; None: the critic's calibrated, else the task profile's
     max_dialog_calls: int = 10          # RoCo: LLM calls per dialog round
 
     def replans(self, env: Task) -> int:
@@ -36,8 +36,28 @@ class PlannerConfig:
         """Proposals per step at the most: the first and its re-plans."""
         return self.replans(env) + 1
 
-    def alpha(self, env: Task) -> float:
-        return self.threshold if self.threshold is not None else env.profile.threshold
+    def alpha_and_source(self, env: Task, critic: Critic | None = None) -> tuple[float, str]:
+        """ReAd's starting alpha and where it came from: "--threshold" when set, else "critic" (the
+        alpha `python -m experiments.calibrate` stored in the critic's critic.json), else "profile"
+        (the task profile's threshold)."""
+        if self.threshold is not None:
+            return float(self.threshold), "--threshold"
+        calibrated = calibrated_alpha(critic)
+        if calibrated is not None:
+            return calibrated, "critic"
+        return float(env.profile.threshold), "profile"
+
+    def alpha(self, env: Task, critic: Critic | None = None) -> float:
+        return self.alpha_and_source(env, critic)[0]
+
+
+def calibrated_alpha(critic: Critic | None) -> float | None:
+    """The alpha stored with the critic by experiments.calibrate (critic.json "calibration"), or None."""
+    cal = (getattr(critic, "meta", None) or {}).get("calibration")
+    alpha = cal.get("alpha") if isinstance(cal, dict) else None
+    if isinstance(alpha, (int, float)) and not isinstance(alpha, bool) and np.isfinite(alpha):
+        return float(alpha)
+    return None
 
 
 @dataclasses.dataclass

@@ -15,7 +15,8 @@ LEVELS = {
 }
 
 # alpha = -0.02 was measured on sort/sort4 (docs/planning.md); Sweep and Sandwich use the same value
-# (same reward unit and gamma) until it is measured on their own critics. The tabletop tasks
+# (same reward unit and gamma) until measured on their own critics; `python -m experiments.calibrate
+# --critic DIR` measures a critic's own alpha, which evaluate then prefers. The tabletop tasks
 # simulate physics: 2,000 episodes take minutes with C MuJoCo on a CPU, still more than the paper's.
 SWEEP = TaskProfile(
     family="sweep",

@@ -1,0 +1,106 @@
+"""experiments.calibrate: the threshold measured for a critic, stored in critic.json, used by ReAd."""
+
+import dataclasses
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import readjax.envs
+from experiments import calibrate
+from readjax.critic import score
+from readjax.critic.model import ModelConfig
+from readjax.planning import methods
+from readjax.planning.llm import make as make_llm
+from readjax.planning.planner import PlannerConfig
+from expert_critic import train_expert_critic
+
+TASK = "overcooked/cramped_room"
+
+
+@pytest.fixture(scope="module")
+def critic_dir(tmp_path_factory):
+    """A tiny critic on expert data, saved as train_critic saves one."""
+    env = readjax.envs.make(TASK)
+    critic, data = train_expert_critic(env, 2000, 1500, 128, tmp_path_factory.mktemp("ckpt"))
+    d = tmp_path_factory.mktemp("critic")
+    meta = dict(score.task_config(env), gamma=critic.gamma, model=dataclasses.asdict(ModelConfig()),
+                feature_dim=int(data.features.shape[1]), behavior="expert", note="kept")
+    score.save(d, critic.params, np.asarray(critic.table), meta)
+    return d
+
+
+def test_round_down_and_rule():
+    assert calibrate.round_down(-0.0234) == -0.024 and calibrate.round_down(0.0567) == 0.056
+    assert calibrate.round_down(-0.02) == -0.021 and calibrate.round_down(0.12) == 0.11
+    assert calibrate.round_down(123.4) == 120
+    for n in (1, 9, 10, 15, 17, 101):
+        x = np.random.default_rng(n).normal(size=n)
+        alpha, cut = calibrate.choose_alpha(x, 0.9)
+        assert alpha < cut and np.mean(x > alpha) >= 0.9
+
+
+def test_calibrate_stores_alpha_and_read_j_uses_it(critic_dir, capsys, monkeypatch):
+    before = json.loads((critic_dir / "critic.json").read_text())
+    cal = calibrate.main(["--critic", str(critic_dir), "--seeds", "3"])
+    out = capsys.readouterr().out
+    print(out)
+    assert "alpha = " in out and "pass rate at alpha" in out
+
+    meta = json.loads((critic_dir / "critic.json").read_text())   # strict JSON: json.loads would take NaN
+    assert {k: v for k, v in meta.items() if k != "calibration"} == before     # every other key kept
+    c = meta["calibration"]
+    assert c == json.loads(json.dumps(cal)) and c["seeds"] == [0, 1, 2] and c["states"] >= 3
+    for k in ("alpha", "rule", "percentiles", "pass_rate_expert", "pass_rate_other"):
+        assert k in c
+    assert set(c["percentiles"]) == {"expert", "other"} and c["percentiles"]["other"]["n"] > 0
+    # the rule: the largest 2-significant-digit number strictly below the recorded cutoff
+    assert c["alpha"] == calibrate.round_down(c["expert_cutoff"]) < c["expert_cutoff"]
+    digits = f"{abs(c['alpha']):.6e}".split("e")[0].replace(".", "").rstrip("0")
+    assert len(digits) <= 2
+    assert c["pass_rate_expert"] >= c["expert_pass"] == 0.9
+    # at the default 0.9, the cutoff is at most the expert's 10th percentile's neighbourhood
+    assert c["percentiles"]["expert"]["min"] <= c["expert_cutoff"] <= c["percentiles"]["expert"]["p25"]
+
+    env = readjax.envs.make(TASK)
+    critic = score.load(critic_dir, env)
+    assert critic.meta["calibration"]["alpha"] == c["alpha"]
+    assert PlannerConfig().alpha_and_source(env, critic) == (c["alpha"], "critic")
+    assert PlannerConfig(threshold=0.3).alpha_and_source(env, critic) == (0.3, "--threshold")
+    assert PlannerConfig().alpha_and_source(env) == (env.profile.threshold, "profile")
+
+    # a ReAd-J planner's scoring starts from the calibrated alpha; --threshold overrides it
+    from readjax.planning import advantage_planners
+    seen, real = [], advantage_planners.Scoring
+
+    def recording(*a, **kw):
+        scoring = real(*a, **kw)
+        seen.append(scoring.alpha)
+        return scoring
+
+    monkeypatch.setattr(advantage_planners, "Scoring", recording)
+    llm = make_llm("noisy-oracle:eps=0.3")
+    state = env.reset(jax.random.key(0))
+    for pcfg, want in ((PlannerConfig(), c["alpha"]), (PlannerConfig(threshold=0.25), 0.25)):
+        planner = methods.make("read-j", env, llm, critic, pcfg)
+        planner.begin_episode(0)
+        seen.clear()
+        plan = planner.plan(state, 0)
+        assert seen == [want] and plan.scores and all(math.isfinite(x) for x in plan.scores)
+
+
+def test_evaluate_records_which_alpha_it_used(critic_dir, tmp_path):
+    from experiments import evaluate
+    if "calibration" not in json.loads((critic_dir / "critic.json").read_text()):
+        calibrate.main(["--critic", str(critic_dir), "--seeds", "3"])
+    alpha = json.loads((critic_dir / "critic.json").read_text())["calibration"]["alpha"]
+    common = ["--task", TASK, "--method", "read-j", "--llm", "noisy-oracle:eps=0.3", "--critic", str(critic_dir),
+              "--seeds", "1", "--progress", "false", "--max-replans", "1"]
+    evaluate.main(common + ["--out", str(tmp_path / "a")])
+    run = json.loads((tmp_path / "a" / "run.json").read_text())
+    assert run["alpha"] == {TASK: {"alpha": alpha, "source": "critic"}}
+    evaluate.main(common + ["--out", str(tmp_path / "b"), "--threshold", "0.1"])
+    run = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert run["alpha"] == {TASK: {"alpha": 0.1, "source": "--threshold"}}
