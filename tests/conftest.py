@@ -31,3 +31,10 @@ def faults():
     s = FaultServer()
     yield s
     s.close()
+
+
+@pytest.fixture
+def key(monkeypatch):
+    """The fake API key in the variable the LLM tests name (llm_servers.KEY_ENV)."""
+    from llm_servers import KEY_ENV, SECRET
+    monkeypatch.setenv(KEY_ENV, SECRET)

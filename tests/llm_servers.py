@@ -143,6 +143,8 @@ def start_llama_server(model_path: str, timeout: float = 120.0):
 
 
 KEY_ENV = "READJAX_TEST_KEY"    # the variable the tests put their fake key in
+SECRET = "sk-test-0123456789abcdefXYZ"
+MESSAGES = [{"role": "user", "content": "plan"}]
 
 
 def openai_backend(url, **cfg):

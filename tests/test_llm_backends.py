@@ -12,16 +12,7 @@ from readjax.planning import prompts
 from readjax.planning.llm import LLMSpecError, make
 from readjax.planning.llm.base import QueryContext
 from readjax.planning.llm.openai_client import OpenAIBackend, OpenAIConfig
-from llm_servers import OK_TEXT, openai_backend, start_llama_server
-
-SECRET = "sk-test-0123456789abcdef"
-MESSAGES = [{"role": "user", "content": "plan"}]
-
-
-@pytest.fixture
-def key(monkeypatch):
-    monkeypatch.setenv("READJAX_TEST_KEY", SECRET)
-
+from llm_servers import MESSAGES, OK_TEXT, SECRET, openai_backend, start_llama_server
 
 def _backend(url, **kw):
     return openai_backend(url, **{**dict(retries=2, backoff=0.01, timeout=0.5), **kw})

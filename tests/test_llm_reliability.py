@@ -18,16 +18,7 @@ from readjax.planning.llm.noisy_oracle import NoisyOracleConfig
 from readjax.planning.llm.openai_client import OpenAIBackend, OpenAIConfig
 from readjax.planning.llm.scrub import MIN_FRAGMENT, Scrubber
 from readjax.planning.llm.smollm2 import SmolLM2Config
-from llm_servers import BIG_CHARS, OK_TEXT, openai_backend
-
-SECRET = "sk-test-0123456789abcdefXYZ"
-MESSAGES = [{"role": "user", "content": "plan"}]
-
-
-@pytest.fixture
-def key(monkeypatch):
-    monkeypatch.setenv("READJAX_TEST_KEY", SECRET)
-
+from llm_servers import BIG_CHARS, MESSAGES, OK_TEXT, SECRET, openai_backend
 
 def _backend(url, **kw):
     return openai_backend(url, **{**dict(retries=0, backoff=0.0, timeout=2.0), **kw})
