@@ -255,3 +255,14 @@ def test_a_critic_checks_the_task_it_scores_and_names_the_field():
     with pytest.raises(score.CriticMismatch, match="action texts for Agent1"):
         score.check_task(dict(meta, actions=[meta["actions"][0], meta["actions"][1][:-1]]),
                          readjax.envs.make("overcooked/cramped_room"))
+
+
+def test_incomplete_evaluate_episodes_are_not_critic_data(tmp_path):
+    from readjax.critic.dataset import Dataset
+    step = {"features": [0.0, 1.0], "joint_action": [0, 1], "reward": 1.0}
+    good = {"task": "t/x", "steps": [step, step]}
+    log = tmp_path / "episodes.jsonl"
+    log.write_text(json.dumps(good) + "\n" + json.dumps(dict(good, complete=False, steps=[step] * 5)) + "\n"
+                   + json.dumps(dict(good, complete=True)) + "\n")
+    data = Dataset.from_episodes(log, gamma=0.5, task="t/x")
+    assert len(data) == 4 and data.meta["episodes"] == 2

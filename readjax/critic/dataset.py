@@ -183,7 +183,9 @@ class Dataset:
     def from_episodes(cls, path: str | os.PathLike, gamma: float, reward_scale: float = 1.0,
                       task: str | None = None, n_actions: Sequence[int] | None = None,
                       feature_dim: int | None = None) -> "Dataset":
-        """Logged LLM episodes (`episodes.jsonl`); lines of other tasks are skipped when `task` is given.
+        """Logged LLM episodes (`episodes.jsonl`); lines of other tasks are skipped when `task` is given,
+        and so are episodes that evaluate recorded as incomplete (`"complete": false`: their queries
+        failed for server reasons, so their actions are not the planner's).
         Each episode is checked as it is read (`check_rows`, with the task's `n_actions` and
         `feature_dim` when given): a DatasetError names the line and the step."""
         path = Path(path)
@@ -198,6 +200,8 @@ class Dataset:
                 try:
                     ep = json.loads(line)
                     if task is not None and ep.get("task") != task:
+                        continue
+                    if ep.get("complete") is False:     # evaluate's incomplete episode: rerun, not data
                         continue
                     steps = ep["steps"]
                     f = np.asarray([s["features"] for s in steps], np.float32)
