@@ -40,7 +40,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from readjax import cli, compilation_cache
-from readjax.critic import jsonio, score
+from readjax import jsonio
+from readjax.critic import score
 from readjax.envs.compiled import compiled
 from readjax.planning.episode import step_limit
 

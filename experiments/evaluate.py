@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Iterator, Literal, Optional
 
 import readjax.envs
-from readjax import cli, compilation_cache
+from readjax import cli, compilation_cache, jsonio
 from readjax.errors import UserError
 from readjax.planning import episode, methods, summary
 from readjax.planning.llm import make as make_llm
@@ -203,8 +203,8 @@ def scan_episodes(path: Path, rejected: Path) -> list[dict]:
         when = _now()
         with open(rejected, "a") as fh:
             for n, raw, why in bad:
-                fh.write(summary.dumps({"line": n, "reason": why, "set_aside": when, "file": path.name,
-                                        "text": raw.decode("utf-8", "replace").rstrip("\r\n")}) + "\n")
+                fh.write(jsonio.dumps({"line": n, "reason": why, "set_aside": when, "file": path.name,
+                                        "text": raw.decode("utf-8", "replace").rstrip("\r\n")}, indent=None) + "\n")
             fh.flush()
             os.fsync(fh.fileno())
         lines = {n for n, _, _ in bad}
@@ -319,8 +319,8 @@ def _lock(folder: Path, stack: ExitStack) -> None:
     stack.callback(fh.close)         # closing releases the lock
     fh.seek(0)
     fh.truncate()
-    fh.write(summary.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": _now(),
-                            "argv": sys.argv}) + "\n")
+    fh.write(jsonio.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": _now(),
+                            "argv": sys.argv}, indent=None) + "\n")
     fh.flush()
 
 
@@ -394,12 +394,6 @@ def choose_run(out: Path, ident: dict, critics: dict, new_run: bool) -> Path:
                     f"this config's run in {target} beside it, or pass another --out")
 
 
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(summary.dumps(obj, indent=2))
-    tmp.replace(path)
-
-
 def record_run(folder: Path, cfg: EvaluateConfig, ident: dict, critics: dict, alphas: dict | None = None) -> None:
     """run.json (identity and critics) and config.json when the run starts (a folder without
     episodes takes this config); later only a critic of a task new to the run is added. Every
@@ -413,8 +407,8 @@ def record_run(folder: Path, cfg: EvaluateConfig, ident: dict, critics: dict, al
                "note": "a rerun into this folder with another identity or critic is refused (experiments.evaluate)"}
         if alphas:
             run["alpha"] = dict(alphas)
-        _write_json(folder / RUN, run)
-        _write_json(folder / "config.json", dataclasses.asdict(cfg))
+        jsonio.save_json(folder / RUN, run)
+        jsonio.save_json(folder / "config.json", dataclasses.asdict(cfg))
     else:
         new = {t: c for t, c in critics.items() if t not in run.get("critics", {})}
         new_alphas = {t: a for t, a in (alphas or {}).items() if t not in run.get("alpha", {})}
@@ -422,10 +416,10 @@ def record_run(folder: Path, cfg: EvaluateConfig, ident: dict, critics: dict, al
             run.setdefault("critics", {}).update(new)
             if new_alphas:
                 run.setdefault("alpha", {}).update(new_alphas)
-            _write_json(folder / RUN, run)
+            jsonio.save_json(folder / RUN, run)
     with open(folder / "invocations.jsonl", "a") as fh:
-        fh.write(summary.dumps({"started": _now(), "pid": os.getpid(), "host": socket.gethostname(),
-                                "config": dataclasses.asdict(cfg), "alpha": alphas or {}}) + "\n")
+        fh.write(jsonio.dumps({"started": _now(), "pid": os.getpid(), "host": socket.gethostname(),
+                                "config": dataclasses.asdict(cfg), "alpha": alphas or {}}, indent=None) + "\n")
 
 
 def task_alphas(cfg: EvaluateConfig, envs: dict, critics: dict) -> dict:
@@ -519,7 +513,7 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
         planner = methods.make(method, envs[task], llm, critics.get(task), pcfg)
         ep = episode.run_episode(envs[task], planner, seed, cfg.disturb_at,
                                  max_failed_fraction=cfg.max_failed_fraction)
-        line = summary.dumps(ep) + "\n"
+        line = jsonio.dumps(ep, indent=None) + "\n"
         with lock, open(path, "a") as fh:
             fh.write(line)
             fh.flush()

@@ -26,7 +26,7 @@ from readjax.critic import agreement, score, text_encoder
 from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.collect import Behavior, CollectConfig, collect, reward_scale
 from readjax.critic.dataset import Dataset, DatasetError
-from readjax.critic.jsonio import plain
+from readjax.jsonio import plain
 from readjax.critic.model import ModelConfig
 from readjax.critic.train import TrainConfig, fit, save_json
 from readjax.errors import UserError

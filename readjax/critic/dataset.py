@@ -19,7 +19,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from readjax.critic import jsonio
+from readjax import jsonio
 from readjax.envs.rollout import returns_to_go
 from readjax.errors import UserError
 

@@ -22,7 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import readjax.envs
-from readjax.critic import checkpoint, jsonio, model
+from readjax import jsonio
+from readjax.critic import checkpoint, model
 from readjax.envs.base import Task
 from readjax.errors import UserError
 

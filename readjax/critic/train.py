@@ -21,7 +21,8 @@ import numpy as np
 import optax
 from flax import struct
 
-from readjax.critic import fused_heads, jsonio, model
+from readjax import jsonio
+from readjax.critic import fused_heads, model
 from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.errors import UserError

@@ -11,15 +11,16 @@ What is counted (`summarize`):
   `--max-failed-fraction 0` a complete episode has none, so this is where an outage shows);
   `incomplete` counts the episodes whose queries failed for server reasons (`episode.py`), each
   listed in `summary.json`'s "incomplete" (and the first 50 in `summary.md`).
-- Everything written is strict JSON (`dumps`: NaN and infinities become null).
+- Everything written is strict JSON (`readjax.jsonio`: NaN and infinities become null).
 """
 
 from __future__ import annotations
 
-import json
 import math
 from collections import defaultdict
 from pathlib import Path
+
+from readjax import jsonio
 
 # Means over the complete episodes of a row (`failed_queries`: over all of its episodes).
 METRICS = ("success", "es", "nq", "prompt_tokens", "completion_tokens", "cache_hits", "parse_errors",
@@ -29,23 +30,6 @@ _STR = ("task", "method", "llm")
 _NUM = ("es", "nq", "prompt_tokens", "completion_tokens", "cache_hits", "failed_queries", "parse_errors")
 _BOOL = ("success", "simulated")
 MD_INCOMPLETE_LIMIT = 50
-
-
-# ------------------------------------------------------------------ strict JSON
-def finite(obj):
-    """`obj` with every NaN or infinite float replaced by None (recursively; tuples become lists)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite(v) for v in obj]
-    return obj
-
-
-def dumps(obj, **kw) -> str:
-    """Strict JSON (what every reader parses): NaN and infinities are written as null."""
-    return json.dumps(finite(obj), allow_nan=False, **kw)
 
 
 # ------------------------------------------------------------------ records
@@ -228,10 +212,8 @@ def write(out: str | Path, episodes, rejected_lines: int = 0, llm_settings: dict
     episodes = list(episodes)
     rows = summarize(episodes)
     bad = incomplete(episodes)
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(dumps({"rows": rows, "incomplete": bad, "incomplete_episodes": len(bad),
-                          "rejected_lines": rejected_lines, "llm_settings": llm_settings}, indent=2))
-    tmp.replace(out / "summary.json")
+    jsonio.save_json(out / "summary.json", {"rows": rows, "incomplete": bad, "incomplete_episodes": len(bad),
+                                            "rejected_lines": rejected_lines, "llm_settings": llm_settings})
     (out / "summary.md").write_text(markdown(rows, bad, rejected_lines))
     figure(rows, out / "summary.png")
     return rows

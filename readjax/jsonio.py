@@ -1,5 +1,5 @@
-"""Strict JSON for everything the critic side writes (config.json, metrics.json, critic.json, the
-dataset's metadata): NaN and infinities become null (JSON has no such numbers; Python's
+"""Strict JSON for everything readjax writes (config.json, metrics.json, critic.json, run.json,
+episodes.jsonl, summary.json, the dataset's metadata): NaN and infinities become null (JSON has no such numbers; Python's
 ``json.dumps`` would write a bare ``NaN`` that other readers reject), numpy scalars and arrays
 plain numbers and lists, dataclasses dicts. Files are replaced atomically."""
 
