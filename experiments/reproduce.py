@@ -1,0 +1,258 @@
+"""Reproduce one of the paper's tables in one command: critics, thresholds, evaluations, table.
+
+    python -m experiments.reproduce TABLE --llm SPEC [--base-url URL] [--seeds 10] [--out DIR]
+        [--concurrency N] [--quick true]
+
+TABLE is one of (the paper's table it reproduces; `TABLES` below holds what each one runs):
+  roco         the DV-RoCoBench table (14 levels) and its figure: read-s read-j roco central react
+               reflexion mindagent
+  overcooked   the Overcooked-AI table: read-j central react reflexion mindagent on both layouts
+  disturbance  Table 1: read-s roco roco-l roco-p on sandwich/recipe3, reset after n = 0, 1, 2, 3 steps
+  single-step  Table 2: read-j, read-s and their single-step variants on sweep/Y3_G3
+  data-mix     Table 7: critics from LLM:expert sample mixes 0:100, 25:75, 50:50, 75:25, 100:0, then
+               read-j and read-s on sweep/Y3_G3
+  tokens       Tables 8 and 9: tokens per method for planning and for the critics' data, from the
+               roco and overcooked runs (run first when missing; no new queries when they exist)
+  open-llm     Table 10: sweep/Y2_G3, read-j central react reflexion mindagent, temperature 0 and
+               top_p 0.1 unless given (the paper's Llama-3.1-70B settings; pass --base-url)
+  all          every table above
+
+What it does, in order, every step reused when its output exists (kill it anywhere, run the same
+command again: nothing done is lost or repeated):
+1. Critics, one per task (per mix for data-mix) in DIR/critics/TASK (DIR/critics-quick/ with
+   --quick), shared by the tables: `experiments.train_critic` with the paper's data source — the
+   LLM policy (`--behavior llm`, Central Plan with physical verification and last-round history,
+   from reset_random starts, the paper's trajectory counts) on DV-RoCoBench, the task profile's
+   expert data on Overcooked (as the paper's appendix says). `--data-llm` picks the LLM that
+   collects (default: --llm). train_critic resumes a stopped run and leaves a finished one.
+2. Thresholds: `experiments.calibrate` on each critic without a calibration in critic.json.
+3. Evaluations: `experiments.evaluate` into DIR/TABLE/<run>/ (resumable there; episodes of an
+   earlier invocation are kept, incomplete ones run again).
+4. DIR/TABLE/table.md and table.csv in the paper's layout with the paper's values beside ours
+   (experiments.paper_values), and table.png (grouped bars of SR / ES / NQ with error bars, the
+   paper's values as black marks). Every table names the LLM that made it, and says SIMULATED when
+   it was the noisy oracle.
+
+--quick: 1 seed unless --seeds is given, small critics (few episodes and training steps, a short
+calibration): the pipeline end to end in minutes, for CI; its numbers mean nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Literal, Optional
+
+from experiments import calibrate, evaluate, paper_values, tables, train_critic
+from readjax import cli, compilation_cache
+from readjax.envs import profile
+from readjax.envs.rocobench.profiles import LEVELS
+from readjax.errors import UserError
+
+TABLE_NAMES = ("roco", "overcooked", "disturbance", "single-step", "data-mix", "tokens", "open-llm")
+ROCO_LEVELS = tuple(f"{family}/{level}" for family, levels in LEVELS.items() for level in levels)
+OVERCOOKED = ("overcooked/cramped_room", "overcooked/forced_coordination")
+MIXES = (0, 25, 50, 75, 100)       # percent of the critic's samples from the LLM policy (the rest: expert)
+
+# What --quick changes in a critic (train_critic flags), and its calibration's expert seeds.
+QUICK_CRITIC = {"--episodes": "24", "--steps": "300", "--batch": "64", "--agreement-states": "8",
+                "--agreement-rollouts": "2"}
+QUICK_LLM_EPISODES = 4
+QUICK_CALIBRATION_SEEDS = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class ReproduceConfig:
+    """Reproduce one of the paper's tables: critics, thresholds, evaluations, table.md/csv/png."""
+
+    table: Literal["roco", "overcooked", "disturbance", "single-step", "data-mix", "tokens", "open-llm", "all"]
+    llm: str = "noisy-oracle:eps=0.3"   # openai:MODEL | smollm2 | noisy-oracle[:eps=E] (SIMULATED)
+    base_url: Optional[str] = None      # an OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1
+    api_key_env: str = "OPENAI_API_KEY"
+    temperature: Optional[float] = cli.arg(None, lo=0.0, hi=2.0)   # open-llm: 0 unless given
+    top_p: Optional[float] = cli.arg(None, lo=0.0, hi=1.0, lo_open=True)   # open-llm: 0.1 unless given
+    max_tokens: Optional[int] = cli.arg(None, lo=1, hi=32768)
+    data_llm: Optional[str] = None      # the LLM that collects the critics' LLM-policy data; default --llm
+    seeds: Optional[int] = cli.arg(None, lo=1, hi=100_000)   # default 10 (the paper's), 1 with --quick
+    out: str = "outputs/reproduce"
+    concurrency: int = cli.arg(1, lo=1, hi=256)
+    quick: bool = False
+    critic_steps: Optional[int] = cli.arg(None, lo=1)   # train_critic --steps; default its own (the paper's 9e5)
+    progress: bool = True
+
+    def __post_init__(self):
+        cli.validate(self)
+
+    @property
+    def n_seeds(self) -> int:
+        return self.seeds if self.seeds is not None else (1 if self.quick else 10)
+
+
+# ------------------------------------------------------------------ what each table runs
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One `experiments.evaluate` run (one --out): tasks x methods at one disturb_at, each task's
+    critic by key (`critic_dir`), optional LLM setting overrides (open-llm)."""
+    name: str
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...]
+    disturb_at: Optional[int] = None
+    mix: Optional[int] = None           # data-mix: the critics' LLM share (percent)
+    temperature: Optional[float] = None
+    top_p: Optional[float] = None
+
+
+def runs_of(table: str) -> list[Run]:
+    if table == "roco":
+        return [Run("runs", ROCO_LEVELS, ("read-s", "read-j", "roco", "central", "react", "reflexion", "mindagent"))]
+    if table == "overcooked":
+        return [Run("runs", OVERCOOKED, ("read-j", "central", "react", "reflexion", "mindagent"))]
+    if table == "disturbance":
+        return [Run(f"n{n}", ("sandwich/recipe3",), ("read-s", "roco", "roco-l", "roco-p"), disturb_at=n)
+                for n in range(4)]
+    if table == "single-step":
+        return [Run("runs", ("sweep/Y3_G3",), ("read-j", "read-j-single", "read-s", "read-s-single"))]
+    if table == "data-mix":
+        return [Run(f"mix{x}", ("sweep/Y3_G3",), ("read-j", "read-s"), mix=x) for x in MIXES]
+    if table == "open-llm":
+        return [Run("runs", ("sweep/Y2_G3",), ("read-j", "central", "react", "reflexion", "mindagent"),
+                    temperature=0.0, top_p=0.1)]
+    raise ValueError(table)
+
+
+def uses_llm_data(task: str) -> bool:
+    """The paper trained DV-RoCoBench critics on LLM-policy data and Overcooked ones on expert data."""
+    return not task.startswith("overcooked/")
+
+
+def critic_dir(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Path:
+    root = Path(cfg.out) / ("critics-quick" if cfg.quick else "critics")
+    return root / (task if mix is None else f"{task}@llm{mix}")
+
+
+def critic_argv(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path) -> list[str]:
+    """train_critic's flags for one critic of a table."""
+    argv = ["--task", task, "--out", str(out), "--progress", str(cfg.progress).lower(), "--wandb-mode", "disabled"]
+    llm_share = mix if mix is not None else (100 if uses_llm_data(task) else None)
+    if llm_share is not None:
+        argv += ["--mix", f"llm:{llm_share},expert:{100 - llm_share}"]
+        if llm_share:
+            argv += ["--llm", cfg.data_llm or cfg.llm]
+            if cfg.base_url:
+                argv += ["--base-url", cfg.base_url]
+            episodes = QUICK_LLM_EPISODES if cfg.quick else profile(task).paper_episodes[task]
+            argv += ["--llm-episodes", str(episodes)]
+    if cfg.critic_steps is not None:
+        argv += ["--steps", str(cfg.critic_steps)]
+    if cfg.quick:
+        for flag, value in QUICK_CRITIC.items():
+            if flag not in argv:
+                argv += [flag, value]
+    return argv
+
+
+def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Path:
+    """Train (or resume, or reuse) a critic and calibrate it when critic.json has no calibration."""
+    out = critic_dir(cfg, task, mix)
+    train_critic.main(critic_argv(cfg, task, mix, out))
+    meta = json.loads((out / "critic.json").read_text())
+    if not isinstance(meta.get("calibration"), dict):
+        seeds = QUICK_CALIBRATION_SEEDS if cfg.quick else calibrate.CalibrateConfig.seeds
+        calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(out), seeds=seeds))
+    return out
+
+
+def evaluate_run(cfg: ReproduceConfig, table: str, run: Run) -> Path:
+    """The evaluation of one Run (critics first when it has ReAd methods); its folder."""
+    from readjax.planning import methods
+    critics = ()
+    if any(m in methods.NEEDS_CRITIC for m in run.methods):
+        critics = tuple(str(ensure_critic(cfg, t, run.mix)) for t in run.tasks)
+    out = Path(cfg.out) / table / run.name
+    ecfg = evaluate.EvaluateConfig(
+        task=run.tasks, method=run.methods, llm=cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
+        temperature=cfg.temperature if cfg.temperature is not None else run.temperature,
+        top_p=cfg.top_p if cfg.top_p is not None else run.top_p, max_tokens=cfg.max_tokens,
+        critic=critics, seeds=cfg.n_seeds, out=str(out), disturb_at=run.disturb_at,
+        concurrency=cfg.concurrency, progress=cfg.progress)
+    rows = evaluate.main(cfg=ecfg)
+    left = sum(r["incomplete"] for r in rows)
+    if left:
+        raise IncompleteRun(f"{out}: {left} episode(s) incomplete (queries failed for server reasons); "
+                            f"run the same command again to retry them")
+    return out
+
+
+class IncompleteRun(UserError):
+    """Some episodes' queries failed for server reasons: the table would count fewer seeds."""
+
+
+def rows_of(folder: Path) -> list[dict]:
+    return json.loads((folder / "summary.json").read_text())["rows"]
+
+
+# ------------------------------------------------------------------ one table
+def reproduce(cfg: ReproduceConfig, table: str) -> Path:
+    """Run one TABLE and write DIR/TABLE/table.{md,csv,png}; returns DIR/TABLE."""
+    folder = Path(cfg.out) / table
+    if table == "tokens":
+        sources = {t: [rows_of(evaluate_run(cfg, t, r)) for r in runs_of(t)] for t in ("roco", "overcooked")}
+        data_tokens = {t: critic_data_tokens(cfg, tasks) for t, tasks in (("roco", ROCO_LEVELS),
+                                                                          ("overcooked", OVERCOOKED))}
+        table_ = tables.tokens_table(sources, data_tokens, paper_values.TOKENS)
+    else:
+        results = {r.name: rows_of(evaluate_run(cfg, table, r)) for r in runs_of(table)}
+        table_ = tables.build(table, results)
+    folder.mkdir(parents=True, exist_ok=True)
+    table_.write(folder, header=header(cfg, table, table_))
+    print(f"wrote {folder / 'table.md'}, table.csv, table.png")
+    return folder
+
+
+def critic_data_tokens(cfg: ReproduceConfig, tasks) -> Optional[int]:
+    """The LLM tokens that collecting the critics' data cost (train_critic's metrics `data_tokens`);
+    None when no critic of these tasks used LLM data."""
+    total, any_llm = 0, False
+    for t in tasks:
+        p = critic_dir(cfg, t) / "metrics.json"
+        if p.exists():
+            n = json.loads(p.read_text()).get("data_tokens")
+            if n is not None:
+                total, any_llm = total + int(n), True
+    return total if any_llm else None
+
+
+def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
+    simulated = table_.simulated
+    llm = f"{cfg.llm}" + (f" at {cfg.base_url}" if cfg.base_url else "")
+    lines = [f"# {tables.TITLES[table]}", "",
+             f"LLM: {llm}" + (" — SIMULATED (noisy oracle: the expert's action with noise, not a language model)"
+                              if simulated else ""),
+             f"Seeds: {cfg.n_seeds} per cell. Ours: mean ± standard error over seeds; paper: as printed "
+             f"(GPT-4-Turbo unless the table says otherwise).",
+             f"Command: python -m experiments.reproduce {table} --llm {cfg.llm}"
+             + (f" --base-url {cfg.base_url}" if cfg.base_url else "")
+             + (f" --seeds {cfg.seeds}" if cfg.seeds is not None else "") + (" --quick true" if cfg.quick else "")
+             + (f" --critic-steps {cfg.critic_steps}" if cfg.critic_steps is not None else "")
+             + (f" --data-llm {cfg.data_llm}" if cfg.data_llm else "")]
+    if cfg.quick:
+        lines.append("QUICK: small critics and few seeds (a pipeline check): these numbers are not results.")
+    if cfg.critic_steps is not None:
+        lines.append(f"Critics trained for {cfg.critic_steps} steps, not the paper's 9e5.")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> list[Path]:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and not argv[0].startswith("-"):
+        argv = ["--table", argv[0]] + argv[1:]          # TABLE is the first word
+    cfg = cli.parse(ReproduceConfig, argv, description=__doc__.split("\n")[0])
+    compilation_cache.enable()
+    todo = TABLE_NAMES if cfg.table == "all" else (cfg.table,)
+    return [reproduce(cfg, t) for t in todo]
+
+
+if __name__ == "__main__":
+    cli.guard(main)

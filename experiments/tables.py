@@ -1,0 +1,246 @@
+"""The paper's tables from evaluation summaries: ours beside the paper's values, as table.md
+(the paper's layout: rows x column groups, each cell "ours (paper)"), table.csv (one line per
+cell and metric) and table.png (grouped bars with error bars, the paper's values as black marks).
+
+`build(TABLE, results)` takes each evaluate run's summary rows (`summary.json`'s "rows") by run
+name (experiments.reproduce's `Run.name`). Averages (DV-RoCoBench, Overcooked) follow the paper:
+the mean over levels of the levels' means, ± the mean of the levels' standard errors; they are
+written only when every level has a result.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+from pathlib import Path
+from typing import Optional
+
+from experiments import paper_values
+
+METRICS = ("SR", "NQ", "ES")
+KEYS = {"SR": "sr", "NQ": "nq", "ES": "es"}
+TITLES = {
+    "roco": "DV-RoCoBench, 14 levels (the paper's detailed DV-RoCoBench table)",
+    "overcooked": "Overcooked-AI (the paper's Overcooked-AI table)",
+    "disturbance": "Disturbance: sandwich/recipe3 reset after n steps (Table 1)",
+    "single-step": "Plan refinement vs single-step on sweep/Y3_G3 (Table 2)",
+    "data-mix": "Critic data: LLM-policy % : expert % on sweep/Y3_G3 (Table 7)",
+    "tokens": "Tokens for planning and for the critics' data (Tables 8 and 9)",
+    "open-llm": "sweep/Y2_G3 with an open model, temperature 0, top_p 0.1 (Table 10)",
+}
+NAMES = {"read-s": "ReAd-S", "read-j": "ReAd-J", "roco": "RoCo", "roco-l": "RoCo-L", "roco-p": "RoCo-P",
+         "central": "Central Plan", "react": "ReAct", "reflexion": "Reflexion", "mindagent": "MindAgent",
+         "read-j-single": "ReAd-J (single-step)", "read-s-single": "ReAd-S (single-step)"}
+
+
+@dataclasses.dataclass
+class Cell:
+    """One table cell: our values (mean, se per metric; None where not run) and the paper's."""
+    row: str
+    group: str
+    ours: Optional[dict[str, tuple[Optional[float], Optional[float]]]]
+    paper: Optional[dict[str, tuple[float, Optional[float]]]]
+    seeds: int = 0
+    llm: str = ""
+    simulated: bool = False
+
+
+@dataclasses.dataclass
+class Table:
+    name: str
+    cells: list[Cell]
+    metrics: tuple[str, ...] = METRICS
+    unit: str = ""                      # appended to the metric's column title (tokens: "M")
+    notes: tuple[str, ...] = ()
+
+    @property
+    def simulated(self) -> bool:
+        return any(c.simulated for c in self.cells)
+
+    def rows(self) -> list[str]:
+        return list(dict.fromkeys(c.row for c in self.cells))
+
+    def groups(self) -> list[str]:
+        return list(dict.fromkeys(c.group for c in self.cells))
+
+    def cell(self, row: str, group: str) -> Optional[Cell]:
+        return next((c for c in self.cells if c.row == row and c.group == group), None)
+
+    def write(self, folder: Path, header: str = "") -> None:
+        folder = Path(folder)
+        (folder / "table.md").write_text(header + "\n" + self.markdown())
+        self.write_csv(folder / "table.csv")
+        self.figure(folder / "table.png")
+
+    def markdown(self) -> str:
+        groups = self.groups()
+        titles = [f"{g} {m}{self.unit}" for g in groups for m in self.metrics]
+        lines = ["| | " + " | ".join(titles) + " |", "|---" * (len(titles) + 1) + "|"]
+        for row in self.rows():
+            cells = []
+            for g in groups:
+                c = self.cell(row, g)
+                for m in self.metrics:
+                    cells.append(_cell_text(c, m))
+            lines.append(f"| {row} | " + " | ".join(cells) + " |")
+        notes = ["", "Each cell: ours (paper). ours = mean ± standard error over the seeds; '-' = not run, "
+                     "'n/a' = the paper has no value."] + [f"{n}" for n in self.notes]
+        return "\n".join(lines + notes) + "\n"
+
+    def write_csv(self, path: Path) -> None:
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["table", "row", "group", "metric", "ours_mean", "ours_se", "seeds", "paper_mean",
+                        "paper_spread", "llm", "simulated"])
+            for c in self.cells:
+                for m in self.metrics:
+                    mean, se = (c.ours or {}).get(m, (None, None))
+                    pm, ps = (c.paper or {}).get(m, (None, None))
+                    w.writerow([self.name, c.row, c.group, m, _num(mean), _num(se), c.seeds, _num(pm), _num(ps),
+                                c.llm, c.simulated])
+
+    def figure(self, path: Path) -> None:
+        """One panel per metric: bars per column group over the rows, our standard errors as error
+        bars, the paper's means as black marks over each bar."""
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        rows, groups = self.rows(), self.groups()
+        width = 0.8 / max(len(groups), 1)
+        fig, axes = plt.subplots(1, len(self.metrics), squeeze=False,
+                                 figsize=(3 + 0.35 * len(rows) * max(len(groups), 2) * len(self.metrics) ** 0.5, 3.8))
+        for ax, m in zip(axes[0], self.metrics):
+            for j, g in enumerate(groups):
+                xs, ys, es, px, py = [], [], [], [], []
+                for i, row in enumerate(rows):
+                    c = self.cell(row, g)
+                    mean, se = ((c.ours or {}).get(m, (None, None))) if c else (None, None)
+                    if mean is not None:
+                        xs.append(i + j * width), ys.append(mean), es.append(se or 0.0)
+                    if c and c.paper and m in c.paper:
+                        px.append(i + j * width), py.append(c.paper[m][0])
+                ax.bar(xs, ys, width, yerr=es, capsize=2, label=g)
+                ax.plot(px, py, "k_", markersize=max(4, 40 * width), markeredgewidth=2,
+                        label="paper" if j == 0 else None)
+            ax.set_xticks([i + width * (len(groups) - 1) / 2 for i in range(len(rows))])
+            ax.set_xticklabels([r.split("/")[-1] for r in rows], rotation=30, ha="right", fontsize=7)
+            ax.set_title(m + self.unit)
+            if m == "SR":
+                ax.set_ylim(0, 1.05)
+        axes[0][0].legend(fontsize=6)
+        title = TITLES.get(self.name, self.name)
+        fig.suptitle(("SIMULATED LLM (noisy-oracle) — " if self.simulated else "") + title, fontsize=9,
+                     color="red" if self.simulated else "black")
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+
+
+def _num(x) -> str:
+    return "" if x is None else f"{x:.6g}"
+
+
+def _cell_text(c: Optional[Cell], m: str) -> str:
+    if c is None:
+        return "-"
+    mean, se = (c.ours or {}).get(m, (None, None))
+    ours = "-" if mean is None else f"{mean:.2f}" + ("" if se is None else f" ± {se:.2f}")
+    pm, ps = (c.paper or {}).get(m, (None, None))
+    paper = "n/a" if pm is None else f"{pm:g}" + ("" if ps is None else f"±{ps:g}")
+    return f"{ours} ({paper})"
+
+
+# ------------------------------------------------------------------ tables from summaries
+def _find(rows: list[dict], task: str, method: str) -> Optional[dict]:
+    return next((r for r in rows if r["task"] == task and r["method"] == method), None)
+
+
+def _cell(row: str, group: str, summary: Optional[dict], paper: Optional[str]) -> Cell:
+    ours = None
+    if summary is not None and summary.get("sr") is not None:
+        ours = {m: (summary[KEYS[m]], summary[KEYS[m] + "_se"]) for m in METRICS}
+    return Cell(row, group, ours, paper_values.parse(paper) if paper else None,
+                seeds=int(summary["seeds"]) if summary else 0, llm=summary["llm"] if summary else "",
+                simulated=bool(summary and summary["simulated"]))
+
+
+def _average(cells: list[Cell], row: str, group: str, paper: Optional[str]) -> Cell:
+    """The paper's average: mean of the levels' means, ± mean of their standard errors."""
+    ours = None
+    if cells and all(c.ours for c in cells):
+        ours = {m: (sum(c.ours[m][0] for c in cells) / len(cells),
+                    sum(c.ours[m][1] or 0.0 for c in cells) / len(cells)) for m in METRICS}
+    return Cell(row, group, ours, paper_values.parse(paper) if paper else None,
+                seeds=min((c.seeds for c in cells), default=0), llm=cells[0].llm if cells else "",
+                simulated=any(c.simulated for c in cells))
+
+
+def build(name: str, results: dict[str, list[dict]]) -> Table:
+    """The Table of one TABLE (not tokens: `tokens_table`) from its runs' summary rows."""
+    from experiments.reproduce import MIXES, OVERCOOKED, ROCO_LEVELS, runs_of
+    cells: list[Cell] = []
+    if name == "roco":
+        rows = results["runs"]
+        for method in runs_of(name)[0].methods:
+            level_cells = [_cell(t, NAMES[method], _find(rows, t, method), paper_values.ROCO[method][t])
+                           for t in ROCO_LEVELS]
+            cells += level_cells
+            cells.append(_average(level_cells, "average", NAMES[method], paper_values.ROCO[method]["average"]))
+    elif name == "overcooked":
+        rows = results["runs"]
+        for method in runs_of(name)[0].methods:
+            layout_cells = [_cell(NAMES[method], t.split("/")[1], _find(rows, t, method),
+                                  paper_values.OVERCOOKED[method][t]) for t in OVERCOOKED]
+            cells += layout_cells
+            cells.append(_average(layout_cells, NAMES[method], "average", paper_values.OVERCOOKED[method]["average"]))
+    elif name == "disturbance":
+        for run in runs_of(name):
+            for method in run.methods:
+                cells.append(_cell(f"n = {run.disturb_at}", NAMES[method], _find(results[run.name], run.tasks[0], method),
+                                   paper_values.DISTURBANCE[run.disturb_at][method]))
+    elif name == "single-step":
+        run = runs_of(name)[0]
+        for method in run.methods:
+            cells.append(_cell(NAMES[method], run.tasks[0], _find(results[run.name], run.tasks[0], method),
+                               paper_values.SINGLE_STEP[method]))
+    elif name == "data-mix":
+        for run, x in zip(runs_of(name), MIXES):
+            for method in run.methods:
+                cells.append(_cell(f"{x}%:{100 - x}%", NAMES[method], _find(results[run.name], run.tasks[0], method),
+                                   paper_values.DATA_MIX.get(x, {}).get(method)))
+    elif name == "open-llm":
+        run = runs_of(name)[0]
+        for method in run.methods:
+            cells.append(_cell(run.tasks[0], NAMES[method], _find(results[run.name], run.tasks[0], method),
+                               paper_values.OPEN_LLM[method]))
+    else:
+        raise ValueError(f"no table {name!r}")
+    notes = ()
+    if name == "data-mix":
+        notes = ("The paper reports 0%, 50% and 100% only; its 0%:100% rows equal its main-table Y3_G3 cells "
+                 "(see experiments/paper_values.py).",)
+    return Table(name, cells, notes=notes)
+
+
+def tokens_table(sources: dict[str, list[list[dict]]], data_tokens: dict[str, Optional[int]],
+                 paper: dict[str, dict[str, tuple]]) -> Table:
+    """Tables 8 and 9: millions of tokens (prompt + completion) per method over a benchmark's whole
+    evaluation (the per-episode mean x the episodes counted), and for the critics' data (ReAd rows)."""
+    cells = []
+    for bench, runs in sources.items():
+        rows = [r for run in runs for r in run]
+        for method, (paper_plan, paper_data) in paper[bench].items():
+            mine = [r for r in rows if r["method"] == method and r["sr"] is not None]
+            plan = sum(((r["prompt_tokens"] or 0) + (r["completion_tokens"] or 0)) * r["seeds"] for r in mine) / 1e6
+            data = data_tokens.get(bench) / 1e6 if method.startswith("read") and data_tokens.get(bench) else None
+            ours = {"planning": (plan, None) if mine else (None, None), "critic data": (data, None),
+                    "total": (plan + (data or 0.0), None) if mine else (None, None)}
+            ref = {"planning": (paper_plan, None), "total": (paper_plan + (paper_data or 0), None)}
+            if paper_data is not None:
+                ref["critic data"] = (paper_data, None)
+            cells.append(Cell(bench, NAMES[method], ours, ref, seeds=min((r["seeds"] for r in mine), default=0),
+                              llm=mine[0]["llm"] if mine else "", simulated=any(r["simulated"] for r in mine)))
+    return Table("tokens", cells, metrics=("planning", "critic data", "total"), unit=" (M)",
+                 notes=("Tokens = prompt + completion tokens counted by the backend; the paper's are GPT-4-Turbo's "
+                        "over its whole evaluation (10 seeds per cell).",))
