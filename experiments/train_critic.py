@@ -2,6 +2,18 @@
 checkpoint, config.json and metrics.json.
 
     python -m experiments.train_critic --task overcooked/cramped_room --out runs/critic_cramped
+    python -m experiments.train_critic --task sweep/Y3_G3 --out runs/critic_y3g3 --behavior llm \
+        --llm openai:MODEL --base-url URL [--llm-episodes N]
+    python -m experiments.train_critic --task sweep/Y3_G3 --out DIR --mix llm:50,expert:50 --llm SPEC
+
+Data: a rollout behaviour (--behavior expert | eps-expert | random; the task profile's by
+default), the LLM policy's episodes (--behavior llm: appendix F's data-collection planner
+`llm-policy`, run by the episode runner from reset_random starts for a --random-start fraction of
+the episodes; logged to DIR/llm_episodes.jsonl as each finishes, answers cached in
+DIR/llm_cache.sqlite; metrics.json `data_tokens` is what they cost), or a mix of the LLM
+policy's and the expert's by sample count (--mix llm:X,expert:Y, `readjax.critic.llm_data.mix`;
+--behavior llm is --mix llm:100,expert:0; the expert part is behaviour "expert", the paper's
+"optimal policy", --episodes episodes).
 
 A stopped run started again with the same --out resumes where it stopped (the collected
 dataset is reused and training continues from the newest checkpoint); a finished one is left as
@@ -21,8 +33,9 @@ from typing import Literal, Optional
 import jax
 
 import readjax.envs
+from experiments.evaluate import scan_episodes
 from readjax import cli, compilation_cache
-from readjax.critic import agreement, score, text_encoder
+from readjax.critic import agreement, llm_data, score, text_encoder
 from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.collect import Behavior, CollectConfig, collect, reward_scale
 from readjax.critic.dataset import Dataset, DatasetError
@@ -30,6 +43,8 @@ from readjax.jsonio import plain
 from readjax.critic.model import ModelConfig
 from readjax.critic.train import TrainConfig, fit, save_json
 from readjax.errors import UserError
+from readjax.planning import episode, methods, summary
+from readjax.planning.llm import make as make_llm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,7 +53,11 @@ class TrainCriticConfig:
 
     task: str
     out: str
-    behavior: Optional[Behavior] = None  # default: the task profile's (expert on Overcooked, else eps-expert)
+    behavior: Optional[Behavior] = None  # default: the task profile's (expert on Overcooked, else eps-expert); llm: the LLM policy
+    mix: Optional[str] = None            # llm:X,expert:Y: percent of the samples from the LLM policy and from the expert
+    llm: Optional[str] = None            # the LLM policy's backend spec (needed when the LLM part has a share)
+    base_url: Optional[str] = None       # its OpenAI-compatible server
+    llm_episodes: Optional[int] = cli.arg(None, lo=1, hi=1_000_000)   # default: the paper's trajectory count for the task
     eps: float = cli.arg(CollectConfig.eps, lo=0.0, hi=1.0)
     random_start: float = cli.arg(CollectConfig.random_start, lo=0.0, hi=1.0)
     explore: float = cli.arg(CollectConfig.explore, lo=0.0, hi=1.0)
@@ -64,6 +83,23 @@ class TrainCriticConfig:
 
     def __post_init__(self):
         cli.validate(self)
+        if self.mix is not None and self.behavior is not None:
+            raise UserError("--behavior and --mix both choose the data: pass one (--behavior llm is --mix "
+                            "llm:100,expert:0)")
+        shares = self.shares()
+        if shares is not None and self.data:
+            raise UserError("--data trains on the given files, --behavior llm and --mix collect data: pass one or the other")
+        if shares is not None and shares["llm"] and not self.llm:
+            asked = "--behavior llm" if self.mix is None else f"--mix {self.mix}"
+            raise UserError(f"{asked} collects LLM-policy episodes: pass --llm SPEC (e.g. --llm noisy-oracle:eps=0.3, "
+                            f"or --llm openai:MODEL --base-url URL)")
+
+    def shares(self) -> dict[str, int] | None:
+        """The data's parts by percent of the samples ({"llm": X, "expert": Y}); None: one rollout
+        behaviour (--behavior other than llm, or the profile's)."""
+        if self.mix is not None:
+            return llm_data.parse_mix(self.mix)
+        return {"llm": 100, "expert": 0} if self.behavior == "llm" else None
 
 
 class ConfigMismatch(UserError, ValueError):
@@ -173,9 +209,11 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.perf_counter()
 
     # Data: given files, the dataset of a stopped run, or a fresh collection (after config.json).
-    behavior = cfg.behavior if cfg.behavior is not None else env.profile.behavior
+    shares = cfg.shares()
+    behavior = _behavior_name(cfg, env, shares)
     episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes   # 0 is refused by its range
-    coll = CollectConfig(behavior, cfg.eps, cfg.random_start, cfg.explore, cfg.gamma)
+    n_llm = cfg.llm_episodes if cfg.llm_episodes is not None else env.profile.paper_episodes.get(cfg.task)
+    coll = CollectConfig(_rollout_behavior(behavior, shares), cfg.eps, cfg.random_start, cfg.explore, cfg.gamma)
     data_file = out / "dataset.npz"
     if cfg.data:
         data = _load_data(cfg, env).check_split(cfg.held_out)
@@ -183,34 +221,105 @@ def main(argv: list[str] | None = None) -> dict:
         data = Dataset.load(data_file).validate(*_vocabulary(env)).check_split(cfg.held_out)
     else:
         data = None
-        if max(1, int(round(cfg.held_out * episodes))) >= episodes:
-            raise UserError(f"--episodes {episodes}: the held-out split (--held-out {cfg.held_out:g} of the episodes, "
-                            f"at least one) would leave none to train on; collect more episodes")
+        if shares is None or not shares["llm"]:
+            llm_data.check_episodes(episodes, cfg.held_out, "--episodes")
+        elif n_llm is None:
+            raise UserError(f"{cfg.task} has no paper trajectory count to default to: pass --llm-episodes N")
+        elif not shares["expert"]:
+            llm_data.check_episodes(n_llm, cfg.held_out, "--llm-episodes")
     if cfg.fused and not (cfg.depth == 1 and all(n >= 16 and n & (n - 1) == 0 for n in (cfg.batch, cfg.hidden))):
         raise UserError(f"--fused true needs --depth 1 and power-of-two --batch and --hidden >= 16; got depth "
                         f"{cfg.depth}, batch {cfg.batch}, hidden {cfg.hidden}")
     table = text_encoder.action_table(env)
     out.mkdir(parents=True, exist_ok=True)
+    llm = None
+    if data is None and shares is not None and shares["llm"]:     # a bad spec is refused before config.json
+        llm = make_llm(cfg.llm, base_url=cfg.base_url, cache=out / LLM_CACHE)
     run = _wandb(cfg, mode)
     save_json(out / "config.json", config)       # the run starts here: every check of the input has passed
     try:
-        return _train(cfg, env, out, data, table, run, coll, episodes, behavior, t0)
+        if data is None:
+            data = _collect(cfg, env, out, coll, episodes, shares, llm, n_llm)
+            data.save(data_file)
+            data.validate(*_vocabulary(env)).check_split(cfg.held_out)
+        return _train(cfg, env, out, data, table, run, coll, behavior, t0)
     except BaseException:
         if run:
             run.finish(exit_code=1)
         raise
 
 
-def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset | None, table, run, coll: CollectConfig,
-           episodes: int, behavior: str, t0: float) -> dict:
-    """Collect (unless `data` is given), train, save the critic, check its advantage signs, write metrics."""
-    data_file = out / "dataset.npz"
-    if data is None:
-        data = collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task)
-        data.save(data_file)
-        data.validate(*_vocabulary(env)).check_split(cfg.held_out)
-    print(f"dataset: {len(data)} steps from {data.meta.get('episodes')} episodes "
-          f"({data.meta.get('behavior')}, success rate {data.meta.get('success_rate', float('nan')):.2f})")
+def _behavior_name(cfg: TrainCriticConfig, env, shares: dict | None) -> str:
+    """What the data is, as critic.json and the printout name it: a rollout behaviour, "llm",
+    or "mix llm:X,expert:Y"."""
+    if shares is None:
+        return cfg.behavior if cfg.behavior is not None else env.profile.behavior
+    if not shares["expert"]:
+        return "llm"
+    return "expert" if not shares["llm"] else f"mix llm:{shares['llm']},expert:{shares['expert']}"
+
+
+def _rollout_behavior(behavior: str, shares: dict | None) -> str:
+    """The rollout policy of the sign-agreement check's Monte-Carlo returns: the data's own, else
+    (LLM data, which JAX cannot roll out) eps-expert at --eps as its stand-in."""
+    return "eps-expert" if shares is not None and shares["llm"] else behavior
+
+
+def _collect(cfg: TrainCriticConfig, env, out: Path, coll: CollectConfig, episodes: int, shares: dict | None,
+             llm, n_llm: int | None) -> Dataset:
+    """The rollout behaviour's data, or the LLM policy's and the expert's mixed by `shares`."""
+    if shares is None:
+        return collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task)
+    parts = {}
+    if shares["llm"]:
+        parts["llm"] = _llm_policy_data(cfg, env, out, llm, n_llm)
+    if shares["expert"]:
+        parts["expert"] = collect(env, jax.random.key(cfg.seed), episodes,
+                                  dataclasses.replace(coll, behavior="expert"), task=cfg.task)
+    return llm_data.mix(parts, shares, seed=cfg.seed)
+
+
+LLM_EPISODES, LLM_REJECTED, LLM_CACHE = "llm_episodes.jsonl", "llm_episodes.rejected.jsonl", "llm_cache.sqlite"
+
+
+def _llm_policy_data(cfg: TrainCriticConfig, env, out: Path, llm, n: int) -> Dataset:
+    """Run the LLM policy's episodes not yet in OUT/llm_episodes.jsonl (complete ones are kept,
+    incomplete ones run again) and read them into a Dataset; a UserError while any stays incomplete."""
+    path, rejected = out / LLM_EPISODES, out / LLM_REJECTED
+    wanted = {llm_data.episode_seed(cfg.seed, i) for i in range(n)}
+
+    def records():
+        return [r for r in scan_episodes(path, rejected) if r["task"] == cfg.task and int(r["seed"]) in wanted]
+
+    planner = methods.make("llm-policy", env, llm)
+    ran = llm_data.collect_episodes(env, path, n, lambda seed, start: episode.run_episode(env, planner, seed, start=start),
+                              jax.random.key(cfg.seed), cfg.random_start, cfg.seed,
+                              done={int(r["seed"]) for r in records() if summary.is_complete(r)}, progress=cfg.progress)
+    print(f"LLM-policy episodes: {ran} run now, {n - ran} already in {path}")
+    found = records()
+    complete = [r for r in found if summary.is_complete(r)]
+    missing = wanted - {int(r["seed"]) for r in complete}
+    if missing:
+        error = next((summary.first_error(r) for r in found if not summary.is_complete(r)), None)
+        raise UserError(f"{len(missing)} of {n} LLM-policy episodes in {path} are incomplete (queries failed for "
+                        f"server reasons: {error}); run the same command again to retry them")
+    n_actions, features = _vocabulary(env)
+    data = Dataset.from_episodes(path, gamma=cfg.gamma, reward_scale=reward_scale(env), task=cfg.task,
+                                 n_actions=n_actions, feature_dim=features)
+    if data.meta["episodes"] != n:
+        raise DatasetError(f"{path} holds {data.meta['episodes']} complete episodes of {cfg.task}, this run "
+                           f"collects {n}: it was written by another run; use another --out")
+    data.meta.update(behavior="llm", method="llm-policy", llm=llm.name, simulated=bool(llm.simulated),
+                     random_start=cfg.random_start, llm_policy=llm_data.totals(complete))
+    return data
+
+
+def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
+           behavior: str, t0: float) -> dict:
+    """Train, save the critic, check its advantage signs, write metrics."""
+    rate = data.meta.get("success_rate", data.meta.get("llm_policy", {}).get("success_rate"))
+    print(f"dataset: {len(data)} steps from {data.meta.get('episodes')} episodes ({behavior}, success rate "
+          f"{'n/a' if rate is None else f'{rate:.2f}'})")
 
     log = (lambda d: run.log(d)) if run else None
     train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=cfg.chunk,
@@ -226,7 +335,13 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset | None, table, 
     critic = score.load(out, env)
     check = agreement.sign_agreement(critic, coll, jax.random.key(cfg.seed + 7), cfg.agreement_states,
                                      cfg.agreement_rollouts)
-    metrics.update(check, dataset_steps=len(data), dataset_episodes=data.meta.get("episodes"),
+    llm_policy = data.meta.get("parts", {}).get("llm", data.meta).get("llm_policy")
+    if llm_policy is not None:     # what the LLM policy's data cost: the paper's "tokens for training Q"
+        metrics.update(data_tokens=llm_policy["tokens"], llm_data=llm_policy)
+    if "mix" in data.meta:
+        metrics["data_mix"] = data.meta["mix"]
+    metrics.update(check, agreement_policy=coll.behavior, dataset_steps=len(data),
+                   dataset_episodes=data.meta.get("episodes"),
                    paper_episodes=env.profile.paper_episodes.get(cfg.task),
                    heads=[f"subset {h:0{env.n_agents}b}" for h in range(2 ** env.n_agents)],
                    wall_seconds=time.perf_counter() - t0, device=jax.devices()[0].device_kind)

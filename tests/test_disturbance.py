@@ -68,7 +68,7 @@ def test_reset_puts_the_episodes_own_start_back_with_the_clock_running(env, orac
     # What the planner saw at step 2: the initial layout, labelled "Time step: 2".
     shown = [m["content"] for step, msgs in llm.asked if step == 2 for m in msgs if m["role"] == "user"]
     assert shown and all(f"Time step: 2 of {env.params.horizon}" in text for text in shown)
-    assert not any("Time step: 0 " in text for text in shown)
+    assert not any("Time step: 0 " in text.split("[Current State]:")[-1] for text in shown)   # history: its own times
     expected = episode.reset_to_start(initial, 2)
     views = [env.describe(expected, v) for v in (None, *range(env.n_agents))]
     assert all(any(v in text for v in views) for text in shown)

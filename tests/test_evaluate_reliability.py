@@ -307,3 +307,20 @@ def test_an_invalid_wandb_mode_fails_before_any_episode(tmp_path, monkeypatch):
         evaluate.main(["--llm", "noisy-oracle", "--method", "central", "--seeds", "1", "--out", str(tmp_path / "o"),
                        "--progress", "false"])
     assert not (tmp_path / "o").exists()
+
+
+def test_a_run_with_older_prompts_is_not_continued(tmp_path):
+    """run.json records the prompts' version; a run written before it (version 1: one history line
+    per step) is refused, naming prompt_version, instead of mixing two kinds of prompts."""
+    from experiments import evaluate
+    from readjax.planning import prompts
+    out = tmp_path / "eval"
+    cfg = evaluate.EvaluateConfig(task=("overcooked/cramped_room",), method=("central",), llm="noisy-oracle:eps=0",
+                                  seeds=1, out=str(out), progress=False, max_replans=0)
+    evaluate.main(cfg=cfg)
+    run = json.loads((out / "run.json").read_text())
+    assert run["identity"]["prompt_version"] == prompts.PROMPT_VERSION
+    del run["identity"]["prompt_version"]                  # as written before the field existed
+    (out / "run.json").write_text(json.dumps(run))
+    with pytest.raises(UserError, match="prompt_version 1 there, 2 here"):
+        evaluate.main(cfg=cfg)

@@ -160,8 +160,8 @@ def test_history_line_records_the_executed_actions_score(critic, oracle):
     assert not plan.accepted and plan.scores[-1] != max(plan.scores)
     executed = float(critic.joint_advantage(state, plan.joint_action))
     planner.end_step(0, plan.joint_action, 0.0, plan)
-    assert f"Advantage score {executed:.4f}." in planner.rounds[-1]
-    assert prompts.PASS_MESSAGE not in planner.rounds[-1]
+    assert f"Advantage score {executed:.4f}." in planner.rounds[-1].outcome
+    assert prompts.PASS_MESSAGE not in planner.rounds[-1].outcome
     assert plan.executed_scores == {"joint": pytest.approx(executed)} and not plan.evaluations
 
     planner = methods.make("read-s", env, oracle, critic, cfg)
@@ -173,7 +173,7 @@ def test_history_line_records_the_executed_actions_score(critic, oracle):
             for i, a in enumerate(order)}
     assert plan.executed_scores == {k: pytest.approx(v, abs=1e-5) for k, v in want.items()}
     planner.end_step(0, plan.joint_action, 0.0, plan)
-    assert "Advantage scores: " + ", ".join(f"{k} {v:.4f}" for k, v in plan.executed_scores.items()) in planner.rounds[-1]
+    assert "Advantage scores: " + ", ".join(f"{k} {v:.4f}" for k, v in plan.executed_scores.items()) in planner.rounds[-1].outcome
 
 
 def _fisher_one_sided(a_succ, a_n, b_succ, b_n) -> float:

@@ -26,8 +26,9 @@ from readjax.envs import rollout
 from readjax.envs.base import Task
 from readjax.envs.rollout import Starts, Transition, random_joint_action, returns_to_go
 
-Behavior = Literal["eps-expert", "expert", "random"]
-BEHAVIORS = ("eps-expert", "expert", "random")
+# "llm": an LLM planner's episodes (`readjax.critic.llm_data`, run by the episode runner, not here)
+Behavior = Literal["eps-expert", "expert", "random", "llm"]
+BEHAVIORS = ("eps-expert", "expert", "random")      # the policies `collect` rolls out
 
 
 @dataclasses.dataclass(frozen=True)

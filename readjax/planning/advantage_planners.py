@@ -21,8 +21,8 @@ score is high enough." ReAd-S's later agents see the earlier agents' dialogs (Al
 "H <- H u {d}" after each agent): each earlier agent's executed answer (its last
 `prompts.DIALOG_CHARS` characters) and that evaluation (`prompts.accepted_dialog`), then the
 summary "Alice will X.". ReAd-J's next step sees the last round (Algorithm 3: "H <- {d}"; the
-paper's H = {(s, a_t, A(s_t, a_t))}): the history line with the executed plan's score and, when
-it passed, the pass message (`Planner.end_step`).
+paper's H = {(s, a_t, A(s_t, a_t))}): the previous `Round`, i.e. its state, the executed plan with
+its score and, when it passed, the pass message (`Planner.end_step`).
 
 `single_step=True` is the paper's ablation (Table 2, refinement removed): the first parsed
 proposal is taken whatever its score (still computed, recorded and shown in the history), but it
@@ -36,7 +36,8 @@ across steps, doubling it at each: "set alpha <- 2 alpha" at the top of the step
 the sequence of thresholds is the same for ReAd-J. In ReAd-S the paper relaxes one alpha through
 all agents of a step (its "alpha <- alpha/2" is inside the agents' loop, the doubling outside);
 here each agent starts again from the threshold. The paper initialises H = {} at each step of
-ReAd-S; here the prompt also holds the last round's history line.
+ReAd-S; here the prompt also holds the last round (its state, the agents' dialog d of that step,
+the executed actions and their scores).
 """
 
 from __future__ import annotations
@@ -110,7 +111,7 @@ class ReAdS(_ReAd):
                 dialogs.append(prompts.accepted_dialog(who, r.response, shown))
         return StepPlan(np.asarray(joint, np.int32), log, scores, feedback, accepted,
                         executed_scores=executed if any(s is not None for s in executed.values()) else {},
-                        evaluations=evaluations)
+                        evaluations=evaluations, state=state, dialog=dialogs)
 
 
 def _with(joint: np.ndarray, agent: int, action) -> np.ndarray:

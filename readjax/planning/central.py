@@ -29,3 +29,11 @@ class CentralPlan(Planner):
     def on_failed_plan(self, state, t: int, log: list[Query], answer: str, problem: str) -> None:
         """Hook for Reflexion's self-reflection (its queries go into the step's `log` and count
         against the re-plan budget)."""
+
+
+class LLMPolicy(CentralPlan):
+    """The critic's data-collection policy, not an evaluated method (appendix F, "LLM policy"):
+    ReAd-J with its advantage feedback replaced by RoCo's physical verification and only the
+    previous round of history, i.e. Central Plan with the last round. `train_critic --behavior llm`
+    runs it from `reset_random` starts and trains on every transition it executes."""
+    method, history = "llm-policy", "last"

@@ -54,17 +54,19 @@ def reset_to_start(initial, t: int):
 
 
 def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None = None,
-                limit: int | None = None, max_failed_fraction: float = 0.0) -> dict:
+                limit: int | None = None, max_failed_fraction: float = 0.0, start=None) -> dict:
     """One episode; returns its JSON-ready record (`episodes.jsonl` holds one per line; NaN or
     infinite numbers are made null when it is written). The task's
     jitted functions are shared by every episode (`compiled`); on a CPU a task with a host simulator
-    steps there (`compiled.host_stepping`)."""
+    steps there (`compiled.host_stepping`). `start`: a state from `env.reset_random` to begin in
+    instead of `env.reset(key(seed))` (the critic's LLM-policy data, `readjax.critic.llm_data`);
+    the record's `"start"` says `"random"` then, else `"reset"`."""
     limit = limit or step_limit(env)
     if disturb_at is not None and disturb_at >= limit:
         raise ValueError(f"disturb_at={disturb_at} is never reached: {env.name} stops after {limit} steps")
     fns = compiled(env)
     step, features = fns.step_one, fns.features
-    state = initial = env.reset(jax.random.key(seed))
+    state = initial = env.reset(jax.random.key(seed)) if start is None else start
     planner.begin_episode(seed)
     t0, steps, success, reset_at = time.perf_counter(), [], False, None
     queries: list[Query] = []
@@ -92,7 +94,7 @@ def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None =
     failed = sum(q.error is not None for q in queries)
     return {
         "task": env.name, "method": planner.method, "seed": seed, "disturb_at": disturb_at,
-        "reset_at": reset_at,
+        "reset_at": reset_at, "start": "reset" if start is None else "random",
         "llm": planner.llm.name, "simulated": bool(planner.llm.simulated),
         "success": success, "es": len(steps) if success else limit, "steps_executed": len(steps),
         "nq": len(queries), "cache_hits": sum(bool(q.cached) for q in queries),

@@ -1,4 +1,6 @@
-"""Method ids (the --method values of experiments.evaluate) and the planner each one makes."""
+"""Method ids (the --method values of experiments.evaluate) and the planner each one makes.
+"llm-policy" is the critic's data-collection policy (`central.LLMPolicy`), not one of the paper's
+compared methods."""
 
 from __future__ import annotations
 
@@ -7,7 +9,7 @@ from typing import TYPE_CHECKING
 
 from readjax.envs.base import Task
 from readjax.planning.advantage_planners import ReAdJ, ReAdS
-from readjax.planning.central import CentralPlan
+from readjax.planning.central import CentralPlan, LLMPolicy
 from readjax.planning.llm.base import Backend
 from readjax.planning.mindagent import MindAgent
 from readjax.planning.planner import Planner, PlannerConfig
@@ -30,6 +32,7 @@ METHODS = {
     "react": ReAct,
     "reflexion": Reflexion,
     "mindagent": MindAgent,
+    "llm-policy": LLMPolicy,     # the critic's data-collection policy (train_critic --behavior llm)
 }
 NEEDS_CRITIC = {"read-j", "read-s", "read-j-single", "read-s-single"}
 

@@ -11,17 +11,7 @@ class MindAgent(CentralPlan):
     system_extra = ("You are the central dispatcher. Use the environment feedback of past steps to avoid "
                     "repeating actions that had no effect.")
 
-    def end_step(self, t: int, joint_action, reward: float, plan: StepPlan) -> None:
-        super().end_step(t, joint_action, reward, plan)
-        effects = self.last_effects or ["every action took effect"]
-        self.rounds[-1] += " Environment feedback: " + " ".join(effects)
-
-    def plan(self, state, t: int) -> StepPlan:
-        p = super().plan(state, t)
-        self.last_effects = self.violations(state, p.joint_action)
-        return p
-
-    def begin_episode(self, seed: int) -> None:
-        super().begin_episode(seed)
-        self.last_effects: list[str] = []
-
+    def round_feedback(self, plan: StepPlan) -> list[str]:
+        """What each executed action did: the physical check's lines for those that failed."""
+        effects = self.violations(plan.state, plan.joint_action)
+        return ["Environment feedback: " + " ".join(effects or ["every action took effect"])]

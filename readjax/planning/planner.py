@@ -4,6 +4,12 @@ A planner is host code. Per episode: `begin_episode(seed)`; per step: `plan(stat
 `StepPlan` (the joint action to execute and every query it cost, as `Query` records), then
 `end_step(...)` tells it what happened. The runner (`episode.py`) owns the environment; planners
 never step it. How a proposal is refined within a step is `refine.py`.
+
+History (the paper's baselines table): each executed step is a `Round` in `rounds`; a method
+with `history = "all"` (RoCo, Central Plan, ReAct, Reflexion, MindAgent) shows every earlier
+round, one with "last" (ReAd-J, ReAd-S, RoCo-L, the LLM policy) only the previous one; the block
+is bounded by `PlannerConfig.history_tokens` (`prompts.history_text`). `notes` (RoCo-P's reset
+notice) are always shown.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ class PlannerConfig:
     max_replans: int | None = None      # None: the task profile's `max_replans`
     threshold: float | None = None      # ReAd's alpha in critic units; None: the critic's calibrated, else the task profile's
     max_dialog_calls: int = 10          # RoCo: LLM calls per dialog round
+    history_tokens: int = 2000          # the history's budget (prompts.estimate_tokens); oldest rounds go first
 
     def replans(self, env: Task) -> int:
         return self.max_replans if self.max_replans is not None else env.profile.max_replans
@@ -116,6 +123,34 @@ class StepPlan:
     accepted: bool           # a proposal passed every check (else the best or last one is executed)
     executed_scores: dict[str, float | None] = dataclasses.field(default_factory=dict)
     evaluations: list[str] = dataclasses.field(default_factory=list)
+    state: Any = None        # the state it was planned in (the round's state text in the history)
+    dialog: list[str] = dataclasses.field(default_factory=list)   # the executed attempt's dialog lines
+
+
+@dataclasses.dataclass
+class Round:
+    """One executed step as the history shows it: the state the planner saw (described from the
+    asking agent's view when rendered, so a partial-view method keeps its partial view), the
+    executed attempt's dialog (RoCo's turns, ReAd-S's accepted answers), the outcome line (executed
+    joint action, team reward, the executed action's advantage score(s) and the pass message) and
+    feedback lines (MindAgent's environment feedback)."""
+    t: int
+    env: Task
+    state: Any
+    dialog: list[str]
+    outcome: str
+    feedback: list[str]
+    _texts: dict = dataclasses.field(default_factory=dict, repr=False)
+
+    def text(self, view: int | None = None) -> str:
+        if view not in self._texts:
+            lines = [f"[Round {self.t}]"]
+            if self.state is not None:
+                lines += ["[State]:", self.env.describe(self.state, view)]
+            if self.dialog:
+                lines += ["[Dialog]:", *self.dialog]
+            self._texts[view] = "\n".join(lines + [self.outcome, *self.feedback])
+        return self._texts[view]
 
 
 class Planner:
@@ -136,9 +171,10 @@ class Planner:
         self.seed, self.rounds, self.notes = seed, [], []
 
     def end_step(self, t: int, joint_action, reward: float, plan: StepPlan) -> None:
-        """The history line of the step: what was executed, its reward, and the executed action's
-        score(s) (`plan.executed_scores`: the joint plan's, or each agent's for ReAd-S), with the
-        paper's pass message when the executed joint plan passed the score (ReAd-J's H <- {d})."""
+        """The step's `Round` in the history. Its outcome line: what was executed, its reward, and
+        the executed action's score(s) (`plan.executed_scores`: the joint plan's, or each agent's for
+        ReAd-S), with the paper's pass message when the executed joint plan passed the score (ReAd-J's
+        H <- {d})."""
         line = f"Step {t}: executed {prompts.plan_line(self.env, joint_action)}; team reward {reward:g}."
         scores = plan.executed_scores
         if list(scores) == ["joint"]:
@@ -148,7 +184,11 @@ class Planner:
         elif scores:
             line += " Advantage scores: " + ", ".join(
                 f"{who} {'none' if s is None else f'{s:.4f}'}" for who, s in scores.items()) + "."
-        self.rounds.append(line)
+        self.rounds.append(Round(t, self.env, plan.state, list(plan.dialog), line, self.round_feedback(plan)))
+
+    def round_feedback(self, plan: StepPlan) -> list[str]:
+        """Feedback lines a method adds to the step's round (MindAgent: the environment's)."""
+        return []
 
     def told_reset(self, t: int) -> None:
         """The episode runner reset the environment before step `t` to the state the episode started
@@ -159,9 +199,12 @@ class Planner:
         raise NotImplementedError
 
     # ------------------------------------------------------------ shared parts
-    def history_text(self) -> str:
+    def history_text(self, view: int | None = None) -> str:
+        """The earlier rounds ("all", or the "last" one) as agent `view` sees them, within
+        `cfg.history_tokens` (the oldest dropped first), after the notes (RoCo-P's reset notice),
+        which are always shown."""
         rounds = self.rounds[-1:] if self.history == "last" else self.rounds
-        return prompts.history_text(self.notes + rounds)
+        return prompts.history_text(self.notes, [r.text(view) for r in rounds], self.cfg.history_tokens)
 
     def ask(self, log: list[Query], messages: list[Message], output: OutputFormat | None, state, t: int,
             agent: int | None = None, kind: str = "plan") -> Query:
@@ -199,7 +242,7 @@ class Planner:
         """The system prompt (the rules and the action syntax for `agents`, all when None) and the
         user turn: the history, the state (as agent `view` sees it; None: the global state), then
         the instruction."""
-        body = f"{self.history_text()}\n[Current State]:\n{self.env.describe(state, view)}\n{instruction}"
+        body = f"{self.history_text(view)}\n[Current State]:\n{self.env.describe(state, view)}\n{instruction}"
         return [{"role": "system", "content": prompts.system_prompt(self.env, agents, system_extra)},
                 {"role": "user", "content": body}]
 

@@ -15,6 +15,10 @@ from readjax.planning.llm.base import OutputFormat
 
 # Vocabularies larger than this are described by their verb patterns and object names: listing
 # every multi-word action of a large vocabulary would fill the prompt of a small model.
+# The prompts' version: part of an evaluation's identity (experiments.evaluate run.json), so that a
+# run is never continued with prompts that say other things. Raise it when what a prompt says changes.
+# 2: rounds of history with the state, dialog and feedback (issue 14); 1: one line per step.
+PROMPT_VERSION = 2
 ENUMERATE_UP_TO = 30
 SLOT_LABELS = ("object", "target")
 
@@ -157,5 +161,28 @@ def failed_query_feedback(error: str) -> str:
     return f"[System]: the previous request failed ({error}). Answer the question again."
 
 
-def history_text(rounds: list[str]) -> str:
-    return "[History]:\n" + "\n".join(rounds) if rounds else "[History]: none yet."
+def estimate_tokens(text: str) -> int:
+    """A prompt's size in tokens, estimated as one token per 4 characters (rounded up): the same
+    for every backend (the oracle asks no tokenizer; a server's costs a request)."""
+    return -(-len(text) // 4)
+
+
+def omitted_line(n: int) -> str:
+    return f"[{n} earlier round{'s' if n != 1 else ''} omitted to keep the history short.]"
+
+
+def history_text(notes: list[str], rounds: list[str], budget: int | None = None) -> str:
+    """The [History] block: the `notes` (always shown), then the newest `rounds` that fit `budget`
+    tokens (`estimate_tokens`, counting the notes) in order; the oldest go first and one line says
+    how many were omitted. The newest round is kept even when it alone exceeds the budget."""
+    if not notes and not rounds:
+        return "[History]: none yet."
+    used, kept = sum(estimate_tokens(n) for n in notes), []
+    for r in reversed(rounds):
+        cost = estimate_tokens(r)
+        if kept and budget is not None and used + cost > budget:
+            break
+        kept.insert(0, r)
+        used += cost
+    omitted = len(rounds) - len(kept)
+    return "[History]:\n" + "\n".join(list(notes) + ([omitted_line(omitted)] if omitted else []) + kept)

@@ -140,4 +140,4 @@ def refine_joint(planner: Planner, state, t: int, proposal: Proposal, **kw) -> S
     joint = r.proposal if r.proposal is not None else planner.wait()
     executed = {"joint": r.score} if r.score is not None else {}
     return StepPlan(joint, log, r.scores, r.feedback, r.accepted, executed_scores=executed,
-                    evaluations=[r.evaluation] if r.evaluation else [])
+                    evaluations=[r.evaluation] if r.evaluation else [], state=state)

@@ -4,6 +4,10 @@ whole dialog so far; a robot ends its turn with PROCEED (pass to the next robot)
 `max_dialog_calls` calls per dialog; the agreed (or last) plan gets RoCo's physical check, and a
 failing plan starts a new dialog with the feedback, at most `max_replans` times per step.
 
+History (RoCo's prompter): every earlier round, each with the state as the asking robot saw it,
+the dialog of the attempt that was executed, the executed joint plan and its team reward
+(`planner.Round`), within `PlannerConfig.history_tokens`.
+
 - RoCo-L: only the last round of history in the prompt.
 - RoCo-P: told when the environment was reset (the paper's disturbance test): a note in its
   history saying at which step the environment went back to the state it started the episode in.
@@ -26,7 +30,7 @@ class RoCo(Planner):
         env, feedback = self.env, []
         log: list[Query] = []
         out = prompts.output_format(env, lead=("Message:",), decision=True)
-        last, problem_text = None, ""
+        last, last_dialog, problem_text = None, [], ""
         for _ in range(self.cfg.attempts(env)):
             dialog, plan = [], None
             for call in range(self.cfg.max_dialog_calls):
@@ -46,13 +50,14 @@ class RoCo(Planner):
             if plan is None:
                 problem_text = "[Environment Feedback]: the robots agreed on no plan; agree on one."
                 continue
-            last = plan
+            last, last_dialog = plan, dialog
             bad = self.violations(state, plan)
             if not bad:
-                return StepPlan(plan, log, [], feedback, accepted=True)
+                return StepPlan(plan, log, [], feedback, accepted=True, state=state, dialog=dialog)
             problem_text = prompts.physical_feedback(bad, prompts.plan_line(env, plan))
             feedback.append(problem_text)
-        return StepPlan(last if last is not None else self.wait(), log, [], feedback, accepted=False)
+        return StepPlan(last if last is not None else self.wait(), log, [], feedback, accepted=False, state=state,
+                        dialog=last_dialog)
 
 
 class RoCoL(RoCo):
