@@ -46,7 +46,7 @@ from typing import Iterator, Literal, Optional
 import readjax.envs
 from readjax import cli, compilation_cache, jsonio
 from readjax.errors import UserError
-from readjax.planning import episode, methods, summary
+from readjax.planning import episode, methods, prompts, summary
 from readjax.planning.llm import make as make_llm
 from readjax.planning.planner import PlannerConfig
 
@@ -97,7 +97,7 @@ class EvaluateConfig:
 RUN_IDENTITY = ("llm", "base_url", "temperature", "max_tokens", "top_p", "constrain", "threshold", "max_replans",
                 "disturb_at", "max_failed_fraction")
 # Identity fields newer than the first run.json: a run recorded without one ran with this value.
-IDENTITY_ADDED = {"max_tokens": None, "top_p": None}
+IDENTITY_ADDED = {"max_tokens": None, "top_p": None, "prompt_version": 1}
 # The others, and why a run may continue with another value.
 NOT_IDENTITY = {
     "task": "part of an episode's key: a run may add tasks",
@@ -117,6 +117,7 @@ assert not _unclassified, f"EvaluateConfig fields to classify as RUN_IDENTITY or
 
 def run_identity(cfg: EvaluateConfig) -> dict:
     ident = {k: getattr(cfg, k) for k in RUN_IDENTITY}
+    ident["prompt_version"] = prompts.PROMPT_VERSION      # not a flag: what the prompts say
     if ident["base_url"]:
         ident["base_url"] = ident["base_url"].rstrip("/")
     return ident
@@ -364,7 +365,7 @@ def conflicts(folder: Path, ident: dict, critics: dict) -> list[str]:
     if run == "unreadable":
         return [f"its {RUN} is damaged"]
     old = {**IDENTITY_ADDED, **run["identity"]}
-    diffs = [f"{cli.flag(k)} {_show(old.get(k))} there, {_show(ident.get(k))} here"
+    diffs = [f"{cli.flag(k) if k in RUN_IDENTITY else k} {_show(old.get(k))} there, {_show(ident.get(k))} here"
              for k in dict.fromkeys(list(ident) + list(old)) if old.get(k, _MISSING) != ident.get(k, _MISSING)]
     for task, c in critics.items():
         was = run.get("critics", {}).get(task)
