@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Literal, Optional
@@ -61,6 +62,8 @@ QUICK_CRITIC = {"--episodes": "24", "--steps": "300", "--batch": "64", "--agreem
                 "--agreement-rollouts": "2"}
 QUICK_LLM_EPISODES = 4
 QUICK_CALIBRATION_SEEDS = 2
+DEPARTURES = {"critic_steps": "9e5 training steps", "critic_batch": "batch 32",
+              "critic_llm_episodes": "60-1,400 LLM-policy trajectories per level"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +82,12 @@ class ReproduceConfig:
     out: str = "outputs/reproduce"
     concurrency: int = cli.arg(1, lo=1, hi=256)
     quick: bool = False
-    critic_steps: Optional[int] = cli.arg(None, lo=1)   # train_critic --steps; default its own (the paper's 9e5)
+    # Departures from the paper's critic settings, for machines where they take too long (named in
+    # every table's header): train_critic --steps / --batch (default its own: the paper's 9e5 and 32),
+    # and the LLM-policy episodes per critic (default the paper's trajectory counts, 60-1,400 per level).
+    critic_steps: Optional[int] = cli.arg(None, lo=1)
+    critic_batch: Optional[int] = cli.arg(None, lo=1, hi=1_000_000)
+    critic_llm_episodes: Optional[int] = cli.arg(None, lo=2)
     progress: bool = True
 
     def __post_init__(self):
@@ -128,8 +136,18 @@ def uses_llm_data(task: str) -> bool:
 
 
 def critic_dir(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Path:
-    root = Path(cfg.out) / ("critics-quick" if cfg.quick else "critics")
-    return root / (task if mix is None else f"{task}@llm{mix}")
+    """DIR/critics[-quick][-steps6000-batch256...]/TASK[@DATA-LLM][-llmX]: critics of other
+    settings apart; critics of expert data only (Overcooked, the 0% mix) have no LLM in the name."""
+    name = "critics" + ("-quick" if cfg.quick else "") + "".join(
+        f"-{k.removeprefix('critic_').replace('_', '')}{getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
+    llm_share = mix if mix is not None else (100 if uses_llm_data(task) else 0)
+    parts = ([slug(cfg.data_llm or cfg.llm)] if llm_share else []) + ([f"llm{mix}"] if mix is not None else [])
+    return Path(cfg.out) / name / (task + ("@" + "-".join(parts) if parts else ""))
+
+
+def slug(spec: str) -> str:
+    """An LLM spec as a folder name (openai:gpt-4o at a URL -> openai_gpt-4o)."""
+    return re.sub(r"[^A-Za-z0-9._=-]+", "_", spec).strip("_")
 
 
 def critic_argv(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path) -> list[str]:
@@ -142,10 +160,13 @@ def critic_argv(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path) 
             argv += ["--llm", cfg.data_llm or cfg.llm]
             if cfg.base_url:
                 argv += ["--base-url", cfg.base_url]
-            episodes = QUICK_LLM_EPISODES if cfg.quick else profile(task).paper_episodes[task]
+            episodes = cfg.critic_llm_episodes or (QUICK_LLM_EPISODES if cfg.quick else
+                                                   profile(task).paper_episodes[task])
             argv += ["--llm-episodes", str(episodes)]
     if cfg.critic_steps is not None:
         argv += ["--steps", str(cfg.critic_steps)]
+    if cfg.critic_batch is not None:
+        argv += ["--batch", str(cfg.critic_batch)]
     if cfg.quick:
         for flag, value in QUICK_CRITIC.items():
             if flag not in argv:
@@ -166,10 +187,7 @@ def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) ->
 
 def evaluate_run(cfg: ReproduceConfig, table: str, run: Run) -> Path:
     """The evaluation of one Run (critics first when it has ReAd methods); its folder."""
-    from readjax.planning import methods
-    critics = ()
-    if any(m in methods.NEEDS_CRITIC for m in run.methods):
-        critics = tuple(str(ensure_critic(cfg, t, run.mix)) for t in run.tasks)
+    critics = tuple(str(d) for d in run_critics(cfg, run))
     out = Path(cfg.out) / table / run.name
     ecfg = evaluate.EvaluateConfig(
         task=run.tasks, method=run.methods, llm=cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
@@ -183,6 +201,14 @@ def evaluate_run(cfg: ReproduceConfig, table: str, run: Run) -> Path:
         raise IncompleteRun(f"{out}: {left} episode(s) incomplete (queries failed for server reasons); "
                             f"run the same command again to retry them")
     return out
+
+
+def run_critics(cfg: ReproduceConfig, run: Run) -> list[Path]:
+    """The critics a Run's ReAd methods score with, each trained and calibrated when missing."""
+    from readjax.planning import methods
+    if not any(m in methods.NEEDS_CRITIC for m in run.methods):
+        return []
+    return [ensure_critic(cfg, t, run.mix) for t in run.tasks]
 
 
 class IncompleteRun(UserError):
@@ -207,7 +233,11 @@ def reproduce(cfg: ReproduceConfig, table: str) -> Path:
         table_ = tables.build(table, results)
     folder.mkdir(parents=True, exist_ok=True)
     table_.write(folder, header=header(cfg, table, table_))
-    print(f"wrote {folder / 'table.md'}, table.csv, table.png")
+    used = [d for t in (("roco", "overcooked") if table == "tokens" else (table,))
+            for r in runs_of(t) for d in run_critics(cfg, r)]
+    if used:
+        (folder / "critics.md").write_text(f"# Critics of {table}\n\n" + tables.critics_markdown(used))
+    print(f"wrote {folder / 'table.md'}, table.csv, table.png" + (", critics.md" if used else ""))
     return folder
 
 
@@ -235,12 +265,13 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
              f"Command: python -m experiments.reproduce {table} --llm {cfg.llm}"
              + (f" --base-url {cfg.base_url}" if cfg.base_url else "")
              + (f" --seeds {cfg.seeds}" if cfg.seeds is not None else "") + (" --quick true" if cfg.quick else "")
-             + (f" --critic-steps {cfg.critic_steps}" if cfg.critic_steps is not None else "")
+             + "".join(f" {cli.flag(k)} {getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
              + (f" --data-llm {cfg.data_llm}" if cfg.data_llm else "")]
     if cfg.quick:
         lines.append("QUICK: small critics and few seeds (a pipeline check): these numbers are not results.")
-    if cfg.critic_steps is not None:
-        lines.append(f"Critics trained for {cfg.critic_steps} steps, not the paper's 9e5.")
+    for k, paper in DEPARTURES.items():
+        if getattr(cfg, k) is not None:
+            lines.append(f"Departure: {cli.flag(k)} {getattr(cfg, k)} (the paper: {paper}).")
     return "\n".join(lines) + "\n"
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 from pathlib import Path
 from typing import Optional
 
@@ -244,3 +245,30 @@ def tokens_table(sources: dict[str, list[list[dict]]], data_tokens: dict[str, Op
     return Table("tokens", cells, metrics=("planning", "critic data", "total"), unit=" (M)",
                  notes=("Tokens = prompt + completion tokens counted by the backend; the paper's are GPT-4-Turbo's "
                         "over its whole evaluation (10 seeds per cell).",))
+
+
+def critics_markdown(dirs: list[Path]) -> str:
+    """critics.md: each critic a table used — its data (source, episodes, samples, LLM tokens), fit
+    (held-out R^2 of the joint head, advantage-sign agreement), threshold (calibrated alpha, the
+    expert's and other legal actions' score percentiles) and cost (wall seconds, device)."""
+    lines = ["| critic | data | samples | data tokens | joint R^2 | sign agreement | alpha | expert p10 / p50 "
+             "| other p10 / p50 / p90 | wall s | device |", "|---" * 11 + "|"]
+    for d in dirs:
+        d = Path(d)
+        m = json.loads((d / "metrics.json").read_text())
+        cfg = json.loads((d / "config.json").read_text())
+        cal = json.loads((d / "critic.json").read_text()).get("calibration") or {}
+        pe, po = (cal.get("percentiles") or {}).get("expert", {}), (cal.get("percentiles") or {}).get("other", {})
+        data = cfg.get("mix") or cfg.get("behavior") or "profile default"
+        r2 = (m.get("r2") or [None])[-1]
+        lines.append(" | ".join([
+            f"| {d.parent.name}/{d.name}", str(data), str(m.get("dataset_steps")), str(m.get("data_tokens", "-")),
+            _fmt(r2), _fmt(m.get("sign_agreement")), _fmt(cal.get("alpha"), "g"),
+            f"{_fmt(pe.get('p10'))} / {_fmt(pe.get('p50'))}",
+            f"{_fmt(po.get('p10'))} / {_fmt(po.get('p50'))} / {_fmt(po.get('p90'))}",
+            _fmt(m.get("wall_seconds"), ".0f"), f"{m.get('device')} |"]))
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(x, spec: str = ".3f") -> str:
+    return "-" if x is None else format(x, spec)

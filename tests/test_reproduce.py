@@ -1,0 +1,137 @@
+"""`python -m experiments.reproduce TABLE --quick true` end to end for every TABLE (the noisy
+oracle, small critics, one seed), the tables' layout beside the paper's values, and resuming."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from experiments import paper_values, reproduce, tables
+
+
+@pytest.fixture(scope="module")
+def quick_all(tmp_path_factory):
+    """`reproduce all --quick true` once; every table's assertions read its output."""
+    out = tmp_path_factory.mktemp("reproduce")
+    folders = reproduce.main(["all", "--quick", "true", "--out", str(out), "--progress", "false"])
+    return out, folders
+
+
+def _cells(folder: Path) -> list[dict]:
+    with open(folder / "table.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.parametrize("table", reproduce.TABLE_NAMES)
+def test_every_table_is_written_with_paper_values_and_the_simulated_label(quick_all, table):
+    out, folders = quick_all
+    folder = out / table
+    assert folder in folders
+    md = (folder / "table.md").read_text()
+    assert "SIMULATED" in md and "noisy-oracle:eps=0.3" in md and "QUICK" in md
+    assert (folder / "table.png").stat().st_size > 1000
+    cells = _cells(folder)
+    ran = [c for c in cells if c["ours_mean"] != ""]
+    assert ran, f"{table}: no cell has our value"
+    assert all(c["simulated"] == "True" for c in ran)
+    with_paper = [c for c in cells if c["paper_mean"] != ""]
+    assert with_paper, f"{table}: no cell has the paper's value"
+
+
+def test_roco_table_has_every_level_and_method_and_the_papers_numbers(quick_all):
+    out, _ = quick_all
+    cells = _cells(out / "roco")
+    levels = {c["row"] for c in cells} - {"average"}
+    assert levels == set(reproduce.ROCO_LEVELS)
+    assert {c["group"] for c in cells} == {tables.NAMES[m] for m in reproduce.runs_of("roco")[0].methods}
+    sr = next(c for c in cells if c["row"] == "sweep/Y1_G1" and c["group"] == "RoCo" and c["metric"] == "SR")
+    assert (float(sr["paper_mean"]), float(sr["paper_spread"])) == paper_values.parse(
+        paper_values.ROCO["roco"]["sweep/Y1_G1"])["SR"]
+    # every cell was run with one seed, and the average is the mean of the levels' means
+    nq = [float(c["ours_mean"]) for c in cells if c["group"] == "ReAd-J" and c["metric"] == "NQ" and c["row"] != "average"]
+    avg = next(c for c in cells if c["group"] == "ReAd-J" and c["metric"] == "NQ" and c["row"] == "average")
+    assert len(nq) == 14 and float(avg["ours_mean"]) == pytest.approx(sum(nq) / 14, rel=1e-5)
+
+
+def test_dv_rocobench_critics_use_llm_policy_data_and_overcooked_expert_data(quick_all):
+    out, _ = quick_all
+    sweep = json.loads((out / "critics-quick" / "sweep/Y3_G3@noisy-oracle_eps=0.3" / "config.json").read_text())
+    assert sweep["mix"] == "llm:100,expert:0" and sweep["llm"] == "noisy-oracle:eps=0.3"
+    cramped = json.loads((out / "critics-quick" / "overcooked/cramped_room" / "config.json").read_text())
+    assert cramped.get("mix") in (None, "") and cramped.get("behavior") in (None, "expert")
+    for d in ("sweep/Y3_G3@noisy-oracle_eps=0.3", "overcooked/cramped_room"):
+        meta = json.loads((out / "critics-quick" / d / "critic.json").read_text())
+        assert isinstance(meta["calibration"]["alpha"], float)
+    run = json.loads((out / "single-step" / "runs" / "run.json").read_text())
+    assert run["alpha"]["sweep/Y3_G3"]["source"] == "critic"
+
+
+def test_disturbance_runs_reset_at_each_n(quick_all):
+    out, _ = quick_all
+    for n in range(4):
+        eps = [json.loads(line) for line in (out / "disturbance" / f"n{n}" / "episodes.jsonl").read_text().splitlines()]
+        assert {e["method"] for e in eps} == {"read-s", "roco", "roco-l", "roco-p"}
+        assert all(e["disturb_at"] == n for e in eps)
+        assert all(e["reset_at"] == (n or None) for e in eps if e["steps_executed"] > n)
+
+
+def test_data_mix_critics_hold_the_stated_shares(quick_all):
+    out, _ = quick_all
+    for x in reproduce.MIXES:
+        name = "sweep/Y3_G3@" + ("noisy-oracle_eps=0.3-" if x else "") + f"llm{x}"
+        cfg = json.loads((out / "critics-quick" / name / "config.json").read_text())
+        assert cfg["mix"] == f"llm:{x},expert:{100 - x}"
+
+
+def test_open_llm_uses_the_papers_sampling_settings(quick_all):
+    out, _ = quick_all
+    ident = json.loads((out / "open-llm" / "runs" / "run.json").read_text())["identity"]
+    assert ident["temperature"] == 0.0 and ident["top_p"] == 0.1
+
+
+def test_tokens_reuse_the_runs_without_new_queries(quick_all):
+    out, _ = quick_all
+    cells = _cells(out / "tokens")
+    plan = {c["group"]: float(c["ours_mean"]) for c in cells if c["row"] == "roco" and c["metric"] == "planning"}
+    eps = [json.loads(line) for line in (out / "roco" / "runs" / "episodes.jsonl").read_text().splitlines()]
+    want = sum(e["prompt_tokens"] + e["completion_tokens"] for e in eps if e["method"] == "read-j") / 1e6
+    assert plan["ReAd-J"] == pytest.approx(want, rel=1e-4)
+    # the roco runs were evaluated once: one record per (task, method, seed)
+    keys = [(e["task"], e["method"], e["seed"]) for e in eps]
+    assert len(keys) == len(set(keys))
+
+
+def test_resume_after_a_crash_runs_only_what_is_missing(quick_all, tmp_path):
+    """Cut single-step's episodes file mid-line (a crash), rerun: the finished records stay byte for
+    byte, the cut and missing episodes run once, no critic is retrained."""
+    src, _ = quick_all
+    out = tmp_path / "r"
+    import shutil
+    shutil.copytree(src / "critics-quick", out / "critics-quick")
+    argv = ["single-step", "--quick", "true", "--seeds", "2", "--out", str(out), "--progress", "false"]
+    reproduce.main(argv)
+    path = out / "single-step" / "runs" / "episodes.jsonl"
+    lines = path.read_bytes().splitlines(keepends=True)
+    assert len(lines) == 8                                     # 4 methods x 2 seeds
+    critic = out / "critics-quick" / "sweep/Y3_G3@noisy-oracle_eps=0.3" / "critic.json"
+    before = critic.stat().st_mtime_ns
+    path.write_bytes(b"".join(lines[:5]) + lines[5][: len(lines[5]) // 2])
+    reproduce.main(argv)
+    after = path.read_bytes().splitlines(keepends=True)
+    assert after[:5] == lines[:5]
+    keys = [(json.loads(x)["method"], json.loads(x)["seed"]) for x in after]
+    assert len(keys) == 8 and len(set(keys)) == 8
+    assert critic.stat().st_mtime_ns == before
+    assert "QUICK" in (out / "single-step" / "table.md").read_text()
+
+
+def test_bad_table_name_is_one_line_error(capsys):
+    from readjax import cli
+    with pytest.raises(SystemExit) as e:
+        cli.guard(reproduce.main, ["robocop", "--quick", "true"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "robocop" in err and "roco" in err and err.count("\n") == 1
