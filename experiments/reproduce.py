@@ -20,7 +20,8 @@ TABLE is one of (the paper's table it reproduces; `TABLES` below holds what each
 What it does, in order, every step reused when its output exists (kill it anywhere, run the same
 command again: nothing done is lost or repeated):
 1. Critics, one per task (per mix for data-mix) in DIR/critics/TASK (DIR/critics-quick/ with
-   --quick), shared by the tables: `experiments.train_critic` with the paper's data source — the
+   --quick; --critics ROOT puts them under ROOT, to share them between runs of other LLMs; the
+   folder names the data's LLM and any departure from the paper's settings), shared by the tables: `experiments.train_critic` with the paper's data source — the
    LLM policy (`--behavior llm`, Central Plan with physical verification and last-round history,
    from reset_random starts, the paper's trajectory counts) on DV-RoCoBench, the task profile's
    expert data on Overcooked (as the paper's appendix says). `--data-llm` picks the LLM that
@@ -80,6 +81,7 @@ class ReproduceConfig:
     data_llm: Optional[str] = None      # the LLM that collects the critics' LLM-policy data; default --llm
     seeds: Optional[int] = cli.arg(None, lo=1, hi=100_000)   # default 10 (the paper's), 1 with --quick
     out: str = "outputs/reproduce"
+    critics: Optional[str] = None       # the folder of the critics (default --out): share them between LLMs' runs
     concurrency: int = cli.arg(1, lo=1, hi=256)
     quick: bool = False
     # Departures from the paper's critic settings, for machines where they take too long (named in
@@ -88,6 +90,10 @@ class ReproduceConfig:
     critic_steps: Optional[int] = cli.arg(None, lo=1)
     critic_batch: Optional[int] = cli.arg(None, lo=1, hi=1_000_000)
     critic_llm_episodes: Optional[int] = cli.arg(None, lo=2)
+    # train_critic's advantage-sign check (states x rollouts; default its own 512 x 32, minutes per
+    # DV-RoCoBench critic on a CPU): a diagnostic of the critic, not part of the paper's method.
+    agreement_states: Optional[int] = cli.arg(None, lo=1)
+    agreement_rollouts: Optional[int] = cli.arg(None, lo=1)
     progress: bool = True
 
     def __post_init__(self):
@@ -142,7 +148,7 @@ def critic_dir(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Pa
         f"-{k.removeprefix('critic_').replace('_', '')}{getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
     llm_share = mix if mix is not None else (100 if uses_llm_data(task) else 0)
     parts = ([slug(cfg.data_llm or cfg.llm)] if llm_share else []) + ([f"llm{mix}"] if mix is not None else [])
-    return Path(cfg.out) / name / (task + ("@" + "-".join(parts) if parts else ""))
+    return Path(cfg.critics or cfg.out) / name / (task + ("@" + "-".join(parts) if parts else ""))
 
 
 def slug(spec: str) -> str:
@@ -167,6 +173,9 @@ def critic_argv(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path) 
         argv += ["--steps", str(cfg.critic_steps)]
     if cfg.critic_batch is not None:
         argv += ["--batch", str(cfg.critic_batch)]
+    for k in ("agreement_states", "agreement_rollouts"):
+        if getattr(cfg, k) is not None:
+            argv += [cli.flag(k), str(getattr(cfg, k))]
     if cfg.quick:
         for flag, value in QUICK_CRITIC.items():
             if flag not in argv:

@@ -198,7 +198,9 @@ def main(argv: list[str] | None = None) -> dict:
     config = dataclasses.asdict(cfg)
     # A stopped run may be continued for more steps only under a constant learning rate (a cosine
     # schedule is laid over the whole run).
-    free = ("out", "progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused")   # out: a moved run resumes
+    # out: a moved run resumes; the agreement check reads the critic, it does not change it.
+    free = ("out", "progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused", "agreement_states",
+            "agreement_rollouts")
     free += ("steps",) if cfg.lr_schedule == "constant" else ()
     _check_config(out, config, {k: v for k, v in config.items() if k not in free})
     done = _finished(out, cfg)

@@ -135,3 +135,15 @@ def test_bad_table_name_is_one_line_error(capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "robocop" in err and "roco" in err and err.count("\n") == 1
+
+
+def test_a_finished_critic_is_reused_with_other_agreement_settings(quick_all):
+    """The advantage-sign check reads a critic without changing it: a finished critic rerun with
+    other --agreement-states is reused as it is, not refused as another configuration."""
+    from experiments import train_critic
+    out, _ = quick_all
+    d = out / "critics-quick" / "overcooked/cramped_room"
+    before = (d / "metrics.json").read_text()
+    cfg = reproduce.ReproduceConfig(table="overcooked", quick=True, out=str(out), progress=False, agreement_states=3)
+    train_critic.main(reproduce.critic_argv(cfg, "overcooked/cramped_room", None, d))
+    assert (d / "metrics.json").read_text() == before
