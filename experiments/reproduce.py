@@ -146,7 +146,10 @@ def critic_dir(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Pa
     settings apart; critics of expert data only (Overcooked, the 0% mix) have no LLM in the name."""
     name = "critics" + ("-quick" if cfg.quick else "") + "".join(
         f"-{k.removeprefix('critic_').replace('_', '')}{getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
-    llm_share = mix if mix is not None else (100 if uses_llm_data(task) else 0)
+    default_share = 100 if uses_llm_data(task) else 0
+    llm_share = mix if mix is not None else default_share
+    if llm_share == default_share:
+        mix = None                      # the task's default critic (data-mix's 100% on DV-RoCoBench)
     parts = ([slug(cfg.data_llm or cfg.llm)] if llm_share else []) + ([f"llm{mix}"] if mix is not None else [])
     return Path(cfg.critics or cfg.out) / name / (task + ("@" + "-".join(parts) if parts else ""))
 
@@ -242,8 +245,8 @@ def reproduce(cfg: ReproduceConfig, table: str) -> Path:
         table_ = tables.build(table, results)
     folder.mkdir(parents=True, exist_ok=True)
     table_.write(folder, header=header(cfg, table, table_))
-    used = [d for t in (("roco", "overcooked") if table == "tokens" else (table,))
-            for r in runs_of(t) for d in run_critics(cfg, r)]
+    used = list(dict.fromkeys(d for t in (("roco", "overcooked") if table == "tokens" else (table,))
+                              for r in runs_of(t) for d in run_critics(cfg, r)))
     if used:
         (folder / "critics.md").write_text(f"# Critics of {table}\n\n" + tables.critics_markdown(used))
     print(f"wrote {folder / 'table.md'}, table.csv, table.png" + (", critics.md" if used else ""))
@@ -269,13 +272,18 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
     lines = [f"# {tables.TITLES[table]}", "",
              f"LLM: {llm}" + (" — SIMULATED (noisy oracle: the expert's action with noise, not a language model)"
                               if simulated else ""),
-             f"Seeds: {cfg.n_seeds} per cell. Ours: mean ± standard error over seeds; paper: as printed "
-             f"(GPT-4-Turbo unless the table says otherwise).",
+             f"Seeds: {cfg.n_seeds} per cell. Ours: mean ± standard error over seeds; paper: as printed, "
+             f"{tables.PAPER_LLM.get(table, 'GPT-4-Turbo')}, 10 seeds.",
              f"Command: python -m experiments.reproduce {table} --llm {cfg.llm}"
              + (f" --base-url {cfg.base_url}" if cfg.base_url else "")
              + (f" --seeds {cfg.seeds}" if cfg.seeds is not None else "") + (" --quick true" if cfg.quick else "")
              + "".join(f" {cli.flag(k)} {getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
              + (f" --data-llm {cfg.data_llm}" if cfg.data_llm else "")]
+    if simulated:
+        lines.append("The noisy oracle reads the simulator state, not the prompt: history, notices and feedback text "
+                     "do not change its answers (each query draws afresh), so methods that differ only in their prompts "
+                     "(RoCo, RoCo-L, RoCo-P; the history of any method) give the same episodes. What it measures is "
+                     "what the checks and the critic's filtering do with a noisy proposer.")
     if cfg.quick:
         lines.append("QUICK: small critics and few seeds (a pipeline check): these numbers are not results.")
     for k, paper in DEPARTURES.items():

@@ -29,6 +29,7 @@ TITLES = {
     "tokens": "Tokens for planning and for the critics' data (Tables 8 and 9)",
     "open-llm": "sweep/Y2_G3 with an open model, temperature 0, top_p 0.1 (Table 10)",
 }
+PAPER_LLM = {"open-llm": "Llama-3.1-70B-Instruct (temperature 0, top_p 0.1)"}   # else GPT-4-Turbo
 NAMES = {"read-s": "ReAd-S", "read-j": "ReAd-J", "roco": "RoCo", "roco-l": "RoCo-L", "roco-p": "RoCo-P",
          "central": "Central Plan", "react": "ReAct", "reflexion": "Reflexion", "mindagent": "MindAgent",
          "read-j-single": "ReAd-J (single-step)", "read-s-single": "ReAd-S (single-step)"}
@@ -257,9 +258,10 @@ def critics_markdown(dirs: list[Path]) -> str:
         d = Path(d)
         m = json.loads((d / "metrics.json").read_text())
         cfg = json.loads((d / "config.json").read_text())
-        cal = json.loads((d / "critic.json").read_text()).get("calibration") or {}
+        meta = json.loads((d / "critic.json").read_text())
+        cal = meta.get("calibration") or {}
         pe, po = (cal.get("percentiles") or {}).get("expert", {}), (cal.get("percentiles") or {}).get("other", {})
-        data = cfg.get("mix") or cfg.get("behavior") or "profile default"
+        data = cfg.get("mix") or meta.get("behavior")
         r2 = (m.get("r2") or [None])[-1]
         lines.append(" | ".join([
             f"| {d.parent.name}/{d.name}", str(data), str(m.get("dataset_steps")), str(m.get("data_tokens", "-")),

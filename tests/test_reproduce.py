@@ -81,7 +81,8 @@ def test_disturbance_runs_reset_at_each_n(quick_all):
 def test_data_mix_critics_hold_the_stated_shares(quick_all):
     out, _ = quick_all
     for x in reproduce.MIXES:
-        name = "sweep/Y3_G3@" + ("noisy-oracle_eps=0.3-" if x else "") + f"llm{x}"
+        name = {0: "sweep/Y3_G3@llm0", 100: "sweep/Y3_G3@noisy-oracle_eps=0.3"}.get(
+            x, f"sweep/Y3_G3@noisy-oracle_eps=0.3-llm{x}")      # 100%: the task's default critic
         cfg = json.loads((out / "critics-quick" / name / "config.json").read_text())
         assert cfg["mix"] == f"llm:{x},expert:{100 - x}"
 
