@@ -94,6 +94,9 @@ class ReproduceConfig:
     # DV-RoCoBench critic on a CPU): a diagnostic of the critic, not part of the paper's method.
     agreement_states: Optional[int] = cli.arg(None, lo=1)
     agreement_rollouts: Optional[int] = cli.arg(None, lo=1)
+    # Write the tables from the episodes finished so far and run nothing (a sweep still running, or
+    # one stopped early: its cells show the seeds they have).
+    table_only: bool = False
     progress: bool = True
 
     def __post_init__(self):
@@ -231,22 +234,39 @@ def rows_of(folder: Path) -> list[dict]:
     return json.loads((folder / "summary.json").read_text())["rows"]
 
 
+def finished_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
+    """--table-only: the summary rows of the episodes a Run has finished so far (its seeds
+    first_seed .. --seeds - 1), running nothing; a run not started gives no rows."""
+    from readjax.planning import summary
+    path = Path(cfg.out) / table / run.name / evaluate.EPISODES
+    seeds = range(cfg.n_seeds)
+    eps = [e for e in evaluate.load_episodes(path)
+           if e["task"] in run.tasks and e["method"] in run.methods and int(e["seed"]) in seeds
+           and e.get("disturb_at") == run.disturb_at]
+    return summary.summarize(eps)
+
+
+def run_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
+    return finished_rows(cfg, table, run) if cfg.table_only else rows_of(evaluate_run(cfg, table, run))
+
+
 # ------------------------------------------------------------------ one table
 def reproduce(cfg: ReproduceConfig, table: str) -> Path:
     """Run one TABLE and write DIR/TABLE/table.{md,csv,png}; returns DIR/TABLE."""
     folder = Path(cfg.out) / table
     if table == "tokens":
-        sources = {t: [rows_of(evaluate_run(cfg, t, r)) for r in runs_of(t)] for t in ("roco", "overcooked")}
+        sources = {t: [run_rows(cfg, t, r) for r in runs_of(t)] for t in ("roco", "overcooked")}
         data_tokens = {t: critic_data_tokens(cfg, tasks) for t, tasks in (("roco", ROCO_LEVELS),
                                                                           ("overcooked", OVERCOOKED))}
         table_ = tables.tokens_table(sources, data_tokens, paper_values.TOKENS)
     else:
-        results = {r.name: rows_of(evaluate_run(cfg, table, r)) for r in runs_of(table)}
+        results = {r.name: run_rows(cfg, table, r) for r in runs_of(table)}
         table_ = tables.build(table, results)
     folder.mkdir(parents=True, exist_ok=True)
     table_.write(folder, header=header(cfg, table, table_))
-    used = list(dict.fromkeys(d for t in (("roco", "overcooked") if table == "tokens" else (table,))
-                              for r in runs_of(t) for d in run_critics(cfg, r)))
+    used = [] if cfg.table_only else list(dict.fromkeys(
+        d for t in (("roco", "overcooked") if table == "tokens" else (table,)) for r in runs_of(t)
+        for d in run_critics(cfg, r)))
     if used:
         (folder / "critics.md").write_text(f"# Critics of {table}\n\n" + tables.critics_markdown(used))
     print(f"wrote {folder / 'table.md'}, table.csv, table.png" + (", critics.md" if used else ""))
@@ -284,6 +304,10 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
                      "do not change its answers (each query draws afresh), so methods that differ only in their prompts "
                      "(RoCo, RoCo-L, RoCo-P; the history of any method) give the same episodes. What it measures is "
                      "what the checks and the critic's filtering do with a noisy proposer.")
+    if cfg.table_only:
+        seeds = sorted({c.seeds for c in table_.cells if c.ours})
+        lines.append(f"PARTIAL: written from the episodes finished so far (--table-only): {seeds} seeds per cell "
+                     f"('-' cells were not run).")
     if cfg.quick:
         lines.append("QUICK: small critics and few seeds (a pipeline check): these numbers are not results.")
     for k, paper in DEPARTURES.items():

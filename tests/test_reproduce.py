@@ -148,3 +148,18 @@ def test_a_finished_critic_is_reused_with_other_agreement_settings(quick_all):
     cfg = reproduce.ReproduceConfig(table="overcooked", quick=True, out=str(out), progress=False, agreement_states=3)
     train_critic.main(reproduce.critic_argv(cfg, "overcooked/cramped_room", None, d))
     assert (d / "metrics.json").read_text() == before
+
+
+def test_table_only_writes_what_is_finished_and_runs_nothing(quick_all, tmp_path):
+    out, _ = quick_all
+    full = _cells(out / "single-step")
+    partial_out = tmp_path / "copy"
+    import shutil
+    shutil.copytree(out / "single-step", partial_out / "single-step")
+    reproduce.main(["single-step", "--quick", "true", "--out", str(partial_out), "--table-only", "true"])
+    assert _cells(partial_out / "single-step") == full
+    assert "PARTIAL" in (partial_out / "single-step" / "table.md").read_text()
+    empty = tmp_path / "empty"
+    reproduce.main(["overcooked", "--quick", "true", "--out", str(empty), "--table-only", "true"])
+    assert all(c["ours_mean"] == "" for c in _cells(empty / "overcooked"))
+    assert not (empty / "critics-quick").exists() and not (empty / "overcooked" / "runs").exists()
