@@ -220,10 +220,13 @@ def evaluate_run(cfg: ReproduceConfig, table: str, run: Run) -> Path:
 
 def run_critics(cfg: ReproduceConfig, run: Run) -> list[Path]:
     """The critics a Run's ReAd methods score with, each trained and calibrated when missing."""
+    return [ensure_critic(cfg, t, run.mix) for t in critic_tasks(run)]
+
+
+def critic_tasks(run: Run) -> tuple[str, ...]:
+    """The tasks whose critics a Run needs (none when it has no ReAd method)."""
     from readjax.planning import methods
-    if not any(m in methods.NEEDS_CRITIC for m in run.methods):
-        return []
-    return [ensure_critic(cfg, t, run.mix) for t in run.tasks]
+    return run.tasks if any(m in methods.NEEDS_CRITIC for m in run.methods) else ()
 
 
 class IncompleteRun(UserError):
@@ -264,9 +267,9 @@ def reproduce(cfg: ReproduceConfig, table: str) -> Path:
         table_ = tables.build(table, results)
     folder.mkdir(parents=True, exist_ok=True)
     table_.write(folder, header=header(cfg, table, table_))
-    used = [] if cfg.table_only else list(dict.fromkeys(
-        d for t in (("roco", "overcooked") if table == "tokens" else (table,)) for r in runs_of(t)
-        for d in run_critics(cfg, r)))
+    used = [] if cfg.table_only else list(dict.fromkeys(   # trained above: only their folders
+        critic_dir(cfg, task, r.mix) for t in (("roco", "overcooked") if table == "tokens" else (table,))
+        for r in runs_of(t) for task in critic_tasks(r)))
     if used:
         (folder / "critics.md").write_text(f"# Critics of {table}\n\n" + tables.critics_markdown(used))
     print(f"wrote {folder / 'table.md'}, table.csv, table.png" + (", critics.md" if used else ""))
