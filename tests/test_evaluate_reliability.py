@@ -322,5 +322,5 @@ def test_a_run_with_older_prompts_is_not_continued(tmp_path):
     assert run["identity"]["prompt_version"] == prompts.PROMPT_VERSION
     del run["identity"]["prompt_version"]                  # as written before the field existed
     (out / "run.json").write_text(json.dumps(run))
-    with pytest.raises(UserError, match="prompt_version 1 there, 2 here"):
+    with pytest.raises(UserError, match=f"prompt_version 1 there, {prompts.PROMPT_VERSION} here"):
         evaluate.main(cfg=cfg)

@@ -107,6 +107,9 @@ def test_smollm2_passes_max_tokens_and_top_p_to_llama_cpp(monkeypatch, tmp_path)
         def __init__(self, **kw):
             pass
 
+        def tokenize(self, text, **kw):
+            return list(text)
+
         def create_chat_completion(self, **kw):
             seen.append(kw)
             return {"choices": [{"message": {"content": OK_TEXT}}], "usage": {}}
@@ -147,6 +150,13 @@ def test_openai_backend_against_a_real_server(llama_server):
     assert c.prompt_tokens > 100 and c.completion_tokens > 0
     joint = env.parse(c.text)           # the grammar made the server answer in the action syntax
     assert joint.shape == (2,)
+
+
+def test_a_prompt_over_a_real_servers_window_is_an_overflow_not_a_server_failure(llama_server):
+    backend = make("openai:smollm2", base_url=llama_server, retries=2)
+    long = [{"role": "user", "content": "north south east west " * 2000}]     # ~8,000 tokens > 4,096
+    c = backend.complete(long)
+    assert c.ok and c.context_overflow and c.text == ""
 
 
 def test_embedded_smollm2_answers_parse_under_the_grammar(smollm2_path):

@@ -100,6 +100,7 @@ def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None =
         "nq": len(queries), "cache_hits": sum(bool(q.cached) for q in queries),
         "failed_queries": failed, "complete": is_complete(failed, len(queries), max_failed_fraction),
         "parse_errors": sum(q.parse_error is not None for q in queries),
+        "context_overflows": sum(q.context_overflow for q in queries),
         "prompt_tokens": sum(q.prompt_tokens for q in queries),
         "completion_tokens": sum(q.completion_tokens for q in queries),
         "wall_seconds": round(time.perf_counter() - t0, 3), "steps": steps,

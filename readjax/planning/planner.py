@@ -10,6 +10,13 @@ with `history = "all"` (RoCo, Central Plan, ReAct, Reflexion, MindAgent) shows e
 round, one with "last" (ReAd-J, ReAd-S, RoCo-L, the LLM policy) only the previous one; the block
 is bounded by `PlannerConfig.history_tokens` (`prompts.history_text`). `notes` (RoCo-P's reset
 notice) are always shown.
+
+Context window. With a backend that knows its model's window (`context_tokens`, `count_tokens`:
+smollm2), every prompt is fitted to it: the history gets what the system prompt, the state and the
+instruction leave (less `REPLAN_ROOM` for a re-plan exchange), counted in the model's own tokens,
+and a re-plan conversation drops its oldest exchanges first (`fit_prompt`). A prompt that still
+does not fit comes back as `context_overflow`: a failed attempt of the planner (the episode stays
+complete), never a server failure that a resumed sweep would run again forever.
 """
 
 from __future__ import annotations
@@ -34,7 +41,8 @@ class PlannerConfig:
     max_replans: int | None = None      # None: the task profile's `max_replans`
     threshold: float | None = None      # ReAd's alpha in critic units; None: the critic's calibrated, else the task profile's
     max_dialog_calls: int = 10          # RoCo: LLM calls per dialog round
-    history_tokens: int = 2000          # the history's budget (prompts.estimate_tokens); oldest rounds go first
+    history_tokens: int = 2000          # the history's budget (the model's tokens where the backend counts them, else
+                                        # prompts.estimate_tokens); oldest rounds go first
 
     def replans(self, env: Task) -> int:
         return self.max_replans if self.max_replans is not None else env.profile.max_replans
@@ -84,11 +92,13 @@ class Query:
     parse_error: str | None = None
     score: float | None = None
     original_chars: int | None = None   # set when the backend cut the answer at its size cap
+    context_overflow: bool = False      # the prompt did not fit the model's context window
 
     @classmethod
     def from_completion(cls, c: Completion, kind: str = "plan", agent: int | None = None) -> Query:
         return cls(kind, agent, c.text, c.error, c.cached, c.prompt_tokens, c.completion_tokens,
-                   round(c.seconds, 4), original_chars=c.original_chars if c.truncated else None)
+                   round(c.seconds, 4), original_chars=c.original_chars if c.truncated else None,
+                   context_overflow=c.context_overflow)
 
     @property
     def ok(self) -> bool:
@@ -104,6 +114,8 @@ class Query:
             record["score"] = self.score
         if self.original_chars is not None:
             record["truncated"], record["original_chars"] = True, self.original_chars
+        if self.context_overflow:
+            record["context_overflow"] = True
         return record
 
 
@@ -199,18 +211,27 @@ class Planner:
         raise NotImplementedError
 
     # ------------------------------------------------------------ shared parts
-    def history_text(self, view: int | None = None) -> str:
+    def history_text(self, view: int | None = None, room: int | None = None) -> str:
         """The earlier rounds ("all", or the "last" one) as agent `view` sees them, within
-        `cfg.history_tokens` (the oldest dropped first), after the notes (RoCo-P's reset notice),
-        which are always shown."""
+        `cfg.history_tokens` and `room` (the prompt's space left in the model's window; None:
+        unknown), the oldest dropped first, after the notes (RoCo-P's reset notice), which are
+        always shown."""
         rounds = self.rounds[-1:] if self.history == "last" else self.rounds
-        return prompts.history_text(self.notes, [r.text(view) for r in rounds], self.cfg.history_tokens)
+        budget = self.cfg.history_tokens if room is None else min(self.cfg.history_tokens, room)
+        return prompts.history_text(self.notes, [r.text(view) for r in rounds], budget, count=self._count_text)
+
+    def _count_text(self, text: str) -> int:
+        """A text's tokens: the model's count where the backend has one, else the estimate."""
+        count = getattr(self.llm, "count_tokens", None)
+        if count is None:
+            return prompts.estimate_tokens(text)
+        return count([{"role": "user", "content": text}]) - count([{"role": "user", "content": ""}])
 
     def ask(self, log: list[Query], messages: list[Message], output: OutputFormat | None, state, t: int,
             agent: int | None = None, kind: str = "plan") -> Query:
         """One LLM request, appended to the step's `log`; its sample key numbers it within the step."""
         ctx = QueryContext(seed=self.seed, step=t, query=len(log), agent=agent, env=self.env, state=state)
-        q = Query.from_completion(self.llm.complete(messages, output, ctx), kind, agent)
+        q = Query.from_completion(self.llm.complete(fit_prompt(messages, self.llm), output, ctx), kind, agent)
         log.append(q)
         return q
 
@@ -219,6 +240,8 @@ class Planner:
         query or a parse error (recorded on the query)."""
         if not q.ok:
             return None, prompts.failed_query_feedback(q.error)
+        if q.context_overflow:
+            return None, prompts.OVERFLOW_FEEDBACK
         try:
             return self.env.parse(q.response, agent), None
         except ParseError as e:
@@ -242,9 +265,29 @@ class Planner:
         """The system prompt (the rules and the action syntax for `agents`, all when None) and the
         user turn: the history, the state (as agent `view` sees it; None: the global state), then
         the instruction."""
-        body = f"{self.history_text(view)}\n[Current State]:\n{self.env.describe(state, view)}\n{instruction}"
-        return [{"role": "system", "content": prompts.system_prompt(self.env, agents, system_extra)},
-                {"role": "user", "content": body}]
+        system = {"role": "system", "content": prompts.system_prompt(self.env, agents, system_extra)}
+        tail = f"[Current State]:\n{self.env.describe(state, view)}\n{instruction}"
+        room = None
+        if getattr(self.llm, "count_tokens", None) is not None:
+            room = self.llm.context_tokens - REPLAN_ROOM - self.llm.count_tokens([system, {"role": "user", "content": tail}])
+        return [system, {"role": "user", "content": f"{self.history_text(view, room)}\n{tail}"}]
+
+
+# The model's tokens a prompt leaves free, past its history, for one re-plan exchange (an answer of
+# a few lines and the feedback on it: ReAd's advantage feedback is the longest, ~150 tokens).
+REPLAN_ROOM = 400
+
+
+def fit_prompt(messages: list[Message], llm) -> list[Message]:
+    """`messages` within the backend's context window where it knows it: a re-plan conversation
+    (system, user, then answer/feedback pairs) drops its oldest pairs first; the newest pair stays."""
+    count = getattr(llm, "count_tokens", None)
+    if count is None:
+        return messages
+    head, turns = messages[:2], messages[2:]
+    while len(turns) > 2 and count(head + turns) > llm.context_tokens:
+        turns = turns[2:]
+    return head + turns
 
 
 def relax(alpha: float) -> float:

@@ -9,6 +9,7 @@ varies by level: the cubes, the targets, the recipe.
 from __future__ import annotations
 
 import dataclasses
+from typing import Callable
 
 from readjax.envs.base import Task
 from readjax.planning.llm.base import OutputFormat
@@ -17,8 +18,9 @@ from readjax.planning.llm.base import OutputFormat
 # every multi-word action of a large vocabulary would fill the prompt of a small model.
 # The prompts' version: part of an evaluation's identity (experiments.evaluate run.json), so that a
 # run is never continued with prompts that say other things. Raise it when what a prompt says changes.
-# 2: rounds of history with the state, dialog and feedback (issue 14); 1: one line per step.
-PROMPT_VERSION = 2
+# 3: the history and re-plan turns fitted to the model's context window where the backend counts
+# tokens (smollm2); 2: rounds of history with the state, dialog and feedback (issue 14); 1: one line per step.
+PROMPT_VERSION = 3
 ENUMERATE_UP_TO = 30
 SLOT_LABELS = ("object", "target")
 
@@ -157,6 +159,10 @@ def parse_feedback(error: str) -> str:
             "Answer again and end with one line per robot of the form NAME <robot> ACTION <action>.")
 
 
+OVERFLOW_FEEDBACK = ("[System]: the previous prompt did not fit your context window and got no answer. "
+                     "Answer again, briefly.")
+
+
 def failed_query_feedback(error: str) -> str:
     return f"[System]: the previous request failed ({error}). Answer the question again."
 
@@ -171,15 +177,16 @@ def omitted_line(n: int) -> str:
     return f"[{n} earlier round{'s' if n != 1 else ''} omitted to keep the history short.]"
 
 
-def history_text(notes: list[str], rounds: list[str], budget: int | None = None) -> str:
+def history_text(notes: list[str], rounds: list[str], budget: int | None = None,
+                 count: Callable[[str], int] = estimate_tokens) -> str:
     """The [History] block: the `notes` (always shown), then the newest `rounds` that fit `budget`
-    tokens (`estimate_tokens`, counting the notes) in order; the oldest go first and one line says
-    how many were omitted. The newest round is kept even when it alone exceeds the budget."""
+    tokens (`count`, counting the notes) in order; the oldest go first and one line says how many
+    were omitted. The newest round is kept even when it alone exceeds the budget."""
     if not notes and not rounds:
         return "[History]: none yet."
-    used, kept = sum(estimate_tokens(n) for n in notes), []
+    used, kept = sum(count(n) for n in notes), []
     for r in reversed(rounds):
-        cost = estimate_tokens(r)
+        cost = count(r)
         if kept and budget is not None and used + cost > budget:
             break
         kept.insert(0, r)

@@ -17,9 +17,10 @@ class Reflexion(CentralPlan):
         super().begin_episode(seed)
         self.memory: list[str] = []
 
-    def history_text(self, view: int | None = None) -> str:
+    def history_text(self, view: int | None = None, room: int | None = None) -> str:
         mem = "\n".join(f"[Reflection]: {m}" for m in self.memory[-5:])
-        return super().history_text(view) + ("\n" + mem if mem else "")
+        room = None if room is None else room - self._count_text(mem)
+        return super().history_text(view, room) + ("\n" + mem if mem else "")
 
     def on_failed_plan(self, state, t: int, log: list[Query], answer: str, problem: str) -> None:
         messages = [{"role": "system", "content": prompts.system_prompt(self.env)},

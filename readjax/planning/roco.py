@@ -40,7 +40,7 @@ class RoCo(Planner):
                         + ("[Dialog]:\n" + "\n".join(dialog) + "\n" if dialog else "") + TURN.format(who=who))
                 q = self.ask(log, self.messages(state, turn, view=agent), out, state, t, agent=agent, kind="dialog")
                 joint, problem = self.parse_answer(q)
-                dialog.append(f"[{who}]: " + (" ".join(q.response.split()) if q.ok else "(no answer)"))
+                dialog.append(f"[{who}]: " + (" ".join(q.response.split()) if q.ok and not q.context_overflow else "(no answer)"))
                 if joint is None:
                     feedback.append(problem)
                     continue

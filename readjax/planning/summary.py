@@ -120,6 +120,8 @@ def summarize(episodes) -> list[dict]:
             m, se = _mean_se([float(e[k]) for e in (eps if k == "failed_queries" else done)])
             name = "sr" if k == "success" else k
             row[name], row[name + "_se"] = m, se
+        # prompts longer than the model's context window (failed attempts; older records: none)
+        row["context_overflows"] = sum(int(e.get("context_overflows", 0)) for e in done)
         rows.append(row)
     return rows
 
@@ -155,6 +157,10 @@ def markdown(rows: list[dict], incomplete_eps: list[dict] | None = None, rejecte
     lines.append("")
     lines.append("SR, ES, NQ, parse errors, tokens and cache hits: means over the complete episodes (`seeds`); "
                  "failed queries: mean over all episodes of the row.")
+    overflowed = [r for r in rows if r.get("context_overflows")]
+    if overflowed:
+        lines += ["", "**Prompts longer than the model's context window** (each a failed attempt, no answer): "
+                  + "; ".join(f"{r['task']} {r['method']}: {r['context_overflows']}" for r in overflowed)]
     incomplete_eps = incomplete_eps or []
     if incomplete_eps:
         lines += ["", f"**{len(incomplete_eps)} incomplete episode(s)**: queries failed for server reasons; "

@@ -33,6 +33,9 @@ class Completion:
     seconds: float = 0.0
     truncated: bool = False         # the answer was longer than the backend's max_response_chars and was cut
     original_chars: int | None = None   # its length before the cut (None when not truncated)
+    # The prompt did not fit the model's context window: the prompt's fault, not the server's (it
+    # fails again on every retry), so it is no `error`: the planner treats it as a failed attempt.
+    context_overflow: bool = False
 
     @property
     def ok(self) -> bool:
@@ -107,6 +110,15 @@ class Backend(Protocol):
 
     def complete(self, messages: Sequence[Message], output: OutputFormat | None = None,
                  context: QueryContext | None = None) -> Completion: ...
+
+# A backend that knows its model's context window also has ``context_tokens`` (the prompt tokens
+# that fit next to its ``max_tokens`` answer) and ``count_tokens(messages) -> int`` (the model's own
+# tokenizer, chat template included); the planner then fits every prompt to it (planner.fit_prompt).
+
+# What an OpenAI-compatible server (OpenAI, vLLM, llama.cpp) or llama-cpp-python says when a
+# prompt exceeds the context window.
+CONTEXT_OVERFLOW = re.compile(r"context[ _]length|context window|maximum context|too many tokens|"
+                              r"prompt is too long|exceeds? (the )?(model'?s? )?(context|maximum)", re.I)
 
 
 class LLMSpecError(UserError, ValueError):

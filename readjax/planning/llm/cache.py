@@ -37,6 +37,8 @@ class CachedBackend:
         self.params = dict(params or {})
         self.path = Path(path)
         self._scrub = getattr(backend, "scrub", None) or (lambda text: text)
+        if hasattr(backend, "count_tokens"):        # the planner fits prompts to the model's context
+            self.context_tokens, self.count_tokens = backend.context_tokens, backend.count_tokens
         self._lock = threading.Lock()
         self._warned = False
         prepare_cache(self.path)
@@ -70,7 +72,7 @@ class CachedBackend:
             return Completion(self._scrub(text), prompt_tokens, completion_tokens, cached=True,
                               truncated=bool(truncated), original_chars=original)
         c = self.backend.complete(messages, output, context)
-        if not c.ok:
+        if not c.ok or c.context_overflow:
             return c
         text = self._scrub(c.text)
         if text != c.text:

@@ -16,7 +16,8 @@ takes at most (retries + 1) * timeout plus the backoff sleeps.
 Faults. Rate limits (429), server faults (5xx), timeouts, connection errors and malformed
 responses are retried with exponential backoff; after the last retry the query returns a
 Completion with `error` set. Other client errors (400, 401, 404) fail at once, also as a recorded
-error. A body larger than `max(8 MiB, 16 * max_response_chars)` bytes is a malformed response.
+error, except a 400 that says the prompt exceeds the context window: that is the prompt's fault
+(`Completion.context_overflow`, which the planner treats as a failed attempt, not a server fault). A body larger than `max(8 MiB, 16 * max_response_chars)` bytes is a malformed response.
 
 Size. An answer longer than `max_response_chars` is cut to that length and flagged
 (`Completion.truncated`, `.original_chars`).
@@ -32,7 +33,7 @@ import threading
 import time
 from typing import Sequence
 
-from readjax.planning.llm.base import (DEFAULT_MAX_RESPONSE_CHARS, MAX_TOKENS, MIN_RESPONSE_CHARS, Completion, LLMSpecError,
+from readjax.planning.llm.base import (CONTEXT_OVERFLOW, DEFAULT_MAX_RESPONSE_CHARS, MAX_TOKENS, MIN_RESPONSE_CHARS, Completion, LLMSpecError,
                                        Message, OutputFormat, QueryContext, cap_text, check_number)
 from readjax.planning.llm.scrub import NO_SECRET, Scrubber
 
@@ -200,6 +201,8 @@ class OpenAIBackend:
                 last = timed_out
             except o.APIStatusError as e:
                 last = f"HTTP {e.status_code}: {self._short(e.message)}"
+                if e.status_code == 400 and CONTEXT_OVERFLOW.search(str(e.message)):
+                    return Completion("", context_overflow=True, seconds=time.perf_counter() - t0)
                 if e.status_code != 429 and e.status_code < 500:
                     break       # a client error does not heal by retrying
             except o.APITimeoutError:

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from readjax.planning.llm.base import (DEFAULT_MAX_RESPONSE_CHARS, MAX_TOKENS, MIN_RESPONSE_CHARS, Completion, LLMSpecError,
+from readjax.planning.llm.base import (CONTEXT_OVERFLOW, DEFAULT_MAX_RESPONSE_CHARS, MAX_TOKENS, MIN_RESPONSE_CHARS, Completion, LLMSpecError,
                                        Message, OutputFormat, QueryContext, cap_text, check_number)
 
 
@@ -74,6 +74,15 @@ class SmolLM2Backend:
                                     n_threads_batch=threads, verbose=False)
         self._grammars: dict[str, object] = {}
         self._lock = threading.Lock()   # one llama context: one query at a time
+        self.context_tokens = cfg.n_ctx - cfg.max_tokens    # what a prompt may take next to the answer
+
+    def count_tokens(self, messages: Sequence[Message]) -> int:
+        """The prompt's tokens as this model counts them: SmolLM2's ChatML template applied, then
+        tokenized (equal to llama.cpp's usage count; another GGUF's template may differ by a few
+        tokens, and its overflow is then caught from llama.cpp's error)."""
+        text = "".join(f"<|im_start|>{m['role']}\n{m['content']}<|im_end|>\n" for m in messages) + "<|im_start|>assistant\n"
+        with self._lock:
+            return len(self._llm.tokenize(text.encode("utf-8"), add_bos=False, special=True))
 
     def _grammar(self, output: OutputFormat):
         text = output.gbnf()
@@ -84,6 +93,8 @@ class SmolLM2Backend:
     def complete(self, messages: Sequence[Message], output: OutputFormat | None = None,
                  context: QueryContext | None = None) -> Completion:
         t0 = time.perf_counter()
+        if self.count_tokens(messages) > self.context_tokens:
+            return Completion("", context_overflow=True, seconds=time.perf_counter() - t0)
         try:
             sampling = {} if self.cfg.top_p is None else {"top_p": self.cfg.top_p}
             with self._lock:
@@ -96,7 +107,9 @@ class SmolLM2Backend:
                                                  self.cfg.max_response_chars)
             return Completion(text, u.get("prompt_tokens", 0), u.get("completion_tokens", 0),
                               seconds=time.perf_counter() - t0, truncated=truncated, original_chars=original)
-        except Exception as e:   # a context overflow or a runtime fault is one failed query
+        except Exception as e:   # a runtime fault is one failed query
+            if CONTEXT_OVERFLOW.search(str(e)):
+                return Completion("", context_overflow=True, seconds=time.perf_counter() - t0)
             error = " ".join(f"{type(e).__name__}: {e}".split())
             return Completion("", error=error if len(error) <= 500 else error[:500] + "...",
                               seconds=time.perf_counter() - t0)
