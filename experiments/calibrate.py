@@ -21,6 +21,16 @@ expert's action is the good plan the critic knows best, so the rule fixes how of
 wrongly refused (at most 1 - expert_pass) and the report shows what that costs (the fraction of
 other legal actions that pass too). Rounding down keeps the number short and never refuses more.
 
+ReAd-S scores each agent's action with a local advantage (`Critic.local_advantages`), a
+quantity on another scale than the joint score, so the same rule is applied per agent as well:
+along the same states, agent order[i]'s expert action given the expert's actions of the agents
+before it in the critic's planning order, against every other action of that agent that RoCo's
+check passes for that agent (the later agents WAIT, as in ReAd-S), gives that agent's alpha
+("local" in the calibration record). Departure: the paper uses one alpha for both scores; on
+sweep/Y3_G3 (docs/planning.md) the joint alpha (0.098) would refuse 58% and 44% of the expert's
+own local actions (Alice, Bob) where the rule refuses 10%, and ReAd-S spent NQ 195 against
+ReAd-J's 56, so ReAd-S starts each agent from its own alpha.
+
 The result goes into critic.json under "calibration" (the file's other keys are kept; written
 atomically, strict JSON); `python -m experiments.evaluate` then starts ReAd from this alpha unless
 --threshold is given (run.json records each task's alpha and its source). Changing critic.json
@@ -147,11 +157,55 @@ def measure(critic: score.Critic, seeds, max_candidates: int = 512, sample_seed:
     return {"expert": np.asarray(expert), "other": np.asarray(other), "states": states}
 
 
+def measure_local(critic: score.Critic, seeds) -> dict:
+    """Per agent (in the critic's planning order): the ReAd-S scores of the expert's action given the
+    expert's earlier actions, and of the agent's other actions that pass its physical check, along
+    the expert episodes of `seeds`: {agent: {"expert": (n,), "other": (m,)}}."""
+    env, order = critic.env, tuple(critic.order)
+    fns = compiled(env)
+    width = max(len(env.action_names(i)) for i in range(env.n_agents))
+    verify_many = jax.jit(jax.vmap(env.verify, in_axes=(None, 0)))
+    found = {a: {"expert": [], "other": []} for a in order}
+    for seed in seeds:
+        state = env.reset(jax.random.key(int(seed)))
+        for _ in range(step_limit(env)):
+            joint = np.asarray(fns.expert(state), np.int32)
+            for i, agent in enumerate(order):
+                n = len(env.action_names(agent))
+                trials = np.full((width, env.n_agents), env.wait_action, np.int32)
+                trials[:, list(order[:i])] = joint[list(order[:i])]
+                trials[:n, agent] = np.arange(n)
+                ok = ~np.asarray(verify_many(state, jnp.asarray(trials)))[:, agent].astype(bool)
+                ok[n:] = False
+                ok[joint[agent]] = False
+                actions = np.where(np.arange(width) < n, np.arange(width), env.wait_action)   # one shape per agent
+                s = np.asarray(critic.local_advantages(state, joint[list(order[:i])], actions, order=order))
+                found[agent]["expert"].append(float(s[joint[agent]]))
+                found[agent]["other"].extend(s[ok].tolist())
+            state, _, done, _ = fns.step_one(state, joint)
+            if bool(done):
+                break
+    return {a: {k: np.asarray(v) for k, v in f.items()} for a, f in found.items()}
+
+
+def _pass_rates(expert: np.ndarray, other: np.ndarray, alpha: float) -> dict:
+    return {"pass_rate_expert": float(np.mean(expert > alpha)),
+            "pass_rate_other": float(np.mean(other > alpha)) if other.size else None}
+
+
 def calibrate(critic: score.Critic, cfg: CalibrateConfig) -> dict:
     """The "calibration" record of the critic (see the module docstring)."""
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
     m = measure(critic, seeds, cfg.max_candidates, cfg.sample_seed)
     alpha, cut = choose_alpha(m["expert"], cfg.expert_pass)
+    local = {}
+    for agent, f in measure_local(critic, seeds).items():
+        a, c = choose_alpha(f["expert"], cfg.expert_pass)
+        local[critic.env.agents[agent]] = {"alpha": a, "expert_cutoff": c, **_pass_rates(f["expert"], f["other"], a),
+                                           # what one alpha for both scores (the paper's) would let through
+                                           "pass_rate_expert_at_joint_alpha": float(np.mean(f["expert"] > alpha)),
+                                           "percentiles": {"expert": percentiles(f["expert"]),
+                                                           "other": percentiles(f["other"])}}
     return {
         "alpha": alpha,
         "rule": (f"the largest 2-significant-digit number strictly below the expert score of ascending rank "
@@ -164,9 +218,10 @@ def calibrate(critic: score.Critic, cfg: CalibrateConfig) -> dict:
         "states": m["states"],
         "max_candidates": cfg.max_candidates,
         "sample_seed": cfg.sample_seed,
-        "pass_rate_expert": float(np.mean(m["expert"] > alpha)),
-        "pass_rate_other": float(np.mean(m["other"] > alpha)) if m["other"].size else None,
+        **_pass_rates(m["expert"], m["other"], alpha),
         "task": critic.env.name,
+        # ReAd-S: each agent's alpha for its local advantage, by the same rule, in planning order
+        "local": {"order": [critic.env.agents[a] for a in critic.order], "agents": local},
     }
 
 
@@ -198,6 +253,14 @@ def main(argv: list[str] | None = None, cfg: CalibrateConfig | None = None) -> d
     print(f"alpha = {cal['alpha']:g} (below the expert score {cal['expert_cutoff']:+.4f}; rule: {cal['rule']})")
     print(f"pass rate at alpha: expert {cal['pass_rate_expert']:.1%}, other legal "
           f"{'-' if other is None else f'{other:.1%}'} (the task profile's alpha is {critic.env.profile.threshold:g})")
+    print("ReAd-S local scores, per agent in planning order:")
+    for who, c in cal["local"]["agents"].items():
+        other = c["pass_rate_other"]
+        print(_row("expert", c["percentiles"]["expert"]).replace("expert", f"{who} expert", 1))
+        print(_row("other", c["percentiles"]["other"]).replace("other", f"{who} other", 1))
+        print(f"  {who}: alpha = {c['alpha']:g}; pass rate expert {c['pass_rate_expert']:.1%}, other "
+              f"{'-' if other is None else f'{other:.1%}'}; at the joint alpha {cal['alpha']:g} the expert's "
+              f"{c['pass_rate_expert_at_joint_alpha']:.1%} would pass")
     if cfg.write:
         path = store(cfg.critic, cal)
         print(f"wrote calibration into {path} (experiments.evaluate uses it unless --threshold is given)")

@@ -425,12 +425,18 @@ def record_run(folder: Path, cfg: EvaluateConfig, ident: dict, critics: dict, al
 
 def task_alphas(cfg: EvaluateConfig, envs: dict, critics: dict) -> dict:
     """{task: {"alpha", "source"}} where ReAd runs: --threshold, else the critic's calibrated alpha
-    (experiments.calibrate), else the task profile's ("--threshold", "critic", "profile")."""
+    (experiments.calibrate), else the task profile's ("--threshold", "critic", "profile"); with a
+    ReAd-S method also "local": {agent: {"alpha", "source"}} (source "critic-local": the agent's own)."""
     if not any(m in methods.NEEDS_CRITIC for m in cfg.method):
         return {}
     pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold)
     found = {t: pcfg.alpha_and_source(envs[t], critics.get(t)) for t in cfg.task}
-    return {t: {"alpha": a, "source": src} for t, (a, src) in found.items()}
+    alphas = {t: {"alpha": a, "source": src} for t, (a, src) in found.items()}
+    if any(m.startswith("read-s") for m in cfg.method):     # ReAd-S: each agent's start for its local advantage
+        for t in cfg.task:
+            local = {who: pcfg.alpha_and_source(envs[t], critics.get(t), agent=who) for who in envs[t].agents}
+            alphas[t]["local"] = {who: {"alpha": a, "source": src} for who, (a, src) in local.items()}
+    return alphas
 
 
 # ------------------------------------------------------------------ main
@@ -495,7 +501,8 @@ def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
                        cache=folder / "llm_cache.sqlite" if cfg.cache else None)
         alphas = task_alphas(cfg, envs, critics)
         for t, a in alphas.items():
-            print(f"{t}: ReAd's alpha {a['alpha']:g} ({a['source']})", file=sys.stderr)
+            local = "".join(f"; ReAd-S {who} {b['alpha']:g} ({b['source']})" for who, b in a.get("local", {}).items())
+            print(f"{t}: ReAd's alpha {a['alpha']:g} ({a['source']}){local}", file=sys.stderr)
         record_run(folder, cfg, ident, fingerprints, alphas)
         return _evaluate(cfg, folder, envs, critics, llm)
 

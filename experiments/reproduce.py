@@ -34,6 +34,9 @@ command again: nothing done is lost or repeated):
    paper's values as black marks). Every table names the LLM that made it, and says SIMULATED when
    it was the noisy oracle.
 
+--critics-only true stops after steps 1 and 2 (and writes DIR/TABLE/critics.md): train the critics
+where a GPU is, evaluate elsewhere with the same --critics ROOT.
+
 --quick: 1 seed unless --seeds is given, small critics (few episodes and training steps, a short
 calibration): the pipeline end to end in minutes, for CI; its numbers mean nothing.
 """
@@ -97,10 +100,16 @@ class ReproduceConfig:
     # Write the tables from the episodes finished so far and run nothing (a sweep still running, or
     # one stopped early: its cells show the seeds they have).
     table_only: bool = False
+    # Train and calibrate the critics the table needs and stop (on a GPU machine, say); a later run
+    # with the same --critics (or --out) evaluates with them.
+    critics_only: bool = False
     progress: bool = True
 
     def __post_init__(self):
         cli.validate(self)
+        if self.table_only and self.critics_only:
+            raise UserError("--table-only and --critics-only exclude each other (one runs nothing, the other "
+                            "only the critics)")
 
     @property
     def n_seeds(self) -> int:
@@ -194,7 +203,8 @@ def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) ->
     out = critic_dir(cfg, task, mix)
     train_critic.main(critic_argv(cfg, task, mix, out))
     meta = json.loads((out / "critic.json").read_text())
-    if not isinstance(meta.get("calibration"), dict):
+    cal = meta.get("calibration")
+    if not isinstance(cal, dict) or "local" not in cal:         # none yet, or one without ReAd-S's alphas
         seeds = QUICK_CALIBRATION_SEEDS if cfg.quick else calibrate.CalibrateConfig.seeds
         calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(out), seeds=seeds))
     return out
@@ -257,6 +267,8 @@ def run_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
 def reproduce(cfg: ReproduceConfig, table: str) -> Path:
     """Run one TABLE and write DIR/TABLE/table.{md,csv,png}; returns DIR/TABLE."""
     folder = Path(cfg.out) / table
+    if cfg.critics_only:
+        return critics_of(cfg, table, folder)
     if table == "tokens":
         sources = {t: [run_rows(cfg, t, r) for r in runs_of(t)] for t in ("roco", "overcooked")}
         data_tokens = {t: critic_data_tokens(cfg, tasks) for t, tasks in (("roco", ROCO_LEVELS),
@@ -267,12 +279,28 @@ def reproduce(cfg: ReproduceConfig, table: str) -> Path:
         table_ = tables.build(table, results)
     folder.mkdir(parents=True, exist_ok=True)
     table_.write(folder, header=header(cfg, table, table_))
-    used = [] if cfg.table_only else list(dict.fromkeys(   # trained above: only their folders
-        critic_dir(cfg, task, r.mix) for t in (("roco", "overcooked") if table == "tokens" else (table,))
-        for r in runs_of(t) for task in critic_tasks(r)))
+    used = [] if cfg.table_only else table_critics(cfg, table)     # trained above: only their folders
     if used:
         (folder / "critics.md").write_text(f"# Critics of {table}\n\n" + tables.critics_markdown(used))
     print(f"wrote {folder / 'table.md'}, table.csv, table.png" + (", critics.md" if used else ""))
+    return folder
+
+
+def table_critics(cfg: ReproduceConfig, table: str) -> list[Path]:
+    """The folders of the critics a TABLE's runs score with (tokens: the roco and overcooked runs')."""
+    return list(dict.fromkeys(critic_dir(cfg, task, r.mix) for t in (("roco", "overcooked") if table == "tokens" else (table,))
+                              for r in runs_of(t) for task in critic_tasks(r)))
+
+
+def critics_of(cfg: ReproduceConfig, table: str, folder: Path) -> Path:
+    """--critics-only: every critic of the TABLE trained (or reused) and calibrated, DIR/TABLE/critics.md."""
+    for t in (("roco", "overcooked") if table == "tokens" else (table,)):
+        for r in runs_of(t):
+            run_critics(cfg, r)
+    used = table_critics(cfg, table)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "critics.md").write_text(f"# Critics of {table}\n\n" + tables.critics_markdown(used))
+    print(f"{len(used)} critic(s) of {table} ready; wrote {folder / 'critics.md'} (no evaluation: --critics-only)")
     return folder
 
 

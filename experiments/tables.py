@@ -251,9 +251,10 @@ def tokens_table(sources: dict[str, list[list[dict]]], data_tokens: dict[str, Op
 def critics_markdown(dirs: list[Path]) -> str:
     """critics.md: each critic a table used — its data (source, episodes, samples, LLM tokens), fit
     (held-out R^2 of the joint head, advantage-sign agreement), threshold (calibrated alpha, the
-    expert's and other legal actions' score percentiles) and cost (wall seconds, device)."""
+    expert's and other legal actions' score percentiles; ReAd-S's alpha per agent) and cost (wall
+    seconds, device)."""
     lines = ["| critic | data | samples | data tokens | joint R^2 | sign agreement | alpha | expert p10 / p50 "
-             "| other p10 / p50 / p90 | wall s | device |", "|---" * 11 + "|"]
+             "| other p10 / p50 / p90 | ReAd-S alphas | wall s | device |", "|---" * 12 + "|"]
     for d in dirs:
         d = Path(d)
         m = json.loads((d / "metrics.json").read_text())
@@ -263,11 +264,13 @@ def critics_markdown(dirs: list[Path]) -> str:
         pe, po = (cal.get("percentiles") or {}).get("expert", {}), (cal.get("percentiles") or {}).get("other", {})
         data = cfg.get("mix") or meta.get("behavior")
         r2 = (m.get("r2") or [None])[-1]
+        local = ((cal.get("local") or {}).get("agents") or {})
+        local_text = ", ".join(f"{who} {_fmt(c.get('alpha'), 'g')}" for who, c in local.items()) or "-"
         lines.append(" | ".join([
             f"| {d.parent.name}/{d.name}", str(data), str(m.get("dataset_steps")), str(m.get("data_tokens", "-")),
             _fmt(r2), _fmt(m.get("sign_agreement")), _fmt(cal.get("alpha"), "g"),
             f"{_fmt(pe.get('p10'))} / {_fmt(pe.get('p50'))}",
-            f"{_fmt(po.get('p10'))} / {_fmt(po.get('p50'))} / {_fmt(po.get('p90'))}",
+            f"{_fmt(po.get('p10'))} / {_fmt(po.get('p50'))} / {_fmt(po.get('p90'))}", local_text,
             _fmt(m.get("wall_seconds"), ".0f"), f"{m.get('device')} |"]))
     return "\n".join(lines) + "\n"
 

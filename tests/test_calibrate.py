@@ -104,3 +104,53 @@ def test_evaluate_records_which_alpha_it_used(critic_dir, tmp_path):
     evaluate.main(common + ["--out", str(tmp_path / "b"), "--threshold", "0.1"])
     run = json.loads((tmp_path / "b" / "run.json").read_text())
     assert run["alpha"] == {TASK: {"alpha": 0.1, "source": "--threshold"}}
+
+
+def test_read_s_starts_each_agent_from_its_own_local_alpha(critic_dir, monkeypatch, tmp_path):
+    """The calibration measures each agent's local-advantage alpha by the same rule as the joint
+    one, and ReAd-S's scoring starts agent by agent from it (the paper's single alpha is a departure
+    we name: local scores are on another scale, docs/planning.md)."""
+    cal = calibrate.main(["--critic", str(critic_dir), "--seeds", "3"])
+    env = readjax.envs.make(TASK)
+    local = cal["local"]
+    critic = score.load(critic_dir, env)
+    assert local["order"] == [env.agents[a] for a in critic.order] and set(local["agents"]) == set(env.agents)
+    m = calibrate.measure_local(critic, [0, 1, 2])
+    for i, who in enumerate(local["order"]):
+        c, f = local["agents"][who], m[critic.order[i]]
+        assert f["expert"].size == cal["states"] and f["other"].size > 0
+        assert (c["alpha"], c["expert_cutoff"]) == calibrate.choose_alpha(f["expert"], 0.9)
+        assert c["pass_rate_expert"] >= 0.9 and c["percentiles"]["expert"]["n"] == cal["states"]
+        assert c["pass_rate_expert_at_joint_alpha"] == float(np.mean(f["expert"] > cal["alpha"]))
+    # the expert's local score at a state equals the critic's own local advantage of that action
+    state = env.reset(jax.random.key(0))
+    from readjax.envs.compiled import compiled
+    joint = np.asarray(compiled(env).expert(state))
+    first = critic.order[0]
+    assert m[first]["expert"][0] == pytest.approx(critic.local_advantage(state, [], int(joint[first]), order=critic.order),
+                                                  abs=1e-6)        # float32: a batch of 6 vs one
+
+    critic = score.load(critic_dir, env)
+    for who in env.agents:
+        assert PlannerConfig().alpha_and_source(env, critic, agent=who) == (local["agents"][who]["alpha"], "critic-local")
+        assert PlannerConfig(threshold=0.3).alpha_and_source(env, critic, agent=who) == (0.3, "--threshold")
+    from readjax.planning import advantage_planners
+    seen, real = [], advantage_planners.Scoring
+
+    def recording(*a, **kw):
+        scoring = real(*a, **kw)
+        seen.append((kw.get("who"), scoring.alpha))
+        return scoring
+
+    monkeypatch.setattr(advantage_planners, "Scoring", recording)
+    planner = methods.make("read-s", env, make_llm("noisy-oracle:eps=0.3"), critic)
+    planner.begin_episode(0)
+    planner.plan(state, 0)
+    assert seen == [(env.agents[a], local["agents"][env.agents[a]]["alpha"]) for a in critic.order]
+
+    from experiments import evaluate
+    evaluate.main(["--task", TASK, "--method", "read-s", "--llm", "noisy-oracle:eps=0.3", "--critic", str(critic_dir),
+                   "--seeds", "1", "--progress", "false", "--max-replans", "1", "--out", str(tmp_path / "s")])
+    run = json.loads((tmp_path / "s" / "run.json").read_text())
+    assert run["alpha"][TASK]["local"] == {w: {"alpha": local["agents"][w]["alpha"], "source": "critic-local"}
+                                           for w in env.agents}

@@ -163,3 +163,28 @@ def test_table_only_writes_what_is_finished_and_runs_nothing(quick_all, tmp_path
     reproduce.main(["overcooked", "--quick", "true", "--out", str(empty), "--table-only", "true"])
     assert all(c["ours_mean"] == "" for c in _cells(empty / "overcooked"))
     assert not (empty / "critics-quick").exists() and not (empty / "overcooked" / "runs").exists()
+
+
+def test_critics_only_trains_and_calibrates_and_evaluates_nothing(quick_all, tmp_path):
+    """--critics-only: the critics a table needs (a copy of the quick ones, one removed) are
+    trained and calibrated with ReAd-S's per-agent alphas; no evaluation runs; a later run with the
+    same --critics uses them as they are."""
+    src, _ = quick_all
+    import shutil
+    out, critics = tmp_path / "out", tmp_path / "shared"
+    shutil.copytree(src / "critics-quick", critics / "critics-quick")
+    gone = critics / "critics-quick" / "sweep/Y3_G3@noisy-oracle_eps=0.3"
+    shutil.rmtree(gone)
+    argv = ["single-step", "--quick", "true", "--out", str(out), "--critics", str(critics), "--progress", "false"]
+    reproduce.main(argv + ["--critics-only", "true"])
+    cal = json.loads((gone / "critic.json").read_text())["calibration"]
+    assert set(cal["local"]["agents"]) == {"Alice", "Bob"}
+    assert "ReAd-S alphas" in (out / "single-step" / "critics.md").read_text()
+    assert not (out / "single-step" / "runs").exists() and not (out / "single-step" / "table.md").exists()
+    before = (gone / "critic.json").stat().st_mtime_ns
+    reproduce.main(argv)
+    assert (gone / "critic.json").stat().st_mtime_ns == before
+    run = json.loads((out / "single-step" / "runs" / "run.json").read_text())
+    assert run["alpha"]["sweep/Y3_G3"]["local"]["Alice"]["source"] == "critic-local"
+    with pytest.raises(reproduce.UserError, match="exclude"):
+        reproduce.main(argv + ["--critics-only", "true", "--table-only", "true"])

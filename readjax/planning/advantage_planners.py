@@ -12,7 +12,9 @@ The re-plan budget (`max_replans`, so `max_replans` + 1 queries at the most) is 
 ReAd-J (one refinement of the joint plan) and per agent for ReAd-S (one refinement per agent, so
 a step costs up to n_agents * (`max_replans` + 1) queries). alpha starts from the task's threshold
 (`PlannerConfig.alpha`: --threshold, else the critic's calibrated alpha, else the task profile's)
-at every step, and in ReAd-S at every agent as well.
+at every step, and in ReAd-S at every agent as well, from that agent's own calibrated alpha for
+its local advantage where the calibration has one (experiments.calibrate: a departure, the paper
+uses one alpha for both scores).
 
 Appendix H: "If the advantage score of the action is higher than a threshold, the response will
 only contain [Evaluation Score]" -- the dialog of an accepted action ends with "[Advantage
@@ -95,7 +97,7 @@ class ReAdS(_ReAd):
                                 prompts.output_format(env, agents=(who,)), agent=agent)
             r = refine(self, log, state, t, proposal,
                        scoring=Scoring(lambda a: self.critic.local_advantage(state, prefix, a, order=order),
-                                       self.cfg.alpha(env, self.critic), who=who),
+                                       self.cfg.alpha(env, self.critic, agent=who), who=who),
                        check=lambda a: self.violations(state, _with(joint, agent, a), agents=[agent]),
                        single_step=self.single_step)
             scores += r.scores

@@ -51,24 +51,32 @@ class PlannerConfig:
         """Proposals per step at the most: the first and its re-plans."""
         return self.replans(env) + 1
 
-    def alpha_and_source(self, env: Task, critic: Critic | None = None) -> tuple[float, str]:
+    def alpha_and_source(self, env: Task, critic: Critic | None = None, agent: str | None = None) -> tuple[float, str]:
         """ReAd's starting alpha and where it came from: "--threshold" when set, else "critic" (the
-        alpha `python -m experiments.calibrate` stored in the critic's critic.json), else "profile"
-        (the task profile's threshold)."""
+        alpha `python -m experiments.calibrate` stored in the critic's critic.json; with `agent`,
+        ReAd-S's local alpha of that agent, "critic-local", when the calibration has one), else
+        "profile" (the task profile's threshold)."""
         if self.threshold is not None:
             return float(self.threshold), "--threshold"
+        if agent is not None and calibrated_alpha(critic, agent) is not None:
+            return calibrated_alpha(critic, agent), "critic-local"
         calibrated = calibrated_alpha(critic)
         if calibrated is not None:
             return calibrated, "critic"
         return float(env.profile.threshold), "profile"
 
-    def alpha(self, env: Task, critic: Critic | None = None) -> float:
-        return self.alpha_and_source(env, critic)[0]
+    def alpha(self, env: Task, critic: Critic | None = None, agent: str | None = None) -> float:
+        return self.alpha_and_source(env, critic, agent)[0]
 
 
-def calibrated_alpha(critic: Critic | None) -> float | None:
-    """The alpha stored with the critic by experiments.calibrate (critic.json "calibration"), or None."""
+def calibrated_alpha(critic: Critic | None, agent: str | None = None) -> float | None:
+    """The alpha stored with the critic by experiments.calibrate (critic.json "calibration"): the
+    joint score's, or with `agent` that agent's local one (ReAd-S); None when there is none."""
     cal = (getattr(critic, "meta", None) or {}).get("calibration")
+    if not isinstance(cal, dict):
+        return None
+    if agent is not None:
+        cal = ((cal.get("local") or {}).get("agents") or {}).get(agent)
     alpha = cal.get("alpha") if isinstance(cal, dict) else None
     if isinstance(alpha, (int, float)) and not isinstance(alpha, bool) and np.isfinite(alpha):
         return float(alpha)
