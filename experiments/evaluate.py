@@ -45,6 +45,7 @@ from typing import Iterator, Literal, Optional
 
 import readjax.envs
 from readjax import cli, compilation_cache, jsonio
+from readjax import wandb_log
 from readjax.errors import UserError
 from readjax.planning import episode, methods, prompts, summary
 from readjax.planning.llm import make as make_llm
@@ -457,7 +458,8 @@ def _critics(cfg: EvaluateConfig, envs: dict) -> tuple[dict, dict]:
         return {}, {}
     from readjax.critic import score
     found, where = {}, {}
-    for d in cfg.critic:
+    mode = cli.wandb_mode(cfg.wandb, "--wandb")
+    for d in (wandb_log.critic_dir(c, mode) for c in cfg.critic):     # a wandb: artifact as its local copy
         task = score.read_meta(d)["task"]
         if task in where:
             if Path(where[task]).resolve() == Path(d).resolve():
@@ -512,7 +514,7 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
     grid = Grid(cfg, llm.name)
     done = {_key(e) for e in scan_episodes(path, rejected) if summary.is_complete(e) and e in grid}
     pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold)
-    run = _wandb(cfg, folder)
+    run = _wandb(cfg, folder, llm)
     lock = threading.Lock()
     counts = {"incomplete": 0}
 
@@ -540,13 +542,16 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
 
     try:
         _run_all(grid.jobs(done), one, cfg.concurrency, finished)
+    except BaseException:
+        wandb_log.fail(run)
+        raise
     finally:
         bar.close()
-        if run:
-            run.finish()
     eps = [e for e in scan_episodes(path, rejected) if e in grid]
     rows = summary.write(folder, eps, rejected_lines=_count_lines(rejected),
                          llm_settings=getattr(llm, "settings", None))
+    if run:
+        wandb_log.finish_evaluation(run, folder, eps, rows)
     print((folder / "summary.md").read_text())
     print(f"wrote {path}, {folder / 'summary.json'}, {folder / 'summary.md'}, {folder / 'summary.png'}")
     left = sum(r["incomplete"] for r in rows)
@@ -556,13 +561,16 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
     return rows
 
 
-def _wandb(cfg: EvaluateConfig, folder: Path):
+def _wandb(cfg: EvaluateConfig, folder: Path, llm):
+    """The run, grouped by sweep: the --out folder's name, or reproduce's TABLE (OUT/TABLE/RUN)."""
     mode = cli.wandb_mode(cfg.wandb, "--wandb")
     if mode == "disabled":
         return None
-    import wandb
-    return wandb.init(project="readjax", job_type="evaluate", mode=mode, dir=str(folder),
-                      config={k: v for k, v in dataclasses.asdict(cfg).items() if k != "api_key_env"})
+    from experiments.reproduce import TABLE_NAMES
+    out = Path(cfg.out)
+    group = out.parent.name if out.parent.name in TABLE_NAMES else out.name
+    config = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "api_key_env"}
+    return wandb_log.evaluation_run(mode, folder, config, group, llm.name, llm.simulated, cfg.critic)
 
 
 def cli_main(argv: list[str] | None = None) -> int:

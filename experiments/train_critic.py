@@ -35,6 +35,7 @@ import jax
 import readjax.envs
 from experiments.evaluate import scan_episodes
 from readjax import cli, compilation_cache
+from readjax import wandb_log
 from readjax.critic import agreement, llm_data, score, text_encoder
 from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.collect import Behavior, CollectConfig, collect, reward_scale
@@ -178,15 +179,7 @@ def _previous_metrics(out: Path) -> dict:
 
 
 def _wandb(cfg: TrainCriticConfig, mode: str):
-    if mode == "disabled":
-        return None
-    try:
-        import wandb
-    except ImportError:
-        print("wandb is not installed; not logging")
-        return None
-    return wandb.init(project=cfg.wandb_project, mode=mode, dir=cfg.out, config=dataclasses.asdict(cfg),
-                      name=f"critic-{cfg.task.replace('/', '-')}", reinit=True)
+    return wandb_log.critic_run(mode, cfg.wandb_project, cfg.out, dataclasses.asdict(cfg), cfg.task)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -246,8 +239,7 @@ def main(argv: list[str] | None = None) -> dict:
             data.validate(*_vocabulary(env)).check_split(cfg.held_out)
         return _train(cfg, env, out, data, table, run, coll, behavior, t0)
     except BaseException:
-        if run:
-            run.finish(exit_code=1)
+        wandb_log.fail(run)
         raise
 
 
@@ -352,8 +344,7 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, co
         metrics["final_loss"] = old.get("final_loss")    # a rerun that trained no step keeps the run's loss
     save_json(out / "metrics.json", metrics)
     if run:
-        run.summary.update({k: v for k, v in metrics.items() if isinstance(v, (int, float))})
-        run.finish()
+        wandb_log.finish_critic(run, out, data, params, table, metrics, rate, cfg.held_out, cfg.seed)
     print(f"held-out R^2 per head (V ... joint Q): {[round(r, 3) for r in metrics['r2']]}")
     print(f"advantage-sign agreement with Monte-Carlo: {metrics['sign_agreement']} "
           f"({metrics['pairs_with_sign']} of {metrics['pairs']} pairs have a sign)")

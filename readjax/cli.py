@@ -138,8 +138,11 @@ WANDB_MODES = ("offline", "online", "disabled")
 
 def wandb_mode(flag_value: str, flag_name: str = "--wandb-mode") -> str:
     """$WANDB_MODE when set (it must be one of WANDB_MODES), else the flag's value; checked before
-    any work, so a typo does not fail after minutes of collection."""
+    any work, so a typo does not fail after minutes of collection. An empty WANDB_MODE (a shell
+    leftover) is unset: it is removed from os.environ before wandb reads it (wandb refuses "")."""
     import os
+    if os.environ.get("WANDB_MODE") == "":
+        del os.environ["WANDB_MODE"]
     if "WANDB_MODE" not in os.environ:
         return flag_value
     mode = os.environ["WANDB_MODE"]

@@ -215,10 +215,14 @@ def test_a_config_mismatch_names_the_file_and_the_flag(trained):
     assert str(trained / "config.json") in str(err.value) and "--gamma 0.8 there, 0.5 now" in str(err.value)
 
 
-@pytest.mark.parametrize("mode", ["", "bogus"])
-def test_an_invalid_wandb_mode_fails_before_collection(tmp_path, monkeypatch, mode):
+@pytest.mark.parametrize("mode, refused", [("", False), ("bogus", True)], ids=["empty", "bogus"])
+def test_an_invalid_wandb_mode_fails_before_collection(tmp_path, monkeypatch, mode, refused):
+    """An empty WANDB_MODE (a shell leftover) is unset: the flag's mode (disabled) counts."""
     monkeypatch.setenv("WANDB_MODE", mode)
     out = tmp_path / "run"
+    if not refused:
+        assert train_critic.main(args(out))["train_steps"] == 200 and not (out / "wandb").exists()
+        return
     with pytest.raises(UserError, match="WANDB_MODE .*offline, online, disabled"):
         train_critic.main(args(out))
     assert not out.exists()      # nothing collected, no config.json
