@@ -224,7 +224,8 @@ def verdicts(env, step: dict, method: str, alpha: dict | float | None) -> list[d
     (parsed text or None), verdict, reason, score, threshold, feedback (the turn sent back),
     executed, tokens, seconds, cached.
 
-    Read from the record as `refine.refine` wrote it: each proposal that did not pass appended one
+    A query's logged `verdict` and `threshold` (refine.refine writes them) decide where present;
+    older records are read as `refine.refine` wrote them: each proposal that did not pass appended one
     feedback turn (in order; an advantage or physics turn quotes the answer, and its threshold),
     and alpha starts from the run's threshold (`run_alpha`: the joint one, or ReAd-S's agent's own)
     at each refinement (per step; per agent for ReAd-S, whose queries name their agent) and relaxes
@@ -277,6 +278,11 @@ def verdicts(env, step: dict, method: str, alpha: dict | float | None) -> list[d
                        else f"{s_text} (scores do not gate: single-step)" if score is not None
                        else "parsed and passed the physical check")
                 item.update(verdict="accepted", reason=why)
+        if q.get("verdict"):        # logged by refine.refine (records since 2026-12-17): the record decides
+            if q["verdict"] != item["verdict"]:
+                item.update(verdict=q["verdict"], reason=f"{q['verdict']} (as logged)")
+            if "threshold" in q:
+                item["threshold"] = q["threshold"]
         out.append(item)
     _mark_executed(env, step, out)
     return out

@@ -208,6 +208,34 @@ def test_read_s_thresholds_start_from_each_agents_own_alpha(runs):
     env = readjax.envs.make(CRAMPED)
     step = next(s for s in rec["steps"] if s["queries"] and s["queries"][0]["agent"] == 0
                 and s["queries"][0].get("score") is not None)
+    step = _as_older_record(step)          # the thresholds rebuilt from run.json, not read from the log
     v = replay.verdicts(env, step, "read-s", {None: -0.02, env.agents[0]: -7.5})
     assert v[0]["agent"] == env.agents[0] and v[0]["threshold"] == -7.5
     assert replay.verdicts(env, step, "read-s", {None: -0.02})[0]["threshold"] == -0.02
+
+
+def _as_older_record(step: dict) -> dict:
+    """A step as records were written before refine logged each query's verdict and threshold."""
+    return dict(step, queries=[{k: v for k, v in q.items() if k not in ("verdict", "threshold")}
+                               for q in step["queries"]])
+
+
+def test_logged_verdicts_and_thresholds_agree_with_the_reconstruction(runs):
+    """refine.refine logs each query's verdict and the alpha it was held against; rebuilding them
+    from the feedback turns and run.json (what older records need) gives the same."""
+    compared = 0
+    for key in ("cramped", "sandwich"):
+        for rec in replay.read_log(runs[key]):
+            env = readjax.envs.make(rec["task"])
+            alpha = replay.run_alpha(runs[key], rec["task"])
+            for s in rec["steps"]:
+                logged = replay.verdicts(env, s, rec["method"], alpha)
+                rebuilt = replay.verdicts(env, _as_older_record(s), rec["method"], alpha)
+                for q, a, b in zip(s["queries"], logged, rebuilt):
+                    if "verdict" not in q:
+                        continue
+                    compared += 1
+                    assert a["verdict"] == b["verdict"] == q["verdict"]
+                    if "threshold" in q:
+                        assert b["threshold"] == pytest.approx(q["threshold"])
+    assert compared > 20

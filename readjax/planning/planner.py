@@ -86,9 +86,10 @@ def calibrated_alpha(critic: Critic | None, agent: str | None = None) -> float |
 @dataclasses.dataclass
 class Query:
     """One LLM request of a step, as `episodes.jsonl` records it (`to_json`). `parse_error` is set
-    when the answer could not be read, `score` when the parsed proposal was scored, `truncated` /
-    `original_chars` when the backend capped the answer's size; each appears in the record only
-    when set."""
+    when the answer could not be read, `score` when the parsed proposal was scored, `threshold`
+    when that score was held against ReAd's alpha (the one then in force), `verdict` when a
+    refinement judged it (`refine.VERDICTS`), `truncated` / `original_chars` when the backend
+    capped the answer's size; each appears in the record only when set."""
     kind: str                       # "plan", "dialog" (RoCo) or "reflect" (Reflexion)
     agent: int | None               # the agent asked; None: the joint plan
     response: str
@@ -101,6 +102,8 @@ class Query:
     score: float | None = None
     original_chars: int | None = None   # set when the backend cut the answer at its size cap
     context_overflow: bool = False      # the prompt did not fit the model's context window
+    threshold: float | None = None      # ReAd's alpha the score was held against
+    verdict: str | None = None          # what the refinement made of it (refine.VERDICTS)
 
     @classmethod
     def from_completion(cls, c: Completion, kind: str = "plan", agent: int | None = None) -> Query:
@@ -124,6 +127,10 @@ class Query:
             record["truncated"], record["original_chars"] = True, self.original_chars
         if self.context_overflow:
             record["context_overflow"] = True
+        if self.threshold is not None:
+            record["threshold"] = self.threshold
+        if self.verdict is not None:
+            record["verdict"] = self.verdict
         return record
 
 

@@ -85,6 +85,11 @@ class Refined:
     evaluation: str | None = None    # the pass message that accepted it (scored, not single-step)
 
 
+# What a refinement made of each query (Query.verdict): a failed query (server), a prompt over the
+# model's window, an answer that did not parse, a score not above alpha, a proposal that failed
+# RoCo's physical check, the accepted one.
+VERDICTS = ("failed", "overflow", "parse", "advantage", "physics", "accepted")
+
 Check = Callable[[Any], list[str]]                     # a proposal -> its physical feedback lines
 FailedCheckHook = Callable[[list[Query], Query, str], None]   # (log, query, physical feedback)
 
@@ -104,6 +109,7 @@ def refine(planner: Planner, log: list[Query], state, t: int, proposal: Proposal
     while len(log) - start < budget:
         q = planner.ask(log, messages, proposal.output, state, t, agent=proposal.agent, kind=proposal.kind)
         action, problem = planner.parse_answer(q, proposal.agent)
+        q.verdict = "failed" if not q.ok else "overflow" if q.context_overflow else "parse"
         if action is not None:
             s, passed = None, True
             if scoring is not None:
@@ -112,13 +118,16 @@ def refine(planner: Planner, log: list[Query], state, t: int, proposal: Proposal
                 if best is None or s > best[1]:
                     best = (action, s, q.response)
                 passed = single_step or s > alpha
+                q.threshold = None if single_step else alpha
             last = (action, s, q.response)
+            q.verdict = "accepted" if passed else "advantage"
             if passed:
                 bad = check(action) if check is not None else []
                 if not bad:
                     evaluation = (scoring.feedback(s, alpha, q.response, passed=True)
                                   if scoring is not None and not single_step else None)
                     return Refined(action, True, scores, feedback, s, q.response, evaluation)
+                q.verdict = "physics"
                 problem = prompts.physical_feedback(bad, q.response)
                 if on_failed_check is not None:
                     on_failed_check(log, q, problem)
