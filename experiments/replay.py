@@ -32,11 +32,13 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import Annotated, Optional
 
 import numpy as np
 
-from readjax import cli
+import tyro
+
+from readjax.config import arg, guard, parse, validate
 from readjax.errors import UserError
 
 EPISODES = "episodes.jsonl"
@@ -50,24 +52,24 @@ PHYSICS_HEADER = "[Environment Feedback]:"   # prompts.physical_feedback
 class ReplayConfig:
     """Re-simulate a logged episode, check it against the log and write its GIF/MP4 with captions."""
 
-    run: str = cli.arg(help="the evaluate --out folder holding episodes.jsonl (the first word)")
-    task: str = cli.arg(help="the episode's task, e.g. sweep/Y2_G2")
-    method: str = cli.arg(help="the episode's method, e.g. read-j")
-    seed: int = cli.arg(lo=0, help="the episode's seed")
-    disturb_at: Optional[int] = cli.arg(None, lo=0, help="pick the episode of this --disturb-at (needed "
+    run: tyro.conf.Positional[Annotated[str, tyro.conf.arg(metavar="RUN")]] = arg(help="the evaluate --out folder holding episodes.jsonl (the first word)")
+    task: str = arg(help="the episode's task, e.g. sweep/Y2_G2")
+    method: str = arg(help="the episode's method, e.g. read-j")
+    seed: int = arg(lo=0, help="the episode's seed")
+    disturb_at: Optional[int] = arg(None, lo=0, help="pick the episode of this --disturb-at (needed "
                                         "when the log holds several)")
-    llm: Optional[str] = cli.arg(None, help="pick the episode of this LLM (needed when the log holds several)")
-    out: Optional[str] = cli.arg(None, help="the animation: FILE.gif, or FILE.mp4 (needs ffmpeg on PATH); "
+    llm: Optional[str] = arg(None, help="pick the episode of this LLM (needed when the log holds several)")
+    out: Optional[str] = arg(None, help="the animation: FILE.gif, or FILE.mp4 (needs ffmpeg on PATH); "
                                  "default RUN/replays/TASK_METHOD_sSEED.gif")
-    atol: float = cli.arg(1e-4, lo=0.0, help="absolute tolerance of the feature check")
-    fps: float = cli.arg(1.0, lo=0.05, hi=60.0, help="steps per second of the animation")
-    motion: int = cli.arg(0, lo=0, help="tabletop tasks: also a frame every N physics substeps (0: one "
+    atol: float = arg(1e-4, lo=0.0, help="absolute tolerance of the feature check")
+    fps: float = arg(1.0, lo=0.05, hi=60.0, help="steps per second of the animation")
+    motion: int = arg(0, lo=0, help="tabletop tasks: also a frame every N physics substeps (0: one "
                           "frame per step)")
-    render: bool = cli.arg(True, help="false: text-only frames (no simulator image)")
-    skip_bad_lines: bool = cli.arg(False, help="leave malformed lines of episodes.jsonl out instead of failing")
+    render: bool = arg(True, help="false: text-only frames (no simulator image)")
+    skip_bad_lines: bool = arg(False, help="leave malformed lines of episodes.jsonl out instead of failing")
 
     def __post_init__(self):
-        cli.validate(self)
+        validate(self)
 
 
 # ------------------------------------------------------------------ the log
@@ -621,15 +623,39 @@ def save(frames_: list[np.ndarray], weights: list[int], path: str | Path, fps: f
 
 
 # ------------------------------------------------------------------ the command
+def gif_path(run: str | Path, task: str, method: str, seed: int) -> Path:
+    return Path(run) / "replays" / f"{task.replace('/', '_')}_{method}_s{seed}.gif"
+
+
 def default_out(cfg: ReplayConfig) -> Path:
-    return Path(cfg.run) / "replays" / f"{cfg.task.replace('/', '_')}_{cfg.method}_s{cfg.seed}.gif"
+    return gif_path(cfg.run, cfg.task, cfg.method, cfg.seed)
+
+
+def write_replays(run: str | Path, limit: int = 4, warn=None) -> list[Path]:
+    """GIFs of the first complete episode of each (task, method) of a run, `limit` at most, in
+    RUN/replays/ (evaluate's wandb dashboard shows them); an episode that cannot be replayed is
+    skipped with a warning, a replay that diverges from its log is written and says so."""
+    import readjax.envs
+    from readjax.planning import summary
+    warn = warn or (lambda text: print(f"warning: {text}", file=sys.stderr))
+    firsts: dict = {}
+    for e in summary.latest(read_log(run, skip_bad_lines=True, warn=warn)):
+        if summary.is_complete(e) and e.get("start", "reset") == "reset":
+            firsts.setdefault((e["task"], e["method"]), e)
+    written = []
+    for (task, method), rec in list(firsts.items())[:limit]:
+        try:
+            rep = replay(readjax.envs.make(task), rec, run_alpha(run, task), warn=warn)
+            if not rep.matches:
+                warn(f"{task} {method} seed {rec['seed']}: {rep.verdict()}")
+            written.append(save(*frames(rep), gif_path(run, task, method, int(rec["seed"]))))
+        except Exception as e:      # a replay is an illustration: it never fails the evaluation
+            warn(f"no replay of {task} {method} seed {rec['seed']}: {type(e).__name__}: {e}")
+    return written
 
 
 def main(argv: list[str] | None = None) -> Replay:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and not argv[0].startswith("-"):
-        argv = ["--run", argv[0]] + argv[1:]          # OUT is the first word
-    cfg = cli.parse(ReplayConfig, argv)
+    cfg = parse(ReplayConfig, argv)
     out = Path(cfg.out) if cfg.out else default_out(cfg)
     if out.suffix.lower() not in (".gif", ".mp4"):
         raise UserError(f"--out {out}: the animation is a .gif or an .mp4 file")
@@ -650,7 +676,7 @@ def main(argv: list[str] | None = None) -> Replay:
 
 
 def cli_main(argv: list[str] | None = None) -> int:
-    rep = cli.guard(main, argv)
+    rep = guard(main, argv)
     return 0 if rep.matches else DIVERGED_EXIT
 
 

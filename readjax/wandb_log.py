@@ -14,7 +14,9 @@ import re
 import shutil
 import sys
 import tempfile
+import typing
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -29,6 +31,24 @@ RESULT_KEYS = ("sr", "sr_se", "es", "es_se", "nq", "nq_se", "prompt_tokens", "co
                "seeds", "incomplete")
 CHARTS = (("sr", "SR"), ("es", "ES"), ("nq", "NQ"))
 TRAIN_SAMPLE = 1 << 16     # training rows the per-head train MSE / R^2 are measured on (a cost bound)
+WandbMode = Literal["offline", "online", "disabled"]
+WANDB_MODES = typing.get_args(WandbMode)
+
+
+def wandb_mode(flag_value: str, flag_name: str = "--wandb-mode") -> str:
+    """$WANDB_MODE when set (it must be one of WANDB_MODES), else the flag's value; checked before
+    any work, so a typo does not fail after minutes of collection. An empty WANDB_MODE (a shell
+    leftover) is unset: it is removed from os.environ before wandb reads it (wandb refuses "")."""
+    if os.environ.get("WANDB_MODE") == "":
+        del os.environ["WANDB_MODE"]
+    if "WANDB_MODE" not in os.environ:
+        return flag_value
+    mode = os.environ["WANDB_MODE"]
+    if mode not in WANDB_MODES:
+        raise UserError(f"the environment variable WANDB_MODE is {mode!r}; readjax runs wandb in one of "
+                        f"{', '.join(WANDB_MODES)}: set WANDB_MODE to one of them, or unset it to use "
+                        f"{flag_name} ({flag_value})")
+    return mode
 
 
 # ------------------------------------------------------------------ runs
@@ -153,10 +173,11 @@ def evaluation_run(mode: str, folder: Path, config: dict, group: str, llm_name: 
     return run
 
 
-def finish_evaluation(run, folder: Path, episodes: list[dict], rows: list[dict]) -> None:
+def finish_evaluation(run, folder: Path, episodes: list[dict], rows: list[dict], replays=()) -> None:
     """The evaluation's dashboard, then the run's end: the episodes as a table (one row per episode
     key, the record that counts), each (task, method) row's metrics as summary keys
-    results/TASK/METHOD[/disturb_at=N]/..., SR / ES / NQ bar charts per method and summary.png."""
+    results/TASK/METHOD[/disturb_at=N]/..., SR / ES / NQ bar charts per method, summary.png and
+    the `replays` (GIFs of replayed episodes) as videos."""
     import wandb
     from readjax.planning import summary
     eps = summary.latest(episodes)
@@ -173,6 +194,7 @@ def finish_evaluation(run, folder: Path, episodes: list[dict], rows: list[dict])
     if figure.exists():
         logged["charts/summary"] = wandb.Image(str(figure), caption=f"SR / ES / NQ per method{sim}")
     run.log(logged)
+    log_replays(run, replays)
     for r in rows:
         prefix = f"results/{r['task']}/{r['method']}" + ("" if r["disturb_at"] is None else f"/disturb_at={r['disturb_at']}")
         run.summary.update({f"{prefix}/{k}": r[k] for k in RESULT_KEYS})
@@ -187,7 +209,7 @@ def _bar_label(row: dict, several_tasks: bool) -> str:
 
 def log_replays(run, gifs, key: str = "replays") -> None:
     """Replayed episodes (GIFs, one per episode, from experiments.replay) as wandb videos captioned
-    by file name: the hook for the replay command."""
+    by file name."""
     if run is None or not gifs:
         return
     import wandb

@@ -187,6 +187,10 @@ def test_evaluate_logs_the_episodes_table_results_charts_and_groups_by_table(run
         assert dict(chart["data"]) == {r["method"]: r[key] for r in runs["rows"]}
     image = run.summary["charts/summary"]
     assert image["_type"] == "image-file" and (run.dir / "files" / image["path"]).stat().st_size > 1000
+    # one replayed episode per (task, method), as videos, and the GIFs beside the run
+    gifs = sorted(p.name for p in (runs["eval"] / "replays").glob("*.gif"))
+    assert gifs == sorted(f"{TASK.replace('/', '_')}_{m}_s0.gif" for m in ("read-j", "central"))
+    assert run.summary["replays"]["count"] == 2
 
 
 def test_no_api_key_is_in_the_runs_files(runs):
