@@ -5,15 +5,17 @@ Usage: python benchmarks/critic_score.py [--critic DIR]   (trains a small critic
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import statistics
 import tempfile
 import time
+from typing import Optional
 
 import jax
 import numpy as np
 
 import readjax.critic
+from readjax.config import guard, parse
 
 
 def _median_ms(fn, reps: int = 200) -> float:
@@ -26,11 +28,15 @@ def _median_ms(fn, reps: int = 200) -> float:
     return 1000 * statistics.median(times)
 
 
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Critic scoring latency."""
+    critic: Optional[str] = None    # a critic directory; default: train a small one on overcooked/cramped_room
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--critic", default=None)
-    args = ap.parse_args(argv)
-    directory = args.critic
+    cfg = parse(Config, argv, description=__doc__.split("\n")[0])
+    directory = cfg.critic
     if directory is None:
         from experiments import train_critic
         directory = tempfile.mkdtemp(prefix="critic_bench_")
@@ -56,4 +62,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    guard(main)

@@ -23,8 +23,8 @@ Usage: python3 benchmarks/critic_step_profile.py [--steps 20000] [--trace-steps 
 
 from __future__ import annotations
 
-import argparse
 import collections
+import dataclasses
 import functools
 import glob
 import gzip
@@ -40,6 +40,7 @@ from critic_train import (  # noqa: E402  (benchmarks/ is on sys.path when run a
     BATCH, EMBED, FEATURES, HIDDEN, N_AGENTS, ROWS, _per_head_apply, random_data, time_chunks)
 from readjax.critic import model
 from readjax.critic import train
+from readjax.config import guard, parse
 
 PARTS = ("input-per-step", "per-head", "fused-grad", "flat-params", "flat-adam", "fused", "sgd")
 
@@ -141,16 +142,19 @@ def kernel_table(run, state, steps: int, logdir: str, top: int = 25):
         sum(v[0] for _, v in rows) / steps
 
 
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Critic training step profile."""
+    steps: int = 20000              # timed training steps per rep
+    reps: int = 3                   # timed calls per variant (median)
+    trace_steps: int = 320          # GPU: steps in the perfetto trace of the kernel table (0: no trace)
+    variants: str = "default,fused,flat-adam,per-head,sgd"   # comma-separated step variants (a+b combines them)
+    out: str = "/tmp/critic_profile"   # where the traces go
+    rows: int = ROWS                # dataset rows (compile time grew with them when the data was a closed-over constant)
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=int, default=20000)
-    ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--trace-steps", type=int, default=320)
-    ap.add_argument("--variants", default="default,fused,flat-adam,per-head,sgd")
-    ap.add_argument("--out", default="/tmp/critic_profile")
-    ap.add_argument("--rows", type=int, default=ROWS, help="dataset rows (compile time grew with them when the "
-                    "data was a closed-over constant)")
-    args = ap.parse_args(argv)
+    args = parse(Config, argv, description=__doc__.split("\n")[0])
     print(f"JAX {jax.__version__} on {jax.devices()[0].device_kind}", flush=True)
     results = {}
     if any("fused" in v.split("+") for v in args.variants.split(",")):
@@ -186,4 +190,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(guard(main))

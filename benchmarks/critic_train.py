@@ -16,7 +16,6 @@ Usage: python benchmarks/critic_train.py [--jax-steps 20000] [--torch-steps 300]
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import statistics
 import sys
@@ -25,6 +24,8 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from readjax.config import guard, parse
 
 N_AGENTS, EMBED, FEATURES, HIDDEN, BATCH, ROWS, ACTIONS = 3, 384, 64, 256, 32, 65536, 10
 
@@ -219,16 +220,18 @@ def collection_transitions_per_second(batch: int = 4096, reps: int = 3) -> float
     return batch * env.params.horizon / statistics.median(times)
 
 
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Critic training steps per second."""
+    jax_steps: int = 20000          # timed readjax training steps
+    torch_steps: int = 300          # timed PyTorch per-head-loop steps (the stacked version runs 10x as many)
+    collect_batch: int = 4096       # envs of the timed data collection
+    variants: bool = False          # also time readjax's design choices: dense / per-head / all-slots forward, scan unroll 1/16, flat Adam
+    sweep_unroll: tuple[int, ...] = ()   # only time readjax at these scan unrolls, plain and with flat Adam, and exit
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--jax-steps", type=int, default=20000)
-    ap.add_argument("--torch-steps", type=int, default=300)
-    ap.add_argument("--collect-batch", type=int, default=4096)
-    ap.add_argument("--variants", action="store_true",
-                    help="also time readjax's design choices: dense / per-head / all-slots forward, scan unroll 1/16, flat Adam")
-    ap.add_argument("--sweep-unroll", type=int, nargs="*", default=[],
-                    help="only time readjax at these scan unrolls, plain and with flat Adam, and exit")
-    args = ap.parse_args(argv)
+    args = parse(Config, argv, description=__doc__.split("\n")[0], bool_values=False)
     if args.sweep_unroll:
         for u in args.sweep_unroll:
             for flat in (False, True):
@@ -276,4 +279,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(guard(main))

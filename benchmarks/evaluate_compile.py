@@ -13,7 +13,7 @@ are the task's shared ones (`readjax.envs.compiled`), so they compile in the fir
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -21,8 +21,11 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
+
+from readjax.config import guard, parse
 
 
 def run(task: str, seeds: int, method: str, out: Path, cache: str) -> dict:
@@ -41,13 +44,17 @@ def run(task: str, seeds: int, method: str, out: Path, cache: str) -> dict:
             "steps": [e["steps_executed"] for e in episodes], "success": [e["success"] for e in episodes]}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--task", default="sweep/Y3_G3")
-    ap.add_argument("--method", default="central")
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--json", default=None)
-    args = ap.parse_args()
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The compile share of an evaluation."""
+    task: str = "sweep/Y3_G3"       # the evaluated task
+    method: str = "central"         # the evaluated method
+    seeds: int = 3                  # episodes per run
+    json: Optional[str] = None      # also write the results as JSON here
+
+
+def main(argv=None) -> None:
+    args = parse(Config, argv, description=__doc__.split("\n")[0])
     import jax
     results = {"task": args.task, "method": args.method, "seeds": args.seeds,
                "device": jax.devices()[0].device_kind, "backend": jax.default_backend(), "runs": {}}
@@ -69,4 +76,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    guard(main)

@@ -16,7 +16,7 @@ Prints one table last; ratios are readjax / peer at the same batch, measured in 
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import os
 import sys
 
@@ -27,6 +27,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import peers  # noqa: E402
 
 import readjax.envs  # noqa: E402
+from readjax.config import guard, parse  # noqa: E402
 
 
 def readjax_step_fn(batch: int, steps: int = 100, *, task: str = "overcooked/cramped_room",
@@ -54,19 +55,22 @@ def readjax_step_fn(batch: int, steps: int = 100, *, task: str = "overcooked/cra
     return run
 
 
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Overcooked environment steps per second."""
+    batches: tuple[int, ...] = (1, 64, 1024, 4096)   # envs under vmap, one row each
+    steps: int = 100                # steps under one lax.scan per call
+    reps: int = 5                   # timed calls per row (median)
+    jaxmarl: bool = True            # time the JaxMARL peer (--no-jaxmarl skips it)
+    reference_steps: int = 20000    # steps of the reference overcooked_ai in Python (0 skips it)
+
+
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 4096])
-    ap.add_argument("--steps", type=int, default=100)
-    ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--no-jaxmarl", action="store_true", help="skip the JaxMARL peer")
-    ap.add_argument("--reference-steps", type=int, default=20000,
-                    help="steps of the reference overcooked_ai in Python (0 skips it)")
-    args = ap.parse_args(argv)
+    args = parse(Config, argv, description=__doc__.split("\n")[0], bool_values=False)
 
     variants = [("readjax step", lambda b: readjax_step_fn(b, args.steps)),
                 ("readjax step+reset", lambda b: readjax_step_fn(b, args.steps, auto_reset=True))]
-    if not args.no_jaxmarl:
+    if args.jaxmarl:
         variants += [
             ("jaxmarl step", lambda b: peers.jaxmarl_step_fn(b, args.steps)),
             ("jaxmarl step_env", lambda b: peers.jaxmarl_step_fn(b, args.steps, auto_reset=False)),
@@ -96,4 +100,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    guard(main)

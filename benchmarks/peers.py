@@ -8,6 +8,7 @@ steps/s = batch * steps / seconds. Run as a script to print a table:
 
 from __future__ import annotations
 
+import dataclasses
 import random
 import statistics
 import sys
@@ -16,6 +17,7 @@ import warnings
 
 import jax
 import jax.numpy as jnp
+import tyro
 
 JAXMARL_PIP = (
     "pip install --no-deps jaxmarl==0.2.0 jaxtyping wadler-lindig "
@@ -140,5 +142,12 @@ def main(batches=(1, 64, 1024, 4096), steps: int = 100, reps: int = 5) -> None:
         print(f"{name:<22}{b:>8}{sps:>14,.0f}{comp:>11.2f}")
 
 
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """JaxMARL's Overcooked and the reference overcooked_ai, steps per second."""
+    batches: tyro.conf.Positional[tuple[int, ...]] = (1, 64, 1024, 4096)   # envs under vmap, one row each
+
+
 if __name__ == "__main__":
-    main(tuple(int(a) for a in sys.argv[1:]) or (1, 64, 1024, 4096))
+    from readjax.config import guard, parse
+    guard(lambda argv: main(parse(Config, argv, description=__doc__.split("\n")[0]).batches))

@@ -39,7 +39,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import peers  # noqa: E402
 
 import readjax.envs  # noqa: E402
-from readjax import cli  # noqa: E402
+from readjax.config import guard, parse  # noqa: E402
 from readjax.envs.rocobench import physics  # noqa: E402
 
 CPU_BATCHES = (1, 16, 64, 256)
@@ -49,19 +49,13 @@ GPU_BATCHES = (1024, 4096, 16384)
 @dataclasses.dataclass
 class Config:
     """DV-RoCoBench transitions per second (MJX under jit+vmap, and C MuJoCo on the host)."""
-    tasks: str = dataclasses.field(default="sort/sort4,sweep/Y3_G3,sandwich/recipe4",
-                                   metadata={"help": "comma-separated task names"})
-    batches: str = dataclasses.field(default="", metadata={
-        "help": "comma-separated MJX batch sizes; empty: 1,16,64,256 on CPU, 1024,4096,16384 on GPU"})
-    steps: int = dataclasses.field(default=15, metadata={
-        "help": "high-level steps per jitted call under lax.scan (15 = the tasks' horizon)"})
-    reps: int = dataclasses.field(default=3, metadata={"help": "timed calls per row (median)"})
-    host_steps: int = dataclasses.field(default=60, metadata={
-        "help": "timed C MuJoCo transitions per task (0 skips the host rows)"})
-    physics_only: bool = dataclasses.field(default=False, metadata={
-        "help": "also time the vmapped MJX substeps alone (no verification / expert)"})
-    json: Optional[str] = dataclasses.field(default=None, metadata={"help": "also write the rows as JSON here"})
-
+    tasks: str = "sort/sort4,sweep/Y3_G3,sandwich/recipe4"   # comma-separated task names
+    batches: str = ""               # comma-separated MJX batch sizes; empty: 1,16,64,256 on CPU, 1024,4096,16384 on GPU
+    steps: int = 15                 # high-level steps per jitted call under lax.scan (15 = the tasks' horizon)
+    reps: int = 3                   # timed calls per row (median)
+    host_steps: int = 60            # timed C MuJoCo transitions per task (0 skips the host rows)
+    physics_only: bool = False      # also time the vmapped MJX substeps alone (no verification / expert)
+    json: Optional[str] = None      # also write the rows as JSON here
 
 def _where(done, new, old):
     return jax.tree.map(lambda n, o: jnp.where(done.reshape((-1,) + (1,) * (n.ndim - 1)), n, o), new, old)
@@ -147,7 +141,7 @@ def make_task(name: str):
 
 
 def main(argv=None) -> int:
-    cfg = cli.parse(Config, argv, description=__doc__.split("\n")[0])
+    cfg = parse(Config, argv, description=__doc__.split("\n")[0])
     gpu = jax.default_backend() == "gpu"
     batches = tuple(int(b) for b in cfg.batches.split(",") if b.strip()) or (GPU_BATCHES if gpu else CPU_BATCHES)
     device = f"{jax.devices()[0].device_kind} ({jax.default_backend()})"
@@ -203,4 +197,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(guard(main))

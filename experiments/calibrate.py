@@ -49,8 +49,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from readjax import cli, compilation_cache
+from readjax import compilation_cache
 from readjax import jsonio
+from readjax.config import arg, guard, parse, validate
 from readjax.critic import score
 from readjax.envs.compiled import compiled
 from readjax.planning.episode import step_limit
@@ -64,16 +65,16 @@ POOL_FACTOR = 16         # else verify a uniform sample of POOL_FACTOR x --max-c
 class CalibrateConfig:
     """Measure ReAd's threshold alpha for a critic along expert episodes and store it in critic.json."""
 
-    critic: str                                               # a critic directory (experiments.train_critic --out)
-    seeds: int = cli.arg(10, lo=1, hi=100_000)                # expert episodes, from seeds first_seed ...
-    first_seed: int = cli.arg(0, lo=0)
-    max_candidates: int = cli.arg(512, lo=1, hi=1_000_000)    # joint actions per state: all when fewer, else sampled
-    expert_pass: float = cli.arg(0.9, lo=0.0, hi=1.0, lo_open=True)   # the fraction of expert actions that must pass
-    sample_seed: int = cli.arg(0, lo=0)                       # the candidates' sampling (when there are too many)
-    write: bool = True                                        # store the result in critic.json
+    critic: str                          # a critic directory (experiments.train_critic --out)
+    seeds: int = arg(10, lo=1, hi=100_000, help="expert episodes, from seeds first_seed ...")
+    first_seed: int = arg(0, lo=0, help="the first expert episode's seed")
+    max_candidates: int = arg(512, lo=1, hi=1_000_000, help="joint actions scored per state: all when fewer, else sampled")
+    expert_pass: float = arg(0.9, lo=0.0, hi=1.0, lo_open=True, help="the fraction of expert actions that must pass")
+    sample_seed: int = arg(0, lo=0, help="the seed of the candidates' sampling (when there are too many)")
+    write: bool = True                   # store the result in critic.json
 
     def __post_init__(self):
-        cli.validate(self)
+        validate(self)
 
 
 def round_down(x: float, digits: int = 2) -> float:
@@ -118,9 +119,11 @@ def _decode(index: np.ndarray, counts: list[int]) -> np.ndarray:
     return out
 
 
-def measure(critic: score.Critic, seeds, max_candidates: int = 512, sample_seed: int = 0) -> dict:
-    """The expert's and the other legal joint actions' scores along the expert episodes of `seeds`:
-    {"expert": (n,) array, "other": (m,) array, "states": n}."""
+def measure(critic: score.Critic, seeds, max_candidates: int = 512, sample_seed: int = 0,
+            progress: bool = True) -> dict:
+    """The expert's and the other legal joint actions' scores along the expert episodes of `seeds`
+    (a progress bar step per seed): {"expert": (n,) array, "other": (m,) array, "states": n}."""
+    from readjax.progress import bar as progress_bar
     env = critic.env
     fns = compiled(env)
     counts = [len(env.action_names(i)) for i in range(env.n_agents)]
@@ -134,7 +137,7 @@ def measure(critic: score.Critic, seeds, max_candidates: int = 512, sample_seed:
     pool = total if everything is not None else min(total, POOL_FACTOR * max_candidates)
     rng = np.random.default_rng(sample_seed)
     expert, other, states = [], [], 0
-    for seed in seeds:
+    for seed in progress_bar("calibrating ReAd-J", len(seeds), unit="seed", enabled=progress, iterable=seeds):
         state = env.reset(jax.random.key(int(seed)))
         for _ in range(step_limit(env)):
             joint = np.asarray(fns.expert(state), np.int32)
@@ -157,16 +160,17 @@ def measure(critic: score.Critic, seeds, max_candidates: int = 512, sample_seed:
     return {"expert": np.asarray(expert), "other": np.asarray(other), "states": states}
 
 
-def measure_local(critic: score.Critic, seeds) -> dict:
+def measure_local(critic: score.Critic, seeds, progress: bool = True) -> dict:
     """Per agent (in the critic's planning order): the ReAd-S scores of the expert's action given the
     expert's earlier actions, and of the agent's other actions that pass its physical check, along
-    the expert episodes of `seeds`: {agent: {"expert": (n,), "other": (m,)}}."""
+    the expert episodes of `seeds` (a progress bar step per seed): {agent: {"expert": (n,), "other": (m,)}}."""
+    from readjax.progress import bar as progress_bar
     env, order = critic.env, tuple(critic.order)
     fns = compiled(env)
     width = max(len(env.action_names(i)) for i in range(env.n_agents))
     verify_many = jax.jit(jax.vmap(env.verify, in_axes=(None, 0)))
     found = {a: {"expert": [], "other": []} for a in order}
-    for seed in seeds:
+    for seed in progress_bar("calibrating ReAd-S", len(seeds), unit="seed", enabled=progress, iterable=seeds):
         state = env.reset(jax.random.key(int(seed)))
         for _ in range(step_limit(env)):
             joint = np.asarray(fns.expert(state), np.int32)
@@ -193,13 +197,13 @@ def _pass_rates(expert: np.ndarray, other: np.ndarray, alpha: float) -> dict:
             "pass_rate_other": float(np.mean(other > alpha)) if other.size else None}
 
 
-def calibrate(critic: score.Critic, cfg: CalibrateConfig) -> dict:
+def calibrate(critic: score.Critic, cfg: CalibrateConfig, progress: bool = True) -> dict:
     """The "calibration" record of the critic (see the module docstring)."""
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
-    m = measure(critic, seeds, cfg.max_candidates, cfg.sample_seed)
+    m = measure(critic, seeds, cfg.max_candidates, cfg.sample_seed, progress)
     alpha, cut = choose_alpha(m["expert"], cfg.expert_pass)
     local = {}
-    for agent, f in measure_local(critic, seeds).items():
+    for agent, f in measure_local(critic, seeds, progress).items():
         a, c = choose_alpha(f["expert"], cfg.expert_pass)
         local[critic.env.agents[agent]] = {"alpha": a, "expert_cutoff": c, **_pass_rates(f["expert"], f["other"], a),
                                            # what one alpha for both scores (the paper's) would let through
@@ -241,7 +245,7 @@ def _row(name: str, p: dict) -> str:
 
 
 def main(argv: list[str] | None = None, cfg: CalibrateConfig | None = None) -> dict:
-    cfg = cfg or cli.parse(CalibrateConfig, argv, description=__doc__.split("\n")[0])
+    cfg = cfg or parse(CalibrateConfig, argv, description=__doc__.split("\n")[0])
     compilation_cache.enable()
     critic = score.load(cfg.critic)
     cal = calibrate(critic, cfg)
@@ -268,4 +272,4 @@ def main(argv: list[str] | None = None, cfg: CalibrateConfig | None = None) -> d
 
 
 if __name__ == "__main__":
-    cli.guard(main)
+    guard(main)

@@ -1,14 +1,20 @@
-"""`make demo`: the whole pipeline, offline, in minutes on a laptop CPU.
+"""`make demo`: the whole pipeline, offline, in minutes on a laptop CPU, and what the critic does.
 
-1. Train a small ReAd critic on overcooked/cramped_room (expert data, as the paper's).
-2. Evaluate ReAd-J against Central Plan with the embedded SmolLM2-135M (`--seeds N` for more).
-3. Print the SR / ES / NQ table and write OUT/eval/summary.{json,md,png}.
-4. Write OUT/<task>_expert.gif: the scripted expert solving a DV-RoCoBench level in MuJoCo
-   (skipped, with the reason, where offscreen OpenGL is not available).
+1. Train a small ReAd critic on overcooked/cramped_room (expert data, as the paper's) and
+   calibrate its thresholds (`experiments.calibrate`).
+2. What the critic does: ReAd-J, ReAd-S and Central Plan with the same SIMULATED LLM (the noisy
+   oracle: the expert's action 70% of the time, else a mistake) on 20 seeds, in OUT/simulated/.
+   A simulated proposer is what makes the critic's effect visible in minutes on a CPU.
+3. The pipeline with a real LLM: ReAd-J and Central Plan with the embedded SmolLM2-135M (one seed;
+   `--seeds N` for more; it solves nothing at this size), in OUT/eval/.
+4. OUT/report.html (`experiments.report`): both evaluations' summaries and every episode step by step.
+5. OUT/<task>_expert.gif: the scripted expert solving a DV-RoCoBench level in MuJoCo (skipped,
+   with the reason, where offscreen OpenGL is not available).
+It ends with one SR / ES / NQ table of both evaluations, each row labelled real or SIMULATED.
 
 The demo's settings are smaller than the paper's (fewer critic steps and seeds, at most
-`max_replans` re-plans per step instead of 15) so that it ends in under 10 minutes on 2 cores;
-`python -m experiments.evaluate` runs the paper's.
+`max_replans` re-plans per step instead of 15 for SmolLM2) so that it ends in under 10 minutes on
+2 cores; `python -m experiments.evaluate` runs the paper's.
 """
 
 from __future__ import annotations
@@ -18,23 +24,31 @@ from pathlib import Path
 from typing import Optional
 
 from experiments import evaluate, train_critic
-from readjax import cli, compilation_cache
+from readjax import compilation_cache
+from readjax.config import arg, guard, parse, validate
+from readjax.planning.llm import SPEC_HELP
 
 
 @dataclasses.dataclass(frozen=True)
 class DemoConfig:
-    """The readjax pipeline on overcooked/cramped_room: critic, then ReAd-J vs Central Plan."""
+    """The readjax pipeline on overcooked/cramped_room: critic, ReAd vs Central Plan (simulated and real LLM), report."""
 
-    task: str = "overcooked/cramped_room"
-    llm: str = "smollm2"
-    method: tuple[str, ...] = ("read-j", "central")
-    seeds: int = 1                  # one seed per method keeps the demo within minutes on a 2-core CPU (docs/planning.md)
-    max_replans: Optional[int] = 1
-    critic_episodes: int = 5000
-    critic_steps: int = 3000
-    critic_batch: int = 256
-    out: str = "outputs/demo"
-    gif_task: str = "sandwich/recipe1"   # "" for no GIF
+    task: str = "overcooked/cramped_room"   # the task of the critic and the evaluation
+    llm: str = arg("smollm2", help=f"the LLM backend: {SPEC_HELP}")
+    method: tuple[evaluate.Method, ...] = ("read-j", "central")   # the planners compared
+    seeds: int = arg(1, lo=1, help="seeds per method (one keeps the demo within minutes on a 2-core CPU; docs/planning.md)")
+    max_replans: Optional[int] = arg(1, lo=0, hi=1000, help="re-plans per step (the paper's 15 would take longer)")
+    critic_episodes: int = arg(5000, lo=1, help="expert episodes of the small critic's data")
+    critic_steps: int = arg(3000, lo=1, help="the small critic's training steps")
+    critic_batch: int = arg(256, lo=1, help="the small critic's batch")
+    out: str = "outputs/demo"          # the folder: critic/, eval/, the GIF
+    gif_task: str = "sandwich/recipe1"   # the tabletop task of the expert's GIF; "" for no GIF
+    simulated_llm: str = "noisy-oracle:eps=0.3"   # the SIMULATED LLM of the comparison that shows the critic's effect; "" to skip it
+    simulated_method: tuple[evaluate.Method, ...] = ("read-j", "read-s", "central")   # the planners it compares
+    simulated_seeds: int = 20            # seeds per method of the simulated comparison
+
+    def __post_init__(self):
+        validate(self)
 
 
 def expert_gif(task: str, path: Path, seed: int = 0) -> str | None:
@@ -60,7 +74,9 @@ def expert_gif(task: str, path: Path, seed: int = 0) -> str | None:
 
 
 def main(argv: list[str] | None = None):
-    cfg = cli.parse(DemoConfig, argv)
+    import json
+    from experiments import calibrate, report
+    cfg = parse(DemoConfig, argv)
     compilation_cache.enable()
     out = Path(cfg.out)
     critic_dir = out / "critic"
@@ -71,16 +87,47 @@ def main(argv: list[str] | None = None):
                            "--wandb-mode", "disabled", "--agreement-states", "256"])
     else:
         print(f"== 1. reusing the critic in {critic_dir} ==")
-    print(f"== 2. evaluating {', '.join(cfg.method)} with {cfg.llm} on {cfg.seeds} seeds ==", flush=True)
-    result = evaluate.main(cfg=evaluate.EvaluateConfig(
+    if "calibration" not in json.loads((critic_dir / "critic.json").read_text()):
+        print("== 1b. calibrating its thresholds along expert episodes ==", flush=True)
+        calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(critic_dir)))
+    results = []
+    if cfg.simulated_llm:
+        print(f"== 2. what the critic does: {', '.join(cfg.simulated_method)} with the SIMULATED LLM "
+              f"{cfg.simulated_llm} on {cfg.simulated_seeds} seeds ==", flush=True)
+        results += evaluate.main(cfg=evaluate.EvaluateConfig(
+            task=(cfg.task,), method=cfg.simulated_method, llm=cfg.simulated_llm, critic=(str(critic_dir),),
+            seeds=cfg.simulated_seeds, out=str(out / "simulated")))
+    print(f"== 3. the pipeline end to end: {', '.join(cfg.method)} with {cfg.llm} on {cfg.seeds} seed(s) ==",
+          flush=True)
+    results += evaluate.main(cfg=evaluate.EvaluateConfig(
         task=(cfg.task,), method=cfg.method, llm=cfg.llm, critic=(str(critic_dir),), seeds=cfg.seeds,
         max_replans=cfg.max_replans, out=str(out / "eval")))
+    print("== 4. the HTML report ==", flush=True)
+    page = report.main([str(out)])
     if cfg.gif_task:
         gif = expert_gif(cfg.gif_task, out / f"{cfg.gif_task.replace('/', '_')}_expert.gif")
         if gif:
-            print(f"== 3. the expert on {cfg.gif_task} in MuJoCo: {gif} ==")
-    return result
+            print(f"== 5. the expert on {cfg.gif_task} in MuJoCo: {gif} ==")
+    print(f"\n== {cfg.task}: SR / ES / NQ (mean ± standard error over seeds) ==")
+    print(table(results))
+    print(f"\nreport: {page.resolve()}")
+    return results
+
+
+def table(rows: list[dict]) -> str:
+    """SR / ES / NQ per LLM and method, each row saying whether its LLM is real or SIMULATED."""
+    from experiments.tables import NAMES
+    lines = ["| LLM | method | seeds | SR | ES | NQ |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        kind = "SIMULATED" if r["simulated"] else "real LLM"
+        cells = [f"{r[k]:.2f} ± {r[k + '_se']:.2f}" if r[k] is not None else "-" for k in ("sr", "es", "nq")]
+        lines.append(f"| {r['llm']} ({kind}) | {NAMES.get(r['method'], r['method'])} | {r['seeds']} | "
+                     + " | ".join(cells) + " |")
+    if any(r["simulated"] for r in rows):
+        lines.append("SIMULATED: the noisy oracle is the scripted expert with random mistakes, not a language model; "
+                     "its rows show what the critic's filtering does to the same proposer.")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
-    cli.guard(main)
+    guard(main)

@@ -44,53 +44,56 @@ from pathlib import Path
 from typing import Iterator, Literal, Optional
 
 import readjax.envs
-from readjax import cli, compilation_cache, jsonio
+from readjax import compilation_cache, jsonio
 from readjax import wandb_log
+from readjax.config import arg, flag, guard, parse, validate
 from readjax.errors import UserError
 from readjax.planning import episode, methods, prompts, summary
-from readjax.planning.llm import make as make_llm
+from readjax.planning.llm import SPEC_HELP, make as make_llm
+from readjax.planning.llm.openai_client import CONSTRAIN_MODES
 from readjax.planning.planner import PlannerConfig
+from readjax.wandb_log import WandbMode
 
 EPISODES, REJECTED, RUN, LOCK = "episodes.jsonl", "episodes.rejected.jsonl", "run.json", ".lock"
 CRITIC_FILES = ("critic.json", "action_embeddings.npy", "params")    # what a critic scores with
+Method = Literal[tuple(methods.METHODS)]
+Constrain = Literal[CONSTRAIN_MODES]
 
 
 @dataclasses.dataclass(frozen=True)
 class EvaluateConfig:
     """Evaluate LLM planners (ReAd and the paper's baselines) by SR, ES and NQ."""
 
-    task: tuple[str, ...] = ("overcooked/cramped_room",)
-    method: tuple[str, ...] = ("read-j", "central")
-    llm: str = "smollm2"                 # openai:MODEL | smollm2 | noisy-oracle[:eps=E]
+    task: tuple[str, ...] = ("overcooked/cramped_room",)   # tasks to evaluate (readjax.envs.names())
+    method: tuple[Method, ...] = ("read-j", "central")    # planners: ReAd (read-*: need --critic) and the paper's baselines
+    llm: str = arg("smollm2", help=f"the LLM backend: {SPEC_HELP}")
     base_url: Optional[str] = None       # an OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1
     api_key_env: str = "OPENAI_API_KEY"  # the variable holding the key (never logged)
-    constrain: str = "none"              # openai: pass the action syntax as vllm guided_regex / llama-cpp grammar
-    temperature: Optional[float] = cli.arg(None, lo=0.0, hi=2.0)   # default: the backend's
-    max_tokens: Optional[int] = cli.arg(None, lo=1, hi=32768)   # default: the backend's (openai 256, smollm2 160; RoCo 1000)
-    top_p: Optional[float] = cli.arg(None, lo=0.0, hi=1.0, lo_open=True)   # default: the backend's (openai: not sent)
-    llm_timeout: float = cli.arg(60.0, lo=0.0, lo_open=True)   # seconds: the deadline of one request attempt
-    llm_retries: int = cli.arg(4, lo=0, hi=20)   # retries (exponential backoff) before a query is recorded as failed
-    critic: tuple[str, ...] = ()         # critic directories (experiments.train_critic --out), one per task
-    seeds: int = cli.arg(10, lo=1, hi=1_000_000)
-    first_seed: int = cli.arg(0, lo=0)
-    out: str = "outputs/eval"
-    disturb_at: Optional[int] = cli.arg(None, lo=0)   # reset the env at this step without telling the planner
-    max_replans: Optional[int] = cli.arg(None, lo=0, hi=1000)   # default: the task's (15; 10 on Sort Cubes)
+    constrain: Constrain = "none"        # openai: pass the action syntax as vllm guided_regex / llama-cpp grammar
+    temperature: Optional[float] = arg(None, lo=0.0, hi=2.0, help="sampling temperature; default: the backend's")
+    max_tokens: Optional[int] = arg(None, lo=1, hi=32768, help="tokens per answer; default: the backend's (openai 256, smollm2 160; RoCo 1000)")
+    top_p: Optional[float] = arg(None, lo=0.0, hi=1.0, lo_open=True, help="nucleus sampling; default: the backend's (openai: not sent)")
+    llm_timeout: float = arg(60.0, lo=0.0, lo_open=True, help="seconds: the deadline of one request attempt")
+    llm_retries: int = arg(4, lo=0, hi=20, help="retries (exponential backoff) before a query is recorded as failed")
+    critic: tuple[str, ...] = ()         # critic directories (experiments.train_critic --out) or wandb:ENTITY/PROJECT/NAME:VERSION, one per task
+    seeds: int = arg(10, lo=1, hi=1_000_000, help="episodes per task and method, seeds first_seed ...")
+    first_seed: int = arg(0, lo=0, help="the first episode seed")
+    out: str = "outputs/eval"            # the run's folder: episodes.jsonl, summary.{json,md,png}, run.json, config.json
+    disturb_at: Optional[int] = arg(None, lo=0, help="reset the env at this step without telling the planner")
+    max_replans: Optional[int] = arg(None, lo=0, hi=1000, help="re-plans per step; default: the task's (15; 10 on Sort Cubes)")
     threshold: Optional[float] = None    # ReAd's alpha; default: the critic's calibrated (experiments.calibrate), else the task's
-    concurrency: int = cli.arg(1, lo=1, hi=256)   # episodes in flight (server backends)
-    cache: bool = True
-    wandb: Literal["offline", "online", "disabled"] = "disabled"   # $WANDB_MODE wins when set
-    progress: bool = True
-    # An episode whose failed queries (server errors after the retries) exceed this fraction of its
-    # NQ is incomplete: not counted, run again on resume. 0: any failed query; 1: never.
-    max_failed_fraction: float = cli.arg(0.0, lo=0.0, hi=1.0)
+    concurrency: int = arg(1, lo=1, hi=256, help="episodes in flight (server backends)")
+    cache: bool = True                   # keep LLM answers in OUT/llm_cache.sqlite (a rerun costs no queries)
+    wandb: WandbMode = "disabled"        # the wandb mode; $WANDB_MODE wins when set
+    progress: bool = True                # progress bars (false: quiet, e.g. in CI logs)
+    max_failed_fraction: float = arg(0.0, lo=0.0, hi=1.0, help="an episode whose failed queries (server errors after the retries) exceed this fraction of its NQ is incomplete: not counted, run again on resume; 0: any failed query, 1: never")
     new_run: bool = False                # --out holds a run of another config: run this one in OUT/run-N
 
     def __post_init__(self):
         for name in ("task", "method", "critic"):        # duplicates dropped, order kept
             value = getattr(self, name)
             object.__setattr__(self, name, tuple(dict.fromkeys((value,) if isinstance(value, str) else value)))
-        cli.validate(self)
+        validate(self)
 
 
 # The fields that decide an episode's result: equal in every episode of a run (OUT/run.json).
@@ -366,7 +369,7 @@ def conflicts(folder: Path, ident: dict, critics: dict) -> list[str]:
     if run == "unreadable":
         return [f"its {RUN} is damaged"]
     old = {**IDENTITY_ADDED, **run["identity"]}
-    diffs = [f"{cli.flag(k) if k in RUN_IDENTITY else k} {_show(old.get(k))} there, {_show(ident.get(k))} here"
+    diffs = [f"{flag(k) if k in RUN_IDENTITY else k} {_show(old.get(k))} there, {_show(ident.get(k))} here"
              for k in dict.fromkeys(list(ident) + list(old)) if old.get(k, _MISSING) != ident.get(k, _MISSING)]
     for task, c in critics.items():
         was = run.get("critics", {}).get(task)
@@ -458,7 +461,7 @@ def _critics(cfg: EvaluateConfig, envs: dict) -> tuple[dict, dict]:
         return {}, {}
     from readjax.critic import score
     found, where = {}, {}
-    mode = cli.wandb_mode(cfg.wandb, "--wandb")
+    mode = wandb_log.wandb_mode(cfg.wandb, "--wandb")
     for d in (wandb_log.critic_dir(c, mode) for c in cfg.critic):     # a wandb: artifact as its local copy
         task = score.read_meta(d)["task"]
         if task in where:
@@ -480,8 +483,8 @@ def _critics(cfg: EvaluateConfig, envs: dict) -> tuple[dict, dict]:
 
 
 def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
-    cfg = cfg or cli.parse(EvaluateConfig, argv)
-    cli.wandb_mode(cfg.wandb, "--wandb")     # a bad $WANDB_MODE fails now, not after the episodes
+    cfg = cfg or parse(EvaluateConfig, argv)
+    wandb_log.wandb_mode(cfg.wandb, "--wandb")     # a bad $WANDB_MODE fails now, not after the episodes
     compilation_cache.enable()
     for m in cfg.method:
         if m not in methods.METHODS:
@@ -532,8 +535,8 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
             run.log({f"{task}/{method}/{k}": ep[k] for k in ("success", "es", "nq", "failed_queries", "complete")})
         return ep
 
-    from tqdm.auto import tqdm
-    bar = tqdm(total=grid.size - len(done), disable=not cfg.progress, desc="episodes", dynamic_ncols=True)
+    from readjax.progress import bar as progress_bar
+    bar = progress_bar("episodes", grid.size - len(done), unit="episode", enabled=cfg.progress)
 
     def finished(ep):
         counts["incomplete"] += not ep["complete"]
@@ -564,7 +567,7 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
 
 def _wandb(cfg: EvaluateConfig, folder: Path, llm):
     """The run, grouped by sweep: the --out folder's name, or reproduce's TABLE (OUT/TABLE/RUN)."""
-    mode = cli.wandb_mode(cfg.wandb, "--wandb")
+    mode = wandb_log.wandb_mode(cfg.wandb, "--wandb")
     if mode == "disabled":
         return None
     from experiments.reproduce import TABLE_NAMES
@@ -577,7 +580,7 @@ def _wandb(cfg: EvaluateConfig, folder: Path, llm):
 def cli_main(argv: list[str] | None = None) -> int:
     """The command: exit code 0, 2 for a user error (one line on stderr), 3 when episodes are
     left incomplete (everything else was written)."""
-    rows = cli.guard(main, argv)
+    rows = guard(main, argv)
     return 3 if any(r["incomplete"] for r in rows) else 0
 
 

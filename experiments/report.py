@@ -24,9 +24,11 @@ import html
 import re
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import Annotated, Optional
 
-from readjax import cli
+import tyro
+
+from readjax.config import arg, guard, parse, validate
 from readjax.errors import UserError
 from experiments import replay as rp
 
@@ -37,19 +39,19 @@ MAX_DEPTH = 3            # run folders are found this deep below OUT (reproduce:
 class ReportConfig:
     """Write OUT/report.html: summary tables, figures and a drill-down of every episode."""
 
-    run: str = cli.arg(help="the evaluate --out folder, or a reproduce table folder (the first word)")
-    out: Optional[str] = cli.arg(None, help="the page; default RUN/report.html")
-    replays: int = cli.arg(3, lo=0, help="embed the replay animation of the first N episodes (0: none)")
-    task: tuple[str, ...] = cli.arg((), help="only these tasks (default: all)")
-    method: tuple[str, ...] = cli.arg((), help="only these methods (default: all)")
-    max_episodes: int = cli.arg(500, lo=1, help="drill-downs at the most (the summary counts all)")
-    state_text: bool = cli.arg(True, help="re-simulate each episode for its state texts and the log check")
-    atol: float = cli.arg(1e-4, lo=0.0, help="absolute tolerance of the replay's feature check")
-    fps: float = cli.arg(1.0, lo=0.05, hi=60.0, help="steps per second of the embedded animations")
-    skip_bad_lines: bool = cli.arg(False, help="leave malformed lines of episodes.jsonl out instead of failing")
+    run: tyro.conf.Positional[Annotated[str, tyro.conf.arg(metavar="RUN")]] = arg(help="the evaluate --out folder, or a reproduce table folder (the first word)")
+    out: Optional[str] = arg(None, help="the page; default RUN/report.html")
+    replays: int = arg(3, lo=0, help="embed the replay animation of the first N episodes (0: none)")
+    task: tuple[str, ...] = arg((), help="only these tasks (default: all)")
+    method: tuple[str, ...] = arg((), help="only these methods (default: all)")
+    max_episodes: int = arg(500, lo=1, help="drill-downs at the most (the summary counts all)")
+    state_text: bool = arg(True, help="re-simulate each episode for its state texts and the log check")
+    atol: float = arg(1e-4, lo=0.0, help="absolute tolerance of the replay's feature check")
+    fps: float = arg(1.0, lo=0.05, hi=60.0, help="steps per second of the embedded animations")
+    skip_bad_lines: bool = arg(False, help="leave malformed lines of episodes.jsonl out instead of failing")
 
     def __post_init__(self):
-        cli.validate(self)
+        validate(self)
 
 
 # ------------------------------------------------------------------ finding the runs
@@ -271,7 +273,9 @@ def build(cfg: ReportConfig, warn=None) -> tuple[str, dict]:
     body = [f"<h1>readjax report: {esc(root.resolve().name)}</h1>",
             f'<p class="muted">{esc(root.resolve())}</p>']
     if simulated:
-        body.append('<p class="banner">SIMULATED LLM (noisy-oracle): these episodes are not a language model\'s result.</p>')
+        sims = [f.relative_to(root).as_posix() or "." for f, recs in runs if any(r.get("simulated") for r in recs)]
+        which = "these episodes are" if len(sims) == len(runs) else f"the episodes in {esc(', '.join(sims))} are"
+        body.append(f'<p class="banner">SIMULATED LLM (noisy-oracle): {which} not a language model\'s result.</p>')
     body += [f'<p class="warn">{esc(n)}</p>' for n in notes]
     body.append("<h2>Summary</h2>")
     if table_md.is_file():
@@ -321,10 +325,7 @@ def build(cfg: ReportConfig, warn=None) -> tuple[str, dict]:
 
 
 def main(argv: list[str] | None = None) -> Path:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and not argv[0].startswith("-"):
-        argv = ["--run", argv[0]] + argv[1:]          # OUT is the first word
-    cfg = cli.parse(ReportConfig, argv)
+    cfg = parse(ReportConfig, argv)
     from readjax import compilation_cache
     compilation_cache.enable()
     page, counts = build(cfg, warn=lambda text: print(f"warning: {text}", file=sys.stderr))
@@ -339,4 +340,4 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    cli.guard(main)
+    guard(main)

@@ -51,12 +51,27 @@ from pathlib import Path
 from typing import Literal, Optional
 
 from experiments import calibrate, evaluate, paper_values, tables, train_critic
-from readjax import cli, compilation_cache
+import tyro
+
+from readjax import compilation_cache
+from readjax.config import arg, flag, guard, parse, validate
 from readjax.envs import profile
 from readjax.envs.rocobench.profiles import LEVELS
 from readjax.errors import UserError
+from readjax.planning.llm import SPEC_HELP
 
-TABLE_NAMES = ("roco", "overcooked", "disturbance", "single-step", "data-mix", "tokens", "open-llm")
+TABLES = {       # TABLE (the first word): what it reproduces; `runs_of` holds what each one runs
+    "roco": "the DV-RoCoBench table (14 levels) and its figure",
+    "overcooked": "the Overcooked-AI table, both layouts",
+    "disturbance": "Table 1: read-s roco roco-l roco-p on sandwich/recipe3, reset after n = 0, 1, 2, 3 steps",
+    "single-step": "Table 2: read-j, read-s and their single-step variants on sweep/Y3_G3",
+    "data-mix": "Table 7: critics from LLM:expert sample mixes 0:100 ... 100:0, read-j and read-s on sweep/Y3_G3",
+    "tokens": "Tables 8 and 9: tokens per method for planning and for the critics' data (from roco and overcooked)",
+    "open-llm": "Table 10: sweep/Y2_G3 at temperature 0 and top_p 0.1 unless given (pass --base-url)",
+    "all": "every table above",
+}
+TABLE_NAMES = tuple(t for t in TABLES if t != "all")
+Table = Literal[tuple(TABLES)]
 ROCO_LEVELS = tuple(f"{family}/{level}" for family, levels in LEVELS.items() for level in levels)
 OVERCOOKED = ("overcooked/cramped_room", "overcooked/forced_coordination")
 MIXES = (0, 25, 50, 75, 100)       # percent of the critic's samples from the LLM policy (the rest: expert)
@@ -74,39 +89,30 @@ DEPARTURES = {"critic_steps": "9e5 training steps", "critic_batch": "batch 32",
 class ReproduceConfig:
     """Reproduce one of the paper's tables: critics, thresholds, evaluations, table.md/csv/png."""
 
-    table: Literal["roco", "overcooked", "disturbance", "single-step", "data-mix", "tokens", "open-llm", "all"]
-    llm: str = "noisy-oracle:eps=0.3"   # openai:MODEL | smollm2 | noisy-oracle[:eps=E] (SIMULATED)
+    table: tyro.conf.Suppress[Table]    # the first word (a subcommand)
+    llm: str = arg("noisy-oracle:eps=0.3", help=f"the LLM backend: {SPEC_HELP}")
     base_url: Optional[str] = None      # an OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1
-    api_key_env: str = "OPENAI_API_KEY"
-    temperature: Optional[float] = cli.arg(None, lo=0.0, hi=2.0)   # open-llm: 0 unless given
-    top_p: Optional[float] = cli.arg(None, lo=0.0, hi=1.0, lo_open=True)   # open-llm: 0.1 unless given
-    max_tokens: Optional[int] = cli.arg(None, lo=1, hi=32768)
+    api_key_env: str = "OPENAI_API_KEY"  # the variable holding the key (never logged)
+    temperature: Optional[float] = arg(None, lo=0.0, hi=2.0, help="sampling temperature; open-llm: 0 unless given, else the backend's")
+    top_p: Optional[float] = arg(None, lo=0.0, hi=1.0, lo_open=True, help="nucleus sampling; open-llm: 0.1 unless given, else the backend's")
+    max_tokens: Optional[int] = arg(None, lo=1, hi=32768, help="tokens per answer; default: the backend's")
     data_llm: Optional[str] = None      # the LLM that collects the critics' LLM-policy data; default --llm
-    seeds: Optional[int] = cli.arg(None, lo=1, hi=100_000)   # default 10 (the paper's), 1 with --quick
-    out: str = "outputs/reproduce"
+    seeds: Optional[int] = arg(None, lo=1, hi=100_000, help="seeds per cell; default 10 (the paper's), 1 with --quick")
+    out: str = "outputs/reproduce"      # the folder of the tables (OUT/TABLE/) and, unless --critics, the critics
     critics: Optional[str] = None       # the folder of the critics (default --out): share them between LLMs' runs
-    concurrency: int = cli.arg(1, lo=1, hi=256)
-    quick: bool = False
-    # Departures from the paper's critic settings, for machines where they take too long (named in
-    # every table's header): train_critic --steps / --batch (default its own: the paper's 9e5 and 32),
-    # and the LLM-policy episodes per critic (default the paper's trajectory counts, 60-1,400 per level).
-    critic_steps: Optional[int] = cli.arg(None, lo=1)
-    critic_batch: Optional[int] = cli.arg(None, lo=1, hi=1_000_000)
-    critic_llm_episodes: Optional[int] = cli.arg(None, lo=2)
-    # train_critic's advantage-sign check (states x rollouts; default its own 512 x 32, minutes per
-    # DV-RoCoBench critic on a CPU): a diagnostic of the critic, not part of the paper's method.
-    agreement_states: Optional[int] = cli.arg(None, lo=1)
-    agreement_rollouts: Optional[int] = cli.arg(None, lo=1)
-    # Write the tables from the episodes finished so far and run nothing (a sweep still running, or
-    # one stopped early: its cells show the seeds they have).
-    table_only: bool = False
-    # Train and calibrate the critics the table needs and stop (on a GPU machine, say); a later run
-    # with the same --critics (or --out) evaluates with them.
-    critics_only: bool = False
-    progress: bool = True
+    concurrency: int = arg(1, lo=1, hi=256, help="episodes in flight (server backends)")
+    quick: bool = False                 # small critics and 1 seed: the pipeline in minutes (a check, not results)
+    critic_steps: Optional[int] = arg(None, lo=1, help="a departure from the paper (named in the table's header): train_critic --steps; default its 9e5")
+    critic_batch: Optional[int] = arg(None, lo=1, hi=1_000_000, help="a departure: train_critic --batch; default its 32")
+    critic_llm_episodes: Optional[int] = arg(None, lo=2, help="a departure: LLM-policy episodes per critic; default the paper's trajectory counts (60-1,400 per level)")
+    agreement_states: Optional[int] = arg(None, lo=1, help="train_critic's advantage-sign check (a diagnostic, not the method): states; default its 512")
+    agreement_rollouts: Optional[int] = arg(None, lo=1, help="that check's rollouts per state and action; default its 32")
+    table_only: bool = False            # write the tables from the episodes finished so far and run nothing
+    critics_only: bool = False          # train and calibrate the critics the table needs and stop (a later run evaluates with them)
+    progress: bool = True               # progress bars (false: quiet, e.g. in CI logs)
 
     def __post_init__(self):
-        cli.validate(self)
+        validate(self)
         if self.table_only and self.critics_only:
             raise UserError("--table-only and --critics-only exclude each other (one runs nothing, the other "
                             "only the critics)")
@@ -190,11 +196,11 @@ def critic_argv(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path) 
         argv += ["--batch", str(cfg.critic_batch)]
     for k in ("agreement_states", "agreement_rollouts"):
         if getattr(cfg, k) is not None:
-            argv += [cli.flag(k), str(getattr(cfg, k))]
+            argv += [flag(k), str(getattr(cfg, k))]
     if cfg.quick:
-        for flag, value in QUICK_CRITIC.items():
-            if flag not in argv:
-                argv += [flag, value]
+        for name, value in QUICK_CRITIC.items():
+            if name not in argv:
+                argv += [name, value]
     return argv
 
 
@@ -328,7 +334,7 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
              f"Command: python -m experiments.reproduce {table} --llm {cfg.llm}"
              + (f" --base-url {cfg.base_url}" if cfg.base_url else "")
              + (f" --seeds {cfg.seeds}" if cfg.seeds is not None else "") + (" --quick true" if cfg.quick else "")
-             + "".join(f" {cli.flag(k)} {getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
+             + "".join(f" {flag(k)} {getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
              + (f" --data-llm {cfg.data_llm}" if cfg.data_llm else "")]
     if simulated:
         lines.append("The noisy oracle reads the simulator state, not the prompt: history, notices and feedback text "
@@ -343,19 +349,16 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
         lines.append("QUICK: small critics and few seeds (a pipeline check): these numbers are not results.")
     for k, paper in DEPARTURES.items():
         if getattr(cfg, k) is not None:
-            lines.append(f"Departure: {cli.flag(k)} {getattr(cfg, k)} (the paper: {paper}).")
+            lines.append(f"Departure: {flag(k)} {getattr(cfg, k)} (the paper: {paper}).")
     return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> list[Path]:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and not argv[0].startswith("-"):
-        argv = ["--table", argv[0]] + argv[1:]          # TABLE is the first word
-    cfg = cli.parse(ReproduceConfig, argv, description=__doc__.split("\n")[0])
+    cfg = parse(ReproduceConfig, argv, description=__doc__.split("\n")[0], subcommands=("table", TABLES))
     compilation_cache.enable()
     todo = TABLE_NAMES if cfg.table == "all" else (cfg.table,)
     return [reproduce(cfg, t) for t in todo]
 
 
 if __name__ == "__main__":
-    cli.guard(main)
+    guard(main)

@@ -34,8 +34,9 @@ import jax
 
 import readjax.envs
 from experiments.evaluate import scan_episodes
-from readjax import cli, compilation_cache
+from readjax import compilation_cache
 from readjax import wandb_log
+from readjax.config import arg, flag, guard, parse, validate
 from readjax.critic import agreement, llm_data, score, text_encoder
 from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.collect import Behavior, CollectConfig, collect, reward_scale
@@ -45,45 +46,46 @@ from readjax.critic.model import ModelConfig
 from readjax.critic.train import TrainConfig, fit, save_json
 from readjax.errors import UserError
 from readjax.planning import episode, methods, summary
-from readjax.planning.llm import make as make_llm
+from readjax.planning.llm import SPEC_HELP, make as make_llm
+from readjax.wandb_log import WandbMode
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainCriticConfig:
     """Train a ReAd critic: one head per agent subset, Monte-Carlo return regression."""
 
-    task: str
-    out: str
-    behavior: Optional[Behavior] = None  # default: the task profile's (expert on Overcooked, else eps-expert); llm: the LLM policy
+    task: str                            # the task, e.g. overcooked/cramped_room (readjax.envs.names())
+    out: str                             # the run's folder: checkpoints, critic.json, config.json, metrics.json
+    behavior: Optional[Behavior] = None  # the data's rollout policy; default: the task profile's (expert on Overcooked, else eps-expert); llm: the LLM policy
     mix: Optional[str] = None            # llm:X,expert:Y: percent of the samples from the LLM policy and from the expert
-    llm: Optional[str] = None            # the LLM policy's backend spec (needed when the LLM part has a share)
-    base_url: Optional[str] = None       # its OpenAI-compatible server
-    llm_episodes: Optional[int] = cli.arg(None, lo=1, hi=1_000_000)   # default: the paper's trajectory count for the task
-    eps: float = cli.arg(CollectConfig.eps, lo=0.0, hi=1.0)
-    random_start: float = cli.arg(CollectConfig.random_start, lo=0.0, hi=1.0)
-    explore: float = cli.arg(CollectConfig.explore, lo=0.0, hi=1.0)
-    episodes: Optional[int] = cli.arg(None, lo=1, hi=100_000_000)   # default: the task profile's (300,000 on Overcooked, else 2,000)
-    data: tuple[str, ...] = ()          # .npz datasets or episodes.jsonl logs; no collection then
-    gamma: float = cli.arg(CollectConfig.gamma, lo=0.0, hi=1.0, lo_open=True)
-    steps: int = cli.arg(TrainConfig.steps, lo=1)
-    batch: int = cli.arg(TrainConfig.batch, lo=1, hi=1_000_000)
-    lr: float = cli.arg(TrainConfig.lr, lo=0.0, lo_open=True, hi=1.0)
-    lr_schedule: Literal["constant", "cosine"] = TrainConfig.lr_schedule
-    chunk: int = cli.arg(TrainConfig.chunk, lo=1)
-    checkpoint_seconds: float = cli.arg(TrainConfig.checkpoint_seconds, lo=0.0)
-    hidden: int = cli.arg(ModelConfig.hidden, lo=1, hi=65536)
-    depth: int = cli.arg(ModelConfig.depth, lo=1, hi=16)
-    held_out: float = cli.arg(TrainConfig.held_out, lo=0.0, hi=0.9, lo_open=True)
+    llm: Optional[str] = arg(None, help=f"the LLM policy's backend: {SPEC_HELP} (needed when the LLM part has a share)")
+    base_url: Optional[str] = None       # the LLM's OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1
+    llm_episodes: Optional[int] = arg(None, lo=1, hi=1_000_000, help="LLM-policy episodes; default: the paper's trajectory count for the task")
+    eps: float = arg(CollectConfig.eps, lo=0.0, hi=1.0, help="eps-expert: the chance that an agent acts at random instead")
+    random_start: float = arg(CollectConfig.random_start, lo=0.0, hi=1.0, help="the fraction of episodes started from reset_random")
+    explore: float = arg(CollectConfig.explore, lo=0.0, hi=1.0, help="the fraction of episodes with one uniformly random joint action")
+    episodes: Optional[int] = arg(None, lo=1, hi=100_000_000, help="collected episodes; default: the task profile's (300,000 on Overcooked, else 2,000)")
+    data: tuple[str, ...] = ()          # .npz datasets or episodes.jsonl logs to train on; no collection then
+    gamma: float = arg(CollectConfig.gamma, lo=0.0, hi=1.0, lo_open=True, help="the discount of the Monte-Carlo returns")
+    steps: int = arg(TrainConfig.steps, lo=1, help="training iterations (the paper's 9e5)")
+    batch: int = arg(TrainConfig.batch, lo=1, hi=1_000_000, help="samples per step (the paper's 32)")
+    lr: float = arg(TrainConfig.lr, lo=0.0, lo_open=True, hi=1.0, help="Adam's learning rate (the paper's 1e-3)")
+    lr_schedule: Literal["constant", "cosine"] = TrainConfig.lr_schedule   # cosine: decayed to 0 over --steps
+    chunk: int = arg(TrainConfig.chunk, lo=1, help="steps per jitted call (progress and logging granularity)")
+    checkpoint_seconds: float = arg(TrainConfig.checkpoint_seconds, lo=0.0, help="wall seconds between checkpoints; 0: every chunk")
+    hidden: int = arg(ModelConfig.hidden, lo=1, hi=65536, help="units per hidden layer (the paper's 256)")
+    depth: int = arg(ModelConfig.depth, lo=1, hi=16, help="hidden layers (the paper's 1)")
+    held_out: float = arg(TrainConfig.held_out, lo=0.0, hi=0.9, lo_open=True, help="the fraction of episodes kept out for MSE / R^2")
     fused: bool = TrainConfig.fused     # GPU: all heads' forward + backward in one Pallas kernel
-    seed: int = cli.arg(0, lo=0)
-    agreement_states: int = cli.arg(512, lo=1)
-    agreement_rollouts: int = cli.arg(32, lo=1)
-    wandb_mode: Literal["offline", "online", "disabled"] = "offline"   # $WANDB_MODE wins when set
-    wandb_project: str = "readjax"
-    progress: bool = True
+    seed: int = arg(0, lo=0, help="the seed of collection, split and training")
+    agreement_states: int = arg(512, lo=1, help="states of the advantage-sign check against Monte-Carlo rollouts")
+    agreement_rollouts: int = arg(32, lo=1, help="Monte-Carlo rollouts per state and action of that check")
+    wandb_mode: WandbMode = "offline"   # $WANDB_MODE wins when set
+    wandb_project: str = "readjax"      # the wandb project of the run
+    progress: bool = True               # progress bars (false: quiet, e.g. in CI logs)
 
     def __post_init__(self):
-        cli.validate(self)
+        validate(self)
         if self.mix is not None and self.behavior is not None:
             raise UserError("--behavior and --mix both choose the data: pass one (--behavior llm is --mix "
                             "llm:100,expert:0)")
@@ -129,7 +131,7 @@ def _load_data(cfg: TrainCriticConfig, env) -> Dataset:
 
 
 def wandb_mode(cfg: TrainCriticConfig) -> str:
-    return cli.wandb_mode(cfg.wandb_mode)
+    return wandb_log.wandb_mode(cfg.wandb_mode)
 
 
 def _check_config(out: Path, config: dict, resumable: dict) -> None:
@@ -146,7 +148,7 @@ def _check_config(out: Path, config: dict, resumable: dict) -> None:
                              f"train_critic run: use another --out") from e
     diff = {k: (old.get(k), v) for k, v in plain(resumable).items() if v != old.get(k)}
     if diff:
-        shown = "; ".join(f"{cli.flag(k)} {a!r} there, {b!r} now" for k, (a, b) in diff.items())
+        shown = "; ".join(f"{flag(k)} {a!r} there, {b!r} now" for k, (a, b) in diff.items())
         raise ConfigMismatch(f"{path} holds a run with another configuration ({shown}): use another --out, "
                              f"or the same flags to resume that run")
 
@@ -183,7 +185,7 @@ def _wandb(cfg: TrainCriticConfig, mode: str):
 
 
 def main(argv: list[str] | None = None) -> dict:
-    cfg = cli.parse(TrainCriticConfig, argv, description=__doc__.split("\n")[0])
+    cfg = parse(TrainCriticConfig, argv, description=__doc__.split("\n")[0])
     mode = wandb_mode(cfg)      # before anything slow: a bad WANDB_MODE would fail after the collection
     compilation_cache.enable()
     env = readjax.envs.make(cfg.task)
@@ -263,13 +265,13 @@ def _collect(cfg: TrainCriticConfig, env, out: Path, coll: CollectConfig, episod
              llm, n_llm: int | None) -> Dataset:
     """The rollout behaviour's data, or the LLM policy's and the expert's mixed by `shares`."""
     if shares is None:
-        return collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task)
+        return collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task, progress=cfg.progress)
     parts = {}
     if shares["llm"]:
         parts["llm"] = _llm_policy_data(cfg, env, out, llm, n_llm)
     if shares["expert"]:
         parts["expert"] = collect(env, jax.random.key(cfg.seed), episodes,
-                                  dataclasses.replace(coll, behavior="expert"), task=cfg.task)
+                                  dataclasses.replace(coll, behavior="expert"), task=cfg.task, progress=cfg.progress)
     return llm_data.mix(parts, shares, seed=cfg.seed)
 
 
@@ -328,7 +330,7 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, co
     score.save(out, params, table, meta)
     critic = score.load(out, env)
     check = agreement.sign_agreement(critic, coll, jax.random.key(cfg.seed + 7), cfg.agreement_states,
-                                     cfg.agreement_rollouts)
+                                     cfg.agreement_rollouts, progress=cfg.progress)
     llm_policy = data.meta.get("parts", {}).get("llm", data.meta).get("llm_policy")
     if llm_policy is not None:     # what the LLM policy's data cost: the paper's "tokens for training Q"
         metrics.update(data_tokens=llm_policy["tokens"], llm_data=llm_policy)
@@ -353,4 +355,4 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, co
 
 
 if __name__ == "__main__":
-    cli.guard(main)
+    guard(main)

@@ -12,7 +12,7 @@ import pytest
 import readjax.critic
 import readjax.envs
 from experiments import train_critic
-from readjax import cli
+from readjax import config
 from readjax.critic import collect, score
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.critic.model import ModelConfig
@@ -70,7 +70,7 @@ def test_nan_features_name_the_file_row_and_column(small_data, tmp_path, capsys)
     # Through the command: one line on stderr, exit code 2, and --out is left unstarted.
     out = tmp_path / "run"
     with pytest.raises(SystemExit) as stop:
-        cli.guard(train_critic.main, args(out, "--data", path))
+        config.guard(train_critic.main, args(out, "--data", path))
     assert stop.value.code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "row 7" in err and len(err.splitlines()) == 1

@@ -12,7 +12,7 @@ import pytest
 
 import readjax.envs
 from experiments import train_critic
-from readjax import cli
+from readjax import config
 from readjax.critic import llm_data
 from readjax.critic.collect import reward_scale
 from readjax.critic.dataset import Dataset
@@ -133,7 +133,7 @@ def test_bad_data_flags_are_one_line_errors(flags, message, tmp_path, capsys):
     with pytest.raises(UserError, match=message.replace("(", r"\(")):
         train_critic.main(argv)
     with pytest.raises(SystemExit) as e:
-        cli.guard(train_critic.main, argv)
+        config.guard(train_critic.main, argv)
     err = capsys.readouterr().err
     assert e.value.code == 2 and err.count("\n") == 1 and err.startswith("error: ")
     assert not (tmp_path / "x").exists()

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from experiments import evaluate
-from readjax import cli
+from readjax import config
 from readjax.planning.llm import LLMSpecError, make
 from readjax.planning.llm.base import DEFAULT_MAX_RESPONSE_CHARS, QueryContext
 from readjax.planning.llm.cache import CachedBackend
@@ -174,7 +174,7 @@ def test_an_unusable_cache_file_is_a_clear_error_when_the_backend_is_made(faults
             faults.base_url("ok"), "--api-key-env", "READJAX_TEST_KEY", "--seeds", "1", "--out", str(tmp_path),
             "--progress", "false"]
     with pytest.raises(SystemExit) as exit_:
-        cli.guard(evaluate.main, argv)
+        config.guard(evaluate.main, argv)
     err = capsys.readouterr().err.strip()
     assert exit_.value.code == 2 and err.startswith("error: the LLM response cache") and "\n" not in err
     assert not (tmp_path / "episodes.jsonl").exists()      # it stopped before any episode
@@ -245,7 +245,7 @@ def test_a_run_recorded_before_the_sampling_flags_resumes_with_them_unset(tmp_pa
 def test_sampling_flags_out_of_range_are_refused(argv, msg):
     from readjax.errors import UserError
     with pytest.raises(UserError, match=msg):
-        cli.parse(evaluate.EvaluateConfig, argv)
+        config.parse(evaluate.EvaluateConfig, argv)
 
 
 def test_summary_records_the_sampling_settings_and_the_server_sees_them(faults, key, tmp_path):

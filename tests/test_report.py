@@ -220,7 +220,7 @@ def test_a_tabletop_run(runs, tmp_path):
 ])
 def test_bad_input_is_one_line(tmp_path, capsys, make, message):
     with pytest.raises(SystemExit) as e:
-        from readjax import cli
-        cli.guard(report.main, [str(make(tmp_path))])
+        from readjax import config
+        config.guard(report.main, [str(make(tmp_path))])
     err = capsys.readouterr().err
     assert e.value.code == 2 and message in err and err.count("\n") == 1

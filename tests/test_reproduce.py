@@ -130,9 +130,9 @@ def test_resume_after_a_crash_runs_only_what_is_missing(quick_all, tmp_path):
 
 
 def test_bad_table_name_is_one_line_error(capsys):
-    from readjax import cli
+    from readjax import config
     with pytest.raises(SystemExit) as e:
-        cli.guard(reproduce.main, ["robocop", "--quick", "true"])
+        config.guard(reproduce.main, ["robocop", "--quick", "true"])
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "robocop" in err and "roco" in err and err.count("\n") == 1

@@ -250,7 +250,9 @@ def test_replays_are_logged_as_videos(tmp_path, monkeypatch):
     run = wandb_log.init("offline", project="readjax", dir=str(tmp_path))
     wandb_log.log_replays(run, gifs)
     run.finish()
-    logged = OfflineRun(tmp_path).summary["replays"]
+    offline = OfflineRun(tmp_path)
+    logged = next((h["replays"] for h in offline.history if "replays" in h), None)
+    assert logged is not None, f"no history row holds replays: {offline.history} (summary {offline.summary})"
     assert logged["_type"] == "videos" and logged["count"] == 2, logged
     videos = sorted((OfflineRun(tmp_path).dir / "files" / "media" / "videos").rglob("*.gif"))
     assert len(videos) == 2 and all(v.read_bytes()[:3] == b"GIF" for v in videos)

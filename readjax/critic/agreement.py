@@ -22,6 +22,7 @@ from readjax.critic.collect import CollectConfig, behavior_policy, behavior_roll
 from readjax.envs import rollout
 from readjax.envs.base import Task
 from readjax.envs.rollout import Starts, random_joint_action
+from readjax.progress import bar as progress_bar
 
 
 def mc_q(env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
@@ -60,17 +61,35 @@ def held_out_states(env: Task, cfg: CollectConfig, key, n: int):
     return jax.tree.map(lambda x: x[np.arange(episodes), t], out.steps.state)
 
 
+def _in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray:
+    """`q` over the pairs, `size` at a time (a step of `bar` each; the last chunk padded by
+    repeating its final pair, so that one shape is compiled): every pair's estimate is its own,
+    so the result is that of one call."""
+    n = keys.shape[0]
+    size = min(size, n)
+    out = []
+    for lo in range(0, n, size):
+        idx = np.minimum(np.arange(lo, lo + size), n - 1)
+        out.append(np.asarray(q(keys[idx], jax.tree.map(lambda x: x[idx], states), actions[idx]))[:n - lo])
+        bar.update(min(size, n - lo))
+    return np.concatenate(out)
+
+
 def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int = 32,
-                   tol: float = 0.01) -> dict:
+                   tol: float = 0.01, chunk: int = 64, progress: bool = True) -> dict:
+    """The share of (state, random joint action) pairs whose critic advantage has the sign of the
+    Monte-Carlo one (module docstring); the rollouts run `chunk` states at a time for the progress bar."""
     env = critic.env
     k_states, k_act, k_mc = jax.random.split(key, 3)
     states = held_out_states(env, cfg, k_states, n_states)
     actions = random_joint_action(env, k_act, (n_states,))
     waits = jnp.broadcast_to(critic.wait, actions.shape)
     q = mc_q(env, cfg, rollouts)
-    q_a = q(jax.random.split(k_mc, n_states), states, actions)
-    q_w = q(jax.random.split(k_mc, n_states), states, waits)   # common random numbers: same rollout keys
-    mc = np.asarray(q_a - q_w / cfg.gamma)
+    keys = jax.random.split(k_mc, n_states)    # common random numbers: the same rollout keys for both branches
+    with progress_bar(f"sign-agreement rollouts (x{rollouts})", 2 * n_states, unit="pair", enabled=progress) as bar:
+        q_a = _in_chunks(q, keys, states, actions, chunk, bar)
+        q_w = _in_chunks(q, keys, states, waits, chunk, bar)
+    mc = q_a - q_w / cfg.gamma
     pred = np.asarray(jax.jit(jax.vmap(lambda s, a: critic.joint_advantages(s, a[None])[0]))(states, actions))
     signed = np.abs(mc) > tol
     agree = np.sign(pred[signed]) == np.sign(mc[signed])

@@ -25,6 +25,7 @@ from readjax.critic.dataset import Dataset
 from readjax.envs import rollout
 from readjax.envs.base import Task
 from readjax.envs.rollout import Starts, Transition, random_joint_action, returns_to_go
+from readjax.progress import bar as progress_bar
 
 # "llm": an LLM planner's episodes (`readjax.critic.llm_data`, run by the episode runner, not here)
 Behavior = Literal["eps-expert", "expert", "random", "llm"]
@@ -116,23 +117,26 @@ def behavior_rollouts(env: Task, cfg: CollectConfig, states: bool = False) -> Ca
 
 
 def collect(env: Task, key: jax.Array, episodes: int, cfg: CollectConfig = CollectConfig(), task: str | None = None,
-            chunk: int = 4096) -> Dataset:
-    """Roll out `episodes` episodes (in chunks of at most `chunk`) into a flat Dataset. Each chunk is
-    cut to its kept steps as it arrives: the padded (episodes, horizon) arrays of a large collection
-    would be several times the dataset's size."""
+            chunk: int = 4096, progress: bool = True) -> Dataset:
+    """Roll out `episodes` episodes (in chunks of at most `chunk`, each a step of the progress bar)
+    into a flat Dataset. Each chunk is cut to its kept steps as it arrives: the padded (episodes,
+    horizon) arrays of a large collection would be several times the dataset's size."""
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise ValueError(f"collect needs a whole number of episodes >= 1, got {episodes!r}")
     run = behavior_rollouts(env, cfg)
     parts, solved = [], []
-    for start in range(0, episodes, chunk):
-        n = min(chunk, episodes - start)
-        key, k = jax.random.split(key)
-        out = jax.device_get(run(k, n))
-        m, s = out.kept, out.steps
-        ep = np.broadcast_to(np.arange(start, start + n)[:, None], m.shape)
-        parts.append((s.features[m].astype(np.float32), s.action[m].astype(np.int32), s.reward[m].astype(np.float32),
-                      s.done[m].astype(bool), out.ret[m].astype(np.float32), ep[m].astype(np.int32)))
-        solved.append(np.asarray(s.success).any(1))   # the env's own success, kept steps or not
+    with progress_bar(f"collecting {cfg.behavior} episodes", episodes, unit="episode", enabled=progress) as bar:
+        for start in range(0, episodes, chunk):
+            n = min(chunk, episodes - start)
+            key, k = jax.random.split(key)
+            out = jax.device_get(run(k, n))
+            m, s = out.kept, out.steps
+            ep = np.broadcast_to(np.arange(start, start + n)[:, None], m.shape)
+            parts.append((s.features[m].astype(np.float32), s.action[m].astype(np.int32),
+                          s.reward[m].astype(np.float32), s.done[m].astype(bool), out.ret[m].astype(np.float32),
+                          ep[m].astype(np.int32)))
+            solved.append(np.asarray(s.success).any(1))   # the env's own success, kept steps or not
+            bar.update(n)
     feats, acts, rew, done, ret, ep = (np.concatenate([p[i] for p in parts]) for i in range(6))
     meta = dict(task=task or env.name, behavior=cfg.behavior, eps=cfg.eps, random_start=cfg.random_start,
                 explore=cfg.explore,

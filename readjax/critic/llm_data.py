@@ -30,6 +30,7 @@ from readjax.critic.dataset import Dataset
 from readjax.envs.base import Task
 from readjax.envs.compiled import compiled
 from readjax.errors import UserError
+from readjax.progress import bar as progress_bar
 
 PARTS = ("llm", "expert")
 SEED_BASE = 1_000_000       # LLM-policy episode seeds: SEED_BASE * (seed + 1) + i, apart from evaluate's 0..N
@@ -86,8 +87,7 @@ def collect_episodes(env: Task, path: str | os.PathLike, episodes: int, run: Cal
     as it finishes. Returns how many ran."""
     path, done = Path(path), set(done)
     todo = [i for i in range(episodes) if episode_seed(seed, i) not in done]
-    from tqdm.auto import tqdm
-    for i in tqdm(todo, disable=not progress, desc="LLM-policy episodes", dynamic_ncols=True):
+    for i in progress_bar("LLM-policy episodes", len(todo), unit="episode", enabled=progress, iterable=todo):
         append(path, run(episode_seed(seed, i), start_state(env, key, i, random_start)))
     return len(todo)
 

@@ -26,6 +26,7 @@ from readjax.critic import fused_heads, model
 from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.errors import UserError
+from readjax.progress import bar as progress_bar
 
 save_json = jsonio.save_json     # strict JSON (NaN and inf as null), replaced atomically
 
@@ -247,7 +248,7 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
     run = make_train_chunk(tx, masks, jnp.asarray(table),
                            {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}, cfg,
                            fused=cfg.fused, interpret=not on_gpu())
-    bar = _progress(cfg.steps, start, progress)
+    bar = progress_bar("critic training", cfg.steps, unit="step", initial=start, enabled=progress)
     t0, losses = time.perf_counter(), []
     saved_step, saved_at = start, t0
     diverged = False
@@ -293,9 +294,4 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
                    final_loss=losses[-1] if losses else _read_progress(out, int(state.step)),
                    train_size=len(train_set), held_out_size=len(test_set))
     return state.params, metrics
-
-
-def _progress(total: int, start: int, enabled: bool):
-    from tqdm.auto import tqdm
-    return tqdm(total=total, initial=start, disable=not enabled, unit="step", dynamic_ncols=True, desc="critic")
 

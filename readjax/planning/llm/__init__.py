@@ -13,6 +13,7 @@ from readjax.planning.llm.base import Backend, Completion, LLMSpecError, OutputF
 from readjax.planning.llm.cache import CachedBackend, prepare_cache
 
 SPECS = ("openai:MODEL", "smollm2[:FILE.gguf]", "noisy-oracle[:eps=E]")
+SPEC_HELP = " | ".join(SPECS) + " (SIMULATED)"    # --llm's help text
 
 
 def make(spec: str, base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY", constrain: str = "none",
