@@ -72,6 +72,7 @@ class CalibrateConfig:
     expert_pass: float = arg(0.9, lo=0.0, hi=1.0, lo_open=True, help="the fraction of expert actions that must pass")
     sample_seed: int = arg(0, lo=0, help="the seed of the candidates' sampling (when there are too many)")
     write: bool = True                   # store the result in critic.json
+    progress: bool = True                # a progress bar per pass (on a terminal)
 
     def __post_init__(self):
         validate(self)
@@ -197,13 +198,13 @@ def _pass_rates(expert: np.ndarray, other: np.ndarray, alpha: float) -> dict:
             "pass_rate_other": float(np.mean(other > alpha)) if other.size else None}
 
 
-def calibrate(critic: score.Critic, cfg: CalibrateConfig, progress: bool = True) -> dict:
+def calibrate(critic: score.Critic, cfg: CalibrateConfig) -> dict:
     """The "calibration" record of the critic (see the module docstring)."""
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
-    m = measure(critic, seeds, cfg.max_candidates, cfg.sample_seed, progress)
+    m = measure(critic, seeds, cfg.max_candidates, cfg.sample_seed, cfg.progress)
     alpha, cut = choose_alpha(m["expert"], cfg.expert_pass)
     local = {}
-    for agent, f in measure_local(critic, seeds, progress).items():
+    for agent, f in measure_local(critic, seeds, cfg.progress).items():
         a, c = choose_alpha(f["expert"], cfg.expert_pass)
         local[critic.env.agents[agent]] = {"alpha": a, "expert_cutoff": c, **_pass_rates(f["expert"], f["other"], a),
                                            # what one alpha for both scores (the paper's) would let through

@@ -5,8 +5,9 @@
 2. What the critic does: ReAd-J, ReAd-S and Central Plan with the same SIMULATED LLM (the noisy
    oracle: the expert's action 70% of the time, else a mistake) on 20 seeds, in OUT/simulated/.
    A simulated proposer is what makes the critic's effect visible in minutes on a CPU.
-3. The pipeline with a real LLM: ReAd-J and Central Plan with the embedded SmolLM2-135M (one seed;
-   `--seeds N` for more; it solves nothing at this size), in OUT/eval/.
+3. The pipeline with a real LLM: ReAd-J with the embedded SmolLM2-135M (one seed; `--seeds N`
+   and `--method read-j central` for more; it solves nothing at this size), in OUT/eval/. One
+   episode: SmolLM2's prompts of ~1,000 tokens take 5-15 s each on 2 cores, ~40 of them per episode.
 4. OUT/report.html (`experiments.report`): both evaluations' summaries and every episode step by step.
 5. OUT/<task>_expert.gif: the scripted expert solving a DV-RoCoBench level in MuJoCo (skipped,
    with the reason, where offscreen OpenGL is not available).
@@ -35,7 +36,7 @@ class DemoConfig:
 
     task: str = "overcooked/cramped_room"   # the task of the critic and the evaluation
     llm: str = arg("smollm2", help=f"the LLM backend: {SPEC_HELP}")
-    method: tuple[evaluate.Method, ...] = ("read-j", "central")   # the planners compared
+    method: tuple[evaluate.Method, ...] = ("read-j",)   # the planners run with the real LLM (the comparison is the simulated one)
     seeds: int = arg(1, lo=1, help="seeds per method (one keeps the demo within minutes on a 2-core CPU; docs/planning.md)")
     max_replans: Optional[int] = arg(1, lo=0, hi=1000, help="re-plans per step (the paper's 15 would take longer)")
     critic_episodes: int = arg(5000, lo=1, help="expert episodes of the small critic's data")

@@ -212,7 +212,7 @@ def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) ->
     cal = meta.get("calibration")
     if not isinstance(cal, dict) or "local" not in cal:         # none yet, or one without ReAd-S's alphas
         seeds = QUICK_CALIBRATION_SEEDS if cfg.quick else calibrate.CalibrateConfig.seeds
-        calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(out), seeds=seeds))
+        calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(out), seeds=seeds, progress=cfg.progress))
     return out
 
 

@@ -215,8 +215,11 @@ def _check_first_word(argv: list[str], field: str, names) -> None:
             return
 
 
-def _prog() -> str:
-    """The command as it was typed: `python -m experiments.evaluate`, or the script's name."""
+def _prog(cls: type) -> str:
+    """The command as it is typed: `python -m experiments.evaluate` (the config's module, also when
+    called from Python), or the script's name."""
+    if cls.__module__ != "__main__":
+        return f"python -m {cls.__module__}"
     spec = getattr(sys.modules.get("__main__"), "__spec__", None)
     if spec is not None and spec.name:
         return f"python -m {spec.name.removesuffix('.__main__')}"
@@ -243,7 +246,7 @@ def parse(cls: type[T], argv: list[str] | None = None, description: str | None =
             name, default=_defaults(cls, {**values, field: name}, path), description=text)]
             for name, text in names.items())], bool_values)
         default = {}
-    prog = _prog()
+    prog = _prog(cls)
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):

@@ -9,6 +9,8 @@ import jax
 import numpy as np
 import pytest
 
+from readjax.errors import UserError
+
 import readjax.envs
 from readjax.critic.model import ModelConfig, init_params
 from readjax.critic.score import Critic
@@ -285,7 +287,8 @@ def test_evaluate_writes_results_resumes_and_logs_train_a_critic(tmp_path, oracl
 
 def test_evaluate_rejects_bad_input_clearly(tmp_path):
     from experiments import evaluate
-    with pytest.raises(SystemExit, match="the methods are"):
+    with pytest.raises(UserError, match=r"invalid choice 'read-x' for argument '--method'.*'read-j'.*"
+                                        r"see python -m experiments.evaluate --help"):
         evaluate.main(["--method", "read-x", "--llm", "noisy-oracle", "--out", str(tmp_path)])
     with pytest.raises(SystemExit, match="need a critic"):
         evaluate.main(["--method", "read-j", "--llm", "noisy-oracle", "--out", str(tmp_path)])
