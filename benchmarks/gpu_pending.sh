@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# The GPU measurements still owed (issue 12: what compiling costs an evaluate process; issue 14:
+# the paper-setting critics, 9e5 steps at batch 32, with their wall time and calibration), as one
+# script for the device machine, which has Python 3.12 + CUDA JAX but not our other packages.
+#
+# Prepare here (ignored folders; carry limit 64 MiB, so the two parts go in two calls):
+#   python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12 \
+#     --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 --platform any -d .wheels-gpu \
+#     mujoco==4.0.1 mujoco-core==4.0.1 mujoco-mjx pyopengl glfw trimesh etils absl-py flax optax chex \
+#     treescope typing_extensions msgpack tqdm pillow tyro docstring-parser typeguard shtab pyyaml
+#   git archive 5d3fe52 > .wheels-gpu/old.tar; git archive HEAD > .wheels-gpu/new.tar
+#   (part "critics" also needs orbax-checkpoint and its dependencies in .wheels-gpu, and the
+#   critics' LLM-policy datasets in outputs/gpu/in/critics/TASK@LLM/dataset.npz plus the
+#   sentence-embedding cache in outputs/gpu/in/cache: train_critic then trains on them without
+#   collecting again.)
+# Run on the device, logging to $OUT as it goes:
+#   bash benchmarks/gpu_pending.sh compile      (carry .wheels-gpu)
+#   bash benchmarks/gpu_pending.sh critics      (carry .wheels-gpu and outputs/gpu/in)
+# A critics call cut at the time limit still returns $OUT/root: carry it back as outputs/gpu/in and
+# call again; finished critics are kept (train_critic and calibrate resume), the rest go on.
+set -uo pipefail
+part=${1:?compile or critics}
+python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext .wheels-gpu/*.whl > "$OUT/pip.log" 2>&1
+export WANDB_MODE=disabled MUJOCO_GL=disable
+nvidia-smi --query-gpu=name,memory.used --format=csv | tee "$OUT/gpu.txt"
+mkdir -p /tmp/new && tar xf .wheels-gpu/new.tar -C /tmp/new
+if [ "$part" = compile ]; then
+  mkdir -p /tmp/old && tar xf .wheels-gpu/old.tar -C /tmp/old
+  for i in 1 2; do
+    for tree in new old; do      # interleaved, the same benchmark script for both trees
+      (cd /tmp/$tree && PYTHONPATH=/tmp/$tree:/tmp/pyext timeout 280 python3 /tmp/new/benchmarks/evaluate_compile.py \
+         --task sweep/Y3_G3 --seeds 3 --json "$OUT/$tree$i.json" > "$OUT/$tree$i.log" 2>&1)
+      echo "$tree$i rc=$? $(date -u)"
+    done
+  done
+else
+  cp -r outputs/gpu/in "$OUT/root"
+  export READJAX_CACHE="$OUT/root/cache"
+  (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 -m experiments.reproduce roco \
+     --critics-only true --critics "$OUT/root" --out "$OUT/reproduce" --progress false > "$OUT/critics.log" 2>&1)
+  echo "critics rc=$? $(date -u)"
+  find "$OUT/root" -name checkpoints -type d -prune -exec rm -rf {} +    # the trained critics come back, not their optimiser states
+fi
