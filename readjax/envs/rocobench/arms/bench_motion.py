@@ -1,0 +1,137 @@
+"""Measure the motion planner on Sort Cubes' expert actions and the two execution options
+(docs/arms.md, "Motions"): `python -m readjax.envs.rocobench.arms.bench_motion [--seeds 10]`.
+
+Every expert joint action of sort1..sort5 (each seed one episode) becomes one joint plan set of
+all agents (PICK cube PLACE panel: two plans each, RoCo's waypoints), planned from the arms'
+configuration after the previous action (home at the start). Found paths are executed both ways
+(kinematic write with the held cube following its gripper; simulated with the position
+actuators and a weld from the tool), each timed, and the cube's resting place is compared with the
+planned one and with the symbolic outcome (its panel). The episode advances with the task's own
+step (the arms are not part of today's task state)."""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import time
+
+import jax
+import numpy as np
+
+import readjax.envs
+from readjax.envs.rocobench import sort
+from readjax.envs.rocobench.arms import collision as C
+from readjax.envs.rocobench.arms import motion as M
+from readjax.envs.rocobench.arms import scene as arm_scene
+
+
+def sort_plans(planner, q, obj, action, retreat=False):
+    plans, targets = {}, {}
+    for i, a in enumerate(np.asarray(action).tolist()):
+        if a == 0:
+            continue
+        c, p = (a - 1) // len(sort.PANELS), (a - 1) % len(sort.PANELS)
+        agent = sort.AGENTS[i]
+        p0, quat0 = planner.tool_pose(q, agent)
+        p_home, quat_home = planner.tool_pose(planner.home(), agent)
+        grasp = obj[7 * c:7 * c + 3] + [0.0, 0.0, sort.HOLD]
+        put = np.array([sort.PANEL_X[p], sort.PANEL_Y, sort.CUBE_HALF + sort.HOLD + 0.006])
+        plans[agent] = M.pick_plans(p0, quat0, sort.CUBES[c], grasp, quat_home, put,
+                                    retreat=(p_home, quat_home) if retreat else None)
+        targets[sort.CUBES[c]] = p
+    return plans, targets
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--levels", nargs="*", default=list(sort.LEVEL_STEPS))
+    ap.add_argument("--retreat", action="store_true", help="after each PLACE, back to the home pose (a third plan)")
+    ap.add_argument("--skip-checker", action="store_true")
+    args = ap.parse_args(argv)
+    codes = collections.Counter()
+    texts = collections.Counter()
+    t_plan, t_kin, t_act, t_act4 = [], [], [], []
+    err_kin, err_act, err_act4, sym_kin, sym_act, sym_act4 = [], [], [], [], [], []
+    vias = checked = 0
+    planner = None
+    for level in args.levels:
+        env = readjax.envs.make(f"sort/{level}")
+        sc = arm_scene.arm_scene(env)
+        if planner is None:
+            planner = M.MotionPlanner(sc)
+            weld_model, weld_ids = M.weld_scene(planner.space)
+        expert = jax.jit(env.expert)
+        for seed in range(args.seeds):
+            s = env.reset(jax.random.key(seed))
+            q = planner.home()
+            for _ in range(env.params.horizon):
+                a = np.asarray(expert(s))
+                obj = np.asarray(s.qpos, float)
+                plans, targets = sort_plans(planner, q, obj, a, args.retreat)
+                t0 = time.perf_counter()
+                res = planner.plan(q, obj, plans)
+                t_plan.append(time.perf_counter() - t0)
+                codes[res.name] += 1
+                if not res.ok:
+                    texts[res.text] += 1
+                else:
+                    vias += res.vias
+                    checked += res.checked
+                    for fn, times, errs, syms in (
+                            (lambda: M.execute_kinematic(planner.space, res, obj), t_kin, err_kin, sym_kin),
+                            (lambda: M.execute_actuated(weld_model, weld_ids, planner.space, res, obj), t_act, err_act, sym_act),
+                            (lambda: M.execute_actuated(weld_model, weld_ids, planner.space, res, obj, substeps=4),
+                             t_act4, err_act4, sym_act4)):
+                        t0 = time.perf_counter()
+                        qpos = fn()
+                        times.append(time.perf_counter() - t0)
+                        st = s.replace(qpos=jax.numpy.asarray(qpos[:obj.size], jax.numpy.float32))
+                        panel = np.asarray(env.symbolic(st).panel)
+                        for name, p in targets.items():
+                            o = sort.CUBES.index(name)
+                            errs.append(float(np.linalg.norm(qpos[7 * o:7 * o + 2] - res.object_final[name][:2])))
+                            syms.append(int(panel[o]) == p)
+                    q = res.path[-1]
+                s, _, done, info = env.step_host(s, a)
+                if bool(done):
+                    break
+    n = sum(codes.values())
+    ms = lambda x: f"{1e3 * np.mean(x):.1f} ms (median {1e3 * np.median(x):.1f}, max {1e3 * np.max(x):.1f})"
+    print(f"plans: {n}; outcomes: {dict(codes)}; ok {codes['ok'] / n:.1%}")
+    for t, k in texts.most_common(8):
+        print(f"  {k} x {t}")
+    print(f"planning: {ms(t_plan)}; vias used {vias}; configurations checked per ok plan {checked / max(codes['ok'], 1):.0f}")
+    for name, t, e, sy in (("kinematic", t_kin, err_kin, sym_kin), ("actuated, 2 substeps/row", t_act, err_act, sym_act),
+                           ("actuated, 4 substeps/row", t_act4, err_act4, sym_act4)):
+        if t:
+            print(f"execute {name}: {ms(t)}; cube xy off plan: mean {1e3 * np.mean(e):.1f} mm, max {1e3 * np.max(e):.1f} mm; "
+                  f"symbolic outcome kept {np.mean(sy):.1%} of {len(sy)}")
+    if args.skip_checker:
+        return
+    # checker throughput
+    sp = planner.space
+    rng = np.random.default_rng(0)
+    Q = np.clip(planner.home()[None] + rng.normal(0, 0.3, (256, sp.nq_arms)), sp.lo, sp.hi)
+    obj = np.asarray(readjax.envs.make("sort/sort1").reset(jax.random.key(0)).qpos, float)
+    hold = C.Holding.none(len(sp.agents))
+    t0 = time.perf_counter()
+    a = planner.host.check_batch(Q, obj, hold)
+    th = (time.perf_counter() - t0) / len(Q)
+    mj = C.MjxChecker(sp)
+    t0 = time.perf_counter()
+    mj.check_batch(Q[:64], obj, hold)
+    tc = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    b = mj.check_batch(Q, obj, hold)
+    tm = (time.perf_counter() - t0) / len(Q)
+    same = (a == b).all(axis=(1, 2))
+    print(f"collision check: host {1e6 * th:.0f} us/config; MJX batch 64 {1e6 * tm:.0f} us/config (compile {tc:.1f} s); "
+          f"agree on {same.mean():.1%} of {len(Q)} ({a.any(axis=(1, 2)).mean():.0%} colliding on the host)")
+    for x, y, s_ in zip(a, b, same):
+        if not s_:
+            print("  host", sp.pair_names(x), "mjx", sp.pair_names(y))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,518 @@
+"""Motions that can fail (issue 16, item 3): RoCo's waypoints, IK at each, joint-space paths of
+all arms at once checked for collisions, batched random via-configurations when a straight
+segment collides, outcomes as data and as RoCo's sentences, and execution of a found path.
+
+An agent's action becomes one or more *plans* (RoCo's convention): PICK -> one plan to the grasp
+point; PICK ... PUT/PLACE -> two (to the grasp point, then carrying to the put point); SWEEP ->
+three (to the start of the sweep, the sweep along the table, lifting off); DUMP -> two (over the
+bin, then rotating the tool in place). A plan is a list of end-effector pose targets
+(`approach`): a lift to `LIFT_Z` when the start is lower, a few points interpolated at that
+height, a hover `HOVER` (0.1 m) above the target, the target. All agents' plan k run at the same
+time (a joint plan; an agent with fewer waypoints or plans stays where it is).
+
+`MotionPlanner.plan(...)` checks, in RoCo's order:
+1. reach: every waypoint of every agent within `ik.reach_of(arm)` -> OUT_OF_REACH (agent, xyz);
+2. IK: per agent, waypoint by waypoint, seeded by the previous waypoint's solution (one DLS run
+   from the seed, then the full restart set of `IKConfig` if that fails) -> IK_FAILED (agent, xyz);
+3. collision: the joint path of all arms, straight in joint space between consecutive waypoint
+   configurations, checked at `samples` configurations per segment (`collision.py`); a colliding
+   segment tries `n_vias` random via-configurations at once and takes the first (in sample order)
+   whose two half-segments are free -> COLLISION with the colliding pairs of the straight
+   segment.
+The result carries the codes, RoCo's sentence (`PlanResult.text`), the dense joint path with the
+held objects and the planned final object poses; `execute_kinematic` writes it into a MuJoCo
+state (the faster of the two execution options, both measured in docs/arms.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from readjax.envs.rocobench.arms import collision as C
+from readjax.envs.rocobench.arms import ik as IK
+from readjax.envs.rocobench.arms import scene as arm_scene_mod
+from readjax.envs.rocobench.render import import_mujoco
+
+mujoco = import_mujoco()
+
+# RoCo lifts to z = 0.3 in its world, whose table top is at z = 0.15 (ROCO_ORIGIN): 0.15 m here.
+LIFT_Z = 0.3 - arm_scene_mod.ROCO_ORIGIN[2]
+HOVER = 0.1            # hover 0.1 m above the grasp / put point
+N_INTERP = 2           # points interpolated at the lift height between start and target
+DUMP_TILT = 1.2        # rad the tool turns about its x axis for DUMP
+
+OK, OUT_OF_REACH, IK_FAILED, COLLISION = range(4)
+CODE_NAMES = ("ok", "out_of_reach", "ik_failed", "collision")
+FAILED_PREFIX = "Plans below failed to execute, improve them to avoid collision and smoothly reach the targets:"
+
+
+def fmt_xyz(p) -> str:
+    return "(" + ", ".join(f"{float(x):.2f}" for x in p) + ")"
+
+
+def reach_text(agent, xyz) -> str:
+    return f"Reachability failed: Out of reach: {agent} {fmt_xyz(xyz)}"
+
+
+def ik_text(agent, xyz) -> str:
+    return f"IK failed: on {agent} {fmt_xyz(xyz)}"
+
+
+def collision_text(pairs) -> str:
+    return "Collision detected: collided object pairs: " + ", ".join(pairs)
+
+
+# ---------------------------------------------------------------- waypoints
+@dataclasses.dataclass
+class ArmPlan:
+    """One agent's part of one joint plan: pose targets, what it holds during the plan (an object
+    name or None), whether it grasps `grasp` at the end, and extra allowed pairs."""
+    poses: list                                  # [(xyz (3,), quat (4,))]
+    holds: str | None = None
+    grasp: str | None = None                     # object grasped at the end of the plan
+    release: bool = False                        # lets go of what it holds at the end
+    allowed: tuple = ()                          # (name, name) pairs allowed during the plan
+
+
+def _slerp(q0, q1, u):
+    q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
+    dot = float(q0 @ q1)
+    if dot < 0:
+        q1, dot = -q1, -dot
+    if dot > 0.9995:
+        q = q0 + u * (q1 - q0)
+    else:
+        th = np.arccos(dot)
+        q = (np.sin((1 - u) * th) * q0 + np.sin(u * th) * q1) / np.sin(th)
+    return q / np.linalg.norm(q)
+
+
+def approach(start, target, quat_start, quat, *, hover=HOVER, lift_z=LIFT_Z, n_interp=N_INTERP, lift=True):
+    """RoCo-style waypoints from `start` to `target`: up to the lift height when lower, a few
+    points interpolated there, the hover point above the target, the target. Orientation is
+    slerped from `quat_start` to `quat` over the way. Without `lift`, a straight line
+    (n_interp points) along the table (a sweep)."""
+    p0, p1 = np.asarray(start, float), np.asarray(target, float)
+    if not lift:
+        pts = [p0 + (p1 - p0) * (k + 1) / (n_interp + 1) for k in range(n_interp)] + [p1]
+    else:
+        hov = p1 + np.array([0.0, 0.0, hover])
+        h = max(lift_z, p0[2], hov[2])
+        pts = []
+        if p0[2] < h - 1e-3:
+            pts.append(np.array([p0[0], p0[1], h]))
+        for k in range(n_interp):
+            u = (k + 1) / (n_interp + 1)
+            xy = p0[:2] + (p1[:2] - p0[:2]) * u
+            pts.append(np.array([xy[0], xy[1], h]))
+        pts.append(np.array([p1[0], p1[1], h]))
+        if hov[2] < h - 1e-3:
+            pts.append(hov)
+        if hover > 0:
+            pts.append(p1)
+    out = []
+    for k, p in enumerate(pts):
+        out.append((p, _slerp(quat_start, quat, (k + 1) / len(pts))))
+    return out
+
+
+def tilt(quat, angle):
+    """The orientation turned by `angle` about its own x axis (the dustpan's dump)."""
+    c, s = np.cos(angle / 2), np.sin(angle / 2)
+    return C.quat_mul(np.asarray(quat, float), np.array([c, s, 0.0, 0.0]), np)
+
+
+def pick_plans(start, quat_start, obj: str, grasp_xyz, quat, put_xyz=None, put_on: str | None = None,
+               retreat=None):
+    """PICK (one plan) or PICK ... PUT/PLACE (two plans). `put_on` names an object the held one
+    may touch at the end (what it is put on). `retreat` = (xyz, quat) adds a third plan back to
+    that pose after the release (not RoCo's: its arms stay where they let go; see docs/arms.md)."""
+    plans = [ArmPlan(approach(start, grasp_xyz, quat_start, quat), grasp=obj, allowed=((None, obj),))]
+    if put_xyz is not None:
+        allowed = ((obj, put_on),) if put_on else ()
+        plans.append(ArmPlan(approach(grasp_xyz, put_xyz, quat, quat), holds=obj, release=True, allowed=allowed))
+        if retreat is not None:
+            plans.append(ArmPlan(approach(put_xyz, retreat[0], quat, retreat[1], hover=0.0)))
+    return plans
+
+
+def sweep_plans(start, quat_start, sweep_from, sweep_to, quat, obj: str | None = None):
+    """SWEEP (three plans): to the start of the sweep, along the table to its end, lift off."""
+    allowed = ((None, obj),) if obj else ()
+    return [ArmPlan(approach(start, sweep_from, quat_start, quat), allowed=allowed),
+            ArmPlan(approach(sweep_from, sweep_to, quat, quat, lift=False), allowed=allowed),
+            ArmPlan(approach(sweep_to, np.asarray(sweep_to) + [0, 0, HOVER], quat, quat, lift=False, n_interp=0))]
+
+
+def dump_plans(start, quat_start, over_xyz, quat, holds: str | None = None):
+    """DUMP (two plans): move over the bin, then turn the tool in place by DUMP_TILT."""
+    q2 = tilt(quat, DUMP_TILT)
+    return [ArmPlan(approach(start, over_xyz, quat_start, quat, hover=0.0), holds=holds),
+            ArmPlan([(np.asarray(over_xyz, float), _slerp(quat, q2, u)) for u in (1 / 3, 2 / 3, 1.0)],
+                    holds=holds, release=holds is not None)]
+
+
+def wait_plans():
+    return []
+
+
+# ---------------------------------------------------------------- results
+@dataclasses.dataclass
+class PlanResult:
+    code: int
+    agent: str | None = None                 # failing agent (reach, IK)
+    xyz: np.ndarray | None = None            # its failing target
+    pairs: tuple = ()                        # colliding pairs (collision)
+    plan_index: int = -1                     # which joint plan failed
+    path: np.ndarray | None = None           # (T, nq_arms) dense joint path of every plan, in order
+    path_plan: np.ndarray | None = None      # (T,) which plan each path row belongs to
+    waypoints_q: list = dataclasses.field(default_factory=list)   # per plan (W + 1, nq_arms), start included
+    events: list = dataclasses.field(default_factory=list)        # per plan: {agent: ("grasp", obj) | ("release", obj)}
+    holdings: list = dataclasses.field(default_factory=list)      # per plan: Holding during it
+    object_final: dict = dataclasses.field(default_factory=dict)  # object -> planned (7,) pose after release
+    collision_q: np.ndarray | None = None    # first colliding configuration of the failing segment
+    contacts: list = dataclasses.field(default_factory=list)     # its contacts by geom (host check)
+    vias: int = 0                            # segments rescued by a via-configuration
+    checked: int = 0                         # configurations collision-checked
+    timings: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.code == OK
+
+    @property
+    def name(self) -> str:
+        return CODE_NAMES[self.code]
+
+    @property
+    def text(self) -> str:
+        if self.code == OUT_OF_REACH:
+            return reach_text(self.agent, self.xyz)
+        if self.code == IK_FAILED:
+            return ik_text(self.agent, self.xyz)
+        if self.code == COLLISION:
+            return collision_text(self.pairs)
+        return ""
+
+
+# ---------------------------------------------------------------- the planner
+class MotionPlanner:
+    """Plans the joint motion of every arm of an `ArmScene`. `checker` is "host" (C MuJoCo) or
+    "mjx" (batched; on a CPU the host checker is faster for the few hundred configurations of one
+    plan, MJX pays off for the via batch on an accelerator)."""
+
+    def __init__(self, sc: arm_scene_mod.ArmScene, checker: str = "host", ik_config: IK.IKConfig = IK.IKConfig(),
+                 samples: int = 12, n_vias: int = 64, via_scale=(0.3, 0.6, 1.0), seed: int = 0,
+                 move_idle: bool = False):
+        self.scene = sc
+        self.space = C.CollisionSpace(sc)
+        self.host = C.HostChecker(self.space)
+        self.checker = self.host if checker == "host" else C.MjxChecker(self.space)
+        self.ik = [IK.make_ik(a, ik_config, host=True) for a in sc.arms]
+        self.reach = [IK.reach_of(a) for a in sc.arms]
+        self.samples, self.n_vias, self.via_scale = samples, n_vias, via_scale
+        self.move_idle = move_idle
+        self.host_chunk = 8
+        self.rng = np.random.default_rng(seed)
+        self.agents = self.space.agents
+
+    # -- helpers
+    def home(self) -> np.ndarray:
+        return self.space.home.copy()
+
+    def tool_pose(self, q, agent: str):
+        """(xyz, quat) of an agent's grasp site at the arm configuration q."""
+        i = self.agents.index(agent)
+        p, R = self.host.site_poses(q)
+        return p[i], IK.mat_to_quat(R[i], np)
+
+    def _solve(self, i, seed_q, xyz, quat):
+        solver = self.ik[i]
+        r = solver.solve_from(np.asarray(seed_q)[None], xyz, quat, q0=seed_q)
+        if not r.success:
+            r = solver.solve(self.rng, seed_q, xyz, quat)
+        return r
+
+    def segment(self, qa, qb, obj_qpos, holding, allowed, start=False):
+        """(S, nq) configurations along the straight segment qa -> qb (qb included, qa only with
+        `start`)."""
+        u = np.linspace(0.0 if start else 1.0 / self.samples, 1.0, self.samples)
+        return qa[None] + (qb - qa)[None] * u[:, None]
+
+    def check_segment(self, qa, qb, obj_qpos, holding, allowed):
+        """Colliding pairs (an (L, L) matrix, any sample) of the straight segment."""
+        Q = self.segment(qa, qb, obj_qpos, holding, allowed)
+        M = self.checker.check_batch(Q, obj_qpos, holding, allowed)
+        return M.any(0), len(Q)
+
+    def via_search(self, qa, qb, obj_qpos, holding, allowed, moving=None):
+        """A batch of random via-configurations around the segment's midpoint (perturbed by
+        normal noise of `via_scale` rad on the hinges, a third of it in m on the slides, of the
+        moving arms only unless `move_idle`), all checked at once; returns the first whose both
+        half-segments are free, or None. Also returns the number of configurations checked."""
+        sp = self.space
+        mid = 0.5 * (qa + qb)
+        n = self.n_vias
+        scales = np.repeat(np.asarray(self.via_scale, float), -(-n // len(self.via_scale)))[:n]
+        noise = self.rng.normal(size=(n, sp.nq_arms)) * scales[:, None]
+        slide_cols = np.array([s.start for s in sp.arm_slices])
+        noise[:, slide_cols] /= 3.0
+        if moving is not None and not self.move_idle:
+            mask = np.zeros(sp.nq_arms, bool)
+            for i, s in enumerate(sp.arm_slices):
+                mask[s] = moving[i]
+            noise *= mask[None]
+        vias = np.clip(mid[None] + noise, sp.lo, sp.hi)
+        S = self.samples
+        u = np.linspace(1.0 / S, 1.0, S)
+        # The MJX checker takes the whole batch at once (vmapped); the host one goes through it in
+        # chunks of `host_chunk` vias and stops at the first chunk with a free via.
+        step = n if isinstance(self.checker, C.MjxChecker) else self.host_chunk
+        checked = 0
+        for c in range(0, n, step):
+            V = vias[c:c + step]
+            first = qa[None, None] + (V - qa)[:, None] * u[None, :, None]           # (n, S, nq)
+            second = V[:, None] + (qb - V)[:, None] * u[None, :, None]
+            Q = np.concatenate([first, second], 1).reshape(-1, sp.nq_arms)
+            M = self.checker.check_batch(Q, obj_qpos, holding, allowed).reshape(len(V), 2 * S, sp.L, sp.L)
+            checked += len(Q)
+            free = ~M.any(axis=(1, 2, 3))
+            if free.any():
+                return V[int(np.argmax(free))], checked
+        return None, checked
+
+    # -- the plan
+    def plan(self, q_start, obj_qpos, plans: dict, holding: C.Holding | None = None) -> PlanResult:
+        """Plan `plans` ({agent: [ArmPlan, ...]}; agents left out wait) from the arm configuration
+        `q_start` (nq_arms,) with the objects at `obj_qpos` (7 * n_objects,). `holding`: what is
+        held at the start (default nothing)."""
+        t0 = time.perf_counter()
+        sp = self.space
+        n_ag = len(self.agents)
+        q_start = np.asarray(q_start, float)
+        obj_qpos = np.asarray(obj_qpos, float).copy()
+        holding = holding or C.Holding.none(n_ag)
+        n_plans = max([len(v) for v in plans.values()] + [0])
+        res = PlanResult(OK)
+        # 1. reach, every waypoint of every plan
+        for k in range(n_plans):
+            for i, agent in enumerate(self.agents):
+                ap = plans.get(agent, [])
+                if k < len(ap):
+                    poses = ap[k].poses[-1:] + ap[k].poses[:-1]        # the target first, then the way
+                    for p, _ in poses:
+                        if not bool(self.reach[i].ok(p, np)):
+                            res.code, res.agent, res.xyz, res.plan_index = OUT_OF_REACH, agent, np.asarray(p), k
+                            res.timings["total_s"] = time.perf_counter() - t0
+                            return res
+        # 2. IK, per agent, per waypoint, seeded by the previous solution
+        t1 = time.perf_counter()
+        per_plan_q = []          # per plan: (W + 1, nq) joint waypoint configurations
+        q = q_start.copy()
+        for k in range(n_plans):
+            W = max(len(plans[a][k].poses) for a in plans if k < len(plans[a]))
+            Qk = np.tile(q, (W + 1, 1))
+            for i, agent in enumerate(self.agents):
+                ap = plans.get(agent, [])
+                if k >= len(ap):
+                    continue
+                s = sp.arm_slices[i]
+                qi = q[s].copy()
+                for w, (p, quat) in enumerate(ap[k].poses):
+                    r = self._solve(i, qi, p, quat)
+                    if not r.success:
+                        res.code, res.agent, res.xyz, res.plan_index = IK_FAILED, agent, np.asarray(p), k
+                        res.timings.update(ik_s=time.perf_counter() - t1, total_s=time.perf_counter() - t0)
+                        return res
+                    qi = np.asarray(r.q, float)
+                    Qk[w + 1, s] = qi
+                Qk[len(ap[k].poses) + 1:, s] = qi        # done early: stay
+            per_plan_q.append(Qk)
+            q = Qk[-1].copy()
+        res.timings["ik_s"] = time.perf_counter() - t1
+        # 3. collisions along the joint path, plan by plan (grasps and releases between plans)
+        t2 = time.perf_counter()
+        path, path_plan = [q_start[None]], [np.array([-1])]
+        hold = C.Holding(holding.held.copy(), holding.rel.copy())
+        for k, Qk in enumerate(per_plan_q):
+            allowed_pairs, events = [], {}
+            for i, agent in enumerate(self.agents):
+                ap = plans.get(agent, [])
+                if k < len(ap):
+                    for a, b in ap[k].allowed:
+                        held_name = sp.objects[hold.held[i]] if hold.held[i] >= 0 else None
+                        allowed_pairs.append((agent if a is None else a, b if b is not None else held_name))
+            allowed_pairs = [(a, b) for a, b in allowed_pairs if a is not None and b is not None]
+            allowed = C.allow(sp, allowed_pairs)
+            moving = [not np.allclose(Qk[0, s], Qk[-1, s]) or np.ptp(Qk[:, s], 0).max() > 1e-9
+                      for s in sp.arm_slices]
+            res.holdings.append(C.Holding(hold.held.copy(), hold.rel.copy()))
+            rows = []
+            for w in range(len(Qk) - 1):
+                qa, qb = Qk[w], Qk[w + 1]
+                if np.allclose(qa, qb):
+                    continue
+                M, n = self.check_segment(qa, qb, obj_qpos, hold, allowed)
+                res.checked += n
+                if M.any():
+                    via, n = self.via_search(qa, qb, obj_qpos, hold, allowed, moving)
+                    res.checked += n
+                    if via is None:
+                        res.code, res.pairs, res.plan_index = COLLISION, tuple(sp.pair_names(M)), k
+                        for qc in self.segment(qa, qb, obj_qpos, hold, allowed):
+                            found = self.host.contacts(qc, obj_qpos, hold, allowed)
+                            if found:
+                                res.collision_q, res.contacts = qc, found
+                                break
+                        res.timings.update(collision_s=time.perf_counter() - t2, total_s=time.perf_counter() - t0)
+                        return res
+                    res.vias += 1
+                    u = np.linspace(1.0 / self.samples, 1.0, self.samples)[:, None]
+                    rows += [qa + (via - qa) * u, via + (qb - via) * u]
+                else:
+                    rows.append(self.segment(qa, qb, obj_qpos, hold, allowed))
+            if rows:
+                rows = np.concatenate(rows)
+                path.append(rows)
+                path_plan.append(np.full(len(rows), k))
+            res.waypoints_q.append(Qk)
+            # grasps and releases at the end of plan k
+            p_end, R_end = self.host.site_poses(Qk[-1], obj_qpos)
+            for i, agent in enumerate(self.agents):
+                ap = plans.get(agent, [])
+                if k >= len(ap):
+                    continue
+                if ap[k].release and hold.held[i] >= 0:
+                    o = int(hold.held[i])
+                    pose = C.apply_pose(p_end[i], R_end[i], hold.rel[i], np)
+                    obj_qpos[7 * o:7 * o + 7] = pose
+                    res.object_final[sp.objects[o]] = pose
+                    events[agent] = ("release", sp.objects[o])
+                    hold.held[i] = -1
+                if ap[k].grasp is not None:
+                    o = sp.obj_index(ap[k].grasp)
+                    hold.held[i] = o
+                    hold.rel[i] = C.relative_pose(p_end[i], R_end[i], obj_qpos[7 * o:7 * o + 3], obj_qpos[7 * o + 3:7 * o + 7])
+                    events[agent] = ("grasp", ap[k].grasp)
+            res.events.append(events)
+        res.path = np.concatenate(path)
+        res.path_plan = np.concatenate(path_plan)
+        res.timings.update(collision_s=time.perf_counter() - t2, total_s=time.perf_counter() - t0)
+        return res
+
+
+# ---------------------------------------------------------------- execution
+def _events_at(res: PlanResult):
+    """Path row index after which each plan's grasp/release events happen."""
+    ends = {}
+    for k in range(len(res.events)):
+        rows = np.nonzero(res.path_plan == k)[0]
+        ends[k] = int(rows[-1]) if len(rows) else (max(ends.values()) if ends else 0)
+    return ends
+
+
+def execute_kinematic(space: C.CollisionSpace, res: PlanResult, obj_qpos, settle: int = 30,
+                      on_frame=None) -> np.ndarray:
+    """Write a found path into the scene kinematically: the arms' joints follow the path, a held
+    object follows its gripper at its grasp pose (the weld, solved exactly), a released one stays
+    where it was let go; then `settle` physics substeps with the arms held (actuators at the final
+    configuration) let released objects come to rest. Returns the scene's qpos.
+
+    Only the rows where something is grasped or released and the last one are needed for the
+    outcome; with `on_frame(data)` (rendering) every row is written and shown."""
+    sp, sc = space, space.scene
+    m = sc.model
+    d = mujoco.MjData(m)
+    obj = np.asarray(obj_qpos, float).copy()
+    ends = _events_at(res)
+    rows = range(len(res.path)) if on_frame is not None else sorted(set(ends.values()) | {len(res.path) - 1})
+    hold = res.holdings[0] if res.holdings else C.Holding.none(len(sp.agents))
+    k = 0
+    for t in rows:
+        q = res.path[t]
+        if on_frame is not None or (hold.held >= 0).any():
+            d.qpos[:] = sp.qpos(q, obj)
+            mujoco.mj_kinematics(m, d)
+            for i, o in enumerate(hold.held):
+                if o >= 0:
+                    R = d.site_xmat[sp.sites[i]].reshape(3, 3)
+                    obj[7 * o:7 * o + 7] = C.apply_pose(d.site_xpos[sp.sites[i]].copy(), R.copy(), hold.rel[i], np)
+                    d.qpos[7 * o:7 * o + 7] = obj[7 * o:7 * o + 7]
+            if on_frame is not None:
+                mujoco.mj_kinematics(m, d)
+                on_frame(d)
+        while k < len(res.events) and t == ends[k]:
+            k += 1
+            hold = res.holdings[k] if k < len(res.holdings) else C.Holding.none(len(sp.agents))
+            for agent, (what, name) in res.events[k - 1].items():
+                if what == "release":
+                    o = sp.obj_index(name)
+                    obj[7 * o:7 * o + 7] = res.object_final[name]
+    d.qpos[:] = sp.qpos(res.path[-1], obj)
+    d.qvel[:] = 0
+    d.ctrl[:] = 0
+    for a in sc.arms:
+        d.ctrl[list(a.actuators)] = d.qpos[list(a.qpos_adr)]
+    for _ in range(settle):
+        mujoco.mj_step(m, d)
+    return d.qpos.copy()
+
+
+def weld_scene(space: C.CollisionSpace):
+    """The scene with an inactive weld from every agent's tool body to every object (for
+    simulating grasps with the arms' actuators); returns (model, {(agent, object): eq id})."""
+    import xml.etree.ElementTree as ET
+    sp, sc = space, space.scene
+    root = ET.fromstring(sc.xml)
+    eq = root.find("equality")
+    if eq is None:
+        eq = ET.SubElement(root, "equality")
+    ids = {}
+    base = sc.model.neq
+    for a in sc.arms:
+        for o in sp.objects:
+            ids[(a.agent, o)] = base + len(ids)
+            ET.SubElement(eq, "weld", {"name": f"{a.prefix}hold_{o}", "body1": f"{a.prefix}tool", "body2": o,
+                                       "active": "false", "solref": "0.02 1"})
+    return mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode")), ids
+
+
+def execute_actuated(model, weld_ids, space: C.CollisionSpace, res: PlanResult, obj_qpos,
+                     substeps: int = 2, settle: int = 60) -> np.ndarray:
+    """The other option: simulate the path with the arms' position actuators (ctrl follows the
+    path, `substeps` physics substeps per row), grasps as welds from the tool body switched on at
+    the grasp (their relative pose taken from the state then) and off at the release, `settle`
+    substeps at the end. Returns the final qpos."""
+    sp, sc = space, space.scene
+    d = mujoco.MjData(model)
+    d.qpos[:] = sp.qpos(res.path[0], obj_qpos)
+    d.ctrl[:] = 0
+    mujoco.mj_forward(model, d)
+    ends = _events_at(res)
+    act = np.concatenate([np.asarray(a.actuators) for a in sc.arms])
+    k = 0
+    tool = {a.agent: model.body(f"{a.prefix}tool").id for a in sc.arms}
+    for t, q in enumerate(res.path):
+        d.ctrl[act] = q
+        for _ in range(substeps):
+            mujoco.mj_step(model, d)
+        while k < len(res.events) and t == ends[k]:
+            for agent, (what, name) in res.events[k].items():
+                e = weld_ids[(agent, name)]
+                if what == "grasp":
+                    b, o = tool[agent], model.body(name).id
+                    rel_p = d.xmat[b].reshape(3, 3).T @ (d.xpos[o] - d.xpos[b])
+                    rel_q = C.quat_mul(C.quat_conj(d.xquat[b], np), d.xquat[o], np)
+                    model.eq_data[e, :3] = 0
+                    model.eq_data[e, 3:6] = rel_p
+                    model.eq_data[e, 6:10] = rel_q
+                    d.eq_active[e] = 1
+                else:
+                    d.eq_active[e] = 0
+            k += 1
+    for _ in range(settle):
+        mujoco.mj_step(model, d)
+    return d.qpos.copy()

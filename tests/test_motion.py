@@ -1,0 +1,222 @@
+"""Motions that can fail (issue 16, item 3; readjax/envs/rocobench/arms/motion.py, collision.py):
+RoCo's waypoints with IK at each and a collision-free joint path for a reachable pick-and-place,
+RoCo's sentences for out of reach, IK failed and two arms moved through each other (checked in
+RoCo's order), a via-configuration rescuing a straight segment that collides, the kinematic
+execution putting the object where planned, and host (C MuJoCo) vs MJX collision checks on one
+batch of configurations. One MJX function is compiled (the checker, batch 64)."""
+
+import jax
+import numpy as np
+import pytest
+
+import readjax.envs
+from readjax.envs.rocobench import sort
+from readjax.envs.rocobench.arms import collision as C
+from readjax.envs.rocobench.arms import motion as M
+from readjax.envs.rocobench.arms import scene as arm_scene
+
+
+@pytest.fixture(scope="module")
+def world():
+    env = readjax.envs.make("sort/sort1")
+    sc = arm_scene.arm_scene(env)
+    planner = M.MotionPlanner(sc, seed=0)
+    obj = np.asarray(env.reset(jax.random.key(0)).qpos, float)
+    return env, sc, planner, obj
+
+
+def _pick_place(planner, obj, agent="Alice", cube=0, panel=0):
+    q0 = planner.home()
+    p0, quat0 = planner.tool_pose(q0, agent)
+    grasp = obj[7 * cube:7 * cube + 3] + [0.0, 0.0, sort.HOLD]
+    put = np.array([sort.PANEL_X[panel], sort.PANEL_Y, sort.CUBE_HALF + sort.HOLD + 0.006])
+    plans = {agent: M.pick_plans(p0, quat0, sort.CUBES[cube], grasp, quat0, put)}
+    return q0, plans, grasp, put
+
+
+@pytest.fixture(scope="module")
+def picked(world):
+    env, sc, planner, obj = world
+    q0, plans, grasp, put = _pick_place(planner, obj)
+    return q0, plans, grasp, put, planner.plan(q0, obj, plans)
+
+
+def test_reachable_pick_place_gives_waypoints_ik_and_a_free_path(world, picked):
+    env, sc, planner, obj = world
+    q0, plans, grasp, put, res = picked
+    assert res.ok and res.text == "" and res.code == M.OK, res.text
+    # RoCo's waypoints: up to the lift height, across, the hover 0.1 m above, the target.
+    pick = [p for p, _ in plans["Alice"][0].poses]
+    assert len(plans["Alice"]) == 2
+    np.testing.assert_allclose(pick[-1], grasp)
+    np.testing.assert_allclose(pick[-2], grasp + [0, 0, M.HOVER])
+    assert all(p[2] >= M.LIFT_Z - 1e-9 for p in pick[:-2])
+    np.testing.assert_allclose(plans["Alice"][1].poses[-1][0], put)
+    # IK at every waypoint: the solutions put the grasp site on the targets (C MuJoCo FK).
+    for k, Qk in enumerate(res.waypoints_q):
+        for w, (p, quat) in enumerate(plans["Alice"][k].poses):
+            site, _ = planner.tool_pose(Qk[w + 1], "Alice")
+            assert np.linalg.norm(site - p) < 0.011
+    assert not np.allclose(res.waypoints_q[0][-1], q0)
+    for s in planner.space.arm_slices[1:]:                 # Bob and Chad stay at home
+        assert np.allclose(res.path[:, s], q0[s][None])
+    # The dense path is collision-free, the cube held (it may touch Alice's gripper only).
+    assert res.events == [{"Alice": ("grasp", "blue_square")}, {"Alice": ("release", "blue_square")}]
+    assert len(res.path) > 8 * len(plans["Alice"][0].poses)
+    for q, k in zip(res.path, res.path_plan):
+        hold = res.holdings[max(k, 0)]
+        assert not planner.host.check(q, obj, hold).any()
+    # Executed kinematically: the cube ends on panel1, where planned.
+    qpos = M.execute_kinematic(planner.space, res, obj)
+    final = qpos[0:3]
+    np.testing.assert_allclose(final[:2], res.object_final["blue_square"][:2], atol=2e-3)
+    np.testing.assert_allclose(final[:2], put[:2], atol=2e-3)
+    assert abs(final[2] - sort.CUBE_HALF) < 3e-3
+    sym = env.symbolic(env.reset(jax.random.key(0)).replace(qpos=jax.numpy.asarray(qpos[:obj.size], jax.numpy.float32)))
+    assert int(sym.panel[0]) == 0
+
+
+def test_out_of_reach_is_reported_first(world):
+    env, sc, planner, obj = world
+    q0 = planner.home()
+    pa, qa = planner.tool_pose(q0, "Alice")
+    pc, qc = planner.tool_pose(q0, "Chad")
+    far = np.array([0.9, -1.2, 0.1])                        # 1.75 m across the table from Chad
+    stretch = _stretch_target(sc, planner)
+    plans = {"Alice": [M.ArmPlan([(stretch, qa)])], "Chad": [M.ArmPlan(M.approach(pc, far, qc, qc))]}
+    res = planner.plan(q0, obj, plans)                      # Alice's IK would fail: reach comes first
+    assert res.code == M.OUT_OF_REACH and res.agent == "Chad"
+    assert res.text == "Reachability failed: Out of reach: Chad (0.90, -1.20, 0.10)"
+
+
+def _stretch_target(sc, planner):
+    """Inside Alice's reach sphere (the reach check passes) but at 95% of the radius, straight out
+    at shoulder height, with the tool pointing down: no configuration reaches it."""
+    arm, reach = sc.arm("Alice"), planner.reach[0]
+    p = np.array([arm.pos[0], reach.shoulder[1] - 0.95 * reach.radius, reach.shoulder[2]])
+    assert bool(reach.ok(p, np))
+    return p
+
+
+def test_unreachable_orientation_is_ik_failed(world):
+    env, sc, planner, obj = world
+    q0 = planner.home()
+    _, qa = planner.tool_pose(q0, "Alice")
+    p = _stretch_target(sc, planner)
+    res = planner.plan(q0, obj, {"Alice": [M.ArmPlan([(p, qa)])]})
+    assert res.code == M.IK_FAILED and res.agent == "Alice"
+    assert res.text == f"IK failed: on Alice ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})"
+
+
+def test_two_arms_moved_through_each_other_collide(world):
+    env, sc, planner, obj = world
+    q0 = planner.home()
+    pa, qa = planner.tool_pose(q0, "Alice")
+    pb, qb = planner.tool_pose(q0, "Bob")
+    # Alice reaches over to Bob's side of the panels and Bob over to Alice's: the arms cross.
+    plans = {"Alice": [M.ArmPlan(M.approach(pa, [0.2, -0.05, 0.05], qa, qa))],
+             "Bob": [M.ArmPlan(M.approach(pb, [-0.3, 0.15, 0.05], qb, qb))]}
+    res = planner.plan(q0, obj, plans)
+    assert res.code == M.COLLISION and res.pairs == ("Alice-Bob",)
+    assert res.text == "Collision detected: collided object pairs: Alice-Bob"
+
+
+@pytest.fixture(scope="module")
+def blocked(world):
+    """Bob's tool held up at (-0.2, 0.2, 0.26), in front of Alice's; Alice slides 0.7 m along x
+    with her arm as it is: the straight segment sweeps her gripper through Bob's."""
+    env, sc, planner, obj = world
+    sp = planner.space
+    q0 = planner.home()
+    _, qb = planner.tool_pose(q0, "Bob")
+    r = planner._solve(1, q0[sp.arm_slices[1]], np.array([-0.2, 0.2, 0.26]), qb)
+    assert r.success
+    qa = q0.copy()
+    qa[sp.arm_slices[1]] = r.q
+    qz = qa.copy()
+    qz[sp.arm_slices[0].start] += 0.7
+    return qa, qz
+
+
+@pytest.fixture(scope="module")
+def mjx_checker(world):
+    return C.MjxChecker(world[2].space)
+
+
+def test_a_via_configuration_rescues_a_colliding_segment(world, blocked, mjx_checker):
+    env, sc, planner, obj = world
+    sp, host = planner.space, planner.host
+    qa, qz = blocked
+    hold, allowed = C.Holding.none(3), np.zeros((sp.L, sp.L), bool)
+    assert not host.check(qa, obj, hold).any() and not host.check(qz, obj, hold).any()
+    M_straight, _ = planner.check_segment(qa, qz, obj, hold, allowed)
+    assert sp.pair_names(M_straight) == ["Alice-Bob"]
+    planner.rng = np.random.default_rng(1)
+    via, n = planner.via_search(qa, qz, obj, hold, allowed, moving=[True, False, False])
+    assert via is not None and n <= 2 * planner.samples * planner.n_vias
+    for a, b in ((qa, via), (via, qz)):                     # both halves are free, densely
+        for u in np.linspace(0, 1, 4 * planner.samples):
+            assert not host.check(a + (b - a) * u, obj, hold).any()
+    # The same search on MJX: the 64 vias' 1,536 configurations checked vmapped.
+    planner.checker = mjx_checker
+    try:
+        planner.rng = np.random.default_rng(2)
+        via, n = planner.via_search(qa, qz, obj, hold, allowed, moving=[True, False, False])
+    finally:
+        planner.checker = host
+    assert via is not None and n == 2 * planner.samples * planner.n_vias
+    for a, b in ((qa, via), (via, qz)):
+        assert not host.check_batch(a + (b - a) * np.linspace(0, 1, 24)[:, None], obj, hold).any()
+    # The planner does it by itself: Alice's target 0.7 m along x, a straight move (no lift).
+    pa, quat = planner.tool_pose(qa, "Alice")
+    plans = {"Alice": [M.ArmPlan([(pa + [0.7, 0.0, 0.0], quat)])]}
+    res = planner.plan(qa, obj, plans)
+    assert res.ok and res.vias == 1, res.text
+    assert not any(host.check(q, obj, hold).any() for q in res.path)
+
+
+def test_host_and_mjx_collision_checks_agree(world, picked, blocked, mjx_checker):
+    """Two batches: the pick-and-place path (the cube held), and the blocked straight segment,
+    configurations around home perturbed by 0.3 rad (some touching) and a gripper in the table."""
+    env, sc, planner, obj = world
+    sp = planner.space
+    q0, plans, grasp, put, res = picked
+    qa, qz = blocked
+    rng = np.random.default_rng(0)
+    rows = res.path[np.linspace(0, len(res.path) - 1, 24).astype(int)]
+    # The arm-table rule: Alice's gripper pushed 3 cm into the table top (IK knows no table).
+    _, quat = planner.tool_pose(q0, "Alice")
+    r = planner.ik[0].solve(np.random.default_rng(0), q0[sp.arm_slices[0]], np.array([-0.5, 0.1, -0.03]), quat)
+    assert r.success
+    under = q0.copy()
+    under[sp.arm_slices[0]] = r.q
+    seg = qa[None] + (qz - qa)[None] * np.linspace(0, 1, 16)[:, None]
+    near = np.clip(q0[None] + rng.normal(0, 0.3, (24, sp.nq_arms)), sp.lo, sp.hi)
+    hold = res.holdings[1]                                   # Alice holds blue_square
+    for Q, h in ((rows, hold), (np.concatenate([seg, near, under[None]]), C.Holding.none(3))):
+        a = planner.host.check_batch(Q, obj, h)
+        b = mjx_checker.check_batch(Q, obj, h)
+        same = (a == b).all(axis=(1, 2))
+        # MJX's capsule-box test misses a rare deep self-contact (docs/arms.md): ~1 in 1,000.
+        assert same.mean() >= 0.95, [(sp.pair_names(x), sp.pair_names(y)) for x, y, s in zip(a, b, same) if not s]
+        assert a.any(axis=(1, 2)).sum() >= (2 if Q is not rows else 0)
+    assert sp.pair_names(a[-1]) == sp.pair_names(b[-1]) == ["Alice-table"]
+
+
+def test_action_plans_follow_roco():
+    """PICK: 1 plan, PICK...PUT: 2 (3 with a retreat), SWEEP: 3, DUMP: 2 (move, then rotate);
+    waypoints lift to LIFT_Z (RoCo's z = 0.3) when lower and hover 0.1 m above the target."""
+    down = np.array([0.0, 1.0, 0.0, 0.0])
+    start, target = np.array([0.0, -0.2, 0.05]), np.array([0.4, 0.1, 0.03])
+    assert len(M.pick_plans(start, down, "cube", target, down)) == 1
+    assert len(M.pick_plans(start, down, "cube", target, down, target + [0.1, 0, 0])) == 2
+    assert len(M.pick_plans(start, down, "cube", target, down, target, retreat=(start, down))) == 3
+    sweep = M.sweep_plans(start, down, target, target + [0.0, -0.1, 0.0], down)
+    assert len(sweep) == 3 and all(abs(p[2] - target[2]) < 1e-9 for p, _ in sweep[1].poses)
+    dump = M.dump_plans(start, down, [0.68, 0.0, 0.2], down)
+    assert len(dump) == 2 and all(np.allclose(p, [0.68, 0.0, 0.2]) for p, _ in dump[1].poses)
+    turn = 2 * np.arccos(abs(np.dot(dump[1].poses[-1][1], down)))
+    assert abs(turn - M.DUMP_TILT) < 1e-6
+    way = M.approach(start, target, down, down)
+    assert way[0][0][2] == M.LIFT_Z and np.allclose(way[-2][0], target + [0, 0, M.HOVER])
+    assert M.LIFT_Z == pytest.approx(0.15)
