@@ -1,5 +1,5 @@
 """Measure the motion planner on Sort Cubes' expert actions and the two execution options
-(docs/arms.md, "Motions"): `python -m readjax.envs.rocobench.arms.bench_motion [--seeds 10]`.
+(docs/arms.md, "Motions"): `python benchmarks/arm_motion.py [--seeds 10] [--retreat]`.
 
 Every expert joint action of sort1..sort5 (each seed one episode) becomes one joint plan set of
 all agents (PICK cube PLACE panel: two plans each, RoCo's waypoints), planned from the arms'
@@ -11,8 +11,8 @@ step (the arms are not part of today's task state)."""
 
 from __future__ import annotations
 
-import argparse
 import collections
+import dataclasses
 import time
 
 import jax
@@ -20,8 +20,8 @@ import numpy as np
 
 import readjax.envs
 from readjax.envs.rocobench import sort
-from readjax.envs.rocobench.arms import collision as C
-from readjax.envs.rocobench.arms import motion as M
+from readjax.config import guard, parse
+from readjax.envs.rocobench.arms import collision, motion
 from readjax.envs.rocobench.arms import scene as arm_scene
 
 
@@ -36,19 +36,24 @@ def sort_plans(planner, q, obj, action, retreat=False):
         p_home, quat_home = planner.tool_pose(planner.home(), agent)
         grasp = obj[7 * c:7 * c + 3] + [0.0, 0.0, sort.HOLD]
         put = np.array([sort.PANEL_X[p], sort.PANEL_Y, sort.CUBE_HALF + sort.HOLD + 0.006])
-        plans[agent] = M.pick_plans(p0, quat0, sort.CUBES[c], grasp, quat_home, put,
+        plans[agent] = motion.pick_plans(p0, quat0, sort.CUBES[c], grasp, quat_home, put,
                                     retreat=(p_home, quat_home) if retreat else None)
         targets[sort.CUBES[c]] = p
     return plans, targets
 
 
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Plan and execute the Sort expert's joint actions with the arms."""
+
+    seeds: int = 10                      # expert episodes per level
+    levels: tuple[str, ...] = tuple(sort.LEVEL_STEPS)   # the Sort levels
+    retreat: bool = False                # after each PLACE, back to the home pose (a third plan)
+    skip_checker: bool = False           # skip the host-vs-MJX collision-checker timing
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--levels", nargs="*", default=list(sort.LEVEL_STEPS))
-    ap.add_argument("--retreat", action="store_true", help="after each PLACE, back to the home pose (a third plan)")
-    ap.add_argument("--skip-checker", action="store_true")
-    args = ap.parse_args(argv)
+    args = parse(Config, argv, description=__doc__.split("\n")[0], bool_values=False)
     codes = collections.Counter()
     texts = collections.Counter()
     t_plan, t_kin, t_act, t_act4 = [], [], [], []
@@ -59,8 +64,8 @@ def main(argv=None):
         env = readjax.envs.make(f"sort/{level}")
         sc = arm_scene.arm_scene(env)
         if planner is None:
-            planner = M.MotionPlanner(sc)
-            weld_model, weld_ids = M.weld_scene(planner.space)
+            planner = motion.MotionPlanner(sc)
+            weld_model, weld_ids = motion.weld_scene(planner.space)
         expert = jax.jit(env.expert)
         for seed in range(args.seeds):
             s = env.reset(jax.random.key(seed))
@@ -79,9 +84,9 @@ def main(argv=None):
                     vias += res.vias
                     checked += res.checked
                     for fn, times, errs, syms in (
-                            (lambda: M.execute_kinematic(planner.space, res, obj), t_kin, err_kin, sym_kin),
-                            (lambda: M.execute_actuated(weld_model, weld_ids, planner.space, res, obj), t_act, err_act, sym_act),
-                            (lambda: M.execute_actuated(weld_model, weld_ids, planner.space, res, obj, substeps=4),
+                            (lambda: motion.execute_kinematic(planner.space, res, obj), t_kin, err_kin, sym_kin),
+                            (lambda: motion.execute_actuated(weld_model, weld_ids, planner.space, res, obj), t_act, err_act, sym_act),
+                            (lambda: motion.execute_actuated(weld_model, weld_ids, planner.space, res, obj, substeps=4),
                              t_act4, err_act4, sym_act4)):
                         t0 = time.perf_counter()
                         qpos = fn()
@@ -114,11 +119,11 @@ def main(argv=None):
     rng = np.random.default_rng(0)
     Q = np.clip(planner.home()[None] + rng.normal(0, 0.3, (256, sp.nq_arms)), sp.lo, sp.hi)
     obj = np.asarray(readjax.envs.make("sort/sort1").reset(jax.random.key(0)).qpos, float)
-    hold = C.Holding.none(len(sp.agents))
+    hold = collision.Holding.none(len(sp.agents))
     t0 = time.perf_counter()
     a = planner.host.check_batch(Q, obj, hold)
     th = (time.perf_counter() - t0) / len(Q)
-    mj = C.MjxChecker(sp)
+    mj = collision.MjxChecker(sp)
     t0 = time.perf_counter()
     mj.check_batch(Q[:64], obj, hold)
     tc = time.perf_counter() - t0
@@ -134,4 +139,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    guard(main)
