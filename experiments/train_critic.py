@@ -15,6 +15,13 @@ policy's and the expert's by sample count (--mix llm:X,expert:Y, `readjax.critic
 --behavior llm is --mix llm:100,expert:0; the expert part is behaviour "expert", the paper's
 "optimal policy", --episodes episodes).
 
+--seeds K trains K critics (seeds --seed .. --seed+K-1: their own initialisation, batch order and
+held-out split, on one dataset) in one vmapped program (`readjax.critic.seeds`); each is written
+to OUT/seed_i/ as a single run's OUT/ is (critic.json, params, action_embeddings.npy,
+metrics.json), the mean and spread over seeds to OUT/seeds.json; `readjax.critic.load(OUT,
+seed=i)` loads one. With K=1 the run is the single-critic one. Several local devices are used
+through jax.sharding (`readjax.sharding`: episodes and batch rows, or the seeds, split over them).
+
 A stopped run started again with the same --out resumes where it stopped (the collected
 dataset is reused and training continues from the newest checkpoint); a finished one is left as
 it is. Every check that bad input can fail (flags, WANDB_MODE, the task, --data, a different
@@ -34,10 +41,10 @@ import jax
 
 import readjax.envs
 from experiments.evaluate import scan_episodes
-from readjax import compilation_cache
+from readjax import compilation_cache, sharding
 from readjax import wandb_log
 from readjax.config import arg, flag, guard, parse, validate
-from readjax.critic import agreement, llm_data, score, text_encoder
+from readjax.critic import agreement, llm_data, score, seeds as seeds_lib, text_encoder
 from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.collect import Behavior, CollectConfig, collect, reward_scale
 from readjax.critic.dataset import Dataset, DatasetError
@@ -78,6 +85,7 @@ class TrainCriticConfig:
     held_out: float = arg(TrainConfig.held_out, lo=0.0, hi=0.9, lo_open=True, help="the fraction of episodes kept out for MSE / R^2")
     fused: bool = TrainConfig.fused     # GPU: all heads' forward + backward in one Pallas kernel
     seed: int = arg(0, lo=0, help="the seed of collection, split and training")
+    seeds: int = arg(1, lo=1, hi=4096, help="critics trained in one vmapped program, seeds --seed .. --seed+K-1 on one dataset (OUT/seed_i, OUT/seeds.json)")
     agreement_states: int = arg(512, lo=1, help="states of the advantage-sign check against Monte-Carlo rollouts")
     agreement_rollouts: int = arg(32, lo=1, help="Monte-Carlo rollouts per state and action of that check")
     wandb_mode: WandbMode = "offline"   # $WANDB_MODE wins when set
@@ -134,6 +142,9 @@ def wandb_mode(cfg: TrainCriticConfig) -> str:
     return wandb_log.wandb_mode(cfg.wandb_mode)
 
 
+MISSING = {"seeds": 1}    # fields a config.json of a single-critic run leaves out (or that predate them)
+
+
 def _check_config(out: Path, config: dict, resumable: dict) -> None:
     """ConfigMismatch when `out` holds a run of another configuration (a resumable field differs)."""
     path = out / "config.json"
@@ -146,7 +157,7 @@ def _check_config(out: Path, config: dict, resumable: dict) -> None:
     except (OSError, ValueError) as e:
         raise ConfigMismatch(f"{path} cannot be read ({type(e).__name__}: {e}); it is not the config.json of a "
                              f"train_critic run: use another --out") from e
-    diff = {k: (old.get(k), v) for k, v in plain(resumable).items() if v != old.get(k)}
+    diff = {k: (old.get(k, MISSING.get(k)), v) for k, v in plain(resumable).items() if v != old.get(k, MISSING.get(k))}
     if diff:
         shown = "; ".join(f"{flag(k)} {a!r} there, {b!r} now" for k, (a, b) in diff.items())
         raise ConfigMismatch(f"{path} holds a run with another configuration ({shown}): use another --out, "
@@ -154,12 +165,19 @@ def _check_config(out: Path, config: dict, resumable: dict) -> None:
 
 
 def _finished(out: Path, cfg: TrainCriticConfig) -> dict | None:
-    """The metrics of a finished run in `out` (critic.json and metrics.json written, the newest
-    checkpoint at --steps), else None."""
-    if not ((out / "metrics.json").exists() and (out / "critic.json").exists() and (out / "checkpoints").is_dir()):
+    """The metrics (--seeds K: seeds.json) of a finished run in `out` (critic.json and metrics.json
+    written, the newest checkpoint at --steps), else None."""
+    if cfg.seeds > 1:     # --seeds K: seeds.json and every seed_i's critic.json and metrics.json
+        summary_file = out / seeds_lib.SUMMARY
+        files = [summary_file] + [seeds_lib.seed_dir(out, i) / name for i in range(cfg.seeds)
+                                  for name in ("metrics.json", "critic.json")]
+    else:
+        summary_file = out / "metrics.json"
+        files = [summary_file, out / "critic.json"]
+    if not (all(f.exists() for f in files) and (out / "checkpoints").is_dir()):
         return None
     try:
-        metrics = json.loads((out / "metrics.json").read_text())
+        metrics = json.loads(summary_file.read_text())
     except (OSError, ValueError):
         return None
     ckpt = TrainCheckpoints(out)
@@ -191,16 +209,19 @@ def main(argv: list[str] | None = None) -> dict:
     env = readjax.envs.make(cfg.task)
     out = Path(cfg.out)
     config = dataclasses.asdict(cfg)
+    if cfg.seeds == 1:
+        del config["seeds"]       # a single critic's config.json is what it was before --seeds
     # A stopped run may be continued for more steps only under a constant learning rate (a cosine
     # schedule is laid over the whole run).
     # out: a moved run resumes; the agreement check reads the critic, it does not change it.
     free = ("out", "progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused", "agreement_states",
             "agreement_rollouts")
     free += ("steps",) if cfg.lr_schedule == "constant" else ()
-    _check_config(out, config, {k: v for k, v in config.items() if k not in free})
+    _check_config(out, config, {k: v for k, v in dict(config, seeds=cfg.seeds).items() if k not in free})
     done = _finished(out, cfg)
     if done is not None:
-        print(f"the run in {out} is complete ({cfg.steps} steps; critic.json and metrics.json kept as they are); "
+        kept = "critic.json and metrics.json" if cfg.seeds == 1 else f"seed_0 .. seed_{cfg.seeds - 1} and seeds.json"
+        print(f"the run in {out} is complete ({cfg.steps} steps; {kept} kept as they are); "
               f"use another --out to train another critic")
         return done
     t0 = time.perf_counter()
@@ -322,25 +343,11 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, co
                             checkpoint_seconds=cfg.checkpoint_seconds, held_out=cfg.held_out, seed=cfg.seed,
                             fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
+    if cfg.seeds > 1:
+        return _train_seeds(cfg, env, out, data, table, run, coll, behavior, t0, train_cfg, model_cfg, rate)
     params, metrics = fit(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress)
 
-    meta = dict(score.task_config(env), gamma=cfg.gamma, model=dataclasses.asdict(model_cfg),
-                feature_dim=int(data.features.shape[1]), encoder=text_encoder.MODEL_NAME,
-                reward_scale=reward_scale(env), behavior=behavior)
-    score.save(out, params, table, meta)
-    critic = score.load(out, env)
-    check = agreement.sign_agreement(critic, coll, jax.random.key(cfg.seed + 7), cfg.agreement_states,
-                                     cfg.agreement_rollouts, progress=cfg.progress)
-    llm_policy = data.meta.get("parts", {}).get("llm", data.meta).get("llm_policy")
-    if llm_policy is not None:     # what the LLM policy's data cost: the paper's "tokens for training Q"
-        metrics.update(data_tokens=llm_policy["tokens"], llm_data=llm_policy)
-    if "mix" in data.meta:
-        metrics["data_mix"] = data.meta["mix"]
-    metrics.update(check, agreement_policy=coll.behavior, dataset_steps=len(data),
-                   dataset_episodes=data.meta.get("episodes"),
-                   paper_episodes=env.profile.paper_episodes.get(cfg.task),
-                   heads=[f"subset {h:0{env.n_agents}b}" for h in range(2 ** env.n_agents)],
-                   wall_seconds=time.perf_counter() - t0, device=jax.devices()[0].device_kind)
+    metrics = _save_and_check(cfg, env, out, data, table, params, metrics, coll, behavior, model_cfg, cfg.seed, t0)
     old = _previous_metrics(out)
     if metrics.get("final_loss") is None and old.get("train_steps") == metrics["train_steps"]:
         metrics["final_loss"] = old.get("final_loss")    # a rerun that trained no step keeps the run's loss
@@ -352,6 +359,64 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, co
           f"({metrics['pairs_with_sign']} of {metrics['pairs']} pairs have a sign)")
     print(f"wrote {out}/ (critic.json, params, checkpoints, config.json, metrics.json)")
     return metrics
+
+
+def _save_and_check(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, params, metrics: dict,
+                    coll: CollectConfig, behavior: str, model_cfg: ModelConfig, seed: int, t0: float) -> dict:
+    """Save the critic of `seed` into `out`, run its advantage-sign check, complete its metrics."""
+    meta = dict(score.task_config(env), gamma=cfg.gamma, model=dataclasses.asdict(model_cfg),
+                feature_dim=int(data.features.shape[1]), encoder=text_encoder.MODEL_NAME,
+                reward_scale=reward_scale(env), behavior=behavior)
+    score.save(out, params, table, meta)
+    critic = score.load(out, env)
+    check = agreement.sign_agreement(critic, coll, jax.random.key(seed + 7), cfg.agreement_states,
+                                     cfg.agreement_rollouts, progress=cfg.progress)
+    llm_policy = data.meta.get("parts", {}).get("llm", data.meta).get("llm_policy")
+    if llm_policy is not None:     # what the LLM policy's data cost: the paper's "tokens for training Q"
+        metrics.update(data_tokens=llm_policy["tokens"], llm_data=llm_policy)
+    if "mix" in data.meta:
+        metrics["data_mix"] = data.meta["mix"]
+    metrics.update(check, agreement_policy=coll.behavior, dataset_steps=len(data),
+                   dataset_episodes=data.meta.get("episodes"),
+                   paper_episodes=env.profile.paper_episodes.get(cfg.task),
+                   heads=[f"subset {h:0{env.n_agents}b}" for h in range(2 ** env.n_agents)],
+                   wall_seconds=time.perf_counter() - t0, device=jax.devices()[0].device_kind)
+    if sharding.size() > 1:      # written only where several devices ran it (one device: the files as before)
+        metrics["devices"] = sharding.size()
+    return metrics
+
+
+def _train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
+                 behavior: str, t0: float, train_cfg: TrainConfig, model_cfg: ModelConfig, rate) -> dict:
+    """--seeds K: the K critics in one program, each saved and checked into OUT/seed_i; OUT/seeds.json."""
+    values = seeds_lib.seed_values(cfg.seed, cfg.seeds)
+    log = (lambda d: run.log(d)) if run else None
+    params, metrics = seeds_lib.fit_seeds(data, table, model_cfg, train_cfg, values, out, log=log,
+                                          progress=cfg.progress)
+    for i, (p, m) in enumerate(zip(params, metrics)):
+        d = seeds_lib.seed_dir(out, i)
+        old = _previous_metrics(d)
+        m = _save_and_check(cfg, env, d, data, table, p, m, coll, behavior, model_cfg, values[i], t0)
+        if m.get("final_loss") is None and old.get("train_steps") == m["train_steps"]:
+            m["final_loss"] = old.get("final_loss")
+        save_json(d / "metrics.json", m)
+        metrics[i] = m
+        print(f"seed {values[i]} ({d}): held-out R^2 per head {[round(r, 3) for r in m['r2']]}, advantage-sign "
+              f"agreement {m['sign_agreement']} ({m['pairs_with_sign']} of {m['pairs']} pairs have a sign)")
+    summary = seeds_lib.summary(metrics, values)
+    summary.update(wall_seconds=time.perf_counter() - t0, device=jax.devices()[0].device_kind,
+                   devices=sharding.size())
+    save_json(out / seeds_lib.SUMMARY, summary)
+    if run:
+        run.summary.update({f"seeds/{k}_mean": v["mean"] for k, v in summary.items()
+                            if isinstance(v, dict) and isinstance(v.get("mean"), float)})
+        wandb_log.finish_critic(run, seeds_lib.seed_dir(out, 0), data, params[0], table, metrics[0], rate,
+                                cfg.held_out, values[0])
+    sa = summary.get("sign_agreement")
+    print(f"over {cfg.seeds} seeds: joint-head R^2 {summary['r2']['mean'][-1]:.3f} +- {summary['r2']['std'][-1]:.3f}"
+          + (f", sign agreement {sa['mean']:.3f} +- {sa['std']:.3f} (min {sa['min']:.3f})" if sa else ""))
+    print(f"wrote {out}/ (seed_0 .. seed_{cfg.seeds - 1}, seeds.json, checkpoints, config.json)")
+    return summary
 
 
 if __name__ == "__main__":

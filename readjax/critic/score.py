@@ -176,6 +176,9 @@ def read_meta(directory: str | os.PathLike) -> dict:
     """A critic directory's critic.json (task, its parameters and actions, gamma, model, features);
     CriticFileError naming the file when it is not valid JSON or lacks a field."""
     f = Path(directory).absolute() / "critic.json"
+    if not f.exists() and (f.parent / "seeds.json").exists():
+        raise FileNotFoundError(f"{f.parent} holds the critics of a --seeds run: load one with "
+                                f"readjax.critic.load(DIR, seed=i) or from {f.parent}/seed_i")
     if not f.exists():
         raise FileNotFoundError(f"{f.parent} holds no trained critic (critic.json is missing); "
                                 f"train one with: python -m experiments.train_critic --task TASK --out {directory}")
@@ -222,14 +225,20 @@ def check_table(table: np.ndarray, env: Task, path, directory) -> None:
         raise CriticFileError(f"{path} holds NaN or infinite embeddings; {_retrain(directory, env.name)}")
 
 
-def load(directory: str | os.PathLike, env: Task | None = None) -> Critic:
-    """`readjax.critic.load(DIR)` for a directory written by `python -m experiments.train_critic`.
+def load(directory: str | os.PathLike, env: Task | None = None, seed: int | None = None) -> Critic:
+    """`readjax.critic.load(DIR)` for a directory written by `python -m experiments.train_critic`;
+    `load(DIR, seed=i)` loads the i-th critic of a `--seeds K` run (DIR/seed_i, i in 0..K-1).
 
     With `env`, the critic scores that task object (the planner's own, so both share its compiled
     functions) after checking that it is the task the critic was trained on (CriticMismatch says
     which field differs: task, parameters, actions, agents, features, the embedding table's shape);
     without, the task is made from critic.json. A file that cannot be read (critic.json,
     action_embeddings.npy, params) is a CriticFileError naming it."""
+    if seed is not None:
+        directory = Path(directory) / f"seed_{int(seed)}"
+        if not directory.is_dir():
+            raise FileNotFoundError(f"{directory} does not exist: {directory.parent} holds no critic of seed index "
+                                    f"{seed} (a --seeds K run writes seed_0 .. seed_K-1)")
     d = Path(directory).absolute()
     meta = read_meta(directory)
     if env is None:

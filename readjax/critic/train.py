@@ -21,7 +21,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from readjax import jsonio
+from readjax import jsonio, sharding
 from readjax.critic import fused_heads, model
 from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.dataset import Dataset, DatasetError
@@ -76,21 +76,24 @@ def on_gpu() -> bool:
 
 
 def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainConfig,
-                     apply: Callable | None = None, fused: bool = False, interpret: bool = False) -> Callable:
+                     apply: Callable | None = None, fused: bool = False, interpret: bool = False,
+                     mesh=None) -> Callable:
     """jit(fn(state, steps)) -> (state, per-step mean loss over heads).
 
     By default every row's first-layer input and return, [features, one-hot actions, return], is
     built once here, so a step gathers one array and runs `model.heads_forward` on it. `apply`
     (params, features, actions, table, masks) -> (H, B) replaces that forward (benchmarks compare
     alternatives). `fused` computes the loss and gradients with the one-kernel forward + backward
-    of `fused_heads` instead of autodiff (GPUs; `interpret` runs that kernel on the CPU)."""
+    of `fused_heads` instead of autodiff (GPUs; `interpret` runs that kernel on the CPU). With a
+    `mesh` (`readjax.sharding.mesh()`: several local devices) the rows are replicated and each
+    batch's rows are split over the devices (data parallel; the state should be replicated)."""
     n = data["ret"].shape[0]
     if apply is None:
         arrays = jnp.concatenate([model.first_layer_input(data["features"], data["actions"], table),
                                   data["ret"][:, None]], 1)
 
         def batch(rows, idx):
-            r = rows[idx]
+            r = sharding.constrain_rows(rows[idx], None if fused else mesh)   # a Pallas call is not split
             return r[:, :-1], r[:, -1]
 
         def forward(params, x):
@@ -137,6 +140,8 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
     # and the compile time grows with the dataset (docs/benchmarks.md: "The H100, the one-GEMM first
     # layer and the fused kernel").
     jitted = jax.jit(chunk, static_argnums=2, donate_argnums=0)
+    if mesh is not None:
+        arrays = sharding.replicate(arrays, mesh)
     return lambda state, steps: jitted(state, arrays, steps)
 
 
@@ -244,10 +249,12 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
             ckpt.close()
             raise TrainingDiverged(f"{where} holds NaN or infinite parameters; train into a fresh --out")
     start = int(state.step)
+    mesh = sharding.mesh()       # None on one device: the program is the one-device one
+    state = sharding.replicate(state, mesh)
     # Not kept in a local: the chunk keeps only the rows it builds from these columns.
     run = make_train_chunk(tx, masks, jnp.asarray(table),
                            {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}, cfg,
-                           fused=cfg.fused, interpret=not on_gpu())
+                           fused=cfg.fused, interpret=not on_gpu(), mesh=mesh)
     bar = progress_bar("critic training", cfg.steps, unit="step", initial=start, enabled=progress)
     t0, losses = time.perf_counter(), []
     saved_step, saved_at = start, t0

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from readjax import sharding
 from readjax.envs.base import Task
 from readjax.envs.compiled import compiled, host_stepping
 
@@ -154,7 +155,8 @@ def runner(env: Task, policy: Policy, features: bool = True, states: bool = Fals
     if host_stepping(env):
         act = jax.jit(lambda k, s: (policy(k, s), env.features(s) if features else None))
         return lambda starts: _run_host(env, act, starts, features, states)
-    return jax.jit(lambda starts: _run_device(env, policy, starts, features, states))
+    # Several local devices: the episodes are split over them (readjax.sharding); one: this jit as is.
+    return sharding.over_rows(jax.jit(lambda starts: _run_device(env, policy, starts, features, states)))
 
 
 @struct.dataclass

@@ -1,0 +1,301 @@
+"""K critics in one jitted program, vmapped over the seed axis the way PureJaxRL vmaps `train`
+over seeds (issue 17, item 1; `train_critic --seeds K`). On the CPU the seeds run one after
+another inside the program by `lax.map` instead (`default_mode`: measured faster there); both
+are the same computation per seed.
+
+Seed i of a run with `--seed S` is the single-seed run with seed S + i on the same dataset: its
+own initialisation (`model.init_params(seed=S+i)`), its own batch order (`key(S+i+1)`) and its
+own held-out split (`Dataset.split(seed=S+i)`). The dataset's rows ([features, one-hot actions,
+return], as in `train.make_train_chunk`) are built once and shared by every seed; each seed
+holds the indices of its training rows (padded to the longest split) and its count, so a step
+draws `randint(0, n_i)` exactly as the single-seed program does over its own training rows and
+gathers the same rows. The train states are stacked along a leading seed axis (the step counter
+is shared), checkpointed as one state in OUT/checkpoints, and resume like a single run.
+
+`fit_seeds` returns every seed's params and metrics; experiments/train_critic.py writes them to
+OUT/seed_i/ and the spread over seeds to OUT/seeds.json.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from readjax import sharding
+from readjax.critic import model, train
+from readjax.critic.checkpoint import TrainCheckpoints
+from readjax.critic.dataset import Dataset, DatasetError
+from readjax.critic.train import (CheckpointError, TrainConfig, TrainState, TrainingDiverged, all_finite,
+                                  fused_loss_grads, save_json)
+from readjax.errors import UserError
+from readjax.progress import bar as progress_bar
+
+SUMMARY = "seeds.json"
+
+
+def default_mode() -> str:
+    """How the seeds share the program: "vmap" (batched; GPUs, where a step is bound by kernel count)
+    or "map" (`lax.map`: one seed after another inside the program; the CPU, where XLA's batched
+    matmuls ran the seeds 1.7x slower than one at a time: docs/critic.md). $READJAX_SEEDS_MODE
+    (vmap or map) overrides it, for benchmarks/critic_seeds.sh."""
+    mode = os.environ.get("READJAX_SEEDS_MODE", "")
+    if mode:
+        if mode not in ("vmap", "map"):
+            raise UserError(f"READJAX_SEEDS_MODE is {mode!r}; it is vmap or map (or unset: by backend)")
+        return mode
+    return "vmap" if train.on_gpu() else "map"
+# Vmap axes of a stacked TrainState: every leaf per seed but the shared step counter.
+STATE_AXES = TrainState(params=0, opt_state=0, key=0, step=None)
+
+
+def seed_dir(out, i: int) -> Path:
+    return Path(out) / f"seed_{i}"
+
+
+def seed_values(seed: int, k: int) -> list[int]:
+    """The seeds of a `--seed seed --seeds k` run: seed, seed + 1, ..., seed + k - 1."""
+    return [seed + i for i in range(k)]
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def unstack(tree, i: int):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: model.ModelConfig, cfg: TrainConfig,
+         seeds: list[int]):
+    """(tx, the stacked TrainState of `train.init` for every seed)."""
+    states = [train.init(n_agents, feature_dim, embed_dim, model_cfg, _with_seed(cfg, s)) for s in seeds]
+    tx = states[0][0]
+    stacked = _stack([s for _, s in states])
+    return tx, stacked.replace(step=jnp.zeros((), jnp.int32))
+
+
+def _with_seed(cfg: TrainConfig, seed: int) -> TrainConfig:
+    import dataclasses
+    return dataclasses.replace(cfg, seed=seed)
+
+
+def make_seeds_chunk(tx, masks, table, data: dict[str, jax.Array], train_rows: np.ndarray, n_train: np.ndarray,
+                     cfg: TrainConfig, fused: bool = False, interpret: bool = False,
+                     mesh=None, mode: str = "vmap") -> Callable:
+    """jit(fn(stacked state, steps)) -> (stacked state, (K, steps) per-step mean loss over heads).
+
+    `train_rows` (K, n_max): each seed's training rows of `data` in order (padded); `n_train` (K,):
+    how many are real. With a `mesh`, the seed axis is split over its devices when K is a multiple
+    of them, else every seed's batch rows are. `mode`: "vmap" or "map" (`default_mode`); the seed
+    axis split over a mesh is always vmapped. Both give each seed's single-seed run."""
+    if mode not in ("vmap", "map"):
+        raise ValueError(f"mode must be 'vmap' or 'map', got {mode!r}")
+    arrays = jnp.concatenate([model.first_layer_input(data["features"], data["actions"], table),
+                              data["ret"][:, None]], 1)
+    k = train_rows.shape[0]
+    split_seeds = mesh is not None and k % sharding.size(mesh) == 0
+    batch_mesh = None if split_seeds or fused else mesh      # a Pallas call is not split
+    mode = "vmap" if split_seeds else mode
+
+    def loss_fn(params, x, ret):
+        kernel = model.first_layer_kernel(params, table, masks)
+        per_head = jnp.mean((model.heads_forward(params, kernel, x) - ret[None]) ** 2, axis=1)
+        return per_head.sum(), per_head
+
+    def loss_grads(params, x, ret):
+        if fused:
+            return fused_loss_grads(params, x, ret, table, masks, interpret)
+        (_, per_head), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, x, ret)
+        return per_head, grads
+
+    def one_seed(state: TrainState, rows, mine, n, steps):
+        def one_step(state: TrainState, idx):
+            r = sharding.constrain_rows(rows[mine[idx]], batch_mesh)
+            per_head, grads = loss_grads(state.params, r[:, :-1], r[:, -1])
+            updates, opt_state = tx.update(grads, state.opt_state, state.params)
+            params = optax.apply_updates(state.params, updates)
+            return TrainState(params, opt_state, state.key, state.step + 1), per_head.mean()
+
+        key, kk = jax.random.split(state.key)       # as train.make_train_chunk: the chunk's indices up front
+        idx = jax.random.randint(kk, (steps, cfg.batch), 0, n)
+        unroll = cfg.unroll or (train.GPU_UNROLL if train.on_gpu() else train.CPU_UNROLL)
+        return jax.lax.scan(one_step, state.replace(key=key), idx, unroll=unroll)
+
+    def chunk(state, rows, mine, n, steps):
+        per_seed = functools.partial(one_seed, steps=steps)
+        if mode == "map":       # the seeds one after another inside the program (lax.map)
+            def body(x):
+                s, lo = per_seed(TrainState(x[0], x[1], x[2], state.step), rows, x[3], x[4])
+                return (s.params, s.opt_state, s.key), lo
+            (p, o, k), losses = jax.lax.map(body, (state.params, state.opt_state, state.key, mine, n))
+            return TrainState(p, o, k, state.step + steps), losses
+        return jax.vmap(per_seed, in_axes=(STATE_AXES, None, 0, 0), out_axes=(STATE_AXES, 0))(state, rows, mine, n)
+
+    jitted = jax.jit(chunk, static_argnums=4, donate_argnums=0)
+    put = sharding.shard_leading if split_seeds else sharding.replicate
+    mine = put(jnp.asarray(train_rows, jnp.int32), mesh) if mesh is not None else jnp.asarray(train_rows, jnp.int32)
+    n = put(jnp.asarray(n_train, jnp.int32), mesh) if mesh is not None else jnp.asarray(n_train, jnp.int32)
+    if mesh is not None:
+        arrays = sharding.replicate(arrays, mesh)
+
+    def run(state, steps):
+        return jitted(state, arrays, mine, n, steps)
+
+    run.mode = mode
+    run.place = (lambda state: _place(state, mesh, split_seeds)) if mesh is not None else (lambda state: state)
+    return run
+
+
+def _place(state: TrainState, mesh, split_seeds: bool) -> TrainState:
+    if not split_seeds:
+        return sharding.replicate(state, mesh)
+    params, opt_state, key = sharding.shard_leading((state.params, state.opt_state, state.key), mesh)
+    return TrainState(params, opt_state, key, sharding.replicate(state.step, mesh))
+
+
+def splits(data: Dataset, held_out: float, seeds: list[int]):
+    """[(training rows of `data`, held-out Dataset)] per seed: `Dataset.split(held_out, seed)`'s split."""
+    out = []
+    for s in seeds:
+        _, test = data.split(held_out, seed=s)
+        test_eps = np.unique(test.episode)
+        out.append((np.flatnonzero(~np.isin(data.episode, test_eps)), test))
+    return out
+
+
+def fit_seeds(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, seeds: list[int],
+              out, log: Callable[[dict], None] | None = None, progress: bool = True, mode: str | None = None):
+    """`train.fit` for every seed in `seeds` at once, in one vmapped program; checkpoints of the
+    stacked state go to `out`/checkpoints (a stopped run resumes from the newest).
+
+    Returns ([params per seed], [metrics per seed]); seed i's metrics are what `train.fit` reports
+    for its seed (held-out per-head MSE / R^2 on its own split, its final loss), plus the program's
+    seed count. Seed i's params equal `train.fit` with seed `seeds[i]` to float tolerance."""
+    out = Path(out)
+    n_agents = data.actions.shape[1] if np.ndim(data.actions) == 2 else -1
+    if n_agents != table.shape[0]:
+        raise DatasetError(f"{data.source or 'the dataset'}: actions of {n_agents} agents per row, the action "
+                           f"table has {table.shape[0]} agents")
+    data.validate(n_actions=[table.shape[1]] * n_agents).check_split(cfg.held_out)
+    parts = splits(data, cfg.held_out, seeds)
+    n_train = np.array([len(rows) for rows, _ in parts])
+    train_rows = np.zeros((len(seeds), n_train.max()), np.int32)
+    for i, (rows, _) in enumerate(parts):
+        train_rows[i, :len(rows)] = rows
+    masks = model.subset_masks(n_agents)
+    tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg, seeds)
+    ckpt = TrainCheckpoints(out)
+    if ckpt.latest() is not None:
+        where = out / "checkpoints" / str(ckpt.latest())
+        try:
+            state = ckpt.restore(state)
+        except Exception as e:
+            ckpt.close()
+            raise CheckpointError(f"{where} cannot be restored ({type(e).__name__}: {' '.join(str(e).split())[:300]}); "
+                                  f"delete it to resume from an earlier one, or train into a fresh --out") from e
+        if not bool(all_finite(state.params)):
+            ckpt.close()
+            raise TrainingDiverged(f"{where} holds NaN or infinite parameters; train into a fresh --out")
+    start = int(state.step)
+    run = make_seeds_chunk(tx, masks, jnp.asarray(table),
+                           {k: jnp.asarray(getattr(data, k)) for k in ("features", "actions", "ret")},
+                           train_rows, n_train, cfg, fused=cfg.fused, interpret=not train.on_gpu(),
+                           mesh=sharding.mesh(), mode=mode or default_mode())
+    state = run.place(state)
+    bar = progress_bar(f"critic training ({len(seeds)} seeds)", cfg.steps, unit="step", initial=start,
+                       enabled=progress)
+    t0, losses = time.perf_counter(), []
+    saved_step, saved_at = start, t0
+    diverged = False
+
+    def save(state):
+        ckpt.save(state)
+        save_json(out / train.PROGRESS, {"step": int(state.step), "loss": losses[-1] if losses else None})
+
+    try:
+        while int(state.step) < cfg.steps:
+            first = int(state.step)
+            steps = min(cfg.chunk, cfg.steps - first)
+            state, chunk_losses = run(state, steps)
+            chunk_losses = np.asarray(chunk_losses)
+            for i, s in enumerate(seeds):
+                error = train._diverged(chunk_losses[i], unstack(state.params, i), first,
+                                        _with_seed(cfg, s), data, saved_step, out)
+                if error is not None:
+                    diverged = True
+                    raise TrainingDiverged(f"seed {s}: {error}")
+            loss = [float(np.mean(c[-min(steps, 1000):])) for c in chunk_losses]
+            losses.append(loss)
+            if time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps:
+                save(state)
+                saved_step, saved_at = int(state.step), time.perf_counter()
+            bar.update(steps)
+            bar.set_postfix(loss=f"{np.mean(loss):.4g}")
+            if log:
+                log({"train/loss": float(np.mean(loss)), "train/step": int(state.step),
+                     **{f"train/loss_seed_{s}": v for s, v in zip(seeds, loss)}})
+    finally:
+        try:
+            if not diverged and int(state.step) > saved_step:
+                save(state)
+        except Exception as e:
+            print(f"critic: could not checkpoint step {saved_step}+ on stopping ({type(e).__name__}); "
+                  f"the run resumes from step {saved_step}")
+        bar.close()
+        ckpt.close()
+    train_seconds = time.perf_counter() - t0
+    final = losses[-1] if losses else _read_losses(out, int(state.step), len(seeds))
+    params = [jax.device_get(unstack(state.params, i)) for i in range(len(seeds))]
+    metrics = []
+    for i, (p, (_, test)) in enumerate(zip(params, parts)):
+        m = train.evaluate(p, masks, jnp.asarray(table), test)
+        m.update(train_steps=int(state.step), resumed_from=start, train_seconds=train_seconds,
+                 steps_per_second=(int(state.step) - start) / train_seconds if train_seconds > 0 else None,
+                 final_loss=None if final is None else final[i], train_size=int(n_train[i]),
+                 held_out_size=len(test), seed=seeds[i], seeds_in_program=len(seeds), seeds_mode=run.mode)
+        metrics.append(m)
+    return params, metrics
+
+
+def _read_losses(out: Path, step: int, k: int) -> list[float] | None:
+    import json
+    try:
+        p = json.loads((out / train.PROGRESS).read_text())
+        loss = p["loss"]
+        return [float(x) for x in loss] if int(p["step"]) == step and isinstance(loss, list) and len(loss) == k else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+# Metrics summarised over seeds in OUT/seeds.json (lists are per head).
+SUMMARISED = ("r2", "mse", "sign_agreement", "critic_vs_mc_correlation", "pairs_with_sign", "final_loss",
+              "mc_advantage_abs_mean")
+
+
+def summary(metrics: list[dict], seeds: list[int]) -> dict:
+    """Mean, standard deviation (ddof 0), min and max over seeds of each metric in SUMMARISED (per
+    head for the per-head lists); a metric that is None for a seed is summarised over the others."""
+    out = {"seeds": list(seeds), "n_seeds": len(seeds), "dirs": [f"seed_{i}" for i in range(len(seeds))]}
+    for name in SUMMARISED:
+        values = [m.get(name) for m in metrics]
+        if all(v is None for v in values):
+            continue
+        if isinstance(next(v for v in values if v is not None), list):
+            arr = np.array([v for v in values if v is not None], float)       # (seeds, heads)
+            out[name] = {"mean": arr.mean(0).tolist(), "std": arr.std(0).tolist(), "min": arr.min(0).tolist(),
+                         "max": arr.max(0).tolist(), "per_seed": arr.tolist()}
+        else:
+            arr = np.array([v for v in values if v is not None], float)
+            out[name] = {"mean": float(arr.mean()), "std": float(arr.std()), "min": float(arr.min()),
+                         "max": float(arr.max()), "per_seed": [None if v is None else float(v) for v in values]}
+    for k in ("train_steps", "train_seconds", "steps_per_second", "seeds_mode"):
+        out[k] = metrics[0].get(k)
+    return out
