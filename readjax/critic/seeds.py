@@ -193,17 +193,7 @@ def fit_seeds(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cf
     masks = model.subset_masks(n_agents)
     tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg, seeds)
     ckpt = TrainCheckpoints(out)
-    if ckpt.latest() is not None:
-        where = out / "checkpoints" / str(ckpt.latest())
-        try:
-            state = ckpt.restore(state)
-        except Exception as e:
-            ckpt.close()
-            raise CheckpointError(f"{where} cannot be restored ({type(e).__name__}: {' '.join(str(e).split())[:300]}); "
-                                  f"delete it to resume from an earlier one, or train into a fresh --out") from e
-        if not bool(all_finite(state.params)):
-            ckpt.close()
-            raise TrainingDiverged(f"{where} holds NaN or infinite parameters; train into a fresh --out")
+    state = train.resume(ckpt, state, out)
     start = int(state.step)
     run = make_seeds_chunk(tx, masks, jnp.asarray(table),
                            {k: jnp.asarray(getattr(data, k)) for k in ("features", "actions", "ret")},

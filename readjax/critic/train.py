@@ -218,6 +218,24 @@ def _read_progress(out: Path, step: int) -> float | None:
         return None
 
 
+def resume(ckpt: TrainCheckpoints, state, out: Path):
+    """`state` from the newest checkpoint in OUT/checkpoints when there is one (else as given); a
+    checkpoint that cannot be read or holds non-finite parameters is a clear error."""
+    if ckpt.latest() is None:
+        return state
+    where = out / "checkpoints" / str(ckpt.latest())
+    try:
+        state = ckpt.restore(state)
+    except Exception as e:
+        ckpt.close()
+        raise CheckpointError(f"{where} cannot be restored ({type(e).__name__}: {' '.join(str(e).split())[:300]}); "
+                              f"delete it to resume from an earlier one, or train into a fresh --out") from e
+    if not bool(all_finite(state.params)):
+        ckpt.close()
+        raise TrainingDiverged(f"{where} holds NaN or infinite parameters; train into a fresh --out")
+    return state
+
+
 def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, out: str | os.PathLike,
         log: Callable[[dict], None] | None = None, progress: bool = True):
     """Train on `data` (split by episode), checkpointing into `out`; resumes a stopped run.
@@ -237,17 +255,7 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
     masks = model.subset_masks(n_agents)
     tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg)
     ckpt = TrainCheckpoints(out)
-    if ckpt.latest() is not None:
-        where = out / "checkpoints" / str(ckpt.latest())
-        try:
-            state = ckpt.restore(state)
-        except Exception as e:
-            ckpt.close()
-            raise CheckpointError(f"{where} cannot be restored ({type(e).__name__}: {' '.join(str(e).split())[:300]}); "
-                                  f"delete it to resume from an earlier one, or train into a fresh --out") from e
-        if not bool(all_finite(state.params)):
-            ckpt.close()
-            raise TrainingDiverged(f"{where} holds NaN or infinite parameters; train into a fresh --out")
+    state = resume(ckpt, state, out)
     start = int(state.step)
     mesh = sharding.mesh()       # None on one device: the program is the one-device one
     state = sharding.replicate(state, mesh)
