@@ -4,19 +4,19 @@
 #   bash benchmarks/critic_seeds.sh [OUT]     (default outputs/seeds_bench)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-export WANDB_MODE=disabled
+export WANDB_MODE=disabled READJAX_COMPILATION_CACHE=off   # every process compiles: no run profits from an earlier one
 B=${1:-outputs/seeds_bench}
 PY=${PY:-.venv/bin/python}
 S="--task overcooked/cramped_room --steps 3000 --batch 64 --agreement-states 32 --agreement-rollouts 4 --progress false"
 rm -rf "$B" && mkdir -p "$B"
 $PY -m experiments.train_critic $S --episodes 1000 --out "$B/data" --steps 1 > "$B/data.log" 2>&1
 D=$B/data/dataset.npz
-wall() { local t0; t0=$(date +%s.%N); "$@"; echo "$(date +%s.%N) - $t0" | bc; }
+wall() { local log=$1 t0; shift; t0=$(date +%s.%N); "$@" > "$log" 2>&1; echo "$(date +%s.%N) - $t0" | bc; }
 uptime
 for mode in map vmap; do
-  echo "--seeds 4, $mode: $(wall env READJAX_SEEDS_MODE=$mode $PY -m experiments.train_critic $S --data "$D" --seeds 4 --out "$B/$mode" > "$B/$mode.log" 2>&1) s wall"
+  echo "--seeds 4, $mode: $(wall "$B/$mode.log" env READJAX_SEEDS_MODE=$mode $PY -m experiments.train_critic $S --data "$D" --seeds 4 --out "$B/$mode") s wall"
 done
-echo "4 sequential: $(wall bash -c "for i in 0 1 2 3; do $PY -m experiments.train_critic $S --data $D --seed \$i --out $B/seq_\$i > $B/seq_\$i.log 2>&1; done") s wall"
+echo "4 sequential: $(wall "$B/seq.log" bash -c "for i in 0 1 2 3; do $PY -m experiments.train_critic $S --data $D --seed \$i --out $B/seq_\$i; done") s wall"
 uptime
 $PY - "$B" <<'PY'
 import json, sys
