@@ -119,14 +119,16 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_llama_server(model_path: str, timeout: float = 120.0):
-    """llama-cpp-python's OpenAI-compatible server on 127.0.0.1; returns (process, base_url)."""
+def start_llama_server(model_path: str, timeout: float = 120.0, threads: int | None = None):
+    """llama-cpp-python's OpenAI-compatible server on 127.0.0.1; returns (process, base_url).
+    `threads`: llama.cpp's --n_threads and --n_threads_batch (None: the server's defaults)."""
     import tempfile
     port = free_port()
     log = tempfile.NamedTemporaryFile(prefix="llama_server_", suffix=".log", delete=False)
     # The server logs a lot: to a file, never a pipe nobody reads (a full pipe blocks it).
     proc = subprocess.Popen([sys.executable, "-m", "llama_cpp.server", "--model", model_path, "--host", "127.0.0.1",
-                             "--port", str(port), "--n_ctx", "4096", "--model_alias", "smollm2"],
+                             "--port", str(port), "--n_ctx", "4096", "--model_alias", "smollm2",
+                             *([] if threads is None else ["--n_threads", str(threads), "--n_threads_batch", str(threads)])],
                             stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     t0 = time.time()
