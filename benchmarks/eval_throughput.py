@@ -6,7 +6,8 @@ episodes per minute against a real OpenAI-compatible server at N episodes in fli
 
 `host`: the SIMULATED noisy oracle (eps 0.3, its answers take ~0 s) drives each (task, method) for
 `episodes` episodes after one warm-up episode (compiles); the loop's cost per query is the
-episodes' wall seconds over their queries (prompt building, parsing, critic scoring, verification,
+episodes' wall seconds (and the process's CPU seconds, less sensitive to a shared machine's
+load) over their queries (prompt building, parsing, critic scoring, verification,
 stepping, and the oracle's own expert call). ReAd's critic is an untrained one (initial
 parameters: scoring costs the same as with a trained critic, only which proposals pass differs).
 
@@ -83,28 +84,32 @@ def host(cfg: Config) -> list[dict]:
                 return episode.run_episode(env, planner, seed)
             one(10_000)                                         # warm-up: compiles
             prof = cProfile.Profile() if cfg.profile else None
-            walls, nqs = [], []
+            walls, cpus, nqs = [], [], []
             for seed in range(cfg.episodes):
                 if prof:
                     prof.enable()
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 ep = one(seed)
                 walls.append(time.perf_counter() - t0)
+                cpus.append(time.process_time() - c0)
                 if prof:
                     prof.disable()
                 nqs.append(ep["nq"])
             row = {"task": task, "method": method, "episodes": cfg.episodes, "queries": sum(nqs),
                    "ms_per_query": round(1000 * sum(walls) / max(1, sum(nqs)), 2),
-                   "median_ms_per_query": round(1000 * statistics.median(w / max(1, n) for w, n in zip(walls, nqs)), 2)}
+                   "median_ms_per_query": round(1000 * statistics.median(w / max(1, n) for w, n in zip(walls, nqs)), 2),
+                   "cpu_ms_per_query": round(1000 * sum(cpus) / max(1, sum(nqs)), 2)}
             rows.append(row)
             print(row, flush=True)
             if prof:
                 pstats.Stats(prof, stream=sys.stdout).sort_stats("tottime").print_stats(12)
             _write(cfg, rows)
-    print("\n| task | method | queries | ms per query (all) | median ms per query (per episode) |")
-    print("|---|---|---|---|---|")
+    print("\n| task | method | queries | wall ms per query (all) | median wall ms per query (per episode) | "
+          "CPU ms per query (all) |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['task']} | {r['method']} | {r['queries']} | {r['ms_per_query']} | {r['median_ms_per_query']} |")
+        print(f"| {r['task']} | {r['method']} | {r['queries']} | {r['ms_per_query']} | {r['median_ms_per_query']} "
+              f"| {r['cpu_ms_per_query']} |")
     return rows
 
 

@@ -16,10 +16,12 @@
 # Run on the device, logging to $OUT as it goes:
 #   bash benchmarks/gpu_pending.sh compile      (carry .wheels-gpu)
 #   bash benchmarks/gpu_pending.sh critics      (carry .wheels-gpu and outputs/gpu/in)
+#   bash benchmarks/gpu_pending.sh physics      (carry .wheels-gpu: issue 17 item 6, the three
+#                                                tabletop families' MJX transitions/s)
 # A critics call cut at the time limit still returns $OUT/root: carry it back as outputs/gpu/in and
 # call again; finished critics are kept (train_critic and calibrate resume), the rest go on.
 set -uo pipefail
-part=${1:?compile or critics}
+part=${1:?compile, critics or physics}
 python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext .wheels-gpu/*.whl > "$OUT/pip.log" 2>&1
 export WANDB_MODE=disabled MUJOCO_GL=disable
 nvidia-smi --query-gpu=name,memory.used --format=csv | tee "$OUT/gpu.txt"
@@ -33,6 +35,11 @@ if [ "$part" = compile ]; then
       echo "$tree$i rc=$? $(date -u)"
     done
   done
+elif [ "$part" = physics ]; then
+  (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 benchmarks/rocobench_throughput.py \
+     --tasks sort/sort4,sweep/Y3_G3,sandwich/recipe4 --batches 1024,4096,16384 --host-steps 20 \
+     --json "$OUT/physics.json" > "$OUT/physics.log" 2>&1)
+  echo "physics rc=$? $(date -u)"
 else
   cp -r outputs/gpu/in "$OUT/root"
   export READJAX_CACHE="$OUT/root/cache"

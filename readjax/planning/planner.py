@@ -240,7 +240,10 @@ class Planner:
         count = getattr(self.llm, "count_tokens", None)
         if count is None:
             return prompts.estimate_tokens(text)
-        return count([{"role": "user", "content": text}]) - count([{"role": "user", "content": ""}])
+        empty = vars(self).get("_empty_message_tokens")
+        if empty is None:      # the chat template's own tokens, counted once per planner
+            empty = self._empty_message_tokens = count([{"role": "user", "content": ""}])
+        return count([{"role": "user", "content": text}]) - empty
 
     def ask(self, log: list[Query], messages: list[Message], output: OutputFormat | None, state, t: int,
             agent: int | None = None, kind: str = "plan") -> Query:
