@@ -173,9 +173,8 @@ def _expert_targets(name, seed=0):
 @pytest.mark.parametrize("name", ["sort/sort4", "sort/sort5", "sweep/Y1_G2", "sandwich/recipe2"])
 def test_ik_reaches_the_experts_targets(name):
     """Gripper pointing down at every point the expert moves an end-effector to (host IK, the same
-    solver). Make Sandwich's UR5e (Chad, RoCo's placement) cannot reach its far row of foods
-    (y = 0.2, 0.9 m from its base) pointing straight down: recorded here, left to issue 16's expert
-    item (docs/arms.md)."""
+    solver). Make Sandwich's UR5e (Chad) reaches its far row of foods (y = 0.2) because it stands
+    0.1 m closer than RoCo's placement (`scene.SHIFTS`; at RoCo's it could not: docs/arms.md)."""
     env, targets = _expert_targets(name)
     sc = arm_scene.arm_scene(env)
     rng = np.random.default_rng(0)
@@ -184,8 +183,4 @@ def test_ik_reaches_the_experts_targets(name):
         host, reach = IK.make_ik(arm, host=True), IK.reach_of(arm)
         assert all(bool(reach.ok(p, np)) for p in pts)
         ok = np.array([host.solve(rng, arm.home, p, IK.down_quat(0.0)).success for p in pts])
-        if name.startswith("sandwich") and arm.kind is models.UR5E:
-            far = np.array([p[1] > 0.15 for p in pts])
-            assert ok[~far].all() and not ok[far].all()
-        else:
-            assert ok.mean() >= 0.99, (name, arm.agent, ok.mean())
+        assert ok.mean() >= 0.99, (name, arm.agent, ok.mean())

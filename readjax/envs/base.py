@@ -15,6 +15,11 @@ from typing import Any, Mapping, Optional, Protocol, runtime_checkable
 
 import numpy as np
 
+# RoCo's line before a plan whose motion failed (its prompting/dialog_prompter.py): a task with a
+# host-side motion check (`motion_feedback`, e.g. the tabletop tasks made with arms=True) starts its
+# feedback lines with it, and the prompts put it where "Your previous plan:" would be.
+MOTION_FAILED = "Plans below failed to execute, improve them to avoid collision and smoothly reach the targets:"
+
 
 @dataclasses.dataclass(frozen=True)
 class TaskProfile:

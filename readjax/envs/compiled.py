@@ -17,8 +17,10 @@ from readjax.envs.base import HostSteppedTask, Task
 def host_stepping(env: Task) -> bool:
     """Whether one environment of `env` steps on the host (`step_host`, C MuJoCo) rather than
     through the jitted `step`: on a CPU, for tasks that have a host simulator (C MuJoCo for one
-    environment is faster there than MJX, and needs no MJX compile; docs/benchmarks.md)."""
-    return jax.default_backend() == "cpu" and isinstance(env, HostSteppedTask)
+    environment is faster there than MJX, and needs no MJX compile; docs/benchmarks.md); on any
+    backend for a task whose check runs on the host (a tabletop task made with arms=True)."""
+    host_check = bool(getattr(getattr(env, "params", None), "arms", False))
+    return isinstance(env, HostSteppedTask) and (jax.default_backend() == "cpu" or host_check)
 
 
 class CompiledTask:

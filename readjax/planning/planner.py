@@ -267,13 +267,17 @@ class Planner:
             return None, prompts.parse_feedback(str(e))
 
     def violations(self, state, joint_action, agents=None) -> list[str]:
-        """RoCo-style physical feedback lines for the actions that would fail (empty when fine)."""
+        """RoCo-style physical feedback lines for the actions that would fail (empty when fine): the
+        task's rules, then, where they pass, a task's own host-side check (`motion_feedback`: the
+        arms' motion planning of a tabletop task made with arms=True), in RoCo's order."""
         v = np.asarray(self._verify(state, np.asarray(joint_action, np.int32)))
         if agents is not None:
             only = np.zeros(v.shape, bool)
             only[list(agents)] = True
             v = np.where(only, v, 0)
-        return self.env.violation_text(v, joint_action)
+        lines = self.env.violation_text(v, joint_action)
+        motion = getattr(self.env, "motion_feedback", None)
+        return lines if lines or motion is None else motion(state, joint_action, agents)
 
     def wait(self) -> np.ndarray:
         return np.full(self.env.n_agents, self.env.wait_action, np.int32)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable
 
-from readjax.envs.base import Task
+from readjax.envs.base import MOTION_FAILED, Task
 from readjax.planning.llm.base import OutputFormat
 
 # Vocabularies larger than this are described by their verb patterns and object names: listing
@@ -150,7 +150,12 @@ def accepted_dialog(who: str, response: str, evaluation: str | None = None, limi
 
 
 def physical_feedback(lines: list[str], previous: str) -> str:
-    return ("[Environment Feedback]:\nYour previous plan:\n" + previous.strip() + "\n"
+    """RoCo's environment feedback on a plan. Lines that start with RoCo's line for a failed arm
+    motion (`MOTION_FAILED`, tasks made with arms=True) put it before the plan, as RoCo does."""
+    head = "Your previous plan:"
+    if lines and lines[0] == MOTION_FAILED:
+        head, lines = lines[0], lines[1:]
+    return ("[Environment Feedback]:\n" + head + "\n" + previous.strip() + "\n"
             + "\n".join(lines) + "\nRe-plan: change the failing actions.")
 
 

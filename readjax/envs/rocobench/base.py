@@ -10,12 +10,20 @@ increase) and whether it is done (`solved`). `step` ties them together:
 
 A joint action that fails verification is not simulated (RoCo's physical verification):
 the state comes back unchanged and `info["violations"]` says why.
+
+With `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`; Sort and Sandwich) a joint action
+that passes the rules is also planned with the robot arms on the host (`arms/verify.py`): one
+whose motion fails (out of reach, IK, collision: the `ARM_*` codes) is not simulated either, and
+the state carries the arms' configuration (`RocoState.arm_q`) the last executed motion left. The
+objects still move by the scripted mocap motion (docs/arms.md, "The arms in the tasks"); `step`
+under jit is then refused: such a task steps with `step_host`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import re
+import threading
 import time
 from typing import Any
 
@@ -32,13 +40,16 @@ from readjax.envs.rocobench import render as rendering
 
 mujoco = rendering.import_mujoco()
 
-# Violation codes of `verify`, one per agent.
+# Violation codes of `verify`, one per agent; the ARM_* codes come from the arms' motion planning
+# (`arms=True`, host side), the others from the task's rules.
 (OK, CANNOT_DO, UNREACHABLE, COLLISION, NOT_HOLDING, HANDS_FULL, TWO_PUTS, TARGET_PANEL, OCCUPIED,
- ALREADY_DONE, TOOLS_NOT_AT_CUBE, MUST_WAIT, NOTHING_TO_DUMP) = range(13)
+ ALREADY_DONE, TOOLS_NOT_AT_CUBE, MUST_WAIT, NOTHING_TO_DUMP, ARM_OUT_OF_REACH, ARM_IK_FAILED,
+ ARM_COLLISION) = range(16)
 VIOLATION_NAMES = ("ok", "cannot_do", "unreachable", "collision", "not_holding", "hands_full", "two_puts",
                    "target_panel", "occupied", "already_done", "tools_not_at_cube", "must_wait",
-                   "nothing_to_dump")
+                   "nothing_to_dump", "arm_out_of_reach", "arm_ik_failed", "arm_collision")
 WAIT = 0   # action id 0 is WAIT for every robot of every task
+_ARMS_LOCK = threading.Lock()
 
 
 @struct.dataclass
@@ -48,11 +59,13 @@ class RocoState:
     mocap: jax.Array     # (n_robots, 3) end-effector positions
     eq: jax.Array        # (n_welds,) bool: which weld constraints are active (grasps, dustpan contents)
     time: jax.Array      # () int32 high-level steps taken
+    arm_q: Any = None    # (nq_arms,) the arms' joints (arms=True only; None: no arms, no leaves)
 
 
 @dataclasses.dataclass(frozen=True)
 class RocoParams:
     horizon: int = 15     # the paper's step limit on DV-RoCoBench
+    arms: bool = False    # verify joint actions with the robot arms' motion planning (host side)
 
 
 class RocoEnv:
@@ -71,6 +84,18 @@ class RocoEnv:
         self._mjx = None
         self._host = None
         self._lookup = {_norm(a): i for i, a in enumerate(actions)}
+        self._arms = None
+
+    @property
+    def arms(self):
+        """The arms' verifier (`arms/verify.py`) of a task made with arms=True, built on first use
+        (after the subclass has set up its task); None without arms."""
+        if self.params.arms and self._arms is None:
+            with _ARMS_LOCK:
+                if self._arms is None:
+                    from readjax.envs.rocobench.arms.verify import ArmVerifier
+                    self._arms = ArmVerifier(self)
+        return self._arms
 
     # ------------------------------------------------------------------ contract
     @property
@@ -108,7 +133,8 @@ class RocoEnv:
         qpos = jnp.concatenate([xyz, jnp.tile(jnp.array([1.0, 0, 0, 0]), (n, 1))], -1).reshape(-1)
         return RocoState(qpos=qpos.astype(jnp.float32), qvel=jnp.zeros(6 * n, jnp.float32),
                          mocap=jnp.asarray(mocap, jnp.float32), eq=jnp.asarray(eq, bool),
-                         time=jnp.zeros((), jnp.int32))
+                         time=jnp.zeros((), jnp.int32),
+                         arm_q=None if self.arms is None else jnp.asarray(self.arms.rest_q, jnp.float32))
 
     def verify(self, state: RocoState, joint_action) -> jax.Array:
         """(n_agents,) violation codes (OK when the action can run)."""
@@ -116,6 +142,9 @@ class RocoEnv:
 
     def step(self, state: RocoState, joint_action):
         """Returns (state, reward, done, info) with info = success, violations (per agent)."""
+        if self.arms is not None:
+            raise NotImplementedError(f"{self.name} with arms=True verifies motions on the host: step it with "
+                                      "step_host (readjax.envs.compiled.host_stepping does on a CPU)")
         a = jnp.asarray(joint_action, jnp.int32)
         sym, violations, run, mocap, eq = self._plan(state, a)
         qpos, qvel = self.physics.run(state.qpos, state.qvel, mocap, eq)
@@ -125,12 +154,19 @@ class RocoEnv:
                   timings: dict | None = None):
         """`step` for one environment with the physics in C MuJoCo (same motion, same rules).
         With `frames` (a list), a rendered image of every `frame_every`-th substep is appended; with
-        `timings` (a dict), the seconds spent in the C substeps are added to its "physics_s"."""
+        `timings` (a dict), the seconds spent in the C substeps are added to its "physics_s".
+        With arms, a rule-legal joint action runs only when the arms' motion plans (its ARM_* codes
+        otherwise), and the new state's `arm_q` is where the planned path ends."""
         if self._host is None:
-            self._host = (physics.HostPhysics(self.mj_model), jax.jit(self._plan), jax.jit(self._finish))
+            last = lambda state, sym, v, run, qpos, qvel, mocap, eq: self._finish(state, sym, v, run, qpos, qvel,
+                                                                                  mocap[-1], eq[-1])
+            self._host = (physics.HostPhysics(self.mj_model), jax.jit(self._plan), jax.jit(last))
         host, plan, finish = self._host
         a = jnp.asarray(joint_action, jnp.int32)
         sym, violations, run, mocap, eq = plan(state, a)
+        arm = self.arms.plan(state, a) if self.arms is not None and bool(run) else None
+        if arm is not None and not arm.ok:
+            violations, run = jnp.asarray(self.arms.codes(arm)), jnp.asarray(False)
         if bool(run):
             record = None
             if frames is not None:
@@ -141,7 +177,10 @@ class RocoEnv:
                 timings["physics_s"] = timings.get("physics_s", 0.0) + time.perf_counter() - t0
         else:
             qpos, qvel = state.qpos, state.qvel
-        return finish(state, sym, violations, run, jnp.asarray(qpos), jnp.asarray(qvel), mocap[-1], eq[-1])
+        new, reward, done, info = finish(state, sym, violations, run, qpos, qvel, mocap, eq)
+        if arm is not None and arm.ok:
+            new = new.replace(arm_q=jnp.asarray(arm.path[-1], jnp.float32))
+        return new, reward, done, info
 
     def _plan(self, state, a):
         sym = self.symbolic(state)
@@ -151,7 +190,7 @@ class RocoEnv:
         return sym, violations, run, mocap, eq
 
     def _finish(self, state, sym, violations, run, qpos, qvel, mocap, eq):
-        moved = RocoState(qpos=qpos, qvel=qvel, mocap=mocap, eq=eq, time=state.time)
+        moved = state.replace(qpos=qpos, qvel=qvel, mocap=mocap, eq=eq)
         new = jax.tree.map(lambda x, y: jnp.where(run, x, y), moved, state)
         new = new.replace(time=state.time + 1)
         sym2 = self.symbolic(new)
@@ -170,6 +209,30 @@ class RocoEnv:
     # ------------------------------------------------------------------ helpers for tasks
     def object_xyz(self, state: RocoState) -> jax.Array:
         return state.qpos.reshape(len(self.spec.objects), 7)[:, :3]
+
+    def symbolic_host(self, state: RocoState):
+        """`symbolic(state)` as numpy arrays, through one jitted call: the text functions run on the
+        host once per prompt, and `symbolic` run op by op there was most of the planning loop's own
+        cost (benchmarks/eval_throughput.py --part host)."""
+        fn = vars(self).get("_symbolic_jit")
+        if fn is None:
+            fn = vars(self)["_symbolic_jit"] = jax.jit(self.symbolic)
+        return jax.device_get(fn(state))
+
+    def motion_feedback(self, state: RocoState, joint_action, agents=None) -> list[str]:
+        """RoCo's lines for a rule-legal joint action whose arm motion fails (host code; [] without
+        arms, or when it plans); with `agents`, only failures involving them (`ArmVerifier.feedback`)."""
+        return [] if self.arms is None else self.arms.feedback(state, joint_action, agents)
+
+    def arm_rest(self) -> np.ndarray | None:
+        """(n_agents, 3) where each arm's tool rests, pointing down: at the start and after each
+        release. None: the arm's own home pose (Sort). Sandwich overrides it."""
+        return None
+
+    def arm_put_on(self, sym, a) -> jax.Array:
+        """(n_agents,) the object each agent puts what it holds on (-1: none, the table or a panel):
+        the arms' collision check allows that pair. Sandwich's PUT on a food overrides it."""
+        return jnp.full(len(self.agents), -1, jnp.int32)
 
     # ------------------------------------------------------------------ task hooks
     def sample_start(self, key): raise NotImplementedError

@@ -211,6 +211,20 @@ class MakeSandwich(base.RocoEnv):
             codes.append(jnp.where(is_pick, vp, jnp.where(is_put, vt, base.OK)))
         return jnp.stack(codes).astype(jnp.int32)
 
+    def arm_rest(self):
+        """The end-effectors' home points over each robot's own side: the arms' homes (0.5 m in
+        front of each base) lie over the other robot's side (Chad's base is at x = -0.1, Dave's at
+        x = 0.2), where resting there collides with the other arm at work."""
+        return np.asarray(self._home, float)
+
+    def arm_put_on(self, sym, a):
+        """The food a PUT puts the held food on (its arm may touch it), -1 for the board or table."""
+        out = []
+        for r in range(2):
+            _, is_put, _, t = self._decode(a[r])
+            out.append(jnp.where(is_put & (t >= 0) & (t < self.n_foods), t, -1))
+        return jnp.stack(out).astype(jnp.int32)
+
     def _table_spot(self, sym, r):
         """The first spot of robot r's side with no food on or near it."""
         spots = jnp.asarray(SPOTS) * jnp.array([SIDE_SIGN[r], 1.0])
@@ -301,7 +315,7 @@ class MakeSandwich(base.RocoEnv):
 
     # -------------------------------------------------------------- text
     def describe(self, state, agent=None) -> str:
-        sym = jax.device_get(self.symbolic(state))
+        sym = self.symbolic_host(state)
         names = self.object_names
         lines = [f"Recipe (bottom to top): {', '.join(self.recipe)}. Copies of a food (bread slices, beef patties) "
                  "are interchangeable."]

@@ -247,7 +247,7 @@ class SortCubes(base.RocoEnv):
 
     # -------------------------------------------------------------- text
     def describe(self, state, agent=None) -> str:
-        sym = jax.device_get(self.symbolic(state))
+        sym = self.symbolic_host(state)
         where = []
         for c, name in enumerate(CUBES):
             if sym.held[c] >= 0:

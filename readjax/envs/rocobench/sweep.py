@@ -65,6 +65,9 @@ class SweepFloor(base.RocoEnv):
     def __init__(self, level: str, params: base.RocoParams = base.RocoParams()):
         if level not in LEVELS:
             raise KeyError(f"unknown sweep level {level!r}; levels: {', '.join(LEVELS)}")
+        if params.arms:
+            raise NotImplementedError("Sweep Floor has no arms option yet: its dustpan and broom are not on the "
+                                      "arms' grippers (docs/arms.md)")
         self.level = level
         names = cube_names(level)
         n = self.n_cubes = len(names)
@@ -210,7 +213,7 @@ class SweepFloor(base.RocoEnv):
 
     # -------------------------------------------------------------- text
     def describe(self, state, agent=None) -> str:
-        sym = jax.device_get(self.symbolic(state))
+        sym = self.symbolic_host(state)
         names = self.object_names
         targets = [c for c, t in zip(names, np.asarray(self.target)) if t]
         lines = [f"Sweep these cubes into the dustpan and dump them into the trash bin: {', '.join(targets)}. "

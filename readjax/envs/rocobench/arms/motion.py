@@ -46,7 +46,6 @@ DUMP_TILT = 1.2        # rad the tool turns about its x axis for DUMP
 
 OK, OUT_OF_REACH, IK_FAILED, COLLISION = range(4)
 CODE_NAMES = ("ok", "out_of_reach", "ik_failed", "collision")
-FAILED_PREFIX = "Plans below failed to execute, improve them to avoid collision and smoothly reach the targets:"
 
 
 def fmt_xyz(p) -> str:

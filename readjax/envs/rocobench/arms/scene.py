@@ -10,12 +10,13 @@ task runs today) and adds one arm per agent, RoCo's robots at RoCo's placements:
 | sort     | Chad  | UR5e (suction)         | (0.9, 1.05, 0.1)   | (0.9, 0.55, -0.05)   | 90        |
 | sweep    | Alice | UR5e (2-finger)        | (-0.2, -0.2, 0.15) | (-0.2, -0.7, 0.0)    | -90       |
 | sweep    | Bob   | Panda (2-finger)       | (0.6, 1.02, 0.1)   | (0.6, 0.52, -0.05)   | -90       |
-| sandwich | Chad  | UR5e (suction)         | (-0.1, -0.2, 0.1)  | (-0.1, -0.7, -0.05)  | -90       |
+| sandwich | Chad  | UR5e (suction)         | (-0.1, -0.2, 0.1)  | (-0.1, -0.6, -0.05)* | -90       |
 | sandwich | Dave  | Panda (2-finger)       | (0.2, 1.06, 0.17)  | (0.2, 0.56, 0.02)    | -90       |
 
 RoCo's world has its table centred at (0, 0.5) with the top at z = 0.15; ours has the table top as
 the plane z = 0 centred at the origin (`ROCO_ORIGIN` maps one to the other), so every placement
-keeps its distance to the table and its objects. Dave is RoCo's humanoid arm; a Panda stands in
+keeps its distance to the table and its objects, except Sandwich's Chad (*: 0.1 m closer than
+RoCo's, `SHIFTS`, to reach our far row of foods). Dave is RoCo's humanoid arm; a Panda stands in
 for it (the issue allows a UR5e or a Panda). Each base faces the table across y (the arms reach
 +y from y < 0 and -y from y > 0) and slides along x. The table plane is drawn with RoCo's extent
 (3.2 x 0.8 m) so the bases stand beside it; collisions are unchanged (arms never touch the plane).
@@ -50,6 +51,11 @@ PLACEMENTS = {
     "sweep": (("Alice", "ur5e", "fingers", (-0.2, -0.2, 0.15)), ("Bob", "panda", "fingers", (0.6, 1.02, 0.1))),
     "sandwich": (("Chad", "ur5e", "suction", (-0.1, -0.2, 0.1)), ("Dave", "panda", "fingers", (0.2, 1.06, 0.17))),
 }
+# Not RoCo's: Sandwich's Chad stands 0.1 m closer to the table than RoCo's placement (y = -0.6 here).
+# Our layout's far row of foods (y = 0.2, today's spots) lies 0.9 m from RoCo's spot, where the
+# UR5e pointing down cannot reach it at the carrying heights; docs/arms.md ("The expert under the
+# arms") has the expert measured with and without the shift.
+SHIFTS = {("sandwich", "Chad"): (0.0, 0.1, 0.0)}
 TINTS = {"Alice": (0.2, 0.6, 0.9, 1), "Bob": (0.9, 0.4, 0.3, 1), "Chad": (0.4, 0.8, 0.4, 1),
          "Dave": (0.3, 0.5, 0.9, 1)}
 
@@ -119,7 +125,7 @@ def arm_specs(family: str):
     out = []
     for agent, kind_name, gripper, roco_pos in PLACEMENTS[family]:
         kind = models.KINDS[kind_name]
-        pos = from_roco(roco_pos)
+        pos = from_roco(roco_pos) + np.asarray(SHIFTS.get((family, agent), (0.0, 0.0, 0.0)))
         out.append((agent, kind, gripper, pos, facing_yaw(kind, pos)))
     return out
 

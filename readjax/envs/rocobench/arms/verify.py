@@ -1,0 +1,190 @@
+"""The arms as the tabletop tasks' physical verification (issue 16, items 4-5; docs/arms.md, "The
+arms in the tasks"). Host code, outside jit.
+
+A task made with `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`) owns one `ArmVerifier`.
+For a joint action that passes the task's rules (RoCo checks its task constraints first,
+prompting/feedback.py `give_feedback`) and is not all WAIT, it builds each acting arm's plans
+from the points today's scripted motion sends the mocap end-effectors to (`env.motion`: the grasp
+point and the place point), plans the motion of all arms jointly from the configuration the last
+executed motion left (`RocoState.arm_q`) with `MotionPlanner.plan`, and turns a failure into
+per-agent violation codes (`base.ARM_*`) and RoCo's feedback lines. Per agent:
+
+- a grasp (Sort's PICK ... PLACE, Sandwich's PICK): to the grasp point (RoCo's waypoints), grasp;
+- then to the place point holding it (Sort: over the panel, release; Sandwich's PICK: straight up
+  to today's carrying height, still holding; PUT: over the target, release);
+- after a release, back to its rest pose (the arm's home, or the task's rest point, `arm_rest`):
+  the retreat that docs/arms.md measured (RoCo's arms stay where they let go, and 39% of Sort's
+  expert joint actions then collide). The arms start a reset there too.
+
+Results are cached per (state, joint action) and planned with a random generator seeded by them,
+so a re-check of the same proposal and the step that executes it cost one plan and give the same
+answer on every rerun.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import zlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from readjax.envs.base import MOTION_FAILED
+from readjax.envs.rocobench import base
+from readjax.envs.rocobench.arms import collision as C
+from readjax.envs.rocobench.arms import ik as IK
+from readjax.envs.rocobench.arms import motion as M
+from readjax.envs.rocobench.arms import scene as arm_scene_mod
+
+CODES = {M.OUT_OF_REACH: base.ARM_OUT_OF_REACH, M.IK_FAILED: base.ARM_IK_FAILED, M.COLLISION: base.ARM_COLLISION}
+LEVEL = 0.01         # m: a carry whose target lies within this of the start in xy goes straight (no lift)
+
+
+class ArmVerifier:
+    """Plans a task's joint actions with its arms (see the module docstring)."""
+
+    def __init__(self, env: base.RocoEnv, cache: int = 64):
+        self.env = env
+        self.scene = arm_scene_mod.arm_scene(env)
+        self.planner = M.MotionPlanner(self.scene)
+        self.space = self.planner.space
+        self.rest_q, self.rest_pose = self._rest(env.arm_rest())
+        agents = env.agents
+        self.weld_agent = np.array([agents.index(w.body) if w.body in agents else -1 for w in env.spec.welds])
+        self.weld_obj = np.array([w.obj for w in env.spec.welds])
+        self.weld_offset = np.array([w.offset for w in env.spec.welds], float)
+        self._info = jax.jit(self._rules_and_motion)
+        self._lock = threading.Lock()
+        self._cache: collections.OrderedDict = collections.OrderedDict()
+        self._cache_size = cache
+
+    def _rest(self, points):
+        """The arms' start configuration and each tool's rest pose: the arms' home pose, or the
+        task's rest points (`env.arm_rest()`) reached pointing down from it (IK)."""
+        q = self.planner.home()
+        poses = [self.planner.tool_pose(q, a) for a in self.env.agents]
+        if points is None:
+            return q, poses
+        self.planner.rng = np.random.default_rng(0)
+        for i, (agent, p) in enumerate(zip(self.env.agents, points)):
+            s = self.space.arm_slices[i]
+            r = self.planner._solve(i, q[s], np.asarray(p, float), poses[i][1])
+            if not r.success:
+                raise ValueError(f"{self.env.name}: {agent}'s arm cannot rest at {p} pointing down")
+            q[s] = r.q
+        return q, [self.planner.tool_pose(q, a) for a in self.env.agents]
+
+    def _rules_and_motion(self, state, a):
+        """The rules' codes, the scripted motion's points and what each agent puts its object on:
+        one jitted call per plan."""
+        sym = self.env.symbolic(state)
+        return self.env.check(sym, a), self.env.motion(sym, state, a), self.env.arm_put_on(sym, a)
+
+    # ---------------------------------------------------------------- targets
+    def holding(self, state) -> C.Holding:
+        """What each arm holds at the start of a step (the active welds), the object hanging at its
+        weld offset below the grasp site, as today's mocap end-effector carries it."""
+        sp = self.space
+        q = np.asarray(state.arm_q, float)
+        obj = np.asarray(state.qpos, float)
+        p, R = self.planner.host.site_poses(q, obj)
+        hold = C.Holding.none(len(sp.agents))
+        for k in np.nonzero(np.asarray(state.eq))[0]:
+            i, o = self.weld_agent[k], self.weld_obj[k]
+            if i >= 0:
+                hold.held[i] = o
+                hold.rel[i] = C.relative_pose(p[i], R[i], p[i] + self.weld_offset[k], obj[7 * o + 3:7 * o + 7])
+        return hold
+
+    def plans(self, state, a, motion, put_on, hold: C.Holding) -> dict:
+        """{agent: [ArmPlan, ...]} for the acting agents (see the module docstring)."""
+        sp = self.space
+        a = np.asarray(a)
+        eq = np.asarray(state.eq)
+        grasp, release = np.asarray(motion.grasp), np.asarray(motion.release)
+        pick, place = np.asarray(motion.pick, float), np.asarray(motion.place, float)
+        p, R = self.planner.host.site_poses(np.asarray(state.arm_q, float), np.asarray(state.qpos, float))
+        out = {}
+        for i, agent in enumerate(self.env.agents):
+            if a[i] == base.WAIT:
+                continue
+            mine = self.weld_agent == i
+            grasped = np.nonzero(mine & grasp & ~eq)[0]
+            released = bool((mine & release).any())
+            down = self.rest_pose[i][1]
+            start, quat0 = p[i], IK.mat_to_quat(R[i], np)
+            carrying = sp.objects[hold.held[i]] if hold.held[i] >= 0 else None
+            plans = []
+            if grasped.size:
+                carrying = sp.objects[self.weld_obj[grasped[0]]]
+                plans.append(M.ArmPlan(M.approach(start, pick[i], quat0, down), grasp=carrying,
+                                       allowed=((None, carrying),)))
+                start, quat0 = pick[i], down
+            if np.linalg.norm(place[i] - start) > 1e-3:
+                lift = np.linalg.norm(place[i, :2] - start[:2]) > LEVEL
+                target = sp.objects[put_on[i]] if put_on[i] >= 0 else None
+                allowed = ((carrying, target),) if carrying and target else ()
+                plans.append(M.ArmPlan(M.approach(start, place[i], quat0, down, lift=lift), holds=carrying,
+                                       release=released, allowed=allowed))
+            if released:
+                rest_p, rest_quat = self.rest_pose[i]
+                plans.append(M.ArmPlan(M.approach(place[i], rest_p, down, rest_quat, hover=0.0)))
+            out[agent] = plans
+        return out
+
+    # ---------------------------------------------------------------- planning
+    def plan(self, state, joint_action) -> M.PlanResult | None:
+        """The arms' plan of a joint action from `state`, or None where there is nothing to plan
+        (a rule fails: the rules speak first, as in RoCo; or every agent WAITs)."""
+        a = np.asarray(joint_action, np.int32)
+        parts = [np.asarray(x) for x in (state.qpos, state.eq, state.mocap, state.arm_q)] + [a]
+        key = b"".join(x.tobytes() for x in parts)
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+            v, motion, put_on = jax.device_get(self._info(state, jnp.asarray(a)))
+            res = None
+            if (np.asarray(v) == base.OK).all() and (a != base.WAIT).any():
+                hold = self.holding(state)
+                plans = self.plans(state, a, motion, np.asarray(put_on), hold)
+                self.planner.rng = np.random.default_rng(zlib.crc32(key))
+                res = self.planner.plan(np.asarray(state.arm_q, float), np.asarray(state.qpos, float), plans, hold)
+            self._cache[key] = res
+            if len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+            return res
+
+    def codes(self, res: M.PlanResult | None) -> np.ndarray:
+        """(n_agents,) violation codes of a plan: the failing agent's for reach and IK, every agent
+        in a colliding pair for a collision (an object stands for the agent holding it)."""
+        agents = self.env.agents
+        out = np.zeros(len(agents), np.int32)
+        if res is None or res.ok:
+            return out
+        code = CODES[res.code]
+        if res.agent is not None:
+            out[agents.index(res.agent)] = code
+            return out
+        hold = res.holdings[res.plan_index]
+        for pair in res.pairs:
+            for name in pair.split("-"):
+                if name in agents:
+                    out[agents.index(name)] = code
+                elif name in self.space.objects:
+                    holder = np.nonzero(hold.held == self.space.obj_index(name))[0]
+                    out[holder] = code
+        return out
+
+    def feedback(self, state, joint_action, agents=None) -> list[str]:
+        """RoCo's lines for a joint action whose motion fails (`MOTION_FAILED`, then the
+        reach / IK / collision sentence), [] when it plans; with `agents`, only where the failure
+        involves one of them."""
+        res = self.plan(state, joint_action)
+        if res is None or res.ok:
+            return []
+        if agents is not None and not self.codes(res)[list(agents)].any():
+            return []
+        return [MOTION_FAILED, res.text]
