@@ -20,15 +20,18 @@
 #                                                tabletop families' MJX transitions/s)
 # A critics call cut at the time limit still returns $OUT/root: carry it back as outputs/gpu/in and
 # call again; finished critics are kept (train_critic and calibrate resume), the rest go on.
+# WHEELS names another wheel folder (e.g. .wheels-crit: .wheels-gpu without pyopengl / glfw, which
+# nothing here imports, plus orbax's dependencies, to stay under the carry limit with the data).
 set -uo pipefail
 part=${1:?compile, critics or physics}
-python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext .wheels-gpu/*.whl > "$OUT/pip.log" 2>&1
+W=${WHEELS:-.wheels-gpu}
+python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext "$W"/*.whl > "$OUT/pip.log" 2>&1
 export WANDB_MODE=disabled MUJOCO_GL=disable
 nvidia-smi --query-gpu=name,memory.used --format=csv | tee "$OUT/gpu.txt"
-mkdir -p /tmp/new && tar xf .wheels-gpu/new.tar -C /tmp/new
+mkdir -p /tmp/new && tar xf "$W"/new.tar -C /tmp/new
 if [ "$part" = compile ]; then
-  mkdir -p /tmp/old && tar xf .wheels-gpu/old.tar -C /tmp/old
-  for i in 1 2; do
+  mkdir -p /tmp/old && tar xf "$W"/old.tar -C /tmp/old
+  for i in $(seq 1 "${ROUNDS:-2}"); do      # ROUNDS=1 when device time is short
     for tree in new old; do      # interleaved, the same benchmark script for both trees
       (cd /tmp/$tree && PYTHONPATH=/tmp/$tree:/tmp/pyext timeout 280 python3 /tmp/new/benchmarks/evaluate_compile.py \
          --task sweep/Y3_G3 --seeds 3 --json "$OUT/$tree$i.json" > "$OUT/$tree$i.log" 2>&1)
