@@ -53,6 +53,7 @@ class Critic:
     # The jitted scores take the params as an argument: closed over, XLA would constant-fold them.
     @functools.partial(jax.jit, static_argnums=0)
     def _joint(self, params, kernel, state, joint_actions):
+        joint_actions = jnp.asarray(joint_actions, jnp.int32).reshape(-1, self.n_agents)
         k = joint_actions.shape[0]
         feats = self.env.features(state)
         f = jnp.broadcast_to(feats, (k + 1,) + feats.shape)
@@ -78,10 +79,10 @@ class Critic:
     # ---------------------------------------------------------------- public
     def joint_advantages(self, state, joint_actions) -> jax.Array:
         """(K,) ReAd-J scores of K joint actions (K, n_agents)."""
-        return self._joint(self.params, self.kernel, state, np.asarray(joint_actions, np.int32).reshape(-1, self.n_agents))
+        return self._joint(self.params, self.kernel, state, joint_actions)
 
     def joint_advantage(self, state, joint_action) -> float:
-        return float(np.asarray(self.joint_advantages(state, np.asarray(joint_action)[None]))[0])
+        return float(np.asarray(self.joint_advantages(state, joint_action))[0])
 
     def local_advantages(self, state, prefix_actions, actions, order=None) -> jax.Array:
         """(K,) ReAd-S scores of K candidate actions for agent order[len(prefix_actions)]."""
@@ -94,7 +95,7 @@ class Critic:
         return self._local(self.params, self.kernel, state, prefix, order, jnp.asarray(actions, jnp.int32).reshape(-1))
 
     def local_advantage(self, state, prefix_actions, action, order=None) -> float:
-        return float(np.asarray(self.local_advantages(state, prefix_actions, np.asarray([action]), order))[0])
+        return float(np.asarray(self.local_advantages(state, prefix_actions, [action], order))[0])
 
     def values(self, state, joint_action) -> np.ndarray:
         """(2**n,) every head's value of (state, joint action): V(s) first, the joint Q last."""
