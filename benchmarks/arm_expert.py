@@ -1,5 +1,5 @@
 """How many of the expert's joint actions the arms accept (docs/arms.md, "The arms in the
-tasks"): `python benchmarks/arm_expert.py [--seeds 10] [--tasks sort/sort1 ...]`.
+tasks"): `python benchmarks/arm_expert.py [--seeds 10] [--tasks sort/sort1 ...]` (all 14 levels by default).
 
 Every level is made with `arms=True` and played by its expert from `reset(seed)`, one episode per
 seed, with the task's own `step_host`: each joint action is planned with the arms from where the
@@ -25,7 +25,7 @@ from readjax.config import guard, parse
 from readjax.envs.rocobench import LEVELS
 from readjax.envs.rocobench.arms import scene as arm_scene
 
-TASKS = tuple(f"{f}/{lv}" for f in ("sort", "sandwich") for lv in LEVELS[f])
+TASKS = tuple(f"{f}/{lv}" for f in ("sort", "sandwich", "sweep") for lv in LEVELS[f])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,7 +33,7 @@ class Config:
     """Play each level's expert with the arms and count the joint actions the arms accept."""
 
     seeds: int = 10                         # expert episodes per task (seeds 0 .. seeds - 1)
-    tasks: tuple[str, ...] = TASKS          # tasks with an arms option (Sort, Sandwich)
+    tasks: tuple[str, ...] = TASKS          # tabletop tasks (all have an arms option)
     roco_placement: bool = False            # every base at RoCo's placement (no scene.SHIFTS)
     home_rest: bool = False                 # arms rest at their home poses, not at the task's rest points
 

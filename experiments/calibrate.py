@@ -45,16 +45,14 @@ import math
 from decimal import ROUND_FLOOR, Decimal
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from readjax import compilation_cache
 from readjax import jsonio
-from readjax.config import arg, guard, parse, validate
-from readjax.critic import score
-from readjax.envs.compiled import compiled
-from readjax.planning.episode import step_limit
+from readjax.config import arg, guard, lazy_import, parse, validate
+
+# Imported at their first use: they import jax (seconds), which --help does not need.
+jax, jnp = lazy_import("jax"), lazy_import("jax.numpy")
+compilation_cache, score = lazy_import("readjax.compilation_cache"), lazy_import("readjax.critic.score")
 
 PERCENTILES = (10, 25, 50, 75, 90)
 VERIFY_ALL = 65_536      # joint actions: verify every one when there are at most this many
@@ -124,6 +122,8 @@ def measure(critic: score.Critic, seeds, max_candidates: int = 512, sample_seed:
             progress: bool = True) -> dict:
     """The expert's and the other legal joint actions' scores along the expert episodes of `seeds`
     (a progress bar step per seed): {"expert": (n,) array, "other": (m,) array, "states": n}."""
+    from readjax.envs.compiled import compiled
+    from readjax.planning.episode import step_limit
     from readjax.progress import bar as progress_bar
     env = critic.env
     fns = compiled(env)
@@ -165,6 +165,8 @@ def measure_local(critic: score.Critic, seeds, progress: bool = True) -> dict:
     """Per agent (in the critic's planning order): the ReAd-S scores of the expert's action given the
     expert's earlier actions, and of the agent's other actions that pass its physical check, along
     the expert episodes of `seeds` (a progress bar step per seed): {agent: {"expert": (n,), "other": (m,)}}."""
+    from readjax.envs.compiled import compiled
+    from readjax.planning.episode import step_limit
     from readjax.progress import bar as progress_bar
     env, order = critic.env, tuple(critic.order)
     fns = compiled(env)

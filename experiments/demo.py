@@ -25,9 +25,10 @@ from pathlib import Path
 from typing import Optional
 
 from experiments import evaluate, train_critic
-from readjax import compilation_cache
-from readjax.config import arg, guard, parse, validate
+from readjax.config import arg, guard, lazy_import, parse, validate
 from readjax.planning.llm import SPEC_HELP
+
+compilation_cache = lazy_import("readjax.compilation_cache")    # imports jax (seconds), which --help does not need
 
 
 @dataclasses.dataclass(frozen=True)

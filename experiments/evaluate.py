@@ -43,20 +43,24 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Iterator, Literal, Optional
 
-import readjax.envs
-from readjax import compilation_cache, jsonio
+from readjax import jsonio
 from readjax import wandb_log
-from readjax.config import arg, flag, guard, parse, validate
+from readjax.config import arg, flag, guard, lazy_import, parse, validate
 from readjax.errors import UserError
-from readjax.planning import episode, methods, prompts, summary
+from readjax.names import METHODS
+from readjax.planning import summary
 from readjax.planning.llm import SPEC_HELP, make as make_llm
 from readjax.planning.llm.openai_client import CONSTRAIN_MODES
-from readjax.planning.planner import PlannerConfig
 from readjax.wandb_log import WandbMode
+
+# Imported at their first use: they import jax (seconds), which --help does not need.
+compilation_cache = lazy_import("readjax.compilation_cache")
+episode, methods = lazy_import("readjax.planning.episode"), lazy_import("readjax.planning.methods")
+prompts = lazy_import("readjax.planning.prompts")
 
 EPISODES, REJECTED, RUN, LOCK = "episodes.jsonl", "episodes.rejected.jsonl", "run.json", ".lock"
 CRITIC_FILES = ("critic.json", "action_embeddings.npy", "params")    # what a critic scores with
-Method = Literal[tuple(methods.METHODS)]
+Method = Literal[METHODS]
 Constrain = Literal[CONSTRAIN_MODES]
 
 
@@ -80,6 +84,7 @@ class EvaluateConfig:
     first_seed: int = arg(0, lo=0, help="the first episode seed")
     out: str = "outputs/eval"            # the run's folder: episodes.jsonl, summary.{json,md,png}, run.json, config.json
     disturb_at: Optional[int] = arg(None, lo=0, help="reset the env at this step without telling the planner")
+    arms: bool = False                   # sort/* and sandwich/* with their robot arms: a joint action runs only when the arms' motion plans (docs/arms.md)
     max_replans: Optional[int] = arg(None, lo=0, hi=1000, help="re-plans per step; default: the task's (15; 10 on Sort Cubes)")
     threshold: Optional[float] = None    # ReAd's alpha; default: the critic's calibrated (experiments.calibrate), else the task's
     concurrency: int = arg(1, lo=1, hi=256, help="episodes in flight (server backends)")
@@ -99,9 +104,9 @@ class EvaluateConfig:
 # The fields that decide an episode's result: equal in every episode of a run (OUT/run.json).
 # Critics are in a run's identity too, by content (`critic_fingerprint`), per task.
 RUN_IDENTITY = ("llm", "base_url", "temperature", "max_tokens", "top_p", "constrain", "threshold", "max_replans",
-                "disturb_at", "max_failed_fraction")
+                "disturb_at", "max_failed_fraction", "arms")
 # Identity fields newer than the first run.json: a run recorded without one ran with this value.
-IDENTITY_ADDED = {"max_tokens": None, "top_p": None, "prompt_version": 1}
+IDENTITY_ADDED = {"max_tokens": None, "top_p": None, "prompt_version": 1, "arms": False}
 # The others, and why a run may continue with another value.
 NOT_IDENTITY = {
     "task": "part of an episode's key: a run may add tasks",
@@ -433,6 +438,7 @@ def task_alphas(cfg: EvaluateConfig, envs: dict, critics: dict) -> dict:
     ReAd-S method also "local": {agent: {"alpha", "source"}} (source "critic-local": the agent's own)."""
     if not any(m in methods.NEEDS_CRITIC for m in cfg.method):
         return {}
+    from readjax.planning.planner import PlannerConfig
     pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold)
     found = {t: pcfg.alpha_and_source(envs[t], critics.get(t)) for t in cfg.task}
     alphas = {t: {"alpha": a, "source": src} for t, (a, src) in found.items()}
@@ -485,11 +491,12 @@ def _critics(cfg: EvaluateConfig, envs: dict) -> tuple[dict, dict]:
 def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
     cfg = cfg or parse(EvaluateConfig, argv)
     wandb_log.wandb_mode(cfg.wandb, "--wandb")     # a bad $WANDB_MODE fails now, not after the episodes
+    import readjax.envs
     compilation_cache.enable()
     for m in cfg.method:
         if m not in methods.METHODS:
             raise SystemExit(f"unknown method {m!r}; the methods are {', '.join(methods.METHODS)}")
-    envs = {t: readjax.envs.make(t) for t in cfg.task}     # unknown task names fail here, listing the names
+    envs = {t: readjax.envs.make_task(t, arms=cfg.arms) for t in cfg.task}   # unknown task names fail here, listing the names
     _check_disturb(cfg, envs)
     critics, fingerprints = _critics(cfg, envs)
     out = Path(cfg.out)
@@ -516,6 +523,7 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
     path, rejected = folder / EPISODES, folder / REJECTED
     grid = Grid(cfg, llm.name)
     done = {_key(e) for e in scan_episodes(path, rejected) if summary.is_complete(e) and e in grid}
+    from readjax.planning.planner import PlannerConfig
     pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold)
     run = _wandb(cfg, folder, llm)
     lock = threading.Lock()
@@ -526,6 +534,7 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
         planner = methods.make(method, envs[task], llm, critics.get(task), pcfg)
         ep = episode.run_episode(envs[task], planner, seed, cfg.disturb_at,
                                  max_failed_fraction=cfg.max_failed_fraction)
+        ep["arms"] = cfg.arms          # readjax.envs.make_task(task, arms=...) makes its task again (replays)
         line = jsonio.dumps(ep, indent=None) + "\n"
         with lock, open(path, "a") as fh:
             fh.write(line)

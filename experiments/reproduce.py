@@ -53,12 +53,14 @@ from typing import Literal, Optional
 from experiments import calibrate, evaluate, paper_values, tables, train_critic
 import tyro
 
-from readjax import compilation_cache
-from readjax.config import arg, flag, guard, parse, validate
-from readjax.envs import profile
-from readjax.envs.rocobench.profiles import LEVELS
+from readjax.config import arg, flag, guard, lazy_import, parse, validate
 from readjax.errors import UserError
+from readjax.names import LEVELS
 from readjax.planning.llm import SPEC_HELP
+
+# Imported at its first use (readjax.envs in the function that uses it): it imports jax (seconds),
+# which --help does not need.
+compilation_cache = lazy_import("readjax.compilation_cache")
 
 TABLES = {       # TABLE (the first word): what it reproduces; `runs_of` holds what each one runs
     "roco": "the DV-RoCoBench table (14 levels) and its figure",
@@ -110,6 +112,7 @@ class ReproduceConfig:
     table_only: bool = False            # write the tables from the episodes finished so far and run nothing
     critics_only: bool = False          # train and calibrate the critics the table needs and stop (a later run evaluates with them)
     progress: bool = True               # progress bars (false: quiet, e.g. in CI logs)
+    arms: bool = False                  # evaluate with the robot arms (evaluate --arms true; Sort and Sandwich) into OUT/TABLE-arms/; the critics stay the tasks' own
 
     def __post_init__(self):
         validate(self)
@@ -120,6 +123,10 @@ class ReproduceConfig:
     @property
     def n_seeds(self) -> int:
         return self.seeds if self.seeds is not None else (1 if self.quick else 10)
+
+    def table_dir(self, table: str) -> Path:
+        """OUT/TABLE, or OUT/TABLE-arms with --arms true (runs with and without arms apart)."""
+        return Path(self.out) / (f"{table}-arms" if self.arms else table)
 
 
 # ------------------------------------------------------------------ what each table runs
@@ -179,6 +186,7 @@ def slug(spec: str) -> str:
 
 def critic_argv(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path) -> list[str]:
     """train_critic's flags for one critic of a table."""
+    from readjax.envs import profile
     argv = ["--task", task, "--out", str(out), "--progress", str(cfg.progress).lower(), "--wandb-mode", "disabled"]
     llm_share = mix if mix is not None else (100 if uses_llm_data(task) else None)
     if llm_share is not None:
@@ -219,13 +227,13 @@ def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) ->
 def evaluate_run(cfg: ReproduceConfig, table: str, run: Run) -> Path:
     """The evaluation of one Run (critics first when it has ReAd methods); its folder."""
     critics = tuple(str(d) for d in run_critics(cfg, run))
-    out = Path(cfg.out) / table / run.name
+    out = cfg.table_dir(table) / run.name
     ecfg = evaluate.EvaluateConfig(
         task=run.tasks, method=run.methods, llm=cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
         temperature=cfg.temperature if cfg.temperature is not None else run.temperature,
         top_p=cfg.top_p if cfg.top_p is not None else run.top_p, max_tokens=cfg.max_tokens,
         critic=critics, seeds=cfg.n_seeds, out=str(out), disturb_at=run.disturb_at,
-        concurrency=cfg.concurrency, progress=cfg.progress)
+        concurrency=cfg.concurrency, progress=cfg.progress, arms=cfg.arms)
     rows = evaluate.main(cfg=ecfg)
     left = sum(r["incomplete"] for r in rows)
     if left:
@@ -257,7 +265,7 @@ def finished_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
     """--table-only: the summary rows of the episodes a Run has finished so far (its seeds
     first_seed .. --seeds - 1), running nothing; a run not started gives no rows."""
     from readjax.planning import summary
-    path = Path(cfg.out) / table / run.name / evaluate.EPISODES
+    path = cfg.table_dir(table) / run.name / evaluate.EPISODES
     seeds = range(cfg.n_seeds)
     eps = [e for e in evaluate.load_episodes(path)
            if e["task"] in run.tasks and e["method"] in run.methods and int(e["seed"]) in seeds
@@ -272,7 +280,7 @@ def run_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
 # ------------------------------------------------------------------ one table
 def reproduce(cfg: ReproduceConfig, table: str) -> Path:
     """Run one TABLE and write DIR/TABLE/table.{md,csv,png}; returns DIR/TABLE."""
-    folder = Path(cfg.out) / table
+    folder = cfg.table_dir(table)
     if cfg.critics_only:
         return critics_of(cfg, table, folder)
     if table == "tokens":
@@ -333,7 +341,7 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
              f"{tables.PAPER_LLM.get(table, 'GPT-4-Turbo')}, 10 seeds.",
              f"Command: python -m experiments.reproduce {table} --llm {cfg.llm}"
              + (f" --base-url {cfg.base_url}" if cfg.base_url else "")
-             + (f" --seeds {cfg.seeds}" if cfg.seeds is not None else "") + (" --quick true" if cfg.quick else "")
+             + (f" --seeds {cfg.seeds}" if cfg.seeds is not None else "") + (" --quick true" if cfg.quick else "") + (" --arms true" if cfg.arms else "")
              + "".join(f" {flag(k)} {getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
              + (f" --data-llm {cfg.data_llm}" if cfg.data_llm else "")]
     if simulated:
@@ -345,6 +353,9 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
         seeds = sorted({c.seeds for c in table_.cells if c.ours})
         lines.append(f"PARTIAL: written from the episodes finished so far (--table-only): {seeds} seeds per cell "
                      f"('-' cells were not run).")
+    if cfg.arms:
+        lines.append("ARMS: the robot arms' motion planning verifies every rule-legal joint action (reach, IK, "
+                     "collisions; docs/arms.md); the critics are the tasks' own, trained without arms.")
     if cfg.quick:
         lines.append("QUICK: small critics and few seeds (a pipeline check): these numbers are not results.")
     for k, paper in DEPARTURES.items():
@@ -357,6 +368,11 @@ def main(argv: list[str] | None = None) -> list[Path]:
     cfg = parse(ReproduceConfig, argv, description=__doc__.split("\n")[0], subcommands=("table", TABLES))
     compilation_cache.enable()
     todo = TABLE_NAMES if cfg.table == "all" else (cfg.table,)
+    if cfg.arms:          # every task must have arms, before any critic trains
+        import readjax.envs
+        for task in dict.fromkeys(t for name in todo for s in (("roco", "overcooked") if name == "tokens" else (name,))
+                                  for r in runs_of(s) for t in r.tasks):
+            readjax.envs.check_arms(task)
     return [reproduce(cfg, t) for t in todo]
 
 

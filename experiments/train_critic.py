@@ -22,6 +22,16 @@ metrics.json), the mean and spread over seeds to OUT/seeds.json; `readjax.critic
 seed=i)` loads one. With K=1 the run is the single-critic one. Several local devices are used
 through jax.sharding (`readjax.sharding`: episodes and batch rows, or the seeds, split over them).
 
+--task takes several names and fnmatch globs over the registered tasks (`--task 'sweep/*'
+sort/sort1`): one critic per matching task, one after another in this process, each in OUT/TASK
+(one exact name keeps OUT itself), each resumed or left as it is like a single run.
+
+Several processes (hosts) run the same command with `--coordinator HOST:PORT --num-processes N
+--process-id I` (or JAX's environment; `readjax.sharding.initialize`): the episodes are collected
+split over every process's devices, training is data parallel over all of them (the gradients
+averaged across processes, the parameters the same in each), and process 0 writes the files and
+wandb. --out must be one folder that every process sees (orbax's multi-host checkpoints need that).
+
 A stopped run started again with the same --out resumes where it stopped (the collected
 dataset is reused and training continues from the newest checkpoint); a finished one is left as
 it is. Every check that bad input can fail (flags, WANDB_MODE, the task, --data, a different
@@ -35,55 +45,62 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Literal, Optional
+from typing import TYPE_CHECKING, Literal, Optional
 
-import jax
-
-import readjax.envs
 from experiments.evaluate import scan_episodes
-from readjax import compilation_cache, sharding
 from readjax import wandb_log
-from readjax.config import arg, flag, guard, parse, validate
-from readjax.critic import agreement, llm_data, score, seeds as seeds_lib, text_encoder
-from readjax.critic.checkpoint import TrainCheckpoints
-from readjax.critic.collect import Behavior, CollectConfig, collect, reward_scale
-from readjax.critic.dataset import Dataset, DatasetError
-from readjax.jsonio import plain
-from readjax.critic.model import ModelConfig
-from readjax.critic.train import TrainConfig, fit, save_json
+from readjax.config import arg, flag, guard, lazy_import, parse, validate
+from readjax.jsonio import plain, save_json
 from readjax.errors import UserError
-from readjax.planning import episode, methods, summary
+from readjax.names import Behavior
+from readjax.planning import summary
 from readjax.planning.llm import SPEC_HELP, make as make_llm
 from readjax.wandb_log import WandbMode
+
+# Imported at their first use (and readjax.envs and readjax.critic's classes in the functions that use
+# them): they import jax (seconds), which --help does not need.
+jax = lazy_import("jax")
+compilation_cache, sharding = lazy_import("readjax.compilation_cache"), lazy_import("readjax.sharding")
+agreement, llm_data = lazy_import("readjax.critic.agreement"), lazy_import("readjax.critic.llm_data")
+score, seeds_lib = lazy_import("readjax.critic.score"), lazy_import("readjax.critic.seeds")
+text_encoder = lazy_import("readjax.critic.text_encoder")
+episode, methods = lazy_import("readjax.planning.episode"), lazy_import("readjax.planning.methods")
+if TYPE_CHECKING:
+    from readjax.critic.collect import CollectConfig
+    from readjax.critic.dataset import Dataset
+    from readjax.critic.model import ModelConfig
+    from readjax.critic.train import TrainConfig
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainCriticConfig:
     """Train a ReAd critic: one head per agent subset, Monte-Carlo return regression."""
 
-    task: str                            # the task, e.g. overcooked/cramped_room (readjax.envs.names())
+    task: str | tuple[str, ...]          # the task, e.g. overcooked/cramped_room (readjax.envs.names()), or several names and globs ('sweep/*' sort/sort1): a critic each, in OUT/TASK
     out: str                             # the run's folder: checkpoints, critic.json, config.json, metrics.json
     behavior: Optional[Behavior] = None  # the data's rollout policy; default: the task profile's (expert on Overcooked, else eps-expert); llm: the LLM policy
     mix: Optional[str] = None            # llm:X,expert:Y: percent of the samples from the LLM policy and from the expert
     llm: Optional[str] = arg(None, help=f"the LLM policy's backend: {SPEC_HELP} (needed when the LLM part has a share)")
     base_url: Optional[str] = None       # the LLM's OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1
     llm_episodes: Optional[int] = arg(None, lo=1, hi=1_000_000, help="LLM-policy episodes; default: the paper's trajectory count for the task")
-    eps: float = arg(CollectConfig.eps, lo=0.0, hi=1.0, help="eps-expert: the chance that an agent acts at random instead")
-    random_start: float = arg(CollectConfig.random_start, lo=0.0, hi=1.0, help="the fraction of episodes started from reset_random")
-    explore: float = arg(CollectConfig.explore, lo=0.0, hi=1.0, help="the fraction of episodes with one uniformly random joint action")
+    # The defaults of CollectConfig, TrainConfig and ModelConfig, written out: their modules import jax
+    # (tests/test_cli.py checks that they are equal).
+    eps: float = arg(0.2, lo=0.0, hi=1.0, help="eps-expert: the chance that an agent acts at random instead")
+    random_start: float = arg(0.5, lo=0.0, hi=1.0, help="the fraction of episodes started from reset_random")
+    explore: float = arg(1.0, lo=0.0, hi=1.0, help="the fraction of episodes with one uniformly random joint action")
     episodes: Optional[int] = arg(None, lo=1, hi=100_000_000, help="collected episodes; default: the task profile's (300,000 on Overcooked, else 2,000)")
     data: tuple[str, ...] = ()          # .npz datasets or episodes.jsonl logs to train on; no collection then
-    gamma: float = arg(CollectConfig.gamma, lo=0.0, hi=1.0, lo_open=True, help="the discount of the Monte-Carlo returns")
-    steps: int = arg(TrainConfig.steps, lo=1, help="training iterations (the paper's 9e5)")
-    batch: int = arg(TrainConfig.batch, lo=1, hi=1_000_000, help="samples per step (the paper's 32)")
-    lr: float = arg(TrainConfig.lr, lo=0.0, lo_open=True, hi=1.0, help="Adam's learning rate (the paper's 1e-3)")
-    lr_schedule: Literal["constant", "cosine"] = TrainConfig.lr_schedule   # cosine: decayed to 0 over --steps
-    chunk: int = arg(TrainConfig.chunk, lo=1, help="steps per jitted call (progress and logging granularity)")
-    checkpoint_seconds: float = arg(TrainConfig.checkpoint_seconds, lo=0.0, help="wall seconds between checkpoints; 0: every chunk")
-    hidden: int = arg(ModelConfig.hidden, lo=1, hi=65536, help="units per hidden layer (the paper's 256)")
-    depth: int = arg(ModelConfig.depth, lo=1, hi=16, help="hidden layers (the paper's 1)")
-    held_out: float = arg(TrainConfig.held_out, lo=0.0, hi=0.9, lo_open=True, help="the fraction of episodes kept out for MSE / R^2")
-    fused: bool = TrainConfig.fused     # GPU: all heads' forward + backward in one Pallas kernel
+    gamma: float = arg(0.8, lo=0.0, hi=1.0, lo_open=True, help="the discount of the Monte-Carlo returns")
+    steps: int = arg(900_000, lo=1, help="training iterations (the paper's 9e5)")
+    batch: int = arg(32, lo=1, hi=1_000_000, help="samples per step (the paper's 32)")
+    lr: float = arg(1e-3, lo=0.0, lo_open=True, hi=1.0, help="Adam's learning rate (the paper's 1e-3)")
+    lr_schedule: Literal["constant", "cosine"] = "cosine"   # cosine: decayed to 0 over --steps
+    chunk: int = arg(10_000, lo=1, help="steps per jitted call (progress and logging granularity)")
+    checkpoint_seconds: float = arg(60.0, lo=0.0, help="wall seconds between checkpoints; 0: every chunk")
+    hidden: int = arg(256, lo=1, hi=65536, help="units per hidden layer (the paper's 256)")
+    depth: int = arg(1, lo=1, hi=16, help="hidden layers (the paper's 1)")
+    held_out: float = arg(0.1, lo=0.0, hi=0.9, lo_open=True, help="the fraction of episodes kept out for MSE / R^2")
+    fused: bool = False                 # GPU: all heads' forward + backward in one Pallas kernel
     seed: int = arg(0, lo=0, help="the seed of collection, split and training")
     seeds: int = arg(1, lo=1, hi=4096, help="critics trained in one vmapped program, seeds --seed .. --seed+K-1 on one dataset (OUT/seed_i, OUT/seeds.json)")
     agreement_states: int = arg(512, lo=1, help="states of the advantage-sign check against Monte-Carlo rollouts")
@@ -91,9 +108,14 @@ class TrainCriticConfig:
     wandb_mode: WandbMode = "offline"   # $WANDB_MODE wins when set
     wandb_project: str = "readjax"      # the wandb project of the run
     progress: bool = True               # progress bars (false: quiet, e.g. in CI logs)
+    coordinator: Optional[str] = None   # several processes: process 0's HOST:PORT, the same in every process (default: $JAX_COORDINATOR_ADDRESS)
+    num_processes: Optional[int] = arg(None, lo=1, hi=65_536, help="processes (hosts) running this command together; default: JAX's cluster detection (srun, mpirun), else 1")
+    process_id: Optional[int] = arg(None, lo=0, hi=65_535, help="this process's index, 0 .. --num-processes - 1 (process 0 writes the files)")
 
     def __post_init__(self):
         validate(self)
+        if self.process_id is not None and self.num_processes is not None and self.process_id >= self.num_processes:
+            raise UserError(f"--process-id {self.process_id} must be below --num-processes {self.num_processes}")
         if self.mix is not None and self.behavior is not None:
             raise UserError("--behavior and --mix both choose the data: pass one (--behavior llm is --mix "
                             "llm:100,expert:0)")
@@ -124,6 +146,8 @@ def _vocabulary(env) -> tuple[list[int], int]:
 
 def _load_data(cfg: TrainCriticConfig, env) -> Dataset:
     """The --data files, each checked against the task (DatasetError names the file and the row)."""
+    from readjax.critic.collect import reward_scale
+    from readjax.critic.dataset import Dataset, DatasetError
     n_actions, features = _vocabulary(env)
     parts = []
     for path in cfg.data:
@@ -143,6 +167,34 @@ def wandb_mode(cfg: TrainCriticConfig) -> str:
 
 
 MISSING = {"seeds": 1}    # fields a config.json of a single-critic run leaves out (or that predate them)
+PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is, not what: never in config.json
+GLOB = "*?["              # a --task with one of these is an fnmatch pattern
+
+
+def _patterns(task: str | tuple[str, ...]) -> tuple[str, ...]:
+    return (task,) if isinstance(task, str) else tuple(task)
+
+
+def several(task: str | tuple[str, ...]) -> bool:
+    """Whether --task names a set of tasks (several names, or a glob): each critic then goes to
+    OUT/TASK. One exact name keeps OUT itself, as before --task took several."""
+    patterns = _patterns(task)
+    return len(patterns) != 1 or any(c in patterns[0] for c in GLOB)
+
+
+def task_names(task: str | tuple[str, ...]) -> list[str]:
+    """The tasks --task names: exact names as given (an unknown one is refused by readjax.envs.make),
+    each glob's matches among the registered tasks in their order, each task once. A glob that
+    matches nothing is a UserError listing the registered tasks."""
+    import fnmatch
+    import readjax.envs
+    registered, names = readjax.envs.names(), []
+    for pattern in _patterns(task):
+        found = fnmatch.filter(registered, pattern) if any(c in pattern for c in GLOB) else [pattern]
+        if not found:
+            raise UserError(f"--task {pattern!r} matches no registered task; the tasks are {', '.join(registered)}")
+        names += [t for t in found if t not in names]
+    return names
 
 
 def _check_config(out: Path, config: dict, resumable: dict) -> None:
@@ -167,6 +219,7 @@ def _check_config(out: Path, config: dict, resumable: dict) -> None:
 def _finished(out: Path, cfg: TrainCriticConfig) -> dict | None:
     """The metrics (--seeds K: seeds.json) of a finished run in `out` (critic.json and metrics.json
     written, the newest checkpoint at --steps), else None."""
+    from readjax.critic.checkpoint import TrainCheckpoints
     if cfg.seeds > 1:     # --seeds K: seeds.json and every seed_i's critic.json and metrics.json
         summary_file = out / seeds_lib.SUMMARY
         files = [summary_file] + [seeds_lib.seed_dir(out, i) / name for i in range(cfg.seeds)
@@ -203,12 +256,48 @@ def _wandb(cfg: TrainCriticConfig, mode: str):
 
 
 def main(argv: list[str] | None = None) -> dict:
+    """One critic's metrics (--seeds K: the summary over seeds); with several tasks, {task: those}."""
     cfg = parse(TrainCriticConfig, argv, description=__doc__.split("\n")[0])
+    processes = sharding.initialize(cfg.coordinator, cfg.num_processes, cfg.process_id)   # before any JAX computation
     mode = wandb_mode(cfg)      # before anything slow: a bad WANDB_MODE would fail after the collection
     compilation_cache.enable()
+    if processes > 1 and cfg.seeds > 1:
+        raise UserError(f"--seeds {cfg.seeds} runs in one process only for now (each seed's critic is gathered on "
+                        f"one process); train the seeds with --seed S one after another, or in one process")
+    if processes > 1 and (cfg.shares() or {}).get("llm"):
+        raise UserError("LLM-policy episodes are collected in one process: collect them with one process "
+                        "(--behavior llm / --mix), then train with --data DIR/llm_episodes.jsonl across processes")
+    if not several(cfg.task):
+        return _prepare(cfg, mode)()
+    if cfg.data:
+        raise UserError(f"--data holds one task's data: pass one --task with it, not {' '.join(_patterns(cfg.task))}")
+    names = task_names(cfg.task)
+    # Every task's checks first, so that a bad flag or --out is refused before any critic trains.
+    runs = {t: _prepare(dataclasses.replace(cfg, task=t, out=str(Path(cfg.out) / t)), mode) for t in names}
+    print(f"{len(names)} tasks: {', '.join(names)}")
+    results = {}
+    for i, (t, run) in enumerate(runs.items()):
+        print(f"[{i + 1}/{len(names)}] {t} -> {Path(cfg.out) / t}")
+        results[t] = run()
+    print(f"{len(names)} critics in {cfg.out}/: " + "; ".join(
+        f"{t} sign agreement {_summary_value(m.get('sign_agreement'))}" for t, m in results.items()))
+    return results
+
+
+def _summary_value(v) -> str:
+    value = v["mean"] if isinstance(v, dict) else v        # --seeds K: the mean over seeds
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+def _prepare(cfg: TrainCriticConfig, mode: str):
+    """Every check of one task's run that bad input can fail, before anything is written; returns
+    the run (a function: train and write, or say that the run in --out is complete)."""
+    import readjax.envs
+    from readjax.critic.collect import CollectConfig
+    from readjax.critic.dataset import Dataset
     env = readjax.envs.make(cfg.task)
     out = Path(cfg.out)
-    config = dataclasses.asdict(cfg)
+    config = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in PROCESSES}
     if cfg.seeds == 1:
         del config["seeds"]       # a single critic's config.json is what it was before --seeds
     # A stopped run may be continued for more steps only under a constant learning rate (a cosine
@@ -220,25 +309,20 @@ def main(argv: list[str] | None = None) -> dict:
     _check_config(out, config, {k: v for k, v in dict(config, seeds=cfg.seeds).items() if k not in free})
     done = _finished(out, cfg)
     if done is not None:
-        kept = "critic.json and metrics.json" if cfg.seeds == 1 else f"seed_0 .. seed_{cfg.seeds - 1} and seeds.json"
-        print(f"the run in {out} is complete ({cfg.steps} steps; {kept} kept as they are); "
-              f"use another --out to train another critic")
-        return done
-    t0 = time.perf_counter()
+        def complete() -> dict:
+            kept = "critic.json and metrics.json" if cfg.seeds == 1 else f"seed_0 .. seed_{cfg.seeds - 1} and seeds.json"
+            print(f"the run in {out} is complete ({cfg.steps} steps; {kept} kept as they are); "
+                  f"use another --out to train another critic")
+            return done
+        return complete
 
-    # Data: given files, the dataset of a stopped run, or a fresh collection (after config.json).
     shares = cfg.shares()
     behavior = _behavior_name(cfg, env, shares)
     episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes   # 0 is refused by its range
     n_llm = cfg.llm_episodes if cfg.llm_episodes is not None else env.profile.paper_episodes.get(cfg.task)
     coll = CollectConfig(_rollout_behavior(behavior, shares), cfg.eps, cfg.random_start, cfg.explore, cfg.gamma)
     data_file = out / "dataset.npz"
-    if cfg.data:
-        data = _load_data(cfg, env).check_split(cfg.held_out)
-    elif data_file.exists():
-        data = Dataset.load(data_file).validate(*_vocabulary(env)).check_split(cfg.held_out)
-    else:
-        data = None
+    if not cfg.data and not data_file.exists():
         if shares is None or not shares["llm"]:
             llm_data.check_episodes(episodes, cfg.held_out, "--episodes")
         elif n_llm is None:
@@ -248,22 +332,38 @@ def main(argv: list[str] | None = None) -> dict:
     if cfg.fused and not (cfg.depth == 1 and all(n >= 16 and n & (n - 1) == 0 for n in (cfg.batch, cfg.hidden))):
         raise UserError(f"--fused true needs --depth 1 and power-of-two --batch and --hidden >= 16; got depth "
                         f"{cfg.depth}, batch {cfg.batch}, hidden {cfg.hidden}")
-    table = text_encoder.action_table(env)
-    out.mkdir(parents=True, exist_ok=True)
-    llm = None
-    if data is None and shares is not None and shares["llm"]:     # a bad spec is refused before config.json
-        llm = make_llm(cfg.llm, base_url=cfg.base_url, cache=out / LLM_CACHE)
-    run = _wandb(cfg, mode)
-    save_json(out / "config.json", config)       # the run starts here: every check of the input has passed
-    try:
-        if data is None:
-            data = _collect(cfg, env, out, coll, episodes, shares, llm, n_llm)
-            data.save(data_file)
-            data.validate(*_vocabulary(env)).check_split(cfg.held_out)
-        return _train(cfg, env, out, data, table, run, coll, behavior, t0)
-    except BaseException:
-        wandb_log.fail(run)
-        raise
+
+    def start() -> dict:
+        # Data: given files, the dataset of a stopped run (read here: one task's at a time), or a fresh
+        # collection (after config.json, which is written only once the data given has passed its checks).
+        t0 = time.perf_counter()
+        data = None
+        if cfg.data:
+            data = _load_data(cfg, env).check_split(cfg.held_out)
+        elif data_file.exists():
+            data = Dataset.load(data_file).validate(*_vocabulary(env)).check_split(cfg.held_out)
+        table = text_encoder.action_table(env)
+        main_process = sharding.is_main()       # several processes: process 0 writes, every one computes
+        if main_process:
+            out.mkdir(parents=True, exist_ok=True)
+        llm = None
+        if data is None and shares is not None and shares["llm"]:     # a bad spec is refused before config.json
+            llm = make_llm(cfg.llm, base_url=cfg.base_url, cache=out / LLM_CACHE)
+        run = _wandb(cfg, mode) if main_process else None
+        if main_process:
+            save_json(out / "config.json", config)       # the run starts here: every check of the input has passed
+        try:
+            if data is None:
+                data = _collect(cfg, env, out, coll, episodes, shares, llm, n_llm)
+                if main_process:
+                    data.save(data_file)
+                data.validate(*_vocabulary(env)).check_split(cfg.held_out)
+            return _train(cfg, env, out, data, table, run, coll, behavior, t0)
+        except BaseException:
+            wandb_log.fail(run)
+            raise
+
+    return start
 
 
 def _behavior_name(cfg: TrainCriticConfig, env, shares: dict | None) -> str:
@@ -285,6 +385,7 @@ def _rollout_behavior(behavior: str, shares: dict | None) -> str:
 def _collect(cfg: TrainCriticConfig, env, out: Path, coll: CollectConfig, episodes: int, shares: dict | None,
              llm, n_llm: int | None) -> Dataset:
     """The rollout behaviour's data, or the LLM policy's and the expert's mixed by `shares`."""
+    from readjax.critic.collect import collect
     if shares is None:
         return collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task, progress=cfg.progress)
     parts = {}
@@ -302,6 +403,8 @@ LLM_EPISODES, LLM_REJECTED, LLM_CACHE = "llm_episodes.jsonl", "llm_episodes.reje
 def _llm_policy_data(cfg: TrainCriticConfig, env, out: Path, llm, n: int) -> Dataset:
     """Run the LLM policy's episodes not yet in OUT/llm_episodes.jsonl (complete ones are kept,
     incomplete ones run again) and read them into a Dataset; a UserError while any stays incomplete."""
+    from readjax.critic.collect import reward_scale
+    from readjax.critic.dataset import Dataset, DatasetError
     path, rejected = out / LLM_EPISODES, out / LLM_REJECTED
     wanted = {llm_data.episode_seed(cfg.seed, i) for i in range(n)}
 
@@ -334,6 +437,8 @@ def _llm_policy_data(cfg: TrainCriticConfig, env, out: Path, llm, n: int) -> Dat
 def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
            behavior: str, t0: float) -> dict:
     """Train, save the critic, check its advantage signs, write metrics."""
+    from readjax.critic.model import ModelConfig
+    from readjax.critic.train import TrainConfig, fit
     rate = data.meta.get("success_rate", data.meta.get("llm_policy", {}).get("success_rate"))
     print(f"dataset: {len(data)} steps from {data.meta.get('episodes')} episodes ({behavior}, success rate "
           f"{'n/a' if rate is None else f'{rate:.2f}'})")
@@ -351,23 +456,26 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, co
     old = _previous_metrics(out)
     if metrics.get("final_loss") is None and old.get("train_steps") == metrics["train_steps"]:
         metrics["final_loss"] = old.get("final_loss")    # a rerun that trained no step keeps the run's loss
-    save_json(out / "metrics.json", metrics)
+    if sharding.is_main():
+        save_json(out / "metrics.json", metrics)
     if run:
         wandb_log.finish_critic(run, out, data, params, table, metrics, rate, cfg.held_out, cfg.seed)
     print(f"held-out R^2 per head (V ... joint Q): {[round(r, 3) for r in metrics['r2']]}")
     print(f"advantage-sign agreement with Monte-Carlo: {metrics['sign_agreement']} "
           f"({metrics['pairs_with_sign']} of {metrics['pairs']} pairs have a sign)")
-    print(f"wrote {out}/ (critic.json, params, checkpoints, config.json, metrics.json)")
+    if sharding.is_main():     # several processes: the others computed the same, they wrote nothing
+        print(f"wrote {out}/ (critic.json, params, checkpoints, config.json, metrics.json)")
     return metrics
 
 
 def _save_and_check(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, params, metrics: dict,
                     coll: CollectConfig, behavior: str, model_cfg: ModelConfig, seed: int, t0: float) -> dict:
     """Save the critic of `seed` into `out`, run its advantage-sign check, complete its metrics."""
+    from readjax.critic.collect import reward_scale
     meta = dict(score.task_config(env), gamma=cfg.gamma, model=dataclasses.asdict(model_cfg),
                 feature_dim=int(data.features.shape[1]), encoder=text_encoder.MODEL_NAME,
                 reward_scale=reward_scale(env), behavior=behavior)
-    score.save(out, params, table, meta)
+    _save_critic(out, params, table, meta)
     critic = score.load(out, env)
     check = agreement.sign_agreement(critic, coll, jax.random.key(seed + 7), cfg.agreement_states,
                                      cfg.agreement_rollouts, progress=cfg.progress)
@@ -383,7 +491,21 @@ def _save_and_check(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table
                    wall_seconds=time.perf_counter() - t0, device=jax.devices()[0].device_kind)
     if sharding.size() > 1:      # written only where several devices ran it (one device: the files as before)
         metrics["devices"] = sharding.size()
+    if jax.process_count() > 1:
+        metrics["processes"] = jax.process_count()
     return metrics
+
+
+def _save_critic(out: Path, params, table, meta: dict) -> None:
+    """`score.save` by process 0. Orbax's save of the params is collective across processes: the
+    others join it (writing nothing: host arrays are written by process 0) and then wait until the
+    critic is whole, since every process loads it for the sign check."""
+    if sharding.is_main():
+        score.save(out, params, table, meta)
+    else:
+        from readjax.critic import checkpoint
+        checkpoint.save_params(out / "params", params)
+    sharding.barrier("critic saved")
 
 
 def _train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,

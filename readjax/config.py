@@ -11,12 +11,16 @@ Python. Booleans take a value (``--progress false``), as they always have here.
 override it) and ``--debug``; a bad command line is one `UserError` line, not tyro's box. `guard`
 runs a command's `main`: a user error is one line on stderr and exit code 2 (``--debug`` keeps the
 traceback).
+
+A command's module imports what imports jax with `lazy_import`, so that ``--help`` (and its
+config class) does not wait seconds for jax; tests/test_cli.py checks that none imports it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import importlib
 import io
 import json
 import math
@@ -42,6 +46,30 @@ def arg(default: Any = dataclasses.MISSING, *, help: str, lo: float | None = Non
     if lo is not None or hi is not None:
         help = f"{help} ({range_text(lo, hi, lo_open)})"
     return dataclasses.field(default=default, metadata={"lo": lo, "hi": hi, "lo_open": lo_open, "help": help})
+
+
+class lazy_import:
+    """Module `name`, imported at its first attribute access (then as any import): the module-level
+    name of a module that only a command's work needs, not its --help. Setting or deleting an
+    attribute acts on the module, and `__dict__` is the module's (no instance dict: __slots__), so
+    that a test's monkeypatch of `evaluate.episode.run_episode` is undone on the module."""
+
+    __slots__ = ("_lazy_name",)
+
+    def __init__(self, name: str):
+        object.__setattr__(self, "_lazy_name", name)
+
+    def __getattr__(self, attr: str):
+        return getattr(importlib.import_module(self._lazy_name), attr)
+
+    def __setattr__(self, attr: str, value) -> None:
+        setattr(importlib.import_module(self._lazy_name), attr, value)
+
+    def __delattr__(self, attr: str) -> None:
+        delattr(importlib.import_module(self._lazy_name), attr)
+
+    def __repr__(self) -> str:
+        return f"<lazy_import {self._lazy_name!r}>"
 
 
 def flag(name: str) -> str:

@@ -85,13 +85,48 @@ def slug(text: str) -> str:
 
 # ------------------------------------------------------------------ train_critic
 def critic_run(mode: str, project: str, out: str, config: dict, task: str):
-    """train_critic's run: the per-chunk training loss is plotted against the training step."""
+    """train_critic's run: the per-chunk curves (`train_chunk`) are plotted against the training step."""
     run = init(mode, project=project, dir=out, config=config, name=f"critic-{slug(task)}", job_type="train_critic",
                tags=[task])
     if run is not None:
         run.define_metric("train/step")
-        run.define_metric("train/*", step_metric="train/step")
+        for curves in ("train/*", "head/*"):
+            run.define_metric(curves, step_metric="train/step")
     return run
+
+
+def head_bits(n_heads: int) -> list[str]:
+    """Each head's agent subset as bits, as metrics.json's `heads` names them: "00" is V, "11" the
+    joint Q of two agents."""
+    n_agents = n_heads.bit_length() - 1
+    return [f"{h:0{n_agents}b}" for h in range(n_heads)]
+
+
+def train_chunk(step: int, loss: list[float], head_loss: np.ndarray, heldout: list[dict],
+                seeds: list[int] | None = None) -> dict:
+    """One training chunk's points, against train/step: train/loss (each step's batch MSE averaged
+    over the heads, over the chunk's last steps), and per head head/BITS/train_loss (that window's
+    batch MSE of the head), head/BITS/heldout_mse and head/BITS/heldout_r2 (the held-out split after
+    the chunk; at the last chunk, metrics.json's mse / r2).
+
+    `loss` has one value per seed, `head_loss` (seeds, heads) and `heldout` an evaluation per seed.
+    With `seeds` (--seeds K) train/loss is the mean over seeds, train/loss_seed_S each seed's, and
+    each per-head value is logged as its mean and standard deviation (ddof 0, as seeds.json) over
+    the seeds: head/BITS/KEY_mean and head/BITS/KEY_std (seed 0's end-of-run values keep the
+    summary keys head/BITS/KEY)."""
+    row = {"train/loss": float(np.mean(loss)), "train/step": step}
+    if seeds is not None:
+        row.update({f"train/loss_seed_{s}": v for s, v in zip(seeds, loss)})
+    values = {"train_loss": np.asarray(head_loss, float), "heldout_mse": np.array([h["mse"] for h in heldout]),
+              "heldout_r2": np.array([h["r2"] for h in heldout])}      # each (seeds, heads)
+    for i, bits in enumerate(head_bits(values["train_loss"].shape[1])):
+        for key, v in values.items():
+            if seeds is None:
+                row[f"head/{bits}/{key}"] = float(v[0, i])
+            else:
+                row[f"head/{bits}/{key}_mean"] = float(v[:, i].mean())
+                row[f"head/{bits}/{key}_std"] = float(v[:, i].std())
+    return row
 
 
 def finish_critic(run, out: Path, data, params, table, metrics: dict, success_rate: float | None,
@@ -100,9 +135,9 @@ def finish_critic(run, out: Path, data, params, table, metrics: dict, success_ra
     train and held-out MSE / R^2 (a table, a bar chart, summary keys head/BITS/...), the
     advantage-sign agreement, and the critic folder as an artifact of type "critic".
 
-    The jitted loop returns the mean loss over heads per step (logged per chunk as train/loss);
-    per-head values are measured here once, on the held-out split (metrics.json's mse / r2) and on
-    at most TRAIN_SAMPLE rows of the training split."""
+    The curves of each chunk are `train_chunk`'s; the final per-head values here are the held-out
+    split's (metrics.json's mse / r2) and those measured once on at most TRAIN_SAMPLE rows of the
+    training split."""
     import wandb
     train = _train_fit(data, params, table, held_out, seed)
     bits = [h.split()[-1] for h in metrics["heads"]]

@@ -3,7 +3,8 @@ verify.py), with real C MuJoCo: Sort's expert step plans with the arms and leave
 state exactly as without them; a rule-legal joint action whose motion collides gets RoCo's lines
 and does not run; a Sort episode through RoCo's planning loop feeds that failure back in RoCo's
 words and executes the legal re-plan; Sandwich's arm keeps a picked food across steps and puts it
-down. Default tasks have no arm state and no arm feedback."""
+down; Sweep's arms sweep with the broom and dump with the dustpan they hold, and a dustpan
+lowered into the broom collides. Default tasks have no arm state and no arm feedback."""
 
 import jax
 import jax.numpy as jnp
@@ -12,6 +13,7 @@ import pytest
 
 import readjax.envs
 from readjax.envs.rocobench import base, sort
+from readjax.envs.rocobench.arms import motion as M
 from readjax.envs.base import MOTION_FAILED
 from readjax.planning import episode, methods, prompts
 from readjax.planning.llm.base import Completion
@@ -55,8 +57,8 @@ def test_default_tasks_have_no_arms():
     s = env.reset(jax.random.key(0))
     assert env.arms is None and s.arm_q is None and len(jax.tree.leaves(s)) == 5
     assert env.motion_feedback(s, np.zeros(3, np.int32)) == []
-    with pytest.raises(NotImplementedError, match="Sweep Floor"):
-        readjax.envs.make("sweep/Y1_G1", arms=True)
+    sweep = readjax.envs.make("sweep/Y1_G1")
+    assert sweep.arms is None and sweep.reset(jax.random.key(0)).arm_q is None
 
 
 def test_the_experts_step_plans_and_keeps_the_symbolic_step(env, start):
@@ -145,3 +147,69 @@ def test_sandwich_holds_a_picked_food_across_steps():
     assert len(putter) == 1 and res.events[0][env.agents[putter[0]]][0] == "release"
     s2, r, _, _ = env.step_host(s, a)
     assert float(r) == 1.0 and bool(np.asarray(env.symbolic(s2).on_board).any())
+
+
+def test_sweep_sweeps_and_dumps_with_the_tools_on_the_arms():
+    """Y1_G1, seed 0: the expert's 5 steps (MOVE both tools, SWEEP; twice; DUMP) plan and run as
+    without arms; the swept cube hangs from the broom during the SWEEP's carry, the DUMP turns the
+    dustpan by DUMP_TILT; then the dustpan lowered onto the broom's head collides."""
+    env = readjax.envs.make("sweep/Y1_G1", arms=True)
+    plain = readjax.envs.make("sweep/Y1_G1")
+    expert = jax.jit(env.expert)
+    s = env.reset(jax.random.key(0))
+    p = plain.reset(jax.random.key(0))
+    v = env.arms
+    for t in range(5):
+        a = expert(s)
+        res = v.plan(s, a)
+        assert res.ok, res.text
+        verbs = [env.action_names()[int(x)].split()[0] for x in np.asarray(a)]
+        if verbs[1] == "SWEEP":
+            cube = env.action_names()[int(a[1])].split()[1]
+            assert res.events[0] == {"Bob": ("grasp", cube)} and res.events[1] == {"Bob": ("release", cube)}
+            assert res.holdings[1].held[1] == env.object_names.index(cube)
+        if verbs[0] == "DUMP":
+            quat = v.planner.tool_pose(res.waypoints_q[1][-1], "Alice")[1]
+            np.testing.assert_allclose(2 * np.arccos(min(1.0, abs(float(quat @ v.rest_pose[0][1])))), M.DUMP_TILT,
+                                       atol=0.02)
+        s, r, done, info = env.step_host(s, a)
+        p, pr, _, _ = plain.step_host(p, a)
+        np.testing.assert_array_equal(np.asarray(s.qpos), np.asarray(p.qpos))
+        assert float(r) == float(pr) and (np.asarray(info["violations"]) == 0).all()
+    assert bool(info["success"]) and t == 4
+    # Bob's broom head parked in the dustpan's place at the first target (7 mm into its floor, 1 mm
+    # above the table): Alice's MOVE there collides.
+    s = env.reset(jax.random.key(0))
+    a = np.asarray(expert(s)).copy()                               # both MOVE to the first target
+    pan_at = np.asarray(jax.jit(env.motion)(env.symbolic(s), s, a).pick)[0]
+    q = np.asarray(s.arm_q, float).copy()
+    bob = v.space.arm_slices[1]
+    r = v.planner._solve(1, q[bob], pan_at + v.grip[1] + [0.0, 0.0, 0.037], v.rest_pose[1][1])   # head 7 mm into the pan
+    assert r.success
+    q[bob] = r.q
+    parked = s.replace(arm_q=jnp.asarray(q, jnp.float32))
+    a[1] = base.WAIT
+    assert env.motion_feedback(parked, a) == [MOTION_FAILED, COLLIDE]
+
+
+def test_images_show_the_arms_at_arm_q_and_along_their_path(env, start):
+    """A task with arms is drawn with its arms (the mocap stand-ins hidden): at the state's arm_q,
+    and mid-step along the planned path, as many images as the physics substeps would give."""
+    from readjax.envs.rocobench import physics
+    from readjax.envs.rocobench.render import RenderUnavailable
+    s, a = start
+    plain = readjax.envs.make("sort/sort1")
+    try:
+        with_arms, without = env.render(s), plain.render(plain.reset(jax.random.key(0)))
+    except RenderUnavailable as e:
+        pytest.skip(str(e))
+    assert with_arms.shape == without.shape and (with_arms != without).mean() > 0.05
+    path = env.arms.plan(s, a).path
+    moved = s.replace(arm_q=jnp.asarray(path[len(path) // 2], jnp.float32))
+    assert (env.render(moved) != with_arms).any()
+    frames = []
+    s2, *_ = env.step_host(s, a, frames=frames, frame_every=6)
+    assert len(frames) == -(-physics.SUBSTEPS // 6)
+    assert (frames[0] != frames[len(frames) // 2]).any()
+    # The path ends where the new state's arms are (arm_q is float32: a few edge pixels differ).
+    assert (frames[-1] != env.render(s2)).any(-1).mean() < 0.002

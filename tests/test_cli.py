@@ -118,6 +118,60 @@ def test_help_runs(cmd):
     assert "usage:" in p.stdout and "--config FILE" in p.stdout
 
 
+@pytest.mark.parametrize("cmd", [[f"experiments.{n}"] for n in EXPERIMENTS] + [["experiments.reproduce", "roco"]],
+                         ids=" ".join)
+def test_help_imports_no_jax(cmd):
+    """--help answers without importing jax (2-3 s of the 3 s it took): `-X importtime` names every
+    module the process imported."""
+    p = subprocess.run([sys.executable, "-X", "importtime", "-m", *cmd, "--help"], capture_output=True, text=True,
+                       cwd=ROOT, timeout=120)
+    assert p.returncode == 0, p.stderr[-3000:]
+    imported = [line.rsplit("|", 1)[-1].strip() for line in p.stderr.splitlines() if line.startswith("import time:")]
+    assert "readjax.config" in imported and "tyro" in imported
+    assert not [m for m in imported if m == "jax" or m.startswith("jax.")], [m for m in imported if "jax" in m]
+
+
+def test_the_jax_free_names_are_their_owners():
+    """readjax.names copies the registry's, the planners' and the collection's names (their modules
+    import jax); train_critic's config writes out the libraries' defaults for the same reason."""
+    import typing
+
+    import readjax.envs
+    from experiments.train_critic import TrainCriticConfig
+    from readjax import names
+    from readjax.critic.collect import Behavior, CollectConfig
+    from readjax.critic.model import ModelConfig
+    from readjax.critic.train import TrainConfig
+    from readjax.envs.rocobench.profiles import LEVELS
+    from readjax.planning.methods import METHODS
+    assert names.METHODS == tuple(METHODS)
+    assert typing.get_args(names.Behavior) == typing.get_args(Behavior)
+    assert names.LEVELS == LEVELS
+    registered = {t for t in readjax.envs.names() if t.split("/")[0] in names.LEVELS}
+    assert registered == {f"{family}/{level}" for family, levels in names.LEVELS.items() for level in levels}
+    cli = {f.name: f.default for f in dataclasses.fields(TrainCriticConfig)}
+    compared = set()
+    for owner in (CollectConfig, TrainConfig, ModelConfig):
+        for f in dataclasses.fields(owner):
+            if f.name in cli and f.name != "behavior":        # --behavior's default is the task profile's
+                assert cli[f.name] == f.default, f"--{f.name}: {cli[f.name]!r}, {owner.__name__}'s {f.default!r}"
+                compared.add(f.name)
+    assert compared >= {"eps", "random_start", "explore", "gamma", "steps", "batch", "lr", "lr_schedule", "chunk",
+                        "checkpoint_seconds", "held_out", "fused", "hidden", "depth"}
+
+
+def test_lazy_import_imports_at_the_first_attribute_and_patches_the_module(monkeypatch):
+    monkeypatch.delitem(sys.modules, "tabnanny", raising=False)
+    lazy = config.lazy_import("tabnanny")
+    assert "tabnanny" not in sys.modules
+    assert lazy.check is sys.modules["tabnanny"].check
+    with pytest.MonkeyPatch.context() as mp:            # on the module itself, and undone there
+        mp.setattr(lazy, "verbose", 7)
+        mp.setattr(lazy, "check", None)
+        assert sys.modules["tabnanny"].verbose == 7 == lazy.verbose and lazy.check is None
+    assert lazy.verbose == 0 and callable(sys.modules["tabnanny"].check)
+
+
 # ------------------------------------------------------------------ today's argv forms
 def test_todays_argv_forms_parse_to_the_same_configs(tmp_path):
     from experiments import calibrate, evaluate, replay, report, reproduce, train_critic

@@ -60,6 +60,31 @@ def test_seeds_resume_exactly(tmp_path, small):
     _close(straight, resumed, rtol=1e-5, atol=1e-6)
 
 
+HEADS = ("00", "01", "10", "11")
+
+
+def test_each_chunk_logs_the_per_head_curves(tmp_path, small):
+    """fit and fit_seeds hand `log` each chunk's per-head train loss and held-out MSE / R^2; the
+    last chunk's held-out values are the returned metrics' (--seeds K: their mean and spread)."""
+    data, table, mcfg, cfg = small
+    rows = []
+    _, m = fit(data, table, mcfg, cfg, tmp_path / "one", progress=False, log=rows.append)
+    assert [r["train/step"] for r in rows] == [100, 200]
+    assert [rows[-1][f"head/{b}/heldout_r2"] for b in HEADS] == m["r2"]
+    assert [rows[-1][f"head/{b}/heldout_mse"] for b in HEADS] == m["mse"]
+    assert np.mean([rows[-1][f"head/{b}/train_loss"] for b in HEADS]) == pytest.approx(m["final_loss"], rel=1e-5)
+    rows = []
+    _, ms = seeds.fit_seeds(data, table, mcfg, cfg, [0, 1], tmp_path / "two", progress=False, log=rows.append)
+    assert [r["train/step"] for r in rows] == [100, 200]
+    last, r2 = rows[-1], np.array([x["r2"] for x in ms])
+    for i, b in enumerate(HEADS):
+        assert last[f"head/{b}/heldout_r2_mean"] == pytest.approx(r2[:, i].mean())
+        assert last[f"head/{b}/heldout_r2_std"] == pytest.approx(r2[:, i].std())
+        assert np.isfinite(last[f"head/{b}/train_loss_mean"]) and f"head/{b}/heldout_r2" not in last
+    assert last["train/loss"] == pytest.approx(np.mean([last["train/loss_seed_0"], last["train/loss_seed_1"]]))
+    assert [last["train/loss_seed_0"], last["train/loss_seed_1"]] == [x["final_loss"] for x in ms]
+
+
 def _files(d):
     return sorted({p.relative_to(d).parts[0] for p in d.rglob("*")} - {"wandb"})
 

@@ -66,13 +66,13 @@ def _put(target: dict, item) -> None:
 
 class OfflineRun:
     """One offline run of `folder/wandb`: its run record, merged summary, history rows, config
-    updates and artifacts."""
+    updates, metric definitions and artifacts."""
 
     def __init__(self, folder: Path):
         found = sorted(Path(folder, "wandb").glob("offline-run-*/run-*.wandb"))
         assert len(found) == 1, f"expected one offline run in {folder}/wandb, found {found}"
         self.dir = found[0].parent
-        self.summary, self.history, self.config, self.artifacts, self.run = {}, [], {}, [], None
+        self.summary, self.history, self.config, self.artifacts, self.metrics, self.run = {}, [], {}, [], [], None
         for r in _records(found[0]):
             kind = r.WhichOneof("record_type")
             if kind == "run":
@@ -92,6 +92,8 @@ class OfflineRun:
                 self.history.append(row)
             elif kind == "artifact":
                 self.artifacts.append(r.artifact)
+            elif kind == "metric":
+                self.metrics.append(r.metric)
 
     def table(self, key: str) -> dict:
         """The table logged under `key` (its .table.json in files/), checked against its summary entry."""
@@ -162,6 +164,26 @@ def test_train_critic_logs_curves_heads_dataset_agreement_and_the_critic_artifac
     assert {"critic.json", "metrics.json", "action_embeddings.npy"} <= files
     assert any(f.startswith("params/") for f in files)
     assert json.loads(art.metadata)["task"] == TASK
+
+
+def test_train_critic_logs_per_head_curves_per_chunk(runs):
+    """Each chunk's row holds every head's train loss and held-out MSE / R^2 (against train/step);
+    the last chunk's held-out values are metrics.json's, and the heads' train losses average to
+    train/loss (the same window of steps)."""
+    run = OfflineRun(runs["critic"])
+    metrics = json.loads((runs["critic"] / "metrics.json").read_text())
+    keys = [f"head/{b}/{k}" for b in ("00", "01", "10", "11") for k in ("train_loss", "heldout_mse", "heldout_r2")]
+    rows = [h for h in run.history if "head/11/heldout_r2" in h]
+    assert [h["train/step"] for h in rows] == [100, 200, 300]
+    for h in rows:
+        assert all(np.isfinite(h[k]) for k in keys), h
+        assert np.mean([h[f"head/{b}/train_loss"] for b in ("00", "01", "10", "11")]) == \
+            pytest.approx(h["train/loss"], rel=1e-5)
+    assert len({h["head/11/heldout_r2"] for h in rows}) > 1         # a curve, not one value repeated
+    for i, b in enumerate(("00", "01", "10", "11")):
+        assert rows[-1][f"head/{b}/heldout_r2"] == pytest.approx(metrics["r2"][i], rel=1e-6, abs=1e-9)
+        assert rows[-1][f"head/{b}/heldout_mse"] == pytest.approx(metrics["mse"][i], rel=1e-6, abs=1e-12)
+    assert {(m.glob_name, m.step_metric) for m in run.metrics} >= {("train/*", "train/step"), ("head/*", "train/step")}
 
 
 def test_evaluate_logs_the_episodes_table_results_charts_and_groups_by_table(runs):

@@ -18,25 +18,21 @@ OUT/seed_i/ and the spread over seeds to OUT/seeds.json.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
-import time
 from pathlib import Path
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from readjax import sharding
 from readjax.critic import model, train
-from readjax.critic.checkpoint import TrainCheckpoints
-from readjax.critic.dataset import Dataset, DatasetError
-from readjax.critic.train import (CheckpointError, TrainConfig, TrainState, TrainingDiverged, all_finite,
-                                  fused_loss_grads, save_json)
+from readjax.critic.dataset import Dataset
+from readjax.critic.train import TrainConfig, TrainState, unstack
 from readjax.errors import UserError
-from readjax.progress import bar as progress_bar
 
 SUMMARY = "seeds.json"
 
@@ -69,10 +65,6 @@ def _stack(trees):
     return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
 
-def unstack(tree, i: int):
-    return jax.tree.map(lambda x: x[i], tree)
-
-
 def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: model.ModelConfig, cfg: TrainConfig,
          seeds: list[int]):
     """(tx, the stacked TrainState of `train.init` for every seed)."""
@@ -83,14 +75,14 @@ def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: model.Model
 
 
 def _with_seed(cfg: TrainConfig, seed: int) -> TrainConfig:
-    import dataclasses
     return dataclasses.replace(cfg, seed=seed)
 
 
 def make_seeds_chunk(tx, masks, table, data: dict[str, jax.Array], train_rows: np.ndarray, n_train: np.ndarray,
                      cfg: TrainConfig, fused: bool = False, interpret: bool = False,
                      mesh=None, mode: str = "vmap") -> Callable:
-    """jit(fn(stacked state, steps)) -> (stacked state, (K, steps) per-step mean loss over heads).
+    """jit(fn(stacked state, steps)) -> (stacked state, (K, steps) per-step mean loss over heads,
+    (K, H) each head's mean loss over the chunk's last `train.LOSS_WINDOW` steps).
 
     `train_rows` (K, n_max): each seed's training rows of `data` in order (padded); `n_train` (K,):
     how many are real. With a `mesh`, the seed axis is split over its devices when K is a multiple
@@ -105,29 +97,18 @@ def make_seeds_chunk(tx, masks, table, data: dict[str, jax.Array], train_rows: n
     batch_mesh = None if split_seeds or fused else mesh      # a Pallas call is not split
     mode = "vmap" if split_seeds else mode
 
-    def loss_fn(params, x, ret):
-        kernel = model.first_layer_kernel(params, table, masks)
-        per_head = jnp.mean((model.heads_forward(params, kernel, x) - ret[None]) ** 2, axis=1)
-        return per_head.sum(), per_head
-
-    def loss_grads(params, x, ret):
-        if fused:
-            return fused_loss_grads(params, x, ret, table, masks, interpret)
-        (_, per_head), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, x, ret)
-        return per_head, grads
+    loss_grads = train.make_loss_grads(train.heads_forward(table, masks), table, masks, cfg.batch, fused, interpret)
 
     def one_seed(state: TrainState, rows, mine, n, steps):
         def one_step(state: TrainState, idx):
             r = sharding.constrain_rows(rows[mine[idx]], batch_mesh)
-            per_head, grads = loss_grads(state.params, r[:, :-1], r[:, -1])
-            updates, opt_state = tx.update(grads, state.opt_state, state.params)
-            params = optax.apply_updates(state.params, updates)
-            return TrainState(params, opt_state, state.key, state.step + 1), per_head.mean()
+            return train.adam_step(tx, loss_grads, state, r[:, :-1], r[:, -1])
 
         key, kk = jax.random.split(state.key)       # as train.make_train_chunk: the chunk's indices up front
         idx = jax.random.randint(kk, (steps, cfg.batch), 0, n)
         unroll = cfg.unroll or (train.GPU_UNROLL if train.on_gpu() else train.CPU_UNROLL)
-        return jax.lax.scan(one_step, state.replace(key=key), idx, unroll=unroll)
+        state, (losses, curves) = jax.lax.scan(one_step, state.replace(key=key), idx, unroll=unroll)
+        return state, (losses, train.window_mean(curves))
 
     def chunk(state, rows, mine, n, steps):
         per_seed = functools.partial(one_seed, steps=steps)
@@ -135,9 +116,11 @@ def make_seeds_chunk(tx, masks, table, data: dict[str, jax.Array], train_rows: n
             def body(x):
                 s, lo = per_seed(TrainState(x[0], x[1], x[2], state.step), rows, x[3], x[4])
                 return (s.params, s.opt_state, s.key), lo
-            (p, o, k), losses = jax.lax.map(body, (state.params, state.opt_state, state.key, mine, n))
-            return TrainState(p, o, k, state.step + steps), losses
-        return jax.vmap(per_seed, in_axes=(STATE_AXES, None, 0, 0), out_axes=(STATE_AXES, 0))(state, rows, mine, n)
+            (p, o, k), (losses, heads) = jax.lax.map(body, (state.params, state.opt_state, state.key, mine, n))
+            return TrainState(p, o, k, state.step + steps), losses, heads
+        state, (losses, heads) = jax.vmap(per_seed, in_axes=(STATE_AXES, None, 0, 0), out_axes=(STATE_AXES, 0))(
+            state, rows, mine, n)
+        return state, losses, heads
 
     jitted = jax.jit(chunk, static_argnums=4, donate_argnums=0)
     put = sharding.shard_leading if split_seeds else sharding.replicate
@@ -173,18 +156,14 @@ def splits(data: Dataset, held_out: float, seeds: list[int]):
 
 def fit_seeds(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, seeds: list[int],
               out, log: Callable[[dict], None] | None = None, progress: bool = True, mode: str | None = None):
-    """`train.fit` for every seed in `seeds` at once, in one vmapped program; checkpoints of the
-    stacked state go to `out`/checkpoints (a stopped run resumes from the newest).
+    """`train.fit` for every seed in `seeds` at once, in one vmapped program, through the same host
+    loop (`train.train_chunks`); checkpoints of the stacked state go to `out`/checkpoints (a stopped
+    run resumes from the newest).
 
     Returns ([params per seed], [metrics per seed]); seed i's metrics are what `train.fit` reports
     for its seed (held-out per-head MSE / R^2 on its own split, its final loss), plus the program's
     seed count. Seed i's params equal `train.fit` with seed `seeds[i]` to float tolerance."""
-    out = Path(out)
-    n_agents = data.actions.shape[1] if np.ndim(data.actions) == 2 else -1
-    if n_agents != table.shape[0]:
-        raise DatasetError(f"{data.source or 'the dataset'}: actions of {n_agents} agents per row, the action "
-                           f"table has {table.shape[0]} agents")
-    data.validate(n_actions=[table.shape[1]] * n_agents).check_split(cfg.held_out)
+    n_agents = train.check_data(data, table, cfg)
     parts = splits(data, cfg.held_out, seeds)
     n_train = np.array([len(rows) for rows, _ in parts])
     train_rows = np.zeros((len(seeds), n_train.max()), np.int32)
@@ -192,77 +171,22 @@ def fit_seeds(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cf
         train_rows[i, :len(rows)] = rows
     masks = model.subset_masks(n_agents)
     tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg, seeds)
-    ckpt = TrainCheckpoints(out)
-    state = train.resume(ckpt, state, out)
-    start = int(state.step)
     run = make_seeds_chunk(tx, masks, jnp.asarray(table),
                            {k: jnp.asarray(getattr(data, k)) for k in ("features", "actions", "ret")},
                            train_rows, n_train, cfg, fused=cfg.fused, interpret=not train.on_gpu(),
                            mesh=sharding.mesh(), mode=mode or default_mode())
-    state = run.place(state)
-    bar = progress_bar(f"critic training ({len(seeds)} seeds)", cfg.steps, unit="step", initial=start,
-                       enabled=progress)
-    t0, losses = time.perf_counter(), []
-    saved_step, saved_at = start, t0
-    diverged = False
-
-    def save(state):
-        ckpt.save(state)
-        save_json(out / train.PROGRESS, {"step": int(state.step), "loss": losses[-1] if losses else None})
-
-    try:
-        while int(state.step) < cfg.steps:
-            first = int(state.step)
-            steps = min(cfg.chunk, cfg.steps - first)
-            state, chunk_losses = run(state, steps)
-            chunk_losses = np.asarray(chunk_losses)
-            for i, s in enumerate(seeds):
-                error = train._diverged(chunk_losses[i], unstack(state.params, i), first,
-                                        _with_seed(cfg, s), data, saved_step, out)
-                if error is not None:
-                    diverged = True
-                    raise TrainingDiverged(f"seed {s}: {error}")
-            loss = [float(np.mean(c[-min(steps, 1000):])) for c in chunk_losses]
-            losses.append(loss)
-            if time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps:
-                save(state)
-                saved_step, saved_at = int(state.step), time.perf_counter()
-            bar.update(steps)
-            bar.set_postfix(loss=f"{np.mean(loss):.4g}")
-            if log:
-                log({"train/loss": float(np.mean(loss)), "train/step": int(state.step),
-                     **{f"train/loss_seed_{s}": v for s, v in zip(seeds, loss)}})
-    finally:
-        try:
-            if not diverged and int(state.step) > saved_step:
-                save(state)
-        except Exception as e:
-            print(f"critic: could not checkpoint step {saved_step}+ on stopping ({type(e).__name__}); "
-                  f"the run resumes from step {saved_step}")
-        bar.close()
-        ckpt.close()
-    train_seconds = time.perf_counter() - t0
-    final = losses[-1] if losses else _read_losses(out, int(state.step), len(seeds))
+    heldout = [train.make_evaluate(masks, jnp.asarray(table), test) for _, test in parts]
+    state, numbers = train.train_chunks(run, state, cfg, Path(out), data, heldout, seeds=seeds, log=log,
+                                        progress=progress)
+    final = numbers["final_loss"]
     params = [jax.device_get(unstack(state.params, i)) for i in range(len(seeds))]
     metrics = []
-    for i, (p, (_, test)) in enumerate(zip(params, parts)):
-        m = train.evaluate(p, masks, jnp.asarray(table), test)
-        m.update(train_steps=int(state.step), resumed_from=start, train_seconds=train_seconds,
-                 steps_per_second=(int(state.step) - start) / train_seconds if train_seconds > 0 else None,
-                 final_loss=None if final is None else final[i], train_size=int(n_train[i]),
+    for i, (p, evaluate, (_, test)) in enumerate(zip(params, heldout, parts)):
+        m = evaluate(p)
+        m.update(numbers, final_loss=None if final is None else final[i], train_size=int(n_train[i]),
                  held_out_size=len(test), seed=seeds[i], seeds_in_program=len(seeds), seeds_mode=run.mode)
         metrics.append(m)
     return params, metrics
-
-
-def _read_losses(out: Path, step: int, k: int) -> list[float] | None:
-    import json
-    try:
-        p = json.loads((out / train.PROGRESS).read_text())
-        loss = p["loss"]
-        return [float(x) for x in loss] if int(p["step"]) == step and isinstance(loss, list) and len(loss) == k else None
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
 
 
 # Metrics summarised over seeds in OUT/seeds.json (lists are per head).

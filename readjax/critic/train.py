@@ -2,8 +2,9 @@
 
 `make_train_chunk` returns a pure, jitted function that runs `steps` Adam steps under one
 `lax.scan`: each step samples one batch and every head regresses the same returns on its own
-masked input. The host loop (`fit`) calls it chunk by chunk for the progress bar, logging and
-orbax checkpoints, and resumes from the newest checkpoint of a stopped run.
+masked input. The host loop (`train_chunks`, shared by `fit` and `seeds.fit_seeds`) calls it
+chunk by chunk for the progress bar, logging and orbax checkpoints, and resumes from the newest
+checkpoint of a stopped run.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +22,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from readjax import jsonio, sharding
+from readjax import jsonio, sharding, wandb_log
 from readjax.critic import fused_heads, model
 from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.dataset import Dataset, DatasetError
@@ -41,6 +42,7 @@ class CheckpointError(UserError, ValueError):
 
 
 PROGRESS = "train_loss.json"    # beside the checkpoints: the loss at the newest checkpoint's step
+LOSS_WINDOW = 1000              # a chunk's loss (and each head's) is the mean over its last LOSS_WINDOW steps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,8 +79,10 @@ def on_gpu() -> bool:
 
 def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainConfig,
                      apply: Callable | None = None, fused: bool = False, interpret: bool = False,
-                     mesh=None) -> Callable:
-    """jit(fn(state, steps)) -> (state, per-step mean loss over heads).
+                     mesh=None, heads: bool = False) -> Callable:
+    """jit(fn(state, steps)) -> (state, per-step mean loss over heads); with `heads`, also each
+    head's mean loss over the chunk's last LOSS_WINDOW steps, (H,), reduced inside the program so
+    that only H numbers come back for the per-head curves.
 
     By default every row's first-layer input and return, [features, one-hot actions, return], is
     built once here, so a step gathers one array and runs `model.heads_forward` on it. `apply`
@@ -86,7 +90,7 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
     alternatives). `fused` computes the loss and gradients with the one-kernel forward + backward
     of `fused_heads` instead of autodiff (GPUs; `interpret` runs that kernel on the CPU). With a
     `mesh` (`readjax.sharding.mesh()`: several local devices) the rows are replicated and each
-    batch's rows are split over the devices (data parallel; the state should be replicated)."""
+    batch's rows are split over the devices (data parallel; `run.place(state)` replicates the state)."""
     n = data["ret"].shape[0]
     if apply is None:
         arrays = jnp.concatenate([model.first_layer_input(data["features"], data["actions"], table),
@@ -96,8 +100,7 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
             r = sharding.constrain_rows(rows[idx], None if fused else mesh)   # a Pallas call is not split
             return r[:, :-1], r[:, -1]
 
-        def forward(params, x):
-            return model.heads_forward(params, model.first_layer_kernel(params, table, masks), x)
+        forward = heads_forward(table, masks)
     else:
         if fused:
             raise ValueError("the fused kernel computes readjax's own forward; it takes no `apply`")
@@ -109,32 +112,18 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
         def forward(params, x):
             return apply(params, *x, table, masks)
 
-    def loss_fn(params, x, ret):
-        per_head = jnp.mean((forward(params, x) - ret[None]) ** 2, axis=1)     # (H,)
-        return per_head.sum(), per_head
-
-    def loss_grads(params, x, ret):
-        if fused:
-            if not fused_heads.supported(params, cfg.batch):
-                raise ValueError("the fused kernel needs one hidden layer and power-of-two batch and hidden "
-                                 f"sizes >= 16; got batch {cfg.batch}, hidden {params['bias'].shape[-1]}")
-            return fused_loss_grads(params, x, ret, table, masks, interpret)
-        (_, per_head), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, x, ret)
-        return per_head, grads
+    loss_grads = make_loss_grads(forward, table, masks, cfg.batch, fused, interpret)
 
     def chunk(state, arrays, steps):
         def one_step(state: TrainState, idx):
-            per_head, grads = loss_grads(state.params, *batch(arrays, idx))
-            updates, opt_state = tx.update(grads, state.opt_state, state.params)
-            params = optax.apply_updates(state.params, updates)
-            return TrainState(params, opt_state, state.key, state.step + 1), per_head.mean()
+            return adam_step(tx, loss_grads, state, *batch(arrays, idx))
 
         # The whole chunk's batch indices are drawn up front: one RNG call instead of one per step.
         key, k = jax.random.split(state.key)
         idx = jax.random.randint(k, (steps, cfg.batch), 0, n)
         unroll = cfg.unroll or (GPU_UNROLL if on_gpu() else CPU_UNROLL)
-        state, losses = jax.lax.scan(one_step, state.replace(key=key), idx, unroll=unroll)
-        return state, losses
+        state, (losses, curves) = jax.lax.scan(one_step, state.replace(key=key), idx, unroll=unroll)
+        return (state, losses, window_mean(curves)) if heads else (state, losses)
 
     # The data is an argument, not a closed-over constant: XLA would fold a constant into the program,
     # and the compile time grows with the dataset (docs/benchmarks.md: "The H100, the one-GEMM first
@@ -142,7 +131,64 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
     jitted = jax.jit(chunk, static_argnums=2, donate_argnums=0)
     if mesh is not None:
         arrays = sharding.replicate(arrays, mesh)
-    return lambda state, steps: jitted(state, arrays, steps)
+
+    def run(state, steps):
+        return jitted(state, arrays, steps)
+
+    run.place = (lambda state: state) if mesh is None else (lambda state: sharding.replicate(state, mesh))
+    return run
+
+
+def heads_forward(table, masks) -> Callable:
+    """forward(params, x) -> (H, B): every head on first-layer inputs x (`model.first_layer_input`)."""
+    def forward(params, x):
+        return model.heads_forward(params, model.first_layer_kernel(params, table, masks), x)
+    return forward
+
+
+def make_loss_grads(forward: Callable, table, masks, batch: int, fused: bool = False,
+                    interpret: bool = False) -> Callable:
+    """loss_grads(params, x, ret) -> ((each head's MSE, the same for the curves: `head_mse`), the
+    gradients of their sum), by autodiff of `forward`, or with `fused` from the one-kernel forward +
+    backward (`fused_loss_grads`, readjax's own forward only). The step of `make_train_chunk` and
+    of `seeds.make_seeds_chunk`."""
+    def loss_fn(params, x, ret):
+        per_head, curve = head_mse((forward(params, x) - ret[None]) ** 2)
+        return per_head.sum(), (per_head, curve)
+
+    def loss_grads(params, x, ret):
+        if fused:
+            if not fused_heads.supported(params, batch):
+                raise ValueError("the fused kernel needs one hidden layer and power-of-two batch and hidden "
+                                 f"sizes >= 16; got batch {batch}, hidden {params['bias'].shape[-1]}")
+            per_head, grads = fused_loss_grads(params, x, ret, table, masks, interpret)
+            return (per_head, per_head), grads
+        (_, mse), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, x, ret)
+        return mse, grads
+    return loss_grads
+
+
+def adam_step(tx, loss_grads: Callable, state: TrainState, x, ret):
+    """One optimizer step on a batch -> (state, (the step's loss: the mean over heads, each head's
+    MSE for the curves))."""
+    (per_head, curve), grads = loss_grads(state.params, x, ret)
+    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    return TrainState(params, opt_state, state.key, state.step + 1), (per_head.mean(), curve)
+
+
+def head_mse(errors: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(H, B) squared errors -> (each head's MSE, for the gradient and the step's loss; the same
+    MSE again, for the per-head curves). The second is reduced from its own copy behind an
+    optimization barrier: given a second use of the first, XLA would sum the step's mean loss over
+    the heads in another order, and every logged loss would change in its last bits."""
+    return jnp.mean(errors, axis=1), jnp.mean(jax.lax.optimization_barrier(errors), axis=1)
+
+
+def window_mean(per_head: jax.Array) -> jax.Array:
+    """(steps, H) per-step losses -> (H,): the mean over the last LOSS_WINDOW steps, the window of
+    the host's chunk loss (`train_chunks`)."""
+    return per_head[-min(per_head.shape[0], LOSS_WINDOW):].mean(0)
 
 
 def fused_loss_grads(params, x, ret, table, masks, interpret: bool = False):
@@ -173,18 +219,27 @@ def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: model.Model
     return tx, TrainState(params, tx.init(params), jax.random.key(cfg.seed + 1), jnp.zeros((), jnp.int32))
 
 
-def evaluate(params, masks, table, data: Dataset, chunk: int = 4096) -> dict[str, list[float]]:
-    """Per-head MSE and R^2 of the returns on `data`."""
+def make_evaluate(masks, table, data: Dataset, chunk: int = 4096) -> Callable[[Any], dict[str, list[float]]]:
+    """fn(params) -> per-head MSE and R^2 of the returns on `data`, compiled once: `train_chunks`
+    measures the held-out split with it after every chunk."""
     @jax.jit
     def predict(params, f, a):       # params as an argument: closed over, XLA would constant-fold them
         return model.apply(params, f, a, table, masks)
 
-    preds = np.concatenate([np.asarray(predict(params, data.features[i:i + chunk], data.actions[i:i + chunk]))
-                            for i in range(0, len(data), chunk)], axis=1)
-    err = preds - data.ret[None]
-    mse = (err ** 2).mean(1)
     var = max(float(data.ret.var()), 1e-12)
-    return {"mse": mse.tolist(), "r2": (1.0 - mse / var).tolist()}
+
+    def fn(params) -> dict[str, list[float]]:
+        preds = np.concatenate([np.asarray(predict(params, data.features[i:i + chunk], data.actions[i:i + chunk]))
+                                for i in range(0, len(data), chunk)], axis=1)
+        err = preds - data.ret[None]
+        mse = (err ** 2).mean(1)
+        return {"mse": mse.tolist(), "r2": (1.0 - mse / var).tolist()}
+    return fn
+
+
+def evaluate(params, masks, table, data: Dataset, chunk: int = 4096) -> dict[str, list[float]]:
+    """Per-head MSE and R^2 of the returns on `data`."""
+    return make_evaluate(masks, table, data, chunk)(params)
 
 
 @jax.jit
@@ -210,10 +265,17 @@ def _diverged(losses: np.ndarray, params, first_step: int, cfg: TrainConfig, dat
         f"data's rewards and returns or lower --lr, and train into a fresh --out")
 
 
-def _read_progress(out: Path, step: int) -> float | None:
+def _read_progress(out: Path, step: int, seeds: int | None = None):
+    """The loss in train_loss.json when it is that of `step`: a float, or a list of `seeds` floats
+    (a stacked run's); else None."""
     try:
         p = json.loads((out / PROGRESS).read_text())
-        return float(p["loss"]) if int(p["step"]) == step and p["loss"] is not None else None
+        loss = p["loss"]
+        if int(p["step"]) != step or loss is None:
+            return None
+        if seeds is None:
+            return float(loss)
+        return [float(x) for x in loss] if isinstance(loss, list) and len(loss) == seeds else None
     except (OSError, ValueError, KeyError, TypeError):
         return None
 
@@ -236,63 +298,78 @@ def resume(ckpt: TrainCheckpoints, state, out: Path):
     return state
 
 
-def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, out: str | os.PathLike,
-        log: Callable[[dict], None] | None = None, progress: bool = True):
-    """Train on `data` (split by episode), checkpointing into `out`; resumes a stopped run.
+def unstack(tree, i: int):
+    """Seed i's leaves of a state or params stacked on a leading seed axis."""
+    return jax.tree.map(lambda x: x[i], tree)
 
-    The data is checked first (`Dataset.validate`, against the embedding table's agents and actions).
-    A loss or parameters that become NaN or infinite stop training with TrainingDiverged (naming the
-    step and the loss) before anything of that state is checkpointed.
 
-    Returns (params, metrics) where metrics hold the held-out per-head MSE / R^2."""
-    out = Path(out)
+def check_data(data: Dataset, table: np.ndarray, cfg: TrainConfig) -> int:
+    """The number of agents of `data`'s rows, once the data has passed `Dataset.validate` against
+    the action table's agents and actions and leaves episodes to train on after the held-out split."""
     n_agents = data.actions.shape[1] if np.ndim(data.actions) == 2 else -1
     if n_agents != table.shape[0]:
         raise DatasetError(f"{data.source or 'the dataset'}: actions of {n_agents} agents per row, the action "
                            f"table has {table.shape[0]} agents")
     data.validate(n_actions=[table.shape[1]] * n_agents).check_split(cfg.held_out)
-    train_set, test_set = data.split(cfg.held_out, seed=cfg.seed)
-    masks = model.subset_masks(n_agents)
-    tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg)
+    return n_agents
+
+
+def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Dataset, heldout: Sequence[Callable],
+                 seeds: list[int] | None = None, log: Callable[[dict], None] | None = None, progress: bool = True):
+    """The host loop of `fit` (one state) and of `seeds.fit_seeds` (the states of `seeds` stacked
+    on a leading axis): resume from the newest checkpoint in `out` (`run.place` puts the state on
+    the devices), then `run(state, steps)` -> (state, per-step losses, per-head losses) chunk by
+    chunk up to cfg.steps. A non-finite loss or parameters raise TrainingDiverged before that state
+    is saved; the state is checkpointed every cfg.checkpoint_seconds, at the end and when stopped.
+    With `log` (wandb), each chunk's `wandb_log.train_chunk`: the loss, and per head the train loss
+    and the held-out MSE / R^2 measured by `heldout` (one evaluator per seed) on the chunk's params.
+
+    Returns (state, the run's numbers for metrics.json: train_steps, resumed_from, train_seconds,
+    steps_per_second and final_loss, the last chunk's loss: one per seed when `seeds`, from
+    train_loss.json when no chunk ran)."""
+    stacked = seeds is not None
+    names = seeds if stacked else [cfg.seed]
+
+    def params_of(params, i: int):
+        return unstack(params, i) if stacked else params
+
     ckpt = TrainCheckpoints(out)
-    state = resume(ckpt, state, out)
-    start = int(state.step)
-    mesh = sharding.mesh()       # None on one device: the program is the one-device one
-    state = sharding.replicate(state, mesh)
-    # Not kept in a local: the chunk keeps only the rows it builds from these columns.
-    run = make_train_chunk(tx, masks, jnp.asarray(table),
-                           {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}, cfg,
-                           fused=cfg.fused, interpret=not on_gpu(), mesh=mesh)
-    bar = progress_bar("critic training", cfg.steps, unit="step", initial=start, enabled=progress)
-    t0, losses = time.perf_counter(), []
-    saved_step, saved_at = start, t0
-    diverged = False
+    state = run.place(resume(ckpt, state, out))
+    start = saved_step = int(state.step)
+    bar = progress_bar(f"critic training ({len(names)} seeds)" if stacked else "critic training", cfg.steps,
+                       unit="step", initial=start, enabled=progress)
+    t0 = saved_at = time.perf_counter()
+    losses, diverged = [], False
 
     def save(state):
         ckpt.save(state)
-        save_json(out / PROGRESS, {"step": int(state.step), "loss": losses[-1] if losses else None})
+        if sharding.is_main():      # every process joins the checkpoint; one writes the progress file
+            save_json(out / PROGRESS, {"step": int(state.step), "loss": losses[-1] if losses else None})
 
     try:
         while int(state.step) < cfg.steps:
             first = int(state.step)
             steps = min(cfg.chunk, cfg.steps - first)
-            state, chunk_losses = run(state, steps)
-            chunk_losses = np.asarray(chunk_losses)
-            error = _diverged(chunk_losses, state.params, first, cfg, data, saved_step, out)
-            if error is not None:
-                diverged = True
-                raise error
-            loss = float(np.mean(chunk_losses[-min(steps, 1000):]))
-            losses.append(loss)
+            state, chunk_losses, head_losses = run(state, steps)
+            chunk_losses = np.asarray(chunk_losses).reshape(len(names), steps)      # a row per seed
+            for i, s in enumerate(names):
+                error = _diverged(chunk_losses[i], params_of(state.params, i), first, cfg, data, saved_step, out)
+                if error is not None:
+                    diverged = True
+                    raise TrainingDiverged(f"seed {s}: {error}") if stacked else error
+            loss = [float(np.mean(c[-min(steps, LOSS_WINDOW):])) for c in chunk_losses]
+            losses.append(loss if stacked else loss[0])
             # A synchronous save costs several chunks' worth on a GPU (docs/benchmarks.md): save on a
             # wall-clock interval.
             if time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps:
                 save(state)
                 saved_step, saved_at = int(state.step), time.perf_counter()
             bar.update(steps)
-            bar.set_postfix(loss=f"{loss:.4g}")
+            bar.set_postfix(loss=f"{np.mean(loss):.4g}")
             if log:
-                log({"train/loss": loss, "train/step": int(state.step)})
+                host = jax.device_get(state.params)      # measured in this process, whatever the sharding
+                log(wandb_log.train_chunk(int(state.step), loss, np.asarray(head_losses).reshape(len(names), -1),
+                                          [h(params_of(host, i)) for i, h in enumerate(heldout)], seeds))
     finally:   # a stopped run keeps its last finished chunk; a killed one its last interval's checkpoint
         try:
             if not diverged and int(state.step) > saved_step:
@@ -302,11 +379,33 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
                   f"the run resumes from step {saved_step}")
         bar.close()
         ckpt.close()
-    train_seconds = time.perf_counter() - t0
-    metrics = evaluate(state.params, masks, jnp.asarray(table), test_set)
-    metrics.update(train_steps=int(state.step), resumed_from=start, train_seconds=train_seconds,
-                   steps_per_second=(int(state.step) - start) / train_seconds if train_seconds > 0 else None,
-                   final_loss=losses[-1] if losses else _read_progress(out, int(state.step)),
-                   train_size=len(train_set), held_out_size=len(test_set))
-    return state.params, metrics
+    seconds, step = time.perf_counter() - t0, int(state.step)
+    final = losses[-1] if losses else _read_progress(out, step, len(names) if stacked else None)
+    return state, dict(train_steps=step, resumed_from=start, train_seconds=seconds,
+                       steps_per_second=(step - start) / seconds if seconds > 0 else None, final_loss=final)
 
+
+def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, out: str | os.PathLike,
+        log: Callable[[dict], None] | None = None, progress: bool = True):
+    """Train on `data` (split by episode), checkpointing into `out`; resumes a stopped run.
+
+    The data is checked first (`check_data`). A loss or parameters that become NaN or infinite stop
+    training with TrainingDiverged (naming the step and the loss) before anything of that state is
+    checkpointed. `log` gets each chunk's curves (`train_chunks`; measuring the held-out split
+    after every chunk only then).
+
+    Returns (params, metrics) where metrics hold the held-out per-head MSE / R^2."""
+    n_agents = check_data(data, table, cfg)
+    train_set, test_set = data.split(cfg.held_out, seed=cfg.seed)
+    masks = model.subset_masks(n_agents)
+    tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg)
+    # Not kept in a local: the chunk keeps only the rows it builds from these columns. The mesh is
+    # None on one device: the program is the one-device one.
+    run = make_train_chunk(tx, masks, jnp.asarray(table),
+                           {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}, cfg,
+                           fused=cfg.fused, interpret=not on_gpu(), mesh=sharding.mesh(), heads=True)
+    heldout = make_evaluate(masks, jnp.asarray(table), test_set)
+    state, numbers = train_chunks(run, state, cfg, Path(out), data, [heldout], log=log, progress=progress)
+    metrics = heldout(jax.device_get(state.params))
+    metrics.update(numbers, train_size=len(train_set), held_out_size=len(test_set))
+    return state.params, metrics

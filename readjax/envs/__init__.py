@@ -1,4 +1,5 @@
-"""Task registry: `register(name, factory, profile)`, `make(name, **overrides)`, `names()`, `profile(name)`.
+"""Task registry: `register(name, factory, profile)`, `make(name, **overrides)`, `names()`, `profile(name)`;
+`make_task(name, arms=...)` for the commands' flags.
 
 Names follow ``family/level``. A family registers a factory per name and its `TaskProfile`
 (thresholds, prompt rules, critic data defaults), kept beside its env code; a family without a
@@ -13,6 +14,7 @@ from typing import Any, Callable
 
 from readjax.envs.base import HostSteppedTask, Task, TaskProfile, family_of, missing_members
 from readjax.envs.errors import ParseError, UnknownTaskError
+from readjax.errors import UserError
 
 _REGISTRY: dict[str, tuple[Callable[..., Any], TaskProfile]] = {}
 
@@ -57,6 +59,28 @@ def make(name: str, **overrides: Any) -> Task:
     return env
 
 
+def check_arms(name: str) -> None:
+    """A UserError unless task `name` can be made with arms=True (its robot arms verify each joint
+    action; docs/arms.md): the commands' --arms true checks every task before any work."""
+    from readjax.envs.rocobench.profiles import ARM_FAMILIES
+    _entry(name)
+    family = family_of(name)
+    if family in ARM_FAMILIES:
+        return
+    raise UserError(f"{name} has no robot arms (only the DV-RoCoBench tabletop tasks have them); the tasks with "
+                    f"arms (--arms true) are {', '.join(f + '/*' for f in ARM_FAMILIES)}")
+
+
+def make_task(name: str, *, arms: bool = False) -> Task:
+    """The task the commands' flags ask for: `make(name)`, or with `arms` the tabletop task with its
+    robot arms (`make(name, arms=True)`; a UserError for a task without them, `check_arms`). An
+    episode record's "arms" makes it again (replays)."""
+    if not arms:
+        return make(name)
+    check_arms(name)
+    return make(name, arms=True)
+
+
 def _register_builtin() -> None:
     from readjax.envs.overcooked.layouts import LAYOUTS
     from readjax.envs.overcooked.profile import PROFILE as OVERCOOKED
@@ -76,5 +100,5 @@ def _make_overcooked(layout: str, **overrides):
 
 _register_builtin()
 
-__all__ = ["HostSteppedTask", "ParseError", "Task", "TaskProfile", "UnknownTaskError", "make", "names",
-           "profile", "register"]
+__all__ = ["HostSteppedTask", "ParseError", "Task", "TaskProfile", "UnknownTaskError", "check_arms", "make",
+           "make_task", "names", "profile", "register"]

@@ -3,6 +3,6 @@
 The levels and profiles (`profiles.py`) are pure Python; a family's module, and MuJoCo with it,
 is imported only when one of its tasks is made."""
 
-from readjax.envs.rocobench.profiles import LEVELS, PROFILES
+from readjax.envs.rocobench.profiles import ARM_FAMILIES, LEVELS, PROFILES
 
-__all__ = ["LEVELS", "PROFILES"]
+__all__ = ["ARM_FAMILIES", "LEVELS", "PROFILES"]

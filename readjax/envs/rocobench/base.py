@@ -11,7 +11,7 @@ increase) and whether it is done (`solved`). `step` ties them together:
 A joint action that fails verification is not simulated (RoCo's physical verification):
 the state comes back unchanged and `info["violations"]` says why.
 
-With `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`; Sort and Sandwich) a joint action
+With `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`; every family) a joint action
 that passes the rules is also planned with the robot arms on the host (`arms/verify.py`): one
 whose motion fails (out of reach, IK, collision: the `ARM_*` codes) is not simulated either, and
 the state carries the arms' configuration (`RocoState.arm_q`) the last executed motion left. The
@@ -25,7 +25,7 @@ import dataclasses
 import re
 import threading
 import time
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -49,6 +49,9 @@ VIOLATION_NAMES = ("ok", "cannot_do", "unreachable", "collision", "not_holding",
                    "target_panel", "occupied", "already_done", "tools_not_at_cube", "must_wait",
                    "nothing_to_dump", "arm_out_of_reach", "arm_ik_failed", "arm_collision")
 WAIT = 0   # action id 0 is WAIT for every robot of every task
+# How an agent's arm carries out its action's second part (`arm_carry`): lifted over the table
+# (RoCo's waypoints), along the table (Sweep's SWEEP), or lifted, then the tool turned (DUMP).
+ARM_LIFT, ARM_SWEEP, ARM_DUMP = range(3)
 _ARMS_LOCK = threading.Lock()
 
 
@@ -64,8 +67,19 @@ class RocoState:
 
 @dataclasses.dataclass(frozen=True)
 class RocoParams:
-    horizon: int = 15     # the paper's step limit on DV-RoCoBench
-    arms: bool = False    # verify joint actions with the robot arms' motion planning (host side)
+    horizon: int = 15                # the paper's step limit on DV-RoCoBench
+    arms: ClassVar[bool] = False     # no arms (a task made with arms=True has ArmParams)
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmParams(RocoParams):
+    """The parameters of a task made with arms=True: the robot arms' motion planning verifies each
+    rule-legal joint action (host side). A subclass, not a field of RocoParams, so that a task
+    without arms keeps the parameters it had before the option (a critic's `env_params` stay
+    {"horizon": 15}): a critic trained without arms scores the task with them (the same features
+    and actions, docs/arms.md "The option"), and one trained with arms records arms=True and scores
+    only tasks with arms."""
+    arms: bool = True
 
 
 class RocoEnv:
@@ -153,7 +167,8 @@ class RocoEnv:
     def step_host(self, state: RocoState, joint_action, frames: list | None = None, frame_every: int = 3,
                   timings: dict | None = None):
         """`step` for one environment with the physics in C MuJoCo (same motion, same rules).
-        With `frames` (a list), a rendered image of every `frame_every`-th substep is appended; with
+        With `frames` (a list), a rendered image of every `frame_every`-th substep is appended (with
+        arms, as many of the arms along their planned path, `render.arm_frames`); with
         `timings` (a dict), the seconds spent in the C substeps are added to its "physics_s".
         With arms, a rule-legal joint action runs only when the arms' motion plans (its ARM_* codes
         otherwise), and the new state's `arm_q` is where the planned path ends."""
@@ -169,12 +184,14 @@ class RocoEnv:
             violations, run = jnp.asarray(self.arms.codes(arm)), jnp.asarray(False)
         if bool(run):
             record = None
-            if frames is not None:
+            if frames is not None and arm is None:
                 record = lambda i, d: frames.append(rendering.render_data(self, d)) if i % frame_every == 0 else None
             t0 = time.perf_counter()
             qpos, qvel = host.run(state.qpos, state.qvel, mocap, eq, on_substep=record)
             if timings is not None:
                 timings["physics_s"] = timings.get("physics_s", 0.0) + time.perf_counter() - t0
+            if frames is not None and arm is not None:       # the arms along their planned path
+                frames += rendering.arm_frames(self, arm, state, qpos, frame_every)
         else:
             qpos, qvel = state.qpos, state.qvel
         new, reward, done, info = finish(state, sym, violations, run, qpos, qvel, mocap, eq)
@@ -226,13 +243,23 @@ class RocoEnv:
 
     def arm_rest(self) -> np.ndarray | None:
         """(n_agents, 3) where each arm's tool rests, pointing down: at the start and after each
-        release. None: the arm's own home pose (Sort). Sandwich overrides it."""
+        release. None: the arm's own home pose (Sort). Sandwich and Sweep override it."""
         return None
 
     def arm_put_on(self, sym, a) -> jax.Array:
         """(n_agents,) the object each agent puts what it holds on (-1: none, the table or a panel):
         the arms' collision check allows that pair. Sandwich's PUT on a food overrides it."""
         return jnp.full(len(self.agents), -1, jnp.int32)
+
+    def arm_carry(self, sym, a) -> jax.Array:
+        """(n_agents,) how each arm carries out its action after the grasp (ARM_LIFT, ARM_SWEEP,
+        ARM_DUMP); Sweep overrides it."""
+        return jnp.full(len(self.agents), ARM_LIFT, jnp.int32)
+
+    def arm_tool_welds(self) -> np.ndarray:
+        """(n_welds,) bool: welds that hold an object in a tool rather than in a gripper (Sweep's
+        dustpan slots): such objects ride in the tool and are not collision-checked."""
+        return np.zeros(len(self.spec.welds), bool)
 
     # ------------------------------------------------------------------ task hooks
     def sample_start(self, key): raise NotImplementedError
@@ -318,8 +345,13 @@ def _norm(text: str) -> str:
 
 
 def make_params(overrides: dict[str, Any]) -> RocoParams:
-    fields = {f.name for f in dataclasses.fields(RocoParams)}
+    """RocoParams, or ArmParams where `overrides` has arms=True (arms=False is the default task)."""
+    fields = {f.name for f in dataclasses.fields(ArmParams)}
     unknown = set(overrides) - fields
     if unknown:
         raise TypeError(f"unknown parameter(s) {sorted(unknown)}; valid: {sorted(fields)}")
-    return RocoParams(**overrides)
+    arms = overrides.get("arms", False)
+    if not isinstance(arms, bool):
+        raise TypeError(f"arms must be True or False, got {arms!r}")
+    rest = {k: v for k, v in overrides.items() if k != "arms"}
+    return ArmParams(**rest) if arms else RocoParams(**rest)

@@ -13,6 +13,8 @@ LEVELS = {
     "sandwich": ("recipe1", "recipe2", "recipe3", "recipe4"),
     "sort": ("sort1", "sort2", "sort3", "sort4", "sort5"),
 }
+# The families whose tasks take arms=True (their robot arms verify each joint action; docs/arms.md).
+ARM_FAMILIES = ("sort", "sandwich", "sweep")
 
 # alpha = -0.02 was measured on sort/sort4 (docs/planning.md); Sweep and Sandwich use the same value
 # (same reward unit and gamma) until measured on their own critics; `python -m experiments.calibrate

@@ -65,9 +65,6 @@ class SweepFloor(base.RocoEnv):
     def __init__(self, level: str, params: base.RocoParams = base.RocoParams()):
         if level not in LEVELS:
             raise KeyError(f"unknown sweep level {level!r}; levels: {', '.join(LEVELS)}")
-        if params.arms:
-            raise NotImplementedError("Sweep Floor has no arms option yet: its dustpan and broom are not on the "
-                                      "arms' grippers (docs/arms.md)")
         self.level = level
         names = cube_names(level)
         n = self.n_cubes = len(names)
@@ -188,6 +185,23 @@ class SweepFloor(base.RocoEnv):
         return physics.Motion(pick=jnp.stack([pan_to, broom_to]), place=jnp.stack([pan_place, broom_place]),
                               lift=jnp.stack([jnp.where(dump0, 0.1, 0.0), jnp.where(sweep1, 0.015, 0.0)]),
                               grasp=grasp, release=release, attach=attach)
+
+    def arm_rest(self):
+        """Where the tools rest with arms (at the start, after a SWEEP and after a DUMP): over each
+        robot's edge of the table, in front of its base and clear of the cubes and the bin (the
+        arms' home poses would leave the broom beside the bin, where the dustpan dumps)."""
+        return np.array([[-0.2, -0.3, 0.15], [0.6, 0.3, 0.15]])
+
+    def arm_carry(self, sym, a):
+        """Bob's SWEEP runs along the table; Alice's DUMP lifts the dustpan over the bin and turns it."""
+        dump0, _, _, _ = self._decode(a[0])
+        _, _, sweep1, _ = self._decode(a[1])
+        return jnp.stack([jnp.where(dump0, base.ARM_DUMP, base.ARM_LIFT),
+                          jnp.where(sweep1, base.ARM_SWEEP, base.ARM_LIFT)]).astype(jnp.int32)
+
+    def arm_tool_welds(self):
+        """The dustpan's slots (Alice's welds); Bob's welds are the broom's grasp of a swept cube."""
+        return np.arange(2 * self.n_cubes) >= self.n_cubes
 
     def progress(self, sym: SweepSym):
         sign = jnp.where(self.target, 1, -1)

@@ -170,6 +170,7 @@ class PlanResult:
     path_plan: np.ndarray | None = None      # (T,) which plan each path row belongs to
     waypoints_q: list = dataclasses.field(default_factory=list)   # per plan (W + 1, nq_arms), start included
     events: list = dataclasses.field(default_factory=list)        # per plan: {agent: ("grasp", obj) | ("release", obj)}
+    releases: list = dataclasses.field(default_factory=list)      # per plan: agents letting go at its end (held or riding objects)
     holdings: list = dataclasses.field(default_factory=list)      # per plan: Holding during it
     object_final: dict = dataclasses.field(default_factory=dict)  # object -> planned (7,) pose after release
     collision_q: np.ndarray | None = None    # first colliding configuration of the failing segment
@@ -397,6 +398,7 @@ class MotionPlanner:
                     hold.rel[i] = C.relative_pose(p_end[i], R_end[i], obj_qpos[7 * o:7 * o + 3], obj_qpos[7 * o + 3:7 * o + 7])
                     events[agent] = ("grasp", ap[k].grasp)
             res.events.append(events)
+            res.releases.append(tuple(a for a in self.agents if k < len(plans.get(a, [])) and plans[a][k].release))
         res.path = np.concatenate(path)
         res.path_plan = np.concatenate(path_plan)
         res.timings.update(collision_s=time.perf_counter() - t2, total_s=time.perf_counter() - t0)

@@ -21,6 +21,10 @@ for it (the issue allows a UR5e or a Panda). Each base faces the table across y 
 +y from y < 0 and -y from y > 0) and slides along x. The table plane is drawn with RoCo's extent
 (3.2 x 0.8 m) so the bases stand beside it; collisions are unchanged (arms never touch the plane).
 
+Sweep's arms hold their tools from the start (`TOOLS`): Alice's gripper the dustpan, Bob's the
+broom, welded to their tool bodies as collision geoms (the mocap tools of today's scene stay as
+visuals, hidden in images with arms).
+
 The arm bodies come after every object in the tree, so the objects' free joints keep the first
 7 * n_objects entries of qpos (the tasks' state) and each arm's slide + hinge joints follow, in
 agent order; actuators are one position actuator per joint, in the same order.
@@ -60,6 +64,38 @@ TINTS = {"Alice": (0.2, 0.6, 0.9, 1), "Bob": (0.9, 0.4, 0.3, 1), "Chad": (0.4, 0
          "Dave": (0.3, 0.5, 0.9, 1)}
 
 
+@dataclasses.dataclass(frozen=True)
+class Tool:
+    """A tool welded to an arm's gripper from the start (Sweep's dustpan and broom), in the frame of
+    the task's end-effector point (the mocap body today's scene moves: the tool's origin, axes
+    along the world's). The arm holds it at `grip` with its tool pointing down (the arm's home
+    orientation), so the tool's pose is the mocap's whenever the grasp site is at mocap + grip.
+    Geoms: (name, "box", half sizes, centre) or (name, "capsule", radius, (from, to)), and whether
+    it is the tool's head: a head (pan, broom head) works at table level among the cubes, which
+    it pushes in RoCo's physics, so it collides with the arms only; handles collide with the
+    arms and the objects, as the arms do."""
+    grip: tuple[float, float, float]
+    geoms: tuple
+    rgba: tuple[float, float, float, float]
+
+
+# Today's scene draws the dustpan (a 0.15 m square pan with a back wall) and the broom (a 0.16 m
+# head) with slanted handles towards their robots; the arms hold them by straight handles rising
+# from the back wall and the head (the slanted handles' ends lie too close to the bases).
+TOOLS = {
+    ("sweep", "Alice"): Tool((0.0, -0.085, 0.165), (
+        ("pan_floor", "box", (0.075, 0.075, 0.002), (0.0, 0.0, 0.002), True),
+        ("pan_wall", "box", (0.075, 0.003, 0.02), (0.0, -0.075, 0.02), True),
+        ("pan_handle", "capsule", (0.008,), ((0.0, -0.085, 0.045), (0.0, -0.085, 0.165)), False)),
+        (0.2, 0.45, 0.8, 1)),
+    ("sweep", "Bob"): Tool((0.0, 0.01, 0.12), (
+        ("broom_head", "box", (0.08, 0.012, 0.02), (0.0, 0.01, -0.02), True),
+        ("broom_handle", "capsule", (0.008,), ((0.0, 0.01, 0.01), (0.0, 0.01, 0.12)), False)),
+        (0.6, 0.4, 0.2, 1)),
+}
+HEAD_BITS = 'contype="4" conaffinity="4"'     # arms only (models.ARM_CONTYPE); objects are 2 or 3
+
+
 def from_roco(p) -> np.ndarray:
     return np.asarray(p, float) - np.asarray(ROCO_ORIGIN)
 
@@ -86,6 +122,7 @@ class ArmInfo:
     actuators: tuple[int, ...]
     site: str                    # the grasp site (tool centre point; its z axis is the approach direction)
     home: tuple[float, ...]      # slide 0 and the kind's home configuration
+    grip: tuple[float, float, float] = (0.0, 0.0, 0.0)   # the grasp site's offset from the task's end-effector point (`Tool.grip`)
 
     @property
     def n_joints(self) -> int:
@@ -130,8 +167,37 @@ def arm_specs(family: str):
     return out
 
 
+def home_site(kind: models.ArmKind, pos, yaw: float, gripper: str):
+    """(position, rotation matrix) of an arm's grasp site at its home configuration (slide 0)."""
+    m = mujoco.MjModel.from_xml_string(models.standalone_xml(kind, pos, yaw, gripper))
+    d = mujoco.MjData(m)
+    d.qpos[:] = (0.0,) + tuple(kind.home)
+    mujoco.mj_kinematics(m, d)
+    site = m.site("arm/grasp_site").id
+    return d.site_xpos[site].copy(), d.site_xmat[site].reshape(3, 3).copy()
+
+
+def tool_xml(prefix: str, tool: Tool, kind: models.ArmKind, R: np.ndarray) -> list[ET.Element]:
+    """The tool's geoms in the arm's tool body (the grasp site sits at (0, 0, tool_length) there,
+    unrotated), placed so that they keep the task frame's pose when the site has rotation R."""
+    site = np.array([0.0, 0.0, kind.tool_length])
+    to_body = lambda p: site + R.T @ (np.asarray(p, float) - np.asarray(tool.grip, float))
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, R.T.reshape(-1))
+    rgba = " ".join(f"{x:g}" for x in tool.rgba)
+    out = []
+    for name, kind_, size, where, head in tool.geoms:
+        bits = HEAD_BITS if head else f'contype="{models.ARM_CONTYPE}" conaffinity="{models.ARM_CONAFFINITY}"'
+        shape = (f'fromto="{base_scene._fmt(np.concatenate([to_body(where[0]), to_body(where[1])]))}"'
+                 if kind_ == "capsule" else f'pos="{base_scene._fmt(to_body(where))}" quat="{base_scene._fmt(quat)}"')
+        out.append(ET.fromstring(f'<geom name="{prefix}{name}" type="{kind_}" size="{base_scene._fmt(size)}" '
+                                 f'{shape} rgba="{rgba}" mass="0.1" {bits}/>'))
+    return out
+
+
 def build_arm_xml(spec: base_scene.SceneSpec, family: str | None = None, pedestal: bool = True) -> str:
-    """The task's scene MJCF with its family's arms added (see the module docstring)."""
+    """The task's scene MJCF with its family's arms (and their tools, `TOOLS`) added (see the module
+    docstring)."""
     family = family or family_of(spec.name)
     root = ET.fromstring(base_scene.build_xml(spec))
     world = root.find("worldbody")
@@ -142,7 +208,11 @@ def build_arm_xml(spec: base_scene.SceneSpec, family: str | None = None, pedesta
         prefix = f"{agent}/"
         body, _, exclude = models.arm_xml(prefix, kind, pos, yaw, gripper=gripper, rgba=TINTS.get(agent, (0.6, 0.6, 0.7, 1)),
                                           pedestal=0.75 + pos[2] if pedestal else 0.0)
-        world.append(ET.fromstring(body))
+        node = ET.fromstring(body)
+        tool = TOOLS.get((family, agent))
+        if tool is not None:
+            node.find(f".//body[@name='{prefix}tool']").extend(tool_xml(prefix, tool, kind, home_site(kind, pos, yaw, gripper)[1]))
+        world.append(node)
         actuators.append(models.actuators_xml(prefix, kind))
         excludes += exclude
     act = ET.fromstring(f"<actuator>{''.join(actuators)}</actuator>")
@@ -169,8 +239,9 @@ def _scene_from_spec(spec: base_scene.SceneSpec, family: str | None = None) -> A
         acts = tuple(model.actuator(n).id for n in names)
         qpos[list(qadr)] = home
         ctrl[list(acts)] = home
+        grip = TOOLS[(family, agent)].grip if (family, agent) in TOOLS else (0.0, 0.0, 0.0)
         arms.append(ArmInfo(agent, kind, gripper, prefix, tuple(float(x) for x in pos), yaw, tuple(names), qadr,
-                            tuple(int(model.jnt_dofadr[j]) for j in jids), acts, f"{prefix}grasp_site", home))
+                            tuple(int(model.jnt_dofadr[j]) for j in jids), acts, f"{prefix}grasp_site", home, grip))
     return ArmScene(spec.name, family, xml, model, tuple(arms), qpos, ctrl)
 
 

@@ -1,7 +1,8 @@
 """The arms as the tabletop tasks' physical verification (issue 16, items 4-5; docs/arms.md, "The
 arms in the tasks"). Host code, outside jit.
 
-A task made with `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`) owns one `ArmVerifier`.
+A task made with `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`, any family) owns one
+`ArmVerifier`.
 For a joint action that passes the task's rules (RoCo checks its task constraints first,
 prompting/feedback.py `give_feedback`) and is not all WAIT, it builds each acting arm's plans
 from the points today's scripted motion sends the mocap end-effectors to (`env.motion`: the grasp
@@ -15,6 +16,12 @@ per-agent violation codes (`base.ARM_*`) and RoCo's feedback lines. Per agent:
 - after a release, back to its rest pose (the arm's home, or the task's rest point, `arm_rest`):
   the retreat that docs/arms.md measured (RoCo's arms stay where they let go, and 39% of Sort's
   expert joint actions then collide). The arms start a reset there too.
+
+Sweep's arms hold their tools from the start (`scene.TOOLS`: the grasp site sits at the tool's
+grip, `ArmInfo.grip` above the task's end-effector point): MOVE is one plan to the cube; SWEEP
+grasps the cube with the broom where it stands, carries it along the table into the dustpan, lets
+go and rests; DUMP lifts the dustpan over the bin, turns it by `motion.DUMP_TILT` and rests
+(`env.arm_carry`); the cubes in the dustpan ride in it (`env.arm_tool_welds`), unchecked.
 
 Results are cached per (state, joint action) and planned with a random generator seeded by them,
 so a re-check of the same proposal and the step that executes it cost one plan and give the same
@@ -50,11 +57,13 @@ class ArmVerifier:
         self.scene = arm_scene_mod.arm_scene(env)
         self.planner = M.MotionPlanner(self.scene)
         self.space = self.planner.space
+        self.grip = np.array([a.grip for a in self.scene.arms], float)    # grasp site - task end-effector point
         self.rest_q, self.rest_pose = self._rest(env.arm_rest())
         agents = env.agents
         self.weld_agent = np.array([agents.index(w.body) if w.body in agents else -1 for w in env.spec.welds])
         self.weld_obj = np.array([w.obj for w in env.spec.welds])
         self.weld_offset = np.array([w.offset for w in env.spec.welds], float)
+        self.tool_weld = np.asarray(env.arm_tool_welds(), bool)
         self._info = jax.jit(self._rules_and_motion)
         self._lock = threading.Lock()
         self._cache: collections.OrderedDict = collections.OrderedDict()
@@ -70,17 +79,18 @@ class ArmVerifier:
         self.planner.rng = np.random.default_rng(0)
         for i, (agent, p) in enumerate(zip(self.env.agents, points)):
             s = self.space.arm_slices[i]
-            r = self.planner._solve(i, q[s], np.asarray(p, float), poses[i][1])
+            r = self.planner._solve(i, q[s], np.asarray(p, float) + self.grip[i], poses[i][1])
             if not r.success:
                 raise ValueError(f"{self.env.name}: {agent}'s arm cannot rest at {p} pointing down")
             q[s] = r.q
         return q, [self.planner.tool_pose(q, a) for a in self.env.agents]
 
     def _rules_and_motion(self, state, a):
-        """The rules' codes, the scripted motion's points and what each agent puts its object on:
-        one jitted call per plan."""
+        """The rules' codes, the scripted motion's points, what each agent puts its object on and
+        how it carries it: one jitted call per plan."""
         sym = self.env.symbolic(state)
-        return self.env.check(sym, a), self.env.motion(sym, state, a), self.env.arm_put_on(sym, a)
+        return (self.env.check(sym, a), self.env.motion(sym, state, a), self.env.arm_put_on(sym, a),
+                self.env.arm_carry(sym, a))
 
     # ---------------------------------------------------------------- targets
     def holding(self, state) -> C.Holding:
@@ -91,46 +101,67 @@ class ArmVerifier:
         obj = np.asarray(state.qpos, float)
         p, R = self.planner.host.site_poses(q, obj)
         hold = C.Holding.none(len(sp.agents))
-        for k in np.nonzero(np.asarray(state.eq))[0]:
+        for k in np.nonzero(np.asarray(state.eq) & ~self.tool_weld)[0]:
             i, o = self.weld_agent[k], self.weld_obj[k]
             if i >= 0:
                 hold.held[i] = o
-                hold.rel[i] = C.relative_pose(p[i], R[i], p[i] + self.weld_offset[k], obj[7 * o + 3:7 * o + 7])
+                hold.rel[i] = C.relative_pose(p[i], R[i], p[i] - self.grip[i] + self.weld_offset[k],
+                                              obj[7 * o + 3:7 * o + 7])
         return hold
 
-    def plans(self, state, a, motion, put_on, hold: C.Holding) -> dict:
-        """{agent: [ArmPlan, ...]} for the acting agents (see the module docstring)."""
+    def riding(self, state) -> tuple[str, ...]:
+        """The objects in a tool (Sweep's dustpan) at the start of a step."""
+        return tuple(self.space.objects[o] for o in self.weld_obj[np.asarray(state.eq) & self.tool_weld])
+
+    def plans(self, state, a, motion, put_on, carry, hold: C.Holding) -> dict:
+        """{agent: [ArmPlan, ...]} for the acting agents (see the module docstring). The grasp site
+        goes to the scripted motion's points plus the arm's grip offset (a tool's handle; zero for
+        a gripper). `carry` (`env.arm_carry`): a SWEEP carries along the table, a DUMP turns the
+        tool by `motion.DUMP_TILT` over its target before letting go. Objects riding in a tool
+        (`riding`) may touch every arm and the carried object (they ride inside the tool, whose
+        head only meets the arms)."""
         sp = self.space
         a = np.asarray(a)
         eq = np.asarray(state.eq)
         grasp, release = np.asarray(motion.grasp), np.asarray(motion.release)
-        pick, place = np.asarray(motion.pick, float), np.asarray(motion.place, float)
+        pick, place = np.asarray(motion.pick, float) + self.grip, np.asarray(motion.place, float) + self.grip
         p, R = self.planner.host.site_poses(np.asarray(state.arm_q, float), np.asarray(state.qpos, float))
+        riding = self.riding(state)
         out = {}
         for i, agent in enumerate(self.env.agents):
             if a[i] == base.WAIT:
                 continue
             mine = self.weld_agent == i
-            grasped = np.nonzero(mine & grasp & ~eq)[0]
+            grasped = np.nonzero(mine & grasp & ~eq & ~self.tool_weld)[0]
             released = bool((mine & release).any())
             down = self.rest_pose[i][1]
             start, quat0 = p[i], IK.mat_to_quat(R[i], np)
             carrying = sp.objects[hold.held[i]] if hold.held[i] >= 0 else None
+            ride = tuple((None, o) for o in riding)
             plans = []
             if grasped.size:
                 carrying = sp.objects[self.weld_obj[grasped[0]]]
-                plans.append(M.ArmPlan(M.approach(start, pick[i], quat0, down), grasp=carrying,
-                                       allowed=((None, carrying),)))
+                way = (M.approach(start, pick[i], quat0, down) if np.linalg.norm(pick[i] - start) > 1e-3
+                       else [(pick[i], down)])                      # already there (the broom at its cube)
+                plans.append(M.ArmPlan(way, grasp=carrying, allowed=((None, carrying),) + ride))
                 start, quat0 = pick[i], down
+            ride += tuple((carrying, o) for o in riding if carrying)
+            dump = carry[i] == base.ARM_DUMP
             if np.linalg.norm(place[i] - start) > 1e-3:
-                lift = np.linalg.norm(place[i, :2] - start[:2]) > LEVEL
+                lift = np.linalg.norm(place[i, :2] - start[:2]) > LEVEL and carry[i] != base.ARM_SWEEP
                 target = sp.objects[put_on[i]] if put_on[i] >= 0 else None
                 allowed = ((carrying, target),) if carrying and target else ()
                 plans.append(M.ArmPlan(M.approach(start, place[i], quat0, down, lift=lift), holds=carrying,
-                                       release=released, allowed=allowed))
+                                       release=released and not dump, allowed=allowed + ride))
+                start, quat0 = place[i], down
+            if dump:
+                tilted = M.tilt(down, M.DUMP_TILT)
+                plans.append(M.ArmPlan([(start, M._slerp(quat0, tilted, u)) for u in (1 / 3, 2 / 3, 1.0)],
+                                       holds=carrying, release=released, allowed=ride))
+                quat0 = tilted
             if released:
                 rest_p, rest_quat = self.rest_pose[i]
-                plans.append(M.ArmPlan(M.approach(place[i], rest_p, down, rest_quat, hover=0.0)))
+                plans.append(M.ArmPlan(M.approach(start, rest_p, quat0, rest_quat, hover=0.0), allowed=ride))
             out[agent] = plans
         return out
 
@@ -145,11 +176,11 @@ class ArmVerifier:
             if key in self._cache:
                 self._cache.move_to_end(key)
                 return self._cache[key]
-            v, motion, put_on = jax.device_get(self._info(state, jnp.asarray(a)))
+            v, motion, put_on, carry = jax.device_get(self._info(state, jnp.asarray(a)))
             res = None
             if (np.asarray(v) == base.OK).all() and (a != base.WAIT).any():
                 hold = self.holding(state)
-                plans = self.plans(state, a, motion, np.asarray(put_on), hold)
+                plans = self.plans(state, a, motion, np.asarray(put_on), np.asarray(carry), hold)
                 self.planner.rng = np.random.default_rng(zlib.crc32(key))
                 res = self.planner.plan(np.asarray(state.arm_q, float), np.asarray(state.qpos, float), plans, hold)
             self._cache[key] = res

@@ -1,0 +1,90 @@
+"""How often the arms refuse a rule-legal joint action that is not the expert's (docs/arms.md,
+"What the arms change"): `python benchmarks/arm_legal.py [--seeds 2] [--per-state 3] [--tasks ...]`.
+
+Along each seed's expert episode (made with `arms=True`, stepped with `step_host`, so the arms
+stand where the expert's motions left them), `per_state` joint actions are drawn at every state
+uniformly among the rule-legal ones that are not all WAIT (rejection sampling over each agent's
+actions), and each is planned with the arms (`ArmVerifier.plan`: reach, IK, collision-checked
+paths). Reported per task: plans, how many fail and by which of RoCo's sentences. The noisy
+oracle's mistakes are such actions (its "wrong but legal" kind), so this bounds how often the
+arms could feed one back."""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import time
+
+import jax
+import numpy as np
+
+import readjax.envs
+from readjax.config import guard, parse
+from readjax.envs.rocobench import LEVELS
+from readjax.envs.rocobench.arms import motion as M
+
+TASKS = tuple(f"{f}/{lv}" for f in ("sort", "sandwich", "sweep") for lv in LEVELS[f])
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Plan random rule-legal joint actions with the arms along the expert's episodes."""
+
+    seeds: int = 2                          # expert episodes per task (seeds 0 .. seeds - 1)
+    per_state: int = 3                      # random legal joint actions planned at each state
+    tasks: tuple[str, ...] = TASKS          # tabletop tasks (all have an arms option)
+
+
+def legal_joint(env, verify, state, rng, tries: int = 500):
+    """A uniformly drawn rule-legal joint action that is not all WAIT, or None."""
+    sizes = [len(env.action_names(i)) for i in range(env.n_agents)]
+    for _ in range(tries):
+        a = np.array([rng.integers(n) for n in sizes], np.int32)
+        if (a != 0).any() and (np.asarray(verify(state, a)) == 0).all():
+            return a
+    return None
+
+
+def run_task(name: str, seeds: int, per_state: int):
+    env = readjax.envs.make(name, arms=True)
+    expert, verify = jax.jit(env.expert), jax.jit(env.verify)
+    rng = np.random.default_rng(0)
+    out, texts = collections.Counter(), collections.Counter()
+    for seed in range(seeds):
+        s = env.reset(jax.random.key(seed))
+        for _ in range(env.params.horizon):
+            for _ in range(per_state):
+                a = legal_joint(env, verify, s, rng)
+                if a is None:
+                    continue
+                res = env.arms.plan(s, a)
+                out["planned"] += 1
+                out[res.name] += 1
+                if not res.ok:
+                    texts[res.text if res.code == M.COLLISION else res.text.split(" (")[0]] += 1   # no coordinates
+            s, _, done, _ = env.step_host(s, expert(s))
+            if bool(done):
+                break
+    return out, texts
+
+
+def main(argv=None):
+    args = parse(Config, argv, description=__doc__.split("\n")[0])
+    total = collections.Counter()
+    for name in args.tasks:
+        t0 = time.perf_counter()
+        out, texts = run_task(name, args.seeds, args.per_state)
+        total.update(out)
+        n = max(out["planned"], 1)
+        print(f"{name}: {out['planned']} legal joint actions planned, {out['ok']} ok ({out['ok'] / n:.1%}); "
+              f"out of reach {out['out_of_reach']}, IK failed {out['ik_failed']}, collision {out['collision']} "
+              f"({time.perf_counter() - t0:.0f} s)")
+        for text, k in texts.most_common(4):
+            print(f"  {k} x {text}")
+    n = max(total["planned"], 1)
+    print(f"all: {total['planned']} planned, {total['ok']} ok ({total['ok'] / n:.1%}); out of reach "
+          f"{total['out_of_reach']}, IK failed {total['ik_failed']}, collision {total['collision']}")
+
+
+if __name__ == "__main__":
+    guard(main)

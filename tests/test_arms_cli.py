@@ -1,0 +1,55 @@
+"""The arms from the command line (`--arms true`; docs/arms.md, "The option"): `evaluate` runs
+sort/sort1 with its arms end to end with the noisy oracle (SIMULATED), records the setting in
+every episode, run.json and config.json, and refuses to mix runs with and without arms in one
+folder; tasks without arms (Overcooked) are refused in one line before any work; a critic trained without arms
+scores the task with them, one trained with arms only such tasks."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import readjax.envs
+from experiments import evaluate, reproduce
+from readjax.critic import score
+from readjax.errors import UserError
+
+ORACLE = ["--llm", "noisy-oracle:eps=0.3", "--progress", "false", "--wandb", "disabled"]
+
+
+def test_evaluate_with_arms_runs_and_records_it(tmp_path):
+    out = tmp_path / "eval"
+    argv = ["--task", "sort/sort1", "--method", "central", "--seeds", "2", "--out", str(out)] + ORACLE
+    rows = evaluate.main(argv + ["--arms", "true"])
+    assert [(r["task"], r["method"], r["seeds"]) for r in rows] == [("sort/sort1", "central", 2)]
+    eps = evaluate.load_episodes(out / evaluate.EPISODES)
+    assert len(eps) == 2 and all(e["arms"] is True and e["simulated"] is True for e in eps)
+    assert json.loads((out / "run.json").read_text())["identity"]["arms"] is True
+    assert json.loads((out / "config.json").read_text())["arms"] is True
+    # The episodes ran on the task with arms: it makes them again, and its steps plan the arms.
+    env = readjax.envs.make_task(eps[0]["task"], arms=eps[0]["arms"])
+    assert env.arms is not None and env.params.arms
+    with pytest.raises(UserError, match="--arms True there, False here"):
+        evaluate.main(argv)
+
+
+def test_tasks_without_arms_are_refused_before_any_work(tmp_path):
+    why = "overcooked/cramped_room has no robot arms .* the tasks with arms .* are sort/\\*, sandwich/\\*, sweep/\\*"
+    with pytest.raises(UserError, match=why):
+        evaluate.main(["--task", "sort/sort1", "overcooked/cramped_room", "--method", "central", "--seeds", "1",
+                       "--out", str(tmp_path / "e"), "--arms", "true"] + ORACLE)
+    assert not (tmp_path / "e").exists()
+    with pytest.raises(UserError, match=why):                      # before any critic trains
+        reproduce.main(["overcooked", "--arms", "true", "--quick", "true", "--out", str(tmp_path / "r"),
+                        "--progress", "false"])
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_critic_without_arms_scores_the_task_with_them():
+    plain, armed = readjax.envs.make("sort/sort1"), readjax.envs.make_task("sort/sort1", arms=True)
+    trained_plain = score.task_config(plain)
+    assert trained_plain["env_params"] == {"horizon": 15}           # as before the option existed
+    score.check_task(trained_plain, armed)
+    with pytest.raises(score.CriticMismatch, match="arms=True"):
+        score.check_task(score.task_config(armed), plain)
