@@ -176,7 +176,6 @@ def relax(alpha: float) -> float:
 
 def _action_text(env, response: str, agent) -> str | None:
     """What a parsed answer proposes, as text (None when it does not parse)."""
-    from readjax.planning import prompts
     try:
         a = env.parse(response, agent)
     except Exception:

@@ -3,13 +3,11 @@
 runs on one device (READJAX_DEVICES=1) and on all 8 (readjax.sharding), and the largest
 differences are printed as one JSON line."""
 
-import dataclasses
 import json
 import os
 import sys
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import readjax.envs

@@ -259,7 +259,7 @@ class SortCubes(base.RocoEnv):
                 where.append(f"{name} is on the table at ({x:.2f}, {y:.2f}), on no panel")
         goals = [f"{AGENTS[i]} must put {CUBES[i]} on {PANELS[TARGET[i]]}, can only reach: "
                  + ", ".join(PANELS[p] for p in REACH[i]) for i in range(3)]
-        lines = [f"Panels panel1 to panel7 lie in a row from left to right."]
+        lines = ["Panels panel1 to panel7 lie in a row from left to right."]
         if agent is None:
             lines += goals + where
         else:
