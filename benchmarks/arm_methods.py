@@ -6,8 +6,9 @@ without and with the robot arms (`--arms true`), into OUT/plain and OUT/arms (re
 any evaluate run). ReAd scores with the tasks' critics trained without arms (`--critics ROOT`:
 ROOT/TASK@LLM, what `experiments.reproduce --critics-only` writes), the same in both runs, so the
 difference is the arms'. Reported per task, method and setting: SR, ES, NQ (means over seeds) and
-the proposals fed back as failing, by kind: the task's rules, and the arms' motion (RoCo's
-`Reachability failed` / `IK failed` / `Collision detected` lines), as counts per episode."""
+the proposals fed back as failing, by kind: the arms' motion (RoCo's `Reachability failed` /
+`IK failed` / `Collision detected` lines) and every other (the task's rules; for ReAd also a
+score below its threshold), as counts per episode."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from readjax.config import guard, parse
 from readjax.envs.base import MOTION_FAILED
 from readjax.envs.rocobench import LEVELS
 
-TASKS = tuple(f"{f}/{lv}" for f in ("sort", "sandwich") for lv in LEVELS[f])
+TASKS = tuple(f"{f}/{lv}" for f in ("sort", "sandwich", "sweep") for lv in LEVELS[f])
 KINDS = {"reach": "Reachability failed", "ik": "IK failed", "collision": "Collision detected"}
 
 
@@ -31,7 +32,7 @@ KINDS = {"reach": "Reachability failed", "ik": "IK failed", "collision": "Collis
 class Config:
     """Evaluate planners with and without the robot arms and count the arms' feedback."""
 
-    tasks: tuple[str, ...] = TASKS          # tasks with an arms option (Sort, Sandwich)
+    tasks: tuple[str, ...] = TASKS          # tabletop tasks (all 14 levels)
     methods: tuple[str, ...] = ("roco", "central", "read-j")   # planners (read-*: need the critics)
     seeds: int = 10                         # episodes per task, method and setting
     llm: str = "noisy-oracle:eps=0.3"       # the LLM backend (evaluate --llm)
@@ -40,14 +41,14 @@ class Config:
 
 
 def feedback_counts(ep: dict) -> collections.Counter:
-    """Proposals of an episode fed back as failing: "rules" or the motion's kind (KINDS)."""
+    """Proposals of an episode fed back as failing: the motion's kind (KINDS), or "other"."""
     out = collections.Counter()
     for step in ep["steps"]:
         for fb in step.get("feedback") or []:
             if MOTION_FAILED in fb:
                 out[next(k for k, text in KINDS.items() if text in fb)] += 1
             else:
-                out["rules"] += 1
+                out["other"] += 1
     return out
 
 
@@ -62,12 +63,12 @@ def rows(folder: Path, tasks, methods) -> dict:
         fb = [feedback_counts(e) for e in group]
         out[key] = {"n": len(group), "sr": np.mean([e["success"] for e in group]),
                     "es": np.mean([e["es"] for e in group]), "nq": np.mean([e["nq"] for e in group]),
-                    **{k: np.mean([c[k] for c in fb]) for k in ("rules", *KINDS)}}
+                    **{k: np.mean([c[k] for c in fb]) for k in ("other", *KINDS)}}
     return out
 
 
 def table(results: dict, keys) -> str:
-    head = ("| task | method | SR plain | SR arms | ES plain | ES arms | NQ plain | NQ arms | rule feedback "
+    head = ("| task | method | SR plain | SR arms | ES plain | ES arms | NQ plain | NQ arms | other feedback "
             "plain / arms | arm feedback: out of reach / IK / collision |\n|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for key in keys:
@@ -75,7 +76,7 @@ def table(results: dict, keys) -> str:
         if p is None or a is None:
             continue
         lines.append(f"| {key[0]} | {key[1]} | {p['sr']:.2f} | {a['sr']:.2f} | {p['es']:.1f} | {a['es']:.1f} | "
-                     f"{p['nq']:.1f} | {a['nq']:.1f} | {p['rules']:.2f} / {a['rules']:.2f} | "
+                     f"{p['nq']:.1f} | {a['nq']:.1f} | {p['other']:.2f} / {a['other']:.2f} | "
                      f"{a['reach']:.2f} / {a['ik']:.2f} / {a['collision']:.2f} |")
     return head + "\n".join(lines)
 

@@ -84,7 +84,7 @@ class EvaluateConfig:
     first_seed: int = arg(0, lo=0, help="the first episode seed")
     out: str = "outputs/eval"            # the run's folder: episodes.jsonl, summary.{json,md,png}, run.json, config.json
     disturb_at: Optional[int] = arg(None, lo=0, help="reset the env at this step without telling the planner")
-    arms: bool = False                   # sort/* and sandwich/* with their robot arms: a joint action runs only when the arms' motion plans (docs/arms.md)
+    arms: bool = False                   # the tabletop tasks with their robot arms: a joint action runs only when the arms' motion plans (docs/arms.md)
     max_replans: Optional[int] = arg(None, lo=0, hi=1000, help="re-plans per step; default: the task's (15; 10 on Sort Cubes)")
     threshold: Optional[float] = None    # ReAd's alpha; default: the critic's calibrated (experiments.calibrate), else the task's
     concurrency: int = arg(1, lo=1, hi=256, help="episodes in flight (server backends)")

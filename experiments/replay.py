@@ -391,6 +391,13 @@ def reset_step(record: dict) -> int | None:
     return d if d else None
 
 
+def record_task(record: dict):
+    """The task an episode record was run on: with its robot arms when the record says so
+    (`evaluate --arms true`), where a proposal the arms refused would otherwise replay as executed."""
+    import readjax.envs
+    return readjax.envs.make_task(record["task"], arms=bool(record.get("arms", False)))
+
+
 def replay(env, record: dict, alpha: dict | float | None = None, atol: float = 1e-4, render: bool = True,
            motion: int = 0, warn=None) -> Replay:
     """Re-simulate `record` in `env` (see the module docstring); frames are rendered when `render`
@@ -634,7 +641,6 @@ def write_replays(run: str | Path, limit: int = 4, warn=None) -> list[Path]:
     """GIFs of the first complete episode of each (task, method) of a run, `limit` at most, in
     RUN/replays/ (evaluate's wandb dashboard shows them); an episode that cannot be replayed is
     skipped with a warning, a replay that diverges from its log is written and says so."""
-    import readjax.envs
     from readjax.planning import summary
     warn = warn or (lambda text: print(f"warning: {text}", file=sys.stderr))
     firsts: dict = {}
@@ -644,7 +650,7 @@ def write_replays(run: str | Path, limit: int = 4, warn=None) -> list[Path]:
     written = []
     for (task, method), rec in list(firsts.items())[:limit]:
         try:
-            rep = replay(readjax.envs.make(task), rec, run_alpha(run, task), warn=warn)
+            rep = replay(record_task(rec), rec, run_alpha(run, task), warn=warn)
             if not rep.matches:
                 warn(f"{task} {method} seed {rec['seed']}: {rep.verdict()}")
             written.append(save(*frames(rep), gif_path(run, task, method, int(rec["seed"]))))
@@ -660,10 +666,9 @@ def main(argv: list[str] | None = None) -> Replay:
         raise UserError(f"--out {out}: the animation is a .gif or an .mp4 file")
     warn = lambda text: print(f"warning: {text}", file=sys.stderr)
     record = find(read_log(cfg.run, cfg.skip_bad_lines, warn), cfg.task, cfg.method, cfg.seed, cfg.disturb_at, cfg.llm)
-    import readjax.envs
     from readjax import compilation_cache
     compilation_cache.enable()
-    env = readjax.envs.make(record["task"])
+    env = record_task(record)
     rep = replay(env, record, run_alpha(cfg.run, record["task"]), cfg.atol, cfg.render, cfg.motion, warn)
     if rep.render_note and cfg.render:
         warn(rep.render_note)

@@ -255,7 +255,6 @@ def _gif_bytes(rep, fps: float) -> bytes:
 # ------------------------------------------------------------------ the page
 def build(cfg: ReportConfig, warn=None) -> tuple[str, dict]:
     """The page's HTML and counts (episodes, replays, divergences)."""
-    import readjax.envs
     from readjax.planning import summary
     root = Path(cfg.run)
     if not root.is_dir():
@@ -300,7 +299,8 @@ def build(cfg: ReportConfig, warn=None) -> tuple[str, dict]:
             if counts["episodes"] >= cfg.max_episodes:
                 body.append(f'<p class="warn">only the first {cfg.max_episodes} episodes are shown (--max-episodes)</p>')
                 break
-            env = envs.get(rec["task"]) or envs.setdefault(rec["task"], readjax.envs.make(rec["task"]))
+            key = (rec["task"], bool(rec.get("arms", False)))
+            env = envs.get(key) or envs.setdefault(key, rp.record_task(rec))
             alpha = rp.run_alpha(f, rec["task"])
             animate = counts["episodes"] < cfg.replays
             rep, gif, note = None, None, None

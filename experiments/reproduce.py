@@ -46,7 +46,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-import sys
 from pathlib import Path
 from typing import Literal, Optional
 
@@ -112,7 +111,7 @@ class ReproduceConfig:
     table_only: bool = False            # write the tables from the episodes finished so far and run nothing
     critics_only: bool = False          # train and calibrate the critics the table needs and stop (a later run evaluates with them)
     progress: bool = True               # progress bars (false: quiet, e.g. in CI logs)
-    arms: bool = False                  # evaluate with the robot arms (evaluate --arms true; Sort and Sandwich) into OUT/TABLE-arms/; the critics stay the tasks' own
+    arms: bool = False                  # evaluate with the robot arms (evaluate --arms true; the tabletop tasks) into OUT/TABLE-arms/; the critics stay the tasks' own
 
     def __post_init__(self):
         validate(self)

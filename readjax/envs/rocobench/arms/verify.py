@@ -137,7 +137,7 @@ class ArmVerifier:
             down = self.rest_pose[i][1]
             start, quat0 = p[i], IK.mat_to_quat(R[i], np)
             carrying = sp.objects[hold.held[i]] if hold.held[i] >= 0 else None
-            ride = tuple((None, o) for o in riding)
+            ride = tuple((ag, o) for ag in self.env.agents for o in riding)   # every arm, in every plan
             plans = []
             if grasped.size:
                 carrying = sp.objects[self.weld_obj[grasped[0]]]
