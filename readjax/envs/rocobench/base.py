@@ -162,7 +162,7 @@ class RocoEnv:
         a = jnp.asarray(joint_action, jnp.int32)
         sym, violations, run, mocap, eq = self._plan(state, a)
         qpos, qvel = self.physics.run(state.qpos, state.qvel, mocap, eq)
-        return self._finish(state, sym, violations, run, qpos, qvel, mocap[-1], eq[-1])
+        return self._finish(state, sym, violations, run, qpos, qvel, mocap, eq)
 
     def step_host(self, state: RocoState, joint_action, frames: list | None = None, frame_every: int = 3,
                   timings: dict | None = None):
@@ -173,9 +173,7 @@ class RocoEnv:
         With arms, a rule-legal joint action runs only when the arms' motion plans (its ARM_* codes
         otherwise), and the new state's `arm_q` is where the planned path ends."""
         if self._host is None:
-            last = lambda state, sym, v, run, qpos, qvel, mocap, eq: self._finish(state, sym, v, run, qpos, qvel,
-                                                                                  mocap[-1], eq[-1])
-            self._host = (physics.HostPhysics(self.mj_model), jax.jit(self._plan), jax.jit(last))
+            self._host = (physics.HostPhysics(self.mj_model), jax.jit(self._plan), jax.jit(self._finish))
         host, plan, finish = self._host
         a = jnp.asarray(joint_action, jnp.int32)
         sym, violations, run, mocap, eq = plan(state, a)
@@ -206,7 +204,10 @@ class RocoEnv:
         mocap, eq = physics.schedule(self.motion(sym, state, a), state.mocap, state.eq)
         return sym, violations, run, mocap, eq
 
-    def _finish(self, state, sym, violations, run, qpos, qvel, mocap, eq):
+    def _finish(self, state, sym, violations, run, qpos, qvel, mocap_seq, eq_seq):
+        """The step's result from the substeps' final qpos / qvel and the schedule's (the last row of
+        `mocap_seq` / `eq_seq`, taken here, inside the jitted function)."""
+        mocap, eq = mocap_seq[-1], eq_seq[-1]
         moved = state.replace(qpos=qpos, qvel=qvel, mocap=mocap, eq=eq)
         new = jax.tree.map(lambda x, y: jnp.where(run, x, y), moved, state)
         new = new.replace(time=state.time + 1)
