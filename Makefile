@@ -32,8 +32,10 @@ install-dev: $(VENV)/.installed-dev
 demo: $(VENV)/.installed-dev
 	$(PY) -m experiments.demo
 
+# Two workers (pytest-xdist), each test file on one of them so its module fixtures are built once
+# (docs/benchmarks.md, "The test suite's wall time").
 test: $(VENV)/.installed-dev
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 # Benchmarks (not part of the tests); JaxMARL is installed without touching jax/flax.
 bench: $(VENV)/.installed-dev
