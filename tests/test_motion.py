@@ -89,6 +89,26 @@ def test_out_of_reach_is_reported_first(world):
     assert res.text == "Reachability failed: Out of reach: Chad (0.90, -1.20, 0.10)"
 
 
+def test_every_agent_out_of_reach_is_named(world):
+    """RoCo lists each robot whose target is out of reach, in the agents' order, and both get the
+    ARM_OUT_OF_REACH code."""
+    env, sc, planner, obj = world
+    q0 = planner.home()
+    pa, qa = planner.tool_pose(q0, "Alice")
+    pc, qc = planner.tool_pose(q0, "Chad")
+    plans = {"Chad": [M.ArmPlan(M.approach(pc, np.array([0.9, -1.2, 0.1]), qc, qc))],
+             "Alice": [M.ArmPlan([(np.array([-0.7, 2.5, 0.1]), qa)])]}
+    res = planner.plan(q0, obj, plans)
+    assert res.code == M.OUT_OF_REACH and [a for a, _ in res.unreachable] == ["Alice", "Chad"]
+    assert res.text == ("Reachability failed: Out of reach: Alice (-0.70, 2.50, 0.10), "
+                        "Chad (0.90, -1.20, 0.10)")
+    from types import SimpleNamespace
+    from readjax.envs.rocobench import base
+    from readjax.envs.rocobench.arms.verify import ArmVerifier
+    codes = ArmVerifier.codes(SimpleNamespace(env=SimpleNamespace(agents=planner.agents)), res)
+    assert list(codes) == [base.ARM_OUT_OF_REACH if a in ("Alice", "Chad") else 0 for a in planner.agents]
+
+
 def _stretch_target(sc, planner):
     """Inside Alice's reach sphere (the reach check passes) but at 95% of the radius, straight out
     at shoulder height, with the tool pointing down: no configuration reaches it."""

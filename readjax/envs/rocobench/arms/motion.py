@@ -11,7 +11,8 @@ height, a hover `HOVER` (0.1 m) above the target, the target. All agents' plan k
 time (a joint plan; an agent with fewer waypoints or plans stays where it is).
 
 `MotionPlanner.plan(...)` checks, in RoCo's order:
-1. reach: every waypoint of every agent within `ik.reach_of(arm)` -> OUT_OF_REACH (agent, xyz);
+1. reach: every waypoint of every agent within `ik.reach_of(arm)` -> OUT_OF_REACH, naming every
+   agent out of reach in the first plan where one is (its first point);
 2. IK: per agent, waypoint by waypoint, seeded by the previous waypoint's solution (one DLS run
    from the seed, then the full restart set of `IKConfig` if that fails) -> IK_FAILED (agent, xyz);
 3. collision: the joint path of all arms, straight in joint space between consecutive waypoint
@@ -52,8 +53,11 @@ def fmt_xyz(p) -> str:
     return "(" + ", ".join(f"{float(x):.2f}" for x in p) + ")"
 
 
-def reach_text(agent, xyz) -> str:
-    return f"Reachability failed: Out of reach: {agent} {fmt_xyz(xyz)}"
+def reach_text(agent, xyz=None) -> str:
+    """RoCo's reach line; `agent` may be a list of (agent, xyz), every arm out of reach (RoCo lists
+    each robot whose target it cannot reach)."""
+    pairs = [(agent, xyz)] if isinstance(agent, str) else list(agent)
+    return "Reachability failed: Out of reach: " + ", ".join(f"{a} {fmt_xyz(p)}" for a, p in pairs)
 
 
 def ik_text(agent, xyz) -> str:
@@ -162,8 +166,9 @@ def wait_plans():
 @dataclasses.dataclass
 class PlanResult:
     code: int
-    agent: str | None = None                 # failing agent (reach, IK)
+    agent: str | None = None                 # failing agent (reach: the first of `unreachable`; IK)
     xyz: np.ndarray | None = None            # its failing target
+    unreachable: tuple = ()                  # reach: (agent, xyz) of every agent out of reach in the failing plan
     pairs: tuple = ()                        # colliding pairs (collision)
     plan_index: int = -1                     # which joint plan failed
     path: np.ndarray | None = None           # (T, nq_arms) dense joint path of every plan, in order
@@ -190,7 +195,7 @@ class PlanResult:
     @property
     def text(self) -> str:
         if self.code == OUT_OF_REACH:
-            return reach_text(self.agent, self.xyz)
+            return reach_text(self.unreachable or [(self.agent, self.xyz)])
         if self.code == IK_FAILED:
             return ik_text(self.agent, self.xyz)
         if self.code == COLLISION:
@@ -303,11 +308,13 @@ class MotionPlanner:
                 ap = plans.get(agent, [])
                 if k < len(ap):
                     poses = ap[k].poses[-1:] + ap[k].poses[:-1]        # the target first, then the way
-                    for p, _ in poses:
-                        if not bool(self.reach[i].ok(p, np)):
-                            res.code, res.agent, res.xyz, res.plan_index = OUT_OF_REACH, agent, np.asarray(p), k
-                            res.timings["total_s"] = time.perf_counter() - t0
-                            return res
+                    bad = [p for p, _ in poses if not bool(self.reach[i].ok(p, np))]
+                    if bad:                                           # this agent's first point out of reach
+                        res.unreachable += ((agent, np.asarray(bad[0])),)
+            if res.unreachable:                                       # every agent out of reach in plan k
+                (res.agent, res.xyz), res.code, res.plan_index = res.unreachable[0], OUT_OF_REACH, k
+                res.timings["total_s"] = time.perf_counter() - t0
+                return res
         # 2. IK, per agent, per waypoint, seeded by the previous solution
         t1 = time.perf_counter()
         per_plan_q = []          # per plan: (W + 1, nq) joint waypoint configurations

@@ -25,7 +25,10 @@ go and rests; DUMP lifts the dustpan over the bin, turns it by `motion.DUMP_TILT
 
 Results are cached per (state, joint action) and planned with a random generator seeded by them,
 so a re-check of the same proposal and the step that executes it cost one plan and give the same
-answer on every rerun.
+answer on every rerun. The cache (2,048 plans, ~40 KB each) belongs to the task object, which
+`experiments.evaluate` makes once per task: methods that propose the same joint action in the same
+state (RoCo, RoCo-L and RoCo-P with the noisy oracle; every method's first step of a seed) plan it
+once in a sweep.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ LEVEL = 0.01         # m: a carry whose target lies within this of the start in 
 class ArmVerifier:
     """Plans a task's joint actions with its arms (see the module docstring)."""
 
-    def __init__(self, env: base.RocoEnv, cache: int = 64):
+    def __init__(self, env: base.RocoEnv, cache: int = 2048):
         self.env = env
         self.scene = arm_scene_mod.arm_scene(env)
         self.planner = M.MotionPlanner(self.scene)
@@ -189,13 +192,17 @@ class ArmVerifier:
             return res
 
     def codes(self, res: M.PlanResult | None) -> np.ndarray:
-        """(n_agents,) violation codes of a plan: the failing agent's for reach and IK, every agent
-        in a colliding pair for a collision (an object stands for the agent holding it)."""
+        """(n_agents,) violation codes of a plan: every agent out of reach, the failing agent's for
+        IK, every agent in a colliding pair for a collision (an object stands for the agent holding
+        it)."""
         agents = self.env.agents
         out = np.zeros(len(agents), np.int32)
         if res is None or res.ok:
             return out
         code = CODES[res.code]
+        if res.unreachable:
+            out[[agents.index(a) for a, _ in res.unreachable]] = code
+            return out
         if res.agent is not None:
             out[agents.index(res.agent)] = code
             return out
