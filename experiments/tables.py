@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Optional
 
 from experiments import paper_values
+from experiments.table_runs import MIXES, OVERCOOKED, ROCO_LEVELS, runs_of
 
 METRICS = ("SR", "NQ", "ES")
 KEYS = {"SR": "sr", "NQ": "nq", "ES": "es"}
@@ -180,7 +181,6 @@ def _average(cells: list[Cell], row: str, group: str, paper: Optional[str]) -> C
 
 def build(name: str, results: dict[str, list[dict]]) -> Table:
     """The Table of one TABLE (not tokens: `tokens_table`) from its runs' summary rows."""
-    from experiments.reproduce import MIXES, OVERCOOKED, ROCO_LEVELS, runs_of
     cells: list[Cell] = []
     if name == "roco":
         rows = results["runs"]
