@@ -1,5 +1,7 @@
 """What the arms change for the planners (docs/arms.md, "What the arms change"):
-`python benchmarks/arm_methods.py [--seeds 10] [--tasks sort/sort1 ...] [--methods roco central read-j]`.
+`python benchmarks/arm_methods.py [--seeds 10] [--tasks sort/sort1 ...] [--methods roco central read-j]`,
+or `--compare PLAIN ARMS` to read two finished evaluate folders (e.g. `experiments.reproduce roco`'s
+OUT/roco/runs and OUT/roco-arms/runs) instead of running.
 
 The same grid is evaluated twice with `experiments.evaluate` (noisy oracle by default: SIMULATED),
 without and with the robot arms (`--arms true`), into OUT/plain and OUT/arms (resumable there, as
@@ -15,6 +17,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -38,6 +41,7 @@ class Config:
     llm: str = "noisy-oracle:eps=0.3"       # the LLM backend (evaluate --llm)
     critics: str = "outputs/results-cpu/critics-steps6000-batch256"   # ROOT of ROOT/TASK@LLM critics (trained without arms)
     out: str = "outputs/arm-methods"        # OUT/plain and OUT/arms: the two evaluate runs
+    compare: Optional[tuple[str, str]] = None   # PLAIN ARMS: two finished evaluate folders, read, nothing run
 
 
 def feedback_counts(ep: dict) -> collections.Counter:
@@ -86,10 +90,11 @@ def main(argv=None):
     needs_critic = any(m.startswith("read-") for m in cfg.methods)
     critics = tuple(str(Path(cfg.critics) / f"{t}@{slug(cfg.llm)}") for t in cfg.tasks) if needs_critic else ()
     results = {}
-    for name, arms in (("plain", False), ("arms", True)):
-        folder = Path(cfg.out) / name
-        evaluate.main(cfg=evaluate.EvaluateConfig(task=cfg.tasks, method=cfg.methods, llm=cfg.llm, critic=critics,
-                                                  seeds=cfg.seeds, out=str(folder), arms=arms, progress=False))
+    for i, (name, arms) in enumerate((("plain", False), ("arms", True))):
+        folder = Path(cfg.compare[i]) if cfg.compare else Path(cfg.out) / name
+        if not cfg.compare:
+            evaluate.main(cfg=evaluate.EvaluateConfig(task=cfg.tasks, method=cfg.methods, llm=cfg.llm, critic=critics,
+                                                      seeds=cfg.seeds, out=str(folder), arms=arms, progress=False))
         results[name] = rows(folder, cfg.tasks, cfg.methods)
     keys = [(t, m) for t in cfg.tasks for m in cfg.methods]
     print(f"\n{cfg.llm}, {cfg.seeds} seeds; feedback: failing proposals per episode\n")
