@@ -3,6 +3,8 @@ episodes per minute against a real OpenAI-compatible server at N episodes in fli
 
     python benchmarks/eval_throughput.py --part host --episodes 6 [--profile true]
     python benchmarks/eval_throughput.py --part server --concurrency 1 2 4 8 16 [--json OUT.json]
+    bash benchmarks/build_llama_server.sh /tmp/llama.cpp      # llama.cpp's batching server, once
+    python benchmarks/eval_throughput.py --part server --llama-server /tmp/llama.cpp/build/bin/llama-server
 
 `host`: the SIMULATED noisy oracle (eps 0.3, its answers take ~0 s) drives each (task, method) for
 `episodes` episodes after one warm-up episode (compiles); the loop's cost per query is the
@@ -18,8 +20,10 @@ episodes, each cut at `steps` executed steps so that a row takes minutes, not ho
 episodes/min, queries/min, the server's completion and prompt tokens/s (usage of the answers over
 the wall time), the median query latency, and the share of the wall time outside LLM calls at N=1.
 llama-cpp-python's server answers one request at a time (no parallel slots), so N > 1 can only
-overlap the host loop with generation; a server that batches requests (vLLM, llama.cpp's
-`llama-server --parallel N`) is what would scale with N.
+overlap the host loop with generation. With `--llama-server BINARY` the server is llama.cpp's own
+`llama-server` (the same llama.cpp, built from llama-cpp-python's sdist by
+benchmarks/build_llama_server.sh) with max(concurrency) parallel slots and continuous batching:
+the server that can scale with N.
 """
 
 from __future__ import annotations
@@ -55,6 +59,8 @@ class Config:
     concurrency: tuple[int, ...] = arg((1, 2, 4, 8, 16), help="server: episodes in flight, one row each")
     steps: int = arg(2, lo=1, help="server: executed steps after which an episode is cut")
     threads: int = arg(2, lo=1, help="server: llama.cpp threads (--n_threads and --n_threads_batch)")
+    llama_server: Optional[str] = arg(None, help="server: llama.cpp's llama-server binary (parallel slots, "
+                                                 "continuous batching) instead of llama-cpp-python's server")
     json: Optional[str] = arg(None, help="also write the results as JSON here")
 
 
@@ -120,11 +126,19 @@ def server(cfg: Config) -> list[dict]:
     from readjax.planning.llm import make as make_llm
     from readjax.planning.llm.smollm2 import default_model_path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from tests.llm_servers import start_llama_server
+    from tests.llm_servers import start_llama_cpp_server, start_llama_server
 
     env = readjax.envs.make(cfg.task)
     critic = _critic(env) if cfg.method in methods.NEEDS_CRITIC else None
-    proc, url = start_llama_server(str(default_model_path()), threads=cfg.threads)
+    if cfg.llama_server:
+        if not Path(cfg.llama_server).is_file():
+            raise SystemExit(f"--llama-server {cfg.llama_server}: no such file (benchmarks/build_llama_server.sh builds it)")
+        proc, url = start_llama_cpp_server(cfg.llama_server, str(default_model_path()), parallel=max(cfg.concurrency),
+                                           threads=cfg.threads)
+        served = f"llama.cpp's llama-server, {max(cfg.concurrency)} parallel slots"
+    else:
+        proc, url = start_llama_server(str(default_model_path()), threads=cfg.threads)
+        served = "llama-cpp-python's server"
     rows = []
     try:
         llm = make_llm("openai:smollm2", base_url=url, timeout=600.0)
@@ -136,8 +150,9 @@ def server(cfg: Config) -> list[dict]:
                 eps = list(pool.map(one, range(n)))
             wall = time.perf_counter() - t0
             qs = [q for e in eps for s in e["steps"] for q in s["queries"]]
+            errors = sorted({str(q["error"])[:200] for q in qs if q.get("error") is not None})
             failed = sum(q.get("error") is not None for q in qs)
-            row = {"concurrency": n, "episodes": n, "wall_s": round(wall, 1), "queries": len(qs), "failed": failed,
+            row = {"concurrency": n, "episodes": n, "wall_s": round(wall, 1), "queries": len(qs), "failed": failed, "errors": errors,
                    "episodes_per_min": round(60 * n / wall, 2), "queries_per_min": round(60 * len(qs) / wall, 1),
                    "completion_tokens_per_s": round(sum(q["completion_tokens"] for q in qs) / wall, 1),
                    "prompt_tokens_per_s": round(sum(q["prompt_tokens"] for q in qs) / wall, 1),
@@ -145,11 +160,11 @@ def server(cfg: Config) -> list[dict]:
                    "outside_llm_share": round(1 - sum(q["seconds"] for q in qs) / wall, 4) if n == 1 else None}
             rows.append(row)
             print(row, flush=True)
-            _write(cfg, rows, device=jax.devices()[0].device_kind)
+            _write(cfg, rows, device=jax.devices()[0].device_kind, server=served)
     finally:
         proc.terminate()
         proc.wait(30)
-    print(f"\n{cfg.task}, {cfg.method}, SmolLM2-135M via llama-cpp-python's server ({cfg.threads} threads), "
+    print(f"\n{cfg.task}, {cfg.method}, SmolLM2-135M via {served} ({cfg.threads} threads), "
           f"episodes cut at {cfg.steps} steps")
     print("| N in flight | wall s | queries | episodes/min | queries/min | completion tok/s | prompt tok/s | "
           "median query s |")

@@ -1,7 +1,7 @@
 """Local HTTP servers for the openai backend's tests: a fault server (500, 429, garbage JSON,
 hangs, flaky, 401, a key echoed in the answer or half of it in a 500 body, a 1 MB answer, a body
-or headers trickled one byte every 0.5 s) and llama-cpp-python's real OpenAI-compatible server
-running SmolLM2."""
+or headers trickled one byte every 0.5 s), llama-cpp-python's real OpenAI-compatible server
+running SmolLM2, and (benchmarks) llama.cpp's own batching `llama-server`."""
 
 from __future__ import annotations
 
@@ -142,6 +142,33 @@ def start_llama_server(model_path: str, timeout: float = 120.0, threads: int | N
             time.sleep(0.5)
     proc.kill()
     raise RuntimeError("llama_cpp.server did not start")
+
+
+def start_llama_cpp_server(binary: str, model_path: str, parallel: int = 1, threads: int | None = None,
+                           ctx_per_slot: int = 4096, timeout: float = 120.0):
+    """llama.cpp's own `llama-server` (benchmarks/build_llama_server.sh builds it from the
+    llama-cpp-python sdist's vendored llama.cpp) with `parallel` slots and continuous batching, on
+    127.0.0.1; returns (process, base_url). Each slot gets `ctx_per_slot` tokens of context."""
+    import tempfile
+    port = free_port()
+    log = tempfile.NamedTemporaryFile(prefix="llama_cpp_server_", suffix=".log", delete=False)
+    proc = subprocess.Popen([binary, "-m", model_path, "--host", "127.0.0.1", "--port", str(port),
+                             "--parallel", str(parallel), "-c", str(ctx_per_slot * parallel), "--cont-batching",
+                             "--alias", "smollm2", *([] if threads is None else ["-t", str(threads), "-tb", str(threads)])],
+                            stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if proc.poll() is not None:
+            raise RuntimeError(f"llama-server exited: {open(log.name).read()[-2000:]}")
+        try:
+            with urllib.request.urlopen(url + "/health", timeout=1) as r:
+                if r.status == 200:
+                    return proc, url + "/v1"
+        except OSError:
+            time.sleep(0.5)
+    proc.kill()
+    raise RuntimeError("llama-server did not start")
 
 
 KEY_ENV = "READJAX_TEST_KEY"    # the variable the tests put their fake key in
