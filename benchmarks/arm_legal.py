@@ -7,7 +7,12 @@ uniformly among the rule-legal ones that are not all WAIT (rejection sampling ov
 actions), and each is planned with the arms (`ArmVerifier.plan`: reach, IK, collision-checked
 paths). Reported per task: plans, how many fail and by which of RoCo's sentences. The noisy
 oracle's mistakes are such actions (its "wrong but legal" kind), so this bounds how often the
-arms could feed one back."""
+arms could feed one back.
+
+With `--batched true` each planned joint action is planned again by the jitted planner
+(readjax/envs/rocobench/arms/batched.py, `ik.jit(vmap(plan))` in batches of `batch`, one compile per
+task) and the two are compared: how often their per-agent codes agree, host outcome against jitted
+outcome, and how far apart the ends of the paths both accept lie."""
 
 from __future__ import annotations
 
@@ -16,6 +21,7 @@ import dataclasses
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import readjax.envs
@@ -33,6 +39,8 @@ class Config:
     seeds: int = 2                          # expert episodes per task (seeds 0 .. seeds - 1)
     per_state: int = 3                      # random legal joint actions planned at each state
     tasks: tuple[str, ...] = TASKS          # tabletop tasks (all have an arms option)
+    batched: bool = False                   # also plan each with the jitted planner and count agreement
+    batch: int = 16                         # the jitted planner's batch size (--batched)
 
 
 def legal_joint(env, verify, state, rng, tries: int = 500):
@@ -46,10 +54,13 @@ def legal_joint(env, verify, state, rng, tries: int = 500):
 
 
 def run_task(name: str, seeds: int, per_state: int):
+    """Counts of the host planner's outcomes and sentences, and the (state, joint action, result)
+    cases planned."""
     env = readjax.envs.make(name, arms=True)
     expert, verify = jax.jit(env.expert), jax.jit(env.verify)
     rng = np.random.default_rng(0)
     out, texts = collections.Counter(), collections.Counter()
+    cases = []
     for seed in range(seeds):
         s = env.reset(jax.random.key(seed))
         for _ in range(env.params.horizon):
@@ -58,6 +69,7 @@ def run_task(name: str, seeds: int, per_state: int):
                 if a is None:
                     continue
                 res = env.arms.plan(s, a)
+                cases.append((s, a, res))
                 out["planned"] += 1
                 out[res.name] += 1
                 if not res.ok:
@@ -65,7 +77,29 @@ def run_task(name: str, seeds: int, per_state: int):
             s, _, done, _ = env.step_host(s, expert(s))
             if bool(done):
                 break
-    return out, texts
+    return env, out, texts, cases
+
+
+def compare(env, cases, batch: int):
+    """The jitted planner on the host's cases: (per-agent codes agree, Counter of (host outcome,
+    jitted outcome), max |arm_q end difference| where both plan, seconds per batch after the compile)."""
+    from readjax.envs.rocobench.arms import ik as IK
+    plan = IK.jit(jax.vmap(env.arm_planner.plan))
+    agree, pairs, dq, times = 0, collections.Counter(), 0.0, []
+    for c in range(0, len(cases), batch):
+        chunk = cases[c:c + batch]
+        padded = chunk + [chunk[-1]] * (batch - len(chunk))
+        states = jax.tree.map(lambda *x: jnp.stack(x), *[s for s, _, _ in padded])
+        actions = jnp.asarray(np.stack([a for _, a, _ in padded]))
+        t0 = time.perf_counter()
+        out = jax.device_get(plan(states, actions, jax.random.split(jax.random.key(c), batch)))
+        times.append(time.perf_counter() - t0)
+        for j, (_, _, res) in enumerate(chunk):
+            agree += bool((env.arms.codes(res) == out.codes[j]).all())
+            pairs[(res.name, M.CODE_NAMES[int(out.code[j])])] += 1
+            if res.ok and int(out.code[j]) == M.OK:
+                dq = max(dq, float(np.abs(res.path[-1] - out.arm_q_end[j]).max()))
+    return agree, pairs, dq, (float(np.median(times[1:])) if len(times) > 1 else float("nan"))
 
 
 def main(argv=None):
@@ -73,7 +107,7 @@ def main(argv=None):
     total = collections.Counter()
     for name in args.tasks:
         t0 = time.perf_counter()
-        out, texts = run_task(name, args.seeds, args.per_state)
+        env, out, texts, cases = run_task(name, args.seeds, args.per_state)
         total.update(out)
         n = max(out["planned"], 1)
         print(f"{name}: {out['planned']} legal joint actions planned, {out['ok']} ok ({out['ok'] / n:.1%}); "
@@ -81,6 +115,13 @@ def main(argv=None):
               f"({time.perf_counter() - t0:.0f} s)")
         for text, k in texts.most_common(4):
             print(f"  {k} x {text}")
+        if args.batched and cases:
+            t0 = time.perf_counter()
+            agree, pairs, dq, per_batch = compare(env, cases, args.batch)
+            print(f"  jitted planner: per-agent codes agree on {agree} / {len(cases)} ({agree / len(cases):.1%}); "
+                  f"host -> jitted: " + ", ".join(f"{h}->{j} {k}" for (h, j), k in sorted(pairs.items()))
+                  + f"; max |arm_q end difference| where both plan {dq:.2e}; {per_batch:.2f} s per batch of "
+                  f"{args.batch} after the compile ({time.perf_counter() - t0:.0f} s with it)", flush=True)
     n = max(total["planned"], 1)
     print(f"all: {total['planned']} planned, {total['ok']} ok ({total['ok'] / n:.1%}); out of reach "
           f"{total['out_of_reach']}, IK failed {total['ik_failed']}, collision {total['collision']}")

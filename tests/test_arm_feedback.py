@@ -80,8 +80,6 @@ def test_the_experts_step_plans_and_keeps_the_symbolic_step(env, start):
     for i, agent in enumerate(env.agents):
         assert np.linalg.norm(env.arms.planner.tool_pose(np.asarray(s2.arm_q, float), agent)[0]
                               - env.arms.rest_pose[i][0]) < 0.011
-    with pytest.raises(NotImplementedError, match="step_host"):
-        jax.jit(env.step)(s, a)
 
 
 def test_a_colliding_joint_action_gets_rocos_lines_and_does_not_run(env, start, parked):

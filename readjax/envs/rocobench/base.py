@@ -15,8 +15,9 @@ With `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`; every family) a 
 that passes the rules is also planned with the robot arms on the host (`arms/verify.py`): one
 whose motion fails (out of reach, IK, collision: the `ARM_*` codes) is not simulated either, and
 the state carries the arms' configuration (`RocoState.arm_q`) the last executed motion left. The
-objects still move by the scripted mocap motion (docs/arms.md, "The arms in the tasks"); `step`
-under jit is then refused: such a task steps with `step_host`.
+objects still move by the scripted mocap motion (docs/arms.md, "The arms in the tasks"). `step_host`
+plans with the host planner; the jitted `step` with the batched one (`arms/batched.py`, docs/arms.md
+"The jitted planner").
 """
 
 from __future__ import annotations
@@ -155,14 +156,33 @@ class RocoEnv:
         return self.check(self.symbolic(state), jnp.asarray(joint_action, jnp.int32))
 
     def step(self, state: RocoState, joint_action):
-        """Returns (state, reward, done, info) with info = success, violations (per agent)."""
-        if self.arms is not None:
-            raise NotImplementedError(f"{self.name} with arms=True verifies motions on the host: step it with "
-                                      "step_host (readjax.envs.compiled.host_stepping does on a CPU)")
+        """Returns (state, reward, done, info) with info = success, violations (per agent).
+        With arms, a rule-legal joint action is planned by the jitted arm planner
+        (`arm_planner`, arms/batched.py) and runs only when its motion plans, as in `step_host`
+        (its ARM_* codes otherwise, the state kept but for the time); `arm_q` becomes where the
+        planned path ends. On a CPU, jit it with `arms.ik.jit` (MJX kinematics of the arms)."""
         a = jnp.asarray(joint_action, jnp.int32)
         sym, violations, run, mocap, eq = self._plan(state, a)
+        if self.arms is not None:
+            arm = self.arm_planner.plan(state, a, _arm_key(state, a))
+            failed = run & (arm.codes != OK).any()
+            violations, run = jnp.where(failed, arm.codes, violations), run & ~failed
         qpos, qvel = self.physics.run(state.qpos, state.qvel, mocap, eq)
-        return self._finish(state, sym, violations, run, qpos, qvel, mocap, eq)
+        new, reward, done, info = self._finish(state, sym, violations, run, qpos, qvel, mocap, eq)
+        if self.arms is not None:
+            new = new.replace(arm_q=jnp.where(run, arm.arm_q_end, state.arm_q))
+        return new, reward, done, info
+
+    @property
+    def arm_planner(self):
+        """The jitted arm planner (`arms/batched.py`) of a task with arms, built on first use
+        outside any trace (its MJX models must not capture a trace's arrays)."""
+        planner = vars(self).get("_arm_planner")
+        if planner is None and self.arms is not None:          # the host verifier it builds on, first
+            with _ARMS_LOCK, jax.ensure_compile_time_eval():
+                from readjax.envs.rocobench.arms.batched import BatchedArmPlanner
+                planner = vars(self).setdefault("_arm_planner", BatchedArmPlanner(self))
+        return planner
 
     def step_host(self, state: RocoState, joint_action, frames: list | None = None, frame_every: int = 3,
                   timings: dict | None = None):
@@ -336,6 +356,15 @@ class RocoEnv:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
+
+
+def _arm_key(state: RocoState, a) -> jax.Array:
+    """The arm planner's random key, a hash of the state's objects and arms and the joint action:
+    a rerun, or the same proposal in another batch, plans the same (the host seeds by them too)."""
+    bits = jax.lax.bitcast_convert_type(jnp.concatenate([state.qpos, state.arm_q]), jnp.uint32)
+    mix = jnp.arange(1, bits.size + 1, dtype=jnp.uint32) * jnp.uint32(2654435761)
+    h = (bits * mix).sum() + (a.astype(jnp.uint32) * (jnp.arange(1, a.size + 1, dtype=jnp.uint32) * jnp.uint32(40503))).sum()
+    return jax.random.fold_in(jax.random.key(0), h)
 
 
 def _norm(text: str) -> str:

@@ -59,12 +59,13 @@ def quat_conj(q, xp=jnp):
     return q * xp.asarray([1.0, -1.0, -1.0, -1.0])
 
 
-def relative_pose(site_pos, site_R, obj_pos, obj_quat):
-    """The object's pose in the site frame (numpy): (7,) position then quaternion."""
-    site_q = IK.mat_to_quat(np.asarray(site_R, float), np)
-    rel_p = np.asarray(site_R, float).T @ (np.asarray(obj_pos, float) - np.asarray(site_pos, float))
-    rel_q = quat_mul(quat_conj(site_q, np), np.asarray(obj_quat, float), np)
-    return np.concatenate([rel_p, rel_q / np.linalg.norm(rel_q)])
+def relative_pose(site_pos, site_R, obj_pos, obj_quat, xp=np):
+    """The object's pose in the site frame: (7,) position then quaternion (numpy in float64, or jax)."""
+    arr = (lambda x: np.asarray(x, float)) if xp is np else xp.asarray
+    site_q = IK.mat_to_quat(arr(site_R), xp)
+    rel_p = arr(site_R).T @ (arr(obj_pos) - arr(site_pos))
+    rel_q = quat_mul(quat_conj(site_q, xp), arr(obj_quat), xp)
+    return xp.concatenate([rel_p, rel_q / xp.linalg.norm(rel_q)])
 
 
 def apply_pose(site_pos, site_R, rel, xp=jnp):

@@ -1,0 +1,443 @@
+"""The arms' verification of one joint action as a pure JAX function (issue 16, items 2-3 on the GPU
+path): jit- and vmap-able, so that a task made with `arms=True` steps under jit in batches
+(`RocoEnv.step`). `BatchedArmPlanner.plan(state, joint_action, key)` mirrors the host's
+`ArmVerifier.plans` + `MotionPlanner.plan` with fixed shapes:
+
+- per agent up to `N_SLOTS` plans, in the host's order (to the grasp point and grasp; to the place
+  point, carrying; DUMP's turn of the tool; back to the rest pose), the absent ones compacted away
+  as the host's list has none, each up to `N_WAY` of RoCo's waypoints (pose and a valid mask);
+- reach: `ik.Reach.ok` of every valid waypoint; as the host, the first joint plan with a point out
+  of reach names every agent out of reach in it (each one's first point, its target first);
+- IK: one `lax.scan` over the waypoint slots, every agent at once, each seeded by its previous
+  solution; the restarts of `MjxIK.starts` (the seed first) vmapped, `MjxIK`'s DLS for all arms in
+  one MJX kinematics of the arm scene, and the host's choice per agent (the seeded run when it
+  succeeds, else `ik._select`);
+- collision: the joint path of all arms, straight in joint space between consecutive waypoint
+  configurations, `samples` configurations a segment, `MjxChecker.one`, with the held objects
+  grasped and released between the plans as the host does; the first `via_segments` colliding
+  segments each try `n_vias` random via-configurations (`via_search`'s draw), straight and via
+  configurations through one compiled check.
+
+Departures from the host, measured in docs/arms.md ("The jitted planner"): float32 MJX kinematics
+and collisions; its own random restarts and vias (from `key`); at most `via_segments` rescued
+segments per joint action (the host tries every colliding one) and `n_vias` = 16 by default (host
+64); every slot solved and every configuration checked, masked at the end (the host stops at the
+first failure and restarts IK only when the seed fails). Rule failures and all-WAIT plan nothing
+(codes 0): the rules' codes come from `env.check`, as on the host.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from readjax.envs.rocobench import base
+from readjax.envs.rocobench.arms import collision as C
+from readjax.envs.rocobench.arms import ik as IK
+from readjax.envs.rocobench.arms import motion as M
+from readjax.envs.rocobench.arms.verify import LEVEL
+from readjax.envs.rocobench.render import import_mujoco
+
+import_mujoco()
+from mujoco import mjx  # noqa: E402
+
+N_SLOTS = 4                                  # an agent's plans: grasp, carry, DUMP's turn, rest
+N_WAY = M.N_INTERP + 4                       # lift, interpolated points, over the target, hover, target
+IDENTITY = jnp.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+CODES = jnp.array([base.OK, base.ARM_OUT_OF_REACH, base.ARM_IK_FAILED, base.ARM_COLLISION], jnp.int32)
+
+
+@struct.dataclass
+class ArmMotion:
+    """The outcome of planning one joint action (fixed shapes; batched under vmap)."""
+    codes: jax.Array        # (n_agents,) base.ARM_* per agent, 0 where the motion plans or nothing is planned
+    code: jax.Array         # () motion.OK / OUT_OF_REACH / IK_FAILED / COLLISION
+    agent: jax.Array        # () the failing agent of a reach (the first out of reach) / IK failure, else -1
+    plan: jax.Array         # () the failing joint plan, else -1
+    xyz: jax.Array          # (3,) the failing target of a reach / IK failure
+    unreachable: jax.Array  # (n_agents,) bool: every agent out of reach in the failing plan (reach)
+    unreachable_xyz: jax.Array  # (n_agents, 3) each one's first point out of reach
+    pairs: jax.Array        # (L, L) bool: the colliding label pairs of the failing segment (every sample)
+    arm_q_end: jax.Array    # (nq_arms,) where the path ends (the start where nothing runs)
+    vias: jax.Array         # () segments rescued by a via-configuration
+    planned: jax.Array      # () bool: the rules pass and some agent acts, so the motion was planned
+
+
+def slerp(q0, q1, u):
+    """`motion._slerp` for a batch of fractions u (...,), branch-free."""
+    dot = q0 @ q1
+    q1 = jnp.where(dot < 0, -q1, q1)
+    dot = jnp.abs(dot)
+    near = dot > 0.9995
+    th = jnp.arccos(jnp.clip(dot, -1.0, 1.0))
+    u = u[..., None]
+    lin = q0 + u * (q1 - q0)
+    arc = (jnp.sin((1 - u) * th) * q0 + jnp.sin(u * th) * q1) / jnp.where(near, 1.0, jnp.sin(th))
+    q = jnp.where(near, lin, arc)
+    return q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def approach(p0, p1, quat0, quat1, hover: float, lift):
+    """`motion.approach` with fixed shapes: (N_WAY, 3) points, (N_WAY, 4) orientations and the
+    (N_WAY,) valid mask, the valid points first in the host's order. `lift` may be traced."""
+    n = M.N_INTERP
+    hov = p1 + jnp.array([0.0, 0.0, hover])
+    h = jnp.maximum(jnp.maximum(M.LIFT_Z, p0[2]), hov[2])
+    u = (jnp.arange(n) + 1.0) / (n + 1)
+    xy = p0[None, :2] + (p1 - p0)[None, :2] * u[:, None]
+    at_h = lambda xy: jnp.concatenate([xy, jnp.broadcast_to(h, xy.shape[:-1] + (1,))], -1)
+    lifted = jnp.concatenate([at_h(p0[None, :2]), at_h(xy), at_h(p1[None, :2]), hov[None], p1[None]])
+    lifted_ok = jnp.concatenate([(p0[2] < h - 1e-3)[None], jnp.ones(n + 1, bool), (hov[2] < h - 1e-3)[None],
+                                 jnp.array([hover > 0])])
+    straight = jnp.concatenate([p0[None] + (p1 - p0)[None] * u[:, None], jnp.broadcast_to(p1, (N_WAY - n, 3))])
+    straight_ok = jnp.arange(N_WAY) < n + 1
+    pts, ok = jnp.where(lift, lifted, straight), jnp.where(lift, lifted_ok, straight_ok)
+    order = jnp.argsort(~ok, stable=True)
+    pts, ok = pts[order], ok[order]
+    quats = slerp(quat0, quat1, (jnp.arange(N_WAY) + 1.0) / ok.sum())
+    return pts, quats, ok
+
+
+def _pair(L, a, b, on):
+    """(L, L) bool with the pair (a, b) both ways where `on` (a label of -1 or beyond L drops)."""
+    a = jnp.where((a < 0) | ~on, L, a)
+    return jnp.zeros((L, L), bool).at[a, b].set(True, mode="drop").at[b, a].set(True, mode="drop")
+
+
+class BatchedArmPlanner:
+    """The jitted planner of a task with arms (see the module docstring). Built from the host
+    verifier (`env.arms`: rest poses, grips, weld tables, reach regions, the collision space, the
+    host IK's start draws); kinematics and collisions on MJX of the arm scene. On a CPU, jit what
+    calls `plan` with `ik.jit` (XLA's fusion emitters make MJX kinematics of the arms
+    exponentially slow there)."""
+
+    def __init__(self, env: base.RocoEnv, samples: int = 12, n_vias: int = 16, via_segments: int = 2,
+                 via_scale=(0.3, 0.6, 1.0), chunk: int = 96):
+        v = env.arms
+        sp = v.space
+        self.env, self.space = env, sp
+        self.samples, self.n_vias, self.via_segments, self.chunk = samples, n_vias, via_segments, chunk
+        self.n = len(env.agents)
+        self.host_ik = v.planner.ik                        # their configs, limits and start draws
+        self.cfg = self.host_ik[0].cfg
+        self.reach = v.planner.reach
+        self.checker = C.MjxChecker(sp)
+        self.model, self.data, self.qpos0 = self.checker.model, self.checker.data, self.checker.qpos0
+        m = sp.model
+        self.slices = sp.arm_slices
+        self.arm_qadr, self.sites = sp.arm_qadr, sp.sites
+        self.site_body = m.site_bodyid[sp.sites]
+        self.arm_dadr = [np.asarray(a.dof_adr) for a in v.scene.arms]
+        self.lo, self.hi = jnp.asarray(sp.lo, jnp.float32), jnp.asarray(sp.hi, jnp.float32)
+        self.grip = jnp.asarray(v.grip, jnp.float32)
+        self.rest_pos = jnp.asarray(np.array([p for p, _ in v.rest_pose]), jnp.float32)
+        self.rest_quat = jnp.asarray(np.array([q for _, q in v.rest_pose]), jnp.float32)
+        self.weld_agent, self.weld_obj = jnp.asarray(v.weld_agent), jnp.asarray(v.weld_obj)
+        self.weld_offset = jnp.asarray(v.weld_offset, jnp.float32)
+        self.tool_weld = jnp.asarray(v.tool_weld)
+        self.weld_onehot = jnp.asarray(v.weld_obj[:, None] == np.arange(sp.n_obj)[None])
+        col_agent = np.concatenate([np.full(s.stop - s.start, i) for i, s in enumerate(self.slices)])
+        self.col_agent = jnp.asarray(col_agent)
+        slide = np.zeros(sp.nq_arms, bool)
+        slide[[s.start for s in self.slices]] = True
+        self.col_scale = jnp.where(jnp.asarray(slide), 1.0 / 3.0, 1.0)        # via noise: a third in m on the slides
+        reps = -(-n_vias // len(via_scale))
+        self.via_scales = jnp.asarray(np.repeat(np.asarray(via_scale, float), reps)[:n_vias], jnp.float32)
+
+    # ---------------------------------------------------------------- kinematics and IK
+    def site_poses(self, q, jacobians: bool = False):
+        """Every agent's grasp site at the arm configuration q (nq_arms,): (n, 3) positions, (n, 3, 3)
+        rotations and, with `jacobians`, each agent's (6, n_i) Jacobian over its own joints (one
+        MJX kinematics of the arm scene for all arms, as `MjxIK.fk` for one)."""
+        d = mjx.kinematics(self.model, self.data.replace(qpos=self.qpos0.at[self.arm_qadr].set(q)))
+        p, R = d.site_xpos[self.sites], d.site_xmat[self.sites].reshape(-1, 3, 3)
+        if not jacobians:
+            return p, R
+        d = mjx.com_pos(self.model, d)
+        J = []
+        for i, dadr in enumerate(self.arm_dadr):
+            jp, jr = mjx.jac(self.model, d, p[i], self.site_body[i])
+            J.append(jnp.concatenate([jp[dadr].T, jr[dadr].T]))
+        return p, R, J
+
+    def solve_waypoint(self, q, pos, quat, valid, key):
+        """One waypoint of every agent (pos (n, 3), quat (n, 4), valid (n,)) from the arm
+        configuration q: `MjxIK.solve_from`'s DLS for all arms in one kinematics a iteration, the
+        restarts of `MjxIK.starts` (the seed first) vmapped, and the host's choice per agent (the
+        seeded run if it succeeds, else `ik._select` over all). Returns q, (n,) success and the sites'
+        (n, 3) positions and (n, 3, 3) rotations there; an agent without a valid waypoint keeps its q."""
+        cfg = self.cfg
+        Rt = jax.vmap(IK.quat_to_mat)(quat)
+        keys = jax.random.split(key, self.n)
+        starts = jnp.concatenate([IK.start_configs(
+            self.host_ik[i], jax.random.uniform(keys[i], (cfg.restarts - 1, s.stop - s.start), minval=-1.0, maxval=1.0),
+            q[s], pos[i], jnp) for i, s in enumerate(self.slices)], 1)
+        starts = jnp.clip(starts, self.lo, self.hi)
+
+        def run(q):
+            def it(q, t):
+                p, R, J = self.site_poses(q, jacobians=True)
+                err = jnp.stack([jnp.concatenate([pos[i] - p[i], IK.rot_error(Rt[i], R[i])]) for i in range(self.n)])
+                dq = jnp.concatenate([IK._dls(J[i], err[i], cfg, jnp) for i in range(self.n)])
+                return jnp.where(t < cfg.iters, jnp.clip(q + dq, self.lo, self.hi), q), (p, R, err)
+            # iters + 1 passes, the last for the errors only (one kinematics in the program, not two)
+            q, (p, R, err) = jax.lax.scan(it, q, jnp.arange(cfg.iters + 1))
+            p, R, err = p[-1], R[-1], err[-1]
+            return q, p, R, jnp.linalg.norm(err[:, :3], axis=-1), jnp.linalg.norm(err[:, 3:], axis=-1)
+
+        Q, P, R, pe, re = jax.vmap(run)(starts)                                     # (K, ...) per restart
+        ok = (pe < cfg.pos_tol) & (re < cfg.rot_tol)
+        out_q, out_ok, out_p, out_R = [], [], [], []
+        for i, s in enumerate(self.slices):
+            k = jnp.where(ok[0, i], 0, IK._select(Q[:, s], q[s], pe[:, i], re[:, i], ok[:, i], cfg, jnp))
+            out_q.append(jnp.where(valid[i], Q[k, s], q[s]))
+            out_ok.append(ok[k, i] | ~valid[i])
+            out_p.append(P[k, i])
+            out_R.append(R[k, i])
+        return jnp.concatenate(out_q), jnp.stack(out_ok), jnp.stack(out_p), jnp.stack(out_R)
+
+    # ---------------------------------------------------------------- the targets
+    def holding(self, state, p, R):
+        """`ArmVerifier.holding`: (n,) held object per agent (-1) and (n, 7) its pose in the site
+        frame, hanging at its weld offset below the grasp site (the last active weld wins, as there)."""
+        active = state.eq & ~self.tool_weld
+        held, rel = [], []
+        for i in range(self.n):
+            mine = active & (self.weld_agent == i)
+            k = mine.size - 1 - jnp.argmax(mine[::-1])
+            o = self.weld_obj[k]
+            quat = jax.lax.dynamic_slice(state.qpos, (7 * o + 3,), (4,))
+            r = C.relative_pose(p[i], R[i], p[i] - self.grip[i] + self.weld_offset[k], quat, jnp)
+            held.append(jnp.where(mine.any(), o, -1))
+            rel.append(jnp.where(mine.any(), r, IDENTITY))
+        return jnp.stack(held).astype(jnp.int32), jnp.stack(rel)
+
+    def plans(self, state, a, motion, put_on, carry, held, p, R):
+        """`ArmVerifier.plans` with fixed shapes, per agent (leading axis n) and plan (N_SLOTS,
+        compacted): pos (n, N_SLOTS, N_WAY, 3), quat (..., 4), way (n, N_SLOTS, N_WAY) valid
+        waypoints, exists (n, N_SLOTS), grasp (n, N_SLOTS) the object grasped at the plan's end or
+        -1, release (n, N_SLOTS), allowed (n, N_SLOTS, L, L)."""
+        sp, L, n_ag = self.space, self.space.L, self.n
+        riding = ((state.eq & self.tool_weld)[:, None] & self.weld_onehot).any(0)
+        obj_label = n_ag + jnp.arange(sp.n_obj)
+        is_agent = jnp.arange(L) < n_ag
+        ride_mask = jnp.zeros(L, bool).at[obj_label].set(riding)
+        ride = (is_agent[:, None] & ride_mask[None]) | (ride_mask[:, None] & is_agent[None])   # every arm, every plan
+        out = []
+        for i in range(n_ag):
+            acts = a[i] != base.WAIT
+            mine = self.weld_agent == i
+            grasps = mine & motion.grasp & ~state.eq & ~self.tool_weld
+            grasped = acts & grasps.any()
+            g_obj = self.weld_obj[jnp.argmax(grasps)]
+            released = acts & (mine & motion.release).any()
+            pick, place = motion.pick[i] + self.grip[i], motion.place[i] + self.grip[i]
+            down = self.rest_quat[i]
+            start, quat0 = p[i], IK.mat_to_quat(R[i], jnp)
+            carrying = jnp.where(grasped, g_obj, held[i])
+            # 1. to the grasp point (RoCo's waypoints, or there already: the broom at its cube)
+            way = approach(start, pick, quat0, down, M.HOVER, True)
+            there = (jnp.broadcast_to(pick, (N_WAY, 3)), jnp.broadcast_to(down, (N_WAY, 4)), jnp.arange(N_WAY) == 0)
+            far = jnp.linalg.norm(pick - start) > 1e-3
+            slot_g = jax.tree.map(lambda x, y: jnp.where(far, x, y), way, there)
+            allowed_g = _pair(L, i, n_ag + g_obj, True) | ride
+            start = jnp.where(grasped, pick, start)
+            quat0 = jnp.where(grasped, down, quat0)
+            ride_c = ride | (((jnp.arange(L) == n_ag + carrying) & (carrying >= 0))[:, None] & ride_mask[None])
+            ride_c = ride_c | ride_c.T
+            # 2. to the place point, carrying (along the table for a SWEEP)
+            turn = carry[i] == base.ARM_DUMP
+            placing = acts & (jnp.linalg.norm(place - start) > 1e-3)
+            lift = (jnp.linalg.norm(place[:2] - start[:2]) > LEVEL) & (carry[i] != base.ARM_SWEEP)
+            slot_c = approach(start, place, quat0, down, M.HOVER, lift)
+            allowed_c = _pair(L, n_ag + carrying, n_ag + put_on[i], (carrying >= 0) & (put_on[i] >= 0)) | ride_c
+            start = jnp.where(placing, place, start)
+            quat0 = jnp.where(placing, down, quat0)
+            # 3. DUMP: the tool turned by DUMP_TILT about its x axis, in three steps
+            c, s = np.cos(M.DUMP_TILT / 2), np.sin(M.DUMP_TILT / 2)
+            tilted = C.quat_mul(down, jnp.array([c, s, 0.0, 0.0]), jnp)
+            u = jnp.minimum(jnp.arange(N_WAY) + 1.0, 3.0) / 3.0
+            slot_t = (jnp.broadcast_to(start, (N_WAY, 3)), slerp(quat0, tilted, u), jnp.arange(N_WAY) < 3)
+            quat0 = jnp.where(acts & turn, tilted, quat0)
+            # 4. after a release, back to the rest pose
+            slot_r = approach(start, self.rest_pos[i], quat0, self.rest_quat[i], 0.0, True)
+            pos, quat, way = (jnp.stack(x) for x in zip(slot_g, slot_c, slot_t, slot_r))
+            exists = jnp.stack([grasped, placing, acts & turn, released])
+            order = jnp.argsort(~exists, stable=True)
+            out.append(dict(
+                pos=pos[order], quat=quat[order], way=(way & exists[:, None])[order], exists=exists[order],
+                grasp=jnp.stack([jnp.where(grasped, g_obj, -1), -1, -1, -1]).astype(jnp.int32)[order],
+                release=jnp.stack([False, released & ~turn, released, False])[order],
+                allowed=jnp.stack([allowed_g, allowed_c, ride_c, ride_c])[order]))
+        return jax.tree.map(lambda *x: jnp.stack(x), *out)
+
+    # ---------------------------------------------------------------- the checks
+    def reach_failure(self, pos, way):
+        """The host's reach check: the first joint plan with a waypoint out of reach and every agent
+        out of reach in it, each with its first such point (its target before its way). Returns
+        (failed, first agent, plan, its point, (n,) agents out of reach, (n, 3) their points)."""
+        ok = jnp.stack([self.reach[i].ok(pos[i], jnp) for i in range(self.n)])        # (n, P, W)
+        fail = way & ~ok
+        last = jnp.maximum(way.sum(-1, keepdims=True) - 1, 0)
+        w = jnp.arange(N_WAY)
+        rank = jnp.where(w == last, 0, w + 1)                                       # the target first
+        k = jnp.argmax(fail.any((0, 2)))
+        out = fail[:, k].any(-1)
+        first_w = jnp.argmin(jnp.where(fail[:, k], rank[:, k], N_WAY + 1), -1)
+        xyz = pos[jnp.arange(self.n), k, first_w]
+        agent = jnp.argmax(out)
+        return fail.any(), agent, k, xyz[agent], out & fail.any(), xyz
+
+    def solve(self, q0, p0, R0, plans, key):
+        """IK along every agent's waypoints (flattened plan by plan) at once, each seeded by that
+        agent's previous solution: the (P * W + 1, nq_arms) joint path of waypoint configurations
+        (the start first; an agent keeps its configuration through invalid waypoints), (P * W, n)
+        success, and each agent's site pose after each waypoint."""
+        def step(carry, x):
+            q, p, R = carry
+            pos, quat, valid, k = x
+            q, ok, p_new, R_new = self.solve_waypoint(q, pos, quat, valid, k)
+            p = jnp.where(valid[:, None], p_new, p)
+            R = jnp.where(valid[:, None, None], R_new, R)
+            return (q, p, R), (q, ok, p, R)
+
+        flat = lambda x: jnp.moveaxis(x.reshape((self.n, N_SLOTS * N_WAY) + x.shape[3:]), 0, 1)
+        xs = (flat(plans["pos"]), flat(plans["quat"]), flat(plans["way"]), jax.random.split(key, N_SLOTS * N_WAY))
+        _, (qs, ok, ps, Rs) = jax.lax.scan(step, (q0, p0, R0), xs)
+        return jnp.concatenate([q0[None], qs]), ok, ps, Rs
+
+    def contexts(self, plans, held, rel, obj, p_end, R_end):
+        """What each joint plan checks with: (P, n) held, (P, n, 7) relative poses, (P, 7 n_obj)
+        object poses and (P, L, L) allowed pairs; grasps and releases at each plan's end (the
+        site poses p_end (P, n, 3), R_end (P, n, 3, 3) there), as `MotionPlanner.plan`."""
+        ctx = []
+        for k in range(N_SLOTS):
+            ctx.append((held, rel, obj))
+            p, R = p_end[k], R_end[k]
+            for i in range(self.n):
+                o = jnp.maximum(held[i], 0)
+                drop = plans["release"][i, k] & (held[i] >= 0)
+                pose = C.apply_pose(p[i], R[i], rel[i], jnp)
+                obj = jnp.where(drop, jax.lax.dynamic_update_slice(obj, pose, (7 * o,)), obj)
+                held = held.at[i].set(jnp.where(drop, -1, held[i]))
+                g = plans["grasp"][i, k]
+                og = jnp.maximum(g, 0)
+                r = C.relative_pose(p[i], R[i], jax.lax.dynamic_slice(obj, (7 * og,), (3,)),
+                                    jax.lax.dynamic_slice(obj, (7 * og + 3,), (4,)), jnp)
+                held = held.at[i].set(jnp.where(g >= 0, g, held[i]))
+                rel = rel.at[i].set(jnp.where(g >= 0, r, rel[i]))
+        allowed = (plans["allowed"] & plans["exists"][..., None, None]).any(0)
+        return (*(jnp.stack(x) for x in zip(*ctx)), allowed)
+
+    def collide(self, path, ctx, key):
+        """The joint path's collisions, as `MotionPlanner.plan` checks them: (collided, the failing
+        segment's plan, its (L, L) pairs, segments rescued by a via). Every segment's `samples`
+        configurations, then the vias of the first `via_segments` colliding segments (`n_vias`
+        each, both halves), go through one `lax.scan` over chunks of `chunk` configurations, so one
+        compiled `MjxChecker.one` serves both (the via chunks are skipped, unbatched, when nothing
+        collides)."""
+        S, nq, V, nv, C = self.samples, self.space.nq_arms, self.via_segments, self.n_vias, self.chunk
+        n_seg = N_SLOTS * N_WAY
+        qa, qb = path[:-1], path[1:]
+        plan_of = jnp.arange(n_seg) // N_WAY
+        trivial = jnp.all(jnp.abs(qa - qb) <= 1e-8 + 1e-5 * jnp.abs(qb), -1)       # np.allclose: not checked
+        u = jnp.arange(1, S + 1, dtype=jnp.float32) / S
+        n_str, n_via = -(-n_seg * S // C), -(-V * nv * 2 * S // C)
+        straight = (qa[:, None] + (qb - qa)[:, None] * u[None, :, None]).reshape(-1, nq)
+        straight = jnp.concatenate([straight, jnp.broadcast_to(straight[-1], (n_str * C - n_seg * S, nq))])
+        straight_plan = jnp.minimum(jnp.arange(n_str * C) // (S * N_WAY), N_SLOTS - 1)
+        rows = jnp.stack([path[k * N_WAY:(k + 1) * N_WAY + 1] for k in range(N_SLOTS)])
+        moves = jnp.ptp(rows, 1) > 1e-9
+        moving = jnp.stack([moves[:, s].any(-1) for s in self.slices], -1)[:, self.col_agent]   # (P, nq): the via noise's arms
+        noise = jax.random.normal(key, (V, nv, nq)) * self.via_scales[None, :, None] * self.col_scale
+
+        def vias(colliding):
+            """The first V colliding segments (in order) and their via half-segments' configurations."""
+            idx = jnp.argsort(~colliding, stable=True)[:V]
+            via = jnp.clip(0.5 * (qa[idx] + qb[idx])[:, None] + noise * moving[plan_of[idx]][:, None], self.lo, self.hi)
+            a, b = qa[idx][:, None, None], qb[idx][:, None, None]
+            halves = jnp.concatenate([a + (via[:, :, None] - a) * u[:, None], via[:, :, None] + (b - via[:, :, None]) * u[:, None]], 2)
+            Q = halves.reshape(-1, nq)
+            Q = jnp.concatenate([Q, jnp.broadcast_to(Q[-1], (n_via * C - len(Q), nq))])
+            plans = jnp.repeat(plan_of[idx], nv * 2 * S, total_repeat_length=V * nv * 2 * S)
+            return idx, Q, jnp.concatenate([plans, jnp.broadcast_to(plans[-1], (n_via * C - len(plans),))])
+
+        def chunk(carry, t):
+            seg_hits, via_hit = carry
+            colliding = ~trivial & seg_hits.any((1, 2))
+            _, vq, vplan = vias(colliding)
+            is_via = t >= n_str
+            c = jnp.where(is_via, t - n_str, t) * C
+            Q = jnp.where(is_via, jax.lax.dynamic_slice_in_dim(vq, c, C), jax.lax.dynamic_slice_in_dim(straight, c, C))
+            plan = jnp.where(is_via, jax.lax.dynamic_slice_in_dim(vplan, c, C), jax.lax.dynamic_slice_in_dim(straight_plan, c, C))
+            held, rel, obj, allowed = jax.tree.map(lambda x: x[plan], ctx)
+            hits = jax.lax.cond(~is_via | colliding.any(),
+                                lambda: jax.vmap(self.checker.one)(Q, obj, held, rel, allowed),
+                                lambda: jnp.zeros((C,) + seg_hits.shape[1:], bool))
+            at = c + jnp.arange(C)
+            seg_hits = jnp.where(is_via, seg_hits, seg_hits.at[at // S].max(hits, mode="drop"))
+            via_hit = jnp.where(is_via, via_hit.at[at // (2 * S)].max(hits.any((1, 2)), mode="drop"), via_hit)
+            return (seg_hits, via_hit), None
+
+        # zeros that depend on the path: a vmapped scan sees its carry batched from the start (one
+        # batching pass over the body, not two)
+        L = self.space.L
+        init = (trivial[:, None, None] & jnp.zeros((L, L), bool), trivial[0] & jnp.zeros(V * nv, bool))
+        (pairs, via_hit), _ = jax.lax.scan(chunk, init, jnp.arange(n_str + n_via))
+        colliding = ~trivial & pairs.any((1, 2))
+        idx = jnp.argsort(~colliding, stable=True)[:V]
+        rescued = jnp.zeros_like(colliding).at[idx].set(colliding[idx] & (~via_hit.reshape(V, nv)).any(1))
+        failing = colliding & ~rescued
+        f = jnp.argmax(failing)
+        collided = failing.any()
+        used = (rescued & ((jnp.arange(n_seg) < f) | ~collided)).sum()
+        return collided, plan_of[f], pairs[f] & collided, used.astype(jnp.int32)
+
+    # ---------------------------------------------------------------- the plan
+    def plan(self, state, joint_action, key) -> ArmMotion:
+        """The arms' plan of a joint action from `state` (see the module docstring)."""
+        env = self.env
+        a = jnp.asarray(joint_action, jnp.int32)
+        sym = env.symbolic(state)
+        rules = env.check(sym, a)
+        motion = env.motion(sym, state, a)
+        planned = jnp.all(rules == base.OK) & jnp.any(a != base.WAIT)
+        q0 = state.arm_q
+        p, R = self.site_poses(q0)
+        held, rel = self.holding(state, p, R)
+        plans = self.plans(state, a, motion, env.arm_put_on(sym, a), env.arm_carry(sym, a), held, p, R)
+        out_of_reach, r_agent, r_plan, r_xyz, unreachable, unreachable_xyz = self.reach_failure(plans["pos"], plans["way"])
+        # Everything is computed and then masked (no lax.cond: under vmap it runs both branches
+        # anyway, and nested batched conds multiplied the trace time).
+        k_ik, k_via = jax.random.split(key)
+        path, ok, ps, Rs = self.solve(q0, p, R, plans, k_ik)
+        fail = ~jnp.moveaxis(ok, 0, 1).reshape(self.n, N_SLOTS, N_WAY)
+        i, k, w = jnp.meshgrid(jnp.arange(self.n), jnp.arange(N_SLOTS), jnp.arange(N_WAY), indexing="ij")
+        order = ((k * self.n + i) * N_WAY + w).ravel()
+        i_agent, i_plan, fw = jnp.unravel_index(jnp.argmin(jnp.where(fail.ravel(), order, order.size)), fail.shape)
+        i_xyz = plans["pos"][i_agent, i_plan, fw]
+        ends = jnp.arange(1, N_SLOTS + 1) * N_WAY - 1
+        ctx = self.contexts(plans, held, rel, state.qpos, ps[ends], Rs[ends])
+        collided, c_plan, pairs, used = self.collide(path, ctx, k_via)
+        held_f, q_end = ctx[0][c_plan], path[-1]
+        go = planned & ~out_of_reach
+        ik_failed = go & fail.any()
+        collided = go & ~ik_failed & collided
+        pairs = pairs & collided
+        out_of_reach = planned & out_of_reach
+        code = jnp.where(out_of_reach, M.OUT_OF_REACH,
+                         jnp.where(ik_failed, M.IK_FAILED, jnp.where(collided, M.COLLISION, M.OK)))
+        agent = jnp.where(out_of_reach, r_agent, jnp.where(ik_failed, i_agent, -1))
+        # a collision names every agent in a colliding pair, an object standing for its holder
+        inv = (pairs | pairs.T).any(1)
+        in_pair = inv[:self.n] | ((held_f >= 0) & inv[self.n + jnp.maximum(held_f, 0)])
+        hit = jnp.where(code == M.COLLISION, in_pair, jnp.where(out_of_reach, unreachable, jnp.arange(self.n) == agent))
+        return ArmMotion(
+            codes=jnp.where(hit, CODES[code], base.OK).astype(jnp.int32), code=code.astype(jnp.int32),
+            agent=agent.astype(jnp.int32),
+            plan=jnp.where(out_of_reach, r_plan, jnp.where(ik_failed, i_plan, jnp.where(collided, c_plan, -1))).astype(jnp.int32),
+            xyz=jnp.where(out_of_reach, r_xyz, i_xyz), unreachable=unreachable & out_of_reach,
+            unreachable_xyz=unreachable_xyz, pairs=pairs, arm_q_end=jnp.where(code == M.OK, q_end, q0),
+            vias=used, planned=planned)

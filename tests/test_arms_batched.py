@@ -1,0 +1,147 @@
+"""The jitted, batched arm planner (readjax/envs/rocobench/arms/batched.py) through the jitted step
+of tasks with arms, against the host planner and `step_host` (C MuJoCo): the expert's joint
+actions plan and step as on the host, a parked broom makes Alice's MOVE collide, foods moved out of
+Chad's and Dave's reach fail the reach check for both, and every lane of a vmapped batch gets its
+own state's result. One `ik.jit(jax.vmap(env.step))` at batch 2 per family (compiled once, module scope)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import readjax.envs
+from readjax.envs.rocobench import base
+from readjax.envs.rocobench.arms import ik as IK
+from readjax.envs.rocobench.arms import motion as M
+
+QPOS_TOL = 0.02      # m / quaternion units: MJX float32 physics against C MuJoCo float64 (test_rocobench's)
+ARM_Q_TOL = 1e-3     # rad / m: the jitted plan's end against the host's (float32 IK; sort1 seed 0: 4e-7)
+FIELDS = ("panel", "held", "in_pan", "in_bin", "on_table", "alice_at", "bob_at", "held_by", "on_board",
+          "covered", "level", "prefix")
+
+
+class Family:
+    """A task with arms, its jitted functions and the vmapped jitted step at batch 2."""
+
+    def __init__(self, name):
+        self.env = env = readjax.envs.make(name, arms=True)
+        env.physics, env.arm_planner                                  # built outside any trace
+        self.expert, self.sym = jax.jit(env.expert), jax.jit(env.symbolic)
+        self.step = IK.jit(jax.vmap(env.step))
+
+    def both(self, states, actions):
+        """The jitted batch step and step_host of each lane, from the same states."""
+        batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
+        out = self.step(batch, jnp.asarray(np.stack(actions), jnp.int32))
+        lanes = [jax.tree.map(lambda x: x[i], out) for i in range(len(states))]
+        return lanes, [self.env.step_host(s, a) for s, a in zip(states, actions)]
+
+    def assert_same(self, jit_out, host_out, what):
+        (s_j, r_j, d_j, info_j), (s_h, r_h, d_h, info_h) = jit_out, host_out
+        np.testing.assert_array_equal(np.asarray(info_j["violations"]), np.asarray(info_h["violations"]), err_msg=what)
+        sym_j, sym_h = jax.device_get(self.sym(s_j)), jax.device_get(self.sym(s_h))
+        for f in FIELDS:
+            if hasattr(sym_h, f):
+                np.testing.assert_array_equal(getattr(sym_j, f), getattr(sym_h, f), err_msg=f"{what} {f}")
+        assert float(r_j) == float(r_h) and bool(d_j) == bool(d_h) and int(s_j.time) == int(s_h.time), what
+        np.testing.assert_allclose(np.asarray(s_j.qpos), np.asarray(s_h.qpos), atol=QPOS_TOL, err_msg=what)
+        np.testing.assert_allclose(np.asarray(s_j.arm_q), np.asarray(s_h.arm_q), atol=ARM_Q_TOL, err_msg=what)
+
+
+@pytest.fixture(scope="module")
+def sort():
+    return Family("sort/sort1")
+
+
+@pytest.fixture(scope="module")
+def sandwich():
+    return Family("sandwich/recipe1")
+
+
+@pytest.fixture(scope="module")
+def sweep():
+    return Family("sweep/Y1_G1")
+
+
+def run_expert(fam, seeds=(0, 1)):
+    """Two expert episodes in lockstep, each step from the host's state: every lane's jitted step
+    equals step_host's. Returns the number of accepted non-WAIT joint actions compared."""
+    env = fam.env
+    states = [env.reset(jax.random.key(s)) for s in seeds]
+    live = [True] * len(states)
+    compared = 0
+    for t in range(env.params.horizon):
+        actions = [np.asarray(fam.expert(s)) for s in states]
+        jit_out, host_out = fam.both(states, actions)
+        for i, (j, h) in enumerate(zip(jit_out, host_out)):
+            if live[i]:
+                assert (np.asarray(h[3]["violations"]) == 0).all()          # the host plans the expert
+                fam.assert_same(j, h, f"{env.name} seed {seeds[i]} step {t}")
+                compared += int((actions[i] != base.WAIT).any())
+                live[i] = not bool(h[2])
+        states = [h[0] for h in host_out]
+        if not any(live):
+            return compared
+    raise AssertionError(f"{env.name}: the expert did not finish within the horizon")
+
+
+def test_sort_expert_steps_as_on_the_host(sort):
+    assert run_expert(sort) >= 2
+
+
+def test_sandwich_expert_steps_as_on_the_host(sandwich):
+    assert run_expert(sandwich) >= 8
+
+
+def test_sweep_expert_steps_as_on_the_host(sweep):
+    assert run_expert(sweep) >= 8
+
+
+def test_parked_broom_collides_in_its_lane_only(sweep):
+    """tests/test_arm_feedback.py's case: Bob's broom head parked in the dustpan's place at the first
+    target; Alice's MOVE there collides (Alice-Bob), in a batch beside the expert's start state."""
+    env = sweep.env
+    v = env.arms
+    s = env.reset(jax.random.key(0))
+    a = np.asarray(sweep.expert(s)).copy()                           # both MOVE to the first target
+    pan_at = np.asarray(jax.jit(env.motion)(env.symbolic(s), s, a).pick)[0]
+    q = np.asarray(s.arm_q, float).copy()
+    bob = v.space.arm_slices[1]
+    r = v.planner._solve(1, q[bob], pan_at + v.grip[1] + [0.0, 0.0, 0.037], v.rest_pose[1][1])
+    assert r.success
+    q[bob] = r.q
+    parked = s.replace(arm_q=jnp.asarray(q, jnp.float32))
+    alone = np.array([a[0], base.WAIT], np.int32)
+    assert v.plan(parked, alone).pairs == ("Alice-Bob",)              # the host planner's verdict
+    (j_parked, j_start), (h_parked, h_start) = sweep.both([parked, s], [alone, a])
+    assert np.asarray(j_parked[3]["violations"]).tolist() == [base.ARM_COLLISION, base.ARM_COLLISION]
+    sweep.assert_same(j_parked, h_parked, "parked")
+    for x, y in zip(jax.tree.leaves(j_parked[0].replace(time=parked.time)), jax.tree.leaves(parked)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))  # nothing ran
+    sweep.assert_same(j_start, h_start, "start")
+    assert np.abs(np.asarray(j_start[0].arm_q) - np.asarray(s.arm_q)).max() > 0.05   # its arms moved
+
+
+def test_foods_out_of_reach_fail_the_reach_check_in_their_lane_only(sandwich):
+    """The foods Chad and Dave may PICK by the rules (each on his side) moved 2.8 m out along x:
+    beyond their slides and reach, so the plan is `Out of reach` for both (RoCo names every robot
+    out of reach) and nothing runs; the other lane plans."""
+    env = sandwich.env
+    s = env.reset(jax.random.key(0))
+    a = np.asarray(sandwich.expert(s))
+    qpos = np.asarray(s.qpos).copy()
+    for i in range(2):
+        pick = env.action_names(i)[int(a[i])]
+        assert pick.startswith("PICK")
+        f = env.object_names.index(pick.split()[1])
+        qpos[7 * f] = 2.8 * np.sign(qpos[7 * f])
+    far = s.replace(qpos=jnp.asarray(qpos))
+    assert (np.asarray(jax.jit(env.verify)(far, a)) == base.OK).all()      # the rules let it pass
+    res = env.arms.plan(far, a)                                            # the host planner's verdict
+    assert res.code == M.OUT_OF_REACH and [ag for ag, _ in res.unreachable] == ["Chad", "Dave"]
+    (j_far, j_start), (h_far, h_start) = sandwich.both([far, s], [a, a])
+    assert np.asarray(j_far[3]["violations"]).tolist() == [base.ARM_OUT_OF_REACH, base.ARM_OUT_OF_REACH]
+    sandwich.assert_same(j_far, h_far, "far")
+    np.testing.assert_array_equal(np.asarray(j_far[0].qpos), qpos)
+    sandwich.assert_same(j_start, h_start, "start")
+    assert (np.asarray(j_start[3]["violations"]) == 0).all()
