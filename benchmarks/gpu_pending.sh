@@ -18,12 +18,14 @@
 #   bash benchmarks/gpu_pending.sh critics      (carry .wheels-gpu and outputs/gpu/in)
 #   bash benchmarks/gpu_pending.sh physics      (carry .wheels-gpu: issue 17 item 6, the three
 #                                                tabletop families' MJX transitions/s)
+#   bash benchmarks/gpu_pending.sh arms         (carry .wheels-gpu: issue 16's speed, the tasks
+#                                                with arms stepped by the jitted arm planner)
 # A critics call cut at the time limit still returns $OUT/root: carry it back as outputs/gpu/in and
 # call again; finished critics are kept (train_critic and calibrate resume), the rest go on.
 # WHEELS names another wheel folder (e.g. .wheels-crit: .wheels-gpu without pyopengl / glfw, which
 # nothing here imports, plus orbax's dependencies, to stay under the carry limit with the data).
 set -uo pipefail
-part=${1:?compile, critics or physics}
+part=${1:?compile, critics, physics or arms}
 W=${WHEELS:-.wheels-gpu}
 python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext "$W"/*.whl > "$OUT/pip.log" 2>&1
 export WANDB_MODE=disabled MUJOCO_GL=disable
@@ -38,6 +40,10 @@ if [ "$part" = compile ]; then
       echo "$tree$i rc=$? $(date -u)"
     done
   done
+elif [ "$part" = arms ]; then
+  (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 benchmarks/arm_throughput.py \
+     --tasks sweep/Y3_G3,sort/sort4,sandwich/recipe4 --json "$OUT/arms.json" > "$OUT/arms.log" 2>&1)
+  echo "arms rc=$? $(date -u)"
 elif [ "$part" = physics ]; then
   (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 benchmarks/rocobench_throughput.py \
      --tasks sort/sort4,sweep/Y3_G3,sandwich/recipe4 --batches 1024,4096,16384 --host-steps 20 \
