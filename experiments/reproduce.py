@@ -305,8 +305,11 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
                      "what the checks and the critic's filtering do with a noisy proposer.")
     if cfg.table_only:
         seeds = sorted({c.seeds for c in table_.cells if c.ours})
-        lines.append(f"PARTIAL: written from the episodes finished so far (--table-only): {seeds} seeds per cell "
-                     f"('-' cells were not run).")
+        if seeds == [cfg.n_seeds] and all(c.ours for c in table_.cells):
+            lines.append(f"Written from the finished episodes (--table-only): every cell has all its seeds ({cfg.n_seeds} per cell).")
+        else:
+            lines.append(f"PARTIAL: written from the episodes finished so far (--table-only): {seeds} seeds per cell "
+                         f"('-' cells were not run).")
     if cfg.arms:
         lines.append("ARMS: the robot arms' motion planning verifies every rule-legal joint action (reach, IK, "
                      "collisions; docs/arms.md); the critics are the tasks' own, trained without arms.")

@@ -158,10 +158,12 @@ def test_table_only_writes_what_is_finished_and_runs_nothing(quick_all, tmp_path
     shutil.copytree(out / "single-step", partial_out / "single-step")
     reproduce.main(["single-step", "--quick", "true", "--out", str(partial_out), "--table-only", "true"])
     assert _cells(partial_out / "single-step") == full
-    assert "PARTIAL" in (partial_out / "single-step" / "table.md").read_text()
+    text = (partial_out / "single-step" / "table.md").read_text()
+    assert "PARTIAL" not in text and "every cell has all its seeds (1 per cell)" in text      # all finished: not partial
     empty = tmp_path / "empty"
     reproduce.main(["overcooked", "--quick", "true", "--out", str(empty), "--table-only", "true"])
     assert all(c["ours_mean"] == "" for c in _cells(empty / "overcooked"))
+    assert "PARTIAL" in (empty / "overcooked" / "table.md").read_text()
     assert not (empty / "critics-quick").exists() and not (empty / "overcooked" / "runs").exists()
 
 
