@@ -130,18 +130,24 @@ def start_llama_server(model_path: str, timeout: float = 120.0, threads: int | N
                              "--port", str(port), "--n_ctx", "4096", "--model_alias", "smollm2",
                              *([] if threads is None else ["--n_threads", str(threads), "--n_threads_batch", str(threads)])],
                             stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
+    return _wait_ready(proc, log.name, f"http://127.0.0.1:{port}", "/v1/models", "llama_cpp.server", timeout)
+
+
+def _wait_ready(proc, log_path: str, url: str, probe: str, name: str, timeout: float):
+    """(proc, url/v1) once GET url+probe answers 200; a RuntimeError with the log's tail when the
+    server exits first, or when it does not answer within `timeout` (then it is killed)."""
     t0 = time.time()
     while time.time() - t0 < timeout:
         if proc.poll() is not None:
-            raise RuntimeError(f"llama_cpp.server exited: {open(log.name).read()[-2000:]}")
+            raise RuntimeError(f"{name} exited: {open(log_path).read()[-2000:]}")
         try:
-            urllib.request.urlopen(url + "/v1/models", timeout=1)
-            return proc, url + "/v1"
+            with urllib.request.urlopen(url + probe, timeout=1) as r:
+                if r.status == 200:
+                    return proc, url + "/v1"
         except OSError:
             time.sleep(0.5)
     proc.kill()
-    raise RuntimeError("llama_cpp.server did not start")
+    raise RuntimeError(f"{name} did not start")
 
 
 def start_llama_cpp_server(binary: str, model_path: str, parallel: int = 1, threads: int | None = None,
@@ -156,19 +162,7 @@ def start_llama_cpp_server(binary: str, model_path: str, parallel: int = 1, thre
                              "--parallel", str(parallel), "-c", str(ctx_per_slot * parallel), "--cont-batching",
                              "--alias", "smollm2", *([] if threads is None else ["-t", str(threads), "-tb", str(threads)])],
                             stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        if proc.poll() is not None:
-            raise RuntimeError(f"llama-server exited: {open(log.name).read()[-2000:]}")
-        try:
-            with urllib.request.urlopen(url + "/health", timeout=1) as r:
-                if r.status == 200:
-                    return proc, url + "/v1"
-        except OSError:
-            time.sleep(0.5)
-    proc.kill()
-    raise RuntimeError("llama-server did not start")
+    return _wait_ready(proc, log.name, f"http://127.0.0.1:{port}", "/health", "llama-server", timeout)
 
 
 KEY_ENV = "READJAX_TEST_KEY"    # the variable the tests put their fake key in
