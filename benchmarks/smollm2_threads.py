@@ -6,13 +6,17 @@ in-process backend's engine (llama-cpp-python, the model the `smollm2` backend l
 thread count, interleaved round by round so that every count sees the same load, and reports the
 load average (other processes' demand for the cores) beside the timings.
 
-    python benchmarks/smollm2_threads.py [--threads 1 2] [--rounds 5] [--json OUT.json]
+    python benchmarks/smollm2_threads.py [--threads 1 2] [--rounds 5] [--busy 0] [--json OUT.json]
+
+`--busy N` runs N CPU-bound processes (a Python busy loop each) beside the queries for the whole
+measurement: the shared machine's other jobs, made reproducible.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import multiprocessing
 import os
 import statistics
 import time
@@ -32,11 +36,28 @@ class Config:
     threads: tuple[int, ...] = arg((1, 2), help="llama.cpp thread counts (n_threads and n_threads_batch)")
     rounds: int = arg(5, lo=1, help="timed queries per thread count (after one warm-up each)")
     max_tokens: int = arg(60, lo=1, help="generated tokens per query")
+    busy: int = arg(0, lo=0, hi=64, help="CPU-bound processes running beside the queries (other jobs' load)")
     json: Optional[str] = arg(None, help="also write the results as JSON here")
+
+
+def _spin() -> None:
+    while True:
+        pass
 
 
 def main(argv=None) -> dict:
     cfg = parse(Config, argv, description=__doc__.split("\n")[0])
+    spinners = [multiprocessing.Process(target=_spin, daemon=True) for _ in range(cfg.busy)]
+    for p in spinners:
+        p.start()
+    try:
+        return _measure(cfg)
+    finally:
+        for p in spinners:
+            p.terminate()
+
+
+def _measure(cfg: Config) -> dict:
     import llama_cpp
     from readjax.planning.llm.smollm2 import default_model_path
     path = str(default_model_path())
@@ -65,7 +86,7 @@ def main(argv=None) -> dict:
              "max_s": round(max(v), 3)} for t, v in times.items()]
     result = {"config": dataclasses.asdict(cfg), "cores": os.cpu_count(), "prompt_tokens": usage["prompt_tokens"],
               "load_min": round(min(loads), 2), "load_max": round(max(loads), 2), "rows": rows}
-    print(f"\n{os.cpu_count()} cores, load average {result['load_min']}-{result['load_max']}, "
+    print(f"\n{os.cpu_count()} cores, {cfg.busy} busy processes beside, load average {result['load_min']}-{result['load_max']}, "
           f"{usage['prompt_tokens']}-token prompt, {cfg.max_tokens} generated tokens")
     print("| threads | median s per query | min | max |\n|---|---|---|---|")
     for r in rows:
