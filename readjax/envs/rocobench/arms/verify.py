@@ -25,7 +25,7 @@ go and rests; DUMP lifts the dustpan over the bin, turns it by `motion.DUMP_TILT
 
 Results are cached per (state, joint action) and planned with a random generator seeded by them,
 so a re-check of the same proposal and the step that executes it cost one plan and give the same
-answer on every rerun. The cache (2,048 plans, ~40 KB each) belongs to the task object, which
+answer on every rerun. The cache (2,048 plans; a plan pickles to 9-36 KB on sort4 and Y3_G3, so up to ~75 MB) belongs to the task object, which
 `experiments.evaluate` makes once per task: methods that propose the same joint action in the same
 state (RoCo, RoCo-L and RoCo-P with the noisy oracle; every method's first step of a seed) plan it
 once in a sweep.
