@@ -61,6 +61,8 @@ class Config:
     threads: int = arg(2, lo=1, help="server: llama.cpp threads (--n_threads and --n_threads_batch)")
     llama_server: Optional[str] = arg(None, help="server: llama.cpp's llama-server binary (parallel slots, "
                                                  "continuous batching) instead of llama-cpp-python's server")
+    ctx_per_slot: int = arg(8192, lo=512, help="server (llama-server): context tokens per slot; SmolLM2's "
+                                               "trained context is 8,192 (4,096 overflowed once at N = 2)")
     json: Optional[str] = arg(None, help="also write the results as JSON here")
 
 
@@ -134,8 +136,8 @@ def server(cfg: Config) -> list[dict]:
         if not Path(cfg.llama_server).is_file():
             raise SystemExit(f"--llama-server {cfg.llama_server}: no such file (benchmarks/build_llama_server.sh builds it)")
         proc, url = start_llama_cpp_server(cfg.llama_server, str(default_model_path()), parallel=max(cfg.concurrency),
-                                           threads=cfg.threads)
-        served = f"llama.cpp's llama-server, {max(cfg.concurrency)} parallel slots"
+                                           threads=cfg.threads, ctx_per_slot=cfg.ctx_per_slot)
+        served = f"llama.cpp's llama-server, {max(cfg.concurrency)} parallel slots of {cfg.ctx_per_slot} tokens"
     else:
         proc, url = start_llama_server(str(default_model_path()), threads=cfg.threads)
         served = "llama-cpp-python's server"

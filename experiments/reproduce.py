@@ -166,9 +166,21 @@ def critic_argv(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path) 
     return argv
 
 
+def find_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Path:
+    """Where a table's critic is: critic_dir when reproduce has started it there, else a finished
+    train_critic run of the same configuration anywhere under the critics root (e.g. the folders of
+    `train_critic --task 'sweep/*' ... --out ROOT/critics`, named TASK, not TASK@LLM, and spelled
+    --behavior llm or without --llm-episodes: train_critic.identity), else critic_dir (to train)."""
+    own = critic_dir(cfg, task, mix)
+    if (own / "config.json").exists():
+        return own
+    wanted = parse(train_critic.TrainCriticConfig, critic_argv(cfg, task, mix, own))
+    return train_critic.find_run(Path(cfg.critics or cfg.out), wanted) or own
+
+
 def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Path:
     """Train (or resume, or reuse) a critic and calibrate it when critic.json has no calibration."""
-    out = critic_dir(cfg, task, mix)
+    out = find_critic(cfg, task, mix)
     train_critic.main(critic_argv(cfg, task, mix, out))
     meta = json.loads((out / "critic.json").read_text())
     cal = meta.get("calibration")
@@ -256,7 +268,7 @@ def reproduce(cfg: ReproduceConfig, table: str) -> Path:
 
 def table_critics(cfg: ReproduceConfig, table: str) -> list[Path]:
     """The folders of the critics a TABLE's runs score with (tokens: the roco and overcooked runs')."""
-    return list(dict.fromkeys(critic_dir(cfg, task, r.mix) for t in (("roco", "overcooked") if table == "tokens" else (table,))
+    return list(dict.fromkeys(find_critic(cfg, task, r.mix) for t in (("roco", "overcooked") if table == "tokens" else (table,))
                               for r in runs_of(t) for task in critic_tasks(r)))
 
 
@@ -277,7 +289,7 @@ def critic_data_tokens(cfg: ReproduceConfig, tasks) -> Optional[int]:
     None when no critic of these tasks used LLM data."""
     total, any_llm = 0, False
     for t in tasks:
-        p = critic_dir(cfg, t) / "metrics.json"
+        p = find_critic(cfg, t) / "metrics.json"
         if p.exists():
             n = json.loads(p.read_text()).get("data_tokens")
             if n is not None:

@@ -168,6 +168,69 @@ def wandb_mode(cfg: TrainCriticConfig) -> str:
 MISSING = {"seeds": 1}    # fields a config.json of a single-critic run leaves out (or that predate them)
 PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is, not what: never in config.json
 GLOB = "*?["              # a --task with one of these is an fnmatch pattern
+# Where a run is or how it shows itself, not what its critic is; steps too under a constant learning
+# rate (a stopped run may go on for more), never under the cosine schedule laid over the whole run.
+FREE = ("out", "progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused", "agreement_states",
+        "agreement_rollouts")
+
+
+def _free(lr_schedule: str) -> tuple[str, ...]:
+    return FREE + (("steps",) if lr_schedule == "constant" else ())
+
+
+def identity(config: dict, drop=()) -> dict:
+    """What a run's critic is, from its config (config.json, or the flags as a dict): the fields but
+    FREE, PROCESSES and `drop`, with the defaults they stand for written out, so that two spellings of
+    one configuration are one run (resumable into each other, and found by `find_run`): --llm-episodes
+    left out is the task's paper count; --behavior llm is --mix llm:100,expert:0; expert data is the
+    expert's with or without --mix llm:0,expert:100 (the mix of one part keeps every row in order);
+    --episodes left out is the task profile's; --llm and --base-url do not matter without an LLM share.
+    A config of an unknown task or an unreadable --mix is compared as it is."""
+    import readjax.envs
+    c = {**MISSING, **{k: v for k, v in plain(dict(config)).items() if k not in FREE + PROCESSES + tuple(drop)}}
+    task = c.get("task")
+    if isinstance(task, list) and len(task) == 1:
+        c["task"] = task = task[0]
+    try:
+        prof = readjax.envs.profile(task)
+        mix, behavior = c.get("mix"), c.get("behavior")
+        shares = (llm_data.parse_mix(mix) if mix is not None else {"llm": 100, "expert": 0} if behavior == "llm"
+                  else {"llm": 0, "expert": 100} if (behavior or prof.behavior) == "expert" else None)
+    except (KeyError, TypeError, ValueError):      # UserError is a ValueError
+        return c
+    if not c.get("data"):                 # --data files: the data is theirs, no behaviour or mix applies
+        c.pop("mix", None)
+        c["behavior"] = shares if shares is not None else (behavior or prof.behavior)
+        if c.get("episodes") is None:
+            c["episodes"] = prof.episodes
+    if shares is not None and shares["llm"]:
+        if c.get("llm_episodes") is None:
+            c["llm_episodes"] = prof.paper_episodes.get(task)
+    else:
+        for k in ("llm", "base_url", "llm_episodes"):
+            c.pop(k, None)
+    return c
+
+
+def find_run(root: Path, cfg: TrainCriticConfig) -> Path | None:
+    """A finished run of cfg's identity in cfg.out or anywhere under `root` (folders in sorted order,
+    checkpoints not searched), else None: how experiments.reproduce reuses the critics of a
+    `train_critic --task GLOB` run wherever their folders are and however their flags were spelled."""
+    import os
+    want = identity(dataclasses.asdict(cfg))
+    dirs = [Path(cfg.out)]
+    for top, subdirs, files in os.walk(root):
+        subdirs[:] = sorted(d for d in subdirs if d != "checkpoints" and not d.startswith("."))
+        if "config.json" in files:
+            dirs.append(Path(top))
+    for d in dict.fromkeys(dirs):
+        try:
+            old = json.loads((d / "config.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(old, dict) and identity(old) == want and _finished(d, cfg) is not None:
+            return d
+    return None
 
 
 def _patterns(task: str | tuple[str, ...]) -> tuple[str, ...]:
@@ -208,7 +271,12 @@ def _check_config(out: Path, config: dict, resumable: dict) -> None:
     except (OSError, ValueError) as e:
         raise ConfigMismatch(f"{path} cannot be read ({type(e).__name__}: {e}); it is not the config.json of a "
                              f"train_critic run: use another --out") from e
-    diff = {k: (old.get(k, MISSING.get(k)), v) for k, v in plain(resumable).items() if v != old.get(k, MISSING.get(k))}
+    resumable = plain(resumable)
+    old = {**MISSING, **old}
+    drop = ("steps",) if resumable.get("lr_schedule") == "constant" else ()
+    if identity(old, drop) == identity(resumable, drop):     # one configuration, maybe spelled another way
+        return
+    diff = {k: (old.get(k), v) for k, v in resumable.items() if v != old.get(k)}
     if diff:
         shown = "; ".join(f"{flag(k)} {a!r} there, {b!r} now" for k, (a, b) in diff.items())
         raise ConfigMismatch(f"{path} holds a run with another configuration ({shown}): use another --out, "
@@ -302,10 +370,7 @@ def _prepare(cfg: TrainCriticConfig, mode: str):
     # A stopped run may be continued for more steps only under a constant learning rate (a cosine
     # schedule is laid over the whole run).
     # out: a moved run resumes; the agreement check reads the critic, it does not change it.
-    free = ("out", "progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused", "agreement_states",
-            "agreement_rollouts")
-    free += ("steps",) if cfg.lr_schedule == "constant" else ()
-    _check_config(out, config, {k: v for k, v in dict(config, seeds=cfg.seeds).items() if k not in free})
+    _check_config(out, config, {k: v for k, v in dict(config, seeds=cfg.seeds).items() if k not in _free(cfg.lr_schedule)})
     done = _finished(out, cfg)
     if done is not None:
         def complete() -> dict:

@@ -2,6 +2,7 @@
 OUT/TASK, each resumed or left as it is like a single run; experiments.reproduce reuses them; a bad
 glob is one clear error before anything is written; one exact task keeps OUT's layout as before."""
 
+import dataclasses
 import json
 
 import pytest
@@ -81,3 +82,62 @@ def test_data_is_one_tasks(tmp_path):
     with pytest.raises(UserError, match=r"--data holds one task's data: pass one --task with it"):
         train_critic.main(["--task", "overcooked/*", "--out", str(tmp_path / "out"), "--data", "d.npz", *QUIET])
     assert not (tmp_path / "out").exists()
+
+
+ROCO = "sort/sort1"
+
+
+def test_reproduce_reuses_a_glob_runs_dv_rocobench_critic_spelled_another_way(tmp_path, capsys):
+    """The LLM-data critic of `train_critic --task GLOB --behavior llm` (folder TASK) is the one
+    reproduce asks for (--mix llm:100,expert:0, folder TASK@LLM): find_critic returns the glob run's
+    folder, and train_critic with reproduce's flags leaves it (the unit test below: the paper's
+    --llm-episodes left out is the same as given)."""
+    root = tmp_path / "critics-quick"
+    cfg = reproduce.ReproduceConfig(table="roco", quick=True, critics=str(tmp_path), progress=False)
+    own = reproduce.critic_dir(cfg, ROCO)
+    assert own == root / (ROCO + "@" + reproduce.slug(cfg.llm))        # not where the glob run writes
+    assert reproduce.find_critic(cfg, ROCO) == own                     # nothing trained yet: train there
+    trained = train_critic.main(["--task", "sort/sort[1]", "--behavior", "llm", "--llm", cfg.llm, "--out", str(root),
+                                 "--llm-episodes", str(reproduce.QUICK_LLM_EPISODES), *QUIET, *QUICK])
+    glob_dir = root / ROCO
+    config = json.loads((glob_dir / "config.json").read_text())
+    assert config["behavior"] == "llm" and config["mix"] is None and config["llm_episodes"] == reproduce.QUICK_LLM_EPISODES
+    capsys.readouterr()
+
+    assert reproduce.find_critic(cfg, ROCO) == glob_dir
+    argv = reproduce.critic_argv(cfg, ROCO, None, glob_dir)
+    assert argv[argv.index("--mix") + 1] == "llm:100,expert:0" and "--behavior" not in argv
+    assert train_critic.main(argv) == trained[ROCO]
+    assert f"the run in {glob_dir} is complete" in capsys.readouterr().out
+    assert glob_dir in reproduce.table_critics(cfg, "roco")
+    assert not own.exists()
+
+    # Another configuration is not taken for it: 6 LLM episodes, or another LLM, train in reproduce's folder.
+    for other in (dataclasses.replace(cfg, critic_llm_episodes=6), dataclasses.replace(cfg, data_llm="noisy-oracle:eps=0.5")):
+        assert reproduce.find_critic(other, ROCO) == reproduce.critic_dir(other, ROCO) != glob_dir
+
+
+@pytest.mark.parametrize("a,b,same", [
+    # --behavior llm is --mix llm:100,expert:0; --llm-episodes left out is the paper's count
+    ({"task": "sweep/Y1_G1", "behavior": "llm", "llm": "x"},
+     {"task": "sweep/Y1_G1", "mix": "llm:100,expert:0", "llm": "x", "llm_episodes": 500}, None),
+    ({"task": "sweep/Y1_G1", "behavior": "llm", "llm": "x"},
+     {"task": "sweep/Y1_G1", "behavior": "llm", "llm": "x", "llm_episodes": 7}, False),
+    ({"task": "sweep/Y1_G1", "behavior": "llm", "llm": "x"}, {"task": "sweep/Y1_G1", "behavior": "llm", "llm": "y"}, False),
+    # Overcooked's default data is the expert's: --mix llm:0,expert:100 is the same; its --llm does not matter
+    ({"task": "overcooked/cramped_room"}, {"task": "overcooked/cramped_room", "mix": "llm:0,expert:100", "llm": "x"}, True),
+    ({"task": "overcooked/cramped_room"}, {"task": "overcooked/cramped_room", "episodes": 300_000}, True),
+    ({"task": "overcooked/cramped_room"}, {"task": "overcooked/cramped_room", "episodes": 1000}, False),
+    # DV-RoCoBench's default is eps-expert: not the expert's data
+    ({"task": "sweep/Y1_G1"}, {"task": "sweep/Y1_G1", "mix": "llm:0,expert:100"}, False),
+    ({"task": "sweep/Y1_G1", "steps": 900_000}, {"task": "sweep/Y1_G1", "steps": 300}, False),
+    # where and how a run shows itself is not what it is
+    ({"task": "sweep/Y1_G1", "out": "a", "progress": True, "chunk": 10}, {"task": "sweep/Y1_G1", "out": "b", "progress": False}, True),
+])
+def test_identity_says_which_spellings_are_one_configuration(a, b, same):
+    if same is None:        # the paper's count for this level, whatever it is
+        from readjax.envs import profile
+        b = dict(b, llm_episodes=profile(a["task"]).paper_episodes[a["task"]])
+        same = True
+    base = {"behavior": None, "mix": None, "llm": None, "llm_episodes": None, "episodes": None, "steps": 900_000}
+    assert (train_critic.identity({**base, **a}) == train_critic.identity({**base, **b})) is same
