@@ -3,6 +3,7 @@ server (llama-cpp-python's, running SmolLM2) on 127.0.0.1; the embedded smollm2 
 SQLite cache; the noisy-oracle's format."""
 
 import json
+import os
 
 import pytest
 
@@ -105,7 +106,7 @@ def test_smollm2_passes_max_tokens_and_top_p_to_llama_cpp(monkeypatch, tmp_path)
 
     class FakeLlama:
         def __init__(self, **kw):
-            pass
+            seen.append(kw)
 
         def tokenize(self, text, **kw):
             return list(text)
@@ -122,6 +123,17 @@ def test_smollm2_passes_max_tokens_and_top_p_to_llama_cpp(monkeypatch, tmp_path)
     assert (seen[-1]["max_tokens"], seen[-1]["top_p"], seen[-1]["temperature"]) == (1000, 0.1, 0.0)
     assert make(f"smollm2:{model}").complete(MESSAGES).ok
     assert seen[-1]["max_tokens"] == 160 and "top_p" not in seen[-1]     # unset: llama-cpp-python's default
+    # threads=N: llama.cpp's threads for the prompt and the generation (default every core), either order
+    for spec in (f"smollm2:{model}:threads=3", f"smollm2:threads=3:{model}"):
+        llm = make(spec)
+        assert (seen[-1]["n_threads"], seen[-1]["n_threads_batch"], seen[-1]["model_path"]) == (3, 3, str(model))
+        assert llm.name == "smollm2:m.gguf"
+    make(f"smollm2:{model}")
+    assert seen[-1]["n_threads"] == (os.cpu_count() or 1)
+    for spec, msg in [(f"smollm2:{model}:threads=two", "threads=N"), (f"smollm2:{model}:n=2", "threads=N"),
+                      (f"smollm2:{model}:{model}", "one model file"), (f"smollm2:{model}:threads=0", "threads")]:
+        with pytest.raises(LLMSpecError, match=msg):
+            make(spec)
 
 
 # ------------------------------------------------------------ real LLMs (SmolLM2 via llama.cpp)

@@ -1,7 +1,9 @@
 """LLM backends behind one interface (`base.Backend`), made from a spec string:
 
   openai:MODEL              any OpenAI-compatible server (--base-url; key from $OPENAI_API_KEY)
-  smollm2[:FILE.gguf]       the embedded SmolLM2-135M-Instruct via llama-cpp-python (offline default)
+  smollm2[:FILE.gguf][:threads=N]
+                            the embedded SmolLM2-135M-Instruct via llama-cpp-python (offline default;
+                            threads: llama.cpp's, default every core)
   noisy-oracle[:eps=0.3]    a simulated LLM (expert + plausible mistakes); results say "simulated"
 """
 
@@ -12,7 +14,7 @@ from pathlib import Path
 from readjax.planning.llm.base import Backend, Completion, LLMSpecError, OutputFormat, QueryContext  # noqa: F401
 from readjax.planning.llm.cache import CachedBackend, prepare_cache
 
-SPECS = ("openai:MODEL", "smollm2[:FILE.gguf]", "noisy-oracle[:eps=E]")
+SPECS = ("openai:MODEL", "smollm2[:FILE.gguf][:threads=N]", "noisy-oracle[:eps=E]")
 SPEC_HELP = " | ".join(SPECS) + " (SIMULATED)"    # --llm's help text
 
 
@@ -43,7 +45,7 @@ def make(spec: str, base_url: str | None = None, api_key_env: str = "OPENAI_API_
         backend_class = OpenAIBackend
     elif kind == "smollm2":
         from readjax.planning.llm.smollm2 import SmolLM2Backend, SmolLM2Config
-        cfg = SmolLM2Config(model_path=arg or None, **overrides)
+        cfg = SmolLM2Config(**_smollm2_options(arg), **overrides)
         params = {"temperature": cfg.temperature, "max_tokens": cfg.max_tokens,
                   "max_response_chars": cfg.max_response_chars}
         backend_class = SmolLM2Backend
@@ -70,3 +72,20 @@ def make(spec: str, base_url: str | None = None, api_key_env: str = "OPENAI_API_
     backend = backend_class(cfg)
     backend.settings = {"temperature": cfg.temperature, "max_tokens": cfg.max_tokens, "top_p": cfg.top_p}
     return CachedBackend(backend, cache, params) if cache else backend
+
+
+def _smollm2_options(arg: str) -> dict:
+    """smollm2's spec after the colon: a .gguf file and/or threads=N, joined by ':' (either order)."""
+    options = {}
+    for item in (arg.split(":") if arg else ()):
+        key, eq, value = item.partition("=")
+        if not eq:
+            if "model_path" in options:
+                raise LLMSpecError(f"smollm2 takes one model file; got {arg!r}")
+            options["model_path"] = item
+        elif key == "threads" and value.isdigit():
+            options["threads"] = int(value)
+        else:
+            raise LLMSpecError(f"smollm2 takes FILE.gguf and threads=N (a whole number), e.g. smollm2:threads=2; "
+                               f"got {item!r}")
+    return options
