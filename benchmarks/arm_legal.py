@@ -41,6 +41,8 @@ class Config:
     tasks: tuple[str, ...] = TASKS          # tabletop tasks (all have an arms option)
     batched: bool = False                   # also plan each with the jitted planner and count agreement
     batch: int = 16                         # the jitted planner's batch size (--batched)
+    n_vias: int = 16                        # the jitted planner's vias per rescued segment (its default)
+    via_segments: int = 2                   # the jitted planner's rescued segments per joint action (its default)
 
 
 def legal_joint(env, verify, state, rng, tries: int = 500):
@@ -80,11 +82,15 @@ def run_task(name: str, seeds: int, per_state: int):
     return env, out, texts, cases
 
 
-def compare(env, cases, batch: int):
-    """The jitted planner on the host's cases: (per-agent codes agree, Counter of (host outcome,
-    jitted outcome), max |arm_q end difference| where both plan, seconds per batch after the compile)."""
+def compare(env, cases, batch: int, n_vias: int = 16, via_segments: int = 2):
+    """The jitted planner (`n_vias`, `via_segments`) on the host's cases: (per-agent codes agree,
+    Counter of (host outcome, jitted outcome), max |arm_q end difference| where both plan, seconds
+    per batch after the compile)."""
     from readjax.envs.rocobench.arms import ik as IK
-    plan = IK.jit(jax.vmap(env.arm_planner.plan))
+    from readjax.envs.rocobench.arms.batched import BatchedArmPlanner
+    planner = env.arm_planner if (n_vias, via_segments) == (16, 2) else BatchedArmPlanner(
+        env, n_vias=n_vias, via_segments=via_segments)
+    plan = IK.jit(jax.vmap(planner.plan))
     agree, pairs, dq, times = 0, collections.Counter(), 0.0, []
     for c in range(0, len(cases), batch):
         chunk = cases[c:c + batch]
@@ -117,7 +123,7 @@ def main(argv=None):
             print(f"  {k} x {text}")
         if args.batched and cases:
             t0 = time.perf_counter()
-            agree, pairs, dq, per_batch = compare(env, cases, args.batch)
+            agree, pairs, dq, per_batch = compare(env, cases, args.batch, args.n_vias, args.via_segments)
             print(f"  jitted planner: per-agent codes agree on {agree} / {len(cases)} ({agree / len(cases):.1%}); "
                   f"host -> jitted: " + ", ".join(f"{h}->{j} {k}" for (h, j), k in sorted(pairs.items()))
                   + f"; max |arm_q end difference| where both plan {dq:.2e}; {per_batch:.2f} s per batch of "
