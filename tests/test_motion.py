@@ -1,9 +1,11 @@
 """Motions that can fail (issue 16, item 3; readjax/envs/rocobench/arms/motion.py, collision.py):
 RoCo's waypoints with IK at each and a collision-free joint path for a reachable pick-and-place,
 RoCo's sentences for out of reach, IK failed and two arms moved through each other (checked in
-RoCo's order), a via-configuration rescuing a straight segment that collides, the kinematic
-execution putting the object where planned, and host (C MuJoCo) vs MJX collision checks on one
-batch of configurations. One MJX function is compiled (the checker, batch 64)."""
+RoCo's order), a via-configuration rescuing a straight segment that collides, an IK solution
+whose configuration collides giving way to another restart's (RoCo's IK) and the collision
+reported when all collide, the kinematic execution putting the object where planned, and host
+(C MuJoCo) vs MJX collision checks on one batch of configurations. One MJX function is compiled
+(the checker, batch 64)."""
 
 import jax
 import numpy as np
@@ -240,3 +242,83 @@ def test_action_plans_follow_roco():
     way = M.approach(start, target, down, down)
     assert way[0][0][2] == M.LIFT_Z and np.allclose(way[-2][0], target + [0, 0, M.HOVER])
     assert M.LIFT_Z == pytest.approx(0.15)
+
+
+def _first_ik_only(planner, mp):
+    """The planner before IK retried colliding solutions: the first IK solution, free or not."""
+    solve = planner._solve
+    mp.setattr(planner, "_solve", lambda i, seed_q, xyz, quat, collides=None: solve(i, seed_q, xyz, quat))
+
+
+def test_a_colliding_ik_solution_gives_way_to_a_free_restart(world, monkeypatch):
+    """RoCo counts an IK solution only when the configuration is collision-free. pink_polygon is
+    put (in the air) on Alice's elbow (link3) as the nearest IK solution of a low point in front
+    of her has it: that solution collides, so planning with it fails with COLLISION (the end
+    configuration collides, no via helps); another restart's solution, elbow elsewhere, plans."""
+    env, sc, planner, obj = world
+    sp, host, none = planner.space, planner.host, C.Holding.none(3)
+    s = sp.arm_slices[0]
+    q0 = planner.home()
+    _, quat = planner.tool_pose(q0, "Alice")
+    target = np.array([-0.47, 0.01, 0.08])
+    # The first choice is HostIK's: the seeded run here; solve_each's nearest success is solve_from's.
+    planner.rng = np.random.default_rng(0)
+    r = planner._solve(0, q0[s], target, quat)
+    assert r.success and r.restart == 0
+    starts = planner.ik[0].starts(np.random.default_rng(0), q0[s], target)
+    each = planner.ik[0].solve_each(starts, target, quat)
+    best = planner.ik[0].solve_from(starts, target, quat)
+    ok = [e for e in each if e.success]
+    assert len(ok) >= 2 and [e.restart for e in each] == list(range(len(starts)))
+    assert np.array_equal(min(ok, key=lambda e: np.linalg.norm(e.q - q0[s])).q, best.q)
+    nearest = q0.copy()
+    nearest[s] = r.q
+    blocked = obj.copy()
+    blocked[7:10] = host.place(nearest, obj, none).xpos[sc.model.body("Alice/link3").id]
+    assert not host.check(q0, blocked, none).any()
+    assert sp.pair_names(host.check(nearest, blocked, none)) == ["Alice-pink_polygon"]
+    plans = {"Alice": [M.ArmPlan([(target, quat)])]}
+    with monkeypatch.context() as mp:
+        _first_ik_only(planner, mp)
+        planner.rng = np.random.default_rng(0)
+        before = planner.plan(q0, blocked, plans)
+    assert before.code == M.COLLISION and before.ik_checked == 0
+    assert before.text == "Collision detected: collided object pairs: Alice-pink_polygon"
+    planner.rng = np.random.default_rng(0)
+    res = planner.plan(q0, blocked, plans)
+    assert res.ok, res.text
+    assert res.ik_checked >= 2                       # the nearest solution and at least one more
+    end = res.waypoints_q[0][-1]
+    assert not host.check(end, blocked, none).any()
+    assert np.linalg.norm(end[s] - r.q) > 0.1        # another IK solution, not the nearest
+    assert np.linalg.norm(planner.tool_pose(end, "Alice")[0] - target) < 0.011
+    assert not any(host.check(q, blocked, none).any() for q in res.path)
+
+
+def test_when_every_ik_solution_collides_the_collision_is_reported(world, monkeypatch):
+    """Bob's tool held at the point Alice is sent to: every IK solution of Alice's collides with
+    him. The planner tries them all (the seeded run, the restarts, one more batch) and then keeps
+    its first choice: COLLISION with RoCo's sentence, the same colliding configuration as without
+    the retries."""
+    env, sc, planner, obj = world
+    sp, host = planner.space, planner.host
+    q0 = planner.home()
+    _, qa = planner.tool_pose(q0, "Alice")
+    _, qb = planner.tool_pose(q0, "Bob")
+    target = np.array([-0.3, 0.15, 0.2])
+    r = planner._solve(1, q0[sp.arm_slices[1]], target, qb)
+    assert r.success
+    q = q0.copy()
+    q[sp.arm_slices[1]] = r.q
+    assert not host.check(q, obj, C.Holding.none(3)).any()
+    plans = {"Alice": [M.ArmPlan([(target, qa)])]}
+    with monkeypatch.context() as mp:
+        _first_ik_only(planner, mp)
+        planner.rng = np.random.default_rng(0)
+        before = planner.plan(q, obj, plans)
+    planner.rng = np.random.default_rng(0)
+    res = planner.plan(q, obj, plans)
+    assert res.code == before.code == M.COLLISION
+    assert res.text == before.text == "Collision detected: collided object pairs: Alice-Bob"
+    assert np.array_equal(res.collision_q, before.collision_q)
+    assert res.ik_checked > planner.ik[0].cfg.restarts   # more than the seed and one batch can give: the extra batch ran

@@ -297,6 +297,13 @@ class HostIK:
     def solve(self, rng: np.random.Generator, q0, target_pos, target_quat, qpos=None) -> IKResult:
         return self.solve_from(self.starts(rng, q0, target_pos), target_pos, target_quat, q0=q0, qpos=qpos)
 
+    def solve_each(self, starts, target_pos, target_quat, qpos=None) -> list[IKResult]:
+        """Every start's own result (`solve_from` of it alone; `restart` its row): for a caller that
+        must pass over some successful ones that `solve_from` would pick (the motion planner passes
+        over those whose joint configuration collides)."""
+        return [self.solve_from(s[None], target_pos, target_quat, qpos=qpos).replace(restart=k)
+                for k, s in enumerate(np.asarray(starts, float))]
+
 
 # ---------------------------------------------------------------- reachability (before IK)
 @dataclasses.dataclass(frozen=True)

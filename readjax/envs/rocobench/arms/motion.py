@@ -15,6 +15,10 @@ time (a joint plan; an agent with fewer waypoints or plans stays where it is).
    agent out of reach in the first plan where one is (its first point);
 2. IK: per agent, waypoint by waypoint, seeded by the previous waypoint's solution (one DLS run
    from the seed, then the full restart set of `IKConfig` if that fails) -> IK_FAILED (agent, xyz);
+   as in RoCo, a solution counts only when the waypoint's joint configuration is collision-free
+   (one check; the agents solved before at theirs, the others where they are), else the other
+   successful restarts nearest the seed first, then one more batch (`_retry`); when all collide
+   the first choice stays and step 3 reports it;
 3. collision: the joint path of all arms, straight in joint space between consecutive waypoint
    configurations, checked at `samples` configurations per segment (`collision.py`); a colliding
    segment tries `n_vias` random via-configurations at once and takes the first (in sample order)
@@ -181,7 +185,8 @@ class PlanResult:
     collision_q: np.ndarray | None = None    # first colliding configuration of the failing segment
     contacts: list = dataclasses.field(default_factory=list)     # its contacts by geom (host check)
     vias: int = 0                            # segments rescued by a via-configuration
-    checked: int = 0                         # configurations collision-checked
+    checked: int = 0                         # configurations collision-checked along the path
+    ik_checked: int = 0                      # waypoint configurations checked for IK solutions (stage 2)
     timings: dict = dataclasses.field(default_factory=dict)
 
     @property
@@ -211,7 +216,7 @@ class MotionPlanner:
 
     def __init__(self, sc: arm_scene_mod.ArmScene, checker: str = "host", ik_config: IK.IKConfig = IK.IKConfig(),
                  samples: int = 12, n_vias: int = 64, via_scale=(0.3, 0.6, 1.0), seed: int = 0,
-                 move_idle: bool = False):
+                 move_idle: bool = False, retry_restarts: int = 8):
         self.scene = sc
         self.space = C.CollisionSpace(sc)
         self.host = C.HostChecker(self.space)
@@ -220,6 +225,7 @@ class MotionPlanner:
         self.reach = [IK.reach_of(a) for a in sc.arms]
         self.samples, self.n_vias, self.via_scale = samples, n_vias, via_scale
         self.move_idle = move_idle
+        self.retry_restarts = retry_restarts     # IK restarts drawn anew when every successful one collides
         self.host_chunk = 8
         self.rng = np.random.default_rng(seed)
         self.agents = self.space.agents
@@ -234,12 +240,83 @@ class MotionPlanner:
         p, R = self.host.site_poses(q)
         return p[i], IK.mat_to_quat(R[i], np)
 
-    def _solve(self, i, seed_q, xyz, quat):
+    def _solve(self, i, seed_q, xyz, quat, collides=None):
+        """Agent i's IK at (xyz, quat): one DLS run from the seed, the restarts of `HostIK.solve`
+        when it fails. With `collides` (arm i's q -> whether the joint configuration collides), a
+        solution that collides is retried as RoCo's IK does (`_retry`)."""
         solver = self.ik[i]
         r = solver.solve_from(np.asarray(seed_q)[None], xyz, quat, q0=seed_q)
+        if collides is not None and (not r.success or collides(r.q)):
+            return self._retry(i, seed_q, xyz, quat, collides, r)
         if not r.success:
             r = solver.solve(self.rng, seed_q, xyz, quat)
         return r
+
+    def _retry(self, i, seed_q, xyz, quat, collides, seeded):
+        """RoCo counts an IK solution only when its configuration is collision-free: the successful
+        restarts nearest the seed first (`_select`'s order), then `retry_restarts` new ones, the
+        first free one; when every one collides, the first choice (the seeded run's, else the
+        nearest restart's) stays and the collision is reported in stage 3. Restart 0 of a batch
+        is the seed, already run (`seeded`), so it is left out: 1 + 11 + 8 = 20 runs at most, RoCo's
+        20 restarts. The first batch draws what `HostIK.solve` would, so the first choice is the
+        solution taken without the retry."""
+        solver = self.ik[i]
+        first = seeded if seeded.success else None
+        for n in (solver.cfg.restarts - 1, self.retry_restarts):
+            starts = solver.starts(self.rng, seed_q, xyz)[1:1 + n]
+            found = sorted((r for r in solver.solve_each(starts, xyz, quat) if r.success),
+                           key=lambda r: np.linalg.norm(r.q - seed_q))
+            for r in found:
+                if not collides(r.q):
+                    return r
+            if first is None:
+                if not found:
+                    return seeded                                    # no restart succeeds: IK failed
+                first = found[0]
+        return first
+
+    def _collides(self, q, s, qi, obj_qpos, holding, allowed) -> bool:
+        """Whether the joint configuration q with the arm slice s at qi collides: one check, as
+        stage 3 checks a segment's end."""
+        q = q.copy()
+        q[s] = qi
+        return bool(self.checker.check(q, obj_qpos, holding, allowed).any())
+
+    def _allowed(self, plans, k, hold):
+        """The (L, L) allowed pairs of joint plan k: the agents' `ArmPlan.allowed`, None standing
+        for the agent itself or for what it holds at the plan's start."""
+        sp, pairs = self.space, []
+        for i, agent in enumerate(self.agents):
+            ap = plans.get(agent, [])
+            if k < len(ap):
+                for a, b in ap[k].allowed:
+                    held_name = sp.objects[hold.held[i]] if hold.held[i] >= 0 else None
+                    pairs.append((agent if a is None else a, b if b is not None else held_name))
+        return C.allow(sp, [(a, b) for a, b in pairs if a is not None and b is not None])
+
+    def _grasp_release(self, plans, k, q_end, obj_qpos, hold):
+        """The grasps and releases at the end of joint plan k (arms at q_end): updates `obj_qpos`
+        (released objects where they were let go) and `hold` in place; returns the plan's events
+        {agent: ("grasp" | "release", object)} and the released objects' poses."""
+        sp, events, final = self.space, {}, {}
+        p_end, R_end = self.host.site_poses(q_end, obj_qpos)
+        for i, agent in enumerate(self.agents):
+            ap = plans.get(agent, [])
+            if k >= len(ap):
+                continue
+            if ap[k].release and hold.held[i] >= 0:
+                o = int(hold.held[i])
+                pose = C.apply_pose(p_end[i], R_end[i], hold.rel[i], np)
+                obj_qpos[7 * o:7 * o + 7] = pose
+                final[sp.objects[o]] = pose
+                events[agent] = ("release", sp.objects[o])
+                hold.held[i] = -1
+            if ap[k].grasp is not None:
+                o = sp.obj_index(ap[k].grasp)
+                hold.held[i] = o
+                hold.rel[i] = C.relative_pose(p_end[i], R_end[i], obj_qpos[7 * o:7 * o + 3], obj_qpos[7 * o + 3:7 * o + 7])
+                events[agent] = ("grasp", ap[k].grasp)
+        return events, final
 
     def segment(self, qa, qb, obj_qpos, holding, allowed, start=False):
         """(S, nq) configurations along the straight segment qa -> qb (qb included, qa only with
@@ -315,13 +392,18 @@ class MotionPlanner:
                 (res.agent, res.xyz), res.code, res.plan_index = res.unreachable[0], OUT_OF_REACH, k
                 res.timings["total_s"] = time.perf_counter() - t0
                 return res
-        # 2. IK, per agent, per waypoint, seeded by the previous solution
+        # 2. IK, per agent, per waypoint, seeded by the previous solution; what is held, where the
+        # objects are and the allowed pairs during each plan (grasps and releases at its end), for
+        # the IK's collision retries and stage 3
         t1 = time.perf_counter()
-        per_plan_q = []          # per plan: (W + 1, nq) joint waypoint configurations
+        stages = []      # per plan: (W + 1, nq) waypoint configurations, objects, holding, allowed, events, released
         q = q_start.copy()
+        hold = C.Holding(holding.held.copy(), holding.rel.copy())
         for k in range(n_plans):
             W = max(len(plans[a][k].poses) for a in plans if k < len(plans[a]))
             Qk = np.tile(q, (W + 1, 1))
+            obj_k, hold_k = obj_qpos.copy(), C.Holding(hold.held.copy(), hold.rel.copy())
+            allowed = self._allowed(plans, k, hold)
             for i, agent in enumerate(self.agents):
                 ap = plans.get(agent, [])
                 if k >= len(ap):
@@ -329,7 +411,10 @@ class MotionPlanner:
                 s = sp.arm_slices[i]
                 qi = q[s].copy()
                 for w, (p, quat) in enumerate(ap[k].poses):
-                    r = self._solve(i, qi, p, quat)
+                    def collides(qc, row=Qk[w + 1]):
+                        res.ik_checked += 1
+                        return self._collides(row, s, qc, obj_k, hold_k, allowed)
+                    r = self._solve(i, qi, p, quat, collides)
                     if not r.success:
                         res.code, res.agent, res.xyz, res.plan_index = IK_FAILED, agent, np.asarray(p), k
                         res.timings.update(ik_s=time.perf_counter() - t1, total_s=time.perf_counter() - t0)
@@ -337,40 +422,31 @@ class MotionPlanner:
                     qi = np.asarray(r.q, float)
                     Qk[w + 1, s] = qi
                 Qk[len(ap[k].poses) + 1:, s] = qi        # done early: stay
-            per_plan_q.append(Qk)
+            events, final = self._grasp_release(plans, k, Qk[-1], obj_qpos, hold)
+            stages.append((Qk, obj_k, hold_k, allowed, events, final))
             q = Qk[-1].copy()
         res.timings["ik_s"] = time.perf_counter() - t1
-        # 3. collisions along the joint path, plan by plan (grasps and releases between plans)
+        # 3. collisions along the joint path, plan by plan
         t2 = time.perf_counter()
         path, path_plan = [q_start[None]], [np.array([-1])]
-        hold = C.Holding(holding.held.copy(), holding.rel.copy())
-        for k, Qk in enumerate(per_plan_q):
-            allowed_pairs, events = [], {}
-            for i, agent in enumerate(self.agents):
-                ap = plans.get(agent, [])
-                if k < len(ap):
-                    for a, b in ap[k].allowed:
-                        held_name = sp.objects[hold.held[i]] if hold.held[i] >= 0 else None
-                        allowed_pairs.append((agent if a is None else a, b if b is not None else held_name))
-            allowed_pairs = [(a, b) for a, b in allowed_pairs if a is not None and b is not None]
-            allowed = C.allow(sp, allowed_pairs)
+        for k, (Qk, obj_k, hold, allowed, events, final) in enumerate(stages):
             moving = [not np.allclose(Qk[0, s], Qk[-1, s]) or np.ptp(Qk[:, s], 0).max() > 1e-9
                       for s in sp.arm_slices]
-            res.holdings.append(C.Holding(hold.held.copy(), hold.rel.copy()))
+            res.holdings.append(hold)
             rows = []
             for w in range(len(Qk) - 1):
                 qa, qb = Qk[w], Qk[w + 1]
                 if np.allclose(qa, qb):
                     continue
-                M, n = self.check_segment(qa, qb, obj_qpos, hold, allowed)
+                M, n = self.check_segment(qa, qb, obj_k, hold, allowed)
                 res.checked += n
                 if M.any():
-                    via, n = self.via_search(qa, qb, obj_qpos, hold, allowed, moving)
+                    via, n = self.via_search(qa, qb, obj_k, hold, allowed, moving)
                     res.checked += n
                     if via is None:
                         res.code, res.pairs, res.plan_index = COLLISION, tuple(sp.pair_names(M)), k
-                        for qc in self.segment(qa, qb, obj_qpos, hold, allowed):
-                            found = self.host.contacts(qc, obj_qpos, hold, allowed)
+                        for qc in self.segment(qa, qb, obj_k, hold, allowed):
+                            found = self.host.contacts(qc, obj_k, hold, allowed)
                             if found:
                                 res.collision_q, res.contacts = qc, found
                                 break
@@ -380,30 +456,13 @@ class MotionPlanner:
                     u = np.linspace(1.0 / self.samples, 1.0, self.samples)[:, None]
                     rows += [qa + (via - qa) * u, via + (qb - via) * u]
                 else:
-                    rows.append(self.segment(qa, qb, obj_qpos, hold, allowed))
+                    rows.append(self.segment(qa, qb, obj_k, hold, allowed))
             if rows:
                 rows = np.concatenate(rows)
                 path.append(rows)
                 path_plan.append(np.full(len(rows), k))
             res.waypoints_q.append(Qk)
-            # grasps and releases at the end of plan k
-            p_end, R_end = self.host.site_poses(Qk[-1], obj_qpos)
-            for i, agent in enumerate(self.agents):
-                ap = plans.get(agent, [])
-                if k >= len(ap):
-                    continue
-                if ap[k].release and hold.held[i] >= 0:
-                    o = int(hold.held[i])
-                    pose = C.apply_pose(p_end[i], R_end[i], hold.rel[i], np)
-                    obj_qpos[7 * o:7 * o + 7] = pose
-                    res.object_final[sp.objects[o]] = pose
-                    events[agent] = ("release", sp.objects[o])
-                    hold.held[i] = -1
-                if ap[k].grasp is not None:
-                    o = sp.obj_index(ap[k].grasp)
-                    hold.held[i] = o
-                    hold.rel[i] = C.relative_pose(p_end[i], R_end[i], obj_qpos[7 * o:7 * o + 3], obj_qpos[7 * o + 3:7 * o + 7])
-                    events[agent] = ("grasp", ap[k].grasp)
+            res.object_final.update(final)
             res.events.append(events)
             res.releases.append(tuple(a for a in self.agents if k < len(plans.get(a, [])) and plans[a][k].release))
         res.path = np.concatenate(path)
