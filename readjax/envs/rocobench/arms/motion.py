@@ -548,11 +548,13 @@ def weld_scene(space: C.CollisionSpace):
 
 
 def execute_actuated(model, weld_ids, space: C.CollisionSpace, res: PlanResult, obj_qpos,
-                     substeps: int = 2, settle: int = 60) -> np.ndarray:
+                     substeps: int = 2, settle: int = 60, unwelded=(), data_out: list | None = None) -> np.ndarray:
     """The other option: simulate the path with the arms' position actuators (ctrl follows the
     path, `substeps` physics substeps per row), grasps as welds from the tool body switched on at
     the grasp (their relative pose taken from the state then) and off at the release, `settle`
-    substeps at the end. Returns the final qpos."""
+    substeps at the end. Returns the final qpos. Objects in `unwelded` get no weld (their grasp
+    and release do nothing: benchmarks/sweep_push.py lets the broom push its cube); with
+    `data_out`, the final MjData is appended to it."""
     sp, sc = space, space.scene
     d = mujoco.MjData(model)
     d.qpos[:] = sp.qpos(res.path[0], obj_qpos)
@@ -568,6 +570,8 @@ def execute_actuated(model, weld_ids, space: C.CollisionSpace, res: PlanResult, 
             mujoco.mj_step(model, d)
         while k < len(res.events) and t == ends[k]:
             for agent, (what, name) in res.events[k].items():
+                if name in unwelded:
+                    continue
                 e = weld_ids[(agent, name)]
                 if what == "grasp":
                     b, o = tool[agent], model.body(name).id
@@ -582,4 +586,6 @@ def execute_actuated(model, weld_ids, space: C.CollisionSpace, res: PlanResult, 
             k += 1
     for _ in range(settle):
         mujoco.mj_step(model, d)
+    if data_out is not None:
+        data_out.append(d)
     return d.qpos.copy()
