@@ -97,7 +97,7 @@ def test_choices_ranges_and_the_llm_spec_are_in_the_help(capsys, monkeypatch):
     for m in methods.METHODS:
         assert m in ev
     assert "{none,vllm,llama-cpp}" in ev and "{offline,online,disabled}" in ev
-    assert "openai:MODEL | smollm2[:FILE.gguf] | noisy-oracle[:eps=E] (SIMULATED)" in ev
+    assert "openai:MODEL | smollm2[:FILE.gguf][:threads=N] | noisy-oracle[:eps=E] (SIMULATED)" in ev
     assert "(in (0, 1])" in ev and "(in [1, 32,768])" in ev           # --top-p, --max-tokens
     tc = _help(_config_class("train_critic"), [], capsys, monkeypatch)
     assert "{None,eps-expert,expert,random,llm}" in tc and "{constant,cosine}" in tc and "{true,false}" in tc
