@@ -20,17 +20,20 @@
 #                                                tabletop families' MJX transitions/s)
 #   bash benchmarks/gpu_pending.sh arms         (carry .wheels-gpu: issue 16's speed, the tasks
 #                                                with arms stepped by the jitted arm planner)
+#   bash benchmarks/gpu_pending.sh short        (carry .wheels-gpu: arms on sweep/Y3_G3 at 4,096
+#                                                beside compile with ROUNDS=1, for ~10 min of budget)
 # A critics call cut at the time limit still returns $OUT/root: carry it back as outputs/gpu/in and
 # call again; finished critics are kept (train_critic and calibrate resume), the rest go on.
 # WHEELS names another wheel folder (e.g. .wheels-crit: .wheels-gpu without pyopengl / glfw, which
 # nothing here imports, plus orbax's dependencies, to stay under the carry limit with the data).
 set -uo pipefail
-part=${1:?compile, critics, physics or arms}
+part=${1:?compile, critics, physics, arms or short}
 W=${WHEELS:-.wheels-gpu}
-python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext "$W"/*.whl > "$OUT/pip.log" 2>&1
+# once per machine: a second part in the same call finds them installed
+[ -e /tmp/pyext/.done ] || { python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext "$W"/*.whl > "$OUT/pip.log" 2>&1 && touch /tmp/pyext/.done; }
 export WANDB_MODE=disabled MUJOCO_GL=disable
 nvidia-smi --query-gpu=name,memory.used --format=csv | tee "$OUT/gpu.txt"
-mkdir -p /tmp/new && tar xf "$W"/new.tar -C /tmp/new
+[ -d /tmp/new ] || { mkdir -p /tmp/new && tar xf "$W"/new.tar -C /tmp/new; }
 if [ "$part" = compile ]; then
   mkdir -p /tmp/old && tar xf "$W"/old.tar -C /tmp/old
   for i in $(seq 1 "${ROUNDS:-2}"); do      # ROUNDS=1 when device time is short
@@ -41,14 +44,24 @@ if [ "$part" = compile ]; then
     done
   done
 elif [ "$part" = arms ]; then
-  (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 benchmarks/arm_throughput.py \
-     --tasks sweep/Y3_G3,sort/sort4,sandwich/recipe4 --json "$OUT/arms.json" > "$OUT/arms.log" 2>&1)
+  # ARMS_TASKS / ARMS_BATCHES narrow it when device time is short (each task and batch is a
+  # compile of minutes); the host rows are the CPU's business (docs/benchmarks.md), so none here.
+  (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout "${ARMS_TIMEOUT:-560}" python3 benchmarks/arm_throughput.py \
+     --tasks "${ARMS_TASKS:-sweep/Y3_G3,sort/sort4,sandwich/recipe4}" --batches "${ARMS_BATCHES:-4096,16384}" \
+     --host-steps 0 --reps 2 --json "$OUT/arms.json" > "$OUT/arms.log" 2>&1)
   echo "arms rc=$? $(date -u)"
 elif [ "$part" = physics ]; then
   (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 benchmarks/rocobench_throughput.py \
      --tasks sort/sort4,sweep/Y3_G3,sandwich/recipe4 --batches 1024,4096,16384 --host-steps 20 \
      --json "$OUT/physics.json" > "$OUT/physics.log" 2>&1)
   echo "physics rc=$? $(date -u)"
+elif [ "$part" = short ]; then
+  # A short device budget (~10 min): issue 16's speed on one task at one batch beside issue 12's
+  # compile costs (one round), at once: 70% of the GPU's memory to the batch, 20% to the one env.
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.7 ARMS_TASKS=${ARMS_TASKS:-sweep/Y3_G3} ARMS_BATCHES=${ARMS_BATCHES:-4096} ARMS_TIMEOUT=${ARMS_TIMEOUT:-540} \
+    bash "$0" arms > "$OUT/short-arms.txt" 2>&1 &
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.2 ROUNDS=1 bash "$0" compile > "$OUT/short-compile.txt" 2>&1
+  wait
 else
   cp -r outputs/gpu/in "$OUT/root"
   export READJAX_CACHE="$OUT/root/cache"

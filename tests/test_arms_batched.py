@@ -11,8 +11,10 @@ import pytest
 
 import readjax.envs
 from readjax.envs.rocobench import base
+from readjax.envs.rocobench.arms import collision as C
 from readjax.envs.rocobench.arms import ik as IK
 from readjax.envs.rocobench.arms import motion as M
+from readjax.envs.rocobench.arms.batched import IDENTITY
 
 QPOS_TOL = 0.02      # m / quaternion units: MJX float32 physics against C MuJoCo float64 (test_rocobench's)
 ARM_Q_TOL = 1e-3     # rad / m: the jitted plan's end against the host's (float32 IK; sort1 seed 0: 4e-7)
@@ -145,3 +147,37 @@ def test_foods_out_of_reach_fail_the_reach_check_in_their_lane_only(sandwich):
     np.testing.assert_array_equal(np.asarray(j_far[0].qpos), qpos)
     sandwich.assert_same(j_start, h_start, "start")
     assert (np.asarray(j_start[3]["violations"]) == 0).all()
+
+
+def test_the_jitted_ik_passes_over_a_colliding_solution_as_the_host_does(sort):
+    """The host's IK collision retry (tests/test_motion.py's case) in `solve_waypoint`: with
+    pink_polygon put on Alice's elbow as her first IK solution of a low point has it, the jitted
+    choice is another restart's solution, free and on target; with the polygon where it lies the
+    first choice stays."""
+    env = sort.env
+    planner, bp = env.arms.planner, env.arm_planner
+    host, sp = planner.host, planner.space
+    none = C.Holding.none(len(env.agents))
+    q0 = planner.home()
+    s = sp.arm_slices[0]
+    _, quat = planner.tool_pose(q0, "Alice")
+    target = np.array([-0.47, 0.01, 0.08])
+    obj = np.asarray(env.reset(jax.random.key(0)).qpos, float)
+    solve = IK.jit(bp.solve_waypoint)
+    n = len(env.agents)
+    pos, quats = np.zeros((n, 3)) + target, np.tile(quat, (n, 1))
+    valid = np.arange(n) == 0
+    ctx = lambda o: (jnp.full(n, -1, jnp.int32), jnp.tile(IDENTITY, (n, 1)),
+                     jnp.asarray(o, jnp.float32), jnp.zeros((sp.L, sp.L), bool))
+    args = (jnp.asarray(q0, jnp.float32), jnp.asarray(pos, jnp.float32), jnp.asarray(quats, jnp.float32),
+            jnp.asarray(valid), jax.random.key(0), jnp.asarray(q0, jnp.float32))
+    first, ok, _, _ = jax.device_get(solve(*args, ctx(obj)))
+    assert ok[0] and not host.check(first, obj, none).any()
+    blocked = obj.copy()
+    blocked[7:10] = host.place(first, obj, none).xpos[sp.model.body("Alice/link3").id]
+    assert sp.pair_names(host.check(first, blocked, none)) == ["Alice-pink_polygon"]
+    q, ok, _, _ = jax.device_get(solve(*args, ctx(blocked)))
+    assert ok[0] and not host.check(q, blocked, none).any()
+    assert np.linalg.norm(q[s] - first[s]) > 0.1
+    assert np.linalg.norm(planner.tool_pose(q, "Alice")[0] - target) < 0.011
+    np.testing.assert_allclose(q[sp.arm_slices[1].start:], q0[sp.arm_slices[1].start:], atol=1e-6)   # the others stay

@@ -11,7 +11,9 @@ path): jit- and vmap-able, so that a task made with `arms=True` steps under jit 
 - IK: one `lax.scan` over the waypoint slots, every agent at once, each seeded by its previous
   solution; the restarts of `MjxIK.starts` (the seed first) vmapped, `MjxIK`'s DLS for all arms in
   one MJX kinematics of the arm scene, and the host's choice per agent (the seeded run when it
-  succeeds, else `ik._select`);
+  succeeds, else `ik._select`), passed over, as the host's and RoCo's IK do, when the waypoint's
+  joint configuration collides (the nearest successful restart whose configuration is free, if
+  any), each plan checked with what is held and where the objects are during it;
 - collision: the joint path of all arms, straight in joint space between consecutive waypoint
   configurations, `samples` configurations a segment, `MjxChecker.one`, with the held objects
   grasped and released between the plans as the host does; the first `via_segments` colliding
@@ -21,7 +23,8 @@ path): jit- and vmap-able, so that a task made with `arms=True` steps under jit 
 Departures from the host, measured in docs/arms.md ("The jitted planner"): float32 MJX kinematics
 and collisions; its own random restarts and vias (from `key`); at most `via_segments` rescued
 segments per joint action (the host tries every colliding one) and `n_vias` = 16 by default (host
-64); every slot solved and every configuration checked, masked at the end (the host stops at the
+64); the IK collision retry over the 12 restarts only (the host draws 8 more when all collide);
+every slot solved and every configuration checked, masked at the end (the host stops at the
 first failure and restarts IK only when the seed fails). Rule failures and all-WAIT plan nothing
 (codes 0): the rules' codes come from `env.check`, as on the host.
 """
@@ -162,12 +165,19 @@ class BatchedArmPlanner:
             J.append(jnp.concatenate([jp[dadr].T, jr[dadr].T]))
         return p, R, J
 
-    def solve_waypoint(self, q, pos, quat, valid, key):
+    def solve_waypoint(self, q, pos, quat, valid, key, q_plan=None, ctx=None):
         """One waypoint of every agent (pos (n, 3), quat (n, 4), valid (n,)) from the arm
         configuration q: `MjxIK.solve_from`'s DLS for all arms in one kinematics a iteration, the
         restarts of `MjxIK.starts` (the seed first) vmapped, and the host's choice per agent (the
-        seeded run if it succeeds, else `ik._select` over all). Returns q, (n,) success and the sites'
-        (n, 3) positions and (n, 3, 3) rotations there; an agent without a valid waypoint keeps its q."""
+        seeded run if it succeeds, else `ik._select` over all). With `ctx` (held, rel, obj, allowed of
+        the plan) the host's collision retry (`MotionPlanner._retry`): a choice whose joint
+        configuration collides (the agents before it at their first choices here, the later ones at
+        `q_plan`, the plan's start, as the host's agent-by-agent order has them) gives way to the
+        nearest successful restart whose configuration is free, if one is. (The host puts the
+        earlier agents at their final choices: the two differ only when two agents retry at one
+        waypoint; one check of every agent's restarts keeps one traced checker in the IK scan.) Returns q, (n,) success
+        and the sites' (n, 3) positions and (n, 3, 3) rotations there; an agent without a valid
+        waypoint keeps its q."""
         cfg = self.cfg
         Rt = jax.vmap(IK.quat_to_mat)(quat)
         keys = jax.random.split(key, self.n)
@@ -189,9 +199,23 @@ class BatchedArmPlanner:
 
         Q, P, R, pe, re = jax.vmap(run)(starts)                                     # (K, ...) per restart
         ok = (pe < cfg.pos_tol) & (re < cfg.rot_tol)
+        first = [jnp.where(ok[0, i], 0, IK._select(Q[:, s], q[s], pe[:, i], re[:, i], ok[:, i], cfg, jnp))
+                 for i, s in enumerate(self.slices)]
+        if ctx is not None:        # every agent's restarts in one check (one traced checker in the scan)
+            held, rel, obj, allowed = ctx
+            configs, row = [], q_plan
+            for i, s in enumerate(self.slices):
+                configs.append(jnp.broadcast_to(row, Q.shape).at[:, s].set(Q[:, s]))
+                row = row.at[s].set(jnp.where(valid[i], Q[first[i], s], q[s]))
+            check = jax.vmap(self.checker.one, (0, None, None, None, None))
+            free = ~check(jnp.concatenate(configs), obj, held, rel, allowed).any((1, 2)).reshape(self.n, -1)
         out_q, out_ok, out_p, out_R = [], [], [], []
         for i, s in enumerate(self.slices):
-            k = jnp.where(ok[0, i], 0, IK._select(Q[:, s], q[s], pe[:, i], re[:, i], ok[:, i], cfg, jnp))
+            k = first[i]
+            if ctx is not None:
+                good = ok[:, i] & free[i]
+                k_free = jnp.where(good[0], 0, IK._select(Q[:, s], q[s], pe[:, i], re[:, i], good, cfg, jnp))
+                k = jnp.where(valid[i] & ~free[i, k] & good.any(), k_free, k)
             out_q.append(jnp.where(valid[i], Q[k, s], q[s]))
             out_ok.append(ok[k, i] | ~valid[i])
             out_p.append(P[k, i])
@@ -290,46 +314,52 @@ class BatchedArmPlanner:
         agent = jnp.argmax(out)
         return fail.any(), agent, k, xyz[agent], out & fail.any(), xyz
 
-    def solve(self, q0, p0, R0, plans, key):
+    def solve(self, q0, p0, R0, plans, held, rel, obj, key):
         """IK along every agent's waypoints (flattened plan by plan) at once, each seeded by that
-        agent's previous solution: the (P * W + 1, nq_arms) joint path of waypoint configurations
-        (the start first; an agent keeps its configuration through invalid waypoints), (P * W, n)
-        success, and each agent's site pose after each waypoint."""
+        agent's previous solution, with the host's collision retry under each plan's context
+        (what is held, where the objects are, the allowed pairs; grasps and releases at each plan's
+        end, as `MotionPlanner.plan`): the (P * W + 1, nq_arms) joint path of waypoint
+        configurations (the start first; an agent keeps its configuration through invalid
+        waypoints), (P * W, n) success, and the plans' contexts ((P, n) held, (P, n, 7) relative
+        poses, (P, 7 n_obj) object poses, (P, L, L) allowed pairs)."""
+        allowed = (plans["allowed"] & plans["exists"][..., None, None]).any(0)
+
         def step(carry, x):
-            q, p, R = carry
-            pos, quat, valid, k = x
-            q, ok, p_new, R_new = self.solve_waypoint(q, pos, quat, valid, k)
+            q, p, R, q_plan, held, rel, obj = carry
+            pos, quat, valid, key, k, w = x
+            q_plan = jnp.where(w == 0, q, q_plan)
+            q, ok, p_new, R_new = self.solve_waypoint(q, pos, quat, valid, key, q_plan, (held, rel, obj, allowed[k]))
             p = jnp.where(valid[:, None], p_new, p)
             R = jnp.where(valid[:, None, None], R_new, R)
-            return (q, p, R), (q, ok, p, R)
+            ctx = (held, rel, obj)
+            ended = self.plan_end(plans, k, held, rel, obj, p, R)
+            held, rel, obj = jax.tree.map(lambda a, b: jnp.where(w == N_WAY - 1, a, b), ended, ctx)
+            return (q, p, R, q_plan, held, rel, obj), (q, ok, ctx)
 
         flat = lambda x: jnp.moveaxis(x.reshape((self.n, N_SLOTS * N_WAY) + x.shape[3:]), 0, 1)
-        xs = (flat(plans["pos"]), flat(plans["quat"]), flat(plans["way"]), jax.random.split(key, N_SLOTS * N_WAY))
-        _, (qs, ok, ps, Rs) = jax.lax.scan(step, (q0, p0, R0), xs)
-        return jnp.concatenate([q0[None], qs]), ok, ps, Rs
+        index = jnp.arange(N_SLOTS * N_WAY)
+        xs = (flat(plans["pos"]), flat(plans["quat"]), flat(plans["way"]), jax.random.split(key, N_SLOTS * N_WAY),
+              index // N_WAY, index % N_WAY)
+        _, (qs, ok, ctx) = jax.lax.scan(step, (q0, p0, R0, q0, held, rel, obj), xs)
+        first = jnp.arange(N_SLOTS) * N_WAY
+        return jnp.concatenate([q0[None], qs]), ok, (*(x[first] for x in ctx), allowed)
 
-    def contexts(self, plans, held, rel, obj, p_end, R_end):
-        """What each joint plan checks with: (P, n) held, (P, n, 7) relative poses, (P, 7 n_obj)
-        object poses and (P, L, L) allowed pairs; grasps and releases at each plan's end (the
-        site poses p_end (P, n, 3), R_end (P, n, 3, 3) there), as `MotionPlanner.plan`."""
-        ctx = []
-        for k in range(N_SLOTS):
-            ctx.append((held, rel, obj))
-            p, R = p_end[k], R_end[k]
-            for i in range(self.n):
-                o = jnp.maximum(held[i], 0)
-                drop = plans["release"][i, k] & (held[i] >= 0)
-                pose = C.apply_pose(p[i], R[i], rel[i], jnp)
-                obj = jnp.where(drop, jax.lax.dynamic_update_slice(obj, pose, (7 * o,)), obj)
-                held = held.at[i].set(jnp.where(drop, -1, held[i]))
-                g = plans["grasp"][i, k]
-                og = jnp.maximum(g, 0)
-                r = C.relative_pose(p[i], R[i], jax.lax.dynamic_slice(obj, (7 * og,), (3,)),
-                                    jax.lax.dynamic_slice(obj, (7 * og + 3,), (4,)), jnp)
-                held = held.at[i].set(jnp.where(g >= 0, g, held[i]))
-                rel = rel.at[i].set(jnp.where(g >= 0, r, rel[i]))
-        allowed = (plans["allowed"] & plans["exists"][..., None, None]).any(0)
-        return (*(jnp.stack(x) for x in zip(*ctx)), allowed)
+    def plan_end(self, plans, k, held, rel, obj, p, R):
+        """The grasps and releases at the end of joint plan k (the sites at p (n, 3), R (n, 3, 3)):
+        the next plan's (held, rel, obj), as `MotionPlanner._grasp_release`."""
+        for i in range(self.n):
+            o = jnp.maximum(held[i], 0)
+            drop = plans["release"][i, k] & (held[i] >= 0)
+            pose = C.apply_pose(p[i], R[i], rel[i], jnp)
+            obj = jnp.where(drop, jax.lax.dynamic_update_slice(obj, pose, (7 * o,)), obj)
+            held = held.at[i].set(jnp.where(drop, -1, held[i]))
+            g = plans["grasp"][i, k]
+            og = jnp.maximum(g, 0)
+            r = C.relative_pose(p[i], R[i], jax.lax.dynamic_slice(obj, (7 * og,), (3,)),
+                                jax.lax.dynamic_slice(obj, (7 * og + 3,), (4,)), jnp)
+            held = held.at[i].set(jnp.where(g >= 0, g, held[i]))
+            rel = rel.at[i].set(jnp.where(g >= 0, r, rel[i]))
+        return held, rel, obj
 
     def collide(self, path, ctx, key):
         """The joint path's collisions, as `MotionPlanner.plan` checks them: (collided, the failing
@@ -412,14 +442,12 @@ class BatchedArmPlanner:
         # Everything is computed and then masked (no lax.cond: under vmap it runs both branches
         # anyway, and nested batched conds multiplied the trace time).
         k_ik, k_via = jax.random.split(key)
-        path, ok, ps, Rs = self.solve(q0, p, R, plans, k_ik)
+        path, ok, ctx = self.solve(q0, p, R, plans, held, rel, state.qpos, k_ik)
         fail = ~jnp.moveaxis(ok, 0, 1).reshape(self.n, N_SLOTS, N_WAY)
         i, k, w = jnp.meshgrid(jnp.arange(self.n), jnp.arange(N_SLOTS), jnp.arange(N_WAY), indexing="ij")
         order = ((k * self.n + i) * N_WAY + w).ravel()
         i_agent, i_plan, fw = jnp.unravel_index(jnp.argmin(jnp.where(fail.ravel(), order, order.size)), fail.shape)
         i_xyz = plans["pos"][i_agent, i_plan, fw]
-        ends = jnp.arange(1, N_SLOTS + 1) * N_WAY - 1
-        ctx = self.contexts(plans, held, rel, state.qpos, ps[ends], Rs[ends])
         collided, c_plan, pairs, used = self.collide(path, ctx, k_via)
         held_f, q_end = ctx[0][c_plan], path[-1]
         go = planned & ~out_of_reach
