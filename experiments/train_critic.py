@@ -82,6 +82,7 @@ class TrainCriticConfig:
     llm: Optional[str] = arg(None, help=f"the LLM policy's backend: {SPEC_HELP} (needed when the LLM part has a share)")
     base_url: Optional[str] = None       # the LLM's OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1
     llm_episodes: Optional[int] = arg(None, lo=1, hi=1_000_000, help="LLM-policy episodes; default: the paper's trajectory count for the task")
+    arms: bool = False                  # the tabletop task with its robot arms (docs/arms.md): every collected joint action is planned by the arms, a failed motion leaves the state as it was; the critic then scores only tasks with arms (evaluate --arms true)
     # The defaults of CollectConfig, TrainConfig and ModelConfig, written out: their modules import jax
     # (tests/test_cli.py checks that they are equal).
     eps: float = arg(0.2, lo=0.0, hi=1.0, help="eps-expert: the chance that an agent acts at random instead")
@@ -152,11 +153,15 @@ def _load_data(cfg: TrainCriticConfig, env) -> Dataset:
     for path in cfg.data:
         if str(path).endswith(".jsonl"):
             parts.append(Dataset.from_episodes(path, gamma=cfg.gamma, reward_scale=reward_scale(env), task=cfg.task,
-                                               n_actions=n_actions, feature_dim=features))
+                                               n_actions=n_actions, feature_dim=features, arms=cfg.arms))
         else:
             part = Dataset.load(path)
             if part.meta.get("task") not in (None, cfg.task):
                 raise DatasetError(f"{path} holds data of {part.meta['task']}, not {cfg.task}")
+            if bool(part.meta.get("arms", False)) != cfg.arms:      # failed motions are in one and not the other
+                had = "with" if part.meta.get("arms") else "without"
+                raise DatasetError(f"{path} holds data collected {had} the robot arms; this run has --arms "
+                                   f"{str(cfg.arms).lower()}: pass --arms {str(not cfg.arms).lower()} or other data")
             parts.append(part.validate(n_actions, features))
     return Dataset.concatenate(parts).validate(n_actions, features)
 
@@ -165,7 +170,7 @@ def wandb_mode(cfg: TrainCriticConfig) -> str:
     return wandb_log.wandb_mode(cfg.wandb_mode)
 
 
-MISSING = {"seeds": 1}    # fields a config.json of a single-critic run leaves out (or that predate them)
+MISSING = {"seeds": 1, "arms": False}    # fields a config.json leaves out at their defaults (or that predate them)
 PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is, not what: never in config.json
 GLOB = "*?["              # a --task with one of these is an fnmatch pattern
 # Where a run is or how it shows itself, not what its critic is; steps too under a constant learning
@@ -362,15 +367,17 @@ def _prepare(cfg: TrainCriticConfig, mode: str):
     import readjax.envs
     from readjax.critic.collect import CollectConfig
     from readjax.critic.dataset import Dataset
-    env = readjax.envs.make(cfg.task)
+    env = readjax.envs.make_task(cfg.task, arms=cfg.arms)    # a task without arms is refused with --arms true
     out = Path(cfg.out)
     config = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in PROCESSES}
-    if cfg.seeds == 1:
-        del config["seeds"]       # a single critic's config.json is what it was before --seeds
+    for k, v in MISSING.items():      # a config.json is what it was before --seeds and --arms unless they are used
+        if config[k] == v:
+            del config[k]
     # A stopped run may be continued for more steps only under a constant learning rate (a cosine
     # schedule is laid over the whole run).
     # out: a moved run resumes; the agreement check reads the critic, it does not change it.
-    _check_config(out, config, {k: v for k, v in dict(config, seeds=cfg.seeds).items() if k not in _free(cfg.lr_schedule)})
+    written = dict(config, **{k: getattr(cfg, k) for k in MISSING})       # every field compared, those left out too
+    _check_config(out, config, {k: v for k, v in written.items() if k not in _free(cfg.lr_schedule)})
     done = _finished(out, cfg)
     if done is not None:
         def complete() -> dict:
@@ -449,6 +456,14 @@ def _rollout_behavior(behavior: str, shares: dict | None) -> str:
 def _collect(cfg: TrainCriticConfig, env, out: Path, coll: CollectConfig, episodes: int, shares: dict | None,
              llm, n_llm: int | None) -> Dataset:
     """The rollout behaviour's data, or the LLM policy's and the expert's mixed by `shares`."""
+    data = _collect_parts(cfg, env, out, coll, episodes, shares, llm, n_llm)
+    if cfg.arms:
+        data.meta["arms"] = True        # dataset.npz says so: --data refuses it for a run without arms
+    return data
+
+
+def _collect_parts(cfg: TrainCriticConfig, env, out: Path, coll: CollectConfig, episodes: int, shares: dict | None,
+                   llm, n_llm: int | None) -> Dataset:
     from readjax.critic.collect import collect
     if shares is None:
         return collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task, progress=cfg.progress)

@@ -2,7 +2,7 @@
 sort/sort1 with its arms end to end with the noisy oracle (SIMULATED), records the setting in
 every episode, run.json and config.json, and refuses to mix runs with and without arms in one
 folder; tasks without arms (Overcooked) are refused in one line before any work; a critic trained without arms
-scores the task with them, one trained with arms only such tasks."""
+scores the task with them, one trained with arms (`train_critic --arms true`) only such tasks."""
 
 from __future__ import annotations
 
@@ -53,3 +53,37 @@ def test_a_critic_without_arms_scores_the_task_with_them():
     score.check_task(trained_plain, armed)
     with pytest.raises(score.CriticMismatch, match="arms=True"):
         score.check_task(score.task_config(armed), plain)
+
+
+def test_train_critic_with_arms_trains_on_the_task_with_them_and_its_critic_scores_only_such_tasks(tmp_path):
+    from experiments import train_critic
+    from readjax.critic import load
+    from readjax.critic.dataset import Dataset, DatasetError
+    out = tmp_path / "armed"
+    small = ["--task", "sort/sort1", "--episodes", "12", "--steps", "20", "--batch", "8", "--chunk", "10",
+             "--hidden", "16", "--agreement-states", "2", "--agreement-rollouts", "1", "--progress", "false",
+             "--wandb-mode", "disabled"]
+    train_critic.main(small + ["--out", str(out), "--arms", "true"])
+    assert json.loads((out / "config.json").read_text())["arms"] is True
+    assert Dataset.load(out / "dataset.npz").meta["arms"] is True
+    critic = load(out)                                    # made from critic.json: the task with its arms
+    assert critic.env.params.arms and critic.env.arms is not None
+    load(out, readjax.envs.make_task("sort/sort1", arms=True))
+    with pytest.raises(score.CriticMismatch, match="arms=True"):
+        load(out, readjax.envs.make("sort/sort1"))
+    # The run is not resumed without the arms, and its data does not train a critic without them.
+    with pytest.raises(UserError, match="--arms True there, False now"):
+        train_critic.main(small + ["--out", str(out)])
+    with pytest.raises(DatasetError, match="collected with the robot arms; this run has --arms false"):
+        train_critic.main(small + ["--out", str(tmp_path / "plain"), "--data", str(out / "dataset.npz")])
+    assert not (tmp_path / "plain").exists()
+    # The data with arms trains a critic with arms; a run without them writes config.json as before.
+    train_critic.main(small + ["--out", str(tmp_path / "again"), "--data", str(out / "dataset.npz"), "--arms", "true"])
+    assert load(tmp_path / "again").env.params.arms
+    train_critic.main(small + ["--out", str(tmp_path / "plain")])
+    assert "arms" not in json.loads((tmp_path / "plain" / "config.json").read_text())
+    assert not load(tmp_path / "plain").env.params.arms
+    oc = ["--task", "overcooked/cramped_room"] + small[2:]
+    with pytest.raises(UserError, match="has no robot arms"):
+        train_critic.main(oc + ["--out", str(tmp_path / "oc"), "--arms", "true"])
+    assert not (tmp_path / "oc").exists()

@@ -182,9 +182,10 @@ class Dataset:
     @classmethod
     def from_episodes(cls, path: str | os.PathLike, gamma: float, reward_scale: float = 1.0,
                       task: str | None = None, n_actions: Sequence[int] | None = None,
-                      feature_dim: int | None = None) -> "Dataset":
+                      feature_dim: int | None = None, arms: bool | None = None) -> "Dataset":
         """Logged LLM episodes (`episodes.jsonl`); lines of other tasks are skipped when `task` is given,
-        and so are episodes that evaluate recorded as incomplete (`"complete": false`: their queries
+        those run with (without) the robot arms when `arms` is False (True; a record without "arms"
+        ran without them), and so are episodes that evaluate recorded as incomplete (`"complete": false`: their queries
         failed for server reasons, so their actions are not the planner's).
         Each episode is checked as it is read (`check_rows`, with the task's `n_actions` and
         `feature_dim` when given): a DatasetError names the line and the step."""
@@ -200,6 +201,8 @@ class Dataset:
                 try:
                     ep = json.loads(line)
                     if task is not None and ep.get("task") != task:
+                        continue
+                    if arms is not None and bool(ep.get("arms", False)) != arms:
                         continue
                     if ep.get("complete") is False:     # evaluate's incomplete episode: rerun, not data
                         continue
@@ -228,7 +231,9 @@ class Dataset:
                 lines.append(np.full(len(steps), lineno))
                 n_eps += 1
         if not n_eps:
-            raise DatasetError(f"{path} holds no episodes" + (f" of task {task}" if task else ""))
+            raise DatasetError(f"{path} holds no episodes" + (f" of task {task}" if task else "")
+                               + ("" if arms is None else f" run {'with' if arms else 'without'} the robot arms"
+                                  f" (evaluate --arms {str(arms).lower()})"))
         for f, a, line in zip(feats, acts, lines):    # after the loop: a line that cannot be read is named first
             if f.shape[1] != feats[0].shape[1] or a.shape[1] != acts[0].shape[1]:
                 raise DatasetError(f"{path}:{int(line[0])}: {f.shape[1]} features and {a.shape[1]} agents per step, "

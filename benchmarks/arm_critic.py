@@ -1,0 +1,93 @@
+"""Does a critic trained on data with the robot arms help ReAd where the arms refuse plans (issue 16)?
+
+`python benchmarks/arm_critic.py [--task sweep/Y2_G3] [--seeds 10] [--out outputs/arm-critic]`
+
+Two critics of one level with the same flags but `--arms`: LLM-policy data (the noisy oracle,
+SIMULATED; the paper's trajectory count) collected on the task without the arms and with them (a
+proposal whose motion fails leaves the state as it was and costs a step, so the data's returns see
+it), each calibrated (`experiments.calibrate`: the critic's own task, expert episodes). Then ReAd-S
+and ReAd-J are evaluated WITH the arms (`evaluate --arms true`) scoring with each critic, and SR, ES,
+NQ and the feedback per episode (arm motions by kind, the rest) are printed side by side.
+Resumable: every step is a train_critic / calibrate / evaluate run in OUT.
+
+sweep/Y2_G3 by default: with critics trained without arms, ReAd-S proposed a colliding joint action
+at every step of one of its episodes there (docs/results.md, "DV-RoCoBench with the robot arms").
+The critics' settings are docs/results.md's (6,000 steps at batch 256) with a smaller sign check:
+with the arms its Monte-Carlo rollouts step the host planner (a few transitions/s on a CPU)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+from readjax.config import arg, guard, parse
+
+ORACLE = "noisy-oracle:eps=0.3"
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Critics trained without and with the arms, both scoring ReAd with the arms."""
+
+    task: str = "sweep/Y2_G3"               # a tabletop level
+    seeds: int = arg(10, lo=1, help="evaluated episodes per method and critic")
+    methods: tuple[str, ...] = ("read-s", "read-j")   # the ReAd methods evaluated with each critic
+    llm: str = ORACLE                       # the LLM of the data and of the evaluation (SIMULATED by default)
+    steps: int = arg(6000, lo=1, help="train_critic --steps")
+    batch: int = arg(256, lo=1, help="train_critic --batch")
+    agreement_states: int = arg(16, lo=1, help="train_critic's sign check: states")
+    agreement_rollouts: int = arg(4, lo=1, help="train_critic's sign check: rollouts per state and action")
+    out: str = "outputs/arm-critic"         # OUT/critic-{plain,arms}, OUT/eval-{plain,arms}
+
+
+def main(argv=None) -> int:
+    cfg = parse(Config, argv, description=__doc__.split("\n")[0])
+    sys.path.insert(0, str(Path(__file__).parent))
+    import arm_methods
+    from experiments import calibrate, evaluate, train_critic
+
+    out, walls, results, meta = Path(cfg.out), {}, {}, {}
+    for kind in ("plain", "arms"):
+        critic = out / f"critic-{kind}"
+        t0 = time.perf_counter()
+        train_critic.main(["--task", cfg.task, "--out", str(critic), "--behavior", "llm", "--llm", cfg.llm,
+                           "--steps", str(cfg.steps), "--batch", str(cfg.batch),
+                           "--agreement-states", str(cfg.agreement_states),
+                           "--agreement-rollouts", str(cfg.agreement_rollouts), "--progress", "false",
+                           "--wandb-mode", "disabled", "--arms", str(kind == "arms").lower()])
+        if "calibration" not in json.loads((critic / "critic.json").read_text()):
+            calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(critic), progress=False))
+        walls[f"critic-{kind}"] = time.perf_counter() - t0
+        m = json.loads((critic / "metrics.json").read_text())
+        c = json.loads((critic / "critic.json").read_text())
+        meta[kind] = dict(sign=m.get("sign_agreement"), alpha=c["calibration"]["alpha"])
+    for kind in ("plain", "arms"):
+        folder = out / f"eval-{kind}"
+        t0 = time.perf_counter()
+        evaluate.main(cfg=evaluate.EvaluateConfig(task=(cfg.task,), method=cfg.methods, llm=cfg.llm, seeds=cfg.seeds,
+                                                  critic=(str(out / f"critic-{kind}"),), out=str(folder),
+                                                  arms=True, progress=False))
+        walls[f"eval-{kind}"] = time.perf_counter() - t0
+        results[kind] = arm_methods.rows(folder, (cfg.task,), cfg.methods)
+
+    print(f"\n{cfg.task}, {cfg.llm}, {cfg.seeds} seeds, evaluated with the arms; critics trained without / with "
+          f"the arms (sign agreement {meta['plain']['sign']} / {meta['arms']['sign']}, calibrated alpha "
+          f"{meta['plain']['alpha']:+.3f} / {meta['arms']['alpha']:+.3f}); wall s: "
+          + ", ".join(f"{k} {v:.0f}" for k, v in walls.items()) + "\n")
+    print("| method | critic | SR | ES | NQ | other feedback | arm feedback: out of reach / IK / collision |")
+    print("|---|---|---|---|---|---|---|")
+    for m in cfg.methods:
+        for kind in ("plain", "arms"):
+            r = results[kind].get((cfg.task, m))
+            if r is None:
+                continue
+            print(f"| {m} | {'without' if kind == 'plain' else 'with'} arms | {r['sr']:.2f} | {r['es']:.1f} | "
+                  f"{r['nq']:.1f} | {r['other']:.2f} | {r['reach']:.2f} / {r['ik']:.2f} / {r['collision']:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(guard(main))
