@@ -22,6 +22,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Literal
 
 from readjax.config import arg, guard, parse
 
@@ -40,6 +41,8 @@ class Config:
     batch: int = arg(256, lo=1, help="train_critic --batch")
     agreement_states: int = arg(16, lo=1, help="train_critic's sign check: states")
     agreement_rollouts: int = arg(4, lo=1, help="train_critic's sign check: rollouts per state and action")
+    seed: int = arg(0, lo=0, help="train_critic --seed (the data's, the split's and the training's); OUT's folders get -seedS when not 0")
+    kinds: tuple[Literal["plain", "arms"], ...] = ("plain", "arms")   # the critics: trained without / with the arms
     out: str = "outputs/arm-critic"         # OUT/critic-{plain,arms}, OUT/eval-{plain,arms}
 
 
@@ -49,43 +52,50 @@ def main(argv=None) -> int:
     import arm_methods
     from experiments import calibrate, evaluate, train_critic
 
-    out, walls, results, meta = Path(cfg.out), {}, {}, {}
-    for kind in ("plain", "arms"):
-        critic = out / f"critic-{kind}"
+    out, walls, results, meta, episodes = Path(cfg.out), {}, {}, {}, []
+    suffix = f"-seed{cfg.seed}" if cfg.seed else ""
+    for kind in cfg.kinds:
+        critic = out / f"critic-{kind}{suffix}"
         t0 = time.perf_counter()
         train_critic.main(["--task", cfg.task, "--out", str(critic), "--behavior", "llm", "--llm", cfg.llm,
                            "--steps", str(cfg.steps), "--batch", str(cfg.batch),
                            "--agreement-states", str(cfg.agreement_states),
                            "--agreement-rollouts", str(cfg.agreement_rollouts), "--progress", "false",
-                           "--wandb-mode", "disabled", "--arms", str(kind == "arms").lower()])
+                           "--wandb-mode", "disabled", "--arms", str(kind == "arms").lower(), "--seed", str(cfg.seed)])
         if "calibration" not in json.loads((critic / "critic.json").read_text()):
             calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(critic), progress=False))
         walls[f"critic-{kind}"] = time.perf_counter() - t0
         m = json.loads((critic / "metrics.json").read_text())
         c = json.loads((critic / "critic.json").read_text())
         meta[kind] = dict(sign=m.get("sign_agreement"), alpha=c["calibration"]["alpha"])
-    for kind in ("plain", "arms"):
-        folder = out / f"eval-{kind}"
+    for kind in cfg.kinds:
+        folder = out / f"eval-{kind}{suffix}"
         t0 = time.perf_counter()
         evaluate.main(cfg=evaluate.EvaluateConfig(task=(cfg.task,), method=cfg.methods, llm=cfg.llm, seeds=cfg.seeds,
-                                                  critic=(str(out / f"critic-{kind}"),), out=str(folder),
+                                                  critic=(str(out / f"critic-{kind}{suffix}"),), out=str(folder),
                                                   arms=True, progress=False))
         walls[f"eval-{kind}"] = time.perf_counter() - t0
         results[kind] = arm_methods.rows(folder, (cfg.task,), cfg.methods)
+        for e in sorted(evaluate.load_episodes(folder / evaluate.EPISODES), key=lambda e: (e["method"], e["seed"])):
+            arm = {k: v for k, v in arm_methods.feedback_counts(e).items() if k != "other"}
+            if e["complete"] and (not e["success"] or arm):      # where the critics differ, episode by episode
+                episodes.append(f"{e['method']} critic-{kind}{suffix} seed {e['seed']}: "
+                                f"{'solved' if e['success'] else 'failed'} in {e['es']} steps, NQ {e['nq']}, arm feedback {arm}")
 
-    print(f"\n{cfg.task}, {cfg.llm}, {cfg.seeds} seeds, evaluated with the arms; critics trained without / with "
-          f"the arms (sign agreement {meta['plain']['sign']} / {meta['arms']['sign']}, calibrated alpha "
-          f"{meta['plain']['alpha']:+.3f} / {meta['arms']['alpha']:+.3f}); wall s: "
-          + ", ".join(f"{k} {v:.0f}" for k, v in walls.items()) + "\n")
+    print(f"\n{cfg.task}, {cfg.llm}, {cfg.seeds} seeds, evaluated with the arms; critic seed {cfg.seed}; "
+          + "; ".join(f"critic {'without' if k == 'plain' else 'with'} the arms: sign agreement {v['sign']}, "
+                      f"calibrated alpha {v['alpha']:+.3f}" for k, v in meta.items())
+          + "; wall s: " + ", ".join(f"{k} {v:.0f}" for k, v in walls.items()) + "\n")
     print("| method | critic | SR | ES | NQ | other feedback | arm feedback: out of reach / IK / collision |")
     print("|---|---|---|---|---|---|---|")
     for m in cfg.methods:
-        for kind in ("plain", "arms"):
+        for kind in cfg.kinds:
             r = results[kind].get((cfg.task, m))
             if r is None:
                 continue
             print(f"| {m} | {'without' if kind == 'plain' else 'with'} arms | {r['sr']:.2f} | {r['es']:.1f} | "
                   f"{r['nq']:.1f} | {r['other']:.2f} | {r['reach']:.2f} / {r['ik']:.2f} / {r['collision']:.2f} |")
+    print("\nepisodes failed or with arm feedback:\n" + "\n".join(episodes))
     return 0
 
 

@@ -43,6 +43,7 @@ class Config:
     batch: int = 16                         # the jitted planner's batch size (--batched)
     n_vias: int = 16                        # the jitted planner's vias per rescued segment (its default)
     via_segments: int = 2                   # the jitted planner's rescued segments per joint action (its default)
+    details: bool = False                   # --batched: every end that differs by more than 1e-3, its joint and vias
 
 
 def legal_joint(env, verify, state, rng, tries: int = 500):
@@ -85,13 +86,13 @@ def run_task(name: str, seeds: int, per_state: int):
 def compare(env, cases, batch: int, n_vias: int = 16, via_segments: int = 2):
     """The jitted planner (`n_vias`, `via_segments`) on the host's cases: (per-agent codes agree,
     Counter of (host outcome, jitted outcome), max |arm_q end difference| where both plan, seconds
-    per batch after the compile)."""
+    per batch after the compile, and where both plan each end's (difference, joint, host vias, jitted vias))."""
     from readjax.envs.rocobench.arms import ik as IK
     from readjax.envs.rocobench.arms.batched import BatchedArmPlanner
     planner = env.arm_planner if (n_vias, via_segments) == (16, 2) else BatchedArmPlanner(
         env, n_vias=n_vias, via_segments=via_segments)
     plan = IK.jit(jax.vmap(planner.plan))
-    agree, pairs, dq, times = 0, collections.Counter(), 0.0, []
+    agree, pairs, dq, times, ends = 0, collections.Counter(), 0.0, [], []
     for c in range(0, len(cases), batch):
         chunk = cases[c:c + batch]
         padded = chunk + [chunk[-1]] * (batch - len(chunk))
@@ -104,8 +105,13 @@ def compare(env, cases, batch: int, n_vias: int = 16, via_segments: int = 2):
             agree += bool((env.arms.codes(res) == out.codes[j]).all())
             pairs[(res.name, M.CODE_NAMES[int(out.code[j])])] += 1
             if res.ok and int(out.code[j]) == M.OK:
-                dq = max(dq, float(np.abs(res.path[-1] - out.arm_q_end[j]).max()))
-    return agree, pairs, dq, (float(np.median(times[1:])) if len(times) > 1 else float("nan"))
+                diff = np.abs(res.path[-1] - out.arm_q_end[j])
+                dq = max(dq, float(diff.max()))
+                k = int(diff.argmax())
+                agent = next(i for i, sl in enumerate(planner.slices) if sl.start <= k < sl.stop)
+                ends.append((float(diff.max()), f"{env.agents[agent]} joint {k - planner.slices[agent].start}",
+                             int(res.vias), int(out.vias[j])))
+    return agree, pairs, dq, (float(np.median(times[1:])) if len(times) > 1 else float("nan")), ends
 
 
 def main(argv=None):
@@ -123,11 +129,16 @@ def main(argv=None):
             print(f"  {k} x {text}")
         if args.batched and cases:
             t0 = time.perf_counter()
-            agree, pairs, dq, per_batch = compare(env, cases, args.batch, args.n_vias, args.via_segments)
+            agree, pairs, dq, per_batch, ends = compare(env, cases, args.batch, args.n_vias, args.via_segments)
             print(f"  jitted planner: per-agent codes agree on {agree} / {len(cases)} ({agree / len(cases):.1%}); "
                   f"host -> jitted: " + ", ".join(f"{h}->{j} {k}" for (h, j), k in sorted(pairs.items()))
                   + f"; max |arm_q end difference| where both plan {dq:.2e}; {per_batch:.2f} s per batch of "
                   f"{args.batch} after the compile ({time.perf_counter() - t0:.0f} s with it)", flush=True)
+            if args.details:
+                big = sorted((e for e in ends if e[0] > 1e-3), reverse=True)
+                print(f"  ends within 1e-3 rad (or m) where both plan: {len(ends) - len(big)} of "
+                      f"{len(ends)}; the others (difference, joint (0: the base's slide), vias host / jitted): "
+                      + "; ".join(f"{d:.3f} {name} {h}/{v}" for d, name, h, v in big))
     n = max(total["planned"], 1)
     print(f"all: {total['planned']} planned, {total['ok']} ok ({total['ok'] / n:.1%}); out of reach "
           f"{total['out_of_reach']}, IK failed {total['ik_failed']}, collision {total['collision']}")
