@@ -86,7 +86,8 @@ def run_task(name: str, seeds: int, per_state: int):
 def compare(env, cases, batch: int, n_vias: int = 16, via_segments: int = 2):
     """The jitted planner (`n_vias`, `via_segments`) on the host's cases: (per-agent codes agree,
     Counter of (host outcome, jitted outcome), max |arm_q end difference| where both plan, seconds
-    per batch after the compile, and where both plan each end's (difference, joint, host vias, jitted vias))."""
+    per batch after the compile, and where both plan each end's (difference, joint, host vias, jitted vias,
+    the end-effector's distance and angle between the two ends))."""
     from readjax.envs.rocobench.arms import ik as IK
     from readjax.envs.rocobench.arms.batched import BatchedArmPlanner
     planner = env.arm_planner if (n_vias, via_segments) == (16, 2) else BatchedArmPlanner(
@@ -109,8 +110,12 @@ def compare(env, cases, batch: int, n_vias: int = 16, via_segments: int = 2):
                 dq = max(dq, float(diff.max()))
                 k = int(diff.argmax())
                 agent = next(i for i, sl in enumerate(planner.slices) if sl.start <= k < sl.stop)
-                ends.append((float(diff.max()), f"{env.agents[agent]} joint {k - planner.slices[agent].start}",
-                             int(res.vias), int(out.vias[j])))
+                sl = planner.slices[agent]        # that arm's end-effector pose at both ends (host kinematics)
+                (p0, R0, _), (p1, R1, _) = (env.arms.planner.ik[agent].fk(np.asarray(q[sl], float))
+                                            for q in (res.path[-1], out.arm_q_end[j]))
+                ends.append((float(diff.max()), f"{env.agents[agent]} joint {k - sl.start}", int(res.vias),
+                             int(out.vias[j]), float(np.linalg.norm(p0 - p1)),
+                             float(np.arccos(np.clip((np.trace(R0.T @ R1) - 1) / 2, -1, 1)))))
     return agree, pairs, dq, (float(np.median(times[1:])) if len(times) > 1 else float("nan")), ends
 
 
@@ -137,8 +142,9 @@ def main(argv=None):
             if args.details:
                 big = sorted((e for e in ends if e[0] > 1e-3), reverse=True)
                 print(f"  ends within 1e-3 rad (or m) where both plan: {len(ends) - len(big)} of "
-                      f"{len(ends)}; the others (difference, joint (0: the base's slide), vias host / jitted): "
-                      + "; ".join(f"{d:.3f} {name} {h}/{v}" for d, name, h, v in big))
+                      f"{len(ends)}; the others (difference, joint (0: the base's slide), vias host / jitted, "
+                      f"that arm's end-effector apart by m / rad): "
+                      + "; ".join(f"{d:.3f} {name} {h}/{v} {dp:.1e} m {dr:.1e} rad" for d, name, h, v, dp, dr in big))
     n = max(total["planned"], 1)
     print(f"all: {total['planned']} planned, {total['ok']} ok ({total['ok'] / n:.1%}); out of reach "
           f"{total['out_of_reach']}, IK failed {total['ik_failed']}, collision {total['collision']}")
