@@ -3,10 +3,11 @@
 # the paper-setting critics, 9e5 steps at batch 32, with their wall time and calibration), as one
 # script for the device machine, which has Python 3.12 + CUDA JAX but not our other packages.
 #
-# Prepare here (ignored folders; carry limit 64 MiB, so the two parts go in two calls):
+# Prepare here (ignored folders; carry limit 64 MiB, so the two parts go in two calls; mujoco and
+# mujoco-mjx at the versions this machine's venv resolves, 4.2.0 since 2026-12-20):
 #   python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12 \
 #     --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 --platform any -d .wheels-gpu \
-#     mujoco==4.0.1 mujoco-core==4.0.1 mujoco-mjx pyopengl glfw trimesh etils absl-py flax optax chex \
+#     mujoco==4.2.0 mujoco-core==4.2.0 mujoco-mjx==4.2.0 pyopengl glfw trimesh etils absl-py flax optax chex \
 #     treescope typing_extensions msgpack tqdm pillow tyro docstring-parser typeguard shtab pyyaml
 #   git archive 5d3fe52 > .wheels-gpu/old.tar; git archive HEAD > .wheels-gpu/new.tar
 #   (part "critics" also needs orbax-checkpoint and its dependencies in .wheels-gpu, and the
