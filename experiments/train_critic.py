@@ -82,7 +82,7 @@ class TrainCriticConfig:
     llm: Optional[str] = arg(None, help=f"the LLM policy's backend: {SPEC_HELP} (needed when the LLM part has a share)")
     base_url: Optional[str] = None       # the LLM's OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1
     llm_episodes: Optional[int] = arg(None, lo=1, hi=1_000_000, help="LLM-policy episodes; default: the paper's trajectory count for the task")
-    arms: bool = False                  # the tabletop task with its robot arms (docs/arms.md): every collected joint action is planned by the arms, a failed motion leaves the state as it was; the critic then scores only tasks with arms (evaluate --arms true)
+    arms: bool = False                  # the tabletop task with its robot arms (docs/arms.md): every collected joint action is planned by the arms, a failed motion leaves the state as it was; the critic then scores only tasks with arms (evaluate --arms true). Slow: the host planner steps one environment at a time, for the data and the sign check's rollouts (pass small --agreement-states / --agreement-rollouts; its rate: docs/arms.md)
     # The defaults of CollectConfig, TrainConfig and ModelConfig, written out: their modules import jax
     # (tests/test_cli.py checks that they are equal).
     eps: float = arg(0.2, lo=0.0, hi=1.0, help="eps-expert: the chance that an agent acts at random instead")
