@@ -46,13 +46,27 @@ class Config:
     out: str = "outputs/arm-critic"         # OUT/critic-{plain,arms}, OUT/eval-{plain,arms}
 
 
+def data_motions(path: Path) -> tuple[int, int, int]:
+    """In an LLM-policy data file: (executed steps, proposals fed back as a failed motion, steps
+    executed unaccepted). The LLM policy re-plans on feedback, so a failed motion reaches the data
+    only where the re-plans ran out."""
+    import arm_methods
+    from experiments import evaluate
+    steps = failed = unaccepted = 0
+    for e in evaluate.load_episodes(path):
+        steps += len(e["steps"])
+        failed += sum(sum(arm_methods.MOTION_FAILED in fb for fb in s.get("feedback") or []) for s in e["steps"])
+        unaccepted += sum(not s.get("accepted", True) for s in e["steps"])
+    return steps, failed, unaccepted
+
+
 def main(argv=None) -> int:
     cfg = parse(Config, argv, description=__doc__.split("\n")[0])
     sys.path.insert(0, str(Path(__file__).parent))
     import arm_methods
     from experiments import calibrate, evaluate, train_critic
 
-    out, walls, results, meta, episodes = Path(cfg.out), {}, {}, {}, []
+    out, walls, results, meta, episodes, data_motion = Path(cfg.out), {}, {}, {}, [], {}
     suffix = f"-seed{cfg.seed}" if cfg.seed else ""
     for kind in cfg.kinds:
         critic = out / f"critic-{kind}{suffix}"
@@ -68,6 +82,7 @@ def main(argv=None) -> int:
         m = json.loads((critic / "metrics.json").read_text())
         c = json.loads((critic / "critic.json").read_text())
         meta[kind] = dict(sign=m.get("sign_agreement"), alpha=c["calibration"]["alpha"])
+        data_motion[kind] = data_motions(critic / train_critic.LLM_EPISODES)
     for kind in cfg.kinds:
         folder = out / f"eval-{kind}{suffix}"
         t0 = time.perf_counter()
@@ -86,6 +101,9 @@ def main(argv=None) -> int:
           + "; ".join(f"critic {'without' if k == 'plain' else 'with'} the arms: sign agreement {v['sign']}, "
                       f"calibrated alpha {v['alpha']:+.3f}" for k, v in meta.items())
           + "; wall s: " + ", ".join(f"{k} {v:.0f}" for k, v in walls.items()) + "\n")
+    for kind, (steps, failed, executed) in data_motion.items():
+        print(f"critic {kind}'s data: {steps} executed steps; {failed} proposals fed back as failing motions "
+              f"and re-planned; {executed} steps executed without acceptance (the re-plans ran out)")
     print("| method | critic | SR | ES | NQ | other feedback | arm feedback: out of reach / IK / collision |")
     print("|---|---|---|---|---|---|---|")
     for m in cfg.methods:
