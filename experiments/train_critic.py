@@ -426,6 +426,8 @@ def _prepare(cfg: TrainCriticConfig, mode: str):
         try:
             if data is None:
                 data = _collect(cfg, env, out, coll, episodes, shares, llm, n_llm)
+                if cfg.arms:
+                    data.meta["arms"] = True    # dataset.npz says so: --data refuses it for a run without arms
                 if main_process:
                     data.save(data_file)
                 data.validate(*_vocabulary(env)).check_split(cfg.held_out)
@@ -456,14 +458,6 @@ def _rollout_behavior(behavior: str, shares: dict | None) -> str:
 def _collect(cfg: TrainCriticConfig, env, out: Path, coll: CollectConfig, episodes: int, shares: dict | None,
              llm, n_llm: int | None) -> Dataset:
     """The rollout behaviour's data, or the LLM policy's and the expert's mixed by `shares`."""
-    data = _collect_parts(cfg, env, out, coll, episodes, shares, llm, n_llm)
-    if cfg.arms:
-        data.meta["arms"] = True        # dataset.npz says so: --data refuses it for a run without arms
-    return data
-
-
-def _collect_parts(cfg: TrainCriticConfig, env, out: Path, coll: CollectConfig, episodes: int, shares: dict | None,
-                   llm, n_llm: int | None) -> Dataset:
     from readjax.critic.collect import collect
     if shares is None:
         return collect(env, jax.random.key(cfg.seed), episodes, coll, task=cfg.task, progress=cfg.progress)
