@@ -511,7 +511,7 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, co
            behavior: str, t0: float) -> dict:
     """Train, save the critic, check its advantage signs, write metrics."""
     from readjax.critic.model import ModelConfig
-    from readjax.critic.train import TrainConfig, fit
+    from readjax.critic.train import TrainConfig, fit, train_fit
     rate = data.meta.get("success_rate", data.meta.get("llm_policy", {}).get("success_rate"))
     print(f"dataset: {len(data)} steps from {data.meta.get('episodes')} episodes ({behavior}, success rate "
           f"{'n/a' if rate is None else f'{rate:.2f}'})")
@@ -532,7 +532,7 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, co
     if sharding.is_main():
         save_json(out / "metrics.json", metrics)
     if run:
-        wandb_log.finish_critic(run, out, data, params, table, metrics, rate, cfg.held_out, cfg.seed)
+        wandb_log.finish_critic(run, out, data, train_fit(params, data, table, cfg.held_out, cfg.seed), metrics, rate)
     print(f"held-out R^2 per head (V ... joint Q): {[round(r, 3) for r in metrics['r2']]}")
     print(f"advantage-sign agreement with Monte-Carlo: {metrics['sign_agreement']} "
           f"({metrics['pairs_with_sign']} of {metrics['pairs']} pairs have a sign)")
@@ -605,8 +605,9 @@ def _train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, r
     if run:
         run.summary.update({f"seeds/{k}_mean": v["mean"] for k, v in summary.items()
                             if isinstance(v, dict) and isinstance(v.get("mean"), float)})
-        wandb_log.finish_critic(run, seeds_lib.seed_dir(out, 0), data, params[0], table, metrics[0], rate,
-                                cfg.held_out, values[0])
+        from readjax.critic.train import train_fit
+        wandb_log.finish_critic(run, seeds_lib.seed_dir(out, 0), data,
+                                train_fit(params[0], data, table, cfg.held_out, values[0]), metrics[0], rate)
     sa = summary.get("sign_agreement")
     print(f"over {cfg.seeds} seeds: joint-head R^2 {summary['r2']['mean'][-1]:.3f} +- {summary['r2']['std'][-1]:.3f}"
           + (f", sign agreement {sa['mean']:.3f} +- {sa['std']:.3f} (min {sa['min']:.3f})" if sa else ""))

@@ -30,7 +30,6 @@ EPISODE_COLUMNS = ("task", "method", "seed", "llm", "simulated", "disturb_at", "
 RESULT_KEYS = ("sr", "sr_se", "es", "es_se", "nq", "nq_se", "prompt_tokens", "completion_tokens", "failed_queries",
                "seeds", "incomplete")
 CHARTS = (("sr", "SR"), ("es", "ES"), ("nq", "NQ"))
-TRAIN_SAMPLE = 1 << 16     # training rows the per-head train MSE / R^2 are measured on (a cost bound)
 WandbMode = Literal["offline", "online", "disabled"]
 WANDB_MODES = typing.get_args(WandbMode)
 
@@ -129,17 +128,15 @@ def train_chunk(step: int, loss: list[float], head_loss: np.ndarray, heldout: li
     return row
 
 
-def finish_critic(run, out: Path, data, params, table, metrics: dict, success_rate: float | None,
-                  held_out: float, seed: int) -> None:
+def finish_critic(run, out: Path, data, train: dict, metrics: dict, success_rate: float | None) -> None:
     """The critic's dashboard, then the run's end: dataset stats and return histograms, each head's
     train and held-out MSE / R^2 (a table, a bar chart, summary keys head/BITS/...), the
     advantage-sign agreement, and the critic folder as an artifact of type "critic".
 
     The curves of each chunk are `train_chunk`'s; the final per-head values here are the held-out
-    split's (metrics.json's mse / r2) and those measured once on at most TRAIN_SAMPLE rows of the
-    training split."""
+    split's (metrics.json's mse / r2) and `train`'s, the per-head "mse" and "r2" on the training
+    split (`readjax.critic.train.train_fit`)."""
     import wandb
-    train = _train_fit(data, params, table, held_out, seed)
     bits = [h.split()[-1] for h in metrics["heads"]]
     rows = [[b, train["mse"][i], train["r2"][i], metrics["mse"][i], metrics["r2"][i]] for i, b in enumerate(bits)]
     heads = wandb.Table(columns=["head", "train_mse", "train_r2", "heldout_mse", "heldout_r2"], data=rows)
@@ -172,18 +169,6 @@ def finish_critic(run, out: Path, data, params, table, metrics: dict, success_ra
     print(f"wandb: logged the critic as artifact {art.name} (type critic); once synced, evaluate it with "
           f"--critic wandb:{run.entity or 'ENTITY'}/{run.project}/{art.name}:latest (or :vN)")
     run.finish()
-
-
-def _train_fit(data, params, table, held_out: float, seed: int) -> dict:
-    """Per-head MSE / R^2 on (a sample of) the training split `fit` trained on."""
-    import jax.numpy as jnp
-    from readjax.critic import model, train
-    from readjax.critic.dataset import Dataset
-    train_set, _ = data.split(held_out, seed=seed)
-    idx = np.sort(np.random.default_rng(seed).permutation(len(train_set))[:TRAIN_SAMPLE])
-    sample = Dataset(*(getattr(train_set, f)[idx] for f in ("features", "actions", "reward", "done", "ret", "episode")),
-                     train_set.meta)
-    return train.evaluate(params, model.subset_masks(data.actions.shape[1]), jnp.asarray(table), sample)
 
 
 # ------------------------------------------------------------------ evaluate

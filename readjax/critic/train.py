@@ -242,6 +242,19 @@ def evaluate(params, masks, table, data: Dataset, chunk: int = 4096) -> dict[str
     return make_evaluate(masks, table, data, chunk)(params)
 
 
+TRAIN_SAMPLE = 1 << 16     # training rows `train_fit` measures on (a cost bound)
+
+
+def train_fit(params, data: Dataset, table, held_out: float, seed: int) -> dict[str, list[float]]:
+    """Per-head MSE and R^2 on (at most TRAIN_SAMPLE rows of) the training split that `fit` trained
+    on: `data.split(held_out, seed)`'s first part."""
+    train_set, _ = data.split(held_out, seed=seed)
+    idx = np.sort(np.random.default_rng(seed).permutation(len(train_set))[:TRAIN_SAMPLE])
+    sample = Dataset(*(getattr(train_set, f)[idx] for f in ("features", "actions", "reward", "done", "ret", "episode")),
+                     train_set.meta)
+    return evaluate(params, model.subset_masks(data.actions.shape[1]), jnp.asarray(table), sample)
+
+
 @jax.jit
 def all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
