@@ -31,17 +31,22 @@ first failure and restarts IK only when the seed fails). Rule failures and all-W
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from readjax.envs.rocobench import base
+from readjax.envs.rocobench import codes
 from readjax.envs.rocobench.arms import collision as C
 from readjax.envs.rocobench.arms import ik as IK
 from readjax.envs.rocobench.arms import motion as M
 from readjax.envs.rocobench.arms.verify import LEVEL
 from readjax.envs.rocobench.render import import_mujoco
+
+if TYPE_CHECKING:     # the annotations' task class (base imports this module)
+    from readjax.envs.rocobench import base
 
 import_mujoco()
 from mujoco import mjx  # noqa: E402
@@ -49,13 +54,13 @@ from mujoco import mjx  # noqa: E402
 N_SLOTS = 4                                  # an agent's plans: grasp, carry, DUMP's turn, rest
 N_WAY = M.N_INTERP + 4                       # lift, interpolated points, over the target, hover, target
 IDENTITY = jnp.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-CODES = jnp.array([base.OK, base.ARM_OUT_OF_REACH, base.ARM_IK_FAILED, base.ARM_COLLISION], jnp.int32)
+CODES = jnp.array([codes.OK, codes.ARM_OUT_OF_REACH, codes.ARM_IK_FAILED, codes.ARM_COLLISION], jnp.int32)
 
 
 @struct.dataclass
 class ArmMotion:
     """The outcome of planning one joint action (fixed shapes; batched under vmap)."""
-    codes: jax.Array        # (n_agents,) base.ARM_* per agent, 0 where the motion plans or nothing is planned
+    codes: jax.Array        # (n_agents,) codes.ARM_* per agent, 0 where the motion plans or nothing is planned
     code: jax.Array         # () motion.OK / OUT_OF_REACH / IK_FAILED / COLLISION
     agent: jax.Array        # () the failing agent of a reach (the first out of reach) / IK failure, else -1
     plan: jax.Array         # () the failing joint plan, else -1
@@ -251,7 +256,7 @@ class BatchedArmPlanner:
         ride = (is_agent[:, None] & ride_mask[None]) | (ride_mask[:, None] & is_agent[None])   # every arm, every plan
         out = []
         for i in range(n_ag):
-            acts = a[i] != base.WAIT
+            acts = a[i] != codes.WAIT
             mine = self.weld_agent == i
             grasps = mine & motion.grasp & ~state.eq & ~self.tool_weld
             grasped = acts & grasps.any()
@@ -272,9 +277,9 @@ class BatchedArmPlanner:
             ride_c = ride | (((jnp.arange(L) == n_ag + carrying) & (carrying >= 0))[:, None] & ride_mask[None])
             ride_c = ride_c | ride_c.T
             # 2. to the place point, carrying (along the table for a SWEEP)
-            turn = carry[i] == base.ARM_DUMP
+            turn = carry[i] == codes.ARM_DUMP
             placing = acts & (jnp.linalg.norm(place - start) > 1e-3)
-            lift = (jnp.linalg.norm(place[:2] - start[:2]) > LEVEL) & (carry[i] != base.ARM_SWEEP)
+            lift = (jnp.linalg.norm(place[:2] - start[:2]) > LEVEL) & (carry[i] != codes.ARM_SWEEP)
             slot_c = approach(start, place, quat0, down, M.HOVER, lift)
             allowed_c = _pair(L, n_ag + carrying, n_ag + put_on[i], (carrying >= 0) & (put_on[i] >= 0)) | ride_c
             start = jnp.where(placing, place, start)
@@ -433,7 +438,7 @@ class BatchedArmPlanner:
         sym = env.symbolic(state)
         rules = env.check(sym, a)
         motion = env.motion(sym, state, a)
-        planned = jnp.all(rules == base.OK) & jnp.any(a != base.WAIT)
+        planned = jnp.all(rules == codes.OK) & jnp.any(a != codes.WAIT)
         q0 = state.arm_q
         p, R = self.site_poses(q0)
         held, rel = self.holding(state, p, R)
@@ -463,7 +468,7 @@ class BatchedArmPlanner:
         in_pair = inv[:self.n] | ((held_f >= 0) & inv[self.n + jnp.maximum(held_f, 0)])
         hit = jnp.where(code == M.COLLISION, in_pair, jnp.where(out_of_reach, unreachable, jnp.arange(self.n) == agent))
         return ArmMotion(
-            codes=jnp.where(hit, CODES[code], base.OK).astype(jnp.int32), code=code.astype(jnp.int32),
+            codes=jnp.where(hit, CODES[code], codes.OK).astype(jnp.int32), code=code.astype(jnp.int32),
             agent=agent.astype(jnp.int32),
             plan=jnp.where(out_of_reach, r_plan, jnp.where(ik_failed, i_plan, jnp.where(collided, c_plan, -1))).astype(jnp.int32),
             xyz=jnp.where(out_of_reach, r_xyz, i_xyz), unreachable=unreachable & out_of_reach,

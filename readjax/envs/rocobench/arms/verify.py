@@ -8,7 +8,7 @@ prompting/feedback.py `give_feedback`) and is not all WAIT, it builds each actin
 from the points today's scripted motion sends the mocap end-effectors to (`env.motion`: the grasp
 point and the place point), plans the motion of all arms jointly from the configuration the last
 executed motion left (`RocoState.arm_q`) with `MotionPlanner.plan`, and turns a failure into
-per-agent violation codes (`base.ARM_*`) and RoCo's feedback lines. Per agent:
+per-agent violation codes (`codes.ARM_*`) and RoCo's feedback lines. Per agent:
 
 - a grasp (Sort's PICK ... PLACE, Sandwich's PICK): to the grasp point (RoCo's waypoints), grasp;
 - then to the place point holding it (Sort: over the panel, release; Sandwich's PICK: straight up
@@ -36,19 +36,23 @@ from __future__ import annotations
 import collections
 import threading
 import zlib
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from readjax.envs.base import MOTION_FAILED
-from readjax.envs.rocobench import base
+from readjax.envs.rocobench import codes
 from readjax.envs.rocobench.arms import collision as C
 from readjax.envs.rocobench.arms import ik as IK
 from readjax.envs.rocobench.arms import motion as M
 from readjax.envs.rocobench.arms import scene as arm_scene_mod
 
-CODES = {M.OUT_OF_REACH: base.ARM_OUT_OF_REACH, M.IK_FAILED: base.ARM_IK_FAILED, M.COLLISION: base.ARM_COLLISION}
+if TYPE_CHECKING:     # the annotations' task class (base imports this module)
+    from readjax.envs.rocobench import base
+
+CODES = {M.OUT_OF_REACH: codes.ARM_OUT_OF_REACH, M.IK_FAILED: codes.ARM_IK_FAILED, M.COLLISION: codes.ARM_COLLISION}
 LEVEL = 0.01         # m: a carry whose target lies within this of the start in xy goes straight (no lift)
 
 
@@ -132,7 +136,7 @@ class ArmVerifier:
         riding = self.riding(state)
         out = {}
         for i, agent in enumerate(self.env.agents):
-            if a[i] == base.WAIT:
+            if a[i] == codes.WAIT:
                 continue
             mine = self.weld_agent == i
             grasped = np.nonzero(mine & grasp & ~eq & ~self.tool_weld)[0]
@@ -149,9 +153,9 @@ class ArmVerifier:
                 plans.append(M.ArmPlan(way, grasp=carrying, allowed=((None, carrying),) + ride))
                 start, quat0 = pick[i], down
             ride += tuple((carrying, o) for o in riding if carrying)
-            dump = carry[i] == base.ARM_DUMP
+            dump = carry[i] == codes.ARM_DUMP
             if np.linalg.norm(place[i] - start) > 1e-3:
-                lift = np.linalg.norm(place[i, :2] - start[:2]) > LEVEL and carry[i] != base.ARM_SWEEP
+                lift = np.linalg.norm(place[i, :2] - start[:2]) > LEVEL and carry[i] != codes.ARM_SWEEP
                 target = sp.objects[put_on[i]] if put_on[i] >= 0 else None
                 allowed = ((carrying, target),) if carrying and target else ()
                 plans.append(M.ArmPlan(M.approach(start, place[i], quat0, down, lift=lift), holds=carrying,
@@ -181,7 +185,7 @@ class ArmVerifier:
                 return self._cache[key]
             v, motion, put_on, carry = jax.device_get(self._info(state, jnp.asarray(a)))
             res = None
-            if (np.asarray(v) == base.OK).all() and (a != base.WAIT).any():
+            if (np.asarray(v) == codes.OK).all() and (a != codes.WAIT).any():
                 hold = self.holding(state)
                 plans = self.plans(state, a, motion, np.asarray(put_on), np.asarray(carry), hold)
                 self.planner.rng = np.random.default_rng(zlib.crc32(key))
