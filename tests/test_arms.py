@@ -13,7 +13,7 @@ import readjax.envs
 from readjax.envs.rocobench import LEVELS, scene as base_scene
 from readjax.envs.rocobench.arms import ik as IK
 from readjax.envs.rocobench.arms import models, scene as arm_scene
-from readjax.envs.rocobench.render import import_mujoco
+from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
 mujoco = import_mujoco()
 from mujoco import mjx  # noqa: E402

@@ -43,8 +43,9 @@ from readjax.envs.rocobench.codes import (  # noqa: F401
     ALREADY_DONE, ARM_COLLISION, ARM_DUMP, ARM_IK_FAILED, ARM_LIFT, ARM_OUT_OF_REACH, ARM_SWEEP, CANNOT_DO,
     COLLISION, HANDS_FULL, MUST_WAIT, NOT_HOLDING, NOTHING_TO_DUMP, OCCUPIED, OK, TARGET_PANEL, TOOLS_NOT_AT_CUBE,
     TWO_PUTS, UNREACHABLE, VIOLATION_NAMES, WAIT)
+from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
-mujoco = rendering.import_mujoco()
+mujoco = import_mujoco()
 
 _ARMS_LOCK = threading.Lock()
 

@@ -7,10 +7,11 @@ or from OSMesa with ``MUJOCO_GL=osmesa``. Where neither works, `render` raises
 
 from __future__ import annotations
 
-import ctypes.util
 import os
 
 import numpy as np
+
+from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
 
 class RenderUnavailable(RuntimeError):
@@ -19,20 +20,6 @@ class RenderUnavailable(RuntimeError):
 
 _RENDERERS: dict = {}
 _ARM_MODELS: dict = {}        # id(ArmScene) -> (the scene, kept alive; its model for images)
-
-
-def import_mujoco():
-    """`import mujoco` with an offscreen OpenGL backend named first: EGL, else OSMesa, whichever is
-    installed, unless the user set MUJOCO_GL. MuJoCo reads MUJOCO_GL once, at its first import, so
-    the tabletop modules import it through here (with MUJOCO_GL=egl and no libEGL the import itself
-    would fail). Nothing else in readjax sets MUJOCO_GL."""
-    if "MUJOCO_GL" not in os.environ:
-        for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
-            if ctypes.util.find_library(lib):
-                os.environ["MUJOCO_GL"] = backend
-                break
-    import mujoco
-    return mujoco
 
 
 def render(env, state, width: int = 480, height: int = 360) -> np.ndarray:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from readjax.envs.rocobench.render import import_mujoco
+from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
 mujoco = import_mujoco()
 

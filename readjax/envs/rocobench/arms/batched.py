@@ -43,7 +43,7 @@ from readjax.envs.rocobench.arms import collision as C
 from readjax.envs.rocobench.arms import ik as IK
 from readjax.envs.rocobench.arms import motion as M
 from readjax.envs.rocobench.arms.verify import LEVEL
-from readjax.envs.rocobench.render import import_mujoco
+from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
 if TYPE_CHECKING:     # the annotations' task class (base imports this module)
     from readjax.envs.rocobench import base

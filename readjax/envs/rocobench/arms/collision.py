@@ -38,7 +38,7 @@ import numpy as np
 
 from readjax.envs.rocobench.arms import ik as IK
 from readjax.envs.rocobench.arms import scene as arm_scene_mod
-from readjax.envs.rocobench.render import import_mujoco
+from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
 mujoco = import_mujoco()
 from mujoco import mjx  # noqa: E402

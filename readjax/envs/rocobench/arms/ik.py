@@ -35,7 +35,7 @@ import numpy as np
 from flax import struct
 
 from readjax.envs.rocobench.arms import models
-from readjax.envs.rocobench.render import import_mujoco
+from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
 mujoco = import_mujoco()
 from mujoco import mjx  # noqa: E402

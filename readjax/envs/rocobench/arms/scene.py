@@ -41,7 +41,7 @@ import numpy as np
 
 from readjax.envs.rocobench import scene as base_scene
 from readjax.envs.rocobench.arms import models
-from readjax.envs.rocobench.render import import_mujoco
+from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
 mujoco = import_mujoco()
 

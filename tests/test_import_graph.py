@@ -1,0 +1,153 @@
+"""Import arrows point down, with no circles: every module under readjax/ and experiments/ is
+parsed with `ast`, every import it makes (those inside functions included, those under
+`if TYPE_CHECKING:` aside) is an arrow to the module it names, and the graph of those arrows must
+have no cycle.
+
+An arrow goes to the module an import names: `from readjax.envs import plan_text` to
+readjax.envs.plan_text (a module), `from readjax.envs.base import Task` to readjax.envs.base, and
+`import readjax.envs` to the package readjax.envs (its __init__). The parent packages that Python
+runs on the way are not arrows (a package's __init__ may import its own submodules, as a registry
+does). Imports by computed name (`importlib.import_module(f"...")`) are not seen.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("readjax", "experiments")
+
+
+def modules(root: Path = ROOT) -> dict[str, Path]:
+    """Every module of PACKAGES by its dotted name (a package by its own name, for its __init__)."""
+    found = {}
+    for package in PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            parts = path.relative_to(root).with_suffix("").parts
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            found[".".join(parts)] = path
+    return found
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or \
+        (isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def _imports(tree: ast.AST):
+    """The Import / ImportFrom nodes of `tree`, at any depth, but not the bodies of
+    `if TYPE_CHECKING:` (their `else:` counts)."""
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            yield node
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            stack.extend(node.orelse)
+            continue
+        stack.extend(ast.iter_child_nodes(node))
+
+
+def _resolve(name: str, known: dict[str, Path]) -> str | None:
+    """`name` if it is one of `known`, else its longest known prefix (an attribute of a module)."""
+    while name:
+        if name in known:
+            return name
+        name = name.rpartition(".")[0]
+    return None
+
+
+def import_graph(known: dict[str, Path] | None = None) -> dict[str, set[str]]:
+    """Each module's arrows to the modules of PACKAGES it imports."""
+    known = modules() if known is None else known
+    graph = {}
+    for name, path in known.items():
+        is_package = path.name == "__init__.py"
+        arrows = set()
+        for node in _imports(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            else:
+                base = node.module or ""
+                if node.level:
+                    anchor = name.split(".") if is_package else name.split(".")[:-1]
+                    anchor = anchor[:len(anchor) - (node.level - 1)]
+                    base = ".".join(anchor + ([base] if base else []))
+                targets = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in known else base
+                           for alias in node.names]
+            for target in targets:
+                resolved = _resolve(target, known)
+                if resolved is not None and resolved != name:
+                    arrows.add(resolved)
+        graph[name] = arrows
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each as one cycle
+    through it, sorted: empty when the imports have no circle."""
+    index, low, on_stack, stack, components = {}, {}, set(), [], []
+
+    def visit(v: str) -> None:          # recursion depth is bounded by the module count
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                components.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(_cycle_through(graph, set(c)) for c in components)
+
+
+def _cycle_through(graph: dict[str, set[str]], component: set[str]) -> list[str]:
+    """One cycle inside `component`, from its first module back to it (breadth-first, shortest)."""
+    start = min(component)
+    parent, frontier = {start: None}, [start]
+    while frontier:
+        following = []
+        for v in frontier:
+            for w in sorted(graph[v] & component):
+                if w == start:
+                    path = [v]
+                    while parent[path[-1]] is not None:
+                        path.append(parent[path[-1]])
+                    return [*reversed(path), start]
+                if w not in parent:
+                    parent[w] = v
+                    following.append(w)
+        frontier = following
+    raise AssertionError(f"no cycle in the component {sorted(component)}")
+
+
+def test_graph_sees_function_level_imports():
+    graph = import_graph()
+    assert len(graph) > 50
+    assert "readjax.envs.overcooked.env" in graph["readjax.envs"]     # imported inside _make_overcooked
+
+
+def test_cycles_are_found():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": {"e"}}
+    assert cycles(graph) == [["a", "b", "c", "a"]]
+
+
+def test_no_import_circles():
+    found = cycles(import_graph())
+    assert not found, "import circles:\n" + "\n".join(" -> ".join(c) for c in found)
