@@ -22,7 +22,7 @@ small integer codes (see ``EMPTY`` .. ``soup_code`` in core.py); a held soup is 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -159,9 +159,10 @@ class Overcooked:
     def _transition(self, state: OvercookedState, a: jax.Array):
         """The transition, written for XLA: masked sums instead of gathers, `where` chains
         instead of `select`, and counts updated arithmetically between the agents, so the
-        whole step compiles to a handful of fused loops (this is what makes batch 1 fast)."""
+        whole step compiles to a handful of fused loops (this is what makes batch 1 fast).
+
+        Returns (state, sparse reward, shaped reward, violation code), each per agent."""
         p = self.params
-        cells, terrain = self._cells, self._terrain
         objects, ticks, held = state.objects, state.cook_tick, state.held
         cap, cook_time = p.onions_per_soup, p.cook_time
 
@@ -175,66 +176,53 @@ class Overcooked:
         sparse, shaped, violation, new_held = [], [], [], []
         for i in range(self.n_agents):
             act, h = a[i], held[i]
-            facing = state.pos[i] + _direction_delta(state.dir[i], self.layout.width)
-            at = cells == facing
-            # One masked sum reads terrain, object and cook tick of the faced cell.
-            packed = _pick(terrain + (objects << 3) + ((ticks + 1) << 8), at)
-            t, o, tick = packed & 7, (packed >> 3) & 31, (packed >> 8) - 1
-            interact = act == INTERACT
-            empty_handed = h == EMPTY
-            o_soup = is_soup(o)
-            o_ready = o_soup & (tick >= cook_time)
-            o_idle = o_soup & (tick < 0)
-            o_full = o_soup & (~o_idle | (soup_onions(o) + soup_tomatoes(o) >= cap))
-            h_ingredient = (h == ONION) | (h == TOMATO)
-
-            at_counter, at_pot, at_serving = t == layouts.COUNTER, t == layouts.POT, t == layouts.SERVING
-            at_dispenser = ((t == layouts.ONION_DISPENSER) | (t == layouts.TOMATO_DISPENSER)
-                            | (t == layouts.DISH_DISPENSER))
-            drop = interact & at_counter & ~empty_handed & (o == EMPTY)
-            pickup = interact & at_counter & empty_handed & (o != EMPTY)
-            take = interact & at_dispenser & empty_handed
-            take_dish = take & (t == layouts.DISH_DISPENSER)
-            start_cook = interact & at_pot & empty_handed & o_idle
-            take_soup = interact & at_pot & (h == DISH) & o_ready
-            add = interact & at_pot & h_ingredient & ~o_full
-            serve = interact & at_serving & is_soup(h)
-
-            if self.n_agents == 2 and p.shaped_reward:
-                others_dish = sum((held[j] == DISH) if j > i else (new_held[j] == DISH)
-                                  for j in range(self.n_agents) if j != i)
-                useful_dish = (dishes_on_counters == 0) & (others_dish < n_dish_worthy)
-            else:
-                useful_dish = False
-            shaped.append(jnp.where(add, PLACEMENT_IN_POT_REW, 0.0)
-                          + jnp.where(take_soup, SOUP_PICKUP_REWARD, 0.0)
-                          + jnp.where(take_dish & useful_dish, DISH_PICKUP_REWARD, 0.0))
-            sparse.append(jnp.where(serve & (h == self._order), DELIVERY_REWARD, 0.0))
-
-            dispensed = jnp.where(t == layouts.ONION_DISPENSER, ONION,
-                                  jnp.where(t == layouts.TOMATO_DISPENSER, TOMATO, DISH))
-            added = jnp.where(o_soup, o, SOUP_BASE) + jnp.where(h == ONION, 1, 4)
-            h_new = jnp.where(drop | add | serve, EMPTY,
-                              jnp.where(pickup | take_soup, o, jnp.where(take, dispensed, h)))
-            o_new = jnp.where(drop, h, jnp.where(pickup | take_soup, EMPTY, jnp.where(add, added, o)))
-            tick_new = jnp.where(start_cook, 0, jnp.where(take_soup, -1, tick))
+            at, t, o, tick = self._faced(state.pos[i], state.dir[i], objects, ticks)
+            does = _interactions(act, h, t, o, tick, p)
+            useful_dish = self._useful_dish(i, held, new_held, dishes_on_counters, n_dish_worthy)
+            shaped.append(jnp.where(does.add, PLACEMENT_IN_POT_REW, 0.0)
+                          + jnp.where(does.take_soup, SOUP_PICKUP_REWARD, 0.0)
+                          + jnp.where(does.take_dish & useful_dish, DISH_PICKUP_REWARD, 0.0))
+            sparse.append(jnp.where(does.serve & (h == self._order), DELIVERY_REWARD, 0.0))
+            h_new, o_new, tick_new = _interact_outcome(does, h, t, o, tick)
             objects = jnp.where(at, o_new, objects)
             ticks = jnp.where(at, tick_new, ticks)
-            dishes_on_counters = dishes_on_counters + (drop & (h == DISH)) - (pickup & (o == DISH))
+            dishes_on_counters = dishes_on_counters + (does.drop & (h == DISH)) - (does.pickup & (o == DISH))
             new_held.append(h_new)
+            violation.append(_interact_violation(does, t, h))
 
-            # What failed, for verify (interacts only; moves are checked below).
-            did = drop | pickup | take | start_cook | take_soup | add | serve
-            v = jnp.where(at_pot & h_ingredient, POT_FULL,
-                          jnp.where(at_pot & (h == DISH), SOUP_NOT_READY, WRONG_ITEM))
-            v = jnp.where(at_pot & empty_handed, NOTHING_TO_COOK, v)
-            v = jnp.where(at_serving & empty_handed, NOTHING_TO_SERVE, v)
-            v = jnp.where(at_dispenser, HANDS_FULL, v)
-            v = jnp.where(at_counter, jnp.where(empty_handed, NOTHING_THERE, COUNTER_OCCUPIED), v)
-            v = jnp.where(t == layouts.FLOOR, NOTHING_THERE, v)
-            violation.append(jnp.where(~interact | did, OK, v))
+        pos, new_dir, violation = self._moves(state, a, violation)
 
-        # Moves.
+        # Cooking.
+        cook = (ticks >= 0) & (ticks < cook_time)
+        ticks = jnp.where(cook, ticks + 1, ticks)
+        new = OvercookedState(pos=pos.astype(jnp.int32), dir=new_dir.astype(jnp.int32),
+                              held=jnp.stack(new_held).astype(jnp.int32), objects=objects.astype(jnp.int32),
+                              cook_tick=ticks.astype(jnp.int32), time=state.time + 1)
+        return new, jnp.stack(sparse), jnp.stack(shaped), violation.astype(jnp.int32)
+
+    def _faced(self, pos, dir_, objects, ticks):
+        """The cell an agent faces (a one-hot mask) and its terrain, object and cook tick, read with
+        one masked sum."""
+        facing = pos + _direction_delta(dir_, self.layout.width)
+        at = self._cells == facing
+        packed = _pick(self._terrain + (objects << 3) + ((ticks + 1) << 8), at)
+        return at, packed & 7, (packed >> 3) & 31, (packed >> 8) - 1
+
+    def _useful_dish(self, i, held, new_held, dishes_on_counters, n_dish_worthy):
+        """Whether agent `i` taking a dish now earns the shaped reward (overcooked_ai's rule, two
+        agents only): no dish on a counter, and fewer dishes held than pots worth one (the agents
+        before `i` count with what they hold after their interact)."""
+        if self.n_agents == 2 and self.params.shaped_reward:
+            others_dish = sum((held[j] == DISH) if j > i else (new_held[j] == DISH)
+                              for j in range(self.n_agents) if j != i)
+            return (dishes_on_counters == 0) & (others_dish < n_dish_worthy)
+        return False
+
+    def _moves(self, state: OvercookedState, a: jax.Array, violation: list):
+        """Moves: a move into a non-floor cell only turns the agent; two agents that would end on
+        one cell or swap cells both stay. Returns (pos, dir, violation): the interacts' per-agent
+        `violation` with the moves' BLOCKED and COLLISION over it."""
+        cells, terrain = self._cells, self._terrain
         moving = a < 4
         new_dir = jnp.where(moving, a, state.dir)
         target = state.pos + _direction_delta(a, self.layout.width)
@@ -250,14 +238,7 @@ class Overcooked:
         # it does nothing only when the agent already faces that way.
         violation = jnp.where(moving & ~target_floor & (state.dir == a), BLOCKED, violation)
         violation = jnp.where(moving & target_floor & collide, COLLISION, violation)
-
-        # Cooking.
-        cook = (ticks >= 0) & (ticks < cook_time)
-        ticks = jnp.where(cook, ticks + 1, ticks)
-        new = OvercookedState(pos=pos.astype(jnp.int32), dir=new_dir.astype(jnp.int32),
-                              held=jnp.stack(new_held).astype(jnp.int32), objects=objects.astype(jnp.int32),
-                              cook_tick=ticks.astype(jnp.int32), time=state.time + 1)
-        return new, jnp.stack(sparse), jnp.stack(shaped), violation.astype(jnp.int32)
+        return pos, new_dir, violation
 
     # ------------------------------------------------------------------ host-side helpers
     def expert(self, state: OvercookedState) -> jax.Array:
@@ -285,6 +266,79 @@ def _direction_delta(direction, width):
 def _pick(values, mask):
     """values[index] written as a masked sum over a one-hot mask (fast for small grids)."""
     return jnp.where(mask, values, 0).sum(-1)
+
+
+class _Interactions(NamedTuple):
+    """What one agent's interact does, from what it holds and what it faces (each a bool)."""
+    interact: jax.Array
+    empty_handed: jax.Array
+    o_soup: jax.Array
+    h_ingredient: jax.Array
+    at_counter: jax.Array
+    at_pot: jax.Array
+    at_serving: jax.Array
+    at_dispenser: jax.Array
+    drop: jax.Array
+    pickup: jax.Array
+    take: jax.Array
+    take_dish: jax.Array
+    start_cook: jax.Array
+    take_soup: jax.Array
+    add: jax.Array
+    serve: jax.Array
+
+
+def _interactions(act, h, t, o, tick, p: OvercookedParams) -> _Interactions:
+    """Which interact action `act` is, holding `h` and facing terrain `t` with object `o` (cook
+    tick `tick`): at most one of drop .. serve holds."""
+    interact = act == INTERACT
+    empty_handed = h == EMPTY
+    o_soup = is_soup(o)
+    o_ready = o_soup & (tick >= p.cook_time)
+    o_idle = o_soup & (tick < 0)
+    o_full = o_soup & (~o_idle | (soup_onions(o) + soup_tomatoes(o) >= p.onions_per_soup))
+    h_ingredient = (h == ONION) | (h == TOMATO)
+
+    at_counter, at_pot, at_serving = t == layouts.COUNTER, t == layouts.POT, t == layouts.SERVING
+    at_dispenser = ((t == layouts.ONION_DISPENSER) | (t == layouts.TOMATO_DISPENSER)
+                    | (t == layouts.DISH_DISPENSER))
+    drop = interact & at_counter & ~empty_handed & (o == EMPTY)
+    pickup = interact & at_counter & empty_handed & (o != EMPTY)
+    take = interact & at_dispenser & empty_handed
+    take_dish = take & (t == layouts.DISH_DISPENSER)
+    start_cook = interact & at_pot & empty_handed & o_idle
+    take_soup = interact & at_pot & (h == DISH) & o_ready
+    add = interact & at_pot & h_ingredient & ~o_full
+    serve = interact & at_serving & is_soup(h)
+    return _Interactions(interact, empty_handed, o_soup, h_ingredient, at_counter, at_pot, at_serving, at_dispenser,
+                         drop, pickup, take, take_dish, start_cook, take_soup, add, serve)
+
+
+def _interact_outcome(does: _Interactions, h, t, o, tick):
+    """(held, faced object, faced cook tick) after the interact."""
+    dispensed = jnp.where(t == layouts.ONION_DISPENSER, ONION,
+                          jnp.where(t == layouts.TOMATO_DISPENSER, TOMATO, DISH))
+    added = jnp.where(does.o_soup, o, SOUP_BASE) + jnp.where(h == ONION, 1, 4)
+    h_new = jnp.where(does.drop | does.add | does.serve, EMPTY,
+                      jnp.where(does.pickup | does.take_soup, o, jnp.where(does.take, dispensed, h)))
+    o_new = jnp.where(does.drop, h, jnp.where(does.pickup | does.take_soup, EMPTY, jnp.where(does.add, added, o)))
+    tick_new = jnp.where(does.start_cook, 0, jnp.where(does.take_soup, -1, tick))
+    return h_new, o_new, tick_new
+
+
+def _interact_violation(does: _Interactions, t, h):
+    """Why an interact failed, for verify (OK for a move or an interact that did something;
+    moves are checked in `_moves`)."""
+    did = does.drop | does.pickup | does.take | does.start_cook | does.take_soup | does.add | does.serve
+    at_pot, empty_handed = does.at_pot, does.empty_handed
+    v = jnp.where(at_pot & does.h_ingredient, POT_FULL,
+                  jnp.where(at_pot & (h == DISH), SOUP_NOT_READY, WRONG_ITEM))
+    v = jnp.where(at_pot & empty_handed, NOTHING_TO_COOK, v)
+    v = jnp.where(does.at_serving & empty_handed, NOTHING_TO_SERVE, v)
+    v = jnp.where(does.at_dispenser, HANDS_FULL, v)
+    v = jnp.where(does.at_counter, jnp.where(empty_handed, NOTHING_THERE, COUNTER_OCCUPIED), v)
+    v = jnp.where(t == layouts.FLOOR, NOTHING_THERE, v)
+    return jnp.where(~does.interact | did, OK, v)
 
 
 def _item_one_hot(code):
