@@ -370,16 +370,32 @@ class MotionPlanner:
     def plan(self, q_start, obj_qpos, plans: dict, holding: C.Holding | None = None) -> PlanResult:
         """Plan `plans` ({agent: [ArmPlan, ...]}; agents left out wait) from the arm configuration
         `q_start` (nq_arms,) with the objects at `obj_qpos` (7 * n_objects,). `holding`: what is
-        held at the start (default nothing)."""
+        held at the start (default nothing). In RoCo's order: 1. reach, 2. IK, 3. collisions; the
+        first stage that fails gives the result."""
         t0 = time.perf_counter()
-        sp = self.space
         n_ag = len(self.agents)
         q_start = np.asarray(q_start, float)
         obj_qpos = np.asarray(obj_qpos, float).copy()
         holding = holding or C.Holding.none(n_ag)
         n_plans = max([len(v) for v in plans.values()] + [0])
         res = PlanResult(OK)
-        # 1. reach, every waypoint of every plan
+        if not self._check_reach(plans, n_plans, res):
+            res.timings["total_s"] = time.perf_counter() - t0
+            return res
+        t1 = time.perf_counter()
+        stages = self._solve_stages(q_start, obj_qpos, plans, n_plans, holding, res)
+        if stages is None:
+            res.timings.update(ik_s=time.perf_counter() - t1, total_s=time.perf_counter() - t0)
+            return res
+        res.timings["ik_s"] = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        self._check_path(q_start, plans, stages, res)
+        res.timings.update(collision_s=time.perf_counter() - t2, total_s=time.perf_counter() - t0)
+        return res
+
+    def _check_reach(self, plans: dict, n_plans: int, res: PlanResult) -> bool:
+        """Stage 1: every waypoint of every plan within its arm's reach. False when one is not: `res`
+        then names every agent out of reach in the first plan with one (its first point out of reach)."""
         for k in range(n_plans):
             for i, agent in enumerate(self.agents):
                 ap = plans.get(agent, [])
@@ -390,13 +406,16 @@ class MotionPlanner:
                         res.unreachable += ((agent, np.asarray(bad[0])),)
             if res.unreachable:                                       # every agent out of reach in plan k
                 (res.agent, res.xyz), res.code, res.plan_index = res.unreachable[0], OUT_OF_REACH, k
-                res.timings["total_s"] = time.perf_counter() - t0
-                return res
-        # 2. IK, per agent, per waypoint, seeded by the previous solution; what is held, where the
-        # objects are and the allowed pairs during each plan (grasps and releases at its end), for
-        # the IK's collision retries and stage 3
-        t1 = time.perf_counter()
-        stages = []      # per plan: (W + 1, nq) waypoint configurations, objects, holding, allowed, events, released
+                return False
+        return True
+
+    def _solve_stages(self, q_start, obj_qpos, plans: dict, n_plans: int, holding: C.Holding, res: PlanResult):
+        """Stage 2: IK, per agent, per waypoint, seeded by the previous solution; what is held, where
+        the objects are and the allowed pairs during each plan (grasps and releases at its end), for
+        the IK's collision retries and stage 3. Per plan (Qk: (W + 1, nq) waypoint configurations,
+        objects, holding, allowed pairs, events, released objects' poses); None when IK fails (`res`
+        says where)."""
+        stages = []
         q = q_start.copy()
         hold = C.Holding(holding.held.copy(), holding.rel.copy())
         for k in range(n_plans):
@@ -406,57 +425,41 @@ class MotionPlanner:
             allowed = self._allowed(plans, k, hold)
             for i, agent in enumerate(self.agents):
                 ap = plans.get(agent, [])
-                if k >= len(ap):
-                    continue
-                s = sp.arm_slices[i]
-                qi = q[s].copy()
-                for w, (p, quat) in enumerate(ap[k].poses):
-                    def collides(qc, row=Qk[w + 1]):
-                        res.ik_checked += 1
-                        return self._collides(row, s, qc, obj_k, hold_k, allowed)
-                    r = self._solve(i, qi, p, quat, collides)
-                    if not r.success:
-                        res.code, res.agent, res.xyz, res.plan_index = IK_FAILED, agent, np.asarray(p), k
-                        res.timings.update(ik_s=time.perf_counter() - t1, total_s=time.perf_counter() - t0)
-                        return res
-                    qi = np.asarray(r.q, float)
-                    Qk[w + 1, s] = qi
-                Qk[len(ap[k].poses) + 1:, s] = qi        # done early: stay
+                if k < len(ap) and not self._solve_agent(i, ap[k], k, q, Qk, obj_k, hold_k, allowed, res):
+                    return None
             events, final = self._grasp_release(plans, k, Qk[-1], obj_qpos, hold)
             stages.append((Qk, obj_k, hold_k, allowed, events, final))
             q = Qk[-1].copy()
-        res.timings["ik_s"] = time.perf_counter() - t1
-        # 3. collisions along the joint path, plan by plan
-        t2 = time.perf_counter()
+        return stages
+
+    def _solve_agent(self, i: int, arm_plan: ArmPlan, k: int, q, Qk, obj_k, hold_k, allowed, res: PlanResult) -> bool:
+        """Agent i's IK at each waypoint of its joint plan k, from its part of `q`, into its columns of
+        `Qk` (done early, it stays at its last). False when one has no solution (`res` says which)."""
+        s = self.space.arm_slices[i]
+        qi = q[s].copy()
+        for w, (p, quat) in enumerate(arm_plan.poses):
+            def collides(qc, row=Qk[w + 1]):
+                res.ik_checked += 1
+                return self._collides(row, s, qc, obj_k, hold_k, allowed)
+            r = self._solve(i, qi, p, quat, collides)
+            if not r.success:
+                res.code, res.agent, res.xyz, res.plan_index = IK_FAILED, self.agents[i], np.asarray(p), k
+                return False
+            qi = np.asarray(r.q, float)
+            Qk[w + 1, s] = qi
+        Qk[len(arm_plan.poses) + 1:, s] = qi        # done early: stay
+        return True
+
+    def _check_path(self, q_start, plans: dict, stages: list, res: PlanResult) -> None:
+        """Stage 3: collisions along the joint path, plan by plan. Fills `res` (the dense path, each
+        plan's waypoints, events, releases and holding, the objects' final poses), or stops at the
+        first segment that collides with no via-configuration to free it (`res` says which)."""
         path, path_plan = [q_start[None]], [np.array([-1])]
         for k, (Qk, obj_k, hold, allowed, events, final) in enumerate(stages):
-            moving = [not np.allclose(Qk[0, s], Qk[-1, s]) or np.ptp(Qk[:, s], 0).max() > 1e-9
-                      for s in sp.arm_slices]
             res.holdings.append(hold)
-            rows = []
-            for w in range(len(Qk) - 1):
-                qa, qb = Qk[w], Qk[w + 1]
-                if np.allclose(qa, qb):
-                    continue
-                M, n = self.check_segment(qa, qb, obj_k, hold, allowed)
-                res.checked += n
-                if M.any():
-                    via, n = self.via_search(qa, qb, obj_k, hold, allowed, moving)
-                    res.checked += n
-                    if via is None:
-                        res.code, res.pairs, res.plan_index = COLLISION, tuple(sp.pair_names(M)), k
-                        for qc in self.segment(qa, qb, obj_k, hold, allowed):
-                            found = self.host.contacts(qc, obj_k, hold, allowed)
-                            if found:
-                                res.collision_q, res.contacts = qc, found
-                                break
-                        res.timings.update(collision_s=time.perf_counter() - t2, total_s=time.perf_counter() - t0)
-                        return res
-                    res.vias += 1
-                    u = np.linspace(1.0 / self.samples, 1.0, self.samples)[:, None]
-                    rows += [qa + (via - qa) * u, via + (qb - via) * u]
-                else:
-                    rows.append(self.segment(qa, qb, obj_k, hold, allowed))
+            rows = self._plan_rows(k, Qk, obj_k, hold, allowed, res)
+            if rows is None:
+                return
             if rows:
                 rows = np.concatenate(rows)
                 path.append(rows)
@@ -467,8 +470,43 @@ class MotionPlanner:
             res.releases.append(tuple(a for a in self.agents if k < len(plans.get(a, [])) and plans[a][k].release))
         res.path = np.concatenate(path)
         res.path_plan = np.concatenate(path_plan)
-        res.timings.update(collision_s=time.perf_counter() - t2, total_s=time.perf_counter() - t0)
-        return res
+
+    def _plan_rows(self, k: int, Qk, obj_k, hold, allowed, res: PlanResult):
+        """The dense path of joint plan k, segment by segment (through a via-configuration where the
+        straight segment collides), as a list of (S, nq) blocks; None when a segment collides and
+        no via frees it (the collision recorded in `res`)."""
+        sp = self.space
+        moving = [not np.allclose(Qk[0, s], Qk[-1, s]) or np.ptp(Qk[:, s], 0).max() > 1e-9
+                  for s in sp.arm_slices]
+        rows = []
+        for w in range(len(Qk) - 1):
+            qa, qb = Qk[w], Qk[w + 1]
+            if np.allclose(qa, qb):
+                continue
+            M, n = self.check_segment(qa, qb, obj_k, hold, allowed)
+            res.checked += n
+            if M.any():
+                via, n = self.via_search(qa, qb, obj_k, hold, allowed, moving)
+                res.checked += n
+                if via is None:
+                    self._record_collision(k, M, qa, qb, obj_k, hold, allowed, res)
+                    return None
+                res.vias += 1
+                u = np.linspace(1.0 / self.samples, 1.0, self.samples)[:, None]
+                rows += [qa + (via - qa) * u, via + (qb - via) * u]
+            else:
+                rows.append(self.segment(qa, qb, obj_k, hold, allowed))
+        return rows
+
+    def _record_collision(self, k: int, M, qa, qb, obj_k, hold, allowed, res: PlanResult) -> None:
+        """The collision of segment qa -> qb of plan k in `res`: its colliding pairs `M`, and the
+        first configuration along it with contacts (host check) and those contacts."""
+        res.code, res.pairs, res.plan_index = COLLISION, tuple(self.space.pair_names(M)), k
+        for qc in self.segment(qa, qb, obj_k, hold, allowed):
+            found = self.host.contacts(qc, obj_k, hold, allowed)
+            if found:
+                res.collision_q, res.contacts = qc, found
+                break
 
 
 # ---------------------------------------------------------------- execution
