@@ -253,11 +253,10 @@ def task_names(task: str | tuple[str, ...]) -> list[str]:
     """The tasks --task names: exact names as given (an unknown one is refused by readjax.envs.make),
     each glob's matches among the registered tasks in their order, each task once. A glob that
     matches nothing is a UserError listing the registered tasks."""
-    import fnmatch
     import readjax.envs
     registered, names = readjax.envs.names(), []
     for pattern in _patterns(task):
-        found = fnmatch.filter(registered, pattern) if any(c in pattern for c in GLOB) else [pattern]
+        found = readjax.envs.match(pattern) if any(c in pattern for c in GLOB) else [pattern]
         if not found:
             raise UserError(f"--task {pattern!r} matches no registered task; the tasks are {', '.join(registered)}")
         names += [t for t in found if t not in names]

@@ -5,13 +5,21 @@ Names follow ``family/level``. A family registers a factory per name and its `Ta
 (thresholds, prompt rules, critic data defaults), kept beside its env code; a family without a
 profile cannot register, so nothing downstream falls back to a silent default. `make` checks that
 what the factory built offers the `Task` interface (readjax/envs/base.py).
+
+Every function that takes a name also takes ``MODULE:family/level``: it imports MODULE (which
+registers the family) first, and `make` names the task it builds so (``env.name``), so that the
+files a run writes (critic.json, episodes.jsonl, run.json) make it again in a process that was not
+told of MODULE. Installed packages register through the entry-point group ``readjax.tasks``,
+loaded when a name is not found or the names are listed (readjax/envs/plugins.py).
 """
 
 from __future__ import annotations
 
+import fnmatch
 from functools import partial
 from typing import Any, Callable
 
+from readjax.envs import plugins
 from readjax.envs.base import HostSteppedTask, Task, TaskProfile, family_of, missing_members
 from readjax.envs.errors import ParseError, UnknownTaskError
 from readjax.errors import UserError
@@ -33,13 +41,34 @@ def register(name: str, factory: Callable[..., Any], profile: TaskProfile) -> No
 
 
 def names() -> list[str]:
-    """Every registered task name."""
+    """Every registered task name (those of installed packages' ``readjax.tasks`` entry points too)."""
+    plugins.load_entry_points()
     return sorted(_REGISTRY)
 
 
-def _entry(name: str):
+def match(pattern: str) -> list[str]:
+    """The registered names that the fnmatch `pattern` matches, in order; ``MODULE:PATTERN`` imports
+    MODULE first and gives its matches as ``MODULE:family/level``."""
+    module, bare = _resolve(pattern)
+    found = fnmatch.filter(names(), bare)
+    return [f"{module}:{n}" for n in found] if module else found
+
+
+def _resolve(spec: str) -> tuple[str | None, str]:
+    """(MODULE, name) of a task spec, MODULE imported."""
+    module, name = plugins.split(spec)
+    if module is not None:
+        plugins.import_module(module, spec)
+    return module, name
+
+
+def _entry(spec: str):
+    module, name = _resolve(spec)
     if name not in _REGISTRY:
-        raise UnknownTaskError(f"unknown task {name!r}; valid names: {', '.join(names())}")
+        plugins.load_entry_points()
+    if name not in _REGISTRY:
+        source = f"module {module} registers no task {name!r}" if module else f"unknown task {name!r}"
+        raise UnknownTaskError(f"{source}; valid names: {', '.join(names())}")
     return _REGISTRY[name]
 
 
@@ -49,10 +78,13 @@ def profile(name: str) -> TaskProfile:
 
 
 def make(name: str, **overrides: Any) -> Task:
-    """Build a task by name; `overrides` replace fields of its default parameters."""
+    """Build a task by name; `overrides` replace fields of its default parameters. A task made by
+    ``MODULE:family/level`` is named so."""
     factory, prof = _entry(name)
     env = factory(**overrides)
     env.profile = prof
+    if plugins.split(name)[0] is not None:
+        env.name = name
     if not isinstance(env, Task):
         raise TypeError(f"the factory of {name!r} built a {type(env).__name__} without the Task interface "
                         f"(readjax.envs.base.Task); missing: {', '.join(missing_members(env))}")
@@ -64,7 +96,7 @@ def check_arms(name: str) -> None:
     action; docs/arms.md): the commands' --arms true checks every task before any work."""
     from readjax.envs.rocobench.profiles import ARM_FAMILIES
     _entry(name)
-    family = family_of(name)
+    family = family_of(plugins.split(name)[1])
     if family in ARM_FAMILIES:
         return
     raise UserError(f"{name} has no robot arms (only the DV-RoCoBench tabletop tasks have them); the tasks with "
@@ -101,4 +133,4 @@ def _make_overcooked(layout: str, **overrides):
 _register_builtin()
 
 __all__ = ["HostSteppedTask", "ParseError", "Task", "TaskProfile", "UnknownTaskError", "check_arms", "make",
-           "make_task", "names", "profile", "register"]
+           "make_task", "match", "names", "profile", "register"]
