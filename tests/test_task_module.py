@@ -57,6 +57,8 @@ def test_split_parts_a_spec():
     assert plugins.split("pkg.tasks:lamps/two") == ("pkg.tasks", "lamps/two")
     with pytest.raises(readjax.envs.UnknownTaskError, match="not a module name"):
         plugins.split("my lamps:lamps/two")
+    with pytest.raises(ValueError, match="no ':'"):
+        readjax.envs.register("my_lamps:lamps/two", dict, readjax.envs.profile("sort/sort1"))
 
 
 def test_a_module_spec_registers_and_names_the_task(tasks_dir, monkeypatch):

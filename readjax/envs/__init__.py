@@ -30,8 +30,8 @@ _REGISTRY: dict[str, tuple[Callable[..., Any], TaskProfile]] = {}
 def register(name: str, factory: Callable[..., Any], profile: TaskProfile) -> None:
     """Register task `name` ("family/level"): `factory(**overrides)` builds it, `profile` is its
     family's settings."""
-    if not isinstance(name, str) or name.count("/") != 1 or not all(name.split("/")):
-        raise ValueError(f"task names are 'family/level', got {name!r}")
+    if not isinstance(name, str) or name.count("/") != 1 or not all(name.split("/")) or ":" in name:
+        raise ValueError(f"task names are 'family/level' (no ':', which sets a module apart), got {name!r}")
     if not isinstance(profile, TaskProfile):
         raise TypeError(f"register({name!r}, ...) needs the family's TaskProfile (readjax.envs.base), "
                         f"got {type(profile).__name__}")
