@@ -189,14 +189,18 @@ SINGLE_STEP = {
 }
 
 # Table 7: sweep/Y3_G3 with critics trained on mixes of LLM-policy and optimal (expert) samples,
-# keyed by the LLM policy's percentage (the caption: "X% ... LLM policy, Y% ... optimal policy").
-# Note: its 0%:100% rows equal Table 2's multi-step rows and the main table's Y3_G3 cells, whose
-# critic the appendix says was trained on LLM-policy data; a commented-out draft in the source
-# defines the ratio the other way round. We follow the caption.
+# keyed here by the LLM policy's percentage. The paper prints rows "0%:100%", "50%:50%",
+# "100%:0%"; its caption says the first number is the LLM policy's share, a commented-out draft in
+# its source says the first is the optimal policy's. The numbers decide for the draft: the
+# "0%:100%" rows (ReAd-J 0.8±0.13 16.4±0.54 13.4±0.27, ReAd-S 0.8±0.13 31.4±1.11 14.0±0.26) are
+# Table 2's multi-step rows and the main table's Y3_G3 means, whose critic the appendix trained
+# on LLM-planned data only; and the text ("the inclusion of additional optimal data does not result
+# in performance improvement") fits only that reading (with the caption's, 100% optimal data would
+# be the best row). So the paper's "0%:100%" is 100% LLM data, its "100%:0%" 100% expert data.
 DATA_MIX = {
-    0: {"read-j": "0.8±0.13 16.4±0.54 13.4±0.27", "read-s": "0.8±0.13 31.4±1.11 14.0±0.26"},
+    100: {"read-j": "0.8±0.13 16.4±0.54 13.4±0.27", "read-s": "0.8±0.13 31.4±1.11 14.0±0.26"},
     50: {"read-j": "0.6±0.16 15.8±1.12 13.9±0.35", "read-s": "0.7±0.15 29.1±0.91 13.9±0.31"},
-    100: {"read-j": "0.7±0.15 17.6±1.89 13.9±0.41", "read-s": "0.5±0.17 34.2±2.18 14.3±0.30"},
+    0: {"read-j": "0.7±0.15 17.6±1.89 13.9±0.41", "read-s": "0.5±0.17 34.2±2.18 14.3±0.30"},
 }
 
 # Tables 8 and 9: tokens (millions) for planning and for the critic's data, over the whole

@@ -3,9 +3,17 @@
 cell and metric) and table.png (grouped bars with error bars, the paper's values as black marks).
 
 `build(TABLE, results)` takes each evaluate run's summary rows (`summary.json`'s "rows") by run
-name (experiments.reproduce's `Run.name`). Averages (DV-RoCoBench, Overcooked) follow the paper:
-the mean over levels of the levels' means, ± the mean of the levels' standard errors; they are
+name (experiments.reproduce's `Run.name`). Averages (DV-RoCoBench, Overcooked) are the mean over
+levels of the levels' means, ± the standard error of that average (sqrt(sum of the levels' squared
+standard errors) / levels; the paper prints the mean of its levels' spreads instead); they are
 written only when every level has a result.
+
+Tests (readjax.stats): every cell is compared with its table's reference method on the same task
+(`REFERENCE`: Central Plan where the table has it; ReAd-S in Table 1; the multi-step variant in
+Table 2; the 100% LLM-data critic in Table 7), SR by Fisher's exact test, NQ and ES by Welch's
+t-test, two-sided, on the per-seed outcomes of summary.json; an average row compares the levels'
+pooled episodes. table.csv carries each p and the SR difference with its 95% interval; table.md
+marks with * the cells that differ from their reference at p < 0.05.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ from typing import Optional
 
 from experiments import paper_values
 from experiments.table_runs import MIXES, OVERCOOKED, ROCO_LEVELS, runs_of
+from readjax import stats
 
 METRICS = ("SR", "NQ", "ES")
 KEYS = {"SR": "sr", "NQ": "nq", "ES": "es"}
@@ -46,6 +55,8 @@ class Cell:
     seeds: int = 0
     llm: str = ""
     simulated: bool = False
+    outcomes: Optional[dict[str, list[float]]] = None     # per seed: SR 0/1, NQ, ES (the tests' input)
+    comparison: Optional[stats.Comparison] = None          # against the table's reference (`compare_cells`)
 
 
 @dataclasses.dataclass
@@ -87,20 +98,28 @@ class Table:
                     cells.append(_cell_text(c, m))
             lines.append(f"| {row} | " + " | ".join(cells) + " |")
         notes = ["", "Each cell: ours (paper). ours = mean ± standard error over the seeds; '-' = not run, "
-                     "'n/a' = the paper has no value."] + [f"{n}" for n in self.notes]
+                     "'n/a' = the paper has no value."]
+        refs = sorted({c.comparison.reference for c in self.cells if c.comparison})
+        if refs:
+            notes.append(f"* after ours: differs from {' / '.join(refs)} on the same task at p < {stats.ALPHA:g} "
+                         "(two-sided; SR: Fisher's exact test, NQ and ES: Welch's t-test; average rows: the levels' "
+                         "episodes pooled); no * means these seeds do not separate the two. table.csv has every p "
+                         "and the SR difference's 95% interval (Newcombe).")
+        notes += [f"{n}" for n in self.notes]
         return "\n".join(lines + notes) + "\n"
 
     def write_csv(self, path: Path) -> None:
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["table", "row", "group", "metric", "ours_mean", "ours_se", "seeds", "paper_mean",
-                        "paper_spread", "llm", "simulated"])
+                        "paper_spread", "llm", "simulated", "reference", "test", "p_value", "sr_difference",
+                        "sr_difference_ci_low", "sr_difference_ci_high"])
             for c in self.cells:
                 for m in self.metrics:
                     mean, se = (c.ours or {}).get(m, (None, None))
                     pm, ps = (c.paper or {}).get(m, (None, None))
                     w.writerow([self.name, c.row, c.group, m, _num(mean), _num(se), c.seeds, _num(pm), _num(ps),
-                                c.llm, c.simulated])
+                                c.llm, c.simulated] + _test_columns(c, m))
 
     def figure(self, path: Path) -> None:
         """One panel per metric: bars per column group over the rows, our standard errors as error
@@ -144,11 +163,25 @@ def _num(x) -> str:
     return "" if x is None else f"{x:.6g}"
 
 
+TESTS = {"SR": "fisher_exact", "NQ": "welch_t", "ES": "welch_t"}
+
+
+def _test_columns(c: Cell, m: str) -> list[str]:
+    """reference, test, p_value, sr_difference, its interval (SR rows only) of one csv line."""
+    k = c.comparison
+    if k is None or m not in TESTS:
+        return ["", "", "", "", "", ""]
+    ci = k.sr_ci if m == "SR" and k.sr_ci else (None, None)
+    return [k.reference, TESTS[m], _num(k.p.get(m)), _num(k.sr_difference) if m == "SR" else "", _num(ci[0]), _num(ci[1])]
+
+
 def _cell_text(c: Optional[Cell], m: str) -> str:
     if c is None:
         return "-"
     mean, se = (c.ours or {}).get(m, (None, None))
     ours = "-" if mean is None else f"{mean:.2f}" + ("" if se is None else f" ± {se:.2f}")
+    if mean is not None and c.comparison is not None and c.comparison.differs(m):
+        ours += "*"
     pm, ps = (c.paper or {}).get(m, (None, None))
     paper = "n/a" if pm is None else f"{pm:g}" + ("" if ps is None else f"±{ps:g}")
     return f"{ours} ({paper})"
@@ -159,24 +192,62 @@ def _find(rows: list[dict], task: str, method: str) -> Optional[dict]:
     return next((r for r in rows if r["task"] == task and r["method"] == method), None)
 
 
+def _outcomes(summary: Optional[dict]) -> Optional[dict[str, list[float]]]:
+    """A summary row's per-seed outcomes by metric (None for a summary written without them)."""
+    per = (summary or {}).get("per_seed")
+    if not isinstance(per, dict):
+        return None
+    return {"SR": [float(x) for x in per["success"]], "NQ": list(per["nq"]), "ES": list(per["es"])}
+
+
 def _cell(row: str, group: str, summary: Optional[dict], paper: Optional[str]) -> Cell:
     ours = None
     if summary is not None and summary.get("sr") is not None:
         ours = {m: (summary[KEYS[m]], summary[KEYS[m] + "_se"]) for m in METRICS}
     return Cell(row, group, ours, paper_values.parse(paper) if paper else None,
                 seeds=int(summary["seeds"]) if summary else 0, llm=summary["llm"] if summary else "",
-                simulated=bool(summary and summary["simulated"]))
+                simulated=bool(summary and summary["simulated"]), outcomes=_outcomes(summary) if ours else None)
 
 
 def _average(cells: list[Cell], row: str, group: str, paper: Optional[str]) -> Cell:
-    """The paper's average: mean of the levels' means, ± mean of their standard errors."""
-    ours = None
+    """The average over levels: mean of the levels' means, ± the standard error of that mean;
+    its outcomes are the levels' pooled (for the tests)."""
+    ours, pooled = None, None
     if cells and all(c.ours for c in cells):
         ours = {m: (sum(c.ours[m][0] for c in cells) / len(cells),
-                    sum(c.ours[m][1] or 0.0 for c in cells) / len(cells)) for m in METRICS}
+                    stats.se_of_mean_of_means([c.ours[m][1] for c in cells])) for m in METRICS}
+        if all(c.outcomes for c in cells):
+            pooled = {m: [x for c in cells for x in c.outcomes[m]] for m in METRICS}
     return Cell(row, group, ours, paper_values.parse(paper) if paper else None,
                 seeds=min((c.seeds for c in cells), default=0), llm=cells[0].llm if cells else "",
-                simulated=any(c.simulated for c in cells))
+                simulated=any(c.simulated for c in cells), outcomes=pooled)
+
+
+# Each table's reference method, and the axis of the cell that names it ("group": the column
+# group, "row": the row); the single-step variants are compared with their multi-step method.
+REFERENCE = {"roco": ("group", "Central Plan"), "open-llm": ("group", "Central Plan"),
+             "overcooked": ("row", "Central Plan"), "disturbance": ("group", "ReAd-S"),
+             "data-mix": ("row", "100%:0%"), "single-step": ("row", None)}
+
+
+def reference_of(table: Table, c: Cell) -> Optional[Cell]:
+    """The cell `c` is tested against (None for the reference itself or where there is none)."""
+    axis, name = REFERENCE.get(table.name, (None, None))
+    if axis == "row" and name is None:           # single-step: "ReAd-J (single-step)" vs "ReAd-J"
+        name = c.row.removesuffix(" (single-step)")
+    if axis is None or (c.group if axis == "group" else c.row) == name:
+        return None
+    return table.cell(name, c.group) if axis == "row" else table.cell(c.row, name)
+
+
+def compare_cells(table: Table) -> Table:
+    """Every cell's `comparison` with its reference, where both have per-seed outcomes."""
+    for c in table.cells:
+        ref = reference_of(table, c)
+        if c.outcomes and ref is not None and ref.outcomes:
+            name = ref.group if REFERENCE[table.name][0] == "group" else ref.row
+            c.comparison = stats.compare(c.outcomes, ref.outcomes, name)
+    return table
 
 
 def build(name: str, results: dict[str, list[dict]]) -> Table:
@@ -220,9 +291,11 @@ def build(name: str, results: dict[str, list[dict]]) -> Table:
         raise ValueError(f"no table {name!r}")
     notes = ()
     if name == "data-mix":
-        notes = ("The paper reports 0%, 50% and 100% only; its 0%:100% rows equal its main-table Y3_G3 cells "
-                 "(see experiments/paper_values.py).",)
-    return Table(name, cells, notes=notes)
+        notes = ("Rows: LLM-policy % : expert %. The paper reports three mixes; its rows printed \"0%:100%\" are "
+                 "shown here at 100%:0% (all LLM data): they equal its Table 2 multi-step rows and main-table Y3_G3 "
+                 "cells, whose critic was trained on LLM data only, and its text says added optimal data did not help "
+                 "(experiments/paper_values.py has the full argument).",)
+    return compare_cells(Table(name, cells, notes=notes))
 
 
 def tokens_table(sources: dict[str, list[list[dict]]], data_tokens: dict[str, Optional[int]],
@@ -250,11 +323,12 @@ def tokens_table(sources: dict[str, list[list[dict]]], data_tokens: dict[str, Op
 
 def critics_markdown(dirs: list[Path]) -> str:
     """critics.md: each critic a table used — its data (source, episodes, samples, LLM tokens), fit
-    (held-out R^2 of the joint head, advantage-sign agreement), threshold (calibrated alpha, the
-    expert's and other legal actions' score percentiles; ReAd-S's alpha per agent) and cost (wall
-    seconds, device)."""
-    lines = ["| critic | data | samples | data tokens | joint R^2 | sign agreement | alpha | expert p10 / p50 "
-             "| other p10 / p50 / p90 | ReAd-S alphas | wall s | device |", "|---" * 12 + "|"]
+    (held-out R^2 of the joint head and the worst head, advantage-sign agreement, the quality gate,
+    the selected training step), threshold (calibrated alpha and its seeds, the expert's and other
+    legal actions' score percentiles; ReAd-S's alpha per agent) and cost (wall seconds, device)."""
+    lines = ["| critic | data | samples | data tokens | joint R^2 | min R^2 (heads <= gate) | sign agreement | gate "
+             "| best step | alpha (calibration seeds) | expert p10 / p50 | other p10 / p50 / p90 | ReAd-S alphas "
+             "| wall s | device |", "|---" * 15 + "|"]
     for d in dirs:
         d = Path(d)
         m = json.loads((d / "metrics.json").read_text())
@@ -266,9 +340,14 @@ def critics_markdown(dirs: list[Path]) -> str:
         r2 = (m.get("r2") or [None])[-1]
         local = ((cal.get("local") or {}).get("agents") or {})
         local_text = ", ".join(f"{who} {_fmt(c.get('alpha'), 'g')}" for who, c in local.items()) or "-"
+        q = meta.get("quality") or {}
+        gate = "-" if not q else ("passed" if q.get("passed") else "**FAILED**")
+        seeds = cal.get("seeds")
         lines.append(" | ".join([
             f"| {d.parent.name}/{d.name}", str(data), str(m.get("dataset_steps")), str(m.get("data_tokens", "-")),
-            _fmt(r2), _fmt(m.get("sign_agreement")), _fmt(cal.get("alpha"), "g"),
+            _fmt(r2), f"{_fmt(q.get('min_r2'))} ({q.get('heads_below', '-')})", _fmt(m.get("sign_agreement")), gate,
+            str(m.get("best_step", "-")),
+            f"{_fmt(cal.get('alpha'), 'g')} ({seeds[0]}-{seeds[-1]})" if seeds else _fmt(cal.get("alpha"), "g"),
             f"{_fmt(pe.get('p10'))} / {_fmt(pe.get('p50'))}",
             f"{_fmt(po.get('p10'))} / {_fmt(po.get('p50'))} / {_fmt(po.get('p90'))}", local_text,
             _fmt(m.get("wall_seconds"), ".0f"), f"{m.get('device')} |"]))

@@ -122,8 +122,17 @@ def summarize(episodes) -> list[dict]:
             row[name], row[name + "_se"] = m, se
         # prompts longer than the model's context window (failed attempts; older records: none)
         row["context_overflows"] = sum(int(e.get("context_overflows", 0)) for e in done)
+        row["per_seed"] = per_seed(done)
         rows.append(row)
     return rows
+
+
+def per_seed(done: list[dict]) -> dict[str, list]:
+    """The complete episodes' outcomes by ascending seed, {"seed", "success", "es", "nq"}: what the
+    tables' tests (readjax.stats) compare."""
+    done = sorted(done, key=lambda e: int(e["seed"]))
+    return {"seed": [int(e["seed"]) for e in done], "success": [bool(e["success"]) for e in done],
+            "es": [float(e["es"]) for e in done], "nq": [float(e["nq"]) for e in done]}
 
 
 def incomplete(episodes) -> list[dict]:
@@ -138,11 +147,13 @@ def _f(x, spec: str = ".2f") -> str:
     return "n/a" if x is None else format(x, spec)
 
 
-def markdown(rows: list[dict], incomplete_eps: list[dict] | None = None, rejected_lines: int = 0) -> str:
+def markdown(rows: list[dict], incomplete_eps: list[dict] | None = None, rejected_lines: int = 0,
+             notices: list[str] | None = None) -> str:
     lines = []
     sim = any(r["simulated"] for r in rows)
     if sim:
         lines.append("**SIMULATED LLM (noisy-oracle): not a language model's result.**\n")
+    lines += [f"**{n}**\n" for n in notices or ()]
     lines += ["| task | method | LLM | seeds | incomplete (failed queries) | SR | ES | NQ | failed queries | "
               "parse errors | tokens (prompt+completion) | cache hits |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -210,17 +221,21 @@ def figure(rows: list[dict], path: str | Path) -> None:
     plt.close(fig)
 
 
-def write(out: str | Path, episodes, rejected_lines: int = 0, llm_settings: dict | None = None) -> list[dict]:
-    """summary.json ({"rows", "incomplete", "rejected_lines", "llm_settings"}), summary.md and summary.png
-    in `out`. `llm_settings`: the sampling values the backend used (temperature, max_tokens, top_p;
-    None: the backend's or server's own default, or not used by a simulated LLM)."""
+def write(out: str | Path, episodes, rejected_lines: int = 0, llm_settings: dict | None = None,
+          notices: list[str] | None = None) -> list[dict]:
+    """summary.json ({"rows", "incomplete", "rejected_lines", "llm_settings", "notices"}), summary.md
+    and summary.png in `out`. `llm_settings`: the sampling values the backend used (temperature,
+    max_tokens, top_p; None: the backend's or server's own default, or not used by a simulated LLM).
+    `notices`: lines every reader must see (a critic below its quality gate, thresholds calibrated on
+    the evaluated seeds), at the top of summary.md."""
     out = Path(out)
     episodes = list(episodes)
     rows = summarize(episodes)
     bad = incomplete(episodes)
     jsonio.save_json(out / "summary.json", {"rows": rows, "incomplete": bad, "incomplete_episodes": len(bad),
-                                            "rejected_lines": rejected_lines, "llm_settings": llm_settings})
-    (out / "summary.md").write_text(markdown(rows, bad, rejected_lines))
+                                            "rejected_lines": rejected_lines, "llm_settings": llm_settings,
+                                            "notices": list(notices or ())})
+    (out / "summary.md").write_text(markdown(rows, bad, rejected_lines, notices))
     figure(rows, out / "summary.png")
     return rows
 

@@ -1,0 +1,210 @@
+"""What the tables rest on, pinned against values computed independently of the code under test:
+ReAd's scores from the tiny game's exact Q, the tests and intervals of readjax.stats, the tables'
+average row and marks, a summary's mean ± SE against its episodes, the quality gate."""
+
+import json
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments import tables
+from readjax import stats
+from readjax.critic import model, quality
+from readjax.critic.score import Critic
+from readjax.planning import summary
+from tiny_mdp import GAMMA, TinyGame, exact_q
+
+
+class ExactCritic(Critic):
+    """Heads that return the tiny game's exact Q^mu of their subset (bit i: agent i fixed, the
+    other agent averaged over mu's uniform actions): the scoring code on top of exact values."""
+
+    def _q(self, params, kernel, heads, features, actions):
+        q = jnp.asarray(exact_q(), jnp.float32)
+        k = jnp.argmax(features, axis=-1)
+        a0, a1 = actions[:, 0], actions[:, 1]
+        by_head = {0: q[k].mean(axis=(1, 2)), 1: q[k, a0].mean(axis=1), 2: q[k, :, a1].mean(axis=1), 3: q[k, a0, a1]}
+        return jnp.stack([by_head[h] for h in heads])
+
+
+@pytest.fixture(scope="module")
+def exact():
+    env = TinyGame()
+    table = np.random.default_rng(0).normal(size=(2, 4, 8)).astype(np.float32)
+    params = model.init_params(2, 3, 8, model.ModelConfig(hidden=16))
+    return ExactCritic(env, params, table, GAMMA)
+
+
+def test_read_j_is_q_minus_q_of_wait_over_gamma(exact):
+    q = exact_q()
+    joints = [[a0, a1] for a0 in range(4) for a1 in range(4)]
+    for k in range(3):
+        s = TinyGame().reset().replace(k=jnp.int32(k))
+        got = np.asarray(exact.joint_advantages(s, joints))
+        want = np.array([q[k, a0, a1] - q[k, 0, 0] / GAMMA for a0, a1 in joints])
+        np.testing.assert_allclose(got, want, atol=1e-6)
+        # without the /gamma every score would be off by Q(s,w) (1/gamma - 1) = Q(s,w) = 0.0625 here,
+        # 60,000 times the tolerance above
+        assert q[k, 0, 0] * (1 / GAMMA - 1) == pytest.approx(0.0625, abs=1e-9)
+        # the all-WAIT action scores -(1 - gamma) V(s) for the true Q (Q(s,w) = gamma V(s))
+        assert got[0] == pytest.approx(-(1 - GAMMA) * q[k].mean(), abs=1e-6)
+
+
+def test_read_s_is_the_difference_of_consecutive_subset_heads(exact):
+    q = exact_q()
+    for k in range(3):
+        s = TinyGame().reset().replace(k=jnp.int32(k))
+        v = q[k].mean()
+        for a0 in range(4):
+            for a1 in range(4):
+                # order (0, 1): A^0 = Q^{0}(a0) - V, A^1 = Q^{01}(a0, a1) - Q^{0}(a0)
+                assert exact.local_advantage(s, [], a0, order=(0, 1)) == pytest.approx(q[k, a0].mean() - v, abs=1e-6)
+                assert exact.local_advantage(s, [a0], a1, order=(0, 1)) == pytest.approx(q[k, a0, a1] - q[k, a0].mean(),
+                                                                                      abs=1e-6)
+                # order (1, 0): A^1 = Q^{1}(a1) - V, A^0 = Q^{01} - Q^{1}(a1)
+                assert exact.local_advantage(s, [], a1, order=(1, 0)) == pytest.approx(q[k, :, a1].mean() - v, abs=1e-6)
+                assert exact.local_advantage(s, [a1], a0, order=(1, 0)) == pytest.approx(
+                    q[k, a0, a1] - q[k, :, a1].mean(), abs=1e-6)
+
+
+def _hypergeometric_two_sided(a: int, n1: int, b: int, n2: int) -> float:
+    """Fisher's two-sided p by enumeration: the tables with the observed margins no likelier than the observed."""
+    total, k = n1 + n2, a + b
+
+    def prob(x):
+        return math.comb(n1, x) * math.comb(n2, k - x) / math.comb(total, k)
+
+    observed = prob(a)
+    xs = range(max(0, k - n2), min(k, n1) + 1)
+    return sum(prob(x) for x in xs if prob(x) <= observed * (1 + 1e-7))
+
+
+def test_fisher_and_welch_against_hand_computation():
+    assert stats.fisher_p(10, 10, 0, 10) == pytest.approx(2 / math.comb(20, 10), rel=1e-9)   # 1.08e-5
+    for a, b in ((4, 3), (9, 5), (1, 0), (7, 2), (10, 6)):
+        assert stats.fisher_p(a, 10, b, 10) == pytest.approx(_hypergeometric_two_sided(a, 10, b, 10), rel=1e-9)
+    assert stats.fisher_p(0, 0, 1, 10) is None
+    x, y = np.array([3.0, 5, 4, 8, 6]), np.array([9.0, 7, 12, 10, 11, 8])
+    se2x, se2y = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
+    t = (x.mean() - y.mean()) / math.sqrt(se2x + se2y)
+    df = (se2x + se2y) ** 2 / (se2x ** 2 / (x.size - 1) + se2y ** 2 / (y.size - 1))
+    from scipy.stats import t as student
+    assert stats.welch_p(x, y) == pytest.approx(2 * student.sf(abs(t), df), rel=1e-9)
+    assert stats.welch_p([1, 1, 1], [1, 1]) == 1.0 and stats.welch_p([1, 1], [2, 2]) == 0.0
+    assert stats.welch_p([1.0], [2.0, 3.0]) is None
+
+
+def test_newcombe_interval_matches_the_published_examples():
+    # Newcombe (1998), Statistics in Medicine 17:873, Table II: 56/70 - 48/80 -> (0.0524, 0.3339)
+    lo, hi = stats.sr_difference_ci(56, 70, 48, 80)
+    assert (round(lo, 4), round(hi, 4)) == (0.0524, 0.3339)
+    # Wilson's interval of 81/263 (Newcombe 1998, Statistics in Medicine 17:857, its example): (0.2553, 0.3662)
+    assert tuple(round(v, 4) for v in stats.wilson(81, 263)) == (0.2553, 0.3662)
+    lo, hi = stats.sr_difference_ci(10, 10, 10, 10)
+    assert lo < 0 < hi
+
+
+def _row(task, method, success, nq, es, llm="noisy-oracle:eps=0.3"):
+    eps = [{"task": task, "method": method, "seed": i, "llm": llm, "success": bool(s), "nq": q, "es": e,
+            "prompt_tokens": 1, "completion_tokens": 1, "cache_hits": 0, "parse_errors": 0, "failed_queries": 0,
+            "simulated": True, "steps": [], "complete": True}
+           for i, (s, q, e) in enumerate(zip(success, nq, es))]
+    return eps
+
+
+def test_summary_mean_and_se_are_those_of_its_episodes():
+    rng = np.random.default_rng(3)
+    nq, es = rng.integers(5, 40, 10).astype(float), rng.integers(3, 15, 10).astype(float)
+    success = rng.random(10) < 0.6
+    (row,) = summary.summarize(_row("sweep/Y1_G1", "read-j", success, nq, es))
+    for key, values in (("sr", success.astype(float)), ("nq", nq), ("es", es)):
+        assert row[key] == pytest.approx(values.mean(), rel=1e-12)
+        assert row[key + "_se"] == pytest.approx(values.std(ddof=1) / math.sqrt(10), rel=1e-12)
+    assert row["per_seed"] == {"seed": list(range(10)), "success": success.tolist(), "es": es.tolist(), "nq": nq.tolist()}
+
+
+def test_a_table_tests_each_method_against_central_plan_and_averages_se_correctly(tmp_path):
+    levels = tables.ROCO_LEVELS
+    rng = np.random.default_rng(0)
+    eps = []
+    for t in levels:
+        for m in tables.runs_of("roco")[0].methods:
+            p = 1.0 if m == "read-j" else (0.0 if m == "central" else 0.5)
+            eps += _row(t, m, rng.random(10) < p, rng.integers(10, 20, 10).astype(float), np.full(10, 5.0))
+    table = tables.build("roco", {"runs": summary.summarize(eps)})
+    y = table.cell("sweep/Y1_G1", "ReAd-J")
+    assert y.comparison.reference == "Central Plan"
+    assert y.comparison.p["SR"] == pytest.approx(2 / math.comb(20, 10), rel=1e-9)     # 10/10 vs 0/10
+    assert y.comparison.sr_difference == 1.0 and y.comparison.p["ES"] == 1.0        # equal constant ES
+    assert table.cell("sweep/Y1_G1", "Central Plan").comparison is None
+    avg = table.cell("average", "RoCo")
+    ses = [table.cell(t, "RoCo").ours["SR"][1] for t in levels]
+    assert avg.ours["SR"][1] == pytest.approx(math.sqrt(sum(s * s for s in ses)) / len(levels), rel=1e-12)
+    assert len(avg.outcomes["SR"]) == 10 * len(levels)
+    md = table.markdown()
+    assert "1.00 ± 0.00*" in md and "Fisher's exact" in md
+    table.write_csv(tmp_path / "t.csv")
+    import csv
+    lines = [r for r in csv.DictReader(open(tmp_path / "t.csv"))
+             if r["row"] == "sweep/Y1_G1" and r["group"] == "ReAd-J"]
+    sr = next(r for r in lines if r["metric"] == "SR")
+    assert sr["reference"] == "Central Plan" and sr["test"] == "fisher_exact"
+    assert float(sr["p_value"]) == pytest.approx(2 / math.comb(20, 10), rel=1e-5)
+    lo, hi = stats.sr_difference_ci(10, 10, 0, 10)
+    assert float(sr["sr_difference_ci_low"]) == pytest.approx(lo, rel=1e-5) and float(sr["sr_difference_ci_high"]) == 1
+
+
+def test_single_step_and_disturbance_references():
+    eps = []
+    for m in ("read-j", "read-j-single", "read-s", "read-s-single"):
+        eps += _row("sweep/Y3_G3", m, [1] * 10, [20.0] * 10, [10.0] * 10)
+    table = tables.build("single-step", {"runs": summary.summarize(eps)})
+    assert table.cell("ReAd-J (single-step)", "sweep/Y3_G3").comparison.reference == "ReAd-J"
+    assert table.cell("ReAd-S (single-step)", "sweep/Y3_G3").comparison.reference == "ReAd-S"
+    assert table.cell("ReAd-J", "sweep/Y3_G3").comparison is None
+
+
+def test_the_quality_gate():
+    ok = quality.record({"r2": [0.3, 0.8, 0.01], "sign_agreement": 0.8, "best_step": 100}, 0.0, 0.8)
+    assert ok["passed"] and ok["min_r2"] == 0.01 and ok["heads_below"] == 0 and ok["failures"] == []
+    bad = quality.record({"r2": [0.3, -0.2, 0.0], "sign_agreement": 0.79}, 0.0, 0.8)
+    assert not bad["passed"] and bad["heads_below"] == 2 and len(bad["failures"]) == 2
+    assert "-0.200" in bad["failures"][0] and "0.790" in bad["failures"][1]
+    assert quality.warning("sort/sort1", "d", ok) is None
+    assert quality.warning("sort/sort1", "d", bad).startswith("WARNING: the critic of sort/sort1 (d) fails")
+    assert "no quality record" in quality.warning("sort/sort1", "d", None)
+    assert not quality.record({"r2": [0.5]}, 0.0, 0.8)["passed"]          # an unmeasured sign check fails
+    json.dumps(bad)
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.3, 1.0])
+def test_the_noisy_oracles_mistake_rate_is_eps(cramped, eps):
+    """Each agent's line is the expert's action with probability 1 - eps: over 1,200 agent lines
+    (600 queries at different states and sample keys) the share of other lines is eps within 4
+    binomial standard errors (exactly 0 and 1 at the ends)."""
+    import jax
+    from readjax.planning.llm import make
+    from readjax.planning.llm.base import OutputFormat, QueryContext
+    env = cramped.env
+    llm = make(f"noisy-oracle:eps={eps}")
+    fmt = OutputFormat(agents=tuple(env.agents), actions=())
+    states = [env.reset_random(jax.random.key(i)) for i in range(20)]
+    expert = [np.asarray(cramped.expert(s)) for s in states]
+    wrong = total = 0
+    for q in range(600):
+        i = q % len(states)
+        text = llm.complete([{"role": "user", "content": "plan"}], fmt,
+                            QueryContext(seed=q, step=i, query=q // 20, env=env, state=states[i])).text
+        for line in [x for x in text.splitlines() if x.startswith("NAME ")]:
+            who, action = line.split(" ACTION ", 1)
+            a = env.agents.index(who.removeprefix("NAME "))
+            wrong += action != env.action_names(a)[int(expert[i][a])]
+            total += 1
+    assert total == 1200
+    rate = wrong / total
+    if eps in (0.0, 1.0):
+        assert rate == eps
+    else:
+        assert abs(rate - eps) < 4 * math.sqrt(eps * (1 - eps) / total), rate
