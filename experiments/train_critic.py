@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal, Optional
@@ -62,7 +63,7 @@ jax = lazy_import("jax")
 compilation_cache, sharding = lazy_import("readjax.compilation_cache"), lazy_import("readjax.sharding")
 agreement, llm_data = lazy_import("readjax.critic.agreement"), lazy_import("readjax.critic.llm_data")
 score, seeds_lib = lazy_import("readjax.critic.score"), lazy_import("readjax.critic.seeds")
-text_encoder = lazy_import("readjax.critic.text_encoder")
+text_encoder, quality = lazy_import("readjax.critic.text_encoder"), lazy_import("readjax.critic.quality")
 episode, methods = lazy_import("readjax.planning.episode"), lazy_import("readjax.planning.methods")
 if TYPE_CHECKING:
     from readjax.critic.collect import CollectConfig
@@ -351,8 +352,13 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"[{i + 1}/{len(names)}] {t} -> {Path(cfg.out) / t}")
         results[t] = run()
     print(f"{len(names)} critics in {cfg.out}/: " + "; ".join(
-        f"{t} sign agreement {_summary_value(m.get('sign_agreement'))}" for t, m in results.items()))
+        f"{t} sign agreement {_summary_value(m.get('sign_agreement'))}{_gate_text(m)}" for t, m in results.items()))
     return results
+
+
+def _gate_text(m: dict) -> str:
+    q = m.get("quality")
+    return "" if not isinstance(q, dict) else (" (gate passed)" if q.get("passed") else " (GATE FAILED)")
 
 
 def _summary_value(v) -> str:
@@ -380,10 +386,11 @@ def _prepare(cfg: TrainCriticConfig, mode: str):
     done = _finished(out, cfg)
     if done is not None:
         def complete() -> dict:
+            _gate_finished(env, out, cfg.seeds)
             kept = "critic.json and metrics.json" if cfg.seeds == 1 else f"seed_0 .. seed_{cfg.seeds - 1} and seeds.json"
             print(f"the run in {out} is complete ({cfg.steps} steps; {kept} kept as they are); "
                   f"use another --out to train another critic")
-            return done
+            return _finished(out, cfg)
         return complete
 
     shares = cfg.shares()
@@ -565,7 +572,29 @@ def _save_and_check(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table
         metrics["devices"] = sharding.size()
     if jax.process_count() > 1:
         metrics["processes"] = jax.process_count()
+    metrics["quality"] = _gate(env, out, metrics)
     return metrics
+
+
+def _gate(env, out: Path, metrics: dict) -> dict:
+    """The critic's quality record (readjax.critic.quality), stored in its critic.json; a WARNING
+    line on stderr when it fails."""
+    q = quality.record(metrics, env.profile.gate_r2, env.profile.gate_sign_agreement)
+    if sharding.is_main():
+        quality.store(out, q)
+    line = quality.warning(env.name, str(out), q)
+    if line:
+        print(line, file=sys.stderr)
+    return q
+
+
+def _gate_finished(env, out: Path, seeds: int) -> None:
+    """A finished run trained before the gate existed gets its record from its metrics.json."""
+    for d in [out] if seeds == 1 else [seeds_lib.seed_dir(out, i) for i in range(seeds)]:
+        if "quality" not in json.loads((d / "critic.json").read_text()):
+            metrics = json.loads((d / "metrics.json").read_text())
+            metrics["quality"] = _gate(env, d, metrics)
+            save_json(d / "metrics.json", metrics)
 
 
 def _save_critic(out: Path, params, table, meta: dict) -> None:

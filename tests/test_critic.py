@@ -223,8 +223,30 @@ def test_training_resumes_exactly_where_it_stopped(tmp_path, cramped):
         fit(data, table, small, cfg, tmp_path / "b", log=killed_after_first_chunk, progress=False)
     resumed, m = fit(data, table, small, cfg, tmp_path / "b", progress=False)
     assert m["resumed_from"] == 20 and m["train_steps"] == 40
-    for x, y in zip(jax.tree.leaves(straight), jax.tree.leaves(resumed)):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    for x, y in zip(jax.tree.leaves(straight), jax.tree.leaves(resumed)):     # bit for bit, selection included
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    straight_metrics = json.loads(json.dumps(fit(data, table, small, cfg, tmp_path / "c", progress=False)[1]))
+    assert m["best_step"] == straight_metrics["best_step"] and m["heldout_curve"] == straight_metrics["heldout_curve"]
+
+
+def test_training_keeps_the_best_held_out_step(tmp_path, cramped):
+    """Selection: the returned params are those of the chunk with the lowest held-out MSE (the
+    curve's minimum), which a run of exactly that many steps reproduces; without selection, the last."""
+    data = collect.collect(cramped.env, jax.random.key(3), 24, collect.CollectConfig(behavior="random"))
+    table = np.random.default_rng(0).normal(size=(2, 6, 8)).astype(np.float32)
+    small = model.ModelConfig(hidden=16)
+    cfg = TrainConfig(steps=60, chunk=10, lr=3e-2, lr_schedule="constant")
+    params, m = fit(data, table, small, cfg, tmp_path / "sel", progress=False)
+    curve = m["heldout_curve"]
+    assert [c["step"] for c in curve] == list(range(10, 61, 10))
+    best = min(curve, key=lambda c: c["mse"])
+    assert m["best_step"] == best["step"] and float(np.mean(m["mse"])) == pytest.approx(best["mse"], rel=1e-6)
+    short, _ = fit(data, table, small, dataclasses.replace(cfg, steps=m["best_step"], select=False),
+                   tmp_path / f"s{m['best_step']}", progress=False)
+    for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(short)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    last, m_last = fit(data, table, small, dataclasses.replace(cfg, select=False), tmp_path / "last", progress=False)
+    assert m_last["best_step"] is None and "heldout_curve" not in m_last
 
 
 def test_train_critic_command_end_to_end(tmp_path, monkeypatch):

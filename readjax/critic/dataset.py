@@ -126,6 +126,14 @@ class Dataset:
         test = np.isin(self.episode, test_eps)
         return self._subset(~test), self._subset(test)
 
+    def sample(self, rows: int, seed: int = 0) -> "Dataset":
+        """At most `rows` rows drawn uniformly without replacement (all of them when fewer), in order."""
+        if len(self) <= rows:
+            return self
+        mask = np.zeros(len(self), bool)
+        mask[np.random.default_rng(seed).choice(len(self), rows, replace=False)] = True
+        return self._subset(mask)
+
     def _subset(self, mask) -> "Dataset":
         return Dataset(self.features[mask], self.actions[mask], self.reward[mask], self.done[mask],
                        self.ret[mask], self.episode[mask], dict(self.meta, steps=int(mask.sum())), self.source)

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from readjax import sharding
-from readjax.critic import model, train
+from readjax.critic import model, selection, train
 from readjax.critic.dataset import Dataset
 from readjax.critic.train import TrainConfig, TrainState, unstack
 from readjax.errors import UserError
@@ -176,15 +176,19 @@ def fit_seeds(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cf
                            train_rows, n_train, cfg, fused=cfg.fused, interpret=not train.on_gpu(),
                            mesh=sharding.mesh(), mode=mode or default_mode())
     heldout = [train.make_evaluate(masks, jnp.asarray(table), test) for _, test in parts]
-    state, numbers = train.train_chunks(run, state, cfg, Path(out), data, heldout, seeds=seeds, log=log,
-                                        progress=progress)
+    chunks = [train.make_evaluate(masks, jnp.asarray(table), test.sample(selection.ROWS, s))
+              for s, (_, test) in zip(seeds, parts)]
+    state, numbers, sel = train.train_chunks(run, state, cfg, Path(out), data, chunks, seeds=seeds, log=log,
+                                             progress=progress)
     final = numbers["final_loss"]
-    params = [jax.device_get(unstack(state.params, i)) for i in range(len(seeds))]
+    last = [jax.device_get(unstack(state.params, i)) for i in range(len(seeds))]
+    params = last if sel is None else [sel.chosen(i, p) for i, p in enumerate(last)]
     metrics = []
     for i, (p, evaluate, (_, test)) in enumerate(zip(params, heldout, parts)):
         m = evaluate(p)
         m.update(numbers, final_loss=None if final is None else final[i], train_size=int(n_train[i]),
-                 held_out_size=len(test), seed=seeds[i], seeds_in_program=len(seeds), seeds_mode=run.mode)
+                 held_out_size=len(test), seed=seeds[i], seeds_in_program=len(seeds), seeds_mode=run.mode,
+                 **(sel.metrics(i) if sel is not None else {"best_step": None}))
         metrics.append(m)
     return params, metrics
 

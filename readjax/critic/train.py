@@ -23,7 +23,7 @@ import optax
 from flax import struct
 
 from readjax import jsonio, sharding, wandb_log
-from readjax.critic import fused_heads, model
+from readjax.critic import fused_heads, model, selection
 from readjax.critic.checkpoint import TrainCheckpoints
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.errors import UserError
@@ -57,6 +57,7 @@ class TrainConfig:
     unroll: int = 0           # steps per scan-loop iteration; 0: by backend (GPU_UNROLL, CPU_UNROLL); same results
     fused: bool = False       # loss and gradients from one Pallas kernel (fused_heads); GPUs (interpreted on CPUs)
     seed: int = 0
+    select: bool = True       # keep the params of the chunk with the lowest held-out MSE (readjax.critic.selection)
 
 
 @struct.dataclass
@@ -337,9 +338,12 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
     With `log` (wandb), each chunk's `wandb_log.train_chunk`: the loss, and per head the train loss
     and the held-out MSE / R^2 measured by `heldout` (one evaluator per seed) on the chunk's params.
 
+    With cfg.select, the held-out split is measured after every chunk and the params of the best
+    chunk are kept (`selection.Selection`, saved and resumed with the checkpoints).
+
     Returns (state, the run's numbers for metrics.json: train_steps, resumed_from, train_seconds,
     steps_per_second and final_loss, the last chunk's loss: one per seed when `seeds`, from
-    train_loss.json when no chunk ran)."""
+    train_loss.json when no chunk ran; the Selection, None without cfg.select)."""
     stacked = seeds is not None
     names = seeds if stacked else [cfg.seed]
 
@@ -349,6 +353,7 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
     ckpt = TrainCheckpoints(out)
     state = run.place(resume(ckpt, state, out))
     start = saved_step = int(state.step)
+    sel = selection.Selection.resume(out, len(names), state.params, stacked, start) if cfg.select else None
     bar = progress_bar(f"critic training ({len(names)} seeds)" if stacked else "critic training", cfg.steps,
                        unit="step", initial=start, enabled=progress)
     t0 = saved_at = time.perf_counter()
@@ -358,6 +363,8 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
         ckpt.save(state)
         if sharding.is_main():      # every process joins the checkpoint; one writes the progress file
             save_json(out / PROGRESS, {"step": int(state.step), "loss": losses[-1] if losses else None})
+            if sel is not None:
+                sel.save(out, stacked)
 
     try:
         while int(state.step) < cfg.steps:
@@ -372,6 +379,12 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
                     raise TrainingDiverged(f"seed {s}: {error}") if stacked else error
             loss = [float(np.mean(c[-min(steps, LOSS_WINDOW):])) for c in chunk_losses]
             losses.append(loss if stacked else loss[0])
+            held = None
+            if sel is not None or log:
+                host = jax.device_get(state.params)      # measured in this process, whatever the sharding
+                held = [h(params_of(host, i)) for i, h in enumerate(heldout)]
+                if sel is not None:
+                    sel.update(int(state.step), [params_of(host, i) for i in range(len(names))], held)
             # A synchronous save costs several chunks' worth on a GPU (docs/benchmarks.md): save on a
             # wall-clock interval.
             if time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps:
@@ -380,9 +393,8 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
             bar.update(steps)
             bar.set_postfix(loss=f"{np.mean(loss):.4g}")
             if log:
-                host = jax.device_get(state.params)      # measured in this process, whatever the sharding
                 log(wandb_log.train_chunk(int(state.step), loss, np.asarray(head_losses).reshape(len(names), -1),
-                                          [h(params_of(host, i)) for i, h in enumerate(heldout)], seeds))
+                                          held, seeds))
     finally:   # a stopped run keeps its last finished chunk; a killed one its last interval's checkpoint
         try:
             if not diverged and int(state.step) > saved_step:
@@ -395,7 +407,7 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
     seconds, step = time.perf_counter() - t0, int(state.step)
     final = losses[-1] if losses else _read_progress(out, step, len(names) if stacked else None)
     return state, dict(train_steps=step, resumed_from=start, train_seconds=seconds,
-                       steps_per_second=(step - start) / seconds if seconds > 0 else None, final_loss=final)
+                       steps_per_second=(step - start) / seconds if seconds > 0 else None, final_loss=final), sel
 
 
 def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, out: str | os.PathLike,
@@ -418,7 +430,10 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
                            {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}, cfg,
                            fused=cfg.fused, interpret=not on_gpu(), mesh=sharding.mesh(), heads=True)
     heldout = make_evaluate(masks, jnp.asarray(table), test_set)
-    state, numbers = train_chunks(run, state, cfg, Path(out), data, [heldout], log=log, progress=progress)
-    metrics = heldout(jax.device_get(state.params))
-    metrics.update(numbers, train_size=len(train_set), held_out_size=len(test_set))
-    return state.params, metrics
+    chunks = make_evaluate(masks, jnp.asarray(table), test_set.sample(selection.ROWS, cfg.seed))
+    state, numbers, sel = train_chunks(run, state, cfg, Path(out), data, [chunks], log=log, progress=progress)
+    params = jax.device_get(state.params) if sel is None else sel.chosen(0, jax.device_get(state.params))
+    metrics = heldout(params)
+    metrics.update(numbers, train_size=len(train_set), held_out_size=len(test_set),
+                   **(sel.metrics(0) if sel is not None else {"best_step": None}))
+    return params, metrics

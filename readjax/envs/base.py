@@ -30,7 +30,9 @@ class TaskProfile:
     (`rules` is formatted with `agents` and the fields of the task's params). Critic data:
     `behavior` and `episodes` are `train_critic`'s defaults, `paper_episodes` the paper's counts
     per task, `reward_scale` maps the env's reward to critic units. `disturbance` is the level and
-    reset steps of the paper's disturbance test on this family (none when it has none)."""
+    reset steps of the paper's disturbance test on this family (none when it has none).
+    `gate_r2` and `gate_sign_agreement` are the critic quality gate's thresholds
+    (readjax.critic.quality)."""
 
     family: str
     rules: str
@@ -42,6 +44,8 @@ class TaskProfile:
     paper_episodes: Mapping[str, int] = dataclasses.field(default_factory=dict)
     reward_scale: float = 1.0
     disturbance: Optional[tuple[str, tuple[int, ...]]] = None   # (level, reset steps) of the paper's test
+    gate_r2: float = 0.0                       # a critic's quality gate: held-out R^2 above this on every head
+    gate_sign_agreement: float = 0.8           # ... and advantage-sign agreement with Monte-Carlo at least this
 
     def __post_init__(self):
         if not self.family or "/" in self.family:
