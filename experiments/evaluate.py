@@ -48,7 +48,7 @@ from readjax import wandb_log
 from readjax.config import arg, flag, guard, lazy_import, parse, validate
 from readjax.errors import UserError
 from readjax.names import METHODS
-from readjax.planning import summary
+from readjax.planning import calibration, summary
 from readjax.planning.llm import SPEC_HELP, make as make_llm
 from readjax.planning.llm.openai_client import CONSTRAIN_MODES
 from readjax.wandb_log import WandbMode
@@ -87,12 +87,14 @@ class EvaluateConfig:
     arms: bool = False                   # the tabletop tasks with their robot arms: a joint action runs only when the arms' motion plans (docs/arms.md)
     max_replans: Optional[int] = arg(None, lo=0, hi=1000, help="re-plans per step; default: the task's (15; 10 on Sort Cubes)")
     threshold: Optional[float] = None    # ReAd's alpha; default: the critic's calibrated (experiments.calibrate), else the task's
+    fallback: Literal["best", "last"] = "best"   # ReAd when the re-plan budget runs out: execute the best-scoring proposal, or the last
     concurrency: int = arg(1, lo=1, hi=256, help="episodes in flight (server backends)")
     cache: bool = True                   # keep LLM answers in OUT/llm_cache.sqlite (a rerun costs no queries)
     wandb: WandbMode = "disabled"        # the wandb mode; $WANDB_MODE wins when set
     progress: bool = True                # progress bars (false: quiet, e.g. in CI logs)
     max_failed_fraction: float = arg(0.0, lo=0.0, hi=1.0, help="an episode whose failed queries (server errors after the retries) exceed this fraction of its NQ is incomplete: not counted, run again on resume; 0: any failed query, 1: never")
     new_run: bool = False                # --out holds a run of another config: run this one in OUT/run-N
+    allow_calibration_overlap: bool = False   # evaluate seeds a critic's thresholds were calibrated on (refused otherwise); every summary then says so
 
     def __post_init__(self):
         for name in ("task", "method", "critic"):        # duplicates dropped, order kept
@@ -103,10 +105,10 @@ class EvaluateConfig:
 
 # The fields that decide an episode's result: equal in every episode of a run (OUT/run.json).
 # Critics are in a run's identity too, by content (`critic_fingerprint`), per task.
-RUN_IDENTITY = ("llm", "base_url", "temperature", "max_tokens", "top_p", "constrain", "threshold", "max_replans",
+RUN_IDENTITY = ("llm", "base_url", "temperature", "max_tokens", "top_p", "constrain", "threshold", "fallback", "max_replans",
                 "disturb_at", "max_failed_fraction", "arms")
 # Identity fields newer than the first run.json: a run recorded without one ran with this value.
-IDENTITY_ADDED = {"max_tokens": None, "top_p": None, "prompt_version": 1, "arms": False}
+IDENTITY_ADDED = {"max_tokens": None, "top_p": None, "prompt_version": 1, "arms": False, "fallback": "best"}
 # The others, and why a run may continue with another value.
 NOT_IDENTITY = {
     "task": "part of an episode's key: a run may add tasks",
@@ -119,6 +121,8 @@ NOT_IDENTITY = {
     "llm_retries": "as llm_timeout",
     "concurrency": "scheduling", "cache": "a replayed answer is the answer that was given",
     "wandb": "logging", "progress": "display", "out": "where the run is", "new_run": "where the run is",
+    "allow_calibration_overlap": "a permission: the overlap itself is in the critics' calibration (run.json "
+                                 "'calibration_overlap', summary.md)",
 }
 _unclassified = {f.name for f in dataclasses.fields(EvaluateConfig)} ^ (set(RUN_IDENTITY) | set(NOT_IDENTITY))
 assert not _unclassified, f"EvaluateConfig fields to classify as RUN_IDENTITY or NOT_IDENTITY: {_unclassified}"
@@ -439,7 +443,7 @@ def task_alphas(cfg: EvaluateConfig, envs: dict, critics: dict) -> dict:
     if not any(m in methods.NEEDS_CRITIC for m in cfg.method):
         return {}
     from readjax.planning.planner import PlannerConfig
-    pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold)
+    pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold, fallback=cfg.fallback)
     found = {t: pcfg.alpha_and_source(envs[t], critics.get(t)) for t in cfg.task}
     alphas = {t: {"alpha": a, "source": src} for t, (a, src) in found.items()}
     if any(m.startswith("read-s") for m in cfg.method):     # ReAd-S: each agent's start for its local advantage
@@ -512,19 +516,45 @@ def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
                        max_tokens=cfg.max_tokens, top_p=cfg.top_p,
                        cache=folder / "llm_cache.sqlite" if cfg.cache else None)
         alphas = task_alphas(cfg, envs, critics)
+        notices = quality_notices(critics, fingerprints) + calibration_notices(cfg, critics, fingerprints, alphas)
+        for line in notices:
+            print(line, file=sys.stderr)
         for t, a in alphas.items():
             local = "".join(f"; ReAd-S {who} {b['alpha']:g} ({b['source']})" for who, b in a.get("local", {}).items())
             print(f"{t}: ReAd's alpha {a['alpha']:g} ({a['source']}){local}", file=sys.stderr)
         record_run(folder, cfg, ident, fingerprints, alphas)
-        return _evaluate(cfg, folder, envs, critics, llm)
+        return _evaluate(cfg, folder, envs, critics, llm, notices)
 
 
-def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm) -> list[dict]:
+def quality_notices(critics: dict, fingerprints: dict) -> list[str]:
+    """A WARNING line for each critic that fails its quality gate (readjax.critic.quality)."""
+    from readjax.critic import quality
+    lines = [quality.warning(t, f["dir"], critics[t].meta.get("quality")) for t, f in fingerprints.items()]
+    return [line for line in lines if line]
+
+
+def calibration_notices(cfg: EvaluateConfig, critics: dict, fingerprints: dict, alphas: dict) -> list[str]:
+    """The lines a summary carries about its critics' calibration: a critic calibrated on the
+    evaluated seeds is refused (UserError) unless --allow-calibration-overlap, and then named."""
+    seeds = range(cfg.first_seed, cfg.first_seed + cfg.seeds)
+    metas = {t: critics[t].meta for t in fingerprints}
+    found = calibration.overlaps(metas, alphas, seeds)
+    lines = [calibration.overlap_message(t, fingerprints[t]["dir"], metas[t], common) for t, common in found.items()]
+    for t, common in found.items():
+        alphas[t]["calibration_overlap"] = common          # run.json: which evaluated seeds it was fit on
+    if lines and not cfg.allow_calibration_overlap:
+        raise UserError(f"{lines[0]}; recalibrate it on other seeds (python -m experiments.calibrate --critic "
+                        f"{fingerprints[next(iter(found))]['dir']}: seeds {calibration.HELD_OUT_FIRST_SEED}- by "
+                        f"default), evaluate other seeds, or pass --allow-calibration-overlap true")
+    return [f"CALIBRATION OVERLAP (--allow-calibration-overlap): {line}." for line in lines]
+
+
+def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm, notices=()) -> list[dict]:
     path, rejected = folder / EPISODES, folder / REJECTED
     grid = Grid(cfg, llm.name)
     done = {_key(e) for e in scan_episodes(path, rejected) if summary.is_complete(e) and e in grid}
     from readjax.planning.planner import PlannerConfig
-    pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold)
+    pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold, fallback=cfg.fallback)
     run = _wandb(cfg, folder, llm)
     lock = threading.Lock()
     counts = {"incomplete": 0}
@@ -561,7 +591,7 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm)
         bar.close()
     eps = [e for e in scan_episodes(path, rejected) if e in grid]
     rows = summary.write(folder, eps, rejected_lines=_count_lines(rejected),
-                         llm_settings=getattr(llm, "settings", None))
+                         llm_settings=getattr(llm, "settings", None), notices=list(notices))
     if run:
         from experiments import replay          # a few episodes replayed as videos on the dashboard
         wandb_log.finish_evaluation(run, folder, eps, rows, replays=replay.write_replays(folder))

@@ -26,7 +26,8 @@ command again: nothing done is lost or repeated):
    from reset_random starts, the paper's trajectory counts) on DV-RoCoBench, the task profile's
    expert data on Overcooked (as the paper's appendix says). `--data-llm` picks the LLM that
    collects (default: --llm). train_critic resumes a stopped run and leaves a finished one.
-2. Thresholds: `experiments.calibrate` on each critic without a calibration in critic.json.
+2. Thresholds: each critic's calibration (readjax.planning.calibration) on held-out seeds (1000 ...,
+   past the evaluated 0 .. --seeds - 1), when critic.json has none or one on the evaluated seeds.
 3. Evaluations: `experiments.evaluate` into DIR/TABLE/<run>/ (resumable there; episodes of an
    earlier invocation are kept, incomplete ones run again).
 4. DIR/TABLE/table.md and table.csv in the paper's layout with the paper's values beside ours
@@ -49,17 +50,19 @@ import re
 from pathlib import Path
 from typing import Optional
 
-from experiments import calibrate, evaluate, paper_values, tables, train_critic
+from experiments import evaluate, paper_values, tables, train_critic
 from experiments.table_runs import OVERCOOKED, ROCO_LEVELS, TABLE_NAMES, TABLES, Run, Table, runs_of
 import tyro
 
 from readjax.config import arg, flag, guard, lazy_import, parse, validate
 from readjax.errors import UserError
+from readjax.planning import calibration
 from readjax.planning.llm import SPEC_HELP
 
 # Imported at its first use (readjax.envs in the function that uses it): it imports jax (seconds),
 # which --help does not need.
-compilation_cache = lazy_import("readjax.compilation_cache")
+compilation_cache, score = lazy_import("readjax.compilation_cache"), lazy_import("readjax.critic.score")
+quality = lazy_import("readjax.critic.quality")
 
 
 # What --quick changes in a critic (train_critic flags), and its calibration's expert seeds.
@@ -179,27 +182,45 @@ def find_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> P
 
 
 def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Path:
-    """Train (or resume, or reuse) a critic and calibrate it when critic.json has no calibration."""
+    """Train (or resume, or reuse) a critic, and calibrate it when critic.json has no calibration,
+    one without ReAd-S's alphas, or one measured on seeds the tables evaluate (0 .. --seeds - 1):
+    thresholds are always fit on held-out seeds (`calibration_seeds`)."""
     out = find_critic(cfg, task, mix)
     train_critic.main(critic_argv(cfg, task, mix, out))
     meta = json.loads((out / "critic.json").read_text())
     cal = meta.get("calibration")
-    if not isinstance(cal, dict) or "local" not in cal:         # none yet, or one without ReAd-S's alphas
-        seeds = QUICK_CALIBRATION_SEEDS if cfg.quick else calibrate.CalibrateConfig.seeds
-        calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(out), seeds=seeds, progress=cfg.progress))
+    if not isinstance(cal, dict) or "local" not in cal or calibration.overlap(meta, range(cfg.n_seeds)):
+        ccfg = calibration.CalibrateConfig(critic=str(out), progress=cfg.progress, **calibration_seeds(cfg))
+        record = calibration.calibrate(score.load(out), ccfg)
+        calibration.store(out, record)
+        print(f"{task}: calibrated on seeds {calibration.seed_text(record['seeds'])}: alpha {record['alpha']:g}, "
+              f"ReAd-S " + ", ".join(f"{w} {a['alpha']:g}" for w, a in record["local"]["agents"].items()))
     return out
+
+
+def calibration_seeds(cfg: ReproduceConfig) -> dict:
+    """The calibration's seeds: from HELD_OUT_FIRST_SEED (or past the evaluated seeds when there
+    are more of them), 2 with --quick, else calibrate's default count."""
+    first = max(calibration.HELD_OUT_FIRST_SEED, cfg.n_seeds)
+    return {"first_seed": first, "seeds": QUICK_CALIBRATION_SEEDS if cfg.quick else calibration.CalibrateConfig.seeds}
+
+
+def eval_config(cfg: ReproduceConfig, table: str, run: Run, critics: tuple[str, ...]) -> "evaluate.EvaluateConfig":
+    """The evaluate config of one Run. --new-run: a run of other critics (retrained, recalibrated)
+    or settings goes to OUT/TABLE/RUN/run-N beside the earlier one, whose episodes stay."""
+    return evaluate.EvaluateConfig(
+        task=run.tasks, method=run.methods, llm=cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
+        temperature=cfg.temperature if cfg.temperature is not None else run.temperature,
+        top_p=cfg.top_p if cfg.top_p is not None else run.top_p, max_tokens=cfg.max_tokens,
+        critic=critics, seeds=cfg.n_seeds, out=str(cfg.table_dir(table) / run.name), disturb_at=run.disturb_at,
+        concurrency=cfg.concurrency, progress=cfg.progress, arms=cfg.arms, new_run=True)
 
 
 def evaluate_run(cfg: ReproduceConfig, table: str, run: Run) -> Path:
     """The evaluation of one Run (critics first when it has ReAd methods); its folder."""
     critics = tuple(str(d) for d in run_critics(cfg, run))
-    out = cfg.table_dir(table) / run.name
-    ecfg = evaluate.EvaluateConfig(
-        task=run.tasks, method=run.methods, llm=cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
-        temperature=cfg.temperature if cfg.temperature is not None else run.temperature,
-        top_p=cfg.top_p if cfg.top_p is not None else run.top_p, max_tokens=cfg.max_tokens,
-        critic=critics, seeds=cfg.n_seeds, out=str(out), disturb_at=run.disturb_at,
-        concurrency=cfg.concurrency, progress=cfg.progress, arms=cfg.arms)
+    ecfg = eval_config(cfg, table, run, critics)
+    out = run_folder(ecfg)
     rows = evaluate.main(cfg=ecfg)
     left = sum(r["incomplete"] for r in rows)
     if left:
@@ -227,11 +248,22 @@ def rows_of(folder: Path) -> list[dict]:
     return json.loads((folder / "summary.json").read_text())["rows"]
 
 
+def run_folder(ecfg: "evaluate.EvaluateConfig") -> Path:
+    """The folder evaluate runs `ecfg` in: --out, or its run-N of this identity and these critics."""
+    from readjax.critic import score as score_lib
+    prints = {score_lib.read_meta(d)["task"]: {"dir": str(Path(d).resolve()), "sha256": evaluate.critic_fingerprint(d)}
+              for d in ecfg.critic}
+    out = Path(ecfg.out)
+    return evaluate.choose_run(out, evaluate.run_identity(ecfg), prints, True) if out.is_dir() else out
+
+
 def finished_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
     """--table-only: the summary rows of the episodes a Run has finished so far (its seeds
-    first_seed .. --seeds - 1), running nothing; a run not started gives no rows."""
+    first_seed .. --seeds - 1) in the folder of its current critics and settings, running
+    nothing; a run not started gives no rows."""
     from readjax.planning import summary
-    path = cfg.table_dir(table) / run.name / evaluate.EPISODES
+    critics = tuple(str(d) for d in (find_critic(cfg, t, run.mix) for t in critic_tasks(run)) if (d / "critic.json").exists())
+    path = run_folder(eval_config(cfg, table, run, critics)) / evaluate.EPISODES
     seeds = range(cfg.n_seeds)
     eps = [e for e in evaluate.load_episodes(path)
            if e["task"] in run.tasks and e["method"] in run.methods and int(e["seed"]) in seeds
@@ -258,8 +290,10 @@ def reproduce(cfg: ReproduceConfig, table: str) -> Path:
         results = {r.name: run_rows(cfg, table, r) for r in runs_of(table)}
         table_ = tables.build(table, results)
     folder.mkdir(parents=True, exist_ok=True)
-    table_.write(folder, header=header(cfg, table, table_))
-    used = [] if cfg.table_only else table_critics(cfg, table)     # trained above: only their folders
+    present = [d for d in table_critics(cfg, table) if (d / "critic.json").exists()]
+    notices = critic_notices(cfg, present) + (mix_sizes(cfg) if table == "data-mix" else [])
+    table_.write(folder, header=header(cfg, table, table_, notices))
+    used = [] if cfg.table_only else present     # trained above: only their folders
     if used:
         (folder / "critics.md").write_text(f"# Critics of {table}\n\n" + tables.critics_markdown(used))
     print(f"wrote {folder / 'table.md'}, table.csv, table.png" + (", critics.md" if used else ""))
@@ -297,14 +331,43 @@ def critic_data_tokens(cfg: ReproduceConfig, tasks) -> Optional[int]:
     return total if any_llm else None
 
 
-def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
+def critic_notices(cfg: ReproduceConfig, dirs: list[Path]) -> list[str]:
+    """The header's lines about a table's critics: each that fails its quality gate, and each whose
+    thresholds were calibrated on the evaluated seeds (an old calibration --table-only reads)."""
+    lines = []
+    for d in dirs:
+        meta = json.loads((d / "critic.json").read_text())
+        line = quality.warning(meta["task"], str(d), meta.get("quality"))
+        if line:
+            lines.append(line + ".")
+        common = calibration.overlap(meta, range(cfg.n_seeds))
+        if common:
+            lines.append(f"CALIBRATION OVERLAP: {calibration.overlap_message(meta['task'], str(d), meta, common)}.")
+    return lines
+
+
+def mix_sizes(cfg: ReproduceConfig) -> list[str]:
+    """Table 7's line of each mix's critic data: samples (transitions) and episodes (not held equal:
+    each mix is the paper's LLM-policy trajectory count plus expert episodes in its share)."""
+    from experiments.table_runs import MIXES
+    parts = []
+    for x in MIXES:
+        p = find_critic(cfg, "sweep/Y3_G3", x) / "metrics.json"
+        if p.exists():
+            m = json.loads(p.read_text())
+            parts.append(f"{x}%: {m.get('dataset_steps')} samples / {m.get('dataset_episodes')} episodes")
+    return [f"Critic data per mix (LLM-policy %): {'; '.join(parts)}."] if parts else []
+
+
+def header(cfg: ReproduceConfig, table: str, table_: tables.Table, notices: list[str] = ()) -> str:
     simulated = table_.simulated
     llm = f"{cfg.llm}" + (f" at {cfg.base_url}" if cfg.base_url else "")
     lines = [f"# {tables.TITLES[table]}", "",
              f"LLM: {llm}" + (" — SIMULATED (noisy oracle: the expert's action with noise, not a language model)"
                               if simulated else ""),
-             f"Seeds: {cfg.n_seeds} per cell. Ours: mean ± standard error over seeds; paper: as printed, "
-             f"{tables.PAPER_LLM.get(table, 'GPT-4-Turbo')}, 10 seeds.",
+             f"Seeds: {cfg.n_seeds} per cell (evaluated seeds 0-{cfg.n_seeds - 1}; thresholds calibrated on seeds "
+             f"{calibration_seeds(cfg)['first_seed']}- along expert episodes). Ours: mean ± standard error over seeds; "
+             f"paper: as printed, {tables.PAPER_LLM.get(table, 'GPT-4-Turbo')}, 10 seeds.",
              f"Command: python -m experiments.reproduce {table} --llm {cfg.llm}"
              + (f" --base-url {cfg.base_url}" if cfg.base_url else "")
              + (f" --seeds {cfg.seeds}" if cfg.seeds is not None else "") + (" --quick true" if cfg.quick else "") + (" --arms true" if cfg.arms else "")
@@ -327,6 +390,7 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table) -> str:
                      "collisions; docs/arms.md); the critics are the tasks' own, trained without arms.")
     if cfg.quick:
         lines.append("QUICK: small critics and few seeds (a pipeline check): these numbers are not results.")
+    lines += list(notices)
     for k, paper in DEPARTURES.items():
         if getattr(cfg, k) is not None:
             lines.append(f"Departure: {flag(k)} {getattr(cfg, k)} (the paper: {paper}).")

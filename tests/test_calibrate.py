@@ -10,6 +10,7 @@ import pytest
 
 import readjax.envs
 from experiments import calibrate
+from readjax.planning import calibration
 from readjax.critic import score
 from readjax.critic.model import ModelConfig
 from readjax.planning import methods
@@ -33,13 +34,39 @@ def critic_dir(tmp_path_factory):
 
 
 def test_round_down_and_rule():
-    assert calibrate.round_down(-0.0234) == -0.024 and calibrate.round_down(0.0567) == 0.056
-    assert calibrate.round_down(-0.02) == -0.021 and calibrate.round_down(0.12) == 0.11
-    assert calibrate.round_down(123.4) == 120
+    assert calibration.round_down(-0.0234) == -0.024 and calibration.round_down(0.0567) == 0.056
+    assert calibration.round_down(-0.02) == -0.021 and calibration.round_down(0.12) == 0.11
+    assert calibration.round_down(123.4) == 120
     for n in (1, 9, 10, 15, 17, 101):
         x = np.random.default_rng(n).normal(size=n)
-        alpha, cut = calibrate.choose_alpha(x, 0.9)
+        alpha, cut = calibration.choose_alpha(x, 0.9)
         assert alpha < cut and np.mean(x > alpha) >= 0.9
+
+
+def test_the_rule_picks_the_pinned_order_statistic():
+    """alpha from scores whose answer is known by hand: n = 20 scores 0.01 .. 0.20 at expert_pass 0.9
+    -> rank floor(0.1 * 20) = 2 -> the score 0.03 -> alpha 0.029, and exactly 18 of 20 (0.9) pass;
+    at 0.8 rank 4 -> 0.05 -> 0.049 (16 pass); at 0.5 rank 10 -> 0.11 -> 0.10 (10 pass, 0.5)."""
+    scores = np.arange(1, 21) / 100
+    rng = np.random.default_rng(0)
+    for expert_pass, alpha, cut, passing in ((0.9, 0.029, 0.03, 18), (0.8, 0.049, 0.05, 16), (0.5, 0.1, 0.11, 10)):
+        got = calibration.choose_alpha(rng.permutation(scores), expert_pass)
+        assert got == (pytest.approx(alpha, abs=1e-12), pytest.approx(cut, abs=1e-12))
+        assert int(np.sum(scores > got[0])) == passing
+    # negative scores round away from zero: -0.0234 -> -0.024; a score of 0 -> -0.001
+    assert calibration.choose_alpha([-0.0234] * 10, 0.9) == (-0.024, -0.0234)
+    assert calibration.choose_alpha([0.0] * 10, 0.9)[0] == -0.001
+
+
+def test_calibration_seeds_and_their_overlap_with_evaluated_seeds():
+    meta = {"calibration": {"seeds": [1000, 1001, 1002]}}
+    assert calibration.overlap(meta, range(10)) == []
+    assert calibration.overlap(meta, range(995, 1001)) == [1000]
+    assert calibration.overlap({"calibration": {"seeds": list(range(10))}}, range(3, 12)) == list(range(3, 10))
+    assert calibration.overlap({}, range(3)) == []                      # no calibration: nothing to overlap
+    assert calibration.overlap({"calibration": {"alpha": 0.1}}, range(3)) == [0, 1, 2]   # seeds unknown
+    assert calibration.seed_text([0, 1, 2, 5, 7, 8]) == "0-2, 5, 7-8"
+    assert calibration.CalibrateConfig(critic="d").first_seed == calibration.HELD_OUT_FIRST_SEED == 1000
 
 
 def test_calibrate_stores_alpha_and_read_j_uses_it(critic_dir, capsys, monkeypatch):
@@ -52,12 +79,13 @@ def test_calibrate_stores_alpha_and_read_j_uses_it(critic_dir, capsys, monkeypat
     meta = json.loads((critic_dir / "critic.json").read_text())   # strict JSON: json.loads would take NaN
     assert {k: v for k, v in meta.items() if k != "calibration"} == before     # every other key kept
     c = meta["calibration"]
-    assert c == json.loads(json.dumps(cal)) and c["seeds"] == [0, 1, 2] and c["states"] >= 3
+    assert c == json.loads(json.dumps(cal)) and c["seeds"] == [1000, 1001, 1002] and c["states"] >= 3
+    assert c["state_kind"] == calibration.STATE_KIND
     for k in ("alpha", "rule", "percentiles", "pass_rate_expert", "pass_rate_other"):
         assert k in c
     assert set(c["percentiles"]) == {"expert", "other"} and c["percentiles"]["other"]["n"] > 0
     # the rule: the largest 2-significant-digit number strictly below the recorded cutoff
-    assert c["alpha"] == calibrate.round_down(c["expert_cutoff"]) < c["expert_cutoff"]
+    assert c["alpha"] == calibration.round_down(c["expert_cutoff"]) < c["expert_cutoff"]
     digits = f"{abs(c['alpha']):.6e}".split("e")[0].replace(".", "").rstrip("0")
     assert len(digits) <= 2
     assert c["pass_rate_expert"] >= c["expert_pass"] == 0.9
@@ -115,15 +143,15 @@ def test_read_s_starts_each_agent_from_its_own_local_alpha(critic_dir, monkeypat
     local = cal["local"]
     critic = score.load(critic_dir, env)
     assert local["order"] == [env.agents[a] for a in critic.order] and set(local["agents"]) == set(env.agents)
-    m = calibrate.measure_local(critic, [0, 1, 2])
+    m = calibration.measure_local(critic, cal["seeds"])
     for i, who in enumerate(local["order"]):
         c, f = local["agents"][who], m[critic.order[i]]
         assert f["expert"].size == cal["states"] and f["other"].size > 0
-        assert (c["alpha"], c["expert_cutoff"]) == calibrate.choose_alpha(f["expert"], 0.9)
+        assert (c["alpha"], c["expert_cutoff"]) == calibration.choose_alpha(f["expert"], 0.9)
         assert c["pass_rate_expert"] >= 0.9 and c["percentiles"]["expert"]["n"] == cal["states"]
         assert c["pass_rate_expert_at_joint_alpha"] == float(np.mean(f["expert"] > cal["alpha"]))
     # the expert's local score at a state equals the critic's own local advantage of that action
-    state = env.reset(jax.random.key(0))
+    state = env.reset(jax.random.key(cal["seeds"][0]))
     from readjax.envs.compiled import compiled
     joint = np.asarray(compiled(env).expert(state))
     first = critic.order[0]
@@ -154,3 +182,35 @@ def test_read_s_starts_each_agent_from_its_own_local_alpha(critic_dir, monkeypat
     run = json.loads((tmp_path / "s" / "run.json").read_text())
     assert run["alpha"][TASK]["local"] == {w: {"alpha": local["agents"][w]["alpha"], "source": "critic-local"}
                                            for w in env.agents}
+
+
+def test_evaluate_refuses_a_critic_calibrated_on_the_evaluated_seeds(critic_dir, tmp_path, capsys):
+    """A threshold fit on the evaluated episodes is refused with one line and exit 2; allowed on
+    purpose, run.json and summary.md name the overlap. The default calibration never overlaps."""
+    import shutil
+    from experiments import evaluate
+    from readjax import config
+    d = tmp_path / "critic"
+    shutil.copytree(critic_dir, d)
+    calibrate.main(["--critic", str(d), "--first-seed", "1", "--seeds", "2"])      # seeds 1-2
+    common = ["--task", TASK, "--method", "read-j", "--llm", "noisy-oracle:eps=0.3", "--critic", str(d),
+              "--seeds", "2", "--progress", "false", "--max-replans", "1"]
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        config.guard(evaluate.main, common + ["--out", str(tmp_path / "refused")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1
+    assert "calibrated on seeds 1-2" in err and "1 of the evaluated seeds (1)" in err and "--allow-calibration-overlap" in err
+    assert not (tmp_path / "refused" / "episodes.jsonl").exists()
+    # --threshold: the calibration is not used, so nothing overlaps
+    evaluate.main(common + ["--out", str(tmp_path / "flag"), "--threshold", "0.1"])
+    # on purpose: the run says so
+    evaluate.main(common + ["--out", str(tmp_path / "allowed"), "--allow-calibration-overlap", "true"])
+    assert "CALIBRATION OVERLAP" in (tmp_path / "allowed" / "summary.md").read_text()
+    notices = json.loads((tmp_path / "allowed" / "summary.json").read_text())["notices"]
+    assert any(n.startswith("CALIBRATION OVERLAP") for n in notices) and any("no quality record" in n for n in notices)
+    assert json.loads((tmp_path / "allowed" / "run.json").read_text())["alpha"][TASK]["calibration_overlap"] == [1]
+    # seeds 3-4 do not overlap seeds 1-2
+    evaluate.main(common[:-4] + ["--first-seed", "3", "--progress", "false", "--max-replans", "1",
+                                 "--out", str(tmp_path / "apart")])
+    assert "CALIBRATION OVERLAP" not in (tmp_path / "apart" / "summary.md").read_text()

@@ -21,8 +21,8 @@ def env():
 
 
 @pytest.fixture(scope="module")
-def smollm2():
-    return SmolLM2Backend()
+def smollm2(smollm2_model):
+    return SmolLM2Backend()          # smollm2_model: skipped where the model is not installed
 
 
 def _rounds(planner, env, n):

@@ -138,10 +138,8 @@ def test_smollm2_passes_max_tokens_and_top_p_to_llama_cpp(monkeypatch, tmp_path)
 
 # ------------------------------------------------------------ real LLMs (SmolLM2 via llama.cpp)
 @pytest.fixture(scope="module")
-def smollm2_path():
-    pytest.importorskip("llama_cpp", reason="llama-cpp-python is part of the dev install (make test)")
-    from readjax.planning.llm.smollm2 import default_model_path
-    return str(default_model_path())
+def smollm2_path(smollm2_model):
+    return smollm2_model
 
 
 @pytest.fixture(scope="module")

@@ -190,3 +190,41 @@ def test_critics_only_trains_and_calibrates_and_evaluates_nothing(quick_all, tmp
     assert run["alpha"]["sweep/Y3_G3"]["local"]["Alice"]["source"] == "critic-local"
     with pytest.raises(reproduce.UserError, match="exclude"):
         reproduce.main(argv + ["--critics-only", "true", "--table-only", "true"])
+
+
+def test_the_default_flow_calibrates_on_seeds_no_table_evaluates(quick_all):
+    out, _ = quick_all
+    for meta_file in (out / "critics-quick").rglob("critic.json"):
+        cal = json.loads(meta_file.read_text())["calibration"]
+        assert min(cal["seeds"]) >= 1000, meta_file
+    assert "thresholds calibrated on seeds 1000-" in (out / "single-step" / "table.md").read_text()
+    md = (out / "single-step" / "critics.md").read_text()
+    assert "gate" in md and "(1000-1001)" in md
+
+
+def test_a_rerun_recalibrates_critics_calibrated_on_the_evaluated_seeds(quick_all, tmp_path):
+    """A critic calibrated the old way (on seeds 0 ...) is recalibrated on held-out seeds before it
+    is used; --table-only before that names the overlap and reads no episode of another critic."""
+    src, _ = quick_all
+    import shutil
+    out = tmp_path / "r"
+    shutil.copytree(src / "critics-quick", out / "critics-quick")
+    shutil.copytree(src / "single-step", out / "single-step")
+    meta_file = out / "critics-quick" / "sweep/Y3_G3@noisy-oracle_eps=0.3" / "critic.json"
+    meta = json.loads(meta_file.read_text())
+    meta["calibration"]["seeds"] = [0, 1]
+    meta_file.write_text(json.dumps(meta))
+    argv = ["single-step", "--quick", "true", "--out", str(out), "--progress", "false"]
+    old = (out / "single-step" / "runs" / "episodes.jsonl").read_bytes()
+    reproduce.main(argv + ["--table-only", "true"])        # runs nothing: the table names the overlap
+    assert "CALIBRATION OVERLAP" in (out / "single-step" / "table.md").read_text()
+    assert "PARTIAL" in (out / "single-step" / "table.md").read_text()     # the old run is of other critic files
+    reproduce.main(argv)
+    assert json.loads(meta_file.read_text())["calibration"]["seeds"] == [1000, 1001]
+    # recalibrated on the same held-out seeds, the critic is again the one the old run used: reused
+    assert (out / "single-step" / "runs" / "episodes.jsonl").read_bytes() == old
+    run = json.loads((out / "single-step" / "runs" / "run.json").read_text())
+    from experiments import evaluate
+    assert run["critics"]["sweep/Y3_G3"]["sha256"] == evaluate.critic_fingerprint(meta_file.parent)
+    text = (out / "single-step" / "table.md").read_text()
+    assert "CALIBRATION OVERLAP" not in text and "PARTIAL" not in text

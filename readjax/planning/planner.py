@@ -43,6 +43,7 @@ class PlannerConfig:
     max_dialog_calls: int = 10          # RoCo: LLM calls per dialog round
     history_tokens: int = 2000          # the history's budget (the model's tokens where the backend counts them, else
                                         # prompts.estimate_tokens); oldest rounds go first
+    fallback: str = "best"              # ReAd when no proposal passes: execute the best-scoring ("best") or the last ("last")
 
     def replans(self, env: Task) -> int:
         return self.max_replans if self.max_replans is not None else env.profile.max_replans

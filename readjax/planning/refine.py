@@ -7,8 +7,11 @@ verification, `check`), and on any failure sends the reason back as the next use
 score: the paper's "[Advantage Feedback]:" with its [Evaluation Score] and [Improve Feedback],
 `prompts.advantage_feedback`). The loop ends at the first proposal that passes both, or when
 `budget` queries are spent (counted in the step's log since the loop began, so queries a hook adds
-count too); then the best-scoring proposal (scored) or the last parsed one (unscored) is the
-fallback, not accepted.
+count too); then the best-scoring proposal (scored) or the last parsed one (unscored, or
+`PlannerConfig.fallback` "last") is the fallback, not accepted. The paper does not say what runs
+when the re-plan budget is spent; executing the best-scoring proposal is our choice, and
+"last" (the final proposal, as a loop that simply stops would run) is the alternative it is
+measured against (docs/planning.md).
 
 What the budget counts: the queries of one `refine` call, the first proposal and its re-plans
 (`cfg.attempts` = `max_replans` + 1 by default). ReAd-J and Central Plan make one call per step,
@@ -136,7 +139,7 @@ def refine(planner: Planner, log: list[Query], state, t: int, proposal: Proposal
                 alpha = scoring.relax(alpha)
         feedback.append(problem)
         messages = extend(messages, q.response, problem)
-    fallback = best if best is not None and not single_step else last
+    fallback = best if best is not None and not single_step and planner.cfg.fallback == "best" else last
     if fallback is None:
         return Refined(None, False, scores, feedback)
     return Refined(fallback[0], False, scores, feedback, fallback[1], fallback[2])
