@@ -96,7 +96,7 @@ class TrainCriticConfig:
     batch: int = arg(32, lo=1, hi=1_000_000, help="samples per step (the paper's 32)")
     lr: float = arg(1e-3, lo=0.0, lo_open=True, hi=1.0, help="Adam's learning rate (the paper's 1e-3)")
     lr_schedule: Literal["constant", "cosine"] = "cosine"   # cosine: decayed to 0 over --steps
-    chunk: int = arg(10_000, lo=1, help="steps per jitted call (progress and logging granularity)")
+    chunk: Optional[int] = arg(None, lo=1, help="steps per jitted call (progress, logging and model-selection granularity); default min(10,000, max(100, steps / 20))")
     checkpoint_seconds: float = arg(60.0, lo=0.0, help="wall seconds between checkpoints; 0: every chunk")
     hidden: int = arg(256, lo=1, hi=65536, help="units per hidden layer (the paper's 256)")
     depth: int = arg(1, lo=1, hi=16, help="hidden layers (the paper's 1)")
@@ -356,6 +356,12 @@ def main(argv: list[str] | None = None) -> dict:
     return results
 
 
+def chunk_steps(cfg: TrainCriticConfig) -> int:
+    """--chunk, else min(10,000, max(100, steps // 20)): a short schedule is still measured (and its
+    best step chosen) about 20 times."""
+    return cfg.chunk if cfg.chunk is not None else min(10_000, max(100, cfg.steps // 20))
+
+
 def _gate_text(m: dict) -> str:
     q = m.get("quality")
     return "" if not isinstance(q, dict) else (" (gate passed)" if q.get("passed") else " (GATE FAILED)")
@@ -523,7 +529,7 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, co
           f"{'n/a' if rate is None else f'{rate:.2f}'})")
 
     log = (lambda d: run.log(d)) if run else None
-    train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=cfg.chunk,
+    train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=chunk_steps(cfg),
                             checkpoint_seconds=cfg.checkpoint_seconds, held_out=cfg.held_out, seed=cfg.seed,
                             fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
