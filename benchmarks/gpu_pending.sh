@@ -17,6 +17,9 @@
 # Run on the device, logging to $OUT as it goes:
 #   bash benchmarks/gpu_pending.sh compile      (carry .wheels-gpu)
 #   bash benchmarks/gpu_pending.sh critics      (carry .wheels-gpu and outputs/gpu/in)
+#   GATE_TASKS="'sort/*' 'sandwich/*'" bash benchmarks/gpu_pending.sh gate
+#                                                (carry .wheels-gpu and outputs/gpu/cache: the default
+#                                                critics' quality gate, benchmarks/critic_gate.py)
 #   bash benchmarks/gpu_pending.sh physics      (carry .wheels-gpu: issue 17 item 6, the three
 #                                                tabletop families' MJX transitions/s)
 #   bash benchmarks/gpu_pending.sh arms         (carry .wheels-gpu: issue 16's speed, the tasks
@@ -28,7 +31,7 @@
 # WHEELS names another wheel folder (e.g. .wheels-crit: .wheels-gpu without pyopengl / glfw, which
 # nothing here imports, plus orbax's dependencies, to stay under the carry limit with the data).
 set -uo pipefail
-part=${1:?compile, critics, physics, arms or short}
+part=${1:?compile, critics, gate, physics, arms or short}
 W=${WHEELS:-.wheels-gpu}
 # once per machine: a second part in the same call finds them installed
 [ -e /tmp/pyext/.done ] || { python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext "$W"/*.whl > "$OUT/pip.log" 2>&1 && touch /tmp/pyext/.done; }
@@ -51,6 +54,18 @@ elif [ "$part" = arms ]; then
      --tasks "${ARMS_TASKS:-sweep/Y3_G3,sort/sort4,sandwich/recipe4}" --batches "${ARMS_BATCHES:-4096,16384}" \
      --host-steps 0 --reps 2 --json "$OUT/arms.json" > "$OUT/arms.log" 2>&1)
   echo "arms rc=$? $(date -u)"
+elif [ "$part" = gate ]; then
+  # The quality gate of the default critics (train_critic's defaults: the profile's data, 9e5 steps at
+  # batch 32, the 512 x 32 sign check), GATE_TASKS at a time (patterns, e.g. 'sort/*'), from the tree
+  # in the working directory; the embedding cache carried in outputs/gpu/cache. What finishes within
+  # GATE_TIMEOUT comes back summarised (gate.md, gate.json) with each critic's json files (gate.tgz).
+  export READJAX_CACHE="$PWD/outputs/gpu/cache"
+  # shellcheck disable=SC2086
+  PYTHONPATH=$PWD:/tmp/pyext timeout "${GATE_TIMEOUT:-520}" python3 -m experiments.train_critic --task ${GATE_TASKS:?} \
+     --out /tmp/gate --progress false > "$OUT/gate.log" 2>&1
+  echo "gate rc=$? $(date -u)" | tee -a "$OUT/gate.log"
+  python3 benchmarks/critic_gate.py /tmp/gate --json "$OUT/gate.json" > "$OUT/gate.md"
+  (cd /tmp/gate && find . -name '*.json' -not -path '*/checkpoints/*' -not -path '*/best_params/*' | tar czf "$OUT/gate.tgz" -T -)
 elif [ "$part" = physics ]; then
   (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 benchmarks/rocobench_throughput.py \
      --tasks sort/sort4,sweep/Y3_G3,sandwich/recipe4 --batches 1024,4096,16384 --host-steps 20 \

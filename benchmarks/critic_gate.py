@@ -1,0 +1,70 @@
+"""The quality gate of every critic under a folder (e.g. `train_critic --task '*' --out ROOT`): one
+markdown row per critic with its data, selected step, worst head's held-out R^2, sign agreement,
+gate verdict, wall time and device, read from each critic's critic.json and metrics.json.
+
+    python benchmarks/critic_gate.py ROOT [--json FILE]
+
+Reads files only (no jax): run it where the critics were trained or on a copy of their folders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def rows(root: Path) -> list[dict]:
+    """One dict per critic folder under `root` (critic.json and metrics.json), sorted by task."""
+    out = []
+    for meta_file in sorted(root.rglob("critic.json")):
+        d = meta_file.parent
+        if not (d / "metrics.json").exists():
+            continue
+        meta, m = json.loads(meta_file.read_text()), json.loads((d / "metrics.json").read_text())
+        q = meta.get("quality") or {}
+        curve = m.get("heldout_curve") or []
+        out.append({"task": meta["task"], "dir": str(d.relative_to(root)), "behavior": meta.get("behavior"),
+                    "samples": m.get("dataset_steps"), "episodes": m.get("dataset_episodes"),
+                    "train_steps": m.get("train_steps"), "best_step": m.get("best_step"),
+                    "r2": m.get("r2"), "min_r2": q.get("min_r2"), "heads_below": q.get("heads_below"),
+                    "last_chunk_r2_min": curve[-1]["r2_min"] if curve else None,
+                    "sign_agreement": m.get("sign_agreement"), "pairs_with_sign": m.get("pairs_with_sign"),
+                    "pairs": m.get("pairs"), "rollouts": m.get("rollouts"), "passed": q.get("passed"),
+                    "failures": q.get("failures"), "wall_seconds": m.get("wall_seconds"),
+                    "train_seconds": m.get("train_seconds"), "device": m.get("device")})
+    return out
+
+
+def _f(x, spec=".3f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def markdown(found: list[dict]) -> str:
+    lines = ["| task | data | samples (episodes) | best step / steps | min R^2 over heads (heads <= 0) | worst head "
+             "at the last chunk | sign agreement (signed pairs, rollouts) | gate | wall s (training) | device |",
+             "|---" * 10 + "|"]
+    for r in found:
+        lines.append(
+            f"| {r['task']} | {r['behavior']} | {r['samples']} ({r['episodes']}) | {r['best_step']} / {r['train_steps']} "
+            f"| {_f(r['min_r2'])} ({r['heads_below']}) | {_f(r['last_chunk_r2_min'])} "
+            f"| {_f(r['sign_agreement'])} ({r['pairs_with_sign']} of {r['pairs']}, x{r['rollouts']}) "
+            f"| {'passed' if r['passed'] else 'FAILED'} | {_f(r['wall_seconds'], '.0f')} ({_f(r['train_seconds'], '.0f')}) "
+            f"| {r['device']} |")
+    passed = sum(bool(r["passed"]) for r in found)
+    return "\n".join(lines) + f"\n\n{passed} of {len(found)} critics pass the gate.\n"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("root", type=Path)
+    p.add_argument("--json", type=Path, default=None)
+    a = p.parse_args()
+    found = rows(a.root)
+    print(markdown(found))
+    if a.json:
+        a.json.write_text(json.dumps(found, indent=1))
+
+
+if __name__ == "__main__":
+    main()
