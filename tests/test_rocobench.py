@@ -298,6 +298,27 @@ def test_sandwich_expert_takes_wrong_layers_off_first():
     assert steps is not None
 
 
+def food_pairs_touching(env, state) -> int:
+    """Food pairs in contact in C MuJoCo (which collides every pair) at the state."""
+    d = env.mj_data(state)
+    table = env.mj_model.geom("table").id
+    return len({(int(c.geom1), int(c.geom2)) for c in d.contact[:d.ncon] if table not in (c.geom1, c.geom2)})
+
+
+def test_sandwich_food_pairs_touching_stay_under_the_mjx_cap():
+    """MJX collides only the `touching_pairs` nearest food pairs (scene.py): in the expert's recipe4
+    episodes, up to the full 9-layer stack, fewer pairs touch at every step."""
+    env = env_of("sandwich/recipe4")
+    cap = env.spec.touching_pairs
+    assert 0 < cap < len(env.object_names) * (len(env.object_names) - 1) // 2
+    for seed in range(2):
+        s, most = env.reset(jax.random.key(seed)), 0
+        for _ in range(FEWEST_STEPS["sandwich/recipe4"]):
+            s, _, done, info = env.step_host(s, env._jit["expert"](s))
+            most = max(most, food_pairs_touching(env, s))
+        assert bool(info["success"]) and most == len(env.recipe) - 1 < cap
+
+
 def test_collected_success_rate_is_the_tasks_success_not_any_progress():
     """A tabletop reward is per unit of progress: the dataset's success_rate counts solved episodes."""
     from readjax.critic import collect

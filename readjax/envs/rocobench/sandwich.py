@@ -82,9 +82,11 @@ class MakeSandwich(base.RocoEnv):
         decor = scene.visual_box("cutting_board", (0, 0, 0.001), (BOARD_HALF, BOARD_HALF, 0.001), (0.55, 0.35, 0.2, 1))
         hand = ('<geom type="box" size="0.03 0.012 0.012" rgba="{}" contype="0" conaffinity="0"/>'
                 '<geom type="cylinder" pos="0 0 0.1" size="0.008 0.09" rgba="0.3 0.3 0.3 1" contype="0" conaffinity="0"/>')
+        # Foods lie flat on spots far apart or on one another (a PUT lands on a top food's middle):
+        # touching pairs form stacks, at most n - 1 of them; n leaves one spare for a food landing.
         spec = scene.SceneSpec(f"sandwich_{level}", objects, AGENTS,
                                (hand.format("0.9 0.4 0.3 1"), hand.format("0.3 0.5 0.9 1")), welds, decor,
-                               stack_objects=True)
+                               stack_objects=True, touching_pairs=n)
         # ids: 0 WAIT, 1..n PICK f, then PUT f on (each other food, cutting_board, table), f-major.
         self._targets = foods + ("cutting_board", "table")
         actions = ["WAIT"] + [f"PICK {f}" for f in foods]

@@ -6,6 +6,20 @@ object is a free box; static decor (panels, bin, cutting board) is visual-only. 
 constraint joins a robot (or a tool body) to an object; all start inactive and the task switches
 them with ``eq_active`` to grasp, carry and release. Objects collide with the table, and with
 each other only where a task stacks them (sandwich).
+
+Where objects collide with each other, MJX would collide every pair of them every substep (4
+contact slots, 16 constraint rows a pair, live or not). A task that knows at most N pairs touch at
+once sets `SceneSpec.touching_pairs` = N: the task's model (`build_model`) then carries MJX's
+``max_geom_pairs`` = N, and MJX collides only the N pairs whose bounding spheres are nearest each
+substep. C MuJoCo ignores the setting (it collides every pair and finds the same live contacts),
+so the host and MJX simulate the same scene. The arms' scene (`arms/scene.py`, from `build_xml`)
+does not take it: its arm geoms' pairs must all be checked.
+
+The tasks' models solve with `SOLVER_ITERATIONS` = 2 Newton iterations (the MJCF, and the arms'
+scene with it, keeps 4): MJX under vmap runs every iteration for every env, where C MuJoCo stops
+once converged. This moves objects: the expert's final object positions differ from 4 iterations'
+by at most 0.7 mm in C MuJoCo (Make Sandwich; Sweep and Sort 0.03 mm), and every level is still
+solved in its fewest steps (docs/measurements/2026-12-22-sandwich-physics.md).
 """
 
 from __future__ import annotations
@@ -17,6 +31,7 @@ from readjax.envs.rocobench.mujoco_setup import import_mujoco
 mujoco = import_mujoco()
 
 TIMESTEP = 0.01     # s; one high-level action is `physics.SUBSTEPS` of these
+SOLVER_ITERATIONS = 2   # Newton iterations of the tasks' models (`build_model`; the MJCF says 4)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +57,7 @@ class SceneSpec:
     welds: tuple[Weld, ...]
     decor: str = ""                           # static visual MJCF inside <worldbody>
     stack_objects: bool = False               # objects collide with each other
+    touching_pairs: int = 0                   # at most this many object pairs touch at once (0: no cap)
 
 
 def _fmt(v) -> str:
@@ -86,7 +102,15 @@ def build_xml(spec: SceneSpec) -> str:
 
 
 def build_model(spec: SceneSpec) -> mujoco.MjModel:
-    return mujoco.MjModel.from_xml_string(build_xml(spec))
+    """The task's model: `build_xml`'s scene solved with `SOLVER_ITERATIONS`, with MJX's cap on
+    object pairs where the spec sets one."""
+    xml = build_xml(spec)
+    if spec.touching_pairs:
+        cap = f'<custom><numeric name="max_geom_pairs" data="{spec.touching_pairs}"/></custom>'
+        xml = xml.replace("</mujoco>", f"  {cap}\n</mujoco>")
+    model = mujoco.MjModel.from_xml_string(xml)
+    model.opt.iterations = SOLVER_ITERATIONS
+    return model
 
 
 def visual_box(name: str, pos, half, rgba) -> str:
