@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None):
 
 def table(rows: list[dict]) -> str:
     """SR / ES / NQ per LLM and method, each row saying whether its LLM is real or SIMULATED."""
-    from experiments.tables import NAMES
+    from readjax.paper.tables import NAMES
     lines = ["| LLM | method | seeds | SR | ES | NQ |", "|---|---|---|---|---|---|"]
     for r in rows:
         kind = "SIMULATED" if r["simulated"] else "real LLM"

@@ -609,7 +609,7 @@ def _wandb(cfg: EvaluateConfig, folder: Path, llm):
     mode = wandb_log.wandb_mode(cfg.wandb, "--wandb")
     if mode == "disabled":
         return None
-    from experiments.table_runs import TABLE_NAMES
+    from readjax.paper.runs import TABLE_NAMES
     out = Path(cfg.out)
     group = out.parent.name if out.parent.name in TABLE_NAMES else out.name
     config = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "api_key_env"}

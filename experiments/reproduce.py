@@ -31,7 +31,7 @@ command again: nothing done is lost or repeated):
 3. Evaluations: `experiments.evaluate` into DIR/TABLE/<run>/ (resumable there; episodes of an
    earlier invocation are kept, incomplete ones run again).
 4. DIR/TABLE/table.md and table.csv in the paper's layout with the paper's values beside ours
-   (experiments.paper_values), and table.png (grouped bars of SR / ES / NQ with error bars, the
+   (readjax.paper.values), and table.png (grouped bars of SR / ES / NQ with error bars, the
    paper's values as black marks). Every table names the LLM that made it, and says SIMULATED when
    it was the noisy oracle.
 
@@ -50,12 +50,13 @@ import re
 from pathlib import Path
 from typing import Optional
 
-from experiments import evaluate, paper_values, tables, train_critic
-from experiments.table_runs import OVERCOOKED, ROCO_LEVELS, TABLE_NAMES, TABLES, Run, Table, runs_of
+from experiments import evaluate, train_critic
 import tyro
 
 from readjax.config import arg, flag, guard, lazy_import, parse, validate
 from readjax.errors import UserError
+from readjax.paper import tables, values
+from readjax.paper.runs import OVERCOOKED, ROCO_LEVELS, TABLE_NAMES, TABLES, Run, Table, runs_of
 from readjax.planning import calibration
 from readjax.planning.llm import SPEC_HELP
 
@@ -285,7 +286,7 @@ def reproduce(cfg: ReproduceConfig, table: str) -> Path:
         sources = {t: [run_rows(cfg, t, r) for r in runs_of(t)] for t in ("roco", "overcooked")}
         data_tokens = {t: critic_data_tokens(cfg, tasks) for t, tasks in (("roco", ROCO_LEVELS),
                                                                           ("overcooked", OVERCOOKED))}
-        table_ = tables.tokens_table(sources, data_tokens, paper_values.TOKENS)
+        table_ = tables.tokens_table(sources, data_tokens, values.TOKENS)
     else:
         results = {r.name: run_rows(cfg, table, r) for r in runs_of(table)}
         table_ = tables.build(table, results)
@@ -349,7 +350,7 @@ def critic_notices(cfg: ReproduceConfig, dirs: list[Path]) -> list[str]:
 def mix_sizes(cfg: ReproduceConfig) -> list[str]:
     """Table 7's line of each mix's critic data: samples (transitions) and episodes (not held equal:
     each mix is the paper's LLM-policy trajectory count plus expert episodes in its share)."""
-    from experiments.table_runs import MIXES
+    from readjax.paper.runs import MIXES
     parts = []
     for x in MIXES:
         p = find_critic(cfg, "sweep/Y3_G3", x) / "metrics.json"

@@ -9,10 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import tables
 from readjax import stats
 from readjax.critic import model, quality
 from readjax.critic.score import Critic
+from readjax.paper import tables
 from readjax.planning import summary
 from tiny_mdp import GAMMA, TinyGame, exact_q
 

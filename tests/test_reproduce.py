@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from experiments import paper_values, reproduce, table_runs, tables
+from experiments import reproduce
+from readjax.paper import runs, tables, values
 
 
 @pytest.fixture(scope="module")
@@ -45,11 +46,11 @@ def test_roco_table_has_every_level_and_method_and_the_papers_numbers(quick_all)
     out, _ = quick_all
     cells = _cells(out / "roco")
     levels = {c["row"] for c in cells} - {"average"}
-    assert levels == set(table_runs.ROCO_LEVELS)
-    assert {c["group"] for c in cells} == {tables.NAMES[m] for m in table_runs.runs_of("roco")[0].methods}
+    assert levels == set(runs.ROCO_LEVELS)
+    assert {c["group"] for c in cells} == {tables.NAMES[m] for m in runs.runs_of("roco")[0].methods}
     sr = next(c for c in cells if c["row"] == "sweep/Y1_G1" and c["group"] == "RoCo" and c["metric"] == "SR")
-    assert (float(sr["paper_mean"]), float(sr["paper_spread"])) == paper_values.parse(
-        paper_values.ROCO["roco"]["sweep/Y1_G1"])["SR"]
+    assert (float(sr["paper_mean"]), float(sr["paper_spread"])) == values.parse(
+        values.ROCO["roco"]["sweep/Y1_G1"])["SR"]
     # every cell was run with one seed, and the average is the mean of the levels' means
     nq = [float(c["ours_mean"]) for c in cells if c["group"] == "ReAd-J" and c["metric"] == "NQ" and c["row"] != "average"]
     avg = next(c for c in cells if c["group"] == "ReAd-J" and c["metric"] == "NQ" and c["row"] == "average")
@@ -80,7 +81,7 @@ def test_disturbance_runs_reset_at_each_n(quick_all):
 
 def test_data_mix_critics_hold_the_stated_shares(quick_all):
     out, _ = quick_all
-    for x in table_runs.MIXES:
+    for x in runs.MIXES:
         name = {0: "sweep/Y3_G3@llm0", 100: "sweep/Y3_G3@noisy-oracle_eps=0.3"}.get(
             x, f"sweep/Y3_G3@noisy-oracle_eps=0.3-llm{x}")      # 100%: the task's default critic
         cfg = json.loads((out / "critics-quick" / name / "config.json").read_text())

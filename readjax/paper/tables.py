@@ -24,9 +24,9 @@ import json
 from pathlib import Path
 from typing import Optional
 
-from experiments import paper_values
-from experiments.table_runs import MIXES, OVERCOOKED, ROCO_LEVELS, runs_of
 from readjax import stats
+from readjax.paper import values
+from readjax.paper.runs import MIXES, OVERCOOKED, ROCO_LEVELS, runs_of
 
 METRICS = ("SR", "NQ", "ES")
 KEYS = {"SR": "sr", "NQ": "nq", "ES": "es"}
@@ -204,7 +204,7 @@ def _cell(row: str, group: str, summary: Optional[dict], paper: Optional[str]) -
     ours = None
     if summary is not None and summary.get("sr") is not None:
         ours = {m: (summary[KEYS[m]], summary[KEYS[m] + "_se"]) for m in METRICS}
-    return Cell(row, group, ours, paper_values.parse(paper) if paper else None,
+    return Cell(row, group, ours, values.parse(paper) if paper else None,
                 seeds=int(summary["seeds"]) if summary else 0, llm=summary["llm"] if summary else "",
                 simulated=bool(summary and summary["simulated"]), outcomes=_outcomes(summary) if ours else None)
 
@@ -218,7 +218,7 @@ def _average(cells: list[Cell], row: str, group: str, paper: Optional[str]) -> C
                     stats.se_of_mean_of_means([c.ours[m][1] for c in cells])) for m in METRICS}
         if all(c.outcomes for c in cells):
             pooled = {m: [x for c in cells for x in c.outcomes[m]] for m in METRICS}
-    return Cell(row, group, ours, paper_values.parse(paper) if paper else None,
+    return Cell(row, group, ours, values.parse(paper) if paper else None,
                 seeds=min((c.seeds for c in cells), default=0), llm=cells[0].llm if cells else "",
                 simulated=any(c.simulated for c in cells), outcomes=pooled)
 
@@ -256,37 +256,37 @@ def build(name: str, results: dict[str, list[dict]]) -> Table:
     if name == "roco":
         rows = results["runs"]
         for method in runs_of(name)[0].methods:
-            level_cells = [_cell(t, NAMES[method], _find(rows, t, method), paper_values.ROCO[method][t])
+            level_cells = [_cell(t, NAMES[method], _find(rows, t, method), values.ROCO[method][t])
                            for t in ROCO_LEVELS]
             cells += level_cells
-            cells.append(_average(level_cells, "average", NAMES[method], paper_values.ROCO[method]["average"]))
+            cells.append(_average(level_cells, "average", NAMES[method], values.ROCO[method]["average"]))
     elif name == "overcooked":
         rows = results["runs"]
         for method in runs_of(name)[0].methods:
             layout_cells = [_cell(NAMES[method], t.split("/")[1], _find(rows, t, method),
-                                  paper_values.OVERCOOKED[method][t]) for t in OVERCOOKED]
+                                  values.OVERCOOKED[method][t]) for t in OVERCOOKED]
             cells += layout_cells
-            cells.append(_average(layout_cells, NAMES[method], "average", paper_values.OVERCOOKED[method]["average"]))
+            cells.append(_average(layout_cells, NAMES[method], "average", values.OVERCOOKED[method]["average"]))
     elif name == "disturbance":
         for run in runs_of(name):
             for method in run.methods:
                 cells.append(_cell(f"n = {run.disturb_at}", NAMES[method], _find(results[run.name], run.tasks[0], method),
-                                   paper_values.DISTURBANCE[run.disturb_at][method]))
+                                   values.DISTURBANCE[run.disturb_at][method]))
     elif name == "single-step":
         run = runs_of(name)[0]
         for method in run.methods:
             cells.append(_cell(NAMES[method], run.tasks[0], _find(results[run.name], run.tasks[0], method),
-                               paper_values.SINGLE_STEP[method]))
+                               values.SINGLE_STEP[method]))
     elif name == "data-mix":
         for run, x in zip(runs_of(name), MIXES):
             for method in run.methods:
                 cells.append(_cell(f"{x}%:{100 - x}%", NAMES[method], _find(results[run.name], run.tasks[0], method),
-                                   paper_values.DATA_MIX.get(x, {}).get(method)))
+                                   values.DATA_MIX.get(x, {}).get(method)))
     elif name == "open-llm":
         run = runs_of(name)[0]
         for method in run.methods:
             cells.append(_cell(run.tasks[0], NAMES[method], _find(results[run.name], run.tasks[0], method),
-                               paper_values.OPEN_LLM[method]))
+                               values.OPEN_LLM[method]))
     else:
         raise ValueError(f"no table {name!r}")
     notes = ()
@@ -294,7 +294,7 @@ def build(name: str, results: dict[str, list[dict]]) -> Table:
         notes = ("Rows: LLM-policy % : expert %. The paper reports three mixes; its rows printed \"0%:100%\" are "
                  "shown here at 100%:0% (all LLM data): they equal its Table 2 multi-step rows and main-table Y3_G3 "
                  "cells, whose critic was trained on LLM data only, and its text says added optimal data did not help "
-                 "(experiments/paper_values.py has the full argument).",)
+                 "(readjax/paper/values.py has the full argument).",)
     return compare_cells(Table(name, cells, notes=notes))
 
 
