@@ -51,9 +51,9 @@ def data_motions(path: Path) -> tuple[int, int, int]:
     executed unaccepted). The LLM policy re-plans on feedback, so a failed motion reaches the data
     only where the re-plans ran out."""
     import arm_methods
-    from experiments import evaluate
+    from readjax.planning import episode_log
     steps = failed = unaccepted = 0
-    for e in evaluate.load_episodes(path):
+    for e in episode_log.load_episodes(path):
         steps += len(e["steps"])
         failed += sum(sum(arm_methods.MOTION_FAILED in fb for fb in s.get("feedback") or []) for s in e["steps"])
         unaccepted += sum(not s.get("accepted", True) for s in e["steps"])
@@ -65,6 +65,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(Path(__file__).parent))
     import arm_methods
     from experiments import calibrate, evaluate, train_critic
+    from readjax.planning import episode_log
 
     out, walls, results, meta, episodes, data_motion = Path(cfg.out), {}, {}, {}, [], {}
     suffix = f"-seed{cfg.seed}" if cfg.seed else ""
@@ -91,7 +92,7 @@ def main(argv=None) -> int:
                                                   arms=True, progress=False))
         walls[f"eval-{kind}"] = time.perf_counter() - t0
         results[kind] = arm_methods.rows(folder, (cfg.task,), cfg.methods)
-        for e in sorted(evaluate.load_episodes(folder / evaluate.EPISODES), key=lambda e: (e["method"], e["seed"])):
+        for e in sorted(episode_log.load_episodes(folder / episode_log.EPISODES), key=lambda e: (e["method"], e["seed"])):
             arm = {k: v for k, v in arm_methods.feedback_counts(e).items() if k != "other"}
             if e["complete"] and (not e["success"] or arm):      # where the critics differ, episode by episode
                 episodes.append(f"{e['method']} critic-{kind}{suffix} seed {e['seed']}: "

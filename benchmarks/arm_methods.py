@@ -26,6 +26,7 @@ from experiments.reproduce import slug
 from readjax.config import guard, parse
 from readjax.envs.base import MOTION_FAILED
 from readjax.envs.rocobench import LEVELS
+from readjax.planning import episode_log
 
 TASKS = tuple(f"{f}/{lv}" for f in ("sort", "sandwich", "sweep") for lv in LEVELS[f])
 KINDS = {"reach": "Reachability failed", "ik": "IK failed", "collision": "Collision detected"}
@@ -59,7 +60,7 @@ def feedback_counts(ep: dict) -> collections.Counter:
 def rows(folder: Path, tasks, methods) -> dict:
     """{(task, method): {sr, es, nq, n, and the feedback counts per episode}} of a run folder."""
     eps = collections.defaultdict(list)
-    for e in evaluate.load_episodes(folder / evaluate.EPISODES):
+    for e in episode_log.load_episodes(folder / episode_log.EPISODES):
         if e["task"] in tasks and e["method"] in methods and e["complete"]:
             eps[(e["task"], e["method"])].append(e)
     out = {}

@@ -9,7 +9,7 @@ OUT/summary.json, summary.md and summary.png are written. LLM answers are cached
 OUT/llm_cache.sqlite (a rerun from scratch costs no queries; NQ still counts them).
 
 Results are never silently wrong (docs/planning.md, "Resume, run identity, incomplete episodes"):
-- A run is its result-affecting config (`RUN_IDENTITY`, and a fingerprint of each critic used),
+- A run is its result-affecting config (`readjax.planning.run_store.RUN_IDENTITY`, and a fingerprint of each critic used),
   kept in OUT/run.json. A rerun into the same --out with another one is refused, naming what
   differs; `--new-run true` puts it in OUT/run-N beside the first instead (resuming the run-N of
   the same config if there is one). OUT/config.json is the config that created the run; every
@@ -29,26 +29,17 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import dataclasses
-import datetime
-import fcntl
-import hashlib
-import json
-import os
-import re
-import socket
 import sys
-import tempfile
 import threading
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Iterator, Literal, Optional
 
-from readjax import jsonio
 from readjax import wandb_log
-from readjax.config import arg, flag, guard, lazy_import, parse, validate
+from readjax.config import arg, guard, lazy_import, parse, validate
 from readjax.errors import UserError
 from readjax.names import METHODS
-from readjax.planning import calibration, summary
+from readjax.planning import calibration, episode_log, run_store, summary
 from readjax.planning.llm import SPEC_HELP, make as make_llm
 from readjax.planning.llm.openai_client import CONSTRAIN_MODES
 from readjax.wandb_log import WandbMode
@@ -56,10 +47,7 @@ from readjax.wandb_log import WandbMode
 # Imported at their first use: they import jax (seconds), which --help does not need.
 compilation_cache = lazy_import("readjax.compilation_cache")
 episode, methods = lazy_import("readjax.planning.episode"), lazy_import("readjax.planning.methods")
-prompts = lazy_import("readjax.planning.prompts")
 
-EPISODES, REJECTED, RUN, LOCK = "episodes.jsonl", "episodes.rejected.jsonl", "run.json", ".lock"
-CRITIC_FILES = ("critic.json", "action_embeddings.npy", "params")    # what a critic scores with
 Method = Literal[METHODS]
 Constrain = Literal[CONSTRAIN_MODES]
 
@@ -103,13 +91,8 @@ class EvaluateConfig:
         validate(self)
 
 
-# The fields that decide an episode's result: equal in every episode of a run (OUT/run.json).
-# Critics are in a run's identity too, by content (`critic_fingerprint`), per task.
-RUN_IDENTITY = ("llm", "base_url", "temperature", "max_tokens", "top_p", "constrain", "threshold", "fallback", "max_replans",
-                "disturb_at", "max_failed_fraction", "arms")
-# Identity fields newer than the first run.json: a run recorded without one ran with this value.
-IDENTITY_ADDED = {"max_tokens": None, "top_p": None, "prompt_version": 1, "arms": False, "fallback": "best"}
-# The others, and why a run may continue with another value.
+# The fields of the config outside the run's identity (`run_store.RUN_IDENTITY`), and why a run may
+# continue with another value.
 NOT_IDENTITY = {
     "task": "part of an episode's key: a run may add tasks",
     "method": "part of an episode's key: a run may add methods",
@@ -124,123 +107,12 @@ NOT_IDENTITY = {
     "allow_calibration_overlap": "a permission: the overlap itself is in the critics' calibration (run.json "
                                  "'calibration_overlap', summary.md)",
 }
-_unclassified = {f.name for f in dataclasses.fields(EvaluateConfig)} ^ (set(RUN_IDENTITY) | set(NOT_IDENTITY))
+_unclassified = {f.name for f in dataclasses.fields(EvaluateConfig)} ^ (set(run_store.RUN_IDENTITY) | set(NOT_IDENTITY))
 assert not _unclassified, f"EvaluateConfig fields to classify as RUN_IDENTITY or NOT_IDENTITY: {_unclassified}"
-
-
-def run_identity(cfg: EvaluateConfig) -> dict:
-    ident = {k: getattr(cfg, k) for k in RUN_IDENTITY}
-    ident["prompt_version"] = prompts.PROMPT_VERSION      # not a flag: what the prompts say
-    if ident["base_url"]:
-        ident["base_url"] = ident["base_url"].rstrip("/")
-    return ident
-
-
-def critic_fingerprint(directory: str | os.PathLike) -> str:
-    """sha256 over a critic's files (critic.json, action_embeddings.npy, every file under params/):
-    retraining into the same directory changes it, copying the directory does not."""
-    d = Path(directory)
-    h = hashlib.sha256()
-    for name in CRITIC_FILES:
-        p = d / name
-        files = sorted(x for x in p.rglob("*") if x.is_file()) if p.is_dir() else [p] if p.is_file() else []
-        for f in files:
-            h.update(f"{f.relative_to(d).as_posix()}\0{f.stat().st_size}\0".encode())
-            with open(f, "rb") as fh:
-                for chunk in iter(lambda: fh.read(1 << 20), b""):
-                    h.update(chunk)
-    return h.hexdigest()
 
 
 def _key(ep: dict) -> tuple:
     return summary.key(ep)
-
-
-def _now() -> str:
-    return datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-
-
-# ------------------------------------------------------------------ episodes.jsonl
-def drop_partial_line(path: Path) -> None:
-    """A crash mid-write leaves a line without its newline: cut it off (that episode runs again)."""
-    if not path.exists() or path.stat().st_size == 0:
-        return
-    with open(path, "rb+") as fh:
-        data = fh.read()
-        if not data.endswith(b"\n"):
-            fh.truncate(data.rfind(b"\n") + 1)
-
-
-def _parse(raw: bytes):
-    """(record, None) or (None, why the line is not an episode record)."""
-    try:
-        rec = json.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        return None, "not UTF-8 text"
-    except (json.JSONDecodeError, RecursionError) as e:
-        return None, f"not JSON ({getattr(e, 'msg', type(e).__name__)})"
-    why = summary.record_problem(rec)
-    return (None, why) if why else (rec, None)
-
-
-def load_episodes(path: Path) -> list[dict]:
-    """The episode records of a file; a line cut short by a crash or a malformed line is skipped
-    (`main` moves malformed lines to episodes.rejected.jsonl)."""
-    path = Path(path)
-    if not path.exists():
-        return []
-    with open(path, "rb") as fh:
-        return [rec for rec, _ in map(_parse, fh) if rec is not None]
-
-
-def scan_episodes(path: Path, rejected: Path) -> list[dict]:
-    """Every episode record of `path` without its steps (what resuming and the summary need); a
-    malformed line (not JSON, not an object, a missing or mistyped field) is appended to `rejected`
-    with its line number and reason, and removed from `path` (its other lines are kept byte for byte)."""
-    drop_partial_line(path)
-    if not path.exists():
-        return []
-    records, bad = [], []
-    with open(path, "rb") as fh:
-        for n, raw in enumerate(fh, 1):
-            if not raw.strip():
-                continue
-            rec, why = _parse(raw)
-            if why:
-                bad.append((n, raw, why))
-                continue
-            light = {k: v for k, v in rec.items() if k != "steps"}
-            if not summary.is_complete(rec):
-                light["first_error"] = summary.first_error(rec)
-            records.append(light)
-    if bad:
-        when = _now()
-        with open(rejected, "a") as fh:
-            for n, raw, why in bad:
-                fh.write(jsonio.dumps({"line": n, "reason": why, "set_aside": when, "file": path.name,
-                                        "text": raw.decode("utf-8", "replace").rstrip("\r\n")}, indent=None) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        lines = {n for n, _, _ in bad}
-        tmp = path.with_name(path.name + ".tmp")
-        with open(path, "rb") as src, open(tmp, "wb") as dst:
-            for n, raw in enumerate(src, 1):
-                if n not in lines:
-                    dst.write(raw)
-            dst.flush()
-            os.fsync(dst.fileno())
-        os.replace(tmp, path)
-        print(f"warning: set aside {len(bad)} malformed line(s) of {path} in {rejected} "
-              f"(line {', '.join(str(n) for n in sorted(lines)[:10])}{', ...' if len(lines) > 10 else ''}: "
-              f"{bad[0][2]})", file=sys.stderr)
-    return records
-
-
-def _count_lines(path: Path) -> int:
-    if not path.exists():
-        return 0
-    with open(path, "rb") as fh:
-        return sum(1 for line in fh if line.strip())
 
 
 # ------------------------------------------------------------------ the grid, lazily
@@ -292,148 +164,6 @@ def _run_all(todo, one, concurrency: int, finished) -> None:
         finally:
             for f in pending:
                 f.cancel()
-
-
-# ------------------------------------------------------------------ --out: lock and run identity
-def _why(e: OSError) -> str:
-    return e.strerror or type(e).__name__
-
-
-def _lock(folder: Path, stack: ExitStack) -> None:
-    """Create `folder`, check it is writable and hold folder/.lock (flock) until `stack` closes."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"--out {folder}: cannot create that folder ({_why(e)}); pass a folder you can write to") from None
-    fh = None
-    try:
-        fh = open(folder / LOCK, "a+")
-        with tempfile.TemporaryFile(dir=folder):
-            pass
-    except OSError as e:
-        if fh is not None:
-            fh.close()
-        raise UserError(f"--out {folder}: cannot write in that folder ({_why(e)}); pass a folder you can write to") from None
-    try:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        fh.seek(0)
-        text = fh.read()
-        fh.close()
-        try:
-            h = json.loads(text)
-            holder = f"pid {h['pid']} on {h['host']}, started {h['started']}"
-        except (ValueError, KeyError, TypeError):
-            holder = "its pid is not written yet"
-        raise UserError(f"--out {folder} is in use by another evaluate ({holder}): wait for it to finish, "
-                        f"or pass another --out") from None
-    except OSError as e:
-        fh.close()
-        raise UserError(f"--out {folder}: cannot lock {folder / LOCK} ({_why(e)}); pass a folder on a local disk") from None
-    stack.callback(fh.close)         # closing releases the lock
-    fh.seek(0)
-    fh.truncate()
-    fh.write(jsonio.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": _now(),
-                            "argv": sys.argv}, indent=None) + "\n")
-    fh.flush()
-
-
-def _has_episodes(folder: Path) -> bool:
-    p = folder / EPISODES
-    if not p.is_file():
-        return False
-    with open(p, "rb") as fh:
-        return any(line.strip() and _parse(line)[0] is not None for line in fh)
-
-
-def _read_run(folder: Path):
-    """run.json's content; None when there is none; "unreadable" when it is not a run record."""
-    p = folder / RUN
-    if not p.exists():
-        return None
-    try:
-        run = json.loads(p.read_text())
-        if isinstance(run, dict) and isinstance(run.get("identity"), dict) and isinstance(run.get("critics", {}), dict):
-            return run
-    except (OSError, ValueError):
-        pass
-    return "unreadable"
-
-
-def _show(v) -> str:
-    return "unset" if v is None else repr(v)
-
-
-_MISSING = object()
-
-
-def conflicts(folder: Path, ident: dict, critics: dict) -> list[str]:
-    """What differs between the run in `folder` and this one (empty: the folder can take it, as a
-    continuation, or because it holds no episodes yet)."""
-    if not _has_episodes(folder):
-        return []
-    run = _read_run(folder)
-    if run is None:
-        return [f"its {EPISODES} was written before runs recorded their config (no {RUN})"]
-    if run == "unreadable":
-        return [f"its {RUN} is damaged"]
-    old = {**IDENTITY_ADDED, **run["identity"]}
-    diffs = [f"{flag(k) if k in RUN_IDENTITY else k} {_show(old.get(k))} there, {_show(ident.get(k))} here"
-             for k in dict.fromkeys(list(ident) + list(old)) if old.get(k, _MISSING) != ident.get(k, _MISSING)]
-    for task, c in critics.items():
-        was = run.get("critics", {}).get(task)
-        if isinstance(was, dict) and was.get("sha256") != c["sha256"]:
-            same = " (retrained into the same folder?)" if was.get("dir") == c["dir"] else ""
-            diffs.append(f"--critic for {task}: other critic files there ({was.get('dir')}, sha256 "
-                         f"{str(was.get('sha256'))[:12]}) than here ({c['dir']}, sha256 {c['sha256'][:12]}){same}")
-    return diffs
-
-
-def choose_run(out: Path, ident: dict, critics: dict, new_run: bool) -> Path:
-    """The folder of this invocation's run: `out` when it holds no run or one of this config; else,
-    with `new_run`, the first out/run-N of this config or the next new out/run-N; else a UserError
-    naming what differs."""
-    diffs = conflicts(out, ident, critics)
-    if not diffs:
-        return out
-    numbered = sorted((int(m.group(1)), p) for p in out.iterdir()
-                      if p.is_dir() and (m := re.fullmatch(r"run-(\d+)", p.name)))
-    match = next((p for _, p in numbered if not conflicts(p, ident, critics)), None)
-    target = match or out / f"run-{max([n for n, _ in numbered], default=1) + 1}"
-    if new_run:
-        return target
-    resume = match is not None and _has_episodes(match)
-    raise UserError(f"--out {out} holds a run of another config ({'; '.join(diffs)}); its episodes, config.json "
-                    f"and summary are kept as they are. Pass --new-run true to {'resume' if resume else 'start'} "
-                    f"this config's run in {target} beside it, or pass another --out")
-
-
-def record_run(folder: Path, cfg: EvaluateConfig, ident: dict, critics: dict, alphas: dict | None = None) -> None:
-    """run.json (identity and critics) and config.json when the run starts (a folder without
-    episodes takes this config); later only a critic of a task new to the run is added. Every
-    invocation is appended to invocations.jsonl. `alphas`: each ReAd task's starting alpha and its
-    source (`task_alphas`), kept in run.json's "alpha" (it follows from the identity and critics)."""
-    run = _read_run(folder)
-    fresh = not _has_episodes(folder) or not isinstance(run, dict)
-    if fresh:
-        run = {"identity": ident, "critics": dict(critics), "created": _now(),
-               "identity_fields": list(RUN_IDENTITY),
-               "note": "a rerun into this folder with another identity or critic is refused (experiments.evaluate)"}
-        if alphas:
-            run["alpha"] = dict(alphas)
-        jsonio.save_json(folder / RUN, run)
-        jsonio.save_json(folder / "config.json", dataclasses.asdict(cfg))
-    else:
-        new = {t: c for t, c in critics.items() if t not in run.get("critics", {})}
-        new_alphas = {t: a for t, a in (alphas or {}).items() if t not in run.get("alpha", {})}
-        if new or new_alphas:
-            run.setdefault("critics", {}).update(new)
-            if new_alphas:
-                run.setdefault("alpha", {}).update(new_alphas)
-            jsonio.save_json(folder / RUN, run)
-    with open(folder / "invocations.jsonl", "a") as fh:
-        fh.write(jsonio.dumps({"started": _now(), "pid": os.getpid(), "host": socket.gethostname(),
-                                "config": dataclasses.asdict(cfg), "alpha": alphas or {}}, indent=None) + "\n")
 
 
 def task_alphas(cfg: EvaluateConfig, envs: dict, critics: dict) -> dict:
@@ -488,7 +218,7 @@ def _critics(cfg: EvaluateConfig, envs: dict) -> tuple[dict, dict]:
         raise SystemExit(f"ReAd methods need a critic for {', '.join(missing)}: pass --critic DIR "
                          f"(python -m experiments.train_critic --task {missing[0]} --out DIR); "
                          f"given critics are for: {', '.join(found) or 'none'}")
-    prints = {t: {"dir": str(Path(where[t]).resolve()), "sha256": critic_fingerprint(where[t])} for t in cfg.task}
+    prints = {t: run_store.critic_record(where[t]) for t in cfg.task}
     return found, prints
 
 
@@ -505,11 +235,11 @@ def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
     critics, fingerprints = _critics(cfg, envs)
     out = Path(cfg.out)
     with ExitStack() as stack:
-        _lock(out, stack)
-        ident = run_identity(cfg)
-        folder = choose_run(out, ident, fingerprints, cfg.new_run)
+        run_store.lock(out, stack)
+        ident = run_store.run_identity(cfg)
+        folder = run_store.choose_run(out, ident, fingerprints, cfg.new_run)
         if folder != out:
-            _lock(folder, stack)
+            run_store.lock(folder, stack)
             print(f"--out {out} holds a run of another config: this config's run is in {folder}", file=sys.stderr)
         llm = make_llm(cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env, constrain=cfg.constrain,
                        temperature=cfg.temperature, timeout=cfg.llm_timeout, retries=cfg.llm_retries,
@@ -522,7 +252,7 @@ def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
         for t, a in alphas.items():
             local = "".join(f"; ReAd-S {who} {b['alpha']:g} ({b['source']})" for who, b in a.get("local", {}).items())
             print(f"{t}: ReAd's alpha {a['alpha']:g} ({a['source']}){local}", file=sys.stderr)
-        record_run(folder, cfg, ident, fingerprints, alphas)
+        run_store.record_run(folder, cfg, ident, fingerprints, alphas)
         return _evaluate(cfg, folder, envs, critics, llm, notices)
 
 
@@ -550,9 +280,9 @@ def calibration_notices(cfg: EvaluateConfig, critics: dict, fingerprints: dict, 
 
 
 def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm, notices=()) -> list[dict]:
-    path, rejected = folder / EPISODES, folder / REJECTED
+    path, rejected = folder / episode_log.EPISODES, folder / episode_log.REJECTED
     grid = Grid(cfg, llm.name)
-    done = {_key(e) for e in scan_episodes(path, rejected) if summary.is_complete(e) and e in grid}
+    done = {_key(e) for e in episode_log.scan_episodes(path, rejected) if summary.is_complete(e) and e in grid}
     from readjax.planning.planner import PlannerConfig
     pcfg = PlannerConfig(max_replans=cfg.max_replans, threshold=cfg.threshold, fallback=cfg.fallback)
     run = _wandb(cfg, folder, llm)
@@ -565,11 +295,7 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm,
         ep = episode.run_episode(envs[task], planner, seed, cfg.disturb_at,
                                  max_failed_fraction=cfg.max_failed_fraction)
         ep["arms"] = cfg.arms          # readjax.envs.make_task(task, arms=...) makes its task again (replays)
-        line = jsonio.dumps(ep, indent=None) + "\n"
-        with lock, open(path, "a") as fh:
-            fh.write(line)
-            fh.flush()
-            os.fsync(fh.fileno())
+        episode_log.append(path, ep, lock)
         if run:
             run.log({f"{task}/{method}/{k}": ep[k] for k in ("success", "es", "nq", "failed_queries", "complete")})
         return ep
@@ -589,8 +315,8 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm,
         raise
     finally:
         bar.close()
-    eps = [e for e in scan_episodes(path, rejected) if e in grid]
-    rows = summary.write(folder, eps, rejected_lines=_count_lines(rejected),
+    eps = [e for e in episode_log.scan_episodes(path, rejected) if e in grid]
+    rows = summary.write(folder, eps, rejected_lines=episode_log.count_lines(rejected),
                          llm_settings=getattr(llm, "settings", None), notices=list(notices))
     if run:
         from experiments import replay          # a few episodes replayed as videos on the dashboard

@@ -40,8 +40,9 @@ import tyro
 
 from readjax.config import arg, guard, parse, validate
 from readjax.errors import UserError
+from readjax.planning import episode_log
+from readjax.planning.episode_log import EPISODES
 
-EPISODES = "episodes.jsonl"
 DIVERGED_EXIT = 1        # the exit code when the replay does not match the log
 MAX_CAPTION_LINES = 14   # a caption longer than this ends with "... N more lines"
 ADVANTAGE_HEADER = "[Advantage Feedback]:"   # prompts.ADVANTAGE_HEADER
@@ -77,7 +78,6 @@ def read_log(folder: str | Path, skip_bad_lines: bool = False, warn=None) -> lis
     """Every episode record of folder/episodes.jsonl. A malformed line (cut short by a crash, not
     JSON, not an episode record) is a UserError naming it, or with `skip_bad_lines` is left out
     (`warn(text)` is told)."""
-    from readjax.planning import summary
     folder = Path(folder)
     path = folder / EPISODES
     if not folder.is_dir():
@@ -89,14 +89,7 @@ def read_log(folder: str | Path, skip_bad_lines: bool = False, warn=None) -> lis
         for n, raw in enumerate(fh, 1):
             if not raw.strip():
                 continue
-            why = None
-            try:
-                rec = json.loads(raw.decode("utf-8"))
-                why = summary.record_problem(rec)
-            except UnicodeDecodeError:
-                why = "not UTF-8 text"
-            except (json.JSONDecodeError, RecursionError) as e:
-                why = f"not JSON ({getattr(e, 'msg', type(e).__name__)})"
+            rec, why = episode_log.parse_line(raw)
             if why is None and not raw.endswith(b"\n"):
                 why = "cut short (no line end)"
             if why is None:

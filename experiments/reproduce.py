@@ -57,7 +57,7 @@ from readjax.config import arg, flag, guard, lazy_import, parse, validate
 from readjax.errors import UserError
 from readjax.paper import tables, values
 from readjax.paper.runs import OVERCOOKED, ROCO_LEVELS, TABLE_NAMES, TABLES, Run, Table, runs_of
-from readjax.planning import calibration
+from readjax.planning import calibration, episode_log, run_store
 from readjax.planning.llm import SPEC_HELP
 
 # Imported at its first use (readjax.envs in the function that uses it): it imports jax (seconds),
@@ -252,10 +252,9 @@ def rows_of(folder: Path) -> list[dict]:
 def run_folder(ecfg: "evaluate.EvaluateConfig") -> Path:
     """The folder evaluate runs `ecfg` in: --out, or its run-N of this identity and these critics."""
     from readjax.critic import score as score_lib
-    prints = {score_lib.read_meta(d)["task"]: {"dir": str(Path(d).resolve()), "sha256": evaluate.critic_fingerprint(d)}
-              for d in ecfg.critic}
+    prints = {score_lib.read_meta(d)["task"]: run_store.critic_record(d) for d in ecfg.critic}
     out = Path(ecfg.out)
-    return evaluate.choose_run(out, evaluate.run_identity(ecfg), prints, True) if out.is_dir() else out
+    return run_store.choose_run(out, run_store.run_identity(ecfg), prints, True) if out.is_dir() else out
 
 
 def finished_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
@@ -264,9 +263,9 @@ def finished_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
     nothing; a run not started gives no rows."""
     from readjax.planning import summary
     critics = tuple(str(d) for d in (find_critic(cfg, t, run.mix) for t in critic_tasks(run)) if (d / "critic.json").exists())
-    path = run_folder(eval_config(cfg, table, run, critics)) / evaluate.EPISODES
+    path = run_folder(eval_config(cfg, table, run, critics)) / episode_log.EPISODES
     seeds = range(cfg.n_seeds)
-    eps = [e for e in evaluate.load_episodes(path)
+    eps = [e for e in episode_log.load_episodes(path)
            if e["task"] in run.tasks and e["method"] in run.methods and int(e["seed"]) in seeds
            and e.get("disturb_at") == run.disturb_at]
     return summary.summarize(eps)

@@ -47,13 +47,12 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal, Optional
 
-from experiments.evaluate import scan_episodes
 from readjax import wandb_log
 from readjax.config import arg, flag, guard, lazy_import, parse, validate
 from readjax.jsonio import plain, save_json
 from readjax.errors import UserError
 from readjax.names import Behavior
-from readjax.planning import summary
+from readjax.planning import episode_log, summary
 from readjax.planning.llm import SPEC_HELP, make as make_llm
 from readjax.wandb_log import WandbMode
 
@@ -494,7 +493,7 @@ def _llm_policy_data(cfg: TrainCriticConfig, env, out: Path, llm, n: int) -> Dat
     wanted = {llm_data.episode_seed(cfg.seed, i) for i in range(n)}
 
     def records():
-        return [r for r in scan_episodes(path, rejected) if r["task"] == cfg.task and int(r["seed"]) in wanted]
+        return [r for r in episode_log.scan_episodes(path, rejected) if r["task"] == cfg.task and int(r["seed"]) in wanted]
 
     planner = methods.make("llm-policy", env, llm)
     ran = llm_data.collect_episodes(env, path, n, lambda seed, start: episode.run_episode(env, planner, seed, start=start),

@@ -14,6 +14,7 @@ import readjax.envs
 from experiments import evaluate, reproduce
 from readjax.critic import score
 from readjax.errors import UserError
+from readjax.planning import episode_log
 
 ORACLE = ["--llm", "noisy-oracle:eps=0.3", "--progress", "false", "--wandb", "disabled"]
 
@@ -23,7 +24,7 @@ def test_evaluate_with_arms_runs_and_records_it(tmp_path):
     argv = ["--task", "sort/sort1", "--method", "central", "--seeds", "2", "--out", str(out)] + ORACLE
     rows = evaluate.main(argv + ["--arms", "true"])
     assert [(r["task"], r["method"], r["seeds"]) for r in rows] == [("sort/sort1", "central", 2)]
-    eps = evaluate.load_episodes(out / evaluate.EPISODES)
+    eps = episode_log.load_episodes(out / episode_log.EPISODES)
     assert len(eps) == 2 and all(e["arms"] is True and e["simulated"] is True for e in eps)
     assert json.loads((out / "run.json").read_text())["identity"]["arms"] is True
     assert json.loads((out / "config.json").read_text())["arms"] is True

@@ -21,6 +21,7 @@ import pytest
 from experiments import evaluate
 from llm_servers import FaultServer
 from readjax.errors import UserError
+from readjax.planning import episode_log, run_store
 
 TASK = "overcooked/cramped_room"
 REPO = Path(__file__).resolve().parents[1]
@@ -90,12 +91,12 @@ def test_a_critic_retrained_into_the_same_folder_is_another_run(tmp_path):
     with pytest.raises(UserError, match=f"--critic for {TASK}: other critic files.*retrained"):
         evaluate.main(cfg=cfg)
     recorded = json.loads((tmp_path / "eval" / "run.json").read_text())["critics"][TASK]["sha256"]
-    retrained = evaluate.critic_fingerprint(critic)
+    retrained = run_store.critic_fingerprint(critic)
     assert retrained != recorded
     params = next(p for p in sorted((critic / "params").rglob("*")) if p.is_file())
     with open(params, "ab") as fh:
         fh.write(b"x")
-    assert evaluate.critic_fingerprint(critic) not in (recorded, retrained)     # params are in it too
+    assert run_store.critic_fingerprint(critic) not in (recorded, retrained)     # params are in it too
 
 
 # ------------------------------------------------------------------ 2. outages are not results
@@ -186,7 +187,7 @@ def test_a_second_process_on_the_same_out_stops_at_once_naming_the_first(tmp_pat
         proc.wait()
     # The first one died mid-run (perhaps mid-line): the next run takes over, each seed once.
     rows = evaluate.main(cfg=_cfg(out, seeds=3))
-    keys = [evaluate._key(e) for e in evaluate.load_episodes(out / "episodes.jsonl")]
+    keys = [evaluate._key(e) for e in episode_log.load_episodes(out / "episodes.jsonl")]
     assert len(keys) == len(set(keys)) >= 3 and rows[0]["seeds"] == 3
 
 

@@ -18,6 +18,7 @@ from flax import struct
 import readjax.envs
 from readjax.envs import plan_text
 from readjax.envs.base import TaskProfile
+from readjax.planning import episode_log
 
 COLOURS = ("red", "green", "blue")
 ACTIONS = ("WAIT",) + tuple(f"PRESS {c}" for c in COLOURS)
@@ -123,7 +124,7 @@ def test_a_new_family_trains_a_critic_and_evaluates_end_to_end(lamps, tmp_path):
     rows = evaluate.main(["--task", lamps, "--method", "read-j", "read-s", "central", "--llm", "noisy-oracle:eps=0.3",
                           "--critic", str(critic_dir), "--seeds", "3", "--out", str(out), "--progress", "false"])
     assert {r["method"] for r in rows} == {"read-j", "read-s", "central"}
-    episodes = evaluate.load_episodes(out / "episodes.jsonl")
+    episodes = episode_log.load_episodes(out / "episodes.jsonl")
     assert len(episodes) == 9 and all(e["task"] == lamps and e["simulated"] for e in episodes)
     # The profile reached the planners: ReAd's threshold in the feedback, at most 1 + 3 queries per decision.
     read_j = [e for e in episodes if e["method"] == "read-j"]

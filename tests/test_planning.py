@@ -14,7 +14,7 @@ from readjax.errors import UserError
 import readjax.envs
 from readjax.critic.model import ModelConfig, init_params
 from readjax.critic.score import Critic
-from readjax.planning import episode, methods, prompts
+from readjax.planning import episode, episode_log, methods, prompts
 from readjax.planning.llm import make as make_llm
 from readjax.planning.llm.base import OutputFormat
 from readjax.planning.planner import PlannerConfig, relax
@@ -271,7 +271,7 @@ def test_evaluate_writes_results_resumes_and_logs_train_a_critic(tmp_path, oracl
     with open(path, "a") as fh:
         fh.write(first[0][: len(first[0]) // 2])
     rows = evaluate.main(cfg=dataclasses.replace(cfg, seeds=3, concurrency=2))
-    eps = evaluate.load_episodes(path)
+    eps = episode_log.load_episodes(path)
     keys = [evaluate._key(e) for e in eps]
     assert len(eps) == 6 and len(set(keys)) == 6
     assert path.read_text().splitlines()[:4] == first          # nothing rewritten

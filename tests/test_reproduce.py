@@ -11,6 +11,7 @@ import pytest
 
 from experiments import reproduce
 from readjax.paper import runs, tables, values
+from readjax.planning import run_store
 
 
 @pytest.fixture(scope="module")
@@ -225,7 +226,6 @@ def test_a_rerun_recalibrates_critics_calibrated_on_the_evaluated_seeds(quick_al
     # recalibrated on the same held-out seeds, the critic is again the one the old run used: reused
     assert (out / "single-step" / "runs" / "episodes.jsonl").read_bytes() == old
     run = json.loads((out / "single-step" / "runs" / "run.json").read_text())
-    from experiments import evaluate
-    assert run["critics"]["sweep/Y3_G3"]["sha256"] == evaluate.critic_fingerprint(meta_file.parent)
+    assert run["critics"]["sweep/Y3_G3"]["sha256"] == run_store.critic_fingerprint(meta_file.parent)
     text = (out / "single-step" / "table.md").read_text()
     assert "CALIBRATION OVERLAP" not in text and "PARTIAL" not in text

@@ -22,6 +22,7 @@ from readjax import wandb_log
 from readjax.critic.dataset import Dataset
 from readjax.envs.gif import write_gif
 from readjax.errors import UserError
+from readjax.planning import episode_log, run_store
 
 REPO = Path(__file__).resolve().parents[1]
 TASK = "overcooked/cramped_room"
@@ -195,7 +196,7 @@ def test_evaluate_logs_the_episodes_table_results_charts_and_groups_by_table(run
     episodes = run.table("episodes")
     assert episodes["columns"] == list(wandb_log.EPISODE_COLUMNS) and len(episodes["data"]) == 2
     logged = {(r[0], r[1]): dict(zip(episodes["columns"], r)) for r in episodes["data"]}
-    on_disk = {(e["task"], e["method"]): e for e in evaluate.load_episodes(runs["eval"] / evaluate.EPISODES)}
+    on_disk = {(e["task"], e["method"]): e for e in episode_log.load_episodes(runs["eval"] / episode_log.EPISODES)}
     assert logged.keys() == on_disk.keys() == {(TASK, "read-j"), (TASK, "central")}
     for k, e in on_disk.items():
         assert {c: logged[k][c] for c in ("seed", "success", "es", "nq", "prompt_tokens", "failed_queries")} == \
@@ -254,7 +255,7 @@ def test_a_wandb_critic_is_downloaded_into_the_cache(runs, monkeypatch, tmp_path
     monkeypatch.setenv("READJAX_WANDB_ARTIFACTS", str(tmp_path))
     d = wandb_log.critic_dir("wandb:me/readjax/critic-x:v3", "disabled")
     assert Path(d) == tmp_path / "me" / "readjax" / "critic-x" / "v3" and (Path(d) / "params").is_dir()
-    assert evaluate.critic_fingerprint(d) == evaluate.critic_fingerprint(runs["critic"])
+    assert run_store.critic_fingerprint(d) == run_store.critic_fingerprint(runs["critic"])
     assert wandb_log.critic_dir("wandb:me/readjax/critic-x:v3", "online") == d and len(asked) == 1
     for mode in ("online", "online", "offline"):
         wandb_log.critic_dir("wandb:me/readjax/critic-x:latest", mode)
