@@ -319,8 +319,8 @@ def _evaluate(cfg: EvaluateConfig, folder: Path, envs: dict, critics: dict, llm,
     rows = summary.write(folder, eps, rejected_lines=episode_log.count_lines(rejected),
                          llm_settings=getattr(llm, "settings", None), notices=list(notices))
     if run:
-        from experiments import replay          # a few episodes replayed as videos on the dashboard
-        wandb_log.finish_evaluation(run, folder, eps, rows, replays=replay.write_replays(folder))
+        from readjax.planning import replay_animation      # a few episodes replayed as videos on the dashboard
+        wandb_log.finish_evaluation(run, folder, eps, rows, replays=replay_animation.write_replays(folder))
     print((folder / "summary.md").read_text())
     print(f"wrote {path}, {folder / 'summary.json'}, {folder / 'summary.md'}, {folder / 'summary.png'}")
     left = sum(r["incomplete"] for r in rows)

@@ -9,7 +9,7 @@ or opened from a CI artifact without its folder. Per episode a collapsible drill
 step's state text (what the planner was shown, `env.describe` of the re-simulated state), every LLM
 answer and the feedback turn sent back, the critic's score and the threshold for each proposal,
 which were rejected and why (advantage, physics, parse, failed query), the executed action; the
-first --replays episodes also get their animation (`experiments.replay`, rendering costs time).
+first --replays episodes also get their animation (`readjax.planning.replay_animation`, rendering costs time).
 Every text from the log is escaped: LLM answers are arbitrary.
 
 What the log does not hold, the page does not show: the prompts' history block and system prompt
@@ -30,7 +30,7 @@ import tyro
 
 from readjax.config import arg, guard, parse, validate
 from readjax.errors import UserError
-from experiments import replay as rp
+from readjax.planning import episode_log, replay, replay_animation
 
 MAX_DEPTH = 3            # run folders are found this deep below OUT (reproduce: OUT/TABLE/RUN)
 
@@ -57,9 +57,9 @@ class ReportConfig:
 # ------------------------------------------------------------------ finding the runs
 def run_folders(root: Path) -> list[Path]:
     """`root` when it holds episodes.jsonl, and every folder below it (MAX_DEPTH deep) that does."""
-    found = [root] if (root / rp.EPISODES).is_file() else []
+    found = [root] if (root / episode_log.EPISODES).is_file() else []
     for depth in range(1, MAX_DEPTH + 1):
-        found += sorted(p.parent for p in root.glob("/".join(["*"] * depth) + "/" + rp.EPISODES)
+        found += sorted(p.parent for p in root.glob("/".join(["*"] * depth) + "/" + episode_log.EPISODES)
                         if "replays" not in p.parts)
     return found
 
@@ -184,8 +184,8 @@ def proposals_table(props: list[dict]) -> str:
 
 def step_html(env, rec: dict, s: dict, alpha, rstep) -> str:
     """One step's drill-down: state text, proposals with verdicts, the executed action."""
-    props = rstep.proposals if rstep is not None else rp.verdicts(env, s, rec["method"], alpha)
-    joint = rp.joint_text(env, s["joint_action"])
+    props = rstep.proposals if rstep is not None else replay.verdicts(env, s, rec["method"], alpha)
+    joint = replay.joint_text(env, s["joint_action"])
     scores = s.get("executed_scores") or {}
     score = ", ".join(f"{'' if a == 'joint' else a + ' '}{_num(v)}" for a, v in scores.items()) or "unscored"
     flags = []
@@ -219,7 +219,7 @@ def episode_html(env, rec: dict, alpha, rep, gif: bytes | None, note: str | None
             f"<th>tokens</th><td>{rec['prompt_tokens'] + rec['completion_tokens']:,}</td>"
             f"<th>parse errors</th><td>{rec['parse_errors']}</td><th>failed queries</th><td>{rec['failed_queries']}</td>"
             f"<th>threshold α</th><td>{esc(_alphas(alpha, rec['method']))}</td>"
-            f"<th>reset at</th><td>{esc(rp.reset_step(rec))}</td></tr></table>")
+            f"<th>reset at</th><td>{esc(replay.reset_step(rec))}</td></tr></table>")
     parts = [f'<details class="episode" data-key="{esc(key.lower())}"><summary>{head}</summary>', meta]
     if rep is not None:
         parts.append(f'<p class="{"ok" if rep.matches else "bad"}">{esc(rep.verdict())}</p>')
@@ -246,9 +246,9 @@ def _alphas(alpha: dict, method: str) -> str:
 
 def _gif_bytes(rep, fps: float) -> bytes:
     import tempfile
-    fr, weights = rp.frames(rep)
+    fr, weights = replay_animation.frames(rep)
     with tempfile.TemporaryDirectory() as d:
-        path = rp.save(fr, weights, Path(d) / "replay.gif", fps)
+        path = replay_animation.save(fr, weights, Path(d) / "replay.gif", fps)
         return path.read_bytes()
 
 
@@ -267,7 +267,7 @@ def build(cfg: ReportConfig, warn=None) -> tuple[str, dict]:
                         "of python -m experiments.evaluate")
     notes: list[str] = []
     say = lambda text: (notes.append(text), warn and warn(text))
-    runs = [(f, rp.read_log(f, cfg.skip_bad_lines, say)) for f in folders]
+    runs = [(f, replay.read_log(f, cfg.skip_bad_lines, say)) for f in folders]
     simulated = any(r.get("simulated") for _, recs in runs for r in recs)
     body = [f"<h1>readjax report: {esc(root.resolve().name)}</h1>",
             f'<p class="muted">{esc(root.resolve())}</p>']
@@ -300,13 +300,13 @@ def build(cfg: ReportConfig, warn=None) -> tuple[str, dict]:
                 body.append(f'<p class="warn">only the first {cfg.max_episodes} episodes are shown (--max-episodes)</p>')
                 break
             key = (rec["task"], bool(rec.get("arms", False)))
-            env = envs.get(key) or envs.setdefault(key, rp.record_task(rec))
-            alpha = rp.run_alpha(f, rec["task"])
+            env = envs.get(key) or envs.setdefault(key, replay.record_task(rec))
+            alpha = replay.run_alpha(f, rec["task"])
             animate = counts["episodes"] < cfg.replays
             rep, gif, note = None, None, None
             if cfg.state_text or animate:
                 try:
-                    rep = rp.replay(env, rec, alpha, cfg.atol, render=animate)
+                    rep = replay.replay(env, rec, alpha, cfg.atol, render=animate)
                 except UserError as e:
                     note = str(e)
             if rep is not None:

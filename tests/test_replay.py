@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
+import experiments.replay
 import readjax.envs
-from experiments import evaluate, replay, train_critic
+from experiments import evaluate, train_critic
+from readjax.planning import replay
 
 CRAMPED, SANDWICH = "overcooked/cramped_room", "sandwich/recipe1"
 ORACLE = "noisy-oracle:eps=0.3"          # a SIMULATED LLM
@@ -64,7 +66,7 @@ def _copy_with(folder: Path, dest: Path, change) -> Path:
 
 def test_replay_matches_the_log_and_writes_a_frame_per_step(runs, tmp_path, capsys):
     gif = tmp_path / "cramped.gif"
-    code = replay.cli_main([str(runs["cramped"]), "--task", CRAMPED, "--method", "read-j", "--seed", "0",
+    code = experiments.replay.cli_main([str(runs["cramped"]), "--task", CRAMPED, "--method", "read-j", "--seed", "0",
                             "--out", str(gif)])
     out = capsys.readouterr().out
     assert code == 0 and "replay matches the log" in out
@@ -89,9 +91,9 @@ def test_a_corrupted_feature_is_reported_at_its_step(runs, tmp_path, capsys):
             rec["steps"][4]["features"][7] += 0.5
         return rec
     bad = _copy_with(runs["cramped"], tmp_path / "bad", corrupt)
-    code = replay.cli_main([str(bad), "--task", CRAMPED, "--method", "read-j", "--seed", "0", "--render", "false"])
+    code = experiments.replay.cli_main([str(bad), "--task", CRAMPED, "--method", "read-j", "--seed", "0", "--render", "false"])
     out = capsys.readouterr().out
-    assert code == replay.DIVERGED_EXIT
+    assert code == experiments.replay.DIVERGED_EXIT
     assert "DIVERGES" in out and "step 4: 1 feature(s) differ, first index 7" in out
     rep = replay.replay(readjax.envs.make(CRAMPED), replay.find(replay.read_log(bad), CRAMPED, "read-j", 0), render=False)
     assert rep.first_divergent_step == 4 and [s.t for s in rep.steps if not s.features_match] == [4]
@@ -145,7 +147,7 @@ def test_verdicts_account_for_every_feedback_turn(runs):
 
 def test_a_tabletop_episode_replays_in_mujoco_with_images(runs, tmp_path, capsys):
     gif = tmp_path / "sandwich.gif"
-    code = replay.cli_main([str(runs["sandwich"]), "--task", SANDWICH, "--method", "roco", "--seed", "0",
+    code = experiments.replay.cli_main([str(runs["sandwich"]), "--task", SANDWICH, "--method", "roco", "--seed", "0",
                             "--out", str(gif)])
     captured = capsys.readouterr()
     assert code == 0, captured.err
@@ -162,10 +164,10 @@ def test_mp4_needs_ffmpeg(runs, tmp_path, capsys):
     args = [str(runs["cramped"]), "--task", CRAMPED, "--method", "central", "--seed", "0",
             "--out", str(tmp_path / "x.mp4"), "--render", "false"]
     if shutil.which("ffmpeg"):
-        assert replay.cli_main(args) == 0 and (tmp_path / "x.mp4").stat().st_size > 1000
+        assert experiments.replay.cli_main(args) == 0 and (tmp_path / "x.mp4").stat().st_size > 1000
         return
     with pytest.raises(SystemExit) as e:
-        replay.cli_main(args)
+        experiments.replay.cli_main(args)
     assert e.value.code == 2 and "ffmpeg" in capsys.readouterr().err
 
 
@@ -179,7 +181,7 @@ def test_mp4_needs_ffmpeg(runs, tmp_path, capsys):
 def test_bad_input_is_one_line(runs, capsys, args, message):
     args = [a.format(cramped=runs["cramped"]) for a in args]
     with pytest.raises(SystemExit) as e:
-        replay.cli_main(args)
+        experiments.replay.cli_main(args)
     err = capsys.readouterr().err
     assert e.value.code == 2 and message in err and err.count("\n") == 1 and "Traceback" not in err
 
@@ -190,10 +192,10 @@ def test_a_truncated_line_is_named_and_can_be_skipped(runs, tmp_path, capsys):
         fh.write('{"task": "overcooked/cramped_room", "method": "read-j", "se')     # a crash mid-write
     args = [str(folder), "--task", CRAMPED, "--method", "central", "--seed", "0", "--render", "false"]
     with pytest.raises(SystemExit) as e:
-        replay.cli_main(args)
+        experiments.replay.cli_main(args)
     err = capsys.readouterr().err
     assert e.value.code == 2 and "line 4 is not an episode record" in err and "--skip-bad-lines" in err
-    assert replay.cli_main(args + ["--skip-bad-lines", "true"]) == 0
+    assert experiments.replay.cli_main(args + ["--skip-bad-lines", "true"]) == 0
     assert "warning" in capsys.readouterr().err
 
 

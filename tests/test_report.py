@@ -26,7 +26,8 @@ import pytest
 from PIL import Image
 
 import readjax.envs
-from experiments import replay, report
+from experiments import report
+from readjax.planning import replay
 from test_replay import CRAMPED, SANDWICH, logged_runs
 
 BROWSER = next((shutil.which(b) for b in ("chromium", "chromium-browser", "google-chrome") if shutil.which(b)), None)

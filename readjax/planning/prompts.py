@@ -89,6 +89,7 @@ def plan_line(env: Task, joint_action) -> str:
 
 # ---------------------------------------------------------------- feedback (paper appendix H)
 ADVANTAGE_HEADER = "[Advantage Feedback]:"
+PHYSICS_HEADER = "[Environment Feedback]:"     # RoCo's (`physical_feedback`)
 PASS_MESSAGE = "The advantage score is high enough."
 DIALOG_CHARS = 600       # an earlier agent's answer in ReAd-S's dialog: its last this many characters
 
@@ -155,7 +156,7 @@ def physical_feedback(lines: list[str], previous: str) -> str:
     head = "Your previous plan:"
     if lines and lines[0] == MOTION_FAILED:
         head, lines = lines[0], lines[1:]
-    return ("[Environment Feedback]:\n" + head + "\n" + previous.strip() + "\n"
+    return (PHYSICS_HEADER + "\n" + head + "\n" + previous.strip() + "\n"
             + "\n".join(lines) + "\nRe-plan: change the failing actions.")
 
 
