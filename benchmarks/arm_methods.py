@@ -22,10 +22,10 @@ from typing import Optional
 import numpy as np
 
 from experiments import evaluate
-from experiments.reproduce import slug
 from readjax.config import guard, parse
 from readjax.envs.base import MOTION_FAILED
 from readjax.envs.rocobench import LEVELS
+from readjax.paper.runs import slug
 from readjax.planning import episode_log
 
 TASKS = tuple(f"{f}/{lv}" for f in ("sort", "sandwich", "sweep") for lv in LEVELS[f])

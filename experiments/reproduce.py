@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import re
 from pathlib import Path
 from typing import Optional
 
@@ -56,7 +55,7 @@ import tyro
 from readjax.config import arg, flag, guard, lazy_import, parse, validate
 from readjax.errors import UserError
 from readjax.paper import tables, values
-from readjax.paper.runs import OVERCOOKED, ROCO_LEVELS, TABLE_NAMES, TABLES, Run, Table, runs_of
+from readjax.paper.runs import OVERCOOKED, ROCO_LEVELS, TABLE_NAMES, TABLES, Run, Table, runs_of, slug
 from readjax.planning import calibration, episode_log, run_store
 from readjax.planning.llm import SPEC_HELP
 
@@ -135,11 +134,6 @@ def critic_dir(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Pa
         mix = None                      # the task's default critic (data-mix's 100% on DV-RoCoBench)
     parts = ([slug(cfg.data_llm or cfg.llm)] if llm_share else []) + ([f"llm{mix}"] if mix is not None else [])
     return Path(cfg.critics or cfg.out) / name / (task + ("@" + "-".join(parts) if parts else ""))
-
-
-def slug(spec: str) -> str:
-    """An LLM spec as a folder name (openai:gpt-4o at a URL -> openai_gpt-4o)."""
-    return re.sub(r"[^A-Za-z0-9._=-]+", "_", spec).strip("_")
 
 
 def critic_argv(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path) -> list[str]:

@@ -5,6 +5,7 @@ mixes. Its own module (jax-free) because both the runner (`reproduce`) and the t
 from __future__ import annotations
 
 import dataclasses
+import re
 from typing import Literal, Optional
 
 from readjax.names import LEVELS
@@ -37,6 +38,12 @@ class Run:
     mix: Optional[int] = None           # data-mix: the critics' LLM share (percent)
     temperature: Optional[float] = None
     top_p: Optional[float] = None
+
+
+def slug(spec: str) -> str:
+    """An LLM spec as a folder name (openai:gpt-4o at a URL -> openai_gpt-4o), as in the critics'
+    folders TASK@SLUG."""
+    return re.sub(r"[^A-Za-z0-9._=-]+", "_", spec).strip("_")
 
 
 def runs_of(table: str) -> list[Run]:
