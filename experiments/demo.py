@@ -26,6 +26,7 @@ from typing import Optional
 
 from experiments import evaluate, train_critic
 from readjax.config import arg, guard, lazy_import, parse, validate
+from readjax.names import Method
 from readjax.planning.llm import SPEC_HELP
 
 compilation_cache = lazy_import("readjax.compilation_cache")    # imports jax (seconds), which --help does not need
@@ -37,7 +38,7 @@ class DemoConfig:
 
     task: str = "overcooked/cramped_room"   # the task of the critic and the evaluation
     llm: str = arg("smollm2", help=f"the LLM backend: {SPEC_HELP}")
-    method: tuple[evaluate.Method, ...] = ("read-j",)   # the planners run with the real LLM (the comparison is the simulated one)
+    method: tuple[Method, ...] = ("read-j",)   # the planners run with the real LLM (the comparison is the simulated one)
     seeds: int = arg(1, lo=1, help="seeds per method (one keeps the demo within minutes on a 2-core CPU; docs/planning.md)")
     max_replans: Optional[int] = arg(1, lo=0, hi=1000, help="re-plans per step (the paper's 15 would take longer)")
     critic_episodes: int = arg(5000, lo=1, help="expert episodes of the small critic's data")
@@ -46,7 +47,7 @@ class DemoConfig:
     out: str = "outputs/demo"          # the folder: critic/, eval/, the GIF
     gif_task: str = "sandwich/recipe1"   # the tabletop task of the expert's GIF; "" for no GIF
     simulated_llm: str = "noisy-oracle:eps=0.3"   # the SIMULATED LLM of the comparison that shows the critic's effect; "" to skip it
-    simulated_method: tuple[evaluate.Method, ...] = ("read-j", "read-s", "central")   # the planners it compares
+    simulated_method: tuple[Method, ...] = ("read-j", "read-s", "central")   # the planners it compares
     simulated_seeds: int = 20            # seeds per method of the simulated comparison
 
     def __post_init__(self):

@@ -38,7 +38,7 @@ from typing import Iterator, Literal, Optional
 from readjax import wandb_log
 from readjax.config import arg, guard, lazy_import, parse, validate
 from readjax.errors import UserError
-from readjax.names import METHODS
+from readjax.names import Method
 from readjax.planning import calibration, episode_log, run_store, summary
 from readjax.planning.llm import SPEC_HELP, make as make_llm
 from readjax.planning.llm.openai_client import CONSTRAIN_MODES
@@ -48,7 +48,6 @@ from readjax.wandb_log import WandbMode
 compilation_cache = lazy_import("readjax.compilation_cache")
 episode, methods = lazy_import("readjax.planning.episode"), lazy_import("readjax.planning.methods")
 
-Method = Literal[METHODS]
 Constrain = Literal[CONSTRAIN_MODES]
 
 

@@ -12,6 +12,7 @@ from typing import Literal
 # readjax.planning.methods.METHODS, in its order: evaluate's --method choices
 METHODS = ("read-j", "read-s", "read-j-single", "read-s-single", "central", "roco", "roco-l", "roco-p", "react",
            "reflexion", "mindagent", "llm-policy")
+Method = Literal[METHODS]
 
 # readjax.critic.collect.Behavior: train_critic's --behavior choices
 Behavior = Literal["eps-expert", "expert", "random", "llm"]
