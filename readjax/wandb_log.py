@@ -228,8 +228,8 @@ def _bar_label(row: dict, several_tasks: bool) -> str:
 
 
 def log_replays(run, gifs, key: str = "replays") -> None:
-    """Replayed episodes (GIFs, one per episode, from experiments.replay) as wandb videos captioned
-    by file name."""
+    """Replayed episodes (GIFs, one per episode, from readjax.planning.replay_animation.write_replays)
+    as wandb videos captioned by file name."""
     if run is None or not gifs:
         return
     import wandb
