@@ -9,11 +9,12 @@ OUT/summary.json, summary.md and summary.png are written. LLM answers are cached
 OUT/llm_cache.sqlite (a rerun from scratch costs no queries; NQ still counts them).
 
 Results are never silently wrong (docs/planning.md, "Resume, run identity, incomplete episodes"):
-- A run is its result-affecting config (`readjax.planning.run_store.RUN_IDENTITY`, and a fingerprint of each critic used),
-  kept in OUT/run.json. A rerun into the same --out with another one is refused, naming what
-  differs; `--new-run true` puts it in OUT/run-N beside the first instead (resuming the run-N of
-  the same config if there is one). OUT/config.json is the config that created the run; every
-  invocation is appended to OUT/invocations.jsonl. Seeds, tasks and methods may grow.
+- A run is its result-affecting config (`readjax.planning.run_store.RUN_IDENTITY`, and a
+  fingerprint of each critic used), kept in OUT/run.json. A rerun into the same --out with another
+  one is refused, naming what differs; `--new-run true` puts it in OUT/run-N beside the first
+  instead (resuming the run-N of the same config if there is one). OUT/config.json is the config
+  that created the run; every invocation is appended to OUT/invocations.jsonl. Seeds, tasks and
+  methods may grow.
 - An episode whose queries failed for server reasons beyond `--max-failed-fraction` (default 0:
   any failed query) is recorded with "complete": false, left out of SR / ES / NQ, listed in the
   summary, and run again by the next invocation (its record stays in the file; the last complete
