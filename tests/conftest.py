@@ -24,6 +24,26 @@ def cramped():
     return readjax.envs.compiled.compiled(readjax.envs.make("overcooked/cramped_room"))
 
 
+@pytest.fixture(scope="session")
+def expert_critic_dir(tmp_path_factory):
+    """The saved cramped_room expert critic (tests/expert_critic.py), trained once for the whole run:
+    under pytest-xdist the first worker that asks trains it into the run's shared temporary folder
+    while the others wait on a file lock, then each loads it. Read-only: copy it to change it."""
+    import fcntl
+    import os
+
+    import expert_critic
+    shared = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        shared = shared.parent          # the folder of this run's workers, not of earlier runs
+    d = shared / "expert_critic"
+    with open(shared / "expert_critic.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (d / "critic" / "critic.json").exists():
+            expert_critic.save_expert_critic(readjax.envs.make("overcooked/cramped_room"), d)
+    return d / "critic"
+
+
 @pytest.fixture(scope="module")
 def faults():
     """The fault-injecting OpenAI-compatible server of llm_servers.py on 127.0.0.1."""

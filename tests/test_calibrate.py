@@ -1,6 +1,5 @@
 """experiments.calibrate: the threshold measured for a critic, stored in critic.json, used by ReAd."""
 
-import dataclasses
 import json
 import math
 
@@ -12,24 +11,20 @@ import readjax.envs
 from experiments import calibrate
 from readjax.planning import calibration
 from readjax.critic import score
-from readjax.critic.model import ModelConfig
 from readjax.planning import methods
 from readjax.planning.llm import make as make_llm
 from readjax.planning.planner import PlannerConfig
-from expert_critic import train_expert_critic
 
 TASK = "overcooked/cramped_room"
 
 
 @pytest.fixture(scope="module")
-def critic_dir(tmp_path_factory):
-    """A tiny critic on expert data, saved as train_critic saves one."""
-    env = readjax.envs.make(TASK)
-    critic, data = train_expert_critic(env, 2000, 1500, 128, tmp_path_factory.mktemp("ckpt"))
-    d = tmp_path_factory.mktemp("critic")
-    meta = dict(score.task_config(env), gamma=critic.gamma, model=dataclasses.asdict(ModelConfig()),
-                feature_dim=int(data.features.shape[1]), behavior="expert", note="kept")
-    score.save(d, critic.params, np.asarray(critic.table), meta)
+def critic_dir(expert_critic_dir, tmp_path_factory):
+    """A small critic on expert data, saved as train_critic saves one: a copy of the session's
+    (conftest.py), which these tests calibrate."""
+    import shutil
+    d = tmp_path_factory.mktemp("critic") / "critic"
+    shutil.copytree(expert_critic_dir, d)
     return d
 
 

@@ -18,15 +18,15 @@ from readjax.planning import episode, episode_log, methods, prompts
 from readjax.planning.llm import make as make_llm
 from readjax.planning.llm.base import OutputFormat
 from readjax.planning.planner import PlannerConfig, relax
-from expert_critic import train_expert_critic
 
 TASK = "overcooked/cramped_room"
 
 
 @pytest.fixture(scope="module")
-def critic(tmp_path_factory):
-    """A small critic on expert data (the paper's Overcooked setting), trained here."""
-    return train_expert_critic(readjax.envs.make(TASK), 6000, 3000, 256, tmp_path_factory.mktemp("critic"))[0]
+def critic(expert_critic_dir):
+    """A small critic on expert data (the paper's Overcooked setting): the session's (conftest.py)."""
+    from readjax.critic import score
+    return score.load(expert_critic_dir, readjax.envs.make(TASK))
 
 
 @pytest.fixture(scope="module")
