@@ -1,9 +1,11 @@
 """`python -m experiments.reproduce TABLE --quick true` end to end for every TABLE (the noisy
-oracle, small critics, one seed), the tables' layout beside the paper's values, and resuming."""
+oracle, small critics, one seed; the tables beside single-step and disturbance on fewer tasks and
+methods), the tables' layout beside the paper's values, and resuming."""
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -14,11 +16,32 @@ from readjax.paper import runs, tables, values
 from readjax.planning import run_store
 
 
+def tiny_runs(table: str) -> list[runs.Run]:
+    """A table's runs at their smallest, for `quick_all`: single-step and disturbance as they are;
+    roco on sweep/Y3_G3 alone and overcooked on cramped_room alone (all their methods); data-mix's
+    five runs with read-j and the 100% critic (single-step's; the mixes' own critics are tested
+    below from their configurations); open-llm with Central Plan (no critic). Three critics in all
+    instead of 22; the full tables' layouts are tested below from summary rows."""
+    full = runs.runs_of(table)
+    if table == "roco":
+        return [dataclasses.replace(r, tasks=("sweep/Y3_G3",)) for r in full]
+    if table == "overcooked":
+        return [dataclasses.replace(r, tasks=("overcooked/cramped_room",)) for r in full]
+    if table == "data-mix":
+        return [dataclasses.replace(r, methods=("read-j",), mix=100) for r in full]
+    if table == "open-llm":
+        return [dataclasses.replace(r, methods=("central",)) for r in full]
+    return full
+
+
 @pytest.fixture(scope="module")
 def quick_all(tmp_path_factory):
-    """`reproduce all --quick true` once; every table's assertions read its output."""
+    """`reproduce all --quick true` once with every table's runs at their smallest (`tiny_runs`);
+    every table's assertions read its output."""
     out = tmp_path_factory.mktemp("reproduce")
-    folders = reproduce.main(["all", "--quick", "true", "--out", str(out), "--progress", "false"])
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(reproduce, "runs_of", tiny_runs)
+        folders = reproduce.main(["all", "--quick", "true", "--out", str(out), "--progress", "false"])
     return out, folders
 
 
@@ -43,9 +66,20 @@ def test_every_table_is_written_with_paper_values_and_the_simulated_label(quick_
     assert with_paper, f"{table}: no cell has the paper's value"
 
 
-def test_roco_table_has_every_level_and_method_and_the_papers_numbers(quick_all):
+def test_roco_table_has_every_level_and_method_and_the_papers_numbers(quick_all, tmp_path):
+    """The roco table of all 14 levels, from the quick run's sweep/Y3_G3 summary rows given to every
+    level (each level's NQ shifted by its index, so the average is of 14 different means)."""
     out, _ = quick_all
-    cells = _cells(out / "roco")
+    assert runs.runs_of("roco")[0].tasks == runs.ROCO_LEVELS         # the table's run evaluates every level
+    measured = reproduce.rows_of(out / "roco" / "runs")
+    assert {r["method"] for r in measured} == set(runs.runs_of("roco")[0].methods)
+    rows = []
+    for i, level in enumerate(runs.ROCO_LEVELS):
+        for r in measured:
+            per = dict(r["per_seed"], nq=[x + i for x in r["per_seed"]["nq"]])
+            rows.append(dict(r, task=level, nq=r["nq"] + i, per_seed=per))
+    tables.build("roco", {"runs": rows}).write_csv(tmp_path / "table.csv")
+    cells = _cells(tmp_path)
     levels = {c["row"] for c in cells} - {"average"}
     assert levels == set(runs.ROCO_LEVELS)
     assert {c["group"] for c in cells} == {tables.NAMES[m] for m in runs.runs_of("roco")[0].methods}
@@ -81,12 +115,22 @@ def test_disturbance_runs_reset_at_each_n(quick_all):
 
 
 def test_data_mix_critics_hold_the_stated_shares(quick_all):
+    """Each mix's critic folder and the train_critic flags reproduce gives it (what its config.json
+    holds); the 100% critic is the one the quick run trained."""
+    from experiments import train_critic
+    from readjax.config import parse
     out, _ = quick_all
+    cfg = reproduce.ReproduceConfig(table="data-mix", quick=True, out=str(out), progress=False)
+    assert [r.mix for r in runs.runs_of("data-mix")] == list(runs.MIXES)
     for x in runs.MIXES:
         name = {0: "sweep/Y3_G3@llm0", 100: "sweep/Y3_G3@noisy-oracle_eps=0.3"}.get(
             x, f"sweep/Y3_G3@noisy-oracle_eps=0.3-llm{x}")      # 100%: the task's default critic
-        cfg = json.loads((out / "critics-quick" / name / "config.json").read_text())
-        assert cfg["mix"] == f"llm:{x},expert:{100 - x}"
+        d = reproduce.critic_dir(cfg, "sweep/Y3_G3", x)
+        assert d == out / "critics-quick" / name
+        flags = parse(train_critic.TrainCriticConfig, reproduce.critic_argv(cfg, "sweep/Y3_G3", x, d))
+        assert flags.mix == f"llm:{x},expert:{100 - x}"
+    cfg = json.loads((out / "critics-quick" / "sweep/Y3_G3@noisy-oracle_eps=0.3" / "config.json").read_text())
+    assert cfg["mix"] == "llm:100,expert:0"
 
 
 def test_open_llm_uses_the_papers_sampling_settings(quick_all):
