@@ -21,7 +21,7 @@ def tiny_runs(table: str) -> list[runs.Run]:
     roco on sweep/Y3_G3 alone and overcooked on cramped_room alone (all their methods); data-mix's
     five runs with read-j and the 100% critic (single-step's; the mixes' own critics are tested
     below from their configurations); open-llm with Central Plan (no critic). Three critics in all
-    instead of 22; the full tables' layouts are tested below from summary rows."""
+    instead of 20; the full tables' layouts are tested below from summary rows."""
     full = runs.runs_of(table)
     if table == "roco":
         return [dataclasses.replace(r, tasks=("sweep/Y3_G3",)) for r in full]
