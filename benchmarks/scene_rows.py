@@ -3,7 +3,8 @@
 For every DV-RoCoBench level (sweep / sandwich / sort, `readjax.envs.names()`), from the MJX model
 and the `mjx.Data` the collision pipeline allocates (`mjx.make_data`):
 
-  welds          equality constraints (neq): each is 6 rows, active or not
+  welds          the MJX model's equality constraints (neq): each is 6 rows, active or not (the
+                 scene's welds, one per robot and object, are merged per object: physics.py)
   contacts       contact slots (d.ncon): every geom pair the collision functions evaluate each
                  substep (after MJX's `max_geom_pairs` broad phase where the scene sets it) gives
                  its function's fixed number of contacts, live or not (plane-box, box-box: 4)
@@ -81,7 +82,8 @@ def sizes(env) -> dict:
     dims = [int(x) for x in impl.contact.dim]
     m = env.mj_model
     rows_per = {1: 1, 3: 4, 4: 6, 6: 10}        # pyramidal cone: 2 (condim - 1) rows, 1 for condim 1
-    return dict(welds=int(m.neq), eq_rows=int(impl.ne), contacts=int(impl.ncon), contact_rows=sum(rows_per[c] for c in dims),
+    return dict(welds=int(phys.model.neq), scene_welds=int(m.neq), eq_rows=int(impl.ne), contacts=int(impl.ncon),
+                contact_rows=sum(rows_per[c] for c in dims),
                 rows=int(impl.nefc), nv=int(m.nv), iterations=int(m.opt.iterations))
 
 

@@ -12,7 +12,7 @@ import pytest
 
 import readjax.envs
 from readjax.envs.errors import ParseError
-from readjax.envs.rocobench import LEVELS, base
+from readjax.envs.rocobench import LEVELS, base, physics
 
 FEWEST_STEPS = {
     "sweep/Y1_G1": 5, "sweep/Y1_G2": 7, "sweep/Y2_G2": 9, "sweep/Y2_G3": 11, "sweep/Y3_G3": 13,
@@ -241,6 +241,30 @@ def test_describe_gives_each_robot_its_partial_view():
 
 
 # ------------------------------------------------------------------ MJX against C MuJoCo
+@pytest.mark.parametrize("family", tuple(LEVELS))
+def test_mjx_merges_each_objects_welds_and_the_rules_never_switch_on_two(family):
+    """MJX has one weld per object (physics.MjxPhysics), held where its active robot weld holds it;
+    along the expert's episode, from reset and from reset_random, no substep's schedule has two
+    welds of one object on."""
+    env = env_of(f"{family}/{LEVELS[family][-1]}")
+    merge = physics.weld_merge(env.mj_model)
+    assert merge is not None and env.physics.model.neq == len(env.object_names) < env.mj_model.neq
+    schedule = jax.jit(lambda s, a: physics.schedule(env.motion(env.symbolic(s), s, a), s.mocap, s.eq))
+    for s in (env.reset(jax.random.key(0)), env._jit["reset_random"](jax.random.key(1))):
+        for _ in range(FEWEST_STEPS[f"{family}/{LEVELS[family][-1]}"]):
+            a = env._jit["expert"](s)
+            mocap, eq = schedule(s, a)
+            assert (np.asarray(eq, np.float32) @ merge["onehot"]).max(initial=0) <= 1
+            active, target = physics.merged_welds(merge, mocap[-1], eq[-1])
+            w = np.flatnonzero(np.asarray(eq[-1]))
+            obj = merge["onehot"][w].argmax(-1)
+            np.testing.assert_array_equal(np.asarray(active), np.isin(np.arange(len(env.object_names)), obj))
+            np.testing.assert_allclose(np.asarray(target)[obj], np.asarray(mocap[-1])[merge["robot"][w]] + merge["offset"][w], atol=1e-6)
+            s, _, done, _ = env.step_host(s, a)
+            if bool(done):
+                break
+
+
 @pytest.mark.parametrize("name", ("sort/sort4", "sweep/Y1_G1", "sandwich/recipe1"))
 def test_mjx_batched_and_c_mujoco_agree(name):
     """The expert from reset and random actions from reset_random, 4 steps, 4 envs under jit(vmap):

@@ -65,23 +65,70 @@ def schedule(motion: Motion, mocap0: jax.Array, eq0: jax.Array):
 
 
 class MjxPhysics:
-    """The scene on MJX: `run` is pure and jittable, vmap it for batches."""
+    """The scene on MJX: `run` is pure and jittable, vmap it for batches.
+
+    The scene's welds (one per robot and object, `eq_seq`'s columns) are merged per object in the
+    MJX model: an object is held by one robot at a time, and MJX gives every weld its 6 constraint
+    rows, active or not. The merged weld of an object joins the world body to it, its target (the
+    weld's relative position) set every substep to where the active weld's robot holds it: the same
+    constraint rows as the robot's own weld (a mocap body has no degrees of freedom and the robots'
+    mocaps are never turned), so C MuJoCo's scene (`HostPhysics`) keeps the welds per robot. Two
+    welds of one object active at once would pull it to the mean of their targets; the tasks'
+    rules never switch on two."""
 
     def __init__(self, model: mujoco.MjModel):
+        self.merge = weld_merge(model)
         self.model = mjx.put_model(model)
+        if self.merge is not None:
+            keep = self.merge["keep"]
+            self.model = self.model.replace(
+                neq=len(keep), eq_type=self.model.eq_type[keep], eq_obj1id=np.zeros(len(keep), self.model.eq_obj1id.dtype),
+                eq_obj2id=self.model.eq_obj2id[keep], eq_objtype=self.model.eq_objtype[keep],
+                eq_active0=self.model.eq_active0[keep], eq_solref=self.model.eq_solref[keep],
+                eq_solimp=self.model.eq_solimp[keep], eq_data=self.model.eq_data[keep])
         self.data = mjx.make_data(self.model)
 
     def run(self, qpos, qvel, mocap_seq, eq_seq):
         m = self.model
-        d = self.data.replace(qpos=qpos, qvel=qvel, mocap_pos=mocap_seq[0], eq_active=eq_seq[0])
+        d = self.data.replace(qpos=qpos, qvel=qvel, mocap_pos=mocap_seq[0])
 
         def substep(d, x):
             mp, eq = x
-            d = d.replace(mocap_pos=mp, eq_active=eq)
-            return mjx.step(m, d), None
+            if self.merge is None:
+                return mjx.step(m, d.replace(mocap_pos=mp, eq_active=eq)), None
+            active, target = merged_welds(self.merge, mp, eq)
+            m_t = m.replace(eq_data=m.eq_data.at[:, 3:6].set(target))
+            return mjx.step(m_t, d.replace(mocap_pos=mp, eq_active=active)), None
 
         d, _ = jax.lax.scan(substep, d, (mocap_seq, eq_seq))
         return d.qpos, d.qvel
+
+
+def weld_merge(model: mujoco.MjModel):
+    """The tables `merged_welds` needs (numpy), or None where some weld is not a mocap robot's
+    weld to an object with the same solver parameters (then MJX keeps every weld)."""
+    if model.neq == 0:
+        return None
+    body1, body2 = model.eq_obj1id, model.eq_obj2id
+    robot = model.body_mocapid[body1]
+    uniform = (model.eq_solref == model.eq_solref[0]).all() and (model.eq_solimp == model.eq_solimp[0]).all()
+    plain = (model.eq_type == mujoco.mjtEq.mjEQ_WELD).all() and (model.eq_objtype == mujoco.mjtObj.mjOBJ_BODY).all()
+    unturned = np.allclose(model.body_quat[body1], [1, 0, 0, 0]) and np.allclose(model.eq_data[:, 6:10], [1, 0, 0, 0])
+    if not (uniform and plain and unturned and (robot >= 0).all() and (model.body_mocapid[body2] < 0).all()):
+        return None
+    objects, keep, slot = np.unique(body2, return_index=True, return_inverse=True)
+    return dict(keep=keep, robot=robot, onehot=(slot[:, None] == np.arange(len(objects))[None]).astype(np.float32),
+                offset=np.asarray(model.eq_data[:, 3:6], np.float32))
+
+
+def merged_welds(merge, mocap, eq):
+    """(active (n_objects,), target (n_objects, 3)) of the merged welds for the scene's weld states
+    `eq` (n_welds,) and the robots' mocap positions (n_robots, 3)."""
+    on = eq.astype(jnp.float32)[:, None] * merge["onehot"]                        # (n_welds, n_objects)
+    count = on.sum(0)
+    where = mocap[merge["robot"]] + merge["offset"]                              # (n_welds, 3)
+    target = (on.T @ where) / jnp.maximum(count, 1.0)[:, None]
+    return count > 0, target
 
 
 class HostPhysics:
