@@ -11,10 +11,8 @@ import pytest
 
 import readjax.envs
 from readjax.envs.rocobench import base
-from readjax.envs.rocobench.arms import collision as C
-from readjax.envs.rocobench.arms import ik as IK
-from readjax.envs.rocobench.arms import motion as M
-from readjax.envs.rocobench.arms.batched import IDENTITY
+from readjax.envs.rocobench.arms import collision, ik, motion
+from readjax.envs.rocobench.arms.batched import IDENTITY, cond_any
 
 QPOS_TOL = 0.02      # m / quaternion units: MJX float32 physics against C MuJoCo float64 (test_rocobench's)
 ARM_Q_TOL = 1e-3     # rad / m: the jitted plan's end against the host's (float32 IK; sort1 seed 0: 4e-7)
@@ -29,7 +27,7 @@ class Family:
         self.env = env = readjax.envs.make(name, arms=True)
         env.physics, env.arm_planner                                  # built outside any trace
         self.expert, self.sym = jax.jit(env.expert), jax.jit(env.symbolic)
-        self.step = IK.jit(jax.vmap(env.step))
+        self.step = ik.jit(jax.vmap(env.step))
 
     def both(self, states, actions):
         """The jitted batch step and step_host of each lane, from the same states."""
@@ -140,7 +138,7 @@ def test_foods_out_of_reach_fail_the_reach_check_in_their_lane_only(sandwich):
     far = s.replace(qpos=jnp.asarray(qpos))
     assert (np.asarray(jax.jit(env.verify)(far, a)) == base.OK).all()      # the rules let it pass
     res = env.arms.plan(far, a)                                            # the host planner's verdict
-    assert res.code == M.OUT_OF_REACH and [ag for ag, _ in res.unreachable] == ["Chad", "Dave"]
+    assert res.code == motion.OUT_OF_REACH and [ag for ag, _ in res.unreachable] == ["Chad", "Dave"]
     (j_far, j_start), (h_far, h_start) = sandwich.both([far, s], [a, a])
     assert np.asarray(j_far[3]["violations"]).tolist() == [base.ARM_OUT_OF_REACH, base.ARM_OUT_OF_REACH]
     sandwich.assert_same(j_far, h_far, "far")
@@ -157,13 +155,13 @@ def test_the_jitted_ik_passes_over_a_colliding_solution_as_the_host_does(sort):
     env = sort.env
     planner, bp = env.arms.planner, env.arm_planner
     host, sp = planner.host, planner.space
-    none = C.Holding.none(len(env.agents))
+    none = collision.Holding.none(len(env.agents))
     q0 = planner.home()
     s = sp.arm_slices[0]
     _, quat = planner.tool_pose(q0, "Alice")
     target = np.array([-0.47, 0.01, 0.08])
     obj = np.asarray(env.reset(jax.random.key(0)).qpos, float)
-    solve = IK.jit(bp.solve_waypoint)
+    solve = ik.jit(bp.solve_waypoint)
     n = len(env.agents)
     pos, quats = np.zeros((n, 3)) + target, np.tile(quat, (n, 1))
     valid = np.arange(n) == 0
@@ -181,3 +179,26 @@ def test_the_jitted_ik_passes_over_a_colliding_solution_as_the_host_does(sort):
     assert np.linalg.norm(q[s] - first[s]) > 0.1
     assert np.linalg.norm(planner.tool_pose(q, "Alice")[0] - target) < 0.011
     np.testing.assert_allclose(q[sp.arm_slices[1].start:], q0[sp.arm_slices[1].start:], atol=1e-6)   # the others stay
+
+
+def test_cond_any_runs_its_branch_for_every_lane_or_none():
+    """Under vmap (and a vmapped scan) `cond_any` gives `lax.cond`'s results lane by lane, and runs
+    the true branch not at all when no lane's predicate holds."""
+    calls = []
+
+    def true_fn(x, y):
+        jax.debug.callback(lambda: calls.append(1))
+        return 2 * x + y, x.sum()
+
+    false_fn = lambda x, y: (x - 1, jnp.zeros(()))
+    scan = lambda branch: jax.jit(jax.vmap(lambda c: jax.lax.scan(
+        lambda c, i: branch(c[0] > 0, true_fn, false_fn, c, i), c, jnp.arange(3.0))))
+    mixed = jnp.array([[1.0, 2.0], [-5.0, 0.0]])
+    for a, b in zip(jax.tree.leaves(scan(cond_any)(mixed)), jax.tree.leaves(scan(jax.lax.cond)(mixed))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    calls.clear()
+    out = jax.device_get(scan(cond_any)(jnp.array([[-1.0, 2.0], [-5.0, 0.0]])))
+    assert not calls
+    np.testing.assert_array_equal(out[0], [[-4.0, -1.0], [-8.0, -3.0]])
+    unbatched = jax.jit(lambda x: cond_any(x[0] > 0, true_fn, false_fn, x, 1.0))
+    np.testing.assert_array_equal(np.asarray(unbatched(mixed[0])[0]), [3.0, 5.0])

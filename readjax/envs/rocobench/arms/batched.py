@@ -11,21 +11,25 @@ path): jit- and vmap-able, so that a task made with `arms=True` steps under jit 
 - IK: one `lax.scan` over the waypoint slots, every agent at once, each seeded by its previous
   solution; the restarts of `MjxIK.starts` (the seed first) vmapped, `MjxIK`'s DLS for all arms in
   one MJX kinematics of the arm scene, and the host's choice per agent (the seeded run when it
-  succeeds, else `ik._select`), passed over, as the host's and RoCo's IK do, when the waypoint's
+  succeeds, else `ik.select_restart`), passed over, as the host's and RoCo's IK do, when the waypoint's
   joint configuration collides (the nearest successful restart whose configuration is free, if
   any), each plan checked with what is held and where the objects are during it;
 - collision: the joint path of all arms, straight in joint space between consecutive waypoint
   configurations, `samples` configurations a segment, `MjxChecker.one`, with the held objects
   grasped and released between the plans as the host does; the first `via_segments` colliding
   segments each try `n_vias` random via-configurations (`via_search`'s draw), straight and via
-  configurations through one compiled check.
+  configurations through one compiled check;
+- memory: an env checks `chunk` configurations at a time (the path's and the IK retry's), each
+  check being most of what XLA allocates per env (docs/measurements/2026-12-22-arm-planner-memory.md).
 
 Departures from the host, measured in docs/arms.md ("The jitted planner"): float32 MJX kinematics
 and collisions; its own random restarts and vias (from `key`); at most `via_segments` rescued
 segments per joint action (the host tries every colliding one) and `n_vias` = 16 by default (host
 64); the IK collision retry over the 12 restarts only (the host draws 8 more when all collide);
-every slot solved and every configuration checked, masked at the end (the host stops at the
-first failure and restarts IK only when the seed fails). Rule failures and all-WAIT plan nothing
+every slot solved and every configuration checked, masked at the end, except what no env of a
+batch needs (`cond_any`: a waypoint slot no agent has, a chunk of segments none of which moves, the
+vias when nothing collides); the host stops at the first failure and restarts IK only when the
+seed fails. Rule failures and all-WAIT plan nothing
 (codes 0): the rules' codes come from `env.check`, as on the host.
 """
 
@@ -34,14 +38,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
 from readjax.envs.rocobench import codes
-from readjax.envs.rocobench.arms import collision as C
-from readjax.envs.rocobench.arms import ik as IK
-from readjax.envs.rocobench.arms import motion as M
+from readjax.envs.rocobench.arms import collision, ik, motion
 from readjax.envs.rocobench.arms.verify import LEVEL
 from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
@@ -52,7 +55,7 @@ import_mujoco()
 from mujoco import mjx  # noqa: E402
 
 N_SLOTS = 4                                  # an agent's plans: grasp, carry, DUMP's turn, rest
-N_WAY = M.N_INTERP + 4                       # lift, interpolated points, over the target, hover, target
+N_WAY = motion.N_INTERP + 4                  # lift, interpolated points, over the target, hover, target
 IDENTITY = jnp.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 CODES = jnp.array([codes.OK, codes.ARM_OUT_OF_REACH, codes.ARM_IK_FAILED, codes.ARM_COLLISION], jnp.int32)
 
@@ -90,9 +93,9 @@ def slerp(q0, q1, u):
 def approach(p0, p1, quat0, quat1, hover: float, lift):
     """`motion.approach` with fixed shapes: (N_WAY, 3) points, (N_WAY, 4) orientations and the
     (N_WAY,) valid mask, the valid points first in the host's order. `lift` may be traced."""
-    n = M.N_INTERP
+    n = motion.N_INTERP
     hov = p1 + jnp.array([0.0, 0.0, hover])
-    h = jnp.maximum(jnp.maximum(M.LIFT_Z, p0[2]), hov[2])
+    h = jnp.maximum(jnp.maximum(motion.LIFT_Z, p0[2]), hov[2])
     u = (jnp.arange(n) + 1.0) / (n + 1)
     xy = p0[None, :2] + (p1 - p0)[None, :2] * u[:, None]
     at_h = lambda xy: jnp.concatenate([xy, jnp.broadcast_to(h, xy.shape[:-1] + (1,))], -1)
@@ -108,6 +111,44 @@ def approach(p0, p1, quat0, quat1, hover: float, lift):
     return pts, quats, ok
 
 
+def _replay(fn, operands):
+    """fn traced once at the operands' shapes, as a function that replays its jaxpr (batching a
+    jaxpr does not run the Python of MJX again)."""
+    closed, shape = jax.make_jaxpr(fn, return_shape=True)(*operands)
+    run, tree = jax.extend.core.jaxpr_as_fun(closed), jax.tree.structure(shape)
+    return lambda *ops: jax.tree.unflatten(tree, run(*jax.tree.leaves(ops)))
+
+
+def cond_any(pred, true_fn, false_fn, *operands):
+    """`lax.cond(pred, true_fn, false_fn, *operands)` that stays a branch under vmap: batched, it runs
+    `true_fn` for every lane when any lane's `pred` holds (and keeps `false_fn`'s result where it
+    does not), and only `false_fn` when none does, where `lax.cond` would run both for every lane
+    (it becomes a select). The branches must take everything batched through `operands`; each is
+    traced once."""
+    fns = {}
+
+    @jax.custom_batching.custom_vmap
+    def branch(pred, *ops):
+        fns.update(t=_replay(true_fn, ops), f=_replay(false_fn, ops))
+        return jax.lax.cond(pred, fns["t"], fns["f"], *ops)
+
+    @branch.def_vmap
+    def rule(axis_size, in_batched, pred, *ops):
+        ops_b = tuple(in_batched[1:])
+        ops = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), ops, ops_b)
+        lanes = pred if in_batched[0] else jnp.broadcast_to(pred, (axis_size,))
+        v_true, v_false = jax.vmap(fns["t"]), jax.vmap(fns["f"])
+
+        def some(*ops):
+            t, f = v_true(*ops), v_false(*ops)
+            return jax.tree.map(lambda a, b: jnp.where(lanes.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), t, f)
+
+        out = jax.lax.cond(lanes.any(), some, v_false, *ops)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return branch(pred, *operands)
+
+
 def _pair(L, a, b, on):
     """(L, L) bool with the pair (a, b) both ways where `on` (a label of -1 or beyond L drops)."""
     a = jnp.where((a < 0) | ~on, L, a)
@@ -119,10 +160,11 @@ class BatchedArmPlanner:
     verifier (`env.arms`: rest poses, grips, weld tables, reach regions, the collision space, the
     host IK's start draws); kinematics and collisions on MJX of the arm scene. On a CPU, jit what
     calls `plan` with `ik.jit` (XLA's fusion emitters make MJX kinematics of the arms
-    exponentially slow there)."""
+    exponentially slow there). `chunk`: the configurations an env checks at once; XLA's temporary
+    memory grows with it by about one collision check each (0.43 MiB on the CPU)."""
 
     def __init__(self, env: base.RocoEnv, samples: int = 12, n_vias: int = 16, via_segments: int = 2,
-                 via_scale=(0.3, 0.6, 1.0), chunk: int = 96):
+                 via_scale=(0.3, 0.6, 1.0), chunk: int = 4):
         v = env.arms
         sp = v.space
         self.env, self.space = env, sp
@@ -131,7 +173,7 @@ class BatchedArmPlanner:
         self.host_ik = v.planner.ik                        # their configs, limits and start draws
         self.cfg = self.host_ik[0].cfg
         self.reach = v.planner.reach
-        self.checker = C.MjxChecker(sp)
+        self.checker = collision.MjxChecker(sp)
         self.model, self.data, self.qpos0 = self.checker.model, self.checker.data, self.checker.qpos0
         m = sp.model
         self.slices = sp.arm_slices
@@ -170,57 +212,80 @@ class BatchedArmPlanner:
             J.append(jnp.concatenate([jp[dadr].T, jr[dadr].T]))
         return p, R, J
 
+    def starts(self, q, pos, key):
+        """The (K, nq_arms) IK starts of every agent at one waypoint (`MjxIK.starts`: the seed first),
+        within the limits."""
+        cfg = self.cfg
+        keys = jax.random.split(key, self.n)
+        starts = jnp.concatenate([ik.start_configs(
+            self.host_ik[i], jax.random.uniform(keys[i], (cfg.restarts - 1, s.stop - s.start), minval=-1.0, maxval=1.0),
+            q[s], pos[i], jnp) for i, s in enumerate(self.slices)], 1)
+        return jnp.clip(starts, self.lo, self.hi)
+
+    def descend(self, q, pos, Rt):
+        """One restart of every arm from q: `MjxIK.solve_from`'s DLS iterations, all arms in one
+        kinematics an iteration, and `iters` + 1 passes, the last for the errors only (one
+        kinematics in the program, not two). Returns q, the sites' (n, 3) positions and (n, 3, 3)
+        rotations there and the (n,) position and rotation errors; only the last pass's are kept."""
+        cfg = self.cfg
+
+        def it(carry, t):
+            q = carry[0]
+            p, R, J = self.site_poses(q, jacobians=True)
+            err = jnp.stack([jnp.concatenate([pos[i] - p[i], ik.rot_error(Rt[i], R[i])]) for i in range(self.n)])
+            dq = jnp.concatenate([ik.dls_step(J[i], err[i], cfg, jnp) for i in range(self.n)])
+            return (jnp.where(t < cfg.iters, jnp.clip(q + dq, self.lo, self.hi), q), p, R, err), None
+
+        zero = 0.0 * q[0]          # zeros that depend on q: the vmapped scan's carry is batched from the start
+        init = (q, jnp.zeros((self.n, 3)) + zero, jnp.zeros((self.n, 3, 3)) + zero, jnp.zeros((self.n, 6)) + zero)
+        (q, p, R, err), _ = jax.lax.scan(it, init, jnp.arange(cfg.iters + 1))
+        return q, p, R, jnp.linalg.norm(err[:, :3], axis=-1), jnp.linalg.norm(err[:, 3:], axis=-1)
+
+    def free_restarts(self, Q, first, q, q_plan, valid, ctx):
+        """(n, K) bool: each agent's K restart configurations Q (K, nq_arms) free of collisions, the
+        agents before it at their first choices `first`, the later ones at `q_plan`, under `ctx`
+        (held, rel, obj, allowed). The n K configurations go through `chunk` at a time (one traced
+        `MjxChecker.one`, under `lax.map`): what one env holds at once stays `chunk` checks."""
+        held, rel, obj, allowed = ctx
+        configs, row = [], q_plan
+        for i, s in enumerate(self.slices):
+            configs.append(jnp.broadcast_to(row, Q.shape).at[:, s].set(Q[:, s]))
+            row = row.at[s].set(jnp.where(valid[i], Q[first[i], s], q[s]))
+        Qs = jnp.concatenate(configs)
+        n_chunks = -(-len(Qs) // self.chunk)
+        Qs = jnp.concatenate([Qs, jnp.broadcast_to(Qs[-1], (n_chunks * self.chunk - len(Qs), Qs.shape[1]))])
+        check = jax.vmap(self.checker.one, (0, None, None, None, None))
+        hits = jax.lax.map(lambda Qc: check(Qc, obj, held, rel, allowed).any((1, 2)), Qs.reshape(n_chunks, self.chunk, -1))
+        return ~hits.reshape(-1)[:len(configs) * len(Q)].reshape(self.n, -1)
+
     def solve_waypoint(self, q, pos, quat, valid, key, q_plan=None, ctx=None):
         """One waypoint of every agent (pos (n, 3), quat (n, 4), valid (n,)) from the arm
-        configuration q: `MjxIK.solve_from`'s DLS for all arms in one kinematics a iteration, the
-        restarts of `MjxIK.starts` (the seed first) vmapped, and the host's choice per agent (the
-        seeded run if it succeeds, else `ik._select` over all). With `ctx` (held, rel, obj, allowed of
-        the plan) the host's collision retry (`MotionPlanner._retry`): a choice whose joint
-        configuration collides (the agents before it at their first choices here, the later ones at
-        `q_plan`, the plan's start, as the host's agent-by-agent order has them) gives way to the
-        nearest successful restart whose configuration is free, if one is. (The host puts the
-        earlier agents at their final choices: the two differ only when two agents retry at one
-        waypoint; one check of every agent's restarts keeps one traced checker in the IK scan.) Returns q, (n,) success
+        configuration q: the restarts of `starts` (the seed first) vmapped through `descend`, and
+        the host's choice per agent (the seeded run if it succeeds, else `ik.select_restart` over
+        all). With `ctx` (held, rel, obj, allowed of the plan) the host's collision retry
+        (`MotionPlanner._retry`): a choice whose joint configuration collides (the agents before it
+        at their first choices here, the later ones at `q_plan`, the plan's start, as the host's
+        agent-by-agent order has them; `free_restarts`) gives way to the nearest successful
+        restart whose configuration is free, if one is. (The host puts the earlier agents at their
+        final choices: the two differ only when two agents retry at one waypoint; one check of
+        every agent's restarts keeps one traced checker in the IK scan.) Returns q, (n,) success
         and the sites' (n, 3) positions and (n, 3, 3) rotations there; an agent without a valid
         waypoint keeps its q."""
         cfg = self.cfg
-        Rt = jax.vmap(IK.quat_to_mat)(quat)
-        keys = jax.random.split(key, self.n)
-        starts = jnp.concatenate([IK.start_configs(
-            self.host_ik[i], jax.random.uniform(keys[i], (cfg.restarts - 1, s.stop - s.start), minval=-1.0, maxval=1.0),
-            q[s], pos[i], jnp) for i, s in enumerate(self.slices)], 1)
-        starts = jnp.clip(starts, self.lo, self.hi)
-
-        def run(q):
-            def it(q, t):
-                p, R, J = self.site_poses(q, jacobians=True)
-                err = jnp.stack([jnp.concatenate([pos[i] - p[i], IK.rot_error(Rt[i], R[i])]) for i in range(self.n)])
-                dq = jnp.concatenate([IK._dls(J[i], err[i], cfg, jnp) for i in range(self.n)])
-                return jnp.where(t < cfg.iters, jnp.clip(q + dq, self.lo, self.hi), q), (p, R, err)
-            # iters + 1 passes, the last for the errors only (one kinematics in the program, not two)
-            q, (p, R, err) = jax.lax.scan(it, q, jnp.arange(cfg.iters + 1))
-            p, R, err = p[-1], R[-1], err[-1]
-            return q, p, R, jnp.linalg.norm(err[:, :3], axis=-1), jnp.linalg.norm(err[:, 3:], axis=-1)
-
-        Q, P, R, pe, re = jax.vmap(run)(starts)                                     # (K, ...) per restart
+        Rt = jax.vmap(ik.quat_to_mat)(quat)
+        Q, P, R, pe, re = jax.vmap(self.descend, (0, None, None))(self.starts(q, pos, key), pos, Rt)   # (K, ...)
         ok = (pe < cfg.pos_tol) & (re < cfg.rot_tol)
-        first = [jnp.where(ok[0, i], 0, IK._select(Q[:, s], q[s], pe[:, i], re[:, i], ok[:, i], cfg, jnp))
-                 for i, s in enumerate(self.slices)]
-        if ctx is not None:        # every agent's restarts in one check (one traced checker in the scan)
-            held, rel, obj, allowed = ctx
-            configs, row = [], q_plan
-            for i, s in enumerate(self.slices):
-                configs.append(jnp.broadcast_to(row, Q.shape).at[:, s].set(Q[:, s]))
-                row = row.at[s].set(jnp.where(valid[i], Q[first[i], s], q[s]))
-            check = jax.vmap(self.checker.one, (0, None, None, None, None))
-            free = ~check(jnp.concatenate(configs), obj, held, rel, allowed).any((1, 2)).reshape(self.n, -1)
+        pick = lambda i, good: jnp.where(good[0], 0, ik.select_restart(
+            Q[:, self.slices[i]], q[self.slices[i]], pe[:, i], re[:, i], good, cfg, jnp))
+        first = [pick(i, ok[:, i]) for i in range(self.n)]
+        if ctx is not None:
+            free = self.free_restarts(Q, first, q, q_plan, valid, ctx)
         out_q, out_ok, out_p, out_R = [], [], [], []
         for i, s in enumerate(self.slices):
             k = first[i]
             if ctx is not None:
                 good = ok[:, i] & free[i]
-                k_free = jnp.where(good[0], 0, IK._select(Q[:, s], q[s], pe[:, i], re[:, i], good, cfg, jnp))
-                k = jnp.where(valid[i] & ~free[i, k] & good.any(), k_free, k)
+                k = jnp.where(valid[i] & ~free[i, k] & good.any(), pick(i, good), k)
             out_q.append(jnp.where(valid[i], Q[k, s], q[s]))
             out_ok.append(ok[k, i] | ~valid[i])
             out_p.append(P[k, i])
@@ -238,12 +303,12 @@ class BatchedArmPlanner:
             k = mine.size - 1 - jnp.argmax(mine[::-1])
             o = self.weld_obj[k]
             quat = jax.lax.dynamic_slice(state.qpos, (7 * o + 3,), (4,))
-            r = C.relative_pose(p[i], R[i], p[i] - self.grip[i] + self.weld_offset[k], quat, jnp)
+            r = collision.relative_pose(p[i], R[i], p[i] - self.grip[i] + self.weld_offset[k], quat, jnp)
             held.append(jnp.where(mine.any(), o, -1))
             rel.append(jnp.where(mine.any(), r, IDENTITY))
         return jnp.stack(held).astype(jnp.int32), jnp.stack(rel)
 
-    def plans(self, state, a, motion, put_on, carry, held, p, R):
+    def plans(self, state, a, moves, put_on, carry, held, p, R):
         """`ArmVerifier.plans` with fixed shapes, per agent (leading axis n) and plan (N_SLOTS,
         compacted): pos (n, N_SLOTS, N_WAY, 3), quat (..., 4), way (n, N_SLOTS, N_WAY) valid
         waypoints, exists (n, N_SLOTS), grasp (n, N_SLOTS) the object grasped at the plan's end or
@@ -258,16 +323,16 @@ class BatchedArmPlanner:
         for i in range(n_ag):
             acts = a[i] != codes.WAIT
             mine = self.weld_agent == i
-            grasps = mine & motion.grasp & ~state.eq & ~self.tool_weld
+            grasps = mine & moves.grasp & ~state.eq & ~self.tool_weld
             grasped = acts & grasps.any()
             g_obj = self.weld_obj[jnp.argmax(grasps)]
-            released = acts & (mine & motion.release).any()
-            pick, place = motion.pick[i] + self.grip[i], motion.place[i] + self.grip[i]
+            released = acts & (mine & moves.release).any()
+            pick, place = moves.pick[i] + self.grip[i], moves.place[i] + self.grip[i]
             down = self.rest_quat[i]
-            start, quat0 = p[i], IK.mat_to_quat(R[i], jnp)
+            start, quat0 = p[i], ik.mat_to_quat(R[i], jnp)
             carrying = jnp.where(grasped, g_obj, held[i])
             # 1. to the grasp point (RoCo's waypoints, or there already: the broom at its cube)
-            way = approach(start, pick, quat0, down, M.HOVER, True)
+            way = approach(start, pick, quat0, down, motion.HOVER, True)
             there = (jnp.broadcast_to(pick, (N_WAY, 3)), jnp.broadcast_to(down, (N_WAY, 4)), jnp.arange(N_WAY) == 0)
             far = jnp.linalg.norm(pick - start) > 1e-3
             slot_g = jax.tree.map(lambda x, y: jnp.where(far, x, y), way, there)
@@ -280,13 +345,13 @@ class BatchedArmPlanner:
             turn = carry[i] == codes.ARM_DUMP
             placing = acts & (jnp.linalg.norm(place - start) > 1e-3)
             lift = (jnp.linalg.norm(place[:2] - start[:2]) > LEVEL) & (carry[i] != codes.ARM_SWEEP)
-            slot_c = approach(start, place, quat0, down, M.HOVER, lift)
+            slot_c = approach(start, place, quat0, down, motion.HOVER, lift)
             allowed_c = _pair(L, n_ag + carrying, n_ag + put_on[i], (carrying >= 0) & (put_on[i] >= 0)) | ride_c
             start = jnp.where(placing, place, start)
             quat0 = jnp.where(placing, down, quat0)
             # 3. DUMP: the tool turned by DUMP_TILT about its x axis, in three steps
-            c, s = np.cos(M.DUMP_TILT / 2), np.sin(M.DUMP_TILT / 2)
-            tilted = C.quat_mul(down, jnp.array([c, s, 0.0, 0.0]), jnp)
+            c, s = np.cos(motion.DUMP_TILT / 2), np.sin(motion.DUMP_TILT / 2)
+            tilted = collision.quat_mul(down, jnp.array([c, s, 0.0, 0.0]), jnp)
             u = jnp.minimum(jnp.arange(N_WAY) + 1.0, 3.0) / 3.0
             slot_t = (jnp.broadcast_to(start, (N_WAY, 3)), slerp(quat0, tilted, u), jnp.arange(N_WAY) < 3)
             quat0 = jnp.where(acts & turn, tilted, quat0)
@@ -328,12 +393,17 @@ class BatchedArmPlanner:
         waypoints), (P * W, n) success, and the plans' contexts ((P, n) held, (P, n, 7) relative
         poses, (P, 7 n_obj) object poses, (P, L, L) allowed pairs)."""
         allowed = (plans["allowed"] & plans["exists"][..., None, None]).any(0)
+        n = self.n
+
+        def skip(q, pos, quat, valid, key, q_plan, ctx):       # no agent has this waypoint: nothing to solve
+            return q, jnp.ones(n, bool), jnp.zeros((n, 3), jnp.float32), jnp.zeros((n, 3, 3), jnp.float32)
 
         def step(carry, x):
             q, p, R, q_plan, held, rel, obj = carry
             pos, quat, valid, key, k, w = x
             q_plan = jnp.where(w == 0, q, q_plan)
-            q, ok, p_new, R_new = self.solve_waypoint(q, pos, quat, valid, key, q_plan, (held, rel, obj, allowed[k]))
+            q, ok, p_new, R_new = cond_any(valid.any(), self.solve_waypoint, skip, q, pos, quat, valid, key, q_plan,
+                                           (held, rel, obj, allowed[k]))
             p = jnp.where(valid[:, None], p_new, p)
             R = jnp.where(valid[:, None, None], R_new, R)
             ctx = (held, rel, obj)
@@ -355,13 +425,13 @@ class BatchedArmPlanner:
         for i in range(self.n):
             o = jnp.maximum(held[i], 0)
             drop = plans["release"][i, k] & (held[i] >= 0)
-            pose = C.apply_pose(p[i], R[i], rel[i], jnp)
+            pose = collision.apply_pose(p[i], R[i], rel[i], jnp)
             obj = jnp.where(drop, jax.lax.dynamic_update_slice(obj, pose, (7 * o,)), obj)
             held = held.at[i].set(jnp.where(drop, -1, held[i]))
             g = plans["grasp"][i, k]
             og = jnp.maximum(g, 0)
-            r = C.relative_pose(p[i], R[i], jax.lax.dynamic_slice(obj, (7 * og,), (3,)),
-                                jax.lax.dynamic_slice(obj, (7 * og + 3,), (4,)), jnp)
+            r = collision.relative_pose(p[i], R[i], jax.lax.dynamic_slice(obj, (7 * og,), (3,)),
+                                        jax.lax.dynamic_slice(obj, (7 * og + 3,), (4,)), jnp)
             held = held.at[i].set(jnp.where(g >= 0, g, held[i]))
             rel = rel.at[i].set(jnp.where(g >= 0, r, rel[i]))
         return held, rel, obj
@@ -371,8 +441,8 @@ class BatchedArmPlanner:
         segment's plan, its (L, L) pairs, segments rescued by a via). Every segment's `samples`
         configurations, then the vias of the first `via_segments` colliding segments (`n_vias`
         each, both halves), go through one `lax.scan` over chunks of `chunk` configurations, so one
-        compiled `MjxChecker.one` serves both (the via chunks are skipped, unbatched, when nothing
-        collides)."""
+        compiled `MjxChecker.one` serves both; a chunk runs (`cond_any`: for every lane of a batch
+        or none) only where one of its segments moves, a via chunk only where a segment collides."""
         S, nq, V, nv, C = self.samples, self.space.nq_arms, self.via_segments, self.n_vias, self.chunk
         n_seg = N_SLOTS * N_WAY
         qa, qb = path[:-1], path[1:]
@@ -408,10 +478,10 @@ class BatchedArmPlanner:
             Q = jnp.where(is_via, jax.lax.dynamic_slice_in_dim(vq, c, C), jax.lax.dynamic_slice_in_dim(straight, c, C))
             plan = jnp.where(is_via, jax.lax.dynamic_slice_in_dim(vplan, c, C), jax.lax.dynamic_slice_in_dim(straight_plan, c, C))
             held, rel, obj, allowed = jax.tree.map(lambda x: x[plan], ctx)
-            hits = jax.lax.cond(~is_via | colliding.any(),
-                                lambda: jax.vmap(self.checker.one)(Q, obj, held, rel, allowed),
-                                lambda: jnp.zeros((C,) + seg_hits.shape[1:], bool))
             at = c + jnp.arange(C)
+            live = ~jnp.append(trivial, True)[jnp.minimum(at // S, n_seg)]       # its segments that move
+            hits = cond_any(jnp.where(is_via, colliding.any(), live.any()), jax.vmap(self.checker.one),
+                            lambda *_: jnp.zeros((C,) + seg_hits.shape[1:], bool), Q, obj, held, rel, allowed)
             seg_hits = jnp.where(is_via, seg_hits, seg_hits.at[at // S].max(hits, mode="drop"))
             via_hit = jnp.where(is_via, via_hit.at[at // (2 * S)].max(hits.any((1, 2)), mode="drop"), via_hit)
             return (seg_hits, via_hit), None
@@ -437,12 +507,12 @@ class BatchedArmPlanner:
         a = jnp.asarray(joint_action, jnp.int32)
         sym = env.symbolic(state)
         rules = env.check(sym, a)
-        motion = env.motion(sym, state, a)
+        moves = env.motion(sym, state, a)
         planned = jnp.all(rules == codes.OK) & jnp.any(a != codes.WAIT)
         q0 = state.arm_q
         p, R = self.site_poses(q0)
         held, rel = self.holding(state, p, R)
-        plans = self.plans(state, a, motion, env.arm_put_on(sym, a), env.arm_carry(sym, a), held, p, R)
+        plans = self.plans(state, a, moves, env.arm_put_on(sym, a), env.arm_carry(sym, a), held, p, R)
         out_of_reach, r_agent, r_plan, r_xyz, unreachable, unreachable_xyz = self.reach_failure(plans["pos"], plans["way"])
         # Everything is computed and then masked (no lax.cond: under vmap it runs both branches
         # anyway, and nested batched conds multiplied the trace time).
@@ -460,17 +530,17 @@ class BatchedArmPlanner:
         collided = go & ~ik_failed & collided
         pairs = pairs & collided
         out_of_reach = planned & out_of_reach
-        code = jnp.where(out_of_reach, M.OUT_OF_REACH,
-                         jnp.where(ik_failed, M.IK_FAILED, jnp.where(collided, M.COLLISION, M.OK)))
+        code = jnp.where(out_of_reach, motion.OUT_OF_REACH,
+                         jnp.where(ik_failed, motion.IK_FAILED, jnp.where(collided, motion.COLLISION, motion.OK)))
         agent = jnp.where(out_of_reach, r_agent, jnp.where(ik_failed, i_agent, -1))
         # a collision names every agent in a colliding pair, an object standing for its holder
         inv = (pairs | pairs.T).any(1)
         in_pair = inv[:self.n] | ((held_f >= 0) & inv[self.n + jnp.maximum(held_f, 0)])
-        hit = jnp.where(code == M.COLLISION, in_pair, jnp.where(out_of_reach, unreachable, jnp.arange(self.n) == agent))
+        hit = jnp.where(code == motion.COLLISION, in_pair, jnp.where(out_of_reach, unreachable, jnp.arange(self.n) == agent))
         return ArmMotion(
             codes=jnp.where(hit, CODES[code], codes.OK).astype(jnp.int32), code=code.astype(jnp.int32),
             agent=agent.astype(jnp.int32),
             plan=jnp.where(out_of_reach, r_plan, jnp.where(ik_failed, i_plan, jnp.where(collided, c_plan, -1))).astype(jnp.int32),
             xyz=jnp.where(out_of_reach, r_xyz, i_xyz), unreachable=unreachable & out_of_reach,
-            unreachable_xyz=unreachable_xyz, pairs=pairs, arm_q_end=jnp.where(code == M.OK, q_end, q0),
+            unreachable_xyz=unreachable_xyz, pairs=pairs, arm_q_end=jnp.where(code == motion.OK, q_end, q0),
             vias=used, planned=planned)

@@ -120,7 +120,7 @@ def down_quat(yaw: float = 0.0, xp=np):
     return mat_to_quat(R, xp)
 
 
-def _dls(J, e, cfg: IKConfig, xp):
+def dls_step(J, e, cfg: IKConfig, xp):
     w = xp.asarray([1.0, 1.0, 1.0, cfg.rot_weight, cfg.rot_weight, cfg.rot_weight])
     Jw, ew = J * w[:, None], e * w
     A = Jw @ Jw.T + (cfg.damping ** 2) * xp.eye(6)
@@ -129,7 +129,7 @@ def _dls(J, e, cfg: IKConfig, xp):
     return dq * xp.minimum(1.0, cfg.max_step / xp.maximum(norm, 1e-12))
 
 
-def _select(q, q0, pos_err, rot_err, ok, cfg: IKConfig, xp):
+def select_restart(q, q0, pos_err, rot_err, ok, cfg: IKConfig, xp):
     dist = xp.linalg.norm(q - q0[None], axis=-1)
     score = xp.where(ok, dist, 1e6 + pos_err + cfg.rot_weight * rot_err)
     return xp.argmin(score)
@@ -213,7 +213,7 @@ class MjxIK:
             def it(q, _):
                 p, R, J = self.fk(q, qpos)
                 e = jnp.concatenate([target_pos - p, rot_error(Rt, R)])
-                return jnp.clip(q + _dls(J, e, cfg, jnp), self.lo, self.hi), None
+                return jnp.clip(q + dls_step(J, e, cfg, jnp), self.lo, self.hi), None
             q, _ = jax.lax.scan(it, q, None, length=cfg.iters)
             pe, re = self.errors(q, target_pos, Rt, qpos)
             return q, pe, re
@@ -221,7 +221,7 @@ class MjxIK:
         q, pe, re = jax.vmap(one)(starts)
         within = jnp.all((q >= self.lo - 1e-6) & (q <= self.hi + 1e-6), -1)
         ok = (pe < cfg.pos_tol) & (re < cfg.rot_tol) & within
-        k = _select(q, q0, pe, re, ok, cfg, jnp)
+        k = select_restart(q, q0, pe, re, ok, cfg, jnp)
         return IKResult(q=q[k], success=ok[k], pos_err=pe[k], rot_err=re[k], restart=k)
 
     def starts(self, key, q0, target_pos):
@@ -279,7 +279,7 @@ class HostIK:
             for _ in range(cfg.iters):
                 p, R, J = self.fk(q, qpos)
                 e = np.concatenate([target_pos - p, rot_error(Rt, R, np)])
-                q = np.clip(q + _dls(J, e, cfg, np), self.lo, self.hi)
+                q = np.clip(q + dls_step(J, e, cfg, np), self.lo, self.hi)
             p, R, _ = self.fk(q, qpos)
             qs.append(q)
             pes.append(np.linalg.norm(target_pos - p))
@@ -287,7 +287,7 @@ class HostIK:
         q, pe, re = np.array(qs), np.array(pes), np.array(res)
         within = np.all((q >= self.lo - 1e-6) & (q <= self.hi + 1e-6), -1)
         ok = (pe < cfg.pos_tol) & (re < cfg.rot_tol) & within
-        k = int(_select(q, q0, pe, re, ok, cfg, np))
+        k = int(select_restart(q, q0, pe, re, ok, cfg, np))
         return IKResult(q=q[k], success=bool(ok[k]), pos_err=float(pe[k]), rot_err=float(re[k]), restart=k)
 
     def starts(self, rng: np.random.Generator, q0, target_pos):
