@@ -113,22 +113,17 @@ def test_choices_ranges_and_the_llm_spec_are_in_the_help(capsys, monkeypatch):
                          + [[str(BENCHMARKS / f"{n}.py")] for n in SCRIPTS] + [["-m", "experiments.reproduce", "roco"]],
                          ids=lambda c: " ".join(c[-2:]) if c[0] == "-m" else Path(c[0]).name)
 def test_help_runs(cmd):
-    p = subprocess.run([sys.executable, *cmd, "--help"], capture_output=True, text=True, cwd=ROOT, timeout=120)
-    assert p.returncode == 0, p.stderr
-    assert "usage:" in p.stdout and "--config FILE" in p.stdout
-
-
-@pytest.mark.parametrize("cmd", [[f"experiments.{n}"] for n in EXPERIMENTS] + [["experiments.reproduce", "roco"]],
-                         ids=" ".join)
-def test_help_imports_no_jax(cmd):
-    """--help answers without importing jax (2-3 s of the 3 s it took): `-X importtime` names every
-    module the process imported."""
-    p = subprocess.run([sys.executable, "-X", "importtime", "-m", *cmd, "--help"], capture_output=True, text=True,
-                       cwd=ROOT, timeout=120)
+    """--help answers; an entry point's (experiments.*) without importing jax (2-3 s of the 3 s it
+    took): `-X importtime` names every module the process imported."""
+    entry_point = cmd[0] == "-m"
+    p = subprocess.run([sys.executable, *(["-X", "importtime"] if entry_point else []), *cmd, "--help"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert p.returncode == 0, p.stderr[-3000:]
-    imported = [line.rsplit("|", 1)[-1].strip() for line in p.stderr.splitlines() if line.startswith("import time:")]
-    assert "readjax.config" in imported and "tyro" in imported
-    assert not [m for m in imported if m == "jax" or m.startswith("jax.")], [m for m in imported if "jax" in m]
+    assert "usage:" in p.stdout and "--config FILE" in p.stdout
+    if entry_point:
+        imported = [line.rsplit("|", 1)[-1].strip() for line in p.stderr.splitlines() if line.startswith("import time:")]
+        assert "readjax.config" in imported and "tyro" in imported
+        assert not [m for m in imported if m == "jax" or m.startswith("jax.")], [m for m in imported if "jax" in m]
 
 
 def test_the_jax_free_names_are_their_owners():
