@@ -9,8 +9,6 @@ import json
 import os
 import shutil
 import struct
-import subprocess
-import sys
 import types
 from pathlib import Path
 
@@ -24,7 +22,6 @@ from readjax.envs.gif import write_gif
 from readjax.errors import UserError
 from readjax.planning import episode_log, run_store
 
-REPO = Path(__file__).resolve().parents[1]
 TASK = "overcooked/cramped_room"
 TINY = ["--task", TASK, "--episodes", "24", "--steps", "300", "--batch", "64", "--chunk", "100",
         "--agreement-states", "8", "--agreement-rollouts", "2", "--progress", "false"]
@@ -293,11 +290,12 @@ def test_online_without_a_login_runs_offline(tmp_path, monkeypatch, capsys):
     OfflineRun(tmp_path)
 
 
-def test_an_empty_wandb_mode_is_unset(tmp_path):
-    """A shell's leftover `WANDB_MODE=` runs train_critic to completion in its default mode (offline)."""
+def test_an_empty_wandb_mode_is_unset(runs, tmp_path, monkeypatch):
+    """A shell's leftover `WANDB_MODE=` runs train_critic to completion in its default mode (offline):
+    the empty variable is removed before wandb reads it (in this process, on the fixture's data)."""
     out = tmp_path / "run"
-    p = subprocess.run([sys.executable, "-m", "experiments.train_critic", *TINY, "--out", str(out)], cwd=REPO,
-                       capture_output=True, text=True, timeout=600, env=dict(os.environ, WANDB_MODE=""))
-    assert p.returncode == 0, p.stderr[-3000:]
+    monkeypatch.setenv("WANDB_MODE", "")
+    train_critic.main(TINY + ["--out", str(out), "--data", str(runs["critic"] / "dataset.npz")])
+    assert "WANDB_MODE" not in os.environ
     assert (out / "metrics.json").exists()
     assert OfflineRun(out).summary["critic_artifact"] == "critic-overcooked-cramped_room"
