@@ -355,12 +355,6 @@ def main(argv: list[str] | None = None) -> dict:
     return results
 
 
-def chunk_steps(cfg: TrainCriticConfig) -> int:
-    """--chunk, else min(10,000, max(100, steps // 20)): a short schedule is still measured (and its
-    best step chosen) about 20 times."""
-    return cfg.chunk if cfg.chunk is not None else min(10_000, max(100, cfg.steps // 20))
-
-
 def _gate_text(m: dict) -> str:
     q = m.get("quality")
     return "" if not isinstance(q, dict) else (" (gate passed)" if q.get("passed") else " (GATE FAILED)")
@@ -528,7 +522,7 @@ def _train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, co
           f"{'n/a' if rate is None else f'{rate:.2f}'})")
 
     log = (lambda d: run.log(d)) if run else None
-    train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=chunk_steps(cfg),
+    train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=cfg.chunk,
                             checkpoint_seconds=cfg.checkpoint_seconds, held_out=cfg.held_out, seed=cfg.seed,
                             fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)

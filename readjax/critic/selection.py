@@ -22,7 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from readjax import jsonio
+from readjax import jsonio, sharding
 from readjax.critic import checkpoint
 
 PARAMS, RECORD = "best_params", "selection.json"
@@ -60,9 +60,10 @@ class Selection:
         if any(p is None for p in self.params):
             return
         tree = jax.tree.map(lambda *x: np.stack(x), *self.params) if stacked else self.params[0]
-        checkpoint.save_params(Path(out) / PARAMS, tree)
-        jsonio.save_json(Path(out) / RECORD, {"best_step": self.best_step, "best_score": self.best_score,
-                                              "curve": self.curve})
+        checkpoint.save_params(Path(out) / PARAMS, tree)     # collective: every process joins, process 0 writes
+        if sharding.is_main():
+            jsonio.save_json(Path(out) / RECORD, {"best_step": self.best_step, "best_score": self.best_score,
+                                                  "curve": self.curve})
 
     @classmethod
     def resume(cls, out: Path, n: int, template, stacked: bool, step: int) -> "Selection":

@@ -51,13 +51,18 @@ class TrainConfig:
     lr_schedule: str = "cosine"     # Adam at 1e-3 decayed to 0 over `steps`, or "constant" (docs/critic.md)
     batch: int = 32
     steps: int = 900_000      # the paper's 9e5 iterations
-    chunk: int = 10_000       # steps per jitted call (progress and logging granularity)
+    chunk: int | None = None  # steps per jitted call (progress, logging, selection); None: `chunk_size`
     checkpoint_seconds: float = 60.0   # wall seconds between checkpoints (also at the end and when stopped); 0: every chunk
     held_out: float = 0.1     # fraction of episodes kept out for MSE / R^2
     unroll: int = 0           # steps per scan-loop iteration; 0: by backend (GPU_UNROLL, CPU_UNROLL); same results
     fused: bool = False       # loss and gradients from one Pallas kernel (fused_heads); GPUs (interpreted on CPUs)
     seed: int = 0
     select: bool = True       # keep the params of the chunk with the lowest held-out MSE (readjax.critic.selection)
+
+    def chunk_size(self) -> int:
+        """`chunk`, else min(10,000, max(100, steps // 20)): a short schedule is still measured (and
+        its best step chosen) about 20 times; 9e5 steps run in chunks of 10,000."""
+        return self.chunk if self.chunk is not None else min(10_000, max(100, self.steps // 20))
 
 
 @struct.dataclass
@@ -360,16 +365,16 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
     losses, diverged = [], False
 
     def save(state):
-        ckpt.save(state)
-        if sharding.is_main():      # every process joins the checkpoint; one writes the progress file
+        ckpt.save(state)            # every process joins the checkpoints (orbax's saves are collective)
+        if sel is not None:
+            sel.save(out, stacked)
+        if sharding.is_main():      # one writes the progress file
             save_json(out / PROGRESS, {"step": int(state.step), "loss": losses[-1] if losses else None})
-            if sel is not None:
-                sel.save(out, stacked)
 
     try:
         while int(state.step) < cfg.steps:
             first = int(state.step)
-            steps = min(cfg.chunk, cfg.steps - first)
+            steps = min(cfg.chunk_size(), cfg.steps - first)
             state, chunk_losses, head_losses = run(state, steps)
             chunk_losses = np.asarray(chunk_losses).reshape(len(names), steps)      # a row per seed
             for i, s in enumerate(names):
