@@ -2,7 +2,7 @@
 the tests of readjax.stats (SR: Fisher's exact; NQ, ES: Welch's t; two-sided) on their per-seed
 outcomes, and the SR difference's 95% Newcombe interval.
 
-    python benchmarks/compare_runs.py RUN_A RUN_B [--labels A B] [--seeds N]
+    python benchmarks/compare_runs.py --runs RUN_A RUN_B [--labels A B] [--seeds N]
 
 RUN_A and RUN_B are evaluate --out folders (their summary.json). --seeds N keeps seeds 0..N-1 of
 each (the same seeds in both).
@@ -10,11 +10,22 @@ each (the same seeds in both).
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 from pathlib import Path
+from typing import Optional
 
 from readjax import stats
+from readjax.config import arg, guard, parse
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Two evaluate runs side by side with the tables' tests."""
+
+    runs: tuple[str, ...] = arg(help="two evaluate --out folders (A, then B)")
+    labels: tuple[str, ...] = arg(("A", "B"), help="the two runs' names in the table")
+    seeds: Optional[int] = arg(None, lo=1, help="keep seeds 0 .. N-1 of each; default every seed")
 
 
 def outcomes(row: dict, seeds: int | None) -> dict[str, list[float]]:
@@ -49,15 +60,14 @@ def table(a: Path, b: Path, labels: tuple[str, str], seeds: int | None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("a", type=Path)
-    p.add_argument("b", type=Path)
-    p.add_argument("--labels", nargs=2, default=("A", "B"))
-    p.add_argument("--seeds", type=int, default=None)
-    args = p.parse_args()
-    print(table(args.a, args.b, tuple(args.labels), args.seeds))
+def main(argv=None) -> str:
+    cfg = parse(Config, argv, description=__doc__.split("\n")[0])
+    if len(cfg.runs) != 2 or len(cfg.labels) != 2:
+        raise SystemExit("--runs takes two evaluate folders and --labels two names")
+    text = table(Path(cfg.runs[0]), Path(cfg.runs[1]), (cfg.labels[0], cfg.labels[1]), cfg.seeds)
+    print(text)
+    return text
 
 
 if __name__ == "__main__":
-    main()
+    guard(main)

@@ -2,16 +2,27 @@
 markdown row per critic with its data, selected step, worst head's held-out R^2, sign agreement,
 gate verdict, wall time and device, read from each critic's critic.json and metrics.json.
 
-    python benchmarks/critic_gate.py ROOT [--json FILE]
+    python benchmarks/critic_gate.py --root ROOT [--json FILE]
 
 Reads files only (no jax): run it where the critics were trained or on a copy of their folders.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 from pathlib import Path
+from typing import Optional
+
+from readjax.config import arg, guard, parse
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The quality gate of every critic under a folder, as one table."""
+
+    root: str = arg(help="a folder holding critic folders (critic.json + metrics.json), e.g. train_critic --task '*' --out ROOT")
+    json: Optional[str] = arg(None, help="also write the rows as JSON here")
 
 
 def rows(root: Path) -> list[dict]:
@@ -55,16 +66,14 @@ def markdown(found: list[dict]) -> str:
     return "\n".join(lines) + f"\n\n{passed} of {len(found)} critics pass the gate.\n"
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("root", type=Path)
-    p.add_argument("--json", type=Path, default=None)
-    a = p.parse_args()
-    found = rows(a.root)
+def main(argv=None) -> list[dict]:
+    cfg = parse(Config, argv, description=__doc__.split("\n")[0])
+    found = rows(Path(cfg.root))
     print(markdown(found))
-    if a.json:
-        a.json.write_text(json.dumps(found, indent=1))
+    if cfg.json:
+        Path(cfg.json).write_text(json.dumps(found, indent=1))
+    return found
 
 
 if __name__ == "__main__":
-    main()
+    guard(main)

@@ -31,7 +31,7 @@
 # WHEELS names another wheel folder (e.g. .wheels-crit: .wheels-gpu without pyopengl / glfw, which
 # nothing here imports, plus orbax's dependencies, to stay under the carry limit with the data).
 set -uo pipefail
-part=${1:?compile, critics, gate, physics, arms or short}
+part=${1:?compile, critics, gate, speed, physics, arms or short}
 W=${WHEELS:-.wheels-gpu}
 # once per machine: a second part in the same call finds them installed
 [ -e /tmp/pyext/.done ] || { python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext "$W"/*.whl > "$OUT/pip.log" 2>&1 && touch /tmp/pyext/.done; }
@@ -64,8 +64,27 @@ elif [ "$part" = gate ]; then
   PYTHONPATH=$PWD:/tmp/pyext timeout "${GATE_TIMEOUT:-520}" python3 -m experiments.train_critic --task ${GATE_TASKS:?} \
      --out /tmp/gate --progress false > "$OUT/gate.log" 2>&1
   echo "gate rc=$? $(date -u)" | tee -a "$OUT/gate.log"
-  python3 benchmarks/critic_gate.py /tmp/gate --json "$OUT/gate.json" > "$OUT/gate.md"
+  python3 benchmarks/critic_gate.py --root /tmp/gate --json "$OUT/gate.json" > "$OUT/gate.md"
   (cd /tmp/gate && find . -name '*.json' -not -path '*/checkpoints/*' -not -path '*/best_params/*' | tar czf "$OUT/gate.tgz" -T -)
+elif [ "$part" = speed ]; then
+  # One call for the tabletop speed figures: the MJX expert step before (BASE: the tree of
+  # .wheels-gpu/base.tar, `git archive 46bac33`) and after the Make Sandwich physics change, side by
+  # side at one batch; the jitted arm planner at 4,096 envs; a Sort critic with 10x the episodes.
+  mkdir -p /tmp/base && tar xf "$W"/base.tar -C /tmp/base
+  for tree in /tmp/base "$PWD"; do
+    (cd "$tree" && PYTHONPATH=$tree:/tmp/pyext timeout 150 python3 benchmarks/rocobench_throughput.py \
+       --tasks "${SPEED_TASKS:-sandwich/recipe4,sweep/Y3_G3}" --batches 16384 --steps 2 --reps 2 --host-steps 0 \
+       --json "$OUT/physics-$(basename "$tree").json" >> "$OUT/speed.log" 2>&1)
+    echo "physics $tree rc=$? $(date -u)" | tee -a "$OUT/speed.log"
+  done
+  PYTHONPATH=$PWD:/tmp/pyext timeout 170 python3 benchmarks/arm_throughput.py --tasks sweep/Y3_G3 --batches 4096 \
+     --host-steps 0 --reps 2 --json "$OUT/arms.json" >> "$OUT/speed.log" 2>&1
+  echo "arms rc=$? $(date -u)" | tee -a "$OUT/speed.log"
+  export READJAX_CACHE="$PWD/outputs/gpu/cache"
+  PYTHONPATH=$PWD:/tmp/pyext timeout 170 python3 -m experiments.train_critic --task sort/sort2 --episodes 20000 \
+     --out /tmp/gate20k/sort/sort2 --progress false >> "$OUT/speed.log" 2>&1
+  echo "gate20k rc=$? $(date -u)" | tee -a "$OUT/speed.log"
+  python3 benchmarks/critic_gate.py --root /tmp/gate20k > "$OUT/gate20k.md"
 elif [ "$part" = physics ]; then
   (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 benchmarks/rocobench_throughput.py \
      --tasks sort/sort4,sweep/Y3_G3,sandwich/recipe4 --batches 1024,4096,16384 --host-steps 20 \
