@@ -22,8 +22,11 @@ from readjax.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
 TASK = "overcooked/cramped_room"
-FLAGS = ["--task", TASK, "--episodes", "24", "--steps", "300", "--batch", "64", "--hidden", "32",
-         "--agreement-states", "6", "--agreement-rollouts", "2", "--progress", "false", "--wandb-mode", "disabled"]
+# Two chunks of 10 steps, a checkpoint after each (--checkpoint-seconds 0): a save is collective,
+# and on a wall-clock interval each process would decide it on its own clock.
+FLAGS = ["--task", TASK, "--episodes", "24", "--steps", "20", "--chunk", "10", "--checkpoint-seconds", "0",
+         "--batch", "64", "--hidden", "32", "--agreement-states", "6", "--agreement-rollouts", "2", "--progress", "false",
+         "--wandb-mode", "disabled"]
 # Each process prints what its train_critic.main returned (the metrics it computed).
 DRIVER = ("import json, sys; from experiments import train_critic; "
           "print('METRICS ' + json.dumps(train_critic.main(sys.argv[1:])))")
@@ -115,8 +118,8 @@ def test_two_processes_train_the_critic_of_one_process(tmp_path):
     assert f"wrote {two}/" in text[0] and f"wrote {two}/" not in text[1]
 
     # Against one device (this process) on the same data: the batch's gradient is summed in two halves
-    # there and in one here, and 300 Adam steps carry that rounding (measured: 3.8e-4 in a parameter,
-    # 1.5e-6 in R^2).
+    # there and in one here, and the Adam steps carry that rounding (measured, 2-core CPU: after 300
+    # steps 3.8e-4 in a parameter and 1.5e-6 in R^2; after these 20, 4.8e-8 and R^2 equal).
     m_one = train_critic.main([*FLAGS, "--out", str(tmp_path / "one"), "--data", str(two / "dataset.npz")])
     c_one = readjax.critic.load(tmp_path / "one")
     assert _diff(c_one.params, c_two.params) < 2e-3
