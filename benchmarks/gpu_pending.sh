@@ -64,7 +64,7 @@ elif [ "$part" = gate ]; then
   PYTHONPATH=$PWD:/tmp/pyext timeout "${GATE_TIMEOUT:-520}" python3 -m experiments.train_critic --task ${GATE_TASKS:?} \
      --out /tmp/gate --progress false > "$OUT/gate.log" 2>&1
   echo "gate rc=$? $(date -u)" | tee -a "$OUT/gate.log"
-  python3 benchmarks/critic_gate.py --root /tmp/gate --json "$OUT/gate.json" > "$OUT/gate.md"
+  PYTHONPATH=$PWD python3 benchmarks/critic_gate.py --root /tmp/gate --json "$OUT/gate.json" > "$OUT/gate.md"
   (cd /tmp/gate && find . -name '*.json' -not -path '*/checkpoints/*' -not -path '*/best_params/*' | tar czf "$OUT/gate.tgz" -T -)
 elif [ "$part" = speed ]; then
   # One call for the tabletop speed figures: the MJX expert step before (BASE: the tree of
@@ -84,7 +84,7 @@ elif [ "$part" = speed ]; then
   PYTHONPATH=$PWD:/tmp/pyext timeout 170 python3 -m experiments.train_critic --task sort/sort2 --episodes 20000 \
      --out /tmp/gate20k/sort/sort2 --progress false >> "$OUT/speed.log" 2>&1
   echo "gate20k rc=$? $(date -u)" | tee -a "$OUT/speed.log"
-  python3 benchmarks/critic_gate.py --root /tmp/gate20k > "$OUT/gate20k.md"
+  PYTHONPATH=$PWD python3 benchmarks/critic_gate.py --root /tmp/gate20k > "$OUT/gate20k.md"
 elif [ "$part" = physics ]; then
   (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 benchmarks/rocobench_throughput.py \
      --tasks sort/sort4,sweep/Y3_G3,sandwich/recipe4 --batches 1024,4096,16384 --host-steps 20 \
