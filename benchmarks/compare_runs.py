@@ -1,8 +1,10 @@
-"""Two evaluate runs side by side: per task and method present in both, SR / NQ / ES of each with
+"""Two evaluate runs side by side, or two methods of one run: per task, SR / NQ / ES of each with
 the tests of readjax.stats (SR: Fisher's exact; NQ, ES: Welch's t; two-sided) on their per-seed
-outcomes, and the SR difference's 95% Newcombe interval.
+outcomes, and the SR difference's 95% Newcombe interval; with --methods also every task's
+episodes pooled ("all tasks").
 
     python benchmarks/compare_runs.py --runs RUN_A RUN_B [--labels A B] [--seeds N]
+    python benchmarks/compare_runs.py --runs RUN --methods read-j reflexion
 
 RUN_A and RUN_B are evaluate --out folders (their summary.json). --seeds N keeps seeds 0..N-1 of
 each (the same seeds in both).
@@ -26,6 +28,7 @@ class Config:
     runs: tuple[str, ...] = arg(help="two evaluate --out folders (A, then B)")
     labels: tuple[str, ...] = arg(("A", "B"), help="the two runs' names in the table")
     seeds: Optional[int] = arg(None, lo=1, help="keep seeds 0 .. N-1 of each; default every seed")
+    methods: tuple[str, ...] = arg((), help="two methods of one run (--runs RUN) to compare, task by task and pooled")
 
 
 def outcomes(row: dict, seeds: int | None) -> dict[str, list[float]]:
@@ -43,25 +46,56 @@ def _p(p) -> str:
     return "-" if p is None else f"{p:.3g}"
 
 
+def _rows(run: Path) -> dict:
+    return {(r["task"], r["method"]): r for r in json.loads((run / "summary.json").read_text())["rows"]}
+
+
+def _line(task: str, method: str, x: dict, y: dict, name: str) -> str:
+    c = stats.compare(x, y, name)
+    ci = "-" if c.sr_ci is None else f"{c.sr_difference:+.2f} [{c.sr_ci[0]:+.2f}, {c.sr_ci[1]:+.2f}]"
+    return (f"| {task} | {method} | {len(x['SR'])} / {len(y['SR'])} "
+            f"| {_mean(x['SR'])} / {_mean(y['SR'])} ({_p(c.p['SR'])}) | {ci} "
+            f"| {_mean(x['NQ'])} / {_mean(y['NQ'])} ({_p(c.p['NQ'])}) "
+            f"| {_mean(x['ES'])} / {_mean(y['ES'])} ({_p(c.p['ES'])}) |")
+
+
+def _header(la: str, lb: str) -> list[str]:
+    return [f"| task | method | seeds | SR {la} / {lb} (p) | SR difference [95% CI] | NQ {la} / {lb} (p) "
+            f"| ES {la} / {lb} (p) |", "|---|---|---|---|---|---|---|"]
+
+
 def table(a: Path, b: Path, labels: tuple[str, str], seeds: int | None) -> str:
-    rows_a = {(r["task"], r["method"]): r for r in json.loads((a / "summary.json").read_text())["rows"]}
-    rows_b = {(r["task"], r["method"]): r for r in json.loads((b / "summary.json").read_text())["rows"]}
-    la, lb = labels
-    lines = [f"| task | method | seeds | SR {la} / {lb} (p) | SR difference [95% CI] | NQ {la} / {lb} (p) "
-             f"| ES {la} / {lb} (p) |", "|---|---|---|---|---|---|---|"]
+    """Two runs: each (task, method) present in both."""
+    rows_a, rows_b = _rows(a), _rows(b)
+    lines = _header(*labels)
     for key in sorted(set(rows_a) & set(rows_b)):
-        x, y = outcomes(rows_a[key], seeds), outcomes(rows_b[key], seeds)
-        c = stats.compare(x, y, lb)
-        ci = "-" if c.sr_ci is None else f"{c.sr_difference:+.2f} [{c.sr_ci[0]:+.2f}, {c.sr_ci[1]:+.2f}]"
-        lines.append(f"| {key[0]} | {key[1]} | {len(x['SR'])} / {len(y['SR'])} "
-                     f"| {_mean(x['SR'])} / {_mean(y['SR'])} ({_p(c.p['SR'])}) | {ci} "
-                     f"| {_mean(x['NQ'])} / {_mean(y['NQ'])} ({_p(c.p['NQ'])}) "
-                     f"| {_mean(x['ES'])} / {_mean(y['ES'])} ({_p(c.p['ES'])}) |")
+        lines.append(_line(key[0], key[1], outcomes(rows_a[key], seeds), outcomes(rows_b[key], seeds), labels[1]))
+    return "\n".join(lines) + "\n"
+
+
+def methods_table(run: Path, ma: str, mb: str, seeds: int | None) -> str:
+    """Two methods of one run, per task and over every task's episodes pooled."""
+    rows = _rows(run)
+    tasks = sorted({t for t, m in rows if m == ma} & {t for t, m in rows if m == mb})
+    lines, pooled = _header(ma, mb), ({"SR": [], "NQ": [], "ES": []}, {"SR": [], "NQ": [], "ES": []})
+    for t in tasks:
+        x, y = outcomes(rows[(t, ma)], seeds), outcomes(rows[(t, mb)], seeds)
+        lines.append(_line(t, f"{ma} vs {mb}", x, y, mb))
+        for k in pooled[0]:
+            pooled[0][k] += x[k]
+            pooled[1][k] += y[k]
+    lines.append(_line("all tasks", f"{ma} vs {mb}", pooled[0], pooled[1], mb))
     return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> str:
     cfg = parse(Config, argv, description=__doc__.split("\n")[0])
+    if cfg.methods:
+        if len(cfg.methods) != 2 or len(cfg.runs) != 1:
+            raise SystemExit("--methods takes two methods of one run (--runs RUN)")
+        text = methods_table(Path(cfg.runs[0]), cfg.methods[0], cfg.methods[1], cfg.seeds)
+        print(text)
+        return text
     if len(cfg.runs) != 2 or len(cfg.labels) != 2:
         raise SystemExit("--runs takes two evaluate folders and --labels two names")
     text = table(Path(cfg.runs[0]), Path(cfg.runs[1]), (cfg.labels[0], cfg.labels[1]), cfg.seeds)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from typing import Optional, Sequence
 
 import numpy as np
@@ -40,7 +41,9 @@ def welch_p(a: Sequence[float], b: Sequence[float]) -> Optional[float]:
         return None
     if a.var() == 0 and b.var() == 0:          # t is 0/0 or x/0: the means either agree or differ
         return 1.0 if a.mean() == b.mean() else 0.0
-    return float(scipy_stats.ttest_ind(a, b, equal_var=False).pvalue)
+    with warnings.catch_warnings():            # scipy warns of precision when one sample is constant
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return float(scipy_stats.ttest_ind(a, b, equal_var=False).pvalue)
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
