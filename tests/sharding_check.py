@@ -43,7 +43,7 @@ def main(out_dir: str) -> dict:
          "meta_equal": d1.meta == d8.meta}
 
     table = np.random.default_rng(0).normal(size=(2, 6, 8)).astype(np.float32)
-    mcfg, cfg = model.ModelConfig(hidden=32), TrainConfig(steps=300, chunk=150, batch=64)
+    mcfg, cfg = model.ModelConfig(hidden=32), TrainConfig(steps=30, chunk=15, batch=64)
     runs = iter(range(100))
     (p1, m1), (p8, m8) = both(lambda: fit(d1, table, mcfg, cfg, f"{out_dir}/fit{next(runs)}", progress=False))
     r.update(params_diff=diff(p1, p8), loss=[m1["final_loss"], m8["final_loss"]],

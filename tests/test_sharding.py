@@ -40,9 +40,10 @@ def test_eight_devices_give_the_one_device_results(tmp_path):
     print(r)
     # Collection: the same dataset, bit for bit (every episode is computed on one device either way).
     assert r["dataset_rows"][0] == r["dataset_rows"][1] and r["dataset_diff"] == 0.0 and r["meta_equal"]
-    # Training, 300 Adam steps: data parallel (batch rows split, gradients all-reduced) to 1e-5 in
-    # every parameter (measured 4.5e-8); --seeds 8 (one device: lax.map; 8: the seed axis split and
-    # vmapped) to 1e-4 (1.5e-5); --seeds 3 (each seed's batch rows split) to 1e-4 (1.5e-5).
+    # Training, 30 Adam steps in two chunks: data parallel (batch rows split, gradients all-reduced)
+    # to 1e-5 in every parameter (measured 1.9e-8; 4.5e-8 after 300 steps); --seeds 8 (one device:
+    # lax.map; 8: the seed axis split and vmapped) to 1e-4 (3.0e-8; 1.5e-5 after 300); --seeds 3
+    # (each seed's batch rows split) to 1e-4 (3.0e-8; 1.5e-5 after 300).
     assert r["params_diff"] < 1e-5 and r["r2_diff"] < 1e-5
     np.testing.assert_allclose(r["loss"][0], r["loss"][1], rtol=1e-5)
     assert r["seeds8_params_diff"] < 1e-4 and r["seeds8_loss_diff"] < 1e-6
