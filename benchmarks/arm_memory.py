@@ -1,7 +1,7 @@
 """Memory of the jitted, batched step of tasks with arms (readjax/envs/rocobench/arms/batched.py):
 XLA's temporary bytes of `ik.jit(jax.vmap(env.step))` at two or more batch sizes, and from them
 the bytes each env adds (the slope between consecutive batch sizes), with the lowering and
-compile times. Nothing runs: the program is lowered from the shapes of `env.reset` / `env.expert`
+compile times (wall, and the process's CPU seconds). Nothing runs: the program is lowered from the shapes of `env.reset` / `env.expert`
 and compiled, and `compiled.memory_analysis()` reports what XLA's buffer assignment asks (the same
 figure the GPU reports when it runs out of memory; on a CPU it is measured without one).
 
@@ -77,15 +77,18 @@ def program(env, part: str):
 
 
 def measure(fn, args):
-    """(memory stats as a dict of bytes, lowering seconds, compile seconds) of fn at args."""
-    t0 = time.perf_counter()
+    """(memory stats as a dict of bytes, lowering seconds, compile seconds, and the process's CPU
+    seconds of each: on a shared machine the wall times follow the load, the CPU times less) of
+    fn at args."""
+    t0, c0 = time.perf_counter(), time.process_time()
     lowered = fn.lower(*args)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     compiled = lowered.compile()
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     m = compiled.memory_analysis()
     keys = ("temp_size_in_bytes", "argument_size_in_bytes", "output_size_in_bytes", "generated_code_size_in_bytes")
-    return {k.replace("_size_in_bytes", ""): int(getattr(m, k)) for k in keys}, t1 - t0, t2 - t1
+    mem = {k.replace("_size_in_bytes", ""): int(getattr(m, k)) for k in keys}
+    return mem, t1 - t0, t2 - t1, dict(lower_cpu_s=c1 - c0, compile_cpu_s=c2 - c1)
 
 
 def per_env(rows):
@@ -144,10 +147,11 @@ def main(argv=None) -> int:
         env.physics, env.arm_planner                    # built outside any trace
         fn, shapes = program(env, cfg.part)
         for b in batches:
-            mem, lower_s, compile_s = measure(fn, shapes(b))
-            rows.append(dict(task=name, part=cfg.part, batch=b, lower_s=lower_s, compile_s=compile_s, **mem))
-            print(f"{name:<18}{cfg.part:<6}{b:>7}  temp {mem['temp'] / MIB:10,.1f} MiB  "
-                  f"lower {lower_s:6.1f}s  compile {compile_s:6.1f}s", flush=True)
+            mem, lower_s, compile_s, cpu = measure(fn, shapes(b))
+            rows.append(dict(task=name, part=cfg.part, batch=b, lower_s=lower_s, compile_s=compile_s, **cpu, **mem))
+            print(f"{name:<18}{cfg.part:<6}{b:>7}  temp {mem['temp'] / MIB:10,.1f} MiB  lower {lower_s:6.1f}s "
+                  f"({cpu['lower_cpu_s']:.1f} CPU s)  compile {compile_s:6.1f}s ({cpu['compile_cpu_s']:.1f} CPU s)",
+                  flush=True)
             medians = per_env(rows)
             if cfg.json:
                 with open(cfg.json, "w") as f:
