@@ -90,6 +90,15 @@ def barrier(name: str) -> None:
         multihost_utils.sync_global_devices(name)
 
 
+def agree(flag: bool) -> bool:
+    """Process 0's `flag` on every process (itself with one process): a decision that must be the
+    same everywhere, e.g. whether this chunk saves a (collective) checkpoint by process 0's clock."""
+    if jax.process_count() == 1:
+        return bool(flag)
+    from jax.experimental import multihost_utils
+    return bool(multihost_utils.broadcast_one_to_all(np.asarray(bool(flag))))
+
+
 @functools.lru_cache(maxsize=None)
 def _mesh(n: int) -> Mesh | None:
     devices = jax.local_devices()[:n]

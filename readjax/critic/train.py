@@ -392,7 +392,8 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
                     sel.update(int(state.step), [params_of(host, i) for i in range(len(names))], held)
             # A synchronous save costs several chunks' worth on a GPU (docs/benchmarks.md): save on a
             # wall-clock interval.
-            if time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps:
+            due = time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps
+            if sharding.agree(due):          # one decision, process 0's clock: a save needs every process
                 save(state)
                 saved_step, saved_at = int(state.step), time.perf_counter()
             bar.update(steps)
