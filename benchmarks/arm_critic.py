@@ -1,4 +1,4 @@
-"""Does a critic trained on data with the robot arms help ReAd where the arms refuse plans (issue 16)?
+"""Does a critic trained on data with the robot arms help ReAd where the arms refuse plans?
 
 `python benchmarks/arm_critic.py [--task sweep/Y2_G3] [--seeds 10] [--out outputs/arm-critic]`
 

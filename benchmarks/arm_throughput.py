@@ -1,4 +1,4 @@
-"""Tasks with arms (issue 16): high-level transitions/s of the jitted, batched step (the arm planner
+"""Tasks with arms: high-level transitions/s of the jitted, batched step (the arm planner
 of readjax/envs/rocobench/arms/batched.py, then MJX physics) and of `step_host` (the host planner, C
 MuJoCo) for one env.
 

@@ -1,4 +1,4 @@
-"""Wall seconds of every entry point's `--help` (issue 15: help must not wait for jax), against
+"""Wall seconds of every entry point's `--help` (help must not wait for jax), against
 the import of jax alone, median of `reps` fresh processes each.
 
     python benchmarks/cli_help.py [--reps 5]

@@ -1,4 +1,4 @@
-"""Evaluation throughput (issue 17, item 5): the planning loop's own cost per LLM query, and
+"""Evaluation throughput: the planning loop's own cost per LLM query, and
 episodes per minute against a real OpenAI-compatible server at N episodes in flight.
 
     python benchmarks/eval_throughput.py --part host --episodes 6 [--profile true]

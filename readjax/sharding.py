@@ -1,4 +1,4 @@
-"""Every local device, and every process, through `jax.sharding` (issue 17, items 3 and 4).
+"""Every local device, and every process, through `jax.sharding`.
 
 One `Mesh` with a single axis "data": over `jax.local_devices()` in one process, over `jax.devices()`
 (every process's devices) once `initialize` has joined several processes into one JAX system.

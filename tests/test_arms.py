@@ -1,4 +1,4 @@
-"""Robot arms for DV-RoCoBench (issue 16, items 1-2): the UR5e / Panda models match their DH
+"""Robot arms for DV-RoCoBench: the UR5e / Panda models match their DH
 kinematics, every level's scene with arms compiles in C MuJoCo and MJX and leaves the task's own
 scene unchanged, batched MJX IK solves >= 99% of reachable targets and the expert's pick/place
 targets, fails (as does the reach check) outside the reach, and the C MuJoCo host solver gives the

@@ -1,4 +1,4 @@
-"""Several processes as one JAX program (issue 17, item 4): `train_critic` in two processes on
+"""Several processes as one JAX program: `train_critic` in two processes on
 127.0.0.1 (`--coordinator --num-processes --process-id`; JAX's CPU collectives, gloo), each with one
 CPU device, against one process. Each process is a subprocess: jax.distributed starts before any
 JAX computation, once per process."""

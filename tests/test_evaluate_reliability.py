@@ -1,4 +1,4 @@
-"""`experiments.evaluate` never reports a silently wrong result (issue 13): one test per finding.
+"""`experiments.evaluate` never reports a silently wrong result: one test per finding.
 
 Most run the SIMULATED noisy-oracle (Central Plan, cramped_room: an episode takes milliseconds);
 the outage runs against tests/llm_servers.py's FaultServer on 127.0.0.1.

@@ -204,7 +204,7 @@ def test_no_output_file_holds_the_key_after_a_sweep_against_an_echoing_server(fa
     assert len(eps) == 1 and eps[0]["nq"] > 0
 
 
-# ------------------------------------------------------------------ sampling settings (issue 14.7)
+# ------------------------------------------------------------------ sampling settings
 def _eval_cfg(out, **kw):
     base = dict(task=("overcooked/cramped_room",), method=("central",), llm="noisy-oracle", seeds=1, out=str(out),
                 progress=False)

@@ -1,4 +1,4 @@
-"""Motions that can fail (issue 16, item 3; readjax/envs/rocobench/arms/motion.py, collision.py):
+"""Motions that can fail (readjax/envs/rocobench/arms/motion.py, collision.py):
 RoCo's waypoints with IK at each and a collision-free joint path for a reachable pick-and-place,
 RoCo's sentences for out of reach, IK failed and two arms moved through each other (checked in
 RoCo's order), a via-configuration rescuing a straight segment that collides, an IK solution

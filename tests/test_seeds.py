@@ -1,4 +1,4 @@
-"""`train_critic --seeds K`: K critics in one vmapped program (issue 17, item 1)."""
+"""`train_critic --seeds K`: K critics in one vmapped program."""
 
 import dataclasses
 import json

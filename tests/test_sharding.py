@@ -1,4 +1,4 @@
-"""Every local device through jax.sharding (issue 17, item 3): one device changes nothing; 8
+"""Every local device through jax.sharding: one device changes nothing; 8
 simulated CPU devices give the one-device results (tests/sharding_check.py, in a subprocess: the
 device count is fixed when jax is imported)."""
 

@@ -1,4 +1,4 @@
-"""train_critic --task with several names and fnmatch globs (issue 17, item 2): a critic per task in
+"""train_critic --task with several names and fnmatch globs: a critic per task in
 OUT/TASK, each resumed or left as it is like a single run; experiments.reproduce reuses them; a bad
 glob is one clear error before anything is written; one exact task keeps OUT's layout as before."""
 

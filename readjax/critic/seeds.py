@@ -1,5 +1,5 @@
 """K critics in one jitted program, vmapped over the seed axis the way PureJaxRL vmaps `train`
-over seeds (issue 17, item 1; `train_critic --seeds K`). On the CPU the seeds run one after
+over seeds (`train_critic --seeds K`). On the CPU the seeds run one after
 another inside the program by `lax.map` instead (`default_mode`: measured faster there); both
 are the same computation per seed.
 

@@ -19,7 +19,7 @@ from readjax.planning.llm.base import OutputFormat
 # The prompts' version: part of an evaluation's identity (experiments.evaluate run.json), so that a
 # run is never continued with prompts that say other things. Raise it when what a prompt says changes.
 # 3: the history and re-plan turns fitted to the model's context window where the backend counts
-# tokens (smollm2); 2: rounds of history with the state, dialog and feedback (issue 14); 1: one line per step.
+# tokens (smollm2); 2: rounds of history with the state, dialog and feedback; 1: one line per step.
 PROMPT_VERSION = 3
 ENUMERATE_UP_TO = 30
 SLOT_LABELS = ("object", "target")

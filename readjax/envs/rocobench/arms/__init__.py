@@ -1,1 +1,1 @@
-"""Robot arms for the tabletop tasks (issue 16): models, scenes with arms, batched IK."""
+"""Robot arms for the tabletop tasks: models, scenes with arms, batched IK."""

@@ -1,5 +1,5 @@
-"""The arms' verification of one joint action as a pure JAX function (issue 16, items 2-3 on the GPU
-path): jit- and vmap-able, so that a task made with `arms=True` steps under jit in batches
+"""The arms' verification of one joint action as a pure JAX function (the GPU path): jit- and
+vmap-able, so that a task made with `arms=True` steps under jit in batches
 (`RocoEnv.step`). `BatchedArmPlanner.plan(state, joint_action, key)` mirrors the host's
 `ArmVerifier.plans` + `MotionPlanner.plan` with fixed shapes:
 

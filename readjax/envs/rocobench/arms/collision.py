@@ -1,4 +1,4 @@
-"""Collision checks of arm configurations in an `ArmScene` (issue 16, item 3): which named pairs
+"""Collision checks of arm configurations in an `ArmScene`: which named pairs
 (agents, objects, the table) touch when every arm is at a given configuration, on the host
 (C MuJoCo: `mj_kinematics` + `mj_collision`, `data.contact`) and batched on MJX
 (`mjx.kinematics` + `mjx.collision`, vmapped, jitted with `ik.compiler_options()`).

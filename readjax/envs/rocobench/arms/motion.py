@@ -1,4 +1,4 @@
-"""Motions that can fail (issue 16, item 3): RoCo's waypoints, IK at each, joint-space paths of
+"""Motions that can fail: RoCo's waypoints, IK at each, joint-space paths of
 all arms at once checked for collisions, batched random via-configurations when a straight
 segment collides, outcomes as data and as RoCo's sentences, and execution of a found path.
 

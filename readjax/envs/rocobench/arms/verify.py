@@ -1,4 +1,4 @@
-"""The arms as the tabletop tasks' physical verification (issue 16, items 4-5; docs/arms.md, "The
+"""The arms as the tabletop tasks' physical verification (docs/arms.md, "The
 arms in the tasks"). Host code, outside jit.
 
 A task made with `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`, any family) owns one
