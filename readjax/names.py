@@ -2,17 +2,19 @@
 
 Their owners (the task registry `readjax.envs`, `readjax.planning.methods`,
 `readjax.critic.collect`) import jax through their packages, and a command's --help must not wait
-seconds for it (readjax.config). These are copies: tests/test_cli.py checks each against its owner.
+seconds for it (readjax.config). The method ids are defined here only; the others are copies that
+tests/test_cli.py checks against their owners.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
-# readjax.planning.methods.METHODS, in its order: evaluate's --method choices
+# The planning methods (readjax.planning.methods makes each one's planner): evaluate's --method choices
 METHODS = ("read-j", "read-s", "read-j-single", "read-s-single", "central", "roco", "roco-l", "roco-p", "react",
            "reflexion", "mindagent", "llm-policy")
 Method = Literal[METHODS]
+NEEDS_CRITIC = frozenset({"read-j", "read-s", "read-j-single", "read-s-single"})    # the ReAd methods
 
 # readjax.critic.collect.Behavior: train_critic's --behavior choices
 Behavior = Literal["eps-expert", "expert", "random", "llm"]

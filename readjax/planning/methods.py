@@ -7,6 +7,7 @@ from __future__ import annotations
 import functools
 from typing import TYPE_CHECKING
 
+from readjax import names
 from readjax.envs.base import Task
 from readjax.planning.advantage_planners import ReAdJ, ReAdS
 from readjax.planning.central import CentralPlan, LLMPolicy
@@ -20,7 +21,7 @@ from readjax.planning.roco import RoCo, RoCoL, RoCoP
 if TYPE_CHECKING:
     from readjax.critic.score import Critic
 
-METHODS = {
+PLANNERS = {       # each id of readjax.names.METHODS (the one list, jax-free) -> its planner
     "read-j": ReAdJ,
     "read-s": ReAdS,
     "read-j-single": functools.partial(ReAdJ, single_step=True),
@@ -34,7 +35,10 @@ METHODS = {
     "mindagent": MindAgent,
     "llm-policy": LLMPolicy,     # the critic's data-collection policy (train_critic --behavior llm)
 }
-NEEDS_CRITIC = {"read-j", "read-s", "read-j-single", "read-s-single"}
+if set(PLANNERS) != set(names.METHODS):
+    raise ImportError(f"readjax.names.METHODS and the planners differ: {set(PLANNERS) ^ set(names.METHODS)}")
+METHODS = {m: PLANNERS[m] for m in names.METHODS}      # in the names' order
+NEEDS_CRITIC = names.NEEDS_CRITIC
 
 
 class UnknownMethodError(KeyError):
