@@ -246,7 +246,7 @@ def main(argv=None, cfg: EvaluateConfig | None = None) -> list[dict]:
                        max_tokens=cfg.max_tokens, top_p=cfg.top_p,
                        cache=folder / "llm_cache.sqlite" if cfg.cache else None)
         alphas = task_alphas(cfg, envs, critics)
-        notices = quality_notices(critics, fingerprints) + calibration_notices(cfg, critics, fingerprints, alphas)
+        notices = quality_notices(critics, fingerprints) + check_calibration(cfg, critics, fingerprints, alphas)
         for line in notices:
             print(line, file=sys.stderr)
         for t, a in alphas.items():
@@ -263,9 +263,10 @@ def quality_notices(critics: dict, fingerprints: dict) -> list[str]:
     return [line for line in lines if line]
 
 
-def calibration_notices(cfg: EvaluateConfig, critics: dict, fingerprints: dict, alphas: dict) -> list[str]:
-    """The lines a summary carries about its critics' calibration: a critic calibrated on the
-    evaluated seeds is refused (UserError) unless --allow-calibration-overlap, and then named."""
+def check_calibration(cfg: EvaluateConfig, critics: dict, fingerprints: dict, alphas: dict) -> list[str]:
+    """Refuse (UserError) a critic calibrated on the evaluated seeds unless
+    --allow-calibration-overlap; then record each overlap in `alphas` (run.json's "alpha":
+    `calibration_overlap`) and return the lines a summary carries about it."""
     seeds = range(cfg.first_seed, cfg.first_seed + cfg.seeds)
     metas = {t: critics[t].meta for t in fingerprints}
     found = calibration.overlaps(metas, alphas, seeds)

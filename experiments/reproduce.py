@@ -245,8 +245,7 @@ def rows_of(folder: Path) -> list[dict]:
 
 def run_folder(ecfg: "evaluate.EvaluateConfig") -> Path:
     """The folder evaluate runs `ecfg` in: --out, or its run-N of this identity and these critics."""
-    from readjax.critic import score as score_lib
-    prints = {score_lib.read_meta(d)["task"]: run_store.critic_record(d) for d in ecfg.critic}
+    prints = {score.read_meta(d)["task"]: run_store.critic_record(d) for d in ecfg.critic}
     out = Path(ecfg.out)
     return run_store.choose_run(out, run_store.run_identity(ecfg), prints, True) if out.is_dir() else out
 
