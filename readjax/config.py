@@ -255,11 +255,14 @@ def _prog(cls: type) -> str:
 
 
 def parse(cls: type[T], argv: list[str] | None = None, description: str | None = None, *,
-          subcommands: tuple[str, dict[str, str]] | None = None, bool_values: bool = True) -> T:
+          subcommands: tuple[str, dict[str, str]] | None = None, bool_values: bool = True,
+          prog: str | None = None) -> T:
     """Build `cls` from command-line arguments (sys.argv[1:] when argv is None).
 
     `subcommands` = (field, {name: description}): the first word picks the field's value (each name
     a subcommand with its own --help). `bool_values` False: booleans are plain flags (--x / --no-x).
+    `prog`: the command as usage and errors name it (a library config parsed by an entry point:
+    `python -m experiments.evaluate`); default the config's module.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     path = _config_file(argv)
@@ -274,7 +277,7 @@ def parse(cls: type[T], argv: list[str] | None = None, description: str | None =
             name, default=_defaults(cls, {**values, field: name}, path), description=text)]
             for name, text in names.items())], bool_values)
         default = {}
-    prog = _prog(cls)
+    prog = prog or _prog(cls)
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
