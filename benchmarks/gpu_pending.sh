@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The GPU measurements still owed (issue 12: what compiling costs an evaluate process; issue 14:
-# the paper-setting critics, 9e5 steps at batch 32, with their wall time and calibration), as one
+# The GPU measurements still owed (what compiling costs an evaluate process; the paper-setting
+# critics, 9e5 steps at batch 32, with their wall time and calibration), as one
 # script for the device machine, which has Python 3.12 + CUDA JAX but not our other packages.
 #
 # Prepare here (ignored folders; carry limit 64 MiB, so the two parts go in two calls; mujoco and
@@ -20,9 +20,9 @@
 #   GATE_TASKS="'sort/*' 'sandwich/*'" bash benchmarks/gpu_pending.sh gate
 #                                                (carry .wheels-gpu and outputs/gpu/cache: the default
 #                                                critics' quality gate, benchmarks/critic_gate.py)
-#   bash benchmarks/gpu_pending.sh physics      (carry .wheels-gpu: issue 17 item 6, the three
-#                                                tabletop families' MJX transitions/s)
-#   bash benchmarks/gpu_pending.sh arms         (carry .wheels-gpu: issue 16's speed, the tasks
+#   bash benchmarks/gpu_pending.sh physics      (carry .wheels-gpu: the three tabletop families'
+#                                                MJX transitions/s)
+#   bash benchmarks/gpu_pending.sh arms         (carry .wheels-gpu: the transitions/s of the tasks
 #                                                with arms stepped by the jitted arm planner)
 #   bash benchmarks/gpu_pending.sh short        (carry .wheels-gpu: arms on sweep/Y3_G3 at 4,096
 #                                                beside compile with ROUNDS=1, for ~10 min of budget)
@@ -91,8 +91,8 @@ elif [ "$part" = physics ]; then
      --json "$OUT/physics.json" > "$OUT/physics.log" 2>&1)
   echo "physics rc=$? $(date -u)"
 elif [ "$part" = short ]; then
-  # A short device budget (~10 min): issue 16's speed on one task at one batch beside issue 12's
-  # compile costs (one round), at once: 70% of the GPU's memory to the batch, 20% to the one env.
+  # A short device budget (~10 min): the arms' speed on one task at one batch beside an evaluate
+  # process's compile costs (one round), at once: 70% of the GPU's memory to the batch, 20% to the one env.
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.7 ARMS_TASKS=${ARMS_TASKS:-sweep/Y3_G3} ARMS_BATCHES=${ARMS_BATCHES:-4096} ARMS_TIMEOUT=${ARMS_TIMEOUT:-540} \
     bash "$0" arms > "$OUT/short-arms.txt" 2>&1 &
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.2 ROUNDS=1 bash "$0" compile > "$OUT/short-compile.txt" 2>&1
