@@ -251,6 +251,7 @@ def test_training_keeps_the_best_held_out_step(tmp_path, cramped):
 
 def test_train_critic_command_end_to_end(tmp_path, monkeypatch):
     from experiments import train_critic
+    from readjax.critic import run_dir
     monkeypatch.setenv("WANDB_MODE", "offline")
     out = tmp_path / "run"
     args = ["--task", "overcooked/cramped_room", "--out", str(out), "--episodes", "64", "--steps", "300",
@@ -266,7 +267,7 @@ def test_train_critic_command_end_to_end(tmp_path, monkeypatch):
     env = critic.env
     scores = critic.joint_advantages(env.reset(), [[0, 0], [4, 4], [5, 5]])
     assert scores.shape == (3,) and np.isfinite(np.asarray(scores)).all()
-    with pytest.raises(train_critic.ConfigMismatch):
+    with pytest.raises(run_dir.ConfigMismatch):
         train_critic.main(args[:-2] + ["--gamma", "0.5"])
     with pytest.raises(readjax.envs.UnknownTaskError):
         train_critic.main(["--task", "overcooked/nope", "--out", str(tmp_path / "x")])

@@ -13,7 +13,8 @@ import readjax.critic
 import readjax.envs
 from experiments import train_critic
 from readjax import config
-from readjax.critic import collect, score
+from readjax.critic import collect, run_dir, score
+from readjax.critic.pipeline import TrainCriticConfig
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.critic.model import ModelConfig
 from readjax.critic.score import CriticFileError, CriticMismatch
@@ -148,7 +149,7 @@ def test_episodes_zero_is_never_the_default(tmp_path):
     with pytest.raises(UserError, match="--episodes must be"):
         train_critic.main(args(tmp_path / "a", "--episodes", "0"))
     with pytest.raises(UserError, match="--episodes must be"):
-        train_critic.TrainCriticConfig(task=TASK, out=str(tmp_path / "b"), episodes=0)
+        TrainCriticConfig(task=TASK, out=str(tmp_path / "b"), episodes=0)
     env = readjax.envs.make(TASK)
     with pytest.raises(ValueError, match="episodes >= 1"):
         collect.collect(env, jax.random.key(0), 0)
@@ -210,7 +211,7 @@ def test_a_rerun_of_a_finished_run_keeps_its_metrics(trained, capsys):
 
 
 def test_a_config_mismatch_names_the_file_and_the_flag(trained):
-    with pytest.raises(train_critic.ConfigMismatch) as err:
+    with pytest.raises(run_dir.ConfigMismatch) as err:
         train_critic.main(args(trained, "--gamma", "0.5"))
     assert str(trained / "config.json") in str(err.value) and "--gamma 0.8 there, 0.5 now" in str(err.value)
 

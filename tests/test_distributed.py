@@ -18,6 +18,7 @@ import readjax.critic
 from experiments import train_critic
 from readjax import sharding
 from readjax.critic.dataset import Dataset
+from readjax.critic.pipeline import TrainCriticConfig
 from readjax.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,7 +44,7 @@ def test_one_process_starts_no_distributed_system():
     assert sharding.initialize(environ={}) == 1 and not jax.distributed.is_initialized()
     assert sharding.is_main() and sharding.mesh() is None
     with pytest.raises(UserError, match=r"--process-id 2 must be below --num-processes 2"):
-        train_critic.TrainCriticConfig(task=TASK, out="o", num_processes=2, process_id=2)
+        TrainCriticConfig(task=TASK, out="o", num_processes=2, process_id=2)
 
 
 def _free_port() -> int:

@@ -13,7 +13,7 @@ import pytest
 import readjax.envs
 from experiments import train_critic
 from readjax import config
-from readjax.critic import llm_data
+from readjax.critic import llm_data, pipeline
 from readjax.critic.collect import reward_scale
 from readjax.critic.dataset import Dataset
 from readjax.errors import UserError
@@ -28,7 +28,7 @@ def train(task, out, *flags):
 
 
 def logged(out):
-    return [json.loads(line) for line in (out / train_critic.LLM_EPISODES).read_text().splitlines()]
+    return [json.loads(line) for line in (out / pipeline.LLM_EPISODES).read_text().splitlines()]
 
 
 @pytest.fixture(scope="module")
@@ -76,12 +76,12 @@ def test_a_stopped_collection_resumes_without_rerunning_finished_episodes(crampe
     out = tmp_path / "stopped"
     out.mkdir()
     shutil.copy(first / "config.json", out / "config.json")
-    lines = (first / train_critic.LLM_EPISODES).read_text().splitlines(keepends=True)
-    (out / train_critic.LLM_EPISODES).write_text("".join(lines[:2]) + lines[2][:100])
+    lines = (first / pipeline.LLM_EPISODES).read_text().splitlines(keepends=True)
+    (out / pipeline.LLM_EPISODES).write_text("".join(lines[:2]) + lines[2][:100])
     train("overcooked/cramped_room", out, "--behavior", "llm", "--llm", LLM, "--llm-episodes", "3",
           "--random-start", "1.0")
     assert "LLM-policy episodes: 1 run now, 2 already in" in capsys.readouterr().out
-    again = (out / train_critic.LLM_EPISODES).read_text().splitlines(keepends=True)
+    again = (out / pipeline.LLM_EPISODES).read_text().splitlines(keepends=True)
     assert len(again) == 3 and again[:2] == lines[:2]                     # finished episodes kept, not rerun
     assert json.loads(again[2])["seed"] == json.loads(lines[2])["seed"]
     a, b = Dataset.load(first / "dataset.npz"), Dataset.load(out / "dataset.npz")

@@ -62,7 +62,7 @@ def test_split_parts_a_spec():
 
 
 def test_a_module_spec_registers_and_names_the_task(tasks_dir, monkeypatch):
-    from experiments import train_critic
+    from readjax.critic import run_dir
     monkeypatch.syspath_prepend(str(tasks_dir))
     try:
         env = readjax.envs.make(SPEC, horizon=4)
@@ -70,7 +70,7 @@ def test_a_module_spec_registers_and_names_the_task(tasks_dir, monkeypatch):
         assert readjax.envs.profile(SPEC) is env.profile
         assert "lamps/two" in readjax.envs.names()
         assert readjax.envs.match("my_lamps:lamps/*") == [SPEC]
-        assert train_critic.task_names(("my_lamps:lamps/*", "sort/sort1")) == [SPEC, "sort/sort1"]
+        assert run_dir.task_names(("my_lamps:lamps/*", "sort/sort1")) == [SPEC, "sort/sort1"]
         assert readjax.envs.make("lamps/two").name == "lamps/two"      # once imported, the plain name too
         with pytest.raises(readjax.envs.UnknownTaskError, match="module my_lamps registers no task 'lamps/three'"):
             readjax.envs.make("my_lamps:lamps/three")

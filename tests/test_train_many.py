@@ -9,6 +9,7 @@ import pytest
 
 import readjax.critic
 from experiments import reproduce, train_critic
+from readjax.critic import run_dir
 from readjax.errors import UserError
 
 CRAMPED, FORCED = "overcooked/cramped_room", "overcooked/forced_coordination"
@@ -140,4 +141,4 @@ def test_identity_says_which_spellings_are_one_configuration(a, b, same):
         b = dict(b, llm_episodes=profile(a["task"]).paper_episodes[a["task"]])
         same = True
     base = {"behavior": None, "mix": None, "llm": None, "llm_episodes": None, "episodes": None, "steps": 900_000}
-    assert (train_critic.identity({**base, **a}) == train_critic.identity({**base, **b})) is same
+    assert (run_dir.identity({**base, **a}) == run_dir.identity({**base, **b})) is same

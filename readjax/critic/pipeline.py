@@ -1,0 +1,345 @@
+"""Train a ReAd critic from a config: `run(TrainCriticConfig(task=..., out=...))` is what
+`python -m experiments.train_critic` does once it has parsed its flags (that module's docstring
+describes the data, --seeds, several tasks, several processes and resuming).
+
+Every check that bad input can fail (the config, WANDB_MODE, the task, --data, a different
+configuration in --out: readjax.critic.run_dir) runs before config.json is written, so a
+corrected command is not refused. Training and the files it writes are readjax.critic.training_run's.
+
+Jax-free at import (the command's --help imports TrainCriticConfig from here): what imports jax
+is imported at its first use."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Literal, Optional
+
+from readjax import wandb_log
+from readjax.config import arg, lazy_import, validate
+from readjax.critic import run_dir, training_run
+from readjax.errors import UserError
+from readjax.jsonio import save_json
+from readjax.names import Behavior
+from readjax.planning import episode_log, summary
+from readjax.planning.llm import SPEC_HELP, make as make_llm
+from readjax.wandb_log import WandbMode
+
+jax = lazy_import("jax")
+compilation_cache, sharding = lazy_import("readjax.compilation_cache"), lazy_import("readjax.sharding")
+llm_data, score = lazy_import("readjax.critic.llm_data"), lazy_import("readjax.critic.score")
+text_encoder = lazy_import("readjax.critic.text_encoder")
+episode, methods = lazy_import("readjax.planning.episode"), lazy_import("readjax.planning.methods")
+if TYPE_CHECKING:
+    from readjax.critic.collect import CollectConfig
+    from readjax.critic.dataset import Dataset
+
+LLM_EPISODES, LLM_REJECTED, LLM_CACHE = "llm_episodes.jsonl", "llm_episodes.rejected.jsonl", "llm_cache.sqlite"
+DATASET = "dataset.npz"       # a run's collected data, reused when it is started again
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainCriticConfig:
+    """Train a ReAd critic: one head per agent subset, Monte-Carlo return regression."""
+
+    task: str | tuple[str, ...]          # the task, e.g. overcooked/cramped_room (readjax.envs.names()), or several names and globs ('sweep/*' sort/sort1): a critic each, in OUT/TASK
+    out: str                             # the run's folder: checkpoints, critic.json, config.json, metrics.json
+    behavior: Optional[Behavior] = None  # the data's rollout policy; default: the task profile's (expert on Overcooked, else eps-expert); llm: the LLM policy
+    mix: Optional[str] = None            # llm:X,expert:Y: percent of the samples from the LLM policy and from the expert
+    llm: Optional[str] = arg(None, help=f"the LLM policy's backend: {SPEC_HELP} (needed when the LLM part has a share)")
+    base_url: Optional[str] = None       # the LLM's OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1
+    llm_episodes: Optional[int] = arg(None, lo=1, hi=1_000_000, help="LLM-policy episodes; default: the paper's trajectory count for the task")
+    arms: bool = False                  # the tabletop task with its robot arms (docs/arms.md): every collected joint action is planned by the arms, a failed motion leaves the state as it was; the critic then scores only tasks with arms (evaluate --arms true). Slow: the host planner steps one environment at a time, for the data and the sign check's rollouts (pass small --agreement-states / --agreement-rollouts; its rate: docs/arms.md)
+    # The defaults of CollectConfig, TrainConfig and ModelConfig, written out: their modules import jax
+    # (tests/test_cli.py checks that they are equal).
+    eps: float = arg(0.2, lo=0.0, hi=1.0, help="eps-expert: the chance that an agent acts at random instead")
+    random_start: float = arg(0.5, lo=0.0, hi=1.0, help="the fraction of episodes started from reset_random")
+    explore: float = arg(1.0, lo=0.0, hi=1.0, help="the fraction of episodes with one uniformly random joint action")
+    episodes: Optional[int] = arg(None, lo=1, hi=100_000_000, help="collected episodes; default: the task profile's (300,000 on Overcooked, else 2,000)")
+    data: tuple[str, ...] = ()          # .npz datasets or episodes.jsonl logs to train on; no collection then
+    gamma: float = arg(0.8, lo=0.0, hi=1.0, lo_open=True, help="the discount of the Monte-Carlo returns")
+    steps: int = arg(900_000, lo=1, help="training iterations (the paper's 9e5)")
+    batch: int = arg(32, lo=1, hi=1_000_000, help="samples per step (the paper's 32)")
+    lr: float = arg(1e-3, lo=0.0, lo_open=True, hi=1.0, help="Adam's learning rate (the paper's 1e-3)")
+    lr_schedule: Literal["constant", "cosine"] = "cosine"   # cosine: decayed to 0 over --steps
+    chunk: Optional[int] = arg(None, lo=1, help="steps per jitted call (progress, logging and model-selection granularity); default min(10,000, max(100, steps / 20))")
+    checkpoint_seconds: float = arg(60.0, lo=0.0, help="wall seconds between checkpoints; 0: every chunk")
+    hidden: int = arg(256, lo=1, hi=65536, help="units per hidden layer (the paper's 256)")
+    depth: int = arg(1, lo=1, hi=16, help="hidden layers (the paper's 1)")
+    held_out: float = arg(0.1, lo=0.0, hi=0.9, lo_open=True, help="the fraction of episodes kept out for MSE / R^2")
+    fused: bool = False                 # GPU: all heads' forward + backward in one Pallas kernel
+    seed: int = arg(0, lo=0, help="the seed of collection, split and training")
+    seeds: int = arg(1, lo=1, hi=4096, help="critics trained in one vmapped program, seeds --seed .. --seed+K-1 on one dataset (OUT/seed_i, OUT/seeds.json)")
+    agreement_states: int = arg(512, lo=1, help="states of the advantage-sign check against Monte-Carlo rollouts")
+    agreement_rollouts: int = arg(32, lo=1, help="Monte-Carlo rollouts per state and action of that check")
+    wandb_mode: WandbMode = "offline"   # $WANDB_MODE wins when set
+    wandb_project: str = "readjax"      # the wandb project of the run
+    progress: bool = True               # progress bars (false: quiet, e.g. in CI logs)
+    coordinator: Optional[str] = None   # several processes: process 0's HOST:PORT, the same in every process (default: $JAX_COORDINATOR_ADDRESS)
+    num_processes: Optional[int] = arg(None, lo=1, hi=65_536, help="processes (hosts) running this command together; default: JAX's cluster detection (srun, mpirun), else 1")
+    process_id: Optional[int] = arg(None, lo=0, hi=65_535, help="this process's index, 0 .. --num-processes - 1 (process 0 writes the files)")
+
+    def __post_init__(self):
+        validate(self)
+        if self.process_id is not None and self.num_processes is not None and self.process_id >= self.num_processes:
+            raise UserError(f"--process-id {self.process_id} must be below --num-processes {self.num_processes}")
+        if self.mix is not None and self.behavior is not None:
+            raise UserError("--behavior and --mix both choose the data: pass one (--behavior llm is --mix "
+                            "llm:100,expert:0)")
+        shares = self.shares()
+        if shares is not None and self.data:
+            raise UserError("--data trains on the given files, --behavior llm and --mix collect data: pass one or the other")
+        if shares is not None and shares["llm"] and not self.llm:
+            asked = "--behavior llm" if self.mix is None else f"--mix {self.mix}"
+            raise UserError(f"{asked} collects LLM-policy episodes: pass --llm SPEC (e.g. --llm noisy-oracle:eps=0.3, "
+                            f"or --llm openai:MODEL --base-url URL)")
+
+    def shares(self) -> dict[str, int] | None:
+        """The data's parts by percent of the samples ({"llm": X, "expert": Y}); None: one rollout
+        behaviour (--behavior other than llm, or the profile's)."""
+        if self.mix is not None:
+            return llm_data.parse_mix(self.mix)
+        return {"llm": 100, "expert": 0} if self.behavior == "llm" else None
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One task's run whose checks have passed: what `start` collects, trains and writes."""
+
+    cfg: TrainCriticConfig
+    env: Any
+    mode: str                      # the wandb mode
+    config: dict                   # what config.json holds (run_dir.config_record)
+    shares: dict | None            # cfg.shares()
+    behavior: str                  # what the data is, as critic.json and the printout name it
+    episodes: int                  # the rollout behaviour's (or the expert part's) episodes
+    n_llm: int | None              # the LLM policy's episodes
+    coll: CollectConfig            # the rollouts' config (the sign check's too)
+
+
+def run(cfg: TrainCriticConfig) -> dict:
+    """Train cfg's critic as `python -m experiments.train_critic` does: one critic's metrics
+    (--seeds K: the summary over seeds); with several tasks, {task: those}."""
+    processes = sharding.initialize(cfg.coordinator, cfg.num_processes, cfg.process_id)   # before any JAX computation
+    mode = wandb_log.wandb_mode(cfg.wandb_mode)   # before anything slow: a bad WANDB_MODE would fail after the collection
+    compilation_cache.enable()
+    if processes > 1 and cfg.seeds > 1:
+        raise UserError(f"--seeds {cfg.seeds} runs in one process only for now (each seed's critic is gathered on "
+                        f"one process); train the seeds with --seed S one after another, or in one process")
+    if processes > 1 and (cfg.shares() or {}).get("llm"):
+        raise UserError("LLM-policy episodes are collected in one process: collect them with one process "
+                        "(--behavior llm / --mix), then train with --data DIR/llm_episodes.jsonl across processes")
+    if not run_dir.several(cfg.task):
+        return prepare(cfg, mode)()
+    if cfg.data:
+        raise UserError(f"--data holds one task's data: pass one --task with it, not {' '.join(run_dir.patterns(cfg.task))}")
+    return run_tasks(cfg, mode)
+
+
+def run_tasks(cfg: TrainCriticConfig, mode: str) -> dict:
+    """A critic per task of --task's names and globs, each in OUT/TASK, one after another."""
+    names = run_dir.task_names(cfg.task)
+    # Every task's checks first, so that a bad flag or --out is refused before any critic trains.
+    jobs = {t: prepare(dataclasses.replace(cfg, task=t, out=str(Path(cfg.out) / t)), mode) for t in names}
+    print(f"{len(names)} tasks: {', '.join(names)}")
+    results = {}
+    for i, (t, job) in enumerate(jobs.items()):
+        print(f"[{i + 1}/{len(names)}] {t} -> {Path(cfg.out) / t}")
+        results[t] = job()
+    print(f"{len(names)} critics in {cfg.out}/: " + "; ".join(
+        f"{t} sign agreement {_summary_value(m.get('sign_agreement'))}{_gate_text(m)}" for t, m in results.items()))
+    return results
+
+
+def _gate_text(m: dict) -> str:
+    q = m.get("quality")
+    return "" if not isinstance(q, dict) else (" (gate passed)" if q.get("passed") else " (GATE FAILED)")
+
+
+def _summary_value(v) -> str:
+    value = v["mean"] if isinstance(v, dict) else v        # --seeds K: the mean over seeds
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+def prepare(cfg: TrainCriticConfig, mode: str) -> Callable[[], dict]:
+    """Every check of one task's run that bad input can fail, before anything is written; returns
+    the run (a function: train and write, or say that the run in --out is complete)."""
+    import readjax.envs
+    from readjax.critic.collect import CollectConfig
+    env = readjax.envs.make_task(cfg.task, arms=cfg.arms)    # a task without arms is refused with --arms true
+    out = Path(cfg.out)
+    config = run_dir.config_record(cfg)
+    run_dir.check_resumable(out, cfg, config)
+    if run_dir.finished(out, cfg) is not None:
+        return functools.partial(keep_finished, cfg, env)
+    shares = cfg.shares()
+    behavior = behavior_name(cfg, env, shares)
+    episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes   # 0 is refused by its range
+    n_llm = cfg.llm_episodes if cfg.llm_episodes is not None else env.profile.paper_episodes.get(cfg.task)
+    coll = CollectConfig(rollout_behavior(behavior, shares), cfg.eps, cfg.random_start, cfg.explore, cfg.gamma)
+    job = Job(cfg, env, mode, config, shares, behavior, episodes, n_llm, coll)
+    check_job(job)
+    return functools.partial(start, job)
+
+
+def check_job(job: Job) -> None:
+    """The episode counts a collection needs (none when the data is given or already collected)
+    and --fused's shapes."""
+    cfg, shares = job.cfg, job.shares
+    if not cfg.data and not (Path(cfg.out) / DATASET).exists():
+        if shares is None or not shares["llm"]:
+            llm_data.check_episodes(job.episodes, cfg.held_out, "--episodes")
+        elif job.n_llm is None:
+            raise UserError(f"{cfg.task} has no paper trajectory count to default to: pass --llm-episodes N")
+        elif not shares["expert"]:
+            llm_data.check_episodes(job.n_llm, cfg.held_out, "--llm-episodes")
+    if cfg.fused and not (cfg.depth == 1 and all(n >= 16 and n & (n - 1) == 0 for n in (cfg.batch, cfg.hidden))):
+        raise UserError(f"--fused true needs --depth 1 and power-of-two --batch and --hidden >= 16; got depth "
+                        f"{cfg.depth}, batch {cfg.batch}, hidden {cfg.hidden}")
+
+
+def keep_finished(cfg: TrainCriticConfig, env) -> dict:
+    """A finished run in --out: its quality record completed, its files kept; its metrics."""
+    out = Path(cfg.out)
+    training_run.gate_finished(env, out, cfg.seeds)
+    kept = "critic.json and metrics.json" if cfg.seeds == 1 else f"seed_0 .. seed_{cfg.seeds - 1} and seeds.json"
+    print(f"the run in {out} is complete ({cfg.steps} steps; {kept} kept as they are); "
+          f"use another --out to train another critic")
+    return run_dir.finished(out, cfg)
+
+
+def start(job: Job) -> dict:
+    """Load or collect the data, write config.json, train and write the critic."""
+    from readjax.critic.dataset import Dataset
+    cfg, env, out = job.cfg, job.env, Path(job.cfg.out)
+    # Data: given files, the dataset of a stopped run (read here: one task's at a time), or a fresh
+    # collection (after config.json, which is written only once the data given has passed its checks).
+    t0 = time.perf_counter()
+    data = None
+    if cfg.data:
+        data = load_data(cfg, env).check_split(cfg.held_out)
+    elif (out / DATASET).exists():
+        data = Dataset.load(out / DATASET).validate(*vocabulary(env)).check_split(cfg.held_out)
+    table = text_encoder.action_table(env)
+    main_process = sharding.is_main()       # several processes: process 0 writes, every one computes
+    if main_process:
+        out.mkdir(parents=True, exist_ok=True)
+    llm = None
+    if data is None and job.shares is not None and job.shares["llm"]:     # a bad spec is refused before config.json
+        llm = make_llm(cfg.llm, base_url=cfg.base_url, cache=out / LLM_CACHE)
+    run = wandb_run(cfg, job.mode) if main_process else None
+    if main_process:
+        save_json(out / "config.json", job.config)       # the run starts here: every check of the input has passed
+    try:
+        if data is None:
+            data = collect(job, llm)
+            if cfg.arms:
+                data.meta["arms"] = True    # dataset.npz says so: --data refuses it for a run without arms
+            if main_process:
+                data.save(out / DATASET)
+            data.validate(*vocabulary(env)).check_split(cfg.held_out)
+        return training_run.train(cfg, env, out, data, table, run, job.coll, job.behavior, t0)
+    except BaseException:
+        wandb_log.fail(run)
+        raise
+
+
+def wandb_run(cfg: TrainCriticConfig, mode: str):
+    """The run's wandb run (readjax.wandb_log.critic_run)."""
+    return wandb_log.critic_run(mode, cfg.wandb_project, cfg.out, dataclasses.asdict(cfg), cfg.task)
+
+
+def vocabulary(env) -> tuple[list[int], int]:
+    """(each agent's number of actions, the number of state features) of the task."""
+    return [len(env.action_names(i)) for i in range(env.n_agents)], score.feature_dim(env)
+
+
+def behavior_name(cfg: TrainCriticConfig, env, shares: dict | None) -> str:
+    """What the data is, as critic.json and the printout name it: a rollout behaviour, "llm",
+    or "mix llm:X,expert:Y"."""
+    if shares is None:
+        return cfg.behavior if cfg.behavior is not None else env.profile.behavior
+    if not shares["expert"]:
+        return "llm"
+    return "expert" if not shares["llm"] else f"mix llm:{shares['llm']},expert:{shares['expert']}"
+
+
+def rollout_behavior(behavior: str, shares: dict | None) -> str:
+    """The rollout policy of the sign-agreement check's Monte-Carlo returns: the data's own, else
+    (LLM data, which JAX cannot roll out) eps-expert at --eps as its stand-in."""
+    return "eps-expert" if shares is not None and shares["llm"] else behavior
+
+
+def load_data(cfg: TrainCriticConfig, env) -> Dataset:
+    """The --data files, each checked against the task (DatasetError names the file and the row)."""
+    from readjax.critic.collect import reward_scale
+    from readjax.critic.dataset import Dataset, DatasetError
+    n_actions, features = vocabulary(env)
+    parts = []
+    for path in cfg.data:
+        if str(path).endswith(".jsonl"):
+            parts.append(Dataset.from_episodes(path, gamma=cfg.gamma, reward_scale=reward_scale(env), task=cfg.task,
+                                               n_actions=n_actions, feature_dim=features, arms=cfg.arms))
+        else:
+            part = Dataset.load(path)
+            if part.meta.get("task") not in (None, cfg.task):
+                raise DatasetError(f"{path} holds data of {part.meta['task']}, not {cfg.task}")
+            if bool(part.meta.get("arms", False)) != cfg.arms:      # failed motions are in one and not the other
+                had = "with" if part.meta.get("arms") else "without"
+                raise DatasetError(f"{path} holds data collected {had} the robot arms; this run has --arms "
+                                   f"{str(cfg.arms).lower()}: pass --arms {str(not cfg.arms).lower()} or other data")
+            parts.append(part.validate(n_actions, features))
+    return Dataset.concatenate(parts).validate(n_actions, features)
+
+
+def collect(job: Job, llm) -> Dataset:
+    """The rollout behaviour's data, or the LLM policy's and the expert's mixed by the job's shares."""
+    from readjax.critic.collect import collect as rollouts
+    cfg, env, shares = job.cfg, job.env, job.shares
+    if shares is None:
+        return rollouts(env, jax.random.key(cfg.seed), job.episodes, job.coll, task=cfg.task, progress=cfg.progress)
+    parts = {}
+    if shares["llm"]:
+        parts["llm"] = llm_policy_data(cfg, env, Path(cfg.out), llm, job.n_llm)
+    if shares["expert"]:
+        parts["expert"] = rollouts(env, jax.random.key(cfg.seed), job.episodes,
+                                   dataclasses.replace(job.coll, behavior="expert"), task=cfg.task,
+                                   progress=cfg.progress)
+    return llm_data.mix(parts, shares, seed=cfg.seed)
+
+
+def llm_policy_data(cfg: TrainCriticConfig, env, out: Path, llm, n: int) -> Dataset:
+    """Run the LLM policy's episodes not yet in OUT/llm_episodes.jsonl (complete ones are kept,
+    incomplete ones run again) and read them into a Dataset; a UserError while any stays incomplete."""
+    from readjax.critic.collect import reward_scale
+    from readjax.critic.dataset import Dataset, DatasetError
+    path, rejected = out / LLM_EPISODES, out / LLM_REJECTED
+    wanted = {llm_data.episode_seed(cfg.seed, i) for i in range(n)}
+
+    def records():
+        return [r for r in episode_log.scan_episodes(path, rejected) if r["task"] == cfg.task and int(r["seed"]) in wanted]
+
+    planner = methods.make("llm-policy", env, llm)
+    ran = llm_data.collect_episodes(env, path, n, lambda seed, start: episode.run_episode(env, planner, seed, start=start),
+                                    jax.random.key(cfg.seed), cfg.random_start, cfg.seed,
+                                    done={int(r["seed"]) for r in records() if summary.is_complete(r)},
+                                    progress=cfg.progress)
+    print(f"LLM-policy episodes: {ran} run now, {n - ran} already in {path}")
+    found = records()
+    complete = [r for r in found if summary.is_complete(r)]
+    missing = wanted - {int(r["seed"]) for r in complete}
+    if missing:
+        error = next((summary.first_error(r) for r in found if not summary.is_complete(r)), None)
+        raise UserError(f"{len(missing)} of {n} LLM-policy episodes in {path} are incomplete (queries failed for "
+                        f"server reasons: {error}); run the same command again to retry them")
+    n_actions, features = vocabulary(env)
+    data = Dataset.from_episodes(path, gamma=cfg.gamma, reward_scale=reward_scale(env), task=cfg.task,
+                                 n_actions=n_actions, feature_dim=features)
+    if data.meta["episodes"] != n:
+        raise DatasetError(f"{path} holds {data.meta['episodes']} complete episodes of {cfg.task}, this run "
+                           f"collects {n}: it was written by another run; use another --out")
+    data.meta.update(behavior="llm", method="llm-policy", llm=llm.name, simulated=bool(llm.simulated),
+                     random_start=cfg.random_start, llm_policy=llm_data.totals(complete))
+    return data
