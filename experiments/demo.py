@@ -24,9 +24,12 @@ import dataclasses
 from pathlib import Path
 from typing import Optional
 
-from experiments import evaluate, train_critic
 from readjax.config import arg, guard, lazy_import, parse, validate
+from readjax.critic import pipeline
+from readjax.critic.pipeline import TrainCriticConfig
 from readjax.names import Method
+from readjax.planning import evaluation
+from readjax.planning.evaluation import EvaluateConfig
 from readjax.planning.llm import SPEC_HELP
 
 compilation_cache = lazy_import("readjax.compilation_cache")    # imports jax (seconds), which --help does not need
@@ -85,9 +88,9 @@ def main(argv: list[str] | None = None):
     critic_dir = out / "critic"
     if not (critic_dir / "critic.json").exists():
         print(f"== 1. training a small critic for {cfg.task} ==", flush=True)
-        train_critic.main(["--task", cfg.task, "--out", str(critic_dir), "--episodes", str(cfg.critic_episodes),
-                           "--steps", str(cfg.critic_steps), "--batch", str(cfg.critic_batch), "--chunk", "1000",
-                           "--wandb-mode", "disabled", "--agreement-states", "256"])
+        pipeline.run(TrainCriticConfig(task=cfg.task, out=str(critic_dir), episodes=cfg.critic_episodes,
+                                       steps=cfg.critic_steps, batch=cfg.critic_batch, chunk=1000,
+                                       wandb_mode="disabled", agreement_states=256))
     else:
         print(f"== 1. reusing the critic in {critic_dir} ==")
     if "calibration" not in json.loads((critic_dir / "critic.json").read_text()):
@@ -97,12 +100,12 @@ def main(argv: list[str] | None = None):
     if cfg.simulated_llm:
         print(f"== 2. what the critic does: {', '.join(cfg.simulated_method)} with the SIMULATED LLM "
               f"{cfg.simulated_llm} on {cfg.simulated_seeds} seeds ==", flush=True)
-        results += evaluate.main(cfg=evaluate.EvaluateConfig(
+        results += evaluation.run(EvaluateConfig(
             task=(cfg.task,), method=cfg.simulated_method, llm=cfg.simulated_llm, critic=(str(critic_dir),),
             seeds=cfg.simulated_seeds, out=str(out / "simulated")))
     print(f"== 3. the pipeline end to end: {', '.join(cfg.method)} with {cfg.llm} on {cfg.seeds} seed(s) ==",
           flush=True)
-    results += evaluate.main(cfg=evaluate.EvaluateConfig(
+    results += evaluation.run(EvaluateConfig(
         task=(cfg.task,), method=cfg.method, llm=cfg.llm, critic=(str(critic_dir),), seeds=cfg.seeds,
         max_replans=cfg.max_replans, out=str(out / "eval")))
     print("== 4. the HTML report ==", flush=True)
