@@ -1,4 +1,4 @@
-"""Issue 13: user mistakes around the critic end in one clear error (naming the file, the row, the
+"""User mistakes around the critic end in one clear error (naming the file, the row, the
 step, the field) or are kept from doing harm, never in a NaN critic, a traceback or lost results."""
 
 import json

@@ -1,4 +1,4 @@
-"""Issue 15, wandb: train_critic's and evaluate's offline runs hold their dashboards (read back from
+"""wandb: train_critic's and evaluate's offline runs hold their dashboards (read back from
 the run's .wandb file and its files/ folder: summary keys, the tables, charts, images and the critic
 artifact), evaluate consumes a `wandb:` critic from the artifact cache, and an empty WANDB_MODE is
 unset."""
