@@ -71,7 +71,7 @@ def test_cache_replays_answers_and_skips_failures(faults, key, tmp_path):
 
 
 def test_max_tokens_and_top_p_reach_the_server_only_when_given(faults, key):
-    """Issue 14.7: max_tokens was fixed at 256 and top_p could not be set."""
+    """max_tokens used to be fixed at 256 and top_p could not be set: both reach the server when given."""
     given = make("openai:m", base_url=faults.base_url("sampling"), api_key_env="READJAX_TEST_KEY", retries=0,
                  temperature=0.0, max_tokens=1000, top_p=0.1)
     assert given.complete(MESSAGES).ok

@@ -1,4 +1,4 @@
-"""Issue 13: the openai backend against servers that leak the key, answer too much, trickle, and
+"""The openai backend against servers that leak the key, answer too much, trickle, and
 configs or cache files that are wrong. One test per finding; each failed on the code before the
 fix (noted in its docstring)."""
 
