@@ -81,8 +81,10 @@ def expert_gif(task: str, path: Path, seed: int = 0) -> str | None:
 
 def main(argv: list[str] | None = None):
     import json
-    from experiments import calibrate, report
+    from experiments import calibrate
     cfg = parse(DemoConfig, argv)
+    from readjax.planning import report        # imports jax (seconds), which --help does not need
+    from readjax.planning.report import ReportConfig
     compilation_cache.enable()
     out = Path(cfg.out)
     critic_dir = out / "critic"
@@ -109,7 +111,7 @@ def main(argv: list[str] | None = None):
         task=(cfg.task,), method=cfg.method, llm=cfg.llm, critic=(str(critic_dir),), seeds=cfg.seeds,
         max_replans=cfg.max_replans, out=str(out / "eval")))
     print("== 4. the HTML report ==", flush=True)
-    page = report.main([str(out)])
+    page = report.run(ReportConfig(run=str(out)))
     if cfg.gif_task:
         gif = expert_gif(cfg.gif_task, out / f"{cfg.gif_task.replace('/', '_')}_expert.gif")
         if gif:
