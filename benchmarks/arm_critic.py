@@ -64,8 +64,8 @@ def main(argv=None) -> int:
     cfg = parse(Config, argv, description=__doc__.split("\n")[0])
     sys.path.insert(0, str(Path(__file__).parent))
     import arm_methods
-    from experiments import calibrate, evaluate, train_critic
-    from readjax.planning import episode_log
+    from experiments import calibrate, train_critic
+    from readjax.planning import episode_log, evaluation
 
     out, walls, results, meta, episodes, data_motion = Path(cfg.out), {}, {}, {}, [], {}
     suffix = f"-seed{cfg.seed}" if cfg.seed else ""
@@ -87,9 +87,9 @@ def main(argv=None) -> int:
     for kind in cfg.kinds:
         folder = out / f"eval-{kind}{suffix}"
         t0 = time.perf_counter()
-        evaluate.main(cfg=evaluate.EvaluateConfig(task=(cfg.task,), method=cfg.methods, llm=cfg.llm, seeds=cfg.seeds,
-                                                  critic=(str(out / f"critic-{kind}{suffix}"),), out=str(folder),
-                                                  arms=True, progress=False))
+        evaluation.run(evaluation.EvaluateConfig(task=(cfg.task,), method=cfg.methods, llm=cfg.llm, seeds=cfg.seeds,
+                                                 critic=(str(out / f"critic-{kind}{suffix}"),), out=str(folder),
+                                                 arms=True, progress=False))
         walls[f"eval-{kind}"] = time.perf_counter() - t0
         results[kind] = arm_methods.rows(folder, (cfg.task,), cfg.methods)
         for e in sorted(episode_log.load_episodes(folder / episode_log.EPISODES), key=lambda e: (e["method"], e["seed"])):

@@ -21,12 +21,11 @@ from typing import Optional
 
 import numpy as np
 
-from experiments import evaluate
 from readjax.config import guard, parse
 from readjax.envs.base import MOTION_FAILED
 from readjax.envs.rocobench import LEVELS
 from readjax.paper.runs import slug
-from readjax.planning import episode_log
+from readjax.planning import episode_log, evaluation
 
 TASKS = tuple(f"{f}/{lv}" for f in ("sort", "sandwich", "sweep") for lv in LEVELS[f])
 KINDS = {"reach": "Reachability failed", "ik": "IK failed", "collision": "Collision detected"}
@@ -94,8 +93,8 @@ def main(argv=None):
     for i, (name, arms) in enumerate((("plain", False), ("arms", True))):
         folder = Path(cfg.compare[i]) if cfg.compare else Path(cfg.out) / name
         if not cfg.compare:
-            evaluate.main(cfg=evaluate.EvaluateConfig(task=cfg.tasks, method=cfg.methods, llm=cfg.llm, critic=critics,
-                                                      seeds=cfg.seeds, out=str(folder), arms=arms, progress=False))
+            evaluation.run(evaluation.EvaluateConfig(task=cfg.tasks, method=cfg.methods, llm=cfg.llm, critic=critics,
+                                                     seeds=cfg.seeds, out=str(folder), arms=arms, progress=False))
         results[name] = rows(folder, cfg.tasks, cfg.methods)
     keys = [(t, m) for t in cfg.tasks for m in cfg.methods]
     print(f"\n{cfg.llm}, {cfg.seeds} seeds; feedback: failing proposals per episode\n")

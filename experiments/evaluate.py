@@ -37,9 +37,9 @@ from readjax.planning.evaluation import EvaluateConfig
 PROG = "python -m experiments.evaluate"
 
 
-def main(argv: list[str] | None = None, cfg: EvaluateConfig | None = None) -> list[dict]:
+def main(argv: list[str] | None = None) -> list[dict]:
     """The command's work (`readjax.planning.evaluation.run`) on its parsed argv: the summary rows."""
-    return evaluation.run(cfg or parse(EvaluateConfig, argv, prog=PROG))
+    return evaluation.run(parse(EvaluateConfig, argv, prog=PROG))
 
 
 def cli_main(argv: list[str] | None = None) -> int:

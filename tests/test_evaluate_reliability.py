@@ -21,7 +21,7 @@ import pytest
 from experiments import evaluate
 from llm_servers import FaultServer
 from readjax.errors import UserError
-from readjax.planning import episode_log, run_store
+from readjax.planning import episode_log, evaluation, run_store, summary
 
 TASK = "overcooked/cramped_room"
 REPO = Path(__file__).resolve().parents[1]
@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 def _cfg(out, **kw):
     base = dict(task=(TASK,), method=("central",), llm="noisy-oracle", seeds=2, out=str(out), progress=False)
     base.update(kw)
-    return evaluate.EvaluateConfig(**base)
+    return evaluation.EvaluateConfig(**base)
 
 
 def _lines(path):
@@ -47,7 +47,7 @@ def _strict(text):
 # ------------------------------------------------------------------ 1. resume checks the config
 def test_a_rerun_with_another_config_is_refused_or_runs_beside_the_first(tmp_path):
     cfg = _cfg(tmp_path)
-    evaluate.main(cfg=cfg)
+    evaluation.run(cfg)
     config = (tmp_path / "config.json").read_text()
     summary = (tmp_path / "summary.json").read_text()
     for change, flag in [(dict(max_replans=2), "--max-replans"), (dict(threshold=0.5), "--threshold"),
@@ -55,26 +55,26 @@ def test_a_rerun_with_another_config_is_refused_or_runs_beside_the_first(tmp_pat
                          (dict(disturb_at=3), "--disturb-at"), (dict(max_failed_fraction=0.5), "--max-failed-fraction"),
                          (dict(llm="noisy-oracle:eps=0.1"), "--llm")]:
         with pytest.raises(UserError, match=f"holds a run of another config.*{flag}.*--new-run true"):
-            evaluate.main(cfg=dataclasses.replace(cfg, **change))
+            evaluation.run(dataclasses.replace(cfg, **change))
     # Nothing of the first run was touched: its episodes, config and summary.
     assert len(_lines(tmp_path / "episodes.jsonl")) == 2
     assert (tmp_path / "config.json").read_text() == config and (tmp_path / "summary.json").read_text() == summary
     # What is not the identity: more seeds, another concurrency, timeout and retries continue the run.
-    rows = evaluate.main(cfg=dataclasses.replace(cfg, seeds=3, concurrency=2, llm_timeout=5.0, llm_retries=0))
+    rows = evaluation.run(dataclasses.replace(cfg, seeds=3, concurrency=2, llm_timeout=5.0, llm_retries=0))
     assert rows[0]["seeds"] == 3 and len(_lines(tmp_path / "episodes.jsonl")) == 3
     assert (tmp_path / "config.json").read_text() == config
     # --new-run true: beside it in run-2; the same command again resumes run-2, never the first run.
     other = dataclasses.replace(cfg, max_replans=2, new_run=True)
-    rows = evaluate.main(cfg=other)
+    rows = evaluation.run(other)
     run2 = tmp_path / "run-2"
     assert rows[0]["seeds"] == 2 and len(_lines(run2 / "episodes.jsonl")) == 2
     assert json.loads((run2 / "config.json").read_text())["max_replans"] == 2
     assert json.loads((run2 / "run.json").read_text())["identity"]["max_replans"] == 2
-    evaluate.main(cfg=other)
+    evaluation.run(other)
     assert len(_lines(run2 / "episodes.jsonl")) == 2 and not (tmp_path / "run-3").exists()
     assert len(_lines(tmp_path / "episodes.jsonl")) == 3 and (tmp_path / "config.json").read_text() == config
     with pytest.raises(UserError, match="resume this config's run in .*run-2"):
-        evaluate.main(cfg=dataclasses.replace(other, new_run=False))
+        evaluation.run(dataclasses.replace(other, new_run=False))
 
 
 def test_a_critic_retrained_into_the_same_folder_is_another_run(tmp_path):
@@ -84,12 +84,12 @@ def test_a_critic_retrained_into_the_same_folder_is_another_run(tmp_path):
                        "--chunk", "20", "--hidden", "16", "--agreement-states", "4", "--agreement-rollouts", "2",
                        "--progress", "false", "--wandb-mode", "disabled"])
     cfg = _cfg(tmp_path / "eval", method=("read-j-single",), critic=(str(critic),), seeds=1, max_replans=0)
-    evaluate.main(cfg=cfg)
+    evaluation.run(cfg)
     # "Retraining": other weights in the same files (what the critic scores with changed, the path did not).
     table = np.load(critic / "action_embeddings.npy")
     np.save(critic / "action_embeddings.npy", table * 1.5)
     with pytest.raises(UserError, match=f"--critic for {TASK}: other critic files.*retrained"):
-        evaluate.main(cfg=cfg)
+        evaluation.run(cfg)
     recorded = json.loads((tmp_path / "eval" / "run.json").read_text())["critics"][TASK]["sha256"]
     retrained = run_store.critic_fingerprint(critic)
     assert retrained != recorded
@@ -154,13 +154,13 @@ def test_a_server_outage_leaves_incomplete_episodes_that_the_rerun_runs_again(sw
 def test_duplicate_tasks_methods_and_records_are_counted_once(tmp_path):
     cfg = _cfg(tmp_path, task=(TASK, TASK), method=("central", "react", "central"), seeds=3)
     assert cfg.task == (TASK,) and cfg.method == ("central", "react")
-    rows = evaluate.main(cfg=cfg)
+    rows = evaluation.run(cfg)
     lines = _lines(tmp_path / "episodes.jsonl")
     assert len(lines) == 6 and {r["method"]: r["seeds"] for r in rows} == {"central": 3, "react": 3}
     # A file with a record twice (an old duplicated run): still one episode per key.
     with open(tmp_path / "episodes.jsonl", "a") as fh:
         fh.write(lines[0] + "\n")
-    rows = evaluate.main(cfg=cfg)
+    rows = evaluation.run(cfg)
     assert {r["method"]: r["seeds"] for r in rows} == {"central": 3, "react": 3}
 
 
@@ -181,13 +181,13 @@ def test_a_second_process_on_the_same_out_stops_at_once_naming_the_first(tmp_pat
             assert proc.poll() is None, proc.stderr.read().decode()
             time.sleep(0.2)
         with pytest.raises(UserError, match=f"in use by another evaluate \\(pid {proc.pid} on .*, started "):
-            evaluate.main(cfg=_cfg(out, seeds=3))
+            evaluation.run(_cfg(out, seeds=3))
     finally:
         proc.kill()
         proc.wait()
     # The first one died mid-run (perhaps mid-line): the next run takes over, each seed once.
-    rows = evaluate.main(cfg=_cfg(out, seeds=3))
-    keys = [evaluate._key(e) for e in episode_log.load_episodes(out / "episodes.jsonl")]
+    rows = evaluation.run(_cfg(out, seeds=3))
+    keys = [summary.key(e) for e in episode_log.load_episodes(out / "episodes.jsonl")]
     assert len(keys) == len(set(keys)) >= 3 and rows[0]["seeds"] == 3
 
 
@@ -198,8 +198,8 @@ class _Stop(Exception):
 
 def test_a_million_seeds_are_generated_lazily(tmp_path, monkeypatch):
     cfg = _cfg(tmp_path, seeds=1_000_000)
-    evaluate.main(cfg=_cfg(tmp_path / "warm", seeds=1))      # compile and trace outside the measurement
-    real, calls = evaluate.episode.run_episode, []
+    evaluation.run(_cfg(tmp_path / "warm", seeds=1))      # compile and trace outside the measurement
+    real, calls = evaluation.episode.run_episode, []
 
     def three(*a, **kw):
         if len(calls) == 3:
@@ -207,16 +207,16 @@ def test_a_million_seeds_are_generated_lazily(tmp_path, monkeypatch):
         calls.append(a[2])
         return real(*a, **kw)
 
-    monkeypatch.setattr(evaluate.episode, "run_episode", three)
+    monkeypatch.setattr(evaluation.episode, "run_episode", three)
     tracemalloc.start()
     try:
         with pytest.raises(_Stop):
-            evaluate.main(cfg=cfg)
+            evaluation.run(cfg)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
     assert calls == [0, 1, 2] and peak < 30e6, f"{peak / 1e6:.0f} MB for three episodes"
-    assert inspect.isgenerator(evaluate.jobs(cfg, "noisy-oracle:eps=0.3"))
+    assert inspect.isgenerator(evaluation.jobs(cfg, "noisy-oracle:eps=0.3"))
     # With --concurrency, a bounded window of futures: an endless job iterator still ends.
     pulled, done = [], []
 
@@ -231,30 +231,30 @@ def test_a_million_seeds_are_generated_lazily(tmp_path, monkeypatch):
             yield j
 
     with pytest.raises(_Stop):
-        evaluate._run_all(counted(), one, 4, done.append)
+        evaluation.run_jobs(counted(), one, 4, done.append)
     assert len(pulled) <= 10 + 2 * 4 + 1
 
 
 def test_a_disturbance_beyond_the_horizon_is_refused_before_any_work(tmp_path):
     for step in (20, 999):
         with pytest.raises(UserError, match=f"--disturb-at {step} is never reached on {TASK}: its horizon is 20"):
-            evaluate.main(cfg=_cfg(tmp_path / "eval", disturb_at=step, seeds=1))
+            evaluation.run(_cfg(tmp_path / "eval", disturb_at=step, seeds=1))
     assert not (tmp_path / "eval").exists()
-    rows = evaluate.main(cfg=_cfg(tmp_path / "eval", disturb_at=19, seeds=1))
+    rows = evaluation.run(_cfg(tmp_path / "eval", disturb_at=19, seeds=1))
     assert rows[0]["disturb_at"] == 19
 
 
 # ------------------------------------------------------------------ 6. damaged files, NaN, unwritable --out
 def test_malformed_lines_are_set_aside_and_counted(tmp_path):
     cfg = _cfg(tmp_path)
-    evaluate.main(cfg=cfg)
+    evaluation.run(cfg)
     path = tmp_path / "episodes.jsonl"
     good = _lines(path)
     no_nq = json.loads(good[0])
     del no_nq["nq"]
     bad = ["{}", "null", "[1, 2]", "not json {", json.dumps(no_nq)]
     path.write_text("\n".join([good[0]] + bad + [good[1]]) + "\n")
-    rows = evaluate.main(cfg=dataclasses.replace(cfg, seeds=3))
+    rows = evaluation.run(dataclasses.replace(cfg, seeds=3))
     assert rows[0]["seeds"] == 3
     assert _lines(path)[:2] == good and len(_lines(path)) == 3          # good lines kept byte for byte
     rejected = [json.loads(line) for line in _lines(tmp_path / "episodes.rejected.jsonl")]
@@ -262,12 +262,12 @@ def test_malformed_lines_are_set_aside_and_counted(tmp_path):
     assert "missing nq" in rejected[-1]["reason"] and rejected[3]["reason"].startswith("not JSON")
     assert _strict((tmp_path / "summary.json").read_text())["rejected_lines"] == 5
     assert "5 malformed line(s) of episodes.jsonl were set aside" in (tmp_path / "summary.md").read_text()
-    evaluate.main(cfg=dataclasses.replace(cfg, seeds=3))                # nothing new to set aside
+    evaluation.run(dataclasses.replace(cfg, seeds=3))                # nothing new to set aside
     assert len(_lines(tmp_path / "episodes.rejected.jsonl")) == 5
 
 
 def test_nan_and_infinity_are_written_as_null(tmp_path, monkeypatch):
-    real = evaluate.episode.run_episode
+    real = evaluation.episode.run_episode
 
     def nan_episode(*a, **kw):
         ep = real(*a, **kw)
@@ -276,8 +276,8 @@ def test_nan_and_infinity_are_written_as_null(tmp_path, monkeypatch):
         ep["steps"][0]["scores"] = [float("nan"), float("-inf")]
         return ep
 
-    monkeypatch.setattr(evaluate.episode, "run_episode", nan_episode)
-    evaluate.main(cfg=_cfg(tmp_path))
+    monkeypatch.setattr(evaluation.episode, "run_episode", nan_episode)
+    evaluation.run(_cfg(tmp_path))
     for line in _lines(tmp_path / "episodes.jsonl"):
         ep = _strict(line)
         assert ep["wall_seconds"] is None and ep["steps"][0]["reward"] is None and ep["steps"][0]["scores"] == [None, None]
@@ -313,15 +313,14 @@ def test_an_invalid_wandb_mode_fails_before_any_episode(tmp_path, monkeypatch):
 def test_a_run_with_older_prompts_is_not_continued(tmp_path):
     """run.json records the prompts' version; a run written before it (version 1: one history line
     per step) is refused, naming prompt_version, instead of mixing two kinds of prompts."""
-    from experiments import evaluate
     from readjax.planning import prompts
     out = tmp_path / "eval"
-    cfg = evaluate.EvaluateConfig(task=("overcooked/cramped_room",), method=("central",), llm="noisy-oracle:eps=0",
-                                  seeds=1, out=str(out), progress=False, max_replans=0)
-    evaluate.main(cfg=cfg)
+    cfg = evaluation.EvaluateConfig(task=("overcooked/cramped_room",), method=("central",), llm="noisy-oracle:eps=0",
+                                    seeds=1, out=str(out), progress=False, max_replans=0)
+    evaluation.run(cfg)
     run = json.loads((out / "run.json").read_text())
     assert run["identity"]["prompt_version"] == prompts.PROMPT_VERSION
     del run["identity"]["prompt_version"]                  # as written before the field existed
     (out / "run.json").write_text(json.dumps(run))
     with pytest.raises(UserError, match=f"prompt_version 1 there, {prompts.PROMPT_VERSION} here"):
-        evaluate.main(cfg=cfg)
+        evaluation.run(cfg)

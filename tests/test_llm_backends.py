@@ -8,8 +8,7 @@ import os
 import pytest
 
 import readjax.envs
-from experiments import evaluate
-from readjax.planning import prompts
+from readjax.planning import evaluation, prompts
 from readjax.planning.llm import LLMSpecError, make
 from readjax.planning.llm.base import QueryContext
 from readjax.planning.llm.openai_client import OpenAIBackend, OpenAIConfig
@@ -36,10 +35,10 @@ def test_retries_heal_a_flaky_server(faults, key):
 
 
 def test_a_sweep_against_a_failing_server_records_and_goes_on(faults, key, tmp_path):
-    cfg = evaluate.EvaluateConfig(task=("overcooked/cramped_room",), method=("central",), llm="openai:m",
-                                  base_url=faults.base_url("500"), api_key_env="READJAX_TEST_KEY", seeds=2,
-                                  max_replans=0, llm_retries=0, out=str(tmp_path), progress=False)
-    rows = evaluate.main(cfg=cfg)
+    cfg = evaluation.EvaluateConfig(task=("overcooked/cramped_room",), method=("central",), llm="openai:m",
+                                    base_url=faults.base_url("500"), api_key_env="READJAX_TEST_KEY", seeds=2,
+                                    max_replans=0, llm_retries=0, out=str(tmp_path), progress=False)
+    rows = evaluation.run(cfg)
     eps = [json.loads(l) for l in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert len(eps) == 2 and all(e["failed_queries"] == e["nq"] == 20 and not e["success"] for e in eps)
     # Every query failed: both episodes are incomplete, and SR over no complete episode is null

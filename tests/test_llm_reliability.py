@@ -11,6 +11,8 @@ import pytest
 
 from experiments import evaluate
 from readjax import config
+from readjax.errors import UserError
+from readjax.planning import evaluation
 from readjax.planning.llm import LLMSpecError, make
 from readjax.planning.llm.base import DEFAULT_MAX_RESPONSE_CHARS, QueryContext
 from readjax.planning.llm.cache import CachedBackend
@@ -59,10 +61,10 @@ def test_a_500_body_with_most_of_the_key_is_not_stored(faults, key, tmp_path):
     c = _backend(faults.base_url("500-partial")).complete(MESSAGES)
     assert not c.ok and c.error.startswith("HTTP 500") and "***" in c.error
     assert SECRET[:-2] not in c.error and not _leaks(c.error), c.error
-    cfg = evaluate.EvaluateConfig(task=("overcooked/cramped_room",), method=("central",), llm="openai:m",
-                                  base_url=faults.base_url("500-partial"), api_key_env="READJAX_TEST_KEY", seeds=1,
-                                  max_replans=0, llm_retries=0, out=str(tmp_path), progress=False)
-    evaluate.main(cfg=cfg)
+    cfg = evaluation.EvaluateConfig(task=("overcooked/cramped_room",), method=("central",), llm="openai:m",
+                                    base_url=faults.base_url("500-partial"), api_key_env="READJAX_TEST_KEY", seeds=1,
+                                    max_replans=0, llm_retries=0, out=str(tmp_path), progress=False)
+    evaluation.run(cfg)
     stored = _files(tmp_path)
     assert b"invalid key" in stored and b"***" in stored         # the failure is recorded, masked
     assert not _leaks(stored)
@@ -194,10 +196,10 @@ def test_a_cache_written_before_the_cap_keeps_working(faults, key, tmp_path):
 
 def test_no_output_file_holds_the_key_after_a_sweep_against_an_echoing_server(faults, key, tmp_path):
     """The whole path: answers holding the key go through planner, episodes.jsonl, the cache."""
-    cfg = evaluate.EvaluateConfig(task=("overcooked/cramped_room",), method=("central",), llm="openai:m",
-                                  base_url=faults.base_url("echo"), api_key_env="READJAX_TEST_KEY", seeds=1,
-                                  max_replans=0, llm_retries=0, out=str(tmp_path), progress=False)
-    evaluate.main(cfg=cfg)
+    cfg = evaluation.EvaluateConfig(task=("overcooked/cramped_room",), method=("central",), llm="openai:m",
+                                    base_url=faults.base_url("echo"), api_key_env="READJAX_TEST_KEY", seeds=1,
+                                    max_replans=0, llm_retries=0, out=str(tmp_path), progress=False)
+    evaluation.run(cfg)
     stored = _files(tmp_path)
     assert b"NAME Agent0 ACTION north" in stored and not _leaks(stored)
     eps = [json.loads(l) for l in (tmp_path / "episodes.jsonl").read_text().splitlines()]
@@ -208,13 +210,13 @@ def test_no_output_file_holds_the_key_after_a_sweep_against_an_echoing_server(fa
 def _eval_cfg(out, **kw):
     base = dict(task=("overcooked/cramped_room",), method=("central",), llm="noisy-oracle", seeds=1, out=str(out),
                 progress=False)
-    return evaluate.EvaluateConfig(**{**base, **kw})
+    return evaluation.EvaluateConfig(**{**base, **kw})
 
 
 def test_another_top_p_or_max_tokens_is_another_run(tmp_path):
     from readjax.errors import UserError
     cfg = _eval_cfg(tmp_path, top_p=0.1)
-    evaluate.main(cfg=cfg)
+    evaluation.run(cfg)
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["identity"]["top_p"] == 0.1 and run["identity"]["max_tokens"] is None
     config = json.loads((tmp_path / "config.json").read_text())
@@ -222,20 +224,20 @@ def test_another_top_p_or_max_tokens_is_another_run(tmp_path):
     for change, flag in [(dict(top_p=0.2), "--top-p 0.1 there, 0.2 here"), (dict(top_p=None), "--top-p 0.1 there, unset"),
                          (dict(max_tokens=1000), "--max-tokens unset there, 1000 here")]:
         with pytest.raises(UserError, match=f"holds a run of another config.*{flag}.*--new-run true"):
-            evaluate.main(cfg=dataclasses.replace(cfg, **change))
-    evaluate.main(cfg=dataclasses.replace(cfg, seeds=2))     # the same settings continue the run
+            evaluation.run(dataclasses.replace(cfg, **change))
+    evaluation.run(dataclasses.replace(cfg, seeds=2))     # the same settings continue the run
 
 
 def test_a_run_recorded_before_the_sampling_flags_resumes_with_them_unset(tmp_path):
     cfg = _eval_cfg(tmp_path)
-    evaluate.main(cfg=cfg)
+    evaluation.run(cfg)
     run = json.loads((tmp_path / "run.json").read_text())
     for k in ("max_tokens", "top_p"):
         del run["identity"][k]
     (tmp_path / "run.json").write_text(json.dumps(run))
-    assert evaluate.main(cfg=dataclasses.replace(cfg, seeds=2))[0]["seeds"] == 2
-    with pytest.raises(evaluate.UserError, match="--top-p unset there, 0.1 here"):
-        evaluate.main(cfg=dataclasses.replace(cfg, top_p=0.1))
+    assert evaluation.run(dataclasses.replace(cfg, seeds=2))[0]["seeds"] == 2
+    with pytest.raises(UserError, match="--top-p unset there, 0.1 here"):
+        evaluation.run(dataclasses.replace(cfg, top_p=0.1))
 
 
 @pytest.mark.parametrize("argv,msg", [(["--top-p", "0"], r"--top-p must be in \(0, 1\]"),
@@ -245,13 +247,13 @@ def test_a_run_recorded_before_the_sampling_flags_resumes_with_them_unset(tmp_pa
 def test_sampling_flags_out_of_range_are_refused(argv, msg):
     from readjax.errors import UserError
     with pytest.raises(UserError, match=msg):
-        config.parse(evaluate.EvaluateConfig, argv)
+        config.parse(evaluation.EvaluateConfig, argv)
 
 
 def test_summary_records_the_sampling_settings_and_the_server_sees_them(faults, key, tmp_path):
     cfg = _eval_cfg(tmp_path, llm="openai:m", base_url=faults.base_url("settings"), api_key_env="READJAX_TEST_KEY",
                     max_replans=0, llm_retries=0, temperature=0.0, top_p=0.1, max_tokens=1000)
-    evaluate.main(cfg=cfg)
+    evaluation.run(cfg)
     body = faults.bodies["settings"]
     assert (body["temperature"], body["top_p"], body["max_tokens"]) == (0.0, 0.1, 1000)
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -259,8 +261,8 @@ def test_summary_records_the_sampling_settings_and_the_server_sees_them(faults, 
     config = json.loads((tmp_path / "config.json").read_text())
     assert (config["temperature"], config["top_p"], config["max_tokens"]) == (0.0, 0.1, 1000)
     other = tmp_path / "defaults"           # unset: the backend's values as used; top_p not sent
-    evaluate.main(cfg=_eval_cfg(other, llm="openai:m", base_url=faults.base_url("defaults"),
-                                api_key_env="READJAX_TEST_KEY", max_replans=0, llm_retries=0))
+    evaluation.run(_eval_cfg(other, llm="openai:m", base_url=faults.base_url("defaults"),
+                             api_key_env="READJAX_TEST_KEY", max_replans=0, llm_retries=0))
     assert "top_p" not in faults.bodies["defaults"]
     assert json.loads((other / "summary.json").read_text())["llm_settings"] == \
         {"temperature": 0.0, "max_tokens": 256, "top_p": None}

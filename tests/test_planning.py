@@ -259,20 +259,21 @@ def test_disturbance_resets_the_env_and_only_roco_p_is_told(oracle):
 
 
 def test_evaluate_writes_results_resumes_and_logs_train_a_critic(tmp_path, oracle):
-    from experiments import evaluate
     from readjax.critic.dataset import Dataset
-    cfg = evaluate.EvaluateConfig(task=(TASK,), method=("central", "react"), llm="noisy-oracle", seeds=2,
-                                  out=str(tmp_path), progress=False)
-    evaluate.main(cfg=cfg)
+    from readjax.planning import evaluation
+    from readjax.planning.summary import key
+    cfg = evaluation.EvaluateConfig(task=(TASK,), method=("central", "react"), llm="noisy-oracle", seeds=2,
+                                    out=str(tmp_path), progress=False)
+    evaluation.run(cfg)
     path = tmp_path / "episodes.jsonl"
     first = path.read_text().splitlines()
     assert len(first) == 4
     # A crash mid-write leaves a cut line; the rerun drops it, keeps the 4 episodes and adds the new seed.
     with open(path, "a") as fh:
         fh.write(first[0][: len(first[0]) // 2])
-    rows = evaluate.main(cfg=dataclasses.replace(cfg, seeds=3, concurrency=2))
+    rows = evaluation.run(dataclasses.replace(cfg, seeds=3, concurrency=2))
     eps = episode_log.load_episodes(path)
-    keys = [evaluate._key(e) for e in eps]
+    keys = [key(e) for e in eps]
     assert len(eps) == 6 and len(set(keys)) == 6
     assert path.read_text().splitlines()[:4] == first          # nothing rewritten
     assert {r["method"]: r["seeds"] for r in rows} == {"central": 3, "react": 3}
