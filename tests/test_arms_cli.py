@@ -36,7 +36,7 @@ def test_evaluate_with_arms_runs_and_records_it(tmp_path):
 
 
 def test_tasks_without_arms_are_refused_before_any_work(tmp_path):
-    why = "overcooked/cramped_room has no robot arms .* the tasks with arms .* are sort/\\*, sandwich/\\*, sweep/\\*"
+    why = "overcooked/cramped_room has no robot arms .* the tasks with arms .* are sandwich/\\*, sort/\\*, sweep/\\*"
     with pytest.raises(UserError, match=why):
         evaluate.main(["--task", "sort/sort1", "overcooked/cramped_room", "--method", "central", "--seeds", "1",
                        "--out", str(tmp_path / "e"), "--arms", "true"] + ORACLE)

@@ -17,8 +17,10 @@ from flax import struct
 
 import readjax.envs
 from readjax.envs import plan_text
-from readjax.envs.base import TaskProfile
+from readjax.envs.base import MOTION_FAILED, TaskProfile
+from readjax.envs.compiled import host_stepping
 from readjax.planning import episode_log
+from readjax.planning.planner import Planner
 
 COLOURS = ("red", "green", "blue")
 ACTIONS = ("WAIT",) + tuple(f"PRESS {c}" for c in COLOURS)
@@ -131,3 +133,81 @@ def test_a_new_family_trains_a_critic_and_evaluates_end_to_end(lamps, tmp_path):
     assert all(len(s["queries"]) <= 1 + PROFILE.max_replans for e in read_j for s in e["steps"])
     assert any("-0.05" in f for e in read_j for s in e["steps"] for f in s["feedback"]) or \
         all(s["accepted"] for e in read_j for s in e["steps"])
+
+
+# ------------------------------------------------------------------ motion checks and arms
+# A family with a host-side motion check (the tabletop tasks' robot arms) declares it in its profile
+# (`TaskProfile.arms`); its task objects say whether they check (`MotionCheckedTask.checks_motion`).
+# Here the lamps get "arms": made with arms=True, Ann cannot reach the blue button.
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmLampParams(LampParams):
+    arms: bool = False
+
+
+class ArmLamps(Lamps):
+    def __init__(self, params: ArmLampParams = ArmLampParams()):
+        self.name, self.params = "armlamps/two", params
+
+    @property
+    def checks_motion(self):
+        return self.params.arms
+
+    def motion_feedback(self, state, joint_action, agents=None):
+        if not self.params.arms or int(joint_action[0]) != ACTIONS.index("PRESS blue"):
+            return []
+        if agents is not None and 0 not in agents:
+            return []
+        return [MOTION_FAILED, "Ann's arm cannot reach the blue button."]
+
+
+ARM_PROFILE = dataclasses.replace(PROFILE, family="armlamps", arms=True)
+
+
+@pytest.fixture
+def arm_lamps():
+    readjax.envs.register("armlamps/two", lambda **overrides: ArmLamps(ArmLampParams(**overrides)), ARM_PROFILE)
+    yield "armlamps/two"
+    readjax.envs._REGISTRY.pop("armlamps/two")
+
+
+def test_a_family_without_arms_has_no_motion_checks(lamps):
+    from readjax.errors import UserError
+    for name in (lamps, "overcooked/cramped_room"):
+        env = readjax.envs.make(name)
+        assert not readjax.envs.profile(name).arms and not readjax.envs.checks_motion(env)
+        assert not isinstance(env, readjax.envs.MotionCheckedTask) and not host_stepping(env)
+        assert Planner(env, llm=None).violations(env.reset(jax.random.key(0)), np.array([3, 3])) == []
+        with pytest.raises(UserError, match=f"{name} has no robot arms"):
+            readjax.envs.make_task(name, arms=True)
+    assert "lamps" not in readjax.envs.arm_families() and "overcooked" not in readjax.envs.arm_families()
+    # A tabletop task made without arms offers the member but does not check.
+    sort = readjax.envs.make("sort/sort1")
+    assert isinstance(sort, readjax.envs.MotionCheckedTask) and not readjax.envs.checks_motion(sort)
+
+
+def test_a_custom_family_declaring_arms_is_treated_as_one(arm_lamps):
+    readjax.envs.check_arms(arm_lamps)
+    assert "armlamps" in readjax.envs.arm_families()
+    blue = np.array([ACTIONS.index("PRESS blue")] * 2)
+    plain = readjax.envs.make_task(arm_lamps)
+    assert not readjax.envs.checks_motion(plain)
+    assert Planner(plain, llm=None).violations(plain.reset(jax.random.key(0)), blue) == []
+    env = readjax.envs.make_task(arm_lamps, arms=True)
+    assert env.params.arms and readjax.envs.checks_motion(env) and env.profile is ARM_PROFILE
+    planner = Planner(env, llm=None)
+    state = env.reset(jax.random.key(0))
+    assert planner.violations(state, blue) == [MOTION_FAILED, "Ann's arm cannot reach the blue button."]
+    assert planner.violations(state, blue, agents=[1]) == []
+    assert planner.violations(state, blue[::-1] * 0) == []
+
+
+def test_a_task_that_checks_motion_needs_a_profile_with_arms():
+    readjax.envs.register("lamps/armed", lambda **overrides: ArmLamps(ArmLampParams(**overrides)), PROFILE)
+    try:
+        assert not readjax.envs.checks_motion(readjax.envs.make("lamps/armed"))
+        with pytest.raises(TypeError, match="declares no arms"):
+            readjax.envs.make("lamps/armed", arms=True)
+    finally:
+        readjax.envs._REGISTRY.pop("lamps/armed")

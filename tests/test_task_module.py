@@ -140,3 +140,26 @@ def test_a_module_family_from_the_shell_end_to_end(tasks_dir, tmp_path):
            "--render", "false"))
     ok(run(tasks_dir, "-m", "experiments.report", str(out), "--replays", "0"))
     assert SPEC in (out / "report.html").read_text()
+
+
+def test_a_module_spec_in_file_names_has_no_colon(tmp_path):
+    """':' is no file-name character on Windows: a spec's module is set apart by '+' in paths, and
+    a file written before (with the ':') is still found."""
+    from readjax.planning.replay_animation import gif_path
+    assert readjax.envs.path_part(SPEC) == "my_lamps+lamps/two"
+    assert readjax.envs.path_part(SPEC, flat=True) == "my_lamps+lamps_two"
+    assert readjax.envs.path_part("sort/sort1") == "sort/sort1"                  # built-in names unchanged
+    assert gif_path(tmp_path, "sort/sort1", "read-j", 0) == tmp_path / "replays" / "sort_sort1_read-j_s0.gif"
+    new = gif_path(tmp_path, SPEC, "read-j", 0)
+    assert new == tmp_path / "replays" / "my_lamps+lamps_two_read-j_s0.gif" and ":" not in new.name
+    # An old run's GIF, named with the ':', is read where no new one exists.
+    old = tmp_path / "replays" / "my_lamps:lamps_two_read-j_s1.gif"
+    old.parent.mkdir()
+    old.write_bytes(b"GIF89a")
+    assert gif_path(tmp_path, SPEC, "read-j", 1) == old
+    (tmp_path / "replays" / "my_lamps+lamps_two_read-j_s1.gif").write_bytes(b"GIF89a")
+    assert gif_path(tmp_path, SPEC, "read-j", 1).name == "my_lamps+lamps_two_read-j_s1.gif"
+    # A per-task folder (train_critic's OUT/TASK) likewise.
+    assert readjax.envs.task_path(tmp_path, SPEC) == tmp_path / "my_lamps+lamps" / "two"
+    (tmp_path / "my_lamps:lamps" / "two").mkdir(parents=True)
+    assert readjax.envs.task_path(tmp_path, SPEC) == tmp_path / "my_lamps:lamps" / "two"

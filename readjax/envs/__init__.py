@@ -1,5 +1,6 @@
 """Task registry: `register(name, factory, profile)`, `make(name, **overrides)`, `names()`, `profile(name)`;
-`make_task(name, arms=...)` for the commands' flags.
+`make_task(name, arms=...)` for the commands' flags (`check_arms` asks the family's profile whether
+it has arms).
 
 Names follow ``family/level``. A family registers a factory per name and its `TaskProfile`
 (thresholds, prompt rules, critic data defaults), kept beside its env code; a family without a
@@ -10,7 +11,8 @@ Every function that takes a name also takes ``MODULE:family/level``: it imports 
 registers the family) first, and `make` names the task it builds so (``env.name``), so that the
 files a run writes (critic.json, episodes.jsonl, run.json) make it again in a process that was not
 told of MODULE. Installed packages register through the entry-point group ``readjax.tasks``,
-loaded when a name is not found or the names are listed (readjax/envs/plugins.py).
+loaded when a name is not found or the names are listed (readjax/envs/plugins.py). A spec in a
+file or folder name has its ':' as '+' (`path_part`, `task_path`, which still finds old names).
 """
 
 from __future__ import annotations
@@ -20,8 +22,10 @@ from functools import partial
 from typing import Any, Callable
 
 from readjax.envs import plugins
-from readjax.envs.base import HostSteppedTask, Task, TaskProfile, family_of, missing_members
+from readjax.envs.base import (HostSteppedTask, MotionCheckedTask, Task, TaskProfile, checks_motion, family_of,
+                               missing_members)
 from readjax.envs.errors import ParseError, UnknownTaskError
+from readjax.envs.plugins import path_part, task_path
 from readjax.errors import UserError
 
 _REGISTRY: dict[str, tuple[Callable[..., Any], TaskProfile]] = {}
@@ -78,8 +82,10 @@ def profile(name: str) -> TaskProfile:
 
 
 def make(name: str, **overrides: Any) -> Task:
-    """Build a task by name; `overrides` replace fields of its default parameters. A task made by
-    ``MODULE:family/level`` is named so."""
+    """Build a task by name; `overrides` replace fields of its default parameters. The task's
+    `profile` is the one it was registered with (the only source: task classes declare none). A
+    task made by ``MODULE:family/level`` is named so. A task that checks motions on the host
+    (`checks_motion`) must be of a family whose profile declares `arms`."""
     factory, prof = _entry(name)
     env = factory(**overrides)
     env.profile = prof
@@ -88,19 +94,25 @@ def make(name: str, **overrides: Any) -> Task:
     if not isinstance(env, Task):
         raise TypeError(f"the factory of {name!r} built a {type(env).__name__} without the Task interface "
                         f"(readjax.envs.base.Task); missing: {', '.join(missing_members(env))}")
+    if checks_motion(env) and not prof.arms:
+        raise TypeError(f"the factory of {name!r} built a task that checks motions on the host, but the "
+                        f"{prof.family} profile declares no arms (TaskProfile.arms)")
     return env
 
 
+def arm_families() -> list[str]:
+    """The families whose profile declares arms (their tasks take arms=True), of the registered names."""
+    return sorted({prof.family for _, prof in (_REGISTRY[n] for n in names()) if prof.arms})
+
+
 def check_arms(name: str) -> None:
-    """A UserError unless task `name` can be made with arms=True (its robot arms verify each joint
-    action; docs/arms.md): the commands' --arms true checks every task before any work."""
-    from readjax.envs.rocobench.profiles import ARM_FAMILIES
-    _entry(name)
-    family = family_of(plugins.split(name)[1])
-    if family in ARM_FAMILIES:
+    """A UserError unless task `name` can be made with arms=True, as its family's profile says
+    (`TaskProfile.arms`: its robot arms verify each joint action; docs/arms.md): the commands'
+    --arms true checks every task before any work."""
+    if profile(name).arms:
         return
-    raise UserError(f"{name} has no robot arms (only the DV-RoCoBench tabletop tasks have them); the tasks with "
-                    f"arms (--arms true) are {', '.join(f + '/*' for f in ARM_FAMILIES)}")
+    raise UserError(f"{name} has no robot arms (its family's profile declares none); the tasks with "
+                    f"arms (--arms true) are {', '.join(f + '/*' for f in arm_families())}")
 
 
 def make_task(name: str, *, arms: bool = False) -> Task:
@@ -132,5 +144,6 @@ def _make_overcooked(layout: str, **overrides):
 
 _register_builtin()
 
-__all__ = ["HostSteppedTask", "ParseError", "Task", "TaskProfile", "UnknownTaskError", "check_arms", "make",
-           "make_task", "match", "names", "profile", "register"]
+__all__ = ["HostSteppedTask", "MotionCheckedTask", "ParseError", "Task", "TaskProfile", "UnknownTaskError",
+           "arm_families", "check_arms", "checks_motion", "make", "make_task", "match", "names", "path_part", "profile",
+           "register", "task_path"]

@@ -1,5 +1,6 @@
 """The task interface: what every task offers (`Task`), what tasks with a host simulator add
-(`HostSteppedTask`), and the per-family settings every family registers with (`TaskProfile`).
+(`HostSteppedTask`), what tasks with a host-side motion check add (`MotionCheckedTask`, asked through
+`checks_motion`), and the per-family settings every family registers with (`TaskProfile`).
 
 The planners, the critic and the episode runner are written against these and nothing else, so a
 new task family is its own module(s) plus one `readjax.envs.register(name, factory, profile)` line.
@@ -10,13 +11,12 @@ their array arguments; `describe`, `parse`, `violation_text` and `render` are ho
 from __future__ import annotations
 
 import dataclasses
-import typing
-from typing import Any, Mapping, Optional, Protocol, runtime_checkable
+from typing import Any, Generic, Mapping, Optional, Protocol, runtime_checkable
 
 import numpy as np
 
 # RoCo's line before a plan whose motion failed (its prompting/dialog_prompter.py): a task with a
-# host-side motion check (`motion_feedback`, e.g. the tabletop tasks made with arms=True) starts its
+# host-side motion check (`MotionCheckedTask.motion_feedback`, e.g. the tabletop tasks made with arms=True) starts its
 # feedback lines with it, and the prompts put it where "Your previous plan:" would be.
 MOTION_FAILED = "Plans below failed to execute, improve them to avoid collision and smoothly reach the targets:"
 
@@ -32,7 +32,9 @@ class TaskProfile:
     per task, `reward_scale` maps the env's reward to critic units. `disturbance` is the level and
     reset steps of the paper's disturbance test on this family (none when it has none).
     `gate_r2` and `gate_sign_agreement` are the critic quality gate's thresholds
-    (readjax.critic.quality)."""
+    (readjax.critic.quality). `arms` says that the family's tasks can be made with robot arms
+    (`make(name, arms=True)`, the commands' --arms true: their motion planning checks each
+    rule-legal joint action on the host, a `MotionCheckedTask`); `readjax.envs.check_arms` asks it."""
 
     family: str
     rules: str
@@ -46,6 +48,7 @@ class TaskProfile:
     disturbance: Optional[tuple[str, tuple[int, ...]]] = None   # (level, reset steps) of the paper's test
     gate_r2: float = 0.0                       # a critic's quality gate: held-out R^2 above this on every head
     gate_sign_agreement: float = 0.8           # ... and advantage-sign agreement with Monte-Carlo at least this
+    arms: bool = False                         # the family's tasks take arms=True (a MotionCheckedTask then)
 
     def __post_init__(self):
         if not self.family or "/" in self.family:
@@ -126,11 +129,48 @@ class HostSteppedTask(Task, Protocol):
                   timings: dict | None = None) -> tuple[Any, Any, Any, dict]: ...
 
 
+@runtime_checkable
+class MotionCheckedTask(Task, Protocol):
+    """A task whose rule-legal joint actions can also fail a check that runs on the host: the
+    tabletop tasks, whose robot arms plan each joint action's motion when made with arms=True
+    (docs/arms.md). `checks_motion` says whether this task object checks (a tabletop task made
+    without arms does not); `motion_feedback` gives RoCo's lines for a joint action whose motion
+    fails, `MOTION_FAILED` first, and [] where it plans or nothing is checked. Callers ask
+    `checks_motion(env)`; a family whose tasks check motions declares `TaskProfile.arms`, and
+    `readjax.envs.make` refuses a task that checks without it. A task that checks motions on the
+    host also steps on the host on every backend (`readjax.envs.compiled.host_stepping`)."""
+
+    @property
+    def checks_motion(self) -> bool:
+        """Whether this task object's joint actions pass the host-side motion check."""
+
+    def motion_feedback(self, state, joint_action, agents: Any = None) -> list[str]:
+        """RoCo's lines for a rule-legal joint action whose motion fails; with `agents` (agent
+        indices), only failures that involve them."""
+
+
+def checks_motion(env: Task) -> bool:
+    """Whether `env` checks each rule-legal joint action's motion on the host (a `MotionCheckedTask`
+    whose `checks_motion` is true); a task that is no MotionCheckedTask has no motion checks."""
+    return isinstance(env, MotionCheckedTask) and bool(env.checks_motion)
+
+
 def family_of(name: str) -> str:
     return name.split("/")[0]
 
 
+def protocol_members(protocol: type) -> list[str]:
+    """The public members `protocol` and the protocols it extends declare (methods, properties and
+    annotated attributes), sorted."""
+    found = set()
+    for cls in protocol.__mro__:
+        if cls in (object, Protocol, Generic):
+            continue
+        found.update(vars(cls))
+        found.update(vars(cls).get("__annotations__", {}))
+    return sorted(m for m in found if not m.startswith("_"))
+
+
 def missing_members(obj, protocol=Task) -> list[str]:
     """The members of `protocol` that `obj` lacks (empty when it implements the interface)."""
-    members = getattr(protocol, "__protocol_attrs__", None) or typing._get_protocol_attrs(protocol)
-    return sorted(m for m in members if not hasattr(obj, m))
+    return [m for m in protocol_members(protocol) if not hasattr(obj, m)]

@@ -11,16 +11,16 @@ import threading
 
 import jax
 
-from readjax.envs.base import HostSteppedTask, Task
+from readjax.envs.base import HostSteppedTask, Task, checks_motion
 
 
 def host_stepping(env: Task) -> bool:
     """Whether one environment of `env` steps on the host (`step_host`, C MuJoCo) rather than
     through the jitted `step`: on a CPU, for tasks that have a host simulator (C MuJoCo for one
     environment is faster there than MJX, and needs no MJX compile; docs/benchmarks.md); on any
-    backend for a task whose check runs on the host (a tabletop task made with arms=True)."""
-    host_check = bool(getattr(getattr(env, "params", None), "arms", False))
-    return isinstance(env, HostSteppedTask) and (jax.default_backend() == "cpu" or host_check)
+    backend for a task whose check runs on the host (`checks_motion`: a tabletop task made with
+    arms=True)."""
+    return isinstance(env, HostSteppedTask) and (jax.default_backend() == "cpu" or checks_motion(env))
 
 
 class CompiledTask:
@@ -36,14 +36,15 @@ class CompiledTask:
         self.features = jax.jit(env.features)
         self.expert = jax.jit(env.expert)
         self.host = host_stepping(env)
-        # step_host reuses one MjData per env: concurrent episodes of one env take turns.
-        self._host_lock = threading.Lock()
+        # step_host reuses one MjData per env: concurrent episodes of one env take turns (callers
+        # of `env.step_host` outside `step_one` hold it too).
+        self.host_lock = threading.Lock()
 
     def step_one(self, state, joint_action):
         """(state, reward, done, info) of one environment."""
         if not self.host:
             return self.step(state, joint_action)
-        with self._host_lock:
+        with self.host_lock:
             return self.env.step_host(state, joint_action)
 
 

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from readjax.envs.base import Task
+from readjax.envs.base import Task, checks_motion
 from readjax.envs.compiled import compiled
 from readjax.envs.errors import ParseError
 from readjax.planning import prompts
@@ -269,16 +269,18 @@ class Planner:
 
     def violations(self, state, joint_action, agents=None) -> list[str]:
         """RoCo-style physical feedback lines for the actions that would fail (empty when fine): the
-        task's rules, then, where they pass, a task's own host-side check (`motion_feedback`: the
-        arms' motion planning of a tabletop task made with arms=True), in RoCo's order."""
+        task's rules, then, where they pass, the host-side motion check of a task that has one
+        (`checks_motion`, `MotionCheckedTask.motion_feedback`: the arms' motion planning of a
+        tabletop task made with arms=True), in RoCo's order."""
         v = np.asarray(self._verify(state, np.asarray(joint_action, np.int32)))
         if agents is not None:
             only = np.zeros(v.shape, bool)
             only[list(agents)] = True
             v = np.where(only, v, 0)
         lines = self.env.violation_text(v, joint_action)
-        motion = getattr(self.env, "motion_feedback", None)
-        return lines if lines or motion is None else motion(state, joint_action, agents)
+        if lines or not checks_motion(self.env):
+            return lines
+        return self.env.motion_feedback(state, joint_action, agents)
 
     def wait(self) -> np.ndarray:
         return np.full(self.env.n_agents, self.env.wait_action, np.int32)

@@ -437,7 +437,7 @@ class _Drawer:
         if self.render and self.motion:
             frames: list = []
             try:
-                with fns._host_lock:
+                with fns.host_lock:
                     new = self.env.step_host(state, joint, frames=frames, frame_every=self.motion)
                 return (*new, frames)
             except Exception as e:

@@ -36,15 +36,12 @@ from readjax.envs.overcooked.core import (  # noqa: F401  (VIOLATION_NAMES: re-e
     VIOLATION_NAMES, VIOLATION_TEXT, WEST, WRONG_ITEM, OvercookedParams, OvercookedState, is_soup, soup_code,
     soup_onions, soup_tomatoes)
 from readjax.envs.overcooked.expert import expert_action
-from readjax.envs.overcooked.profile import PROFILE
 from readjax.envs.overcooked.render import render
 from readjax.envs.overcooked.text import describe, parse
 
 
 class Overcooked:
     """A layout plus parameters; every method is a pure function of its arguments."""
-
-    profile = PROFILE
 
     def __init__(self, layout: layouts.Layout, params: OvercookedParams = OvercookedParams(), name: str | None = None):
         self.layout = layout

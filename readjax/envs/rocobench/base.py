@@ -81,7 +81,7 @@ class RocoEnv:
     """Base of the tabletop tasks; see the module docstring. Subclasses set `spec`, `agents`,
     `_actions` (texts, WAIT first) and implement the task hooks."""
 
-    profile: TaskProfile          # each task class sets its family's (profiles.py); make() sets it too
+    profile: TaskProfile          # the family's (profiles.py), set by readjax.envs.make from its registration
     verbs: dict[str, str] = {}           # verb -> syntax, for parse errors ("MOVE": "MOVE <cube>")
 
     def __init__(self, name: str, spec: scene.SceneSpec, agents: tuple[str, ...], actions: tuple[str, ...],
@@ -250,6 +250,12 @@ class RocoEnv:
         if fn is None:
             fn = vars(self)["_symbolic_jit"] = jax.jit(self.symbolic)
         return jax.device_get(fn(state))
+
+    @property
+    def checks_motion(self) -> bool:
+        """Whether the arms plan each rule-legal joint action on the host (`MotionCheckedTask`):
+        a task made with arms=True."""
+        return bool(self.params.arms)
 
     def motion_feedback(self, state: RocoState, joint_action, agents=None) -> list[str]:
         """RoCo's lines for a rule-legal joint action whose arm motion fails (host code; [] without

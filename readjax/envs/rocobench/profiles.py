@@ -13,9 +13,6 @@ LEVELS = {
     "sandwich": ("recipe1", "recipe2", "recipe3", "recipe4"),
     "sort": ("sort1", "sort2", "sort3", "sort4", "sort5"),
 }
-# The families whose tasks take arms=True (their robot arms verify each joint action; docs/arms.md).
-ARM_FAMILIES = ("sort", "sandwich", "sweep")
-
 # alpha = -0.02 was measured on sort/sort4 (docs/planning.md); Sweep and Sandwich use the same value
 # (same reward unit and gamma) until measured on their own critics; `python -m experiments.calibrate
 # --critic DIR` measures a critic's own alpha, which evaluate then prefers. The tabletop tasks
@@ -35,6 +32,7 @@ SWEEP = TaskProfile(
     action_help=("MOVE <cube> brings the robot's tool to the cube, SWEEP <cube> (Bob) sweeps it into the dustpan, "
                  "DUMP (Alice) empties the dustpan into the trash bin, WAIT does nothing."),
     threshold=-0.02,
+    arms=True,           # its tasks take arms=True (their robot arms verify each joint action; docs/arms.md)
     paper_episodes={"sweep/Y1_G1": 70, "sweep/Y1_G2": 120, "sweep/Y2_G2": 240, "sweep/Y2_G3": 600,
                     "sweep/Y3_G3": 1400},
 )
@@ -54,6 +52,7 @@ SANDWICH = TaskProfile(
     action_help=("PICK <food> picks up a food with the empty gripper, PUT <food> on <target> puts the held "
                  "food on the target, WAIT does nothing."),
     threshold=-0.02,
+    arms=True,
     paper_episodes={f"sandwich/recipe{k}": 60 for k in range(1, 5)},
     disturbance=("recipe3", (0, 1, 2, 3)),     # the paper's Table 1: reset at step n = 0..3
 )
@@ -74,12 +73,15 @@ SORT = TaskProfile(
     action_help=("PICK <cube> PLACE <panel> picks the cube up and places it on the panel in one step, "
                  "WAIT does nothing."),
     threshold=-0.02,
+    arms=True,
     max_replans=10,      # the paper's limit on Sort Cubes
     paper_episodes={"sort/sort1": 230, "sort/sort2": 240, "sort/sort3": 300, "sort/sort4": 400,
                     "sort/sort5": 510},
 )
 
 PROFILES = {"sweep": SWEEP, "sandwich": SANDWICH, "sort": SORT}
+# The families whose tasks take arms=True, as their profiles declare (`TaskProfile.arms`).
+ARM_FAMILIES = tuple(family for family, profile in PROFILES.items() if profile.arms)
 
 
 def make(family: str, level: str, **overrides):

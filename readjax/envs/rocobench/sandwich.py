@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from readjax.envs.rocobench import base, physics, profiles, scene
+from readjax.envs.rocobench import base, physics, scene
 
 AGENTS = ("Chad", "Dave")
 SIDE_SIGN = (1.0, -1.0)                   # Chad: right (x > 0), Dave: left
@@ -64,7 +64,6 @@ class SandwichSym:
 
 
 class MakeSandwich(base.RocoEnv):
-    profile = profiles.SANDWICH
     verbs = {"pick": "PICK <food>", "put": "PUT <food> on <food|cutting_board|table>", "wait": "WAIT"}
 
     def __init__(self, level: str, params: base.RocoParams = base.RocoParams()):

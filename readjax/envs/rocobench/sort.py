@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from readjax.envs.rocobench import base, physics, profiles, scene
+from readjax.envs.rocobench import base, physics, scene
 
 AGENTS = ("Alice", "Bob", "Chad")
 CUBES = ("blue_square", "pink_polygon", "yellow_trapezoid")
@@ -132,7 +132,6 @@ class SortSym:
 
 
 class SortCubes(base.RocoEnv):
-    profile = profiles.SORT
     verbs = {"pick": "PICK <cube> PLACE <panel>", "wait": "WAIT"}
 
     def __init__(self, level: str, params: base.RocoParams = base.RocoParams()):

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from readjax.envs.rocobench import base, physics, profiles, scene
+from readjax.envs.rocobench import base, physics, scene
 
 AGENTS = ("Alice", "Bob")
 LEVELS = {"Y1_G1": (1, 1, 7), "Y1_G2": (1, 2, 7), "Y2_G2": (2, 2, 7), "Y2_G3": (2, 3, 9), "Y3_G3": (3, 3, 9)}
@@ -59,7 +59,6 @@ class SweepSym:
 
 
 class SweepFloor(base.RocoEnv):
-    profile = profiles.SWEEP
     verbs = {"move": "MOVE <cube>", "sweep": "SWEEP <cube>", "dump": "DUMP", "wait": "WAIT"}
 
     def __init__(self, level: str, params: base.RocoParams = base.RocoParams()):
