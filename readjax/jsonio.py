@@ -1,7 +1,8 @@
 """Strict JSON for everything readjax writes (config.json, metrics.json, critic.json, run.json,
 episodes.jsonl, summary.json, the dataset's metadata): NaN and infinities become null (JSON has no such numbers; Python's
 ``json.dumps`` would write a bare ``NaN`` that other readers reject), numpy scalars and arrays
-plain numbers and lists, dataclasses dicts. Files are replaced atomically."""
+plain numbers and lists, dataclasses dicts. Files are replaced atomically; a JSON-lines log
+(episodes.jsonl) grows one fsynced line at a time (`append_line`)."""
 
 from __future__ import annotations
 
@@ -49,3 +50,22 @@ def save_json(path: str | os.PathLike, obj: Any) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(dumps(obj))
     os.replace(tmp, path)
+
+
+def append_line(path: str | os.PathLike, obj: Any, lock=None) -> None:
+    """`obj` as one strict-JSON line appended to `path`, on disk (fsync) before this returns; under
+    `lock` when given. The one writer of episodes.jsonl lines (`readjax.planning.episode_log.append`,
+    and the critic's LLM-policy collection, which imports no planning module)."""
+    line = dumps(obj, indent=None) + "\n"
+    if lock is None:
+        _append(path, line)
+        return
+    with lock:
+        _append(path, line)
+
+
+def _append(path: str | os.PathLike, line: str) -> None:
+    with open(path, "a") as fh:
+        fh.write(line)
+        fh.flush()
+        os.fsync(fh.fileno())

@@ -6,7 +6,9 @@ physical verification and only the previous round of history (the planner `llm-p
 from resets to states the LLM would not reach, every transition (s_t, a_t, r_t) stored.
 `collect_episodes` runs its episodes through a caller's `run(seed, start)` (train_critic passes the
 planning layer's episode runner, so this layer imports no planner) and appends each record to a
-JSONL file as it finishes: a stopped collection resumes without rerunning finished episodes.
+JSONL file as it finishes, with the writer of every episodes.jsonl line (`jsonio.append_line`, which
+`readjax.planning.episode_log` reads back): a stopped collection resumes without rerunning finished
+episodes.
 Starts mirror `collect.behavior_starts`: a fraction `random_start` of the episodes begins in
 `env.reset_random`, the rest in `env.reset`. `Dataset.from_episodes` turns the file into rows.
 
@@ -71,14 +73,6 @@ def start_state(env: Task, key: jax.Array, i: int, random_start: float) -> Any |
     return None
 
 
-def append(path: Path, record: dict) -> None:
-    """One record as a line, on disk before the next episode starts."""
-    with open(path, "a") as fh:
-        fh.write(jsonio.dumps(record, indent=None) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-
-
 def collect_episodes(env: Task, path: str | os.PathLike, episodes: int, run: Callable[[int, Any], dict],
                      key: jax.Array, random_start: float, seed: int = 0, done: Iterable[int] = (),
                      progress: bool = False) -> int:
@@ -88,7 +82,7 @@ def collect_episodes(env: Task, path: str | os.PathLike, episodes: int, run: Cal
     path, done = Path(path), set(done)
     todo = [i for i in range(episodes) if episode_seed(seed, i) not in done]
     for i in progress_bar("LLM-policy episodes", len(todo), unit="episode", enabled=progress, iterable=todo):
-        append(path, run(episode_seed(seed, i), start_state(env, key, i, random_start)))
+        jsonio.append_line(path, run(episode_seed(seed, i), start_state(env, key, i, random_start)))
     return len(todo)
 
 

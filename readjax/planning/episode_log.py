@@ -1,5 +1,6 @@
 """episodes.jsonl, the log of an evaluation: one JSON episode record per line, appended as each
-episode finishes (`append`), read back by resuming, the summary, replays and the critic's data.
+episode finishes (`append`; the critic's LLM-policy episodes, readjax.critic.llm_data, are written
+by the same `jsonio.append_line`), read back by resuming, the summary, replays and the critic's data.
 
 A crash mid-write leaves a last line without its newline (`drop_partial_line` cuts it off: that
 episode runs again). A malformed line (not UTF-8, not JSON, not an episode record:
@@ -27,20 +28,9 @@ def now() -> str:
 
 
 def append(path: Path, record: dict, lock=None) -> None:
-    """`record` as one line, on disk (fsync) before this returns; under `lock` when given."""
-    line = jsonio.dumps(record, indent=None) + "\n"
-    if lock is None:
-        _write(path, line)
-        return
-    with lock:
-        _write(path, line)
-
-
-def _write(path: Path, line: str) -> None:
-    with open(path, "a") as fh:
-        fh.write(line)
-        fh.flush()
-        os.fsync(fh.fileno())
+    """`record` as one line, on disk (fsync) before this returns; under `lock` when given
+    (`jsonio.append_line`, which the critic's LLM-policy collection writes its lines with too)."""
+    jsonio.append_line(path, record, lock)
 
 
 def drop_partial_line(path: Path) -> None:
