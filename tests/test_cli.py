@@ -59,7 +59,7 @@ def _pages(name, capsys, monkeypatch):
     cls = _config_class(name)
     if name != "reproduce":
         return cls, [_help(cls, [], capsys, monkeypatch)]
-    from experiments.reproduce import TABLES
+    from readjax.paper.runs import TABLES
     pages = []
     for table in TABLES:
         with pytest.raises(SystemExit):
@@ -101,7 +101,7 @@ def test_choices_ranges_and_the_llm_spec_are_in_the_help(capsys, monkeypatch):
     assert "(in (0, 1])" in ev and "(in [1, 32,768])" in ev           # --top-p, --max-tokens
     tc = _help(_config_class("train_critic"), [], capsys, monkeypatch)
     assert "{None,eps-expert,expert,random,llm}" in tc and "{constant,cosine}" in tc and "{true,false}" in tc
-    from experiments.reproduce import TABLES
+    from readjax.paper.runs import TABLES
     with pytest.raises(SystemExit):
         config.parse(_config_class("reproduce"), ["--help"], subcommands=("table", TABLES))
     top = capsys.readouterr().out
@@ -169,7 +169,11 @@ def test_lazy_import_imports_at_the_first_attribute_and_patches_the_module(monke
 
 # ------------------------------------------------------------------ today's argv forms
 def test_todays_argv_forms_parse_to_the_same_configs(tmp_path):
-    from experiments import calibrate, evaluate, replay, report, reproduce, train_critic
+    from experiments import calibrate, replay, train_critic
+    from readjax.paper.reproduce import ReproduceConfig
+    from readjax.paper.runs import TABLES
+    from readjax.planning import evaluation
+    from readjax.planning.report import ReportConfig
     assert config.parse(train_critic.TrainCriticConfig, [
         "--task", "overcooked/cramped_room", "--out", "o", "--episodes", "24", "--steps", "300", "--batch", "64",
         "--progress", "false", "--wandb-mode", "disabled", "--data", "a.npz", "b.jsonl", "--fused", "False",
@@ -180,23 +184,23 @@ def test_todays_argv_forms_parse_to_the_same_configs(tmp_path):
         "--task", "sweep/Y3_G3", "--out", "o", "--mix", "llm:50,expert:50", "--llm", "noisy-oracle:eps=0.3",
         "--llm-episodes", "4"]) == train_critic.TrainCriticConfig(
         task="sweep/Y3_G3", out="o", mix="llm:50,expert:50", llm="noisy-oracle:eps=0.3", llm_episodes=4)
-    assert config.parse(evaluate.EvaluateConfig, [
+    assert config.parse(evaluation.EvaluateConfig, [
         "--task", "overcooked/cramped_room", "sweep/Y3_G3", "--method", "read-j", "central", "--llm",
         "noisy-oracle:eps=0.3", "--seeds", "3", "--max-replans", "2", "--threshold", "-0.1", "--cache", "no",
-        "--new-run", "1", "--critic", "c1", "c2", "--disturb-at", "2"]) == evaluate.EvaluateConfig(
+        "--new-run", "1", "--critic", "c1", "c2", "--disturb-at", "2"]) == evaluation.EvaluateConfig(
         task=("overcooked/cramped_room", "sweep/Y3_G3"), method=("read-j", "central"), llm="noisy-oracle:eps=0.3",
         seeds=3, max_replans=2, threshold=-0.1, cache=False, new_run=True, critic=("c1", "c2"), disturb_at=2)
-    assert config.parse(evaluate.EvaluateConfig, []) == evaluate.EvaluateConfig()
+    assert config.parse(evaluation.EvaluateConfig, []) == evaluation.EvaluateConfig()
     assert config.parse(calibrate.CalibrateConfig, ["--critic", "d", "--write", "false", "--seeds", "2"]) == \
         calibrate.CalibrateConfig(critic="d", write=False, seeds=2)
-    assert config.parse(reproduce.ReproduceConfig, ["single-step", "--quick", "true", "--out", "o", "--table-only",
-                                                    "true"], subcommands=("table", reproduce.TABLES)) == \
-        reproduce.ReproduceConfig(table="single-step", quick=True, out="o", table_only=True)
+    assert config.parse(ReproduceConfig, ["single-step", "--quick", "true", "--out", "o", "--table-only",
+                                          "true"], subcommands=("table", TABLES)) == \
+        ReproduceConfig(table="single-step", quick=True, out="o", table_only=True)
     assert config.parse(replay.ReplayConfig, ["runs/x", "--task", "t", "--method", "read-j", "--seed", "0",
                                               "--render", "false", "--out", "f.gif"]) == \
         replay.ReplayConfig(run="runs/x", task="t", method="read-j", seed=0, render=False, out="f.gif")
-    assert config.parse(report.ReportConfig, ["runs/x", "--replays", "2", "--method", "read-s"]) == \
-        report.ReportConfig(run="runs/x", replays=2, method=("read-s",))
+    assert config.parse(ReportConfig, ["runs/x", "--replays", "2", "--method", "read-s"]) == \
+        ReportConfig(run="runs/x", replays=2, method=("read-s",))
     oc, ct, peers = (_config_class(n) for n in ("overcooked_throughput", "critic_train", "peers"))
     assert config.parse(oc, ["--batches", "1", "16", "--no-jaxmarl", "--reference-steps", "0"], bool_values=False) == \
         oc(batches=(1, 16), jaxmarl=False, reference_steps=0)
@@ -206,18 +210,21 @@ def test_todays_argv_forms_parse_to_the_same_configs(tmp_path):
 
 
 def test_reproduce_takes_the_table_as_its_first_word():
-    from experiments import reproduce
-    cfg = config.parse(reproduce.ReproduceConfig, ["all", "--llm", "noisy-oracle:eps=0.3", "--seeds", "2"],
-                       subcommands=("table", reproduce.TABLES))
+    from readjax.paper.reproduce import ReproduceConfig
+    from readjax.paper.runs import TABLES
+    cfg = config.parse(ReproduceConfig, ["all", "--llm", "noisy-oracle:eps=0.3", "--seeds", "2"],
+                       subcommands=("table", TABLES))
     assert (cfg.table, cfg.seeds) == ("all", 2)
     with pytest.raises(UserError, match=r"unknown TABLE 'robocop': the first word is one of roco, overcooked"):
-        config.parse(reproduce.ReproduceConfig, ["robocop"], subcommands=("table", reproduce.TABLES))
+        config.parse(ReproduceConfig, ["robocop"], subcommands=("table", TABLES))
 
 
 # ------------------------------------------------------------------ config files
 @pytest.mark.parametrize("suffix", [".yaml", ".json"])
 def test_a_config_file_is_read_and_flags_override_it(tmp_path, suffix):
-    from experiments import evaluate, reproduce
+    from readjax.paper.reproduce import ReproduceConfig
+    from readjax.paper.runs import TABLES
+    from readjax.planning import evaluation
     values = {"task": ["overcooked/forced_coordination"], "method": ["read-s", "central"], "seeds": 3,
               "progress": False, "max_replans": 4, "llm": "noisy-oracle:eps=0.1"}
     path = tmp_path / f"sweep{suffix}"
@@ -226,18 +233,19 @@ def test_a_config_file_is_read_and_flags_override_it(tmp_path, suffix):
         path.write_text(yaml.safe_dump(values))
     else:
         path.write_text(json.dumps(values))
-    cfg = config.parse(evaluate.EvaluateConfig, ["--config", str(path), "--seeds", "5", "--method", "read-j"])
-    assert cfg == evaluate.EvaluateConfig(task=("overcooked/forced_coordination",), method=("read-j",), seeds=5,
-                                          progress=False, max_replans=4, llm="noisy-oracle:eps=0.1")
+    cfg = config.parse(evaluation.EvaluateConfig, ["--config", str(path), "--seeds", "5", "--method", "read-j"])
+    assert cfg == evaluation.EvaluateConfig(task=("overcooked/forced_coordination",), method=("read-j",), seeds=5,
+                                            progress=False, max_replans=4, llm="noisy-oracle:eps=0.1")
     # a required option may come from the file; with subcommands the first word still picks the table
     path.write_text(json.dumps({"seeds": 2, "quick": True}))
-    cfg = config.parse(reproduce.ReproduceConfig, ["overcooked", "--config", str(path), "--out", "o"],
-                       subcommands=("table", reproduce.TABLES))
+    cfg = config.parse(ReproduceConfig, ["overcooked", "--config", str(path), "--out", "o"],
+                       subcommands=("table", TABLES))
     assert (cfg.table, cfg.seeds, cfg.quick, cfg.out) == ("overcooked", 2, True, "o")
 
 
 def test_a_config_file_is_checked_like_the_command_line(tmp_path):
-    from experiments import evaluate, train_critic
+    from experiments import train_critic
+    from readjax.planning import evaluation
     bad = tmp_path / "bad.json"
     for values, msg in [({"sedes": 3}, r"unknown option\(s\) 'sedes'; the options are task, method"),
                         ({"seeds": "ten"}, r"seeds is 'ten', not a value of --seeds"),
@@ -245,10 +253,10 @@ def test_a_config_file_is_checked_like_the_command_line(tmp_path):
                         ({"seeds": 0}, r"--seeds must be in \[1, 1,000,000\], got 0")]:
         bad.write_text(json.dumps(values))
         with pytest.raises(UserError, match=msg):
-            config.parse(evaluate.EvaluateConfig, ["--config", str(bad)])
+            config.parse(evaluation.EvaluateConfig, ["--config", str(bad)])
     bad.write_text("[1, 2]")
     with pytest.raises(UserError, match="holds no mapping"):
-        config.parse(evaluate.EvaluateConfig, ["--config", str(bad)])
+        config.parse(evaluation.EvaluateConfig, ["--config", str(bad)])
     (tmp_path / "c.yaml").write_text("task: overcooked/cramped_room\nout: o\nsteps: 10\n")
     cfg = config.parse(train_critic.TrainCriticConfig, ["--config", str(tmp_path / "c.yaml")])
     assert (cfg.task, cfg.out, cfg.steps) == ("overcooked/cramped_room", "o", 10)

@@ -12,7 +12,9 @@ from pathlib import Path
 import pytest
 
 from experiments import reproduce
+from readjax.errors import UserError
 from readjax.paper import runs, tables, values
+from readjax.paper.reproduce import ReproduceConfig, critic_config, critic_dir, rows_of
 from readjax.planning import run_store
 
 
@@ -40,7 +42,7 @@ def quick_all(tmp_path_factory):
     every table's assertions read its output."""
     out = tmp_path_factory.mktemp("reproduce")
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(reproduce, "runs_of", tiny_runs)
+        mp.setattr("readjax.paper.reproduce.runs_of", tiny_runs)
         folders = reproduce.main(["all", "--quick", "true", "--out", str(out), "--progress", "false"])
     return out, folders
 
@@ -50,7 +52,7 @@ def _cells(folder: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
-@pytest.mark.parametrize("table", reproduce.TABLE_NAMES)
+@pytest.mark.parametrize("table", runs.TABLE_NAMES)
 def test_every_table_is_written_with_paper_values_and_the_simulated_label(quick_all, table):
     out, folders = quick_all
     folder = out / table
@@ -71,7 +73,7 @@ def test_roco_table_has_every_level_and_method_and_the_papers_numbers(quick_all,
     level (each level's NQ shifted by its index, so the average is of 14 different means)."""
     out, _ = quick_all
     assert runs.runs_of("roco")[0].tasks == runs.ROCO_LEVELS         # the table's run evaluates every level
-    measured = reproduce.rows_of(out / "roco" / "runs")
+    measured = rows_of(out / "roco" / "runs")
     assert {r["method"] for r in measured} == set(runs.runs_of("roco")[0].methods)
     rows = []
     for i, level in enumerate(runs.ROCO_LEVELS):
@@ -115,20 +117,17 @@ def test_disturbance_runs_reset_at_each_n(quick_all):
 
 
 def test_data_mix_critics_hold_the_stated_shares(quick_all):
-    """Each mix's critic folder and the train_critic flags reproduce gives it (what its config.json
+    """Each mix's critic folder and the training config reproduce gives it (what its config.json
     holds); the 100% critic is the one the quick run trained."""
-    from experiments import train_critic
-    from readjax.config import parse
     out, _ = quick_all
-    cfg = reproduce.ReproduceConfig(table="data-mix", quick=True, out=str(out), progress=False)
+    cfg = ReproduceConfig(table="data-mix", quick=True, out=str(out), progress=False)
     assert [r.mix for r in runs.runs_of("data-mix")] == list(runs.MIXES)
     for x in runs.MIXES:
         name = {0: "sweep/Y3_G3@llm0", 100: "sweep/Y3_G3@noisy-oracle_eps=0.3"}.get(
             x, f"sweep/Y3_G3@noisy-oracle_eps=0.3-llm{x}")      # 100%: the task's default critic
-        d = reproduce.critic_dir(cfg, "sweep/Y3_G3", x)
+        d = critic_dir(cfg, "sweep/Y3_G3", x)
         assert d == out / "critics-quick" / name
-        flags = parse(train_critic.TrainCriticConfig, reproduce.critic_argv(cfg, "sweep/Y3_G3", x, d))
-        assert flags.mix == f"llm:{x},expert:{100 - x}"
+        assert critic_config(cfg, "sweep/Y3_G3", x, d).mix == f"llm:{x},expert:{100 - x}"
     cfg = json.loads((out / "critics-quick" / "sweep/Y3_G3@noisy-oracle_eps=0.3" / "config.json").read_text())
     assert cfg["mix"] == "llm:100,expert:0"
 
@@ -187,12 +186,12 @@ def test_bad_table_name_is_one_line_error(capsys):
 def test_a_finished_critic_is_reused_with_other_agreement_settings(quick_all):
     """The advantage-sign check reads a critic without changing it: a finished critic rerun with
     other --agreement-states is reused as it is, not refused as another configuration."""
-    from experiments import train_critic
+    from readjax.critic import pipeline
     out, _ = quick_all
     d = out / "critics-quick" / "overcooked/cramped_room"
     before = (d / "metrics.json").read_text()
-    cfg = reproduce.ReproduceConfig(table="overcooked", quick=True, out=str(out), progress=False, agreement_states=3)
-    train_critic.main(reproduce.critic_argv(cfg, "overcooked/cramped_room", None, d))
+    cfg = ReproduceConfig(table="overcooked", quick=True, out=str(out), progress=False, agreement_states=3)
+    pipeline.run(critic_config(cfg, "overcooked/cramped_room", None, d))
     assert (d / "metrics.json").read_text() == before
 
 
@@ -234,7 +233,7 @@ def test_critics_only_trains_and_calibrates_and_evaluates_nothing(quick_all, tmp
     assert (gone / "critic.json").stat().st_mtime_ns == before
     run = json.loads((out / "single-step" / "runs" / "run.json").read_text())
     assert run["alpha"]["sweep/Y3_G3"]["local"]["Alice"]["source"] == "critic-local"
-    with pytest.raises(reproduce.UserError, match="exclude"):
+    with pytest.raises(UserError, match="exclude"):
         reproduce.main(argv + ["--critics-only", "true", "--table-only", "true"])
 
 

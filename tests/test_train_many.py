@@ -8,13 +8,17 @@ import json
 import pytest
 
 import readjax.critic
-from experiments import reproduce, train_critic
-from readjax.critic import run_dir
+from experiments import train_critic
+from readjax.config import flag
+from readjax.critic import pipeline, run_dir
 from readjax.errors import UserError
+from readjax.paper.reproduce import (QUICK_CRITIC, QUICK_LLM_EPISODES, ReproduceConfig, critic_config,
+                                      critic_dir, find_critic, table_critics)
+from readjax.paper.runs import slug
 
 CRAMPED, FORCED = "overcooked/cramped_room", "overcooked/forced_coordination"
 # reproduce --quick's critic flags, so that its critics folder can be this command's --out
-QUICK = [x for flag, value in reproduce.QUICK_CRITIC.items() for x in (flag, value)]
+QUICK = [x for name, value in QUICK_CRITIC.items() for x in (flag(name), str(value))]
 QUIET = ["--progress", "false", "--wandb-mode", "disabled"]
 # What a single run's config.json has held since before --task took several (its fields but
 # seeds, which a single critic's config.json leaves out).
@@ -51,10 +55,10 @@ def test_a_glob_trains_a_critic_per_task_resumes_per_task_and_reproduce_reuses_t
     assert not (root / "config.json").exists()
 
     # reproduce finds them where it looks and with its flags: train_critic leaves each as it is.
-    cfg = reproduce.ReproduceConfig(table="overcooked", quick=True, critics=str(tmp_path), progress=False)
+    cfg = ReproduceConfig(table="overcooked", quick=True, critics=str(tmp_path), progress=False)
     for task in both:
-        assert reproduce.critic_dir(cfg, task) == root / task
-        assert train_critic.main(reproduce.critic_argv(cfg, task, None, root / task)) == both[task]
+        assert critic_dir(cfg, task) == root / task
+        assert pipeline.run(critic_config(cfg, task, None, root / task)) == both[task]
         assert f"the run in {root / task} is complete" in capsys.readouterr().out
 
     # One exact task keeps today's layout: the critic in OUT itself, the same files as OUT/TASK holds.
@@ -94,28 +98,28 @@ def test_reproduce_reuses_a_glob_runs_dv_rocobench_critic_spelled_another_way(tm
     folder, and train_critic with reproduce's flags leaves it (the unit test below: the paper's
     --llm-episodes left out is the same as given)."""
     root = tmp_path / "critics-quick"
-    cfg = reproduce.ReproduceConfig(table="roco", quick=True, critics=str(tmp_path), progress=False)
-    own = reproduce.critic_dir(cfg, ROCO)
-    assert own == root / (ROCO + "@" + reproduce.slug(cfg.llm))        # not where the glob run writes
-    assert reproduce.find_critic(cfg, ROCO) == own                     # nothing trained yet: train there
+    cfg = ReproduceConfig(table="roco", quick=True, critics=str(tmp_path), progress=False)
+    own = critic_dir(cfg, ROCO)
+    assert own == root / (ROCO + "@" + slug(cfg.llm))        # not where the glob run writes
+    assert find_critic(cfg, ROCO) == own                     # nothing trained yet: train there
     trained = train_critic.main(["--task", "sort/sort[1]", "--behavior", "llm", "--llm", cfg.llm, "--out", str(root),
-                                 "--llm-episodes", str(reproduce.QUICK_LLM_EPISODES), *QUIET, *QUICK])
+                                 "--llm-episodes", str(QUICK_LLM_EPISODES), *QUIET, *QUICK])
     glob_dir = root / ROCO
     config = json.loads((glob_dir / "config.json").read_text())
-    assert config["behavior"] == "llm" and config["mix"] is None and config["llm_episodes"] == reproduce.QUICK_LLM_EPISODES
+    assert config["behavior"] == "llm" and config["mix"] is None and config["llm_episodes"] == QUICK_LLM_EPISODES
     capsys.readouterr()
 
-    assert reproduce.find_critic(cfg, ROCO) == glob_dir
-    argv = reproduce.critic_argv(cfg, ROCO, None, glob_dir)
-    assert argv[argv.index("--mix") + 1] == "llm:100,expert:0" and "--behavior" not in argv
-    assert train_critic.main(argv) == trained[ROCO]
+    assert find_critic(cfg, ROCO) == glob_dir
+    wanted = critic_config(cfg, ROCO, None, glob_dir)
+    assert wanted.mix == "llm:100,expert:0" and wanted.behavior is None
+    assert pipeline.run(wanted) == trained[ROCO]
     assert f"the run in {glob_dir} is complete" in capsys.readouterr().out
-    assert glob_dir in reproduce.table_critics(cfg, "roco")
+    assert glob_dir in table_critics(cfg, "roco")
     assert not own.exists()
 
     # Another configuration is not taken for it: 6 LLM episodes, or another LLM, train in reproduce's folder.
     for other in (dataclasses.replace(cfg, critic_llm_episodes=6), dataclasses.replace(cfg, data_llm="noisy-oracle:eps=0.5")):
-        assert reproduce.find_critic(other, ROCO) == reproduce.critic_dir(other, ROCO) != glob_dir
+        assert find_critic(other, ROCO) == critic_dir(other, ROCO) != glob_dir
 
 
 @pytest.mark.parametrize("a,b,same", [
