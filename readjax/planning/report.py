@@ -21,9 +21,12 @@ from typing import Annotated, Optional
 
 import tyro
 
-from readjax.config import arg, validate
+from readjax.config import arg, lazy_import, validate
 from readjax.errors import UserError
-from readjax.planning import episode_log, replay, replay_animation
+from readjax.planning import episode_log, replay
+
+# Imported at its first use: it imports jax (readjax.envs), which --help does not need.
+replay_animation = lazy_import("readjax.planning.replay_animation")
 
 MAX_DEPTH = 3            # run folders are found this deep below OUT (reproduce: OUT/TABLE/RUN)
 
