@@ -64,7 +64,9 @@ def main(argv=None) -> int:
     cfg = parse(Config, argv, description=__doc__.split("\n")[0])
     sys.path.insert(0, str(Path(__file__).parent))
     import arm_methods
-    from experiments import calibrate, train_critic
+    from experiments import calibrate
+    from readjax.critic import pipeline
+    from readjax.critic.pipeline import TrainCriticConfig
     from readjax.planning import episode_log, evaluation
 
     out, walls, results, meta, episodes, data_motion = Path(cfg.out), {}, {}, {}, [], {}
@@ -72,18 +74,17 @@ def main(argv=None) -> int:
     for kind in cfg.kinds:
         critic = out / f"critic-{kind}{suffix}"
         t0 = time.perf_counter()
-        train_critic.main(["--task", cfg.task, "--out", str(critic), "--behavior", "llm", "--llm", cfg.llm,
-                           "--steps", str(cfg.steps), "--batch", str(cfg.batch),
-                           "--agreement-states", str(cfg.agreement_states),
-                           "--agreement-rollouts", str(cfg.agreement_rollouts), "--progress", "false",
-                           "--wandb-mode", "disabled", "--arms", str(kind == "arms").lower(), "--seed", str(cfg.seed)])
+        pipeline.run(TrainCriticConfig(task=cfg.task, out=str(critic), behavior="llm", llm=cfg.llm, steps=cfg.steps,
+                                       batch=cfg.batch, agreement_states=cfg.agreement_states,
+                                       agreement_rollouts=cfg.agreement_rollouts, progress=False,
+                                       wandb_mode="disabled", arms=kind == "arms", seed=cfg.seed))
         if "calibration" not in json.loads((critic / "critic.json").read_text()):
             calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(critic), progress=False))
         walls[f"critic-{kind}"] = time.perf_counter() - t0
         m = json.loads((critic / "metrics.json").read_text())
         c = json.loads((critic / "critic.json").read_text())
         meta[kind] = dict(sign=m.get("sign_agreement"), alpha=c["calibration"]["alpha"])
-        data_motion[kind] = data_motions(critic / train_critic.LLM_EPISODES)
+        data_motion[kind] = data_motions(critic / pipeline.LLM_EPISODES)
     for kind in cfg.kinds:
         folder = out / f"eval-{kind}{suffix}"
         t0 = time.perf_counter()

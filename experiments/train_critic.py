@@ -43,9 +43,6 @@ from __future__ import annotations
 from readjax.config import guard, parse
 from readjax.critic import pipeline
 from readjax.critic.pipeline import TrainCriticConfig
-# Names experiments/reproduce.py and benchmarks/arm_critic.py read from here (the library's own).
-from readjax.critic.pipeline import LLM_EPISODES  # noqa: F401
-from readjax.critic.run_dir import find_run  # noqa: F401
 
 PROG = "python -m experiments.train_critic"
 

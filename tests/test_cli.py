@@ -132,10 +132,10 @@ def test_the_jax_free_names_are_their_owners():
     import typing
 
     import readjax.envs
-    from experiments.train_critic import TrainCriticConfig
     from readjax import names
     from readjax.critic.collect import Behavior, CollectConfig
     from readjax.critic.model import ModelConfig
+    from readjax.critic.pipeline import TrainCriticConfig
     from readjax.critic.train import TrainConfig
     from readjax.envs.rocobench.profiles import LEVELS
     from readjax.planning.methods import METHODS
@@ -169,20 +169,21 @@ def test_lazy_import_imports_at_the_first_attribute_and_patches_the_module(monke
 
 # ------------------------------------------------------------------ today's argv forms
 def test_todays_argv_forms_parse_to_the_same_configs(tmp_path):
-    from experiments import calibrate, replay, train_critic
+    from experiments import calibrate, replay
+    from readjax.critic.pipeline import TrainCriticConfig
     from readjax.paper.reproduce import ReproduceConfig
     from readjax.paper.runs import TABLES
     from readjax.planning import evaluation
     from readjax.planning.report import ReportConfig
-    assert config.parse(train_critic.TrainCriticConfig, [
+    assert config.parse(TrainCriticConfig, [
         "--task", "overcooked/cramped_room", "--out", "o", "--episodes", "24", "--steps", "300", "--batch", "64",
         "--progress", "false", "--wandb-mode", "disabled", "--data", "a.npz", "b.jsonl", "--fused", "False",
-        "--lr-schedule", "constant"]) == train_critic.TrainCriticConfig(
+        "--lr-schedule", "constant"]) == TrainCriticConfig(
         task="overcooked/cramped_room", out="o", episodes=24, steps=300, batch=64, progress=False,
         wandb_mode="disabled", data=("a.npz", "b.jsonl"), lr_schedule="constant")
-    assert config.parse(train_critic.TrainCriticConfig, [
+    assert config.parse(TrainCriticConfig, [
         "--task", "sweep/Y3_G3", "--out", "o", "--mix", "llm:50,expert:50", "--llm", "noisy-oracle:eps=0.3",
-        "--llm-episodes", "4"]) == train_critic.TrainCriticConfig(
+        "--llm-episodes", "4"]) == TrainCriticConfig(
         task="sweep/Y3_G3", out="o", mix="llm:50,expert:50", llm="noisy-oracle:eps=0.3", llm_episodes=4)
     assert config.parse(evaluation.EvaluateConfig, [
         "--task", "overcooked/cramped_room", "sweep/Y3_G3", "--method", "read-j", "central", "--llm",
@@ -244,7 +245,7 @@ def test_a_config_file_is_read_and_flags_override_it(tmp_path, suffix):
 
 
 def test_a_config_file_is_checked_like_the_command_line(tmp_path):
-    from experiments import train_critic
+    from readjax.critic.pipeline import TrainCriticConfig
     from readjax.planning import evaluation
     bad = tmp_path / "bad.json"
     for values, msg in [({"sedes": 3}, r"unknown option\(s\) 'sedes'; the options are task, method"),
@@ -258,7 +259,7 @@ def test_a_config_file_is_checked_like_the_command_line(tmp_path):
     with pytest.raises(UserError, match="holds no mapping"):
         config.parse(evaluation.EvaluateConfig, ["--config", str(bad)])
     (tmp_path / "c.yaml").write_text("task: overcooked/cramped_room\nout: o\nsteps: 10\n")
-    cfg = config.parse(train_critic.TrainCriticConfig, ["--config", str(tmp_path / "c.yaml")])
+    cfg = config.parse(TrainCriticConfig, ["--config", str(tmp_path / "c.yaml")])
     assert (cfg.task, cfg.out, cfg.steps) == ("overcooked/cramped_room", "o", 10)
 
 
