@@ -46,7 +46,7 @@ def parked(env, start):
     q = np.asarray(s.arm_q, float).copy()
     bob = v.space.arm_slices[1]
     obj = np.asarray(s.qpos, float)
-    r = v.planner._solve(1, q[bob], obj[:3] + [0.0, 0.0, sort.HOLD + 0.05], v.rest_pose[1][1])
+    r = v.planner.solve_ik(1, q[bob], obj[:3] + [0.0, 0.0, sort.HOLD + 0.05], v.rest_pose[1][1])
     assert r.success
     q[bob] = r.q
     return s.replace(arm_q=jnp.asarray(q, jnp.float32))
@@ -182,7 +182,7 @@ def test_sweep_sweeps_and_dumps_with_the_tools_on_the_arms():
     pan_at = np.asarray(jax.jit(env.motion)(env.symbolic(s), s, a).pick)[0]
     q = np.asarray(s.arm_q, float).copy()
     bob = v.space.arm_slices[1]
-    r = v.planner._solve(1, q[bob], pan_at + v.grip[1] + [0.0, 0.0, 0.037], v.rest_pose[1][1])   # head 7 mm into the pan
+    r = v.planner.solve_ik(1, q[bob], pan_at + v.grip[1] + [0.0, 0.0, 0.037], v.rest_pose[1][1])   # head 7 mm into the pan
     assert r.success
     q[bob] = r.q
     parked = s.replace(arm_q=jnp.asarray(q, jnp.float32))

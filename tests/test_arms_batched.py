@@ -107,7 +107,7 @@ def test_parked_broom_collides_in_its_lane_only(sweep):
     pan_at = np.asarray(jax.jit(env.motion)(env.symbolic(s), s, a).pick)[0]
     q = np.asarray(s.arm_q, float).copy()
     bob = v.space.arm_slices[1]
-    r = v.planner._solve(1, q[bob], pan_at + v.grip[1] + [0.0, 0.0, 0.037], v.rest_pose[1][1])
+    r = v.planner.solve_ik(1, q[bob], pan_at + v.grip[1] + [0.0, 0.0, 0.037], v.rest_pose[1][1])
     assert r.success
     q[bob] = r.q
     parked = s.replace(arm_q=jnp.asarray(q, jnp.float32))

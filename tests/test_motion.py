@@ -151,7 +151,7 @@ def blocked(world):
     sp = planner.space
     q0 = planner.home()
     _, qb = planner.tool_pose(q0, "Bob")
-    r = planner._solve(1, q0[sp.arm_slices[1]], np.array([-0.2, 0.2, 0.26]), qb)
+    r = planner.solve_ik(1, q0[sp.arm_slices[1]], np.array([-0.2, 0.2, 0.26]), qb)
     assert r.success
     qa = q0.copy()
     qa[sp.arm_slices[1]] = r.q
@@ -246,8 +246,8 @@ def test_action_plans_follow_roco():
 
 def _first_ik_only(planner, mp):
     """The planner before IK retried colliding solutions: the first IK solution, free or not."""
-    solve = planner._solve
-    mp.setattr(planner, "_solve", lambda i, seed_q, xyz, quat, collides=None: solve(i, seed_q, xyz, quat))
+    solve = planner.solve_ik
+    mp.setattr(planner, "solve_ik", lambda i, seed_q, xyz, quat, collides=None: solve(i, seed_q, xyz, quat))
 
 
 def test_a_colliding_ik_solution_gives_way_to_a_free_restart(world, monkeypatch):
@@ -263,7 +263,7 @@ def test_a_colliding_ik_solution_gives_way_to_a_free_restart(world, monkeypatch)
     target = np.array([-0.47, 0.01, 0.08])
     # The first choice is HostIK's: the seeded run here; solve_each's nearest success is solve_from's.
     planner.rng = np.random.default_rng(0)
-    r = planner._solve(0, q0[s], target, quat)
+    r = planner.solve_ik(0, q0[s], target, quat)
     assert r.success and r.restart == 0
     starts = planner.ik[0].starts(np.random.default_rng(0), q0[s], target)
     each = planner.ik[0].solve_each(starts, target, quat)
@@ -306,7 +306,7 @@ def test_when_every_ik_solution_collides_the_collision_is_reported(world, monkey
     _, qa = planner.tool_pose(q0, "Alice")
     _, qb = planner.tool_pose(q0, "Bob")
     target = np.array([-0.3, 0.15, 0.2])
-    r = planner._solve(1, q0[sp.arm_slices[1]], target, qb)
+    r = planner.solve_ik(1, q0[sp.arm_slices[1]], target, qb)
     assert r.success
     q = q0.copy()
     q[sp.arm_slices[1]] = r.q

@@ -62,7 +62,7 @@ def arm_frames(env, res, state, obj_final, frame_every: int = 3, width: int = 48
     following it until it lets go; the others where they lay, and once let go where the step's
     physics left them (`obj_final`: the new state's qpos). As many images as the physics substeps
     would give at `frame_every`."""
-    from readjax.envs.rocobench.arms import collision as C
+    from readjax.envs.rocobench.arms import collision
     from readjax.envs.rocobench.physics import SUBSTEPS
     v, mujoco, m = env.arms, import_mujoco(), arm_model(env)
     sp = v.space
@@ -72,12 +72,12 @@ def arm_frames(env, res, state, obj_final, frame_every: int = 3, width: int = 48
     riding = {}                                  # object index -> (agent index, pose in its site frame)
     for k in np.nonzero(np.asarray(state.eq) & v.tool_weld)[0]:
         i, o = int(v.weld_agent[k]), int(v.weld_obj[k])
-        riding[o] = (i, C.relative_pose(*site(i), obj[7 * o:7 * o + 3], obj[7 * o + 3:7 * o + 7]))
+        riding[o] = (i, collision.relative_pose(*site(i), obj[7 * o:7 * o + 3], obj[7 * o + 3:7 * o + 7]))
     ends = [int(np.nonzero(res.path_plan == k)[0][-1]) if (res.path_plan == k).any() else 0
             for k in range(len(res.events))]
     rows = np.unique(np.linspace(0, len(res.path) - 1, max(1, -(-SUBSTEPS // frame_every))).round().astype(int))
     out, k = [], 0
-    hold = res.holdings[0] if res.holdings else C.Holding.none(len(sp.agents))     # no plan: already there
+    hold = res.holdings[0] if res.holdings else collision.Holding.none(len(sp.agents))     # no plan: already there
     for t in rows:
         while k < len(res.events) and ends[k] < t:        # the plans finished before row t
             let_go = [sp.obj_index(name) for what, name in res.events[k].values() if what == "release"]
@@ -86,13 +86,13 @@ def arm_frames(env, res, state, obj_final, frame_every: int = 3, width: int = 48
                 obj[7 * o:7 * o + 7] = final[7 * o:7 * o + 7]
                 riding.pop(o, None)
             k += 1
-            hold = res.holdings[k] if k < len(res.holdings) else C.Holding.none(len(sp.agents))
+            hold = res.holdings[k] if k < len(res.holdings) else collision.Holding.none(len(sp.agents))
         d.qpos[:] = sp.qpos(res.path[t], obj)
         mujoco.mj_kinematics(m, d)
         moved = [(o, hold.rel[i], i) for i, o in enumerate(hold.held) if o >= 0]
         moved += [(o, rel, i) for o, (i, rel) in riding.items()]
         for o, rel, i in moved:
-            obj[7 * o:7 * o + 7] = C.apply_pose(*site(i), rel, np)
+            obj[7 * o:7 * o + 7] = collision.apply_pose(*site(i), rel, np)
         if moved:
             d.qpos[:] = sp.qpos(res.path[t], obj)
             mujoco.mj_kinematics(m, d)

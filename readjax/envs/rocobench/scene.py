@@ -60,7 +60,8 @@ class SceneSpec:
     touching_pairs: int = 0                   # at most this many object pairs touch at once (0: no cap)
 
 
-def _fmt(v) -> str:
+def format_floats(v) -> str:
+    """Numbers as an MJCF attribute value (space-separated, 4 significant digits)."""
     return " ".join(f"{x:.4g}" for x in v)
 
 
@@ -72,13 +73,13 @@ def build_xml(spec: SceneSpec) -> str:
         z = o.half[2] + 0.001
         bodies.append(
             f'<body name="{o.name}" pos="{0.3 + 0.06 * i:.3f} 0.8 {z:.4f}"><freejoint/>'
-            f'<geom type="box" size="{_fmt(o.half)}" rgba="{_fmt(o.rgba)}" {obj_bits} density="400" '
+            f'<geom type="box" size="{format_floats(o.half)}" rgba="{format_floats(o.rgba)}" {obj_bits} density="400" '
             f'friction="1 0.01 0.001"/></body>')
     robots = []
     for name, geoms in zip(spec.robots, spec.robot_geoms):
         robots.append(f'<body name="{name}" mocap="true" pos="0 0 0.3">{geoms}</body>')
     welds = [f'<weld name="weld{k}" body1="{w.body}" body2="{spec.objects[w.obj].name}" '
-             f'relpose="{_fmt(w.offset)} 1 0 0 0" active="false" solref="0.02 1"/>'
+             f'relpose="{format_floats(w.offset)} 1 0 0 0" active="false" solref="0.02 1"/>'
              for k, w in enumerate(spec.welds)]
     return f"""<mujoco model="{spec.name}">
   <option timestep="{TIMESTEP}" iterations="4" ls_iterations="8"><flag eulerdamp="disable"/></option>
@@ -115,6 +116,6 @@ def build_model(spec: SceneSpec) -> mujoco.MjModel:
 
 def visual_box(name: str, pos, half, rgba) -> str:
     """A static, visual-only box (panels, bin walls, cutting board)."""
-    return (f'<geom name="{name}" type="box" pos="{_fmt(pos)}" size="{_fmt(half)}" rgba="{_fmt(rgba)}" '
-            f'contype="0" conaffinity="0"/>')
+    return (f'<geom name="{name}" type="box" pos="{format_floats(pos)}" size="{format_floats(half)}" '
+            f'rgba="{format_floats(rgba)}" contype="0" conaffinity="0"/>')
 

@@ -77,7 +77,7 @@ class ArmMotion:
 
 
 def slerp(q0, q1, u):
-    """`motion._slerp` for a batch of fractions u (...,), branch-free."""
+    """`motion.slerp` for a batch of fractions u (...,), branch-free."""
     dot = q0 @ q1
     q1 = jnp.where(dot < 0, -q1, q1)
     dot = jnp.abs(dot)
@@ -263,7 +263,7 @@ class BatchedArmPlanner:
         configuration q: the restarts of `starts` (the seed first) vmapped through `descend`, and
         the host's choice per agent (the seeded run if it succeeds, else `ik.select_restart` over
         all). With `ctx` (held, rel, obj, allowed of the plan) the host's collision retry
-        (`MotionPlanner._retry`): a choice whose joint configuration collides (the agents before it
+        (`MotionPlanner.solve_ik` with `collides`): a choice whose joint configuration collides (the agents before it
         at their first choices here, the later ones at `q_plan`, the plan's start, as the host's
         agent-by-agent order has them; `free_restarts`) gives way to the nearest successful
         restart whose configuration is free, if one is. (The host puts the earlier agents at their
@@ -421,7 +421,7 @@ class BatchedArmPlanner:
 
     def plan_end(self, plans, k, held, rel, obj, p, R):
         """The grasps and releases at the end of joint plan k (the sites at p (n, 3), R (n, 3, 3)):
-        the next plan's (held, rel, obj), as `MotionPlanner._grasp_release`."""
+        the next plan's (held, rel, obj), as the host's `MotionPlanner.plan` does between plans."""
         for i in range(self.n):
             o = jnp.maximum(held[i], 0)
             drop = plans["release"][i, k] & (held[i] >= 0)

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from readjax.envs.rocobench.arms import ik as IK
+from readjax.envs.rocobench.arms import ik
 from readjax.envs.rocobench.arms import scene as arm_scene_mod
 from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
@@ -62,7 +62,7 @@ def quat_conj(q, xp=jnp):
 def relative_pose(site_pos, site_R, obj_pos, obj_quat, xp=np):
     """The object's pose in the site frame: (7,) position then quaternion (numpy in float64, or jax)."""
     arr = (lambda x: np.asarray(x, float)) if xp is np else xp.asarray
-    site_q = IK.mat_to_quat(arr(site_R), xp)
+    site_q = ik.mat_to_quat(arr(site_R), xp)
     rel_p = arr(site_R).T @ (arr(obj_pos) - arr(site_pos))
     rel_q = quat_mul(quat_conj(site_q, xp), arr(obj_quat), xp)
     return xp.concatenate([rel_p, rel_q / xp.linalg.norm(rel_q)])
@@ -70,7 +70,7 @@ def relative_pose(site_pos, site_R, obj_pos, obj_quat, xp=np):
 
 def apply_pose(site_pos, site_R, rel, xp=jnp):
     """World (7,) pose of a held object from the site pose and its relative pose."""
-    q = quat_mul(IK.mat_to_quat(site_R, xp), rel[3:], xp)
+    q = quat_mul(ik.mat_to_quat(site_R, xp), rel[3:], xp)
     return xp.concatenate([site_pos + site_R @ rel[:3], q / xp.linalg.norm(q)])
 
 
@@ -328,7 +328,7 @@ class MjxChecker:
 
     @functools.cached_property
     def _batch(self):
-        return IK.jit(jax.vmap(self.one, in_axes=(0, None, None, None, None)))
+        return ik.jit(jax.vmap(self.one, in_axes=(0, None, None, None, None)))
 
     def check_batch(self, Q, obj_qpos, holding: Holding, allowed=None) -> np.ndarray:
         sp = self.space

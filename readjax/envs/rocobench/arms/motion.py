@@ -36,8 +36,7 @@ import time
 
 import numpy as np
 
-from readjax.envs.rocobench.arms import collision as C
-from readjax.envs.rocobench.arms import ik as IK
+from readjax.envs.rocobench.arms import collision, ik
 from readjax.envs.rocobench.arms import scene as arm_scene_mod
 from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
@@ -84,7 +83,7 @@ class ArmPlan:
     allowed: tuple = ()                          # (name, name) pairs allowed during the plan
 
 
-def _slerp(q0, q1, u):
+def slerp(q0, q1, u):
     q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
     dot = float(q0 @ q1)
     if dot < 0:
@@ -122,14 +121,14 @@ def approach(start, target, quat_start, quat, *, hover=HOVER, lift_z=LIFT_Z, n_i
             pts.append(p1)
     out = []
     for k, p in enumerate(pts):
-        out.append((p, _slerp(quat_start, quat, (k + 1) / len(pts))))
+        out.append((p, slerp(quat_start, quat, (k + 1) / len(pts))))
     return out
 
 
 def tilt(quat, angle):
     """The orientation turned by `angle` about its own x axis (the dustpan's dump)."""
     c, s = np.cos(angle / 2), np.sin(angle / 2)
-    return C.quat_mul(np.asarray(quat, float), np.array([c, s, 0.0, 0.0]), np)
+    return collision.quat_mul(np.asarray(quat, float), np.array([c, s, 0.0, 0.0]), np)
 
 
 def pick_plans(start, quat_start, obj: str, grasp_xyz, quat, put_xyz=None, put_on: str | None = None,
@@ -158,7 +157,7 @@ def dump_plans(start, quat_start, over_xyz, quat, holds: str | None = None):
     """DUMP (two plans): move over the bin, then turn the tool in place by DUMP_TILT."""
     q2 = tilt(quat, DUMP_TILT)
     return [ArmPlan(approach(start, over_xyz, quat_start, quat, hover=0.0), holds=holds),
-            ArmPlan([(np.asarray(over_xyz, float), _slerp(quat, q2, u)) for u in (1 / 3, 2 / 3, 1.0)],
+            ArmPlan([(np.asarray(over_xyz, float), slerp(quat, q2, u)) for u in (1 / 3, 2 / 3, 1.0)],
                     holds=holds, release=holds is not None)]
 
 
@@ -214,15 +213,15 @@ class MotionPlanner:
     "mjx" (batched; on a CPU the host checker is faster for the few hundred configurations of one
     plan, MJX pays off for the via batch on an accelerator)."""
 
-    def __init__(self, sc: arm_scene_mod.ArmScene, checker: str = "host", ik_config: IK.IKConfig = IK.IKConfig(),
+    def __init__(self, sc: arm_scene_mod.ArmScene, checker: str = "host", ik_config: ik.IKConfig = ik.IKConfig(),
                  samples: int = 12, n_vias: int = 64, via_scale=(0.3, 0.6, 1.0), seed: int = 0,
                  move_idle: bool = False, retry_restarts: int = 8):
         self.scene = sc
-        self.space = C.CollisionSpace(sc)
-        self.host = C.HostChecker(self.space)
-        self.checker = self.host if checker == "host" else C.MjxChecker(self.space)
-        self.ik = [IK.make_ik(a, ik_config, host=True) for a in sc.arms]
-        self.reach = [IK.reach_of(a) for a in sc.arms]
+        self.space = collision.CollisionSpace(sc)
+        self.host = collision.HostChecker(self.space)
+        self.checker = self.host if checker == "host" else collision.MjxChecker(self.space)
+        self.ik = [ik.make_ik(a, ik_config, host=True) for a in sc.arms]
+        self.reach = [ik.reach_of(a) for a in sc.arms]
         self.samples, self.n_vias, self.via_scale = samples, n_vias, via_scale
         self.move_idle = move_idle
         self.retry_restarts = retry_restarts     # IK restarts drawn anew when every successful one collides
@@ -238,9 +237,9 @@ class MotionPlanner:
         """(xyz, quat) of an agent's grasp site at the arm configuration q."""
         i = self.agents.index(agent)
         p, R = self.host.site_poses(q)
-        return p[i], IK.mat_to_quat(R[i], np)
+        return p[i], ik.mat_to_quat(R[i], np)
 
-    def _solve(self, i, seed_q, xyz, quat, collides=None):
+    def solve_ik(self, i, seed_q, xyz, quat, collides=None):
         """Agent i's IK at (xyz, quat): one DLS run from the seed, the restarts of `HostIK.solve`
         when it fails. With `collides` (arm i's q -> whether the joint configuration collides), a
         solution that collides is retried as RoCo's IK does (`_retry`)."""
@@ -254,7 +253,7 @@ class MotionPlanner:
 
     def _retry(self, i, seed_q, xyz, quat, collides, seeded):
         """RoCo counts an IK solution only when its configuration is collision-free: the successful
-        restarts nearest the seed first (`_select`'s order), then `retry_restarts` new ones, the
+        restarts nearest the seed first (`ik.select_restart`'s order), then `retry_restarts` new ones, the
         first free one; when every one collides, the first choice (the seeded run's, else the
         nearest restart's) stays and the collision is reported in stage 3. Restart 0 of a batch
         is the seed, already run (`seeded`), so it is left out: 1 + 11 + 8 = 20 runs at most, RoCo's
@@ -292,7 +291,7 @@ class MotionPlanner:
                 for a, b in ap[k].allowed:
                     held_name = sp.objects[hold.held[i]] if hold.held[i] >= 0 else None
                     pairs.append((agent if a is None else a, b if b is not None else held_name))
-        return C.allow(sp, [(a, b) for a, b in pairs if a is not None and b is not None])
+        return collision.allow(sp, [(a, b) for a, b in pairs if a is not None and b is not None])
 
     def _grasp_release(self, plans, k, q_end, obj_qpos, hold):
         """The grasps and releases at the end of joint plan k (arms at q_end): updates `obj_qpos`
@@ -306,7 +305,7 @@ class MotionPlanner:
                 continue
             if ap[k].release and hold.held[i] >= 0:
                 o = int(hold.held[i])
-                pose = C.apply_pose(p_end[i], R_end[i], hold.rel[i], np)
+                pose = collision.apply_pose(p_end[i], R_end[i], hold.rel[i], np)
                 obj_qpos[7 * o:7 * o + 7] = pose
                 final[sp.objects[o]] = pose
                 events[agent] = ("release", sp.objects[o])
@@ -314,7 +313,8 @@ class MotionPlanner:
             if ap[k].grasp is not None:
                 o = sp.obj_index(ap[k].grasp)
                 hold.held[i] = o
-                hold.rel[i] = C.relative_pose(p_end[i], R_end[i], obj_qpos[7 * o:7 * o + 3], obj_qpos[7 * o + 3:7 * o + 7])
+                hold.rel[i] = collision.relative_pose(p_end[i], R_end[i], obj_qpos[7 * o:7 * o + 3],
+                                                      obj_qpos[7 * o + 3:7 * o + 7])
                 events[agent] = ("grasp", ap[k].grasp)
         return events, final
 
@@ -352,7 +352,7 @@ class MotionPlanner:
         u = np.linspace(1.0 / S, 1.0, S)
         # The MJX checker takes the whole batch at once (vmapped); the host one goes through it in
         # chunks of `host_chunk` vias and stops at the first chunk with a free via.
-        step = n if isinstance(self.checker, C.MjxChecker) else self.host_chunk
+        step = n if isinstance(self.checker, collision.MjxChecker) else self.host_chunk
         checked = 0
         for c in range(0, n, step):
             V = vias[c:c + step]
@@ -367,7 +367,7 @@ class MotionPlanner:
         return None, checked
 
     # -- the plan
-    def plan(self, q_start, obj_qpos, plans: dict, holding: C.Holding | None = None) -> PlanResult:
+    def plan(self, q_start, obj_qpos, plans: dict, holding: collision.Holding | None = None) -> PlanResult:
         """Plan `plans` ({agent: [ArmPlan, ...]}; agents left out wait) from the arm configuration
         `q_start` (nq_arms,) with the objects at `obj_qpos` (7 * n_objects,). `holding`: what is
         held at the start (default nothing). In RoCo's order: 1. reach, 2. IK, 3. collisions; the
@@ -376,7 +376,7 @@ class MotionPlanner:
         n_ag = len(self.agents)
         q_start = np.asarray(q_start, float)
         obj_qpos = np.asarray(obj_qpos, float).copy()
-        holding = holding or C.Holding.none(n_ag)
+        holding = holding or collision.Holding.none(n_ag)
         n_plans = max([len(v) for v in plans.values()] + [0])
         res = PlanResult(OK)
         if not self._check_reach(plans, n_plans, res):
@@ -409,7 +409,7 @@ class MotionPlanner:
                 return False
         return True
 
-    def _solve_stages(self, q_start, obj_qpos, plans: dict, n_plans: int, holding: C.Holding, res: PlanResult):
+    def _solve_stages(self, q_start, obj_qpos, plans: dict, n_plans: int, holding: collision.Holding, res: PlanResult):
         """Stage 2: IK, per agent, per waypoint, seeded by the previous solution; what is held, where
         the objects are and the allowed pairs during each plan (grasps and releases at its end), for
         the IK's collision retries and stage 3. Per plan (Qk: (W + 1, nq) waypoint configurations,
@@ -417,11 +417,11 @@ class MotionPlanner:
         says where)."""
         stages = []
         q = q_start.copy()
-        hold = C.Holding(holding.held.copy(), holding.rel.copy())
+        hold = collision.Holding(holding.held.copy(), holding.rel.copy())
         for k in range(n_plans):
             W = max(len(plans[a][k].poses) for a in plans if k < len(plans[a]))
             Qk = np.tile(q, (W + 1, 1))
-            obj_k, hold_k = obj_qpos.copy(), C.Holding(hold.held.copy(), hold.rel.copy())
+            obj_k, hold_k = obj_qpos.copy(), collision.Holding(hold.held.copy(), hold.rel.copy())
             allowed = self._allowed(plans, k, hold)
             for i, agent in enumerate(self.agents):
                 ap = plans.get(agent, [])
@@ -441,7 +441,7 @@ class MotionPlanner:
             def collides(qc, row=Qk[w + 1]):
                 res.ik_checked += 1
                 return self._collides(row, s, qc, obj_k, hold_k, allowed)
-            r = self._solve(i, qi, p, quat, collides)
+            r = self.solve_ik(i, qi, p, quat, collides)
             if not r.success:
                 res.code, res.agent, res.xyz, res.plan_index = IK_FAILED, self.agents[i], np.asarray(p), k
                 return False
@@ -519,7 +519,7 @@ def _events_at(res: PlanResult):
     return ends
 
 
-def execute_kinematic(space: C.CollisionSpace, res: PlanResult, obj_qpos, settle: int = 30,
+def execute_kinematic(space: collision.CollisionSpace, res: PlanResult, obj_qpos, settle: int = 30,
                       on_frame=None) -> np.ndarray:
     """Write a found path into the scene kinematically: the arms' joints follow the path, a held
     object follows its gripper at its grasp pose (the weld, solved exactly), a released one stays
@@ -534,7 +534,7 @@ def execute_kinematic(space: C.CollisionSpace, res: PlanResult, obj_qpos, settle
     obj = np.asarray(obj_qpos, float).copy()
     ends = _events_at(res)
     rows = range(len(res.path)) if on_frame is not None else sorted(set(ends.values()) | {len(res.path) - 1})
-    hold = res.holdings[0] if res.holdings else C.Holding.none(len(sp.agents))
+    hold = res.holdings[0] if res.holdings else collision.Holding.none(len(sp.agents))
     k = 0
     for t in rows:
         q = res.path[t]
@@ -544,14 +544,15 @@ def execute_kinematic(space: C.CollisionSpace, res: PlanResult, obj_qpos, settle
             for i, o in enumerate(hold.held):
                 if o >= 0:
                     R = d.site_xmat[sp.sites[i]].reshape(3, 3)
-                    obj[7 * o:7 * o + 7] = C.apply_pose(d.site_xpos[sp.sites[i]].copy(), R.copy(), hold.rel[i], np)
+                    obj[7 * o:7 * o + 7] = collision.apply_pose(d.site_xpos[sp.sites[i]].copy(), R.copy(),
+                                                                hold.rel[i], np)
                     d.qpos[7 * o:7 * o + 7] = obj[7 * o:7 * o + 7]
             if on_frame is not None:
                 mujoco.mj_kinematics(m, d)
                 on_frame(d)
         while k < len(res.events) and t == ends[k]:
             k += 1
-            hold = res.holdings[k] if k < len(res.holdings) else C.Holding.none(len(sp.agents))
+            hold = res.holdings[k] if k < len(res.holdings) else collision.Holding.none(len(sp.agents))
             for agent, (what, name) in res.events[k - 1].items():
                 if what == "release":
                     o = sp.obj_index(name)
@@ -566,7 +567,7 @@ def execute_kinematic(space: C.CollisionSpace, res: PlanResult, obj_qpos, settle
     return d.qpos.copy()
 
 
-def weld_scene(space: C.CollisionSpace):
+def weld_scene(space: collision.CollisionSpace):
     """The scene with an inactive weld from every agent's tool body to every object (for
     simulating grasps with the arms' actuators); returns (model, {(agent, object): eq id})."""
     import xml.etree.ElementTree as ET
@@ -585,7 +586,7 @@ def weld_scene(space: C.CollisionSpace):
     return mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode")), ids
 
 
-def execute_actuated(model, weld_ids, space: C.CollisionSpace, res: PlanResult, obj_qpos,
+def execute_actuated(model, weld_ids, space: collision.CollisionSpace, res: PlanResult, obj_qpos,
                      substeps: int = 2, settle: int = 60, unwelded=(), data_out: list | None = None) -> np.ndarray:
     """The other option: simulate the path with the arms' position actuators (ctrl follows the
     path, `substeps` physics substeps per row), grasps as welds from the tool body switched on at
@@ -614,7 +615,7 @@ def execute_actuated(model, weld_ids, space: C.CollisionSpace, res: PlanResult, 
                 if what == "grasp":
                     b, o = tool[agent], model.body(name).id
                     rel_p = d.xmat[b].reshape(3, 3).T @ (d.xpos[o] - d.xpos[b])
-                    rel_q = C.quat_mul(C.quat_conj(d.xquat[b], np), d.xquat[o], np)
+                    rel_q = collision.quat_mul(collision.quat_conj(d.xquat[b], np), d.xquat[o], np)
                     model.eq_data[e, :3] = 0
                     model.eq_data[e, 3:6] = rel_p
                     model.eq_data[e, 6:10] = rel_q

@@ -188,9 +188,10 @@ def tool_xml(prefix: str, tool: Tool, kind: models.ArmKind, R: np.ndarray) -> li
     out = []
     for name, kind_, size, where, head in tool.geoms:
         bits = HEAD_BITS if head else f'contype="{models.ARM_CONTYPE}" conaffinity="{models.ARM_CONAFFINITY}"'
-        shape = (f'fromto="{base_scene._fmt(np.concatenate([to_body(where[0]), to_body(where[1])]))}"'
-                 if kind_ == "capsule" else f'pos="{base_scene._fmt(to_body(where))}" quat="{base_scene._fmt(quat)}"')
-        out.append(ET.fromstring(f'<geom name="{prefix}{name}" type="{kind_}" size="{base_scene._fmt(size)}" '
+        floats = base_scene.format_floats
+        shape = (f'fromto="{floats(np.concatenate([to_body(where[0]), to_body(where[1])]))}"'
+                 if kind_ == "capsule" else f'pos="{floats(to_body(where))}" quat="{floats(quat)}"')
+        out.append(ET.fromstring(f'<geom name="{prefix}{name}" type="{kind_}" size="{floats(size)}" '
                                  f'{shape} rgba="{rgba}" mass="0.1" {bits}/>'))
     return out
 

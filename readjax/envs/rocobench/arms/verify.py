@@ -44,15 +44,14 @@ import numpy as np
 
 from readjax.envs.base import MOTION_FAILED
 from readjax.envs.rocobench import codes
-from readjax.envs.rocobench.arms import collision as C
-from readjax.envs.rocobench.arms import ik as IK
-from readjax.envs.rocobench.arms import motion as M
+from readjax.envs.rocobench.arms import collision, ik, motion
 from readjax.envs.rocobench.arms import scene as arm_scene_mod
 
 if TYPE_CHECKING:     # the annotations' task class (base imports this module)
     from readjax.envs.rocobench import base
 
-CODES = {M.OUT_OF_REACH: codes.ARM_OUT_OF_REACH, M.IK_FAILED: codes.ARM_IK_FAILED, M.COLLISION: codes.ARM_COLLISION}
+CODES = {motion.OUT_OF_REACH: codes.ARM_OUT_OF_REACH, motion.IK_FAILED: codes.ARM_IK_FAILED,
+         motion.COLLISION: codes.ARM_COLLISION}
 LEVEL = 0.01         # m: a carry whose target lies within this of the start in xy goes straight (no lift)
 
 
@@ -62,7 +61,7 @@ class ArmVerifier:
     def __init__(self, env: base.RocoEnv, cache: int = 2048):
         self.env = env
         self.scene = arm_scene_mod.arm_scene(env)
-        self.planner = M.MotionPlanner(self.scene)
+        self.planner = motion.MotionPlanner(self.scene)
         self.space = self.planner.space
         self.grip = np.array([a.grip for a in self.scene.arms], float)    # grasp site - task end-effector point
         self.rest_q, self.rest_pose = self._rest(env.arm_rest())
@@ -86,7 +85,7 @@ class ArmVerifier:
         self.planner.rng = np.random.default_rng(0)
         for i, (agent, p) in enumerate(zip(self.env.agents, points)):
             s = self.space.arm_slices[i]
-            r = self.planner._solve(i, q[s], np.asarray(p, float) + self.grip[i], poses[i][1])
+            r = self.planner.solve_ik(i, q[s], np.asarray(p, float) + self.grip[i], poses[i][1])
             if not r.success:
                 raise ValueError(f"{self.env.name}: {agent}'s arm cannot rest at {p} pointing down")
             q[s] = r.q
@@ -100,27 +99,27 @@ class ArmVerifier:
                 self.env.arm_carry(sym, a))
 
     # ---------------------------------------------------------------- targets
-    def holding(self, state) -> C.Holding:
+    def holding(self, state) -> collision.Holding:
         """What each arm holds at the start of a step (the active welds), the object hanging at its
         weld offset below the grasp site, as today's mocap end-effector carries it."""
         sp = self.space
         q = np.asarray(state.arm_q, float)
         obj = np.asarray(state.qpos, float)
         p, R = self.planner.host.site_poses(q, obj)
-        hold = C.Holding.none(len(sp.agents))
+        hold = collision.Holding.none(len(sp.agents))
         for k in np.nonzero(np.asarray(state.eq) & ~self.tool_weld)[0]:
             i, o = self.weld_agent[k], self.weld_obj[k]
             if i >= 0:
                 hold.held[i] = o
-                hold.rel[i] = C.relative_pose(p[i], R[i], p[i] - self.grip[i] + self.weld_offset[k],
-                                              obj[7 * o + 3:7 * o + 7])
+                hold.rel[i] = collision.relative_pose(p[i], R[i], p[i] - self.grip[i] + self.weld_offset[k],
+                                                      obj[7 * o + 3:7 * o + 7])
         return hold
 
     def riding(self, state) -> tuple[str, ...]:
         """The objects in a tool (Sweep's dustpan) at the start of a step."""
         return tuple(self.space.objects[o] for o in self.weld_obj[np.asarray(state.eq) & self.tool_weld])
 
-    def plans(self, state, a, motion, put_on, carry, hold: C.Holding) -> dict:
+    def plans(self, state, a, scripted, put_on, carry, hold: collision.Holding) -> dict:
         """{agent: [ArmPlan, ...]} for the acting agents (see the module docstring). The grasp site
         goes to the scripted motion's points plus the arm's grip offset (a tool's handle; zero for
         a gripper). `carry` (`env.arm_carry`): a SWEEP carries along the table, a DUMP turns the
@@ -130,8 +129,8 @@ class ArmVerifier:
         sp = self.space
         a = np.asarray(a)
         eq = np.asarray(state.eq)
-        grasp, release = np.asarray(motion.grasp), np.asarray(motion.release)
-        pick, place = np.asarray(motion.pick, float) + self.grip, np.asarray(motion.place, float) + self.grip
+        grasp, release = np.asarray(scripted.grasp), np.asarray(scripted.release)
+        pick, place = np.asarray(scripted.pick, float) + self.grip, np.asarray(scripted.place, float) + self.grip
         p, R = self.planner.host.site_poses(np.asarray(state.arm_q, float), np.asarray(state.qpos, float))
         riding = self.riding(state)
         out = {}
@@ -142,15 +141,15 @@ class ArmVerifier:
             grasped = np.nonzero(mine & grasp & ~eq & ~self.tool_weld)[0]
             released = bool((mine & release).any())
             down = self.rest_pose[i][1]
-            start, quat0 = p[i], IK.mat_to_quat(R[i], np)
+            start, quat0 = p[i], ik.mat_to_quat(R[i], np)
             carrying = sp.objects[hold.held[i]] if hold.held[i] >= 0 else None
             ride = tuple((ag, o) for ag in self.env.agents for o in riding)   # every arm, in every plan
             plans = []
             if grasped.size:
                 carrying = sp.objects[self.weld_obj[grasped[0]]]
-                way = (M.approach(start, pick[i], quat0, down) if np.linalg.norm(pick[i] - start) > 1e-3
+                way = (motion.approach(start, pick[i], quat0, down) if np.linalg.norm(pick[i] - start) > 1e-3
                        else [(pick[i], down)])                      # already there (the broom at its cube)
-                plans.append(M.ArmPlan(way, grasp=carrying, allowed=((None, carrying),) + ride))
+                plans.append(motion.ArmPlan(way, grasp=carrying, allowed=((None, carrying),) + ride))
                 start, quat0 = pick[i], down
             ride += tuple((carrying, o) for o in riding if carrying)
             dump = carry[i] == codes.ARM_DUMP
@@ -158,22 +157,22 @@ class ArmVerifier:
                 lift = np.linalg.norm(place[i, :2] - start[:2]) > LEVEL and carry[i] != codes.ARM_SWEEP
                 target = sp.objects[put_on[i]] if put_on[i] >= 0 else None
                 allowed = ((carrying, target),) if carrying and target else ()
-                plans.append(M.ArmPlan(M.approach(start, place[i], quat0, down, lift=lift), holds=carrying,
-                                       release=released and not dump, allowed=allowed + ride))
+                plans.append(motion.ArmPlan(motion.approach(start, place[i], quat0, down, lift=lift), holds=carrying,
+                                            release=released and not dump, allowed=allowed + ride))
                 start, quat0 = place[i], down
             if dump:
-                tilted = M.tilt(down, M.DUMP_TILT)
-                plans.append(M.ArmPlan([(start, M._slerp(quat0, tilted, u)) for u in (1 / 3, 2 / 3, 1.0)],
-                                       holds=carrying, release=released, allowed=ride))
+                tilted = motion.tilt(down, motion.DUMP_TILT)
+                plans.append(motion.ArmPlan([(start, motion.slerp(quat0, tilted, u)) for u in (1 / 3, 2 / 3, 1.0)],
+                                            holds=carrying, release=released, allowed=ride))
                 quat0 = tilted
             if released:
                 rest_p, rest_quat = self.rest_pose[i]
-                plans.append(M.ArmPlan(M.approach(start, rest_p, quat0, rest_quat, hover=0.0), allowed=ride))
+                plans.append(motion.ArmPlan(motion.approach(start, rest_p, quat0, rest_quat, hover=0.0), allowed=ride))
             out[agent] = plans
         return out
 
     # ---------------------------------------------------------------- planning
-    def plan(self, state, joint_action) -> M.PlanResult | None:
+    def plan(self, state, joint_action) -> motion.PlanResult | None:
         """The arms' plan of a joint action from `state`, or None where there is nothing to plan
         (a rule fails: the rules speak first, as in RoCo; or every agent WAITs)."""
         a = np.asarray(joint_action, np.int32)
@@ -183,11 +182,11 @@ class ArmVerifier:
             if key in self._cache:
                 self._cache.move_to_end(key)
                 return self._cache[key]
-            v, motion, put_on, carry = jax.device_get(self._info(state, jnp.asarray(a)))
+            v, scripted, put_on, carry = jax.device_get(self._info(state, jnp.asarray(a)))
             res = None
             if (np.asarray(v) == codes.OK).all() and (a != codes.WAIT).any():
                 hold = self.holding(state)
-                plans = self.plans(state, a, motion, np.asarray(put_on), np.asarray(carry), hold)
+                plans = self.plans(state, a, scripted, np.asarray(put_on), np.asarray(carry), hold)
                 self.planner.rng = np.random.default_rng(zlib.crc32(key))
                 res = self.planner.plan(np.asarray(state.arm_q, float), np.asarray(state.qpos, float), plans, hold)
             self._cache[key] = res
@@ -195,7 +194,7 @@ class ArmVerifier:
                 self._cache.popitem(last=False)
             return res
 
-    def codes(self, res: M.PlanResult | None) -> np.ndarray:
+    def codes(self, res: motion.PlanResult | None) -> np.ndarray:
         """(n_agents,) violation codes of a plan: every agent out of reach, the failing agent's for
         IK, every agent in a colliding pair for a collision (an object stands for the agent holding
         it)."""
