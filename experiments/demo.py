@@ -30,6 +30,7 @@ from readjax.critic.pipeline import TrainCriticConfig
 from readjax.names import Method
 from readjax.planning import evaluation
 from readjax.planning.evaluation import EvaluateConfig
+from readjax import task_paths
 from readjax.planning.llm import SPEC_HELP
 
 compilation_cache = lazy_import("readjax.compilation_cache")    # imports jax (seconds), which --help does not need
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None):
     print("== 4. the HTML report ==", flush=True)
     page = report.run(ReportConfig(run=str(out)))
     if cfg.gif_task:
-        gif = expert_gif(cfg.gif_task, out / f"{cfg.gif_task.replace('/', '_')}_expert.gif")
+        gif = expert_gif(cfg.gif_task, task_paths.task_path(out, cfg.gif_task, flat=True, suffix="_expert.gif"))
         if gif:
             print(f"== 5. the expert on {cfg.gif_task} in MuJoCo: {gif} ==")
     print(f"\n== {cfg.task}: SR / ES / NQ (mean ± standard error over seeds) ==")

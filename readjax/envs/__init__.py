@@ -25,7 +25,7 @@ from readjax.envs import plugins
 from readjax.envs.base import (HostSteppedTask, MotionCheckedTask, Task, TaskProfile, checks_motion, family_of,
                                missing_members)
 from readjax.envs.errors import ParseError, UnknownTaskError
-from readjax.envs.plugins import path_part, task_path
+from readjax.task_paths import path_part, task_path
 from readjax.errors import UserError
 
 _REGISTRY: dict[str, tuple[Callable[..., Any], TaskProfile]] = {}

@@ -8,9 +8,7 @@ entry-point group ``readjax.tasks`` (`GROUP`): `load_entry_points` loads each en
 found or the names are listed. A module that cannot be imported is an `UnknownTaskError` (a
 `UserError`: one line and exit code 2 from the commands).
 
-A spec in a file or folder name (`path_part`, `task_path`) has its module's ':' written as
-`PATH_MODULE_SEP` ('+'): ':' is no file-name character on Windows (and a path separator to macOS's
-Finder). `task_path` still finds a file or folder written before, with the ':' in its name.
+A spec in a file or folder name: `readjax.task_paths` (jax-free, for the commands' file names).
 """
 
 from __future__ import annotations
@@ -38,28 +36,6 @@ def split(spec: str) -> tuple[str | None, str]:
         raise UnknownTaskError(f"task {spec!r}: {module!r} is not a module name; a task is 'family/level' or "
                         f"'MODULE:family/level' (MODULE a dotted Python module that registers the family)")
     return module, name
-
-
-PATH_MODULE_SEP = "+"        # a spec's ':' in file and folder names (no module or Python name has one)
-
-
-def path_part(spec: str, flat: bool = False) -> str:
-    """Task `spec` as a relative path every OS accepts: ``MODULE:family/level`` ->
-    ``MODULE+family/level`` (a folder per family, as train_critic's per-task folders), a spec
-    without a module unchanged; `flat`: one file or folder name, its '/' as '_'
-    (``MODULE+family_level``)."""
-    part = spec.replace(":", PATH_MODULE_SEP)
-    return part.replace("/", "_") if flat else part
-
-
-def task_path(folder: str | Path, spec: str, *, flat: bool = False, prefix: str = "", suffix: str = "") -> Path:
-    """`folder / (prefix + path_part(spec, flat) + suffix)`, where a file or folder of `spec` lies;
-    one written before ':' was replaced (the spec's ':' in its name) when only that one exists, so
-    that runs written then still read."""
-    folder = Path(folder)
-    new = folder / f"{prefix}{path_part(spec, flat)}{suffix}"
-    old = folder / f"{prefix}{spec.replace('/', '_') if flat else spec}{suffix}"
-    return old if old != new and not new.exists() and old.exists() else new
 
 
 def import_module(module: str, spec: str) -> None:

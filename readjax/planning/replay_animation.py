@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from readjax.envs.plugins import task_path
+from readjax.task_paths import task_path
 from readjax.errors import UserError
 from readjax.planning import replay, summary
 
@@ -132,7 +132,7 @@ def save(frames_: list[np.ndarray], weights: list[int], path: str | Path, fps: f
 
 def gif_path(run: str | Path, task: str, method: str, seed: int) -> Path:
     """RUN/replays/TASK_METHOD_sSEED.gif, the task's '/' as '_' and a module's ':' as '+'
-    (`readjax.envs.task_path`: a GIF written with the ':' is still found)."""
+    (`readjax.task_paths.task_path`: a GIF written with the ':' is still found)."""
     return task_path(Path(run) / "replays", task, flat=True, suffix=f"_{method}_s{seed}.gif")
 
 
