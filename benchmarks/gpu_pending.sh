@@ -37,7 +37,7 @@ W=${WHEELS:-.wheels-gpu}
 [ -e /tmp/pyext/.done ] || { python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext "$W"/*.whl > "$OUT/pip.log" 2>&1 && touch /tmp/pyext/.done; }
 export WANDB_MODE=disabled MUJOCO_GL=disable
 nvidia-smi --query-gpu=name,memory.used --format=csv | tee "$OUT/gpu.txt"
-[ -d /tmp/new ] || { mkdir -p /tmp/new && tar xf "$W"/new.tar -C /tmp/new; }
+[ -d /tmp/new ] || [ ! -e "$W"/new.tar ] || { mkdir -p /tmp/new && tar xf "$W"/new.tar -C /tmp/new; }
 if [ "$part" = compile ]; then
   mkdir -p /tmp/old && tar xf "$W"/old.tar -C /tmp/old
   for i in $(seq 1 "${ROUNDS:-2}"); do      # ROUNDS=1 when device time is short
@@ -64,7 +64,7 @@ elif [ "$part" = gate ]; then
   PYTHONPATH=$PWD:/tmp/pyext timeout "${GATE_TIMEOUT:-520}" python3 -m experiments.train_critic --task ${GATE_TASKS:?} \
      --out /tmp/gate --progress false > "$OUT/gate.log" 2>&1
   echo "gate rc=$? $(date -u)" | tee -a "$OUT/gate.log"
-  PYTHONPATH=$PWD python3 benchmarks/critic_gate.py --root /tmp/gate --json "$OUT/gate.json" > "$OUT/gate.md"
+  PYTHONPATH=$PWD:/tmp/pyext python3 benchmarks/critic_gate.py --root /tmp/gate --json "$OUT/gate.json" > "$OUT/gate.md"
   (cd /tmp/gate && find . -name '*.json' -not -path '*/checkpoints/*' -not -path '*/best_params/*' | tar czf "$OUT/gate.tgz" -T -)
 elif [ "$part" = speed ]; then
   # One call for the tabletop speed figures: the MJX expert step before (BASE: the tree of
@@ -84,7 +84,7 @@ elif [ "$part" = speed ]; then
   PYTHONPATH=$PWD:/tmp/pyext timeout 170 python3 -m experiments.train_critic --task sort/sort2 --episodes 20000 \
      --out /tmp/gate20k/sort/sort2 --progress false >> "$OUT/speed.log" 2>&1
   echo "gate20k rc=$? $(date -u)" | tee -a "$OUT/speed.log"
-  PYTHONPATH=$PWD python3 benchmarks/critic_gate.py --root /tmp/gate20k > "$OUT/gate20k.md"
+  PYTHONPATH=$PWD:/tmp/pyext python3 benchmarks/critic_gate.py --root /tmp/gate20k > "$OUT/gate20k.md"
 elif [ "$part" = physics ]; then
   (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 benchmarks/rocobench_throughput.py \
      --tasks sort/sort4,sweep/Y3_G3,sandwich/recipe4 --batches 1024,4096,16384 --host-steps 20 \

@@ -249,6 +249,42 @@ def test_training_keeps_the_best_held_out_step(tmp_path, cramped):
     assert m_last["best_step"] is None and "heldout_curve" not in m_last
 
 
+def test_training_stops_early_at_the_same_step_when_resumed_and_keeps_the_best_params(tmp_path, cramped):
+    """Early stopping: with patience P the run ends P chunks after its best one (before `steps`),
+    keeps the params of the full schedule's best chunk when that comes first, and a run stopped
+    on the way resumes to the same stop."""
+    data = collect.collect(cramped.env, jax.random.key(3), 24, collect.CollectConfig(behavior="random"))
+    table = np.random.default_rng(0).normal(size=(2, 6, 8)).astype(np.float32)
+    small = model.ModelConfig(hidden=16)
+    cfg = TrainConfig(steps=200, chunk=10, lr=3e-2, lr_schedule="constant")
+    full, m_full = fit(data, table, small, cfg, tmp_path / "full", progress=False)
+    curve = [c["mse"] for c in m_full["heldout_curve"]]
+    patience = 2
+    # the first chunk followed by `patience` chunks that do not beat the best so far
+    stop = next(i for i in range(len(curve)) if all(curve[j] >= min(curve[:i + 1]) for j in range(i + 1, i + 1 + patience)))
+    assert stop + 1 + patience < len(curve), "the curve must stall before the end for this test to mean anything"
+    early_cfg = dataclasses.replace(cfg, patience=patience)
+    early, m = fit(data, table, small, early_cfg, tmp_path / "early", progress=False)
+    assert m["stopped_early"] and not m_full["stopped_early"]
+    assert m["train_steps"] == 10 * (stop + 1 + patience) < cfg.steps
+    assert m["best_step"] == 10 * (int(np.argmin(curve[:stop + 1])) + 1)
+    if min(curve) == min(curve[:stop + 1]):        # the full run's best chunk came before the stop
+        for x, y in zip(jax.tree.leaves(full), jax.tree.leaves(early)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+    def killed_after_first_chunk(_):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        fit(data, table, small, early_cfg, tmp_path / "b", log=killed_after_first_chunk, progress=False)
+    resumed, m_resumed = fit(data, table, small, early_cfg, tmp_path / "b", progress=False)
+    assert m_resumed["train_steps"] == m["train_steps"] and m_resumed["best_step"] == m["best_step"]
+    for x, y in zip(jax.tree.leaves(early), jax.tree.leaves(resumed)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    again, m_again = fit(data, table, small, early_cfg, tmp_path / "b", progress=False)   # stopped: trains no step
+    assert m_again["train_steps"] == m["train_steps"] and m_again["resumed_from"] == m["train_steps"]
+
+
 def test_train_critic_command_end_to_end(tmp_path, monkeypatch):
     from experiments import train_critic
     from readjax.critic import run_dir

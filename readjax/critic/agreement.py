@@ -25,6 +25,10 @@ from readjax.envs.rollout import Starts, random_joint_action
 from readjax.progress import bar as progress_bar
 
 
+# States per rollout call of the check: a GPU runs 512 x 32 x (1 + horizon) steps at once in a few GiB.
+GPU_CHUNK, CPU_CHUNK = 512, 64
+
+
 def mc_q(env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
     """fn(keys (n,), states (n, ...), joint actions (n, n_agents)) -> (n,) the mean discounted
     return (critic units) of taking each action in its state, then following the behaviour policy:
@@ -76,10 +80,13 @@ def _in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray
 
 
 def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int = 32,
-                   tol: float = 0.01, chunk: int = 64, progress: bool = True) -> dict:
+                   tol: float = 0.01, chunk: int | None = None, progress: bool = True) -> dict:
     """The share of (state, random joint action) pairs whose critic advantage has the sign of the
-    Monte-Carlo one (module docstring); the rollouts run `chunk` states at a time for the progress bar."""
+    Monte-Carlo one (module docstring); the rollouts run `chunk` states at a time (default: all 512
+    of the default check per call on a GPU, 64 on a CPU; the same estimates either way)."""
     env = critic.env
+    if chunk is None:
+        chunk = GPU_CHUNK if jax.default_backend() == "gpu" else CPU_CHUNK
     k_states, k_act, k_mc = jax.random.split(key, 3)
     states = held_out_states(env, cfg, k_states, n_states)
     actions = random_joint_action(env, k_act, (n_states,))

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any, Callable, Literal, Optional
 
 from readjax import wandb_log
 from readjax.config import arg, lazy_import, validate
+from readjax import task_paths
 from readjax.critic import run_dir, training_run
 from readjax.errors import UserError
 from readjax.jsonio import save_json
@@ -64,7 +65,8 @@ class TrainCriticConfig:
     batch: int = arg(32, lo=1, hi=1_000_000, help="samples per step (the paper's 32)")
     lr: float = arg(1e-3, lo=0.0, lo_open=True, hi=1.0, help="Adam's learning rate (the paper's 1e-3)")
     lr_schedule: Literal["constant", "cosine"] = "cosine"   # cosine: decayed to 0 over --steps
-    chunk: Optional[int] = arg(None, lo=1, help="steps per jitted call (progress, logging and model-selection granularity); default min(10,000, max(100, steps / 20))")
+    chunk: Optional[int] = arg(None, lo=1, help="steps per jitted call (progress, logging and model-selection granularity); default: the task profile's (1,000 on DV-RoCoBench), else min(10,000, max(100, steps / 20))")
+    patience: Optional[int] = arg(None, lo=0, help="stop training once the held-out MSE has not improved for this many chunks; 0: every step; default: the task profile's (20 on DV-RoCoBench, 0 on Overcooked)")
     checkpoint_seconds: float = arg(60.0, lo=0.0, help="wall seconds between checkpoints; 0: every chunk")
     hidden: int = arg(256, lo=1, hi=65536, help="units per hidden layer (the paper's 256)")
     depth: int = arg(1, lo=1, hi=16, help="hidden layers (the paper's 1)")
@@ -142,11 +144,13 @@ def run_tasks(cfg: TrainCriticConfig, mode: str) -> dict:
     """A critic per task of --task's names and globs, each in OUT/TASK, one after another."""
     names = run_dir.task_names(cfg.task)
     # Every task's checks first, so that a bad flag or --out is refused before any critic trains.
-    jobs = {t: prepare(dataclasses.replace(cfg, task=t, out=str(Path(cfg.out) / t)), mode) for t in names}
+    # OUT/TASK with a module task's ':' written as task_paths.path_part does (one OS-safe name).
+    outs = {t: task_paths.task_path(cfg.out, t) for t in names}
+    jobs = {t: prepare(dataclasses.replace(cfg, task=t, out=str(outs[t])), mode) for t in names}
     print(f"{len(names)} tasks: {', '.join(names)}")
     results = {}
     for i, (t, job) in enumerate(jobs.items()):
-        print(f"[{i + 1}/{len(names)}] {t} -> {Path(cfg.out) / t}")
+        print(f"[{i + 1}/{len(names)}] {t} -> {outs[t]}")
         results[t] = job()
     print(f"{len(names)} critics in {cfg.out}/: " + "; ".join(
         f"{t} sign agreement {_summary_value(m.get('sign_agreement'))}{_gate_text(m)}" for t, m in results.items()))
@@ -205,9 +209,12 @@ def keep_finished(cfg: TrainCriticConfig, env) -> dict:
     out = Path(cfg.out)
     training_run.gate_finished(env, out, cfg.seeds)
     kept = "critic.json and metrics.json" if cfg.seeds == 1 else f"seed_0 .. seed_{cfg.seeds - 1} and seeds.json"
-    print(f"the run in {out} is complete ({cfg.steps} steps; {kept} kept as they are); "
+    done = run_dir.finished(out, cfg)
+    steps = (f"stopped early at step {done['train_steps']} of {cfg.steps}" if done.get("stopped_early")
+             else f"{cfg.steps} steps")
+    print(f"the run in {out} is complete ({steps}; {kept} kept as they are); "
           f"use another --out to train another critic")
-    return run_dir.finished(out, cfg)
+    return done
 
 
 def start(job: Job) -> dict:

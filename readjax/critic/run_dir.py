@@ -22,7 +22,7 @@ llm_data, seeds_lib = lazy_import("readjax.critic.llm_data"), lazy_import("readj
 if TYPE_CHECKING:
     from readjax.critic.pipeline import TrainCriticConfig
 
-MISSING = {"seeds": 1, "arms": False}    # fields a config.json leaves out at their defaults (or that predate them)
+MISSING = {"seeds": 1, "arms": False, "patience": None}    # fields a config.json leaves out at their defaults (or that predate them)
 PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is, not what: never in config.json
 GLOB = "*?["              # a --task with one of these is an fnmatch pattern
 # Where a run is or how it shows itself, not what its critic is; steps too under a constant learning
@@ -186,7 +186,9 @@ def finished(out: Path, cfg: TrainCriticConfig) -> dict | None:
         latest = ckpt.latest()
     finally:
         ckpt.close()
-    if not isinstance(metrics, dict) or latest != cfg.steps or metrics.get("train_steps") != cfg.steps:
+    # Early stopping (--patience) ends a finished run before --steps: at the step its metrics name.
+    end = metrics.get("train_steps") if isinstance(metrics, dict) and metrics.get("stopped_early") else cfg.steps
+    if not isinstance(metrics, dict) or latest != end or metrics.get("train_steps") != end:
         return None
     return metrics
 

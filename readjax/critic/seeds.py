@@ -12,7 +12,7 @@ draws `randint(0, n_i)` exactly as the single-seed program does over its own tra
 gathers the same rows. The train states are stacked along a leading seed axis (the step counter
 is shared), checkpointed as one state in OUT/checkpoints, and resume like a single run.
 
-`fit_seeds` returns every seed's params and metrics; experiments/train_critic.py writes them to
+`fit_seeds` returns every seed's params and metrics; readjax.critic.training_run writes them to
 OUT/seed_i/ and the spread over seeds to OUT/seeds.json.
 """
 
@@ -214,6 +214,6 @@ def summary(metrics: list[dict], seeds: list[int]) -> dict:
             arr = np.array([v for v in values if v is not None], float)
             out[name] = {"mean": float(arr.mean()), "std": float(arr.std()), "min": float(arr.min()),
                          "max": float(arr.max()), "per_seed": [None if v is None else float(v) for v in values]}
-    for k in ("train_steps", "train_seconds", "steps_per_second", "seeds_mode"):
+    for k in ("train_steps", "train_seconds", "steps_per_second", "seeds_mode", "stopped_early"):
         out[k] = metrics[0].get(k)
     return out

@@ -51,6 +51,14 @@ class Selection:
             if s < self.best_score[i]:
                 self.best_step[i], self.best_score[i], self.params[i] = int(step), s, p
 
+    def since_best(self, i: int) -> int:
+        """Chunks measured after seed i's best one (0 before any)."""
+        return sum(1 for c in self.curve[i] if self.best_step[i] is not None and c["step"] > self.best_step[i])
+
+    def stalled(self, patience: int) -> bool:
+        """Whether every seed's held-out MSE has gone `patience` chunks without improving."""
+        return all(self.since_best(i) >= patience for i in range(len(self.curve)))
+
     def chosen(self, i: int, last):
         """Seed i's selected params (the last ones when no chunk was measured)."""
         return last if self.params[i] is None else self.params[i]

@@ -58,6 +58,7 @@ class TrainConfig:
     fused: bool = False       # loss and gradients from one Pallas kernel (fused_heads); GPUs (interpreted on CPUs)
     seed: int = 0
     select: bool = True       # keep the params of the chunk with the lowest held-out MSE (readjax.critic.selection)
+    patience: int = 0         # with select: stop once every seed's held-out MSE has not improved for this many chunks; 0: run every step
 
     def chunk_size(self) -> int:
         """`chunk`, else min(10,000, max(100, steps // 20)): a short schedule is still measured (and
@@ -344,10 +345,15 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
     and the held-out MSE / R^2 measured by `heldout` (one evaluator per seed) on the chunk's params.
 
     With cfg.select, the held-out split is measured after every chunk and the params of the best
-    chunk are kept (`selection.Selection`, saved and resumed with the checkpoints).
+    chunk are kept (`selection.Selection`, saved and resumed with the checkpoints); with
+    cfg.patience > 0 too, training stops before cfg.steps once every seed has gone cfg.patience
+    chunks without a better held-out MSE (`stopped_early` in the numbers). The decision reads only
+    the saved curve, so a resumed run stops where the uninterrupted one does; the saved params are
+    the best chunk's either way, so they are those of the whole schedule unless a later chunk would
+    have beaten them.
 
     Returns (state, the run's numbers for metrics.json: train_steps, resumed_from, train_seconds,
-    steps_per_second and final_loss, the last chunk's loss: one per seed when `seeds`, from
+    steps_per_second, stopped_early and final_loss, the last chunk's loss: one per seed when `seeds`, from
     train_loss.json when no chunk ran; the Selection, None without cfg.select)."""
     stacked = seeds is not None
     names = seeds if stacked else [cfg.seed]
@@ -371,8 +377,14 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
         if sharding.is_main():      # one writes the progress file
             save_json(out / PROGRESS, {"step": int(state.step), "loss": losses[-1] if losses else None})
 
+    stopped = False
     try:
         while int(state.step) < cfg.steps:
+            # Early stopping: decided from the held-out curve (saved with the checkpoints, so a resumed
+            # run decides as the uninterrupted one); process 0's decision binds every process.
+            if sharding.agree(sel is not None and cfg.patience > 0 and sel.stalled(cfg.patience)):
+                stopped = True
+                break
             first = int(state.step)
             steps = min(cfg.chunk_size(), cfg.steps - first)
             state, chunk_losses, head_losses = run(state, steps)
@@ -413,7 +425,8 @@ def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Datase
     seconds, step = time.perf_counter() - t0, int(state.step)
     final = losses[-1] if losses else _read_progress(out, step, len(names) if stacked else None)
     return state, dict(train_steps=step, resumed_from=start, train_seconds=seconds,
-                       steps_per_second=(step - start) / seconds if seconds > 0 else None, final_loss=final), sel
+                       steps_per_second=(step - start) / seconds if seconds > 0 else None, final_loss=final,
+                       stopped_early=stopped), sel
 
 
 def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, out: str | os.PathLike,

@@ -41,7 +41,10 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
           f"{'n/a' if rate is None else f'{rate:.2f}'})")
 
     log = (lambda d: run.log(d)) if run else None
-    train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps, chunk=cfg.chunk,
+    data_seconds = time.perf_counter() - t0       # the data: collected (compile included) or read
+    train_cfg = TrainConfig(lr=cfg.lr, lr_schedule=cfg.lr_schedule, batch=cfg.batch, steps=cfg.steps,
+                            chunk=cfg.chunk if cfg.chunk is not None else env.profile.select_every,
+                            patience=cfg.patience if cfg.patience is not None else env.profile.patience,
                             checkpoint_seconds=cfg.checkpoint_seconds, held_out=cfg.held_out, seed=cfg.seed,
                             fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
@@ -50,6 +53,7 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
     params, metrics = fit(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress)
 
     metrics = save_and_check(cfg, env, out, data, table, params, metrics, coll, behavior, model_cfg, cfg.seed, t0)
+    metrics["data_seconds"] = data_seconds
     old = run_dir.previous_metrics(out)
     if metrics.get("final_loss") is None and old.get("train_steps") == metrics["train_steps"]:
         metrics["final_loss"] = old.get("final_loss")    # a rerun that trained no step keeps the run's loss
@@ -57,6 +61,9 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
         save_json(out / "metrics.json", metrics)
     if run:
         wandb_log.finish_critic(run, out, data, train_fit(params, data, table, cfg.held_out, cfg.seed), metrics, rate)
+    if metrics.get("stopped_early"):
+        print(f"stopped early at step {metrics['train_steps']}: no better held-out MSE for {train_cfg.patience} "
+              f"chunks after step {metrics['best_step']} (--patience)")
     print(f"held-out R^2 per head (V ... joint Q): {[round(r, 3) for r in metrics['r2']]}")
     print(f"advantage-sign agreement with Monte-Carlo: {metrics['sign_agreement']} "
           f"({metrics['pairs_with_sign']} of {metrics['pairs']} pairs have a sign)")
@@ -74,8 +81,10 @@ def save_and_check(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table,
                 reward_scale=reward_scale(env), behavior=behavior)
     save_critic(out, params, table, meta)
     critic = score.load(out, env)
+    t_check = time.perf_counter()
     check = agreement.sign_agreement(critic, coll, jax.random.key(seed + 7), cfg.agreement_states,
                                      cfg.agreement_rollouts, progress=cfg.progress)
+    check["check_seconds"] = time.perf_counter() - t_check      # the sign check's rollouts, compile included
     llm_policy = data.meta.get("parts", {}).get("llm", data.meta).get("llm_policy")
     if llm_policy is not None:     # what the LLM policy's data cost: the paper's "tokens for training Q"
         metrics.update(data_tokens=llm_policy["tokens"], llm_data=llm_policy)
@@ -132,6 +141,7 @@ def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, ru
     """--seeds K: the K critics in one program, each saved and checked into OUT/seed_i; OUT/seeds.json."""
     values = seeds_lib.seed_values(cfg.seed, cfg.seeds)
     log = (lambda d: run.log(d)) if run else None
+    data_seconds = time.perf_counter() - t0       # the data: collected (compile included) or read
     params, metrics = seeds_lib.fit_seeds(data, table, model_cfg, train_cfg, values, out, log=log,
                                           progress=cfg.progress)
     for i, (p, m) in enumerate(zip(params, metrics)):
@@ -145,7 +155,9 @@ def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, ru
         print(f"seed {values[i]} ({d}): held-out R^2 per head {[round(r, 3) for r in m['r2']]}, advantage-sign "
               f"agreement {m['sign_agreement']} ({m['pairs_with_sign']} of {m['pairs']} pairs have a sign)")
     over = seeds_lib.summary(metrics, values)
-    over.update(wall_seconds=time.perf_counter() - t0, device=jax.devices()[0].device_kind, devices=sharding.size())
+    over.update(wall_seconds=time.perf_counter() - t0, data_seconds=data_seconds,
+                check_seconds=sum(m.get("check_seconds", 0.0) for m in metrics),
+                device=jax.devices()[0].device_kind, devices=sharding.size())
     save_json(out / seeds_lib.SUMMARY, over)
     if run:
         run.summary.update({f"seeds/{k}_mean": v["mean"] for k, v in over.items()

@@ -31,6 +31,9 @@ class TaskProfile:
     `behavior` and `episodes` are `train_critic`'s defaults, `paper_episodes` the paper's counts
     per task, `reward_scale` maps the env's reward to critic units. `disturbance` is the level and
     reset steps of the paper's disturbance test on this family (none when it has none).
+    `select_every` and `patience` are the critic training's defaults of model selection
+    (readjax.critic.selection: steps between held-out measurements, None for `TrainConfig`'s rule)
+    and of early stopping (measurements without a better held-out MSE; 0: the whole schedule).
     `gate_r2` and `gate_sign_agreement` are the critic quality gate's thresholds
     (readjax.critic.quality). `arms` says that the family's tasks can be made with robot arms
     (`make(name, arms=True)`, the commands' --arms true: their motion planning checks each
@@ -46,6 +49,8 @@ class TaskProfile:
     paper_episodes: Mapping[str, int] = dataclasses.field(default_factory=dict)
     reward_scale: float = 1.0
     disturbance: Optional[tuple[str, tuple[int, ...]]] = None   # (level, reset steps) of the paper's test
+    select_every: Optional[int] = None         # critic training: steps between held-out measurements (model selection)
+    patience: int = 0                          # critic training: stop after this many without a better held-out MSE
     gate_r2: float = 0.0                       # a critic's quality gate: held-out R^2 above this on every head
     gate_sign_agreement: float = 0.8           # ... and advantage-sign agreement with Monte-Carlo at least this
     arms: bool = False                         # the family's tasks take arms=True (a MotionCheckedTask then)
@@ -60,6 +65,8 @@ class TaskProfile:
         if self.max_replans < 0 or self.episodes < 1 or not self.reward_scale > 0:
             raise ValueError(f"the {self.family} profile needs max_replans >= 0, episodes >= 1 and "
                              f"reward_scale > 0")
+        if (self.select_every is not None and self.select_every < 1) or self.patience < 0:
+            raise ValueError(f"the {self.family} profile needs select_every >= 1 (or None) and patience >= 0")
         if self.behavior not in ("eps-expert", "expert", "random"):
             raise ValueError(f"the {self.family} profile's behavior must be eps-expert, expert or random, "
                              f"got {self.behavior!r}")

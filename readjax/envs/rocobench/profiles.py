@@ -17,6 +17,10 @@ LEVELS = {
 # (same reward unit and gamma) until measured on their own critics; `python -m experiments.calibrate
 # --critic DIR` measures a critic's own alpha, which evaluate then prefers. The tabletop tasks
 # simulate physics: 2,000 episodes take minutes with C MuJoCo on a CPU, still more than the paper's.
+# Their critics' held-out MSE is lowest after 1,000-2,000 Adam steps and rises from there (2.4k-8.5k
+# samples; docs/critic.md, "Model selection and the quality gate"): the held-out split is measured
+# every 1,000 steps and training stops 20 measurements after the best one.
+TABLETOP_SELECTION = dict(select_every=1_000, patience=20)
 SWEEP = TaskProfile(
     family="sweep",
     rules=(
@@ -32,6 +36,7 @@ SWEEP = TaskProfile(
     action_help=("MOVE <cube> brings the robot's tool to the cube, SWEEP <cube> (Bob) sweeps it into the dustpan, "
                  "DUMP (Alice) empties the dustpan into the trash bin, WAIT does nothing."),
     threshold=-0.02,
+    **TABLETOP_SELECTION,
     arms=True,           # its tasks take arms=True (their robot arms verify each joint action; docs/arms.md)
     paper_episodes={"sweep/Y1_G1": 70, "sweep/Y1_G2": 120, "sweep/Y2_G2": 240, "sweep/Y2_G3": 600,
                     "sweep/Y3_G3": 1400},
@@ -52,6 +57,7 @@ SANDWICH = TaskProfile(
     action_help=("PICK <food> picks up a food with the empty gripper, PUT <food> on <target> puts the held "
                  "food on the target, WAIT does nothing."),
     threshold=-0.02,
+    **TABLETOP_SELECTION,
     arms=True,
     paper_episodes={f"sandwich/recipe{k}": 60 for k in range(1, 5)},
     disturbance=("recipe3", (0, 1, 2, 3)),     # the paper's Table 1: reset at step n = 0..3
@@ -73,6 +79,7 @@ SORT = TaskProfile(
     action_help=("PICK <cube> PLACE <panel> picks the cube up and places it on the panel in one step, "
                  "WAIT does nothing."),
     threshold=-0.02,
+    **TABLETOP_SELECTION,
     arms=True,
     max_replans=10,      # the paper's limit on Sort Cubes
     paper_episodes={"sort/sort1": 230, "sort/sort2": 240, "sort/sort3": 300, "sort/sort4": 400,
