@@ -22,7 +22,8 @@ def _row(name: str, p: dict) -> str:
 
 
 def main(argv: list[str] | None = None, cfg: CalibrateConfig | None = None) -> dict:
-    cfg = cfg or parse(CalibrateConfig, argv, description=__doc__.split("\n")[0])
+    cfg = cfg or parse(CalibrateConfig, argv, description=__doc__.split("\n")[0],
+                     prog="python -m experiments.calibrate")
     compilation_cache.enable()
     critic = score.load(cfg.critic)
     cal = calibration.calibrate(critic, cfg)
