@@ -66,7 +66,8 @@ def _files(d: Path) -> set[str]:
 
 def _results(metrics: dict) -> dict:
     """The metrics without their timings (each process measures its own)."""
-    return {k: v for k, v in metrics.items() if k not in ("wall_seconds", "train_seconds", "steps_per_second")}
+    from readjax.critic.training_run import TIMINGS
+    return {k: v for k, v in metrics.items() if k not in TIMINGS}
 
 
 def _diff(a, b) -> float:

@@ -126,6 +126,6 @@ def test_train_critic_seeds_command(tmp_path, monkeypatch):
     assert (
         {k: v for k, v in configs[0].items() if k != "out"} == {k: v for k, v in configs[1].items() if k != "out"})
     assert "seeds" not in configs[1]
-    timing = {"wall_seconds", "train_seconds", "steps_per_second"}
+    from readjax.critic.training_run import TIMINGS as timing
     assert {k: v for k, v in m1.items() if k not in timing} == {k: v for k, v in m2.items() if k not in timing}
     _close(readjax.critic.load(single).params, readjax.critic.load(one).params, rtol=0, atol=0)

@@ -30,6 +30,9 @@ if TYPE_CHECKING:
     from readjax.critic.pipeline import TrainCriticConfig
     from readjax.critic.train import TrainConfig
 
+# metrics.json fields that are wall-clock measurements (each run, process or machine its own)
+TIMINGS = ("wall_seconds", "train_seconds", "steps_per_second", "data_seconds", "check_seconds")
+
 
 def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
           behavior: str, t0: float) -> dict:
