@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     cfg = parse(Config, argv, description=__doc__.split("\n")[0])
     sys.path.insert(0, str(Path(__file__).parent))
     import arm_methods
-    from experiments import calibrate
+    from readjax.planning import calibration
     from readjax.critic import pipeline
     from readjax.critic.pipeline import TrainCriticConfig
     from readjax.planning import episode_log, evaluation
@@ -79,7 +79,7 @@ def main(argv=None) -> int:
                                        agreement_rollouts=cfg.agreement_rollouts, progress=False,
                                        wandb_mode="disabled", arms=kind == "arms", seed=cfg.seed))
         if "calibration" not in json.loads((critic / "critic.json").read_text()):
-            calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(critic), progress=False))
+            calibration.run(calibration.CalibrateConfig(critic=str(critic), progress=False))
         walls[f"critic-{kind}"] = time.perf_counter() - t0
         m = json.loads((critic / "metrics.json").read_text())
         c = json.loads((critic / "critic.json").read_text())

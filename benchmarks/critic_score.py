@@ -38,11 +38,11 @@ def main(argv=None):
     cfg = parse(Config, argv, description=__doc__.split("\n")[0])
     directory = cfg.critic
     if directory is None:
-        from experiments import train_critic
+        from readjax.critic import pipeline
         directory = tempfile.mkdtemp(prefix="critic_bench_")
-        train_critic.main(["--task", "overcooked/cramped_room", "--out", directory, "--episodes", "64", "--steps", "200",
-                           "--agreement-states", "8", "--agreement-rollouts", "2", "--progress", "false",
-                           "--wandb-mode", "disabled"])
+        pipeline.run(pipeline.TrainCriticConfig(task="overcooked/cramped_room", out=directory, episodes=64, steps=200,
+                                                agreement_states=8, agreement_rollouts=2, progress=False,
+                                                wandb_mode="disabled"))
     critic = readjax.critic.load(directory)
     env = critic.env
     state = env.reset_random(jax.random.key(0))

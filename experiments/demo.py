@@ -1,7 +1,7 @@
 """`make demo`: the whole pipeline, offline, in minutes on a laptop CPU, and what the critic does.
 
 1. Train a small ReAd critic on overcooked/cramped_room (expert data, as the paper's) and
-   calibrate its thresholds (`experiments.calibrate`).
+   calibrate its thresholds (`readjax.planning.calibration`, as `experiments.calibrate`).
 2. What the critic does: ReAd-J, ReAd-S and Central Plan with the same SIMULATED LLM (the noisy
    oracle: the expert's action 70% of the time, else a mistake) on 20 seeds, in OUT/simulated/.
    A simulated proposer is what makes the critic's effect visible in minutes on a CPU.
@@ -28,6 +28,8 @@ from readjax.config import arg, guard, lazy_import, parse, validate
 from readjax.critic import pipeline
 from readjax.critic.pipeline import TrainCriticConfig
 from readjax.names import Method
+from readjax.planning import calibration
+from readjax.planning.calibration import CalibrateConfig
 from readjax.planning import evaluation
 from readjax.planning.evaluation import EvaluateConfig
 from readjax import task_paths
@@ -82,7 +84,6 @@ def expert_gif(task: str, path: Path, seed: int = 0) -> str | None:
 
 def main(argv: list[str] | None = None):
     import json
-    from experiments import calibrate
     cfg = parse(DemoConfig, argv)
     from readjax.planning import report        # imports jax (seconds), which --help does not need
     from readjax.planning.report import ReportConfig
@@ -98,7 +99,7 @@ def main(argv: list[str] | None = None):
         print(f"== 1. reusing the critic in {critic_dir} ==")
     if "calibration" not in json.loads((critic_dir / "critic.json").read_text()):
         print("== 1b. calibrating its thresholds along expert episodes ==", flush=True)
-        calibrate.main(cfg=calibrate.CalibrateConfig(critic=str(critic_dir)))
+        calibration.run(CalibrateConfig(critic=str(critic_dir)))
     results = []
     if cfg.simulated_llm:
         print(f"== 2. what the critic does: {', '.join(cfg.simulated_method)} with the SIMULATED LLM "

@@ -59,30 +59,32 @@ def _resolve(name: str, known: dict[str, Path]) -> str | None:
     return None
 
 
+def arrows(name: str, path: Path, known: dict[str, Path]) -> set[str]:
+    """The modules of `known` that module `name` (the file `path`) imports."""
+    is_package = path.name == "__init__.py"
+    found = set()
+    for node in _imports(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        else:
+            base = node.module or ""
+            if node.level:
+                anchor = name.split(".") if is_package else name.split(".")[:-1]
+                anchor = anchor[:len(anchor) - (node.level - 1)]
+                base = ".".join(anchor + ([base] if base else []))
+            targets = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in known else base
+                       for alias in node.names]
+        for target in targets:
+            resolved = _resolve(target, known)
+            if resolved is not None and resolved != name:
+                found.add(resolved)
+    return found
+
+
 def import_graph(known: dict[str, Path] | None = None) -> dict[str, set[str]]:
     """Each module's arrows to the modules of PACKAGES it imports."""
     known = modules() if known is None else known
-    graph = {}
-    for name, path in known.items():
-        is_package = path.name == "__init__.py"
-        arrows = set()
-        for node in _imports(ast.parse(path.read_text(), filename=str(path))):
-            if isinstance(node, ast.Import):
-                targets = [alias.name for alias in node.names]
-            else:
-                base = node.module or ""
-                if node.level:
-                    anchor = name.split(".") if is_package else name.split(".")[:-1]
-                    anchor = anchor[:len(anchor) - (node.level - 1)]
-                    base = ".".join(anchor + ([base] if base else []))
-                targets = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in known else base
-                           for alias in node.names]
-            for target in targets:
-                resolved = _resolve(target, known)
-                if resolved is not None and resolved != name:
-                    arrows.add(resolved)
-        graph[name] = arrows
-    return graph
+    return {name: arrows(name, path, known) for name, path in known.items()}
 
 
 def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -151,3 +153,40 @@ def test_cycles_are_found():
 def test_no_import_circles():
     found = cycles(import_graph())
     assert not found, "import circles:\n" + "\n".join(" -> ".join(c) for c in found)
+
+
+def _is_experiments(module: str) -> bool:
+    return module == "experiments" or module.startswith("experiments.")
+
+
+def entry_point_imports(root: Path = ROOT) -> list[str]:
+    """The imports (at any depth) that break the house rule "experiments/*.py are thin entry points
+    over the library": an experiments module importing another experiments module, or a file of
+    benchmarks/ importing one; each as "importer -> imported", sorted."""
+    known = modules(root)
+    bad = [f"{name} -> {target}" for name, path in known.items() if _is_experiments(name)
+           for target in arrows(name, path, known) if _is_experiments(target)]
+    for path in sorted((root / "benchmarks").rglob("*.py")):
+        name = ".".join(path.relative_to(root).with_suffix("").parts)
+        bad += [f"{name} -> {target}" for target in arrows(name, path, known) if _is_experiments(target)]
+    return sorted(bad)
+
+
+def test_entry_points_import_no_entry_point():
+    found = entry_point_imports()
+    assert not found, ("entry points import entry points (call the library function instead):\n"
+                       + "\n".join(found))
+
+
+def test_entry_point_imports_are_found(tmp_path):
+    (tmp_path / "readjax").mkdir()
+    (tmp_path / "readjax" / "lib.py").write_text("")
+    (tmp_path / "experiments").mkdir()
+    (tmp_path / "experiments" / "__init__.py").write_text("")
+    (tmp_path / "experiments" / "a.py").write_text("from readjax import lib\n")
+    (tmp_path / "experiments" / "b.py").write_text("def main():\n    from experiments import a\n    from . import a\n")
+    (tmp_path / "experiments" / "c.py").write_text("import experiments.a as a\n")
+    (tmp_path / "benchmarks").mkdir()
+    (tmp_path / "benchmarks" / "x.py").write_text("import readjax.lib\nif True:\n    from experiments.b import main\n")
+    assert entry_point_imports(tmp_path) == ["benchmarks.x -> experiments.b", "experiments.b -> experiments.a",
+                                             "experiments.c -> experiments.a"]

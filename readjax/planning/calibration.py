@@ -60,6 +60,7 @@ from readjax.progress import bar as progress_bar
 jax, jnp = lazy_import("jax"), lazy_import("jax.numpy")
 score, compiled_fns = lazy_import("readjax.critic.score"), lazy_import("readjax.envs.compiled")
 episode = lazy_import("readjax.planning.episode")
+compilation_cache = lazy_import("readjax.compilation_cache")
 
 PERCENTILES = (10, 25, 50, 75, 90)
 HELD_OUT_FIRST_SEED = 1000     # calibration's first seed: evaluations use seeds 0, 1, ... (evaluate's default)
@@ -235,6 +236,40 @@ def calibrate(critic: score.Critic, cfg: CalibrateConfig) -> dict:
         # ReAd-S: each agent's alpha for its local advantage, by the same rule, in planning order
         "local": {"order": [critic.env.agents[a] for a in critic.order], "agents": local},
     }
+
+
+def _row(name: str, p: dict) -> str:
+    cells = "  ".join(f"p{q} {p[f'p{q}']:+.4f}" if p[f"p{q}"] is not None else f"p{q} -" for q in PERCENTILES)
+    return f"  {name:<6} (n={p['n']}): {cells}"
+
+
+def run(cfg: CalibrateConfig) -> dict:
+    """`python -m experiments.calibrate`: load the critic of `cfg.critic`, measure its calibration
+    (`calibrate`), print the percentile table, alpha and pass rates (joint and per agent), store it
+    in critic.json unless `cfg.write` is false, and return the record."""
+    compilation_cache.enable()
+    critic = score.load(cfg.critic)
+    cal = calibrate(critic, cfg)
+    print(f"{critic.env.name}: {cal['states']} states of the expert episodes from seeds "
+          f"{cal['seeds'][0]}-{cal['seeds'][-1]}; ReAd-J scores (critic units)")
+    print(_row("expert", cal["percentiles"]["expert"]))
+    print(_row("other", cal["percentiles"]["other"]))
+    other = cal["pass_rate_other"]
+    print(f"alpha = {cal['alpha']:g} (below the expert score {cal['expert_cutoff']:+.4f}; rule: {cal['rule']})")
+    print(f"pass rate at alpha: expert {cal['pass_rate_expert']:.1%}, other legal "
+          f"{'-' if other is None else f'{other:.1%}'} (the task profile's alpha is {critic.env.profile.threshold:g})")
+    print("ReAd-S local scores, per agent in planning order:")
+    for who, c in cal["local"]["agents"].items():
+        other = c["pass_rate_other"]
+        print(_row("expert", c["percentiles"]["expert"]).replace("expert", f"{who} expert", 1))
+        print(_row("other", c["percentiles"]["other"]).replace("other", f"{who} other", 1))
+        print(f"  {who}: alpha = {c['alpha']:g}; pass rate expert {c['pass_rate_expert']:.1%}, other "
+              f"{'-' if other is None else f'{other:.1%}'}; at the joint alpha {cal['alpha']:g} the expert's "
+              f"{c['pass_rate_expert_at_joint_alpha']:.1%} would pass")
+    if cfg.write:
+        path = store(cfg.critic, cal)
+        print(f"wrote calibration into {path} (experiments.evaluate uses it unless --threshold is given)")
+    return cal
 
 
 def store(directory, calibration: dict) -> Path:
