@@ -37,7 +37,7 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from critic_train import (  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
-    BATCH, EMBED, FEATURES, HIDDEN, N_AGENTS, ROWS, _per_head_apply, random_data, time_chunks)
+    BATCH, EMBED, FEATURES, HIDDEN, N_AGENTS, ROWS, _per_head_apply, chunk_with_forward, random_data, time_chunks)
 from readjax.critic import model
 from readjax.critic import train
 from readjax.config import guard, parse
@@ -70,9 +70,13 @@ def build(variant: str, steps_total: int = 900_000, rows: int = ROWS):
     elif "flat-adam" in parts:
         tx = optax.flatten(optax.adam(lr))
         state = state.replace(opt_state=tx.init(state.params))
-    run = train.make_train_chunk(tx, model.subset_masks(N_AGENTS), table, data, cfg, apply=apply, fused="fused" in parts,
-                             interpret="fused" in parts and not train.on_gpu())
-    return run, state
+    masks = model.subset_masks(N_AGENTS)
+    if apply is None:
+        return train.make_train_chunk(tx, masks, table, data, cfg, fused="fused" in parts,
+                                      interpret="fused" in parts and not train.on_gpu()), state
+    if "fused" in parts:
+        raise ValueError("the fused kernel computes readjax's own forward; it combines with no other forward")
+    return chunk_with_forward(tx, masks, table, data, cfg, apply), state
 
 
 @jax.custom_vjp

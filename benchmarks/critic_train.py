@@ -39,6 +39,22 @@ def random_data(rows: int = ROWS):
     return data, jnp.asarray(rng.normal(size=(N_AGENTS, ACTIONS, EMBED)), jnp.float32)
 
 
+def chunk_with_forward(tx, masks, table, data, cfg, apply):
+    """readjax's training chunk (`train.scan_chunk`, one lax.scan of Adam steps) with `apply`
+    (params, features, actions, table, masks) -> (H, B) as the forward, autodiffed, on the data's
+    columns gathered per step (readjax builds each row's first-layer input once instead)."""
+    from readjax.critic import train
+
+    def batch(d, idx):
+        return (d["features"][idx], d["actions"][idx]), d["ret"][idx]
+
+    def forward(params, x):
+        return apply(params, *x, table, masks)
+
+    loss_grads = train.make_loss_grads(forward, table, masks, cfg.batch)
+    return train.scan_chunk(tx, loss_grads, batch, dict(data), data["ret"].shape[0], cfg)
+
+
 def _per_head_apply(params, features, actions, table, masks, project=None):
     """The factorised forward with one first-layer matmul per head (readjax's `apply` before the
     one-GEMM first layer): the `per_head` variant. `project(tables, kernels)` replaces the table
@@ -95,7 +111,9 @@ def jax_steps_per_second(steps: int, reps: int = 3, unroll: int | None = None, d
     if flat_adam:
         tx = optax.flatten(optax.adam(optax.cosine_decay_schedule(cfg.lr, cfg.steps)))
         state = state.replace(opt_state=tx.init(state.params))
-    run = train.make_train_chunk(tx, model.subset_masks(N_AGENTS), table, data, cfg, apply=apply, fused=fused)
+    masks = model.subset_masks(N_AGENTS)
+    run = (train.make_train_chunk(tx, masks, table, data, cfg, fused=fused) if apply is None
+           else chunk_with_forward(tx, masks, table, data, cfg, apply))
     sps, compile_s, _, _ = time_chunks(run, state, steps, reps)
     return sps, compile_s
 

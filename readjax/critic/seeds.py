@@ -80,9 +80,11 @@ def _with_seed(cfg: TrainConfig, seed: int) -> TrainConfig:
 
 def make_seeds_chunk(tx, masks, table, data: dict[str, jax.Array], train_rows: np.ndarray, n_train: np.ndarray,
                      cfg: TrainConfig, fused: bool = False, interpret: bool = False,
-                     mesh=None, mode: str = "vmap") -> Callable:
-    """jit(fn(stacked state, steps)) -> (stacked state, (K, steps) per-step mean loss over heads,
-    (K, H) each head's mean loss over the chunk's last `train.LOSS_WINDOW` steps).
+                     mesh=None, mode: str = "vmap") -> train.TrainChunk:
+    """`train.TrainChunk` whose step is jit(fn(stacked state, steps)) -> (stacked state, (K, steps)
+    per-step mean loss over heads, (K, H) each head's mean loss over the chunk's last
+    `train.LOSS_WINDOW` steps); its `mode` is the one the program runs (vmap when the seeds are
+    split over a mesh).
 
     `train_rows` (K, n_max): each seed's training rows of `data` in order (padded); `n_train` (K,):
     how many are real. With a `mesh`, the seed axis is split over its devices when K is a multiple
@@ -129,12 +131,12 @@ def make_seeds_chunk(tx, masks, table, data: dict[str, jax.Array], train_rows: n
     if mesh is not None:
         arrays = sharding.replicate(arrays, mesh)
 
-    def run(state, steps):
+    def step(state, steps):
         return jitted(state, arrays, mine, n, steps)
 
-    run.mode = mode
-    run.place = (lambda state: _place(state, mesh, split_seeds)) if mesh is not None else (lambda state: state)
-    return run
+    if mesh is None:
+        return train.TrainChunk(step, mode=mode)
+    return train.TrainChunk(step, functools.partial(_place, mesh=mesh, split_seeds=split_seeds), mode)
 
 
 def _place(state: TrainState, mesh, split_seeds: bool) -> TrainState:

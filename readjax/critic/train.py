@@ -1,7 +1,7 @@
 """Monte-Carlo return regression for every subset head at once, PureJaxRL style.
 
-`make_train_chunk` returns a pure, jitted function that runs `steps` Adam steps under one
-`lax.scan`: each step samples one batch and every head regresses the same returns on its own
+`make_train_chunk` returns a `TrainChunk`, whose pure, jitted step runs `steps` Adam steps under
+one `lax.scan`: each step samples one batch and every head regresses the same returns on its own
 masked input. The host loop (`train_chunks`, shared by `fit` and `seeds.fit_seeds`) calls it
 chunk by chunk for the progress bar, logging and orbax checkpoints, and resumes from the newest
 checkpoint of a stopped run.
@@ -10,6 +10,7 @@ checkpoint of a stopped run.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -84,43 +85,54 @@ def on_gpu() -> bool:
     return jax.default_backend() == "gpu"
 
 
-def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainConfig,
-                     apply: Callable | None = None, fused: bool = False, interpret: bool = False,
-                     mesh=None, heads: bool = False) -> Callable:
-    """jit(fn(state, steps)) -> (state, per-step mean loss over heads); with `heads`, also each
-    head's mean loss over the chunk's last LOSS_WINDOW steps, (H,), reduced inside the program so
-    that only H numbers come back for the per-head curves.
+def _as_given(state):
+    return state
 
-    By default every row's first-layer input and return, [features, one-hot actions, return], is
-    built once here, so a step gathers one array and runs `model.heads_forward` on it. `apply`
-    (params, features, actions, table, masks) -> (H, B) replaces that forward (benchmarks compare
-    alternatives). `fused` computes the loss and gradients with the one-kernel forward + backward
-    of `fused_heads` instead of autodiff (GPUs; `interpret` runs that kernel on the CPU). With a
-    `mesh` (`readjax.sharding.mesh()`: several local devices) the rows are replicated and each
-    batch's rows are split over the devices (data parallel; `run.place(state)` replicates the state)."""
-    n = data["ret"].shape[0]
-    if apply is None:
-        arrays = jnp.concatenate([model.first_layer_input(data["features"], data["actions"], table),
-                                  data["ret"][:, None]], 1)
 
-        def batch(rows, idx):
-            r = sharding.constrain_rows(rows[idx], None if fused else mesh)   # a Pallas call is not split
-            return r[:, :-1], r[:, -1]
+@dataclasses.dataclass(frozen=True)
+class TrainChunk:
+    """A jitted chunk of training steps bound to its data (`make_train_chunk`,
+    `seeds.make_seeds_chunk`): `step(state, steps)` runs `steps` Adam steps (calling the chunk
+    does the same), `place(state)` puts a state where the program expects it (replicated or split
+    over a mesh; as given on one device). `mode`: how a stacked program's seeds share it ("vmap" or
+    "map"; None for one seed)."""
+    step: Callable
+    place: Callable = _as_given
+    mode: str | None = None
 
-        forward = heads_forward(table, masks)
-    else:
-        if fused:
-            raise ValueError("the fused kernel computes readjax's own forward; it takes no `apply`")
-        arrays = dict(data)
+    def __call__(self, state, steps):
+        return self.step(state, steps)
 
-        def batch(d, idx):
-            return (d["features"][idx], d["actions"][idx]), d["ret"][idx]
 
-        def forward(params, x):
-            return apply(params, *x, table, masks)
+def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainConfig, fused: bool = False,
+                     interpret: bool = False, mesh=None, heads: bool = False) -> TrainChunk:
+    """TrainChunk whose step is jit(fn(state, steps)) -> (state, per-step mean loss over heads);
+    with `heads`, also each head's mean loss over the chunk's last LOSS_WINDOW steps, (H,), reduced
+    inside the program so that only H numbers come back for the per-head curves.
 
-    loss_grads = make_loss_grads(forward, table, masks, cfg.batch, fused, interpret)
+    Every row's first-layer input and return, [features, one-hot actions, return], is built once
+    here, so a step gathers one array and runs `model.heads_forward` on it. `fused` computes the
+    loss and gradients with the one-kernel forward + backward of `fused_heads` instead of autodiff
+    (GPUs; `interpret` runs that kernel on the CPU). With a `mesh` (`readjax.sharding.mesh()`:
+    several local devices) the rows are replicated and each batch's rows are split over the
+    devices (data parallel; the chunk's `place(state)` replicates the state)."""
+    arrays = jnp.concatenate([model.first_layer_input(data["features"], data["actions"], table),
+                              data["ret"][:, None]], 1)
 
+    def batch(rows, idx):
+        r = sharding.constrain_rows(rows[idx], None if fused else mesh)   # a Pallas call is not split
+        return r[:, :-1], r[:, -1]
+
+    loss_grads = make_loss_grads(heads_forward(table, masks), table, masks, cfg.batch, fused, interpret)
+    return scan_chunk(tx, loss_grads, batch, arrays, data["ret"].shape[0], cfg, mesh, heads)
+
+
+def scan_chunk(tx, loss_grads: Callable, batch: Callable, arrays, n: int, cfg: TrainConfig, mesh=None,
+               heads: bool = False) -> TrainChunk:
+    """The TrainChunk of `make_train_chunk` for any rows and loss: a step draws cfg.batch of the
+    `n` rows, `batch(arrays, idx)` -> (x, ret) gathers them and `adam_step` takes one step with
+    `loss_grads(params, x, ret)` (`make_loss_grads`). Benchmarks build theirs on it to time other
+    forwards (benchmarks/critic_train.py)."""
     def chunk(state, arrays, steps):
         def one_step(state: TrainState, idx):
             return adam_step(tx, loss_grads, state, *batch(arrays, idx))
@@ -139,11 +151,10 @@ def make_train_chunk(tx, masks, table, data: dict[str, jax.Array], cfg: TrainCon
     if mesh is not None:
         arrays = sharding.replicate(arrays, mesh)
 
-    def run(state, steps):
+    def step(state, steps):
         return jitted(state, arrays, steps)
 
-    run.place = (lambda state: state) if mesh is None else (lambda state: sharding.replicate(state, mesh))
-    return run
+    return TrainChunk(step) if mesh is None else TrainChunk(step, functools.partial(sharding.replicate, m=mesh))
 
 
 def heads_forward(table, masks) -> Callable:
@@ -334,7 +345,7 @@ def check_data(data: Dataset, table: np.ndarray, cfg: TrainConfig) -> int:
     return n_agents
 
 
-def train_chunks(run: Callable, state, cfg: TrainConfig, out: Path, data: Dataset, heldout: Sequence[Callable],
+def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Dataset, heldout: Sequence[Callable],
                  seeds: list[int] | None = None, log: Callable[[dict], None] | None = None, progress: bool = True):
     """The host loop of `fit` (one state) and of `seeds.fit_seeds` (the states of `seeds` stacked
     on a leading axis): resume from the newest checkpoint in `out` (`run.place` puts the state on
