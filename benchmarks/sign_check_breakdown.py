@@ -1,0 +1,78 @@
+"""The advantage-sign check of one critic, split by what its random joint actions are: refused by
+the task's rules (or all WAIT), whose Monte-Carlo advantage is exactly -(1 - gamma) / gamma * Q(s, w)
+under common random numbers (the state stays as it is, the time advances, as after WAIT), and
+legal ones. Prints the share of each, the agreement on each and the mean Monte-Carlo and critic
+advantages.
+
+    python benchmarks/sign_check_breakdown.py --critic DIR [--states 256] [--rollouts 16] [--seed 7]
+
+The pairs are drawn as `readjax.critic.agreement.sign_agreement` draws them (eps-expert states and
+rollouts, uniform random joint actions), from the key `--seed`, not the critic's own check key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from readjax.config import arg, guard, parse
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The sign check of one critic, split into rule-refused and legal joint actions."""
+
+    critic: str = arg(help="a critic directory (train_critic --out)")
+    states: int = arg(256, lo=1, help="held-out states, one random joint action each")
+    rollouts: int = arg(16, lo=1, help="Monte-Carlo rollouts per state and branch")
+    seed: int = arg(7, lo=0, help="the key of the states, actions and rollouts")
+    eps: float = arg(0.2, lo=0.0, hi=1.0, help="the eps-expert behaviour of the states and rollouts")
+
+
+def breakdown(cfg: Config) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from readjax.critic import agreement, score
+    from readjax.critic.collect import CollectConfig
+    from readjax.envs.rollout import random_joint_action
+
+    critic = score.load(cfg.critic)
+    env, coll = critic.env, CollectConfig(behavior="eps-expert", eps=cfg.eps, gamma=critic.gamma)
+    k_states, k_act, k_mc = jax.random.split(jax.random.key(cfg.seed), 3)
+    states = agreement.held_out_states(env, coll, k_states, cfg.states)
+    actions = random_joint_action(env, k_act, (cfg.states,))
+    q = agreement.mc_q(env, coll, cfg.rollouts)
+    keys = jax.random.split(k_mc, cfg.states)
+    q_a = np.asarray(q(keys, states, actions))
+    q_w = np.asarray(q(keys, states, jnp.broadcast_to(critic.wait, actions.shape)))
+    mc = q_a - q_w / coll.gamma
+    pred = np.asarray(jax.jit(jax.vmap(lambda s, a: critic.joint_advantages(s, a[None])[0]))(states, actions))
+    ok = np.asarray(jax.vmap(env.verify)(states, actions)) == 0
+    refused = ~ok.all(1) | (np.asarray(actions) == env.wait_action).all(1)
+    signed = np.abs(mc) > 0.01
+    out = {"task": env.name, "pairs": cfg.states, "rollouts": cfg.rollouts,
+           "refused_equal_wait": float(np.mean(np.isclose(q_a[refused], q_w[refused]))) if refused.any() else None}
+    for name, part in (("refused", refused), ("legal", ~refused)):
+        s = part & signed
+        out[name] = {"pairs": int(part.sum()), "signed": int(s.sum()),
+                     "agreement": float(np.mean(np.sign(pred[s]) == np.sign(mc[s]))) if s.any() else None,
+                     "critic_positive": float(np.mean(pred[s] > 0)) if s.any() else None,
+                     "mc_mean": float(mc[s].mean()) if s.any() else None,
+                     "critic_mean": float(pred[s].mean()) if s.any() else None}
+    out["agreement"] = float(np.mean(np.sign(pred[signed]) == np.sign(mc[signed]))) if signed.any() else None
+    return out
+
+
+def main(argv=None) -> dict:
+    cfg = parse(Config, argv, description=__doc__.split("\n")[0])
+    result = breakdown(cfg)
+    print(f"{result['task']}: {result['pairs']} pairs x{result['rollouts']} rollouts, agreement {result['agreement']}")
+    for name in ("refused", "legal"):
+        print(f"  {name}: {result[name]}")
+    print(f"  refused pairs whose two branches' returns are equal: {result['refused_equal_wait']}")
+    return result
+
+
+if __name__ == "__main__":
+    guard(main)
