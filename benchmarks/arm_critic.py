@@ -11,7 +11,7 @@ NQ and the feedback per episode (arm motions by kind, the rest) are printed side
 Resumable: every step is a train_critic / calibrate / evaluate run in OUT.
 
 sweep/Y2_G3 by default: with critics trained without arms, ReAd-S proposed a colliding joint action
-at every step of one of its episodes there (docs/results.md, "DV-RoCoBench with the robot arms").
+at every step of one of its episodes there (docs/measurements/2026-12-17-roco-arms-and-smollm2.md, "DV-RoCoBench with the robot arms").
 The critics' settings are docs/results.md's (6,000 steps at batch 256) with a smaller sign check:
 with the arms its Monte-Carlo rollouts step the host planner (a few transitions/s on a CPU)."""
 
