@@ -13,8 +13,9 @@ import sys
 from pathlib import Path
 
 from readjax.config import arg, guard, parse
+from readjax.critic.training_run import TIMINGS as TIMING_FIELDS
 
-TIMINGS = {"wall_seconds", "train_seconds", "steps_per_second", "data_seconds", "check_seconds"}
+TIMINGS = set(TIMING_FIELDS)
 JSON = ("crit/metrics.json", "crit/critic.json", "crit/config.json", "crit_sort/metrics.json",
         "crit_sort/critic.json", "crit_sort/config.json", "eval/summary.json")
 LOGS = ("rc", "train.log", "train_sort.log", "cal.log", "eval.log", "bad.log")

@@ -6,7 +6,7 @@ advantages.
 
     python benchmarks/sign_check_breakdown.py --critic DIR [--states 256] [--rollouts 16] [--seed 7]
 
-The pairs are drawn as `readjax.critic.agreement.sign_agreement` draws them (eps-expert states and
+The pairs are `readjax.critic.agreement.mc_pairs`, those of the critic's sign check (eps-expert states and
 rollouts, uniform random joint actions), from the key `--seed`, not the critic's own check key.
 """
 
@@ -30,37 +30,27 @@ class Config:
 
 def breakdown(cfg: Config) -> dict:
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from readjax.critic import agreement, score
     from readjax.critic.collect import CollectConfig
-    from readjax.envs.rollout import random_joint_action
 
     critic = score.load(cfg.critic)
     env, coll = critic.env, CollectConfig(behavior="eps-expert", eps=cfg.eps, gamma=critic.gamma)
-    k_states, k_act, k_mc = jax.random.split(jax.random.key(cfg.seed), 3)
-    states = agreement.held_out_states(env, coll, k_states, cfg.states)
-    actions = random_joint_action(env, k_act, (cfg.states,))
-    q = agreement.mc_q(env, coll, cfg.rollouts)
-    keys = jax.random.split(k_mc, cfg.states)
-    q_a = np.asarray(q(keys, states, actions))
-    q_w = np.asarray(q(keys, states, jnp.broadcast_to(critic.wait, actions.shape)))
-    mc = q_a - q_w / coll.gamma
-    pred = np.asarray(jax.jit(jax.vmap(lambda s, a: critic.joint_advantages(s, a[None])[0]))(states, actions))
-    ok = np.asarray(jax.vmap(env.verify)(states, actions)) == 0
-    refused = ~ok.all(1) | (np.asarray(actions) == env.wait_action).all(1)
-    signed = np.abs(mc) > 0.01
+    p = agreement.mc_pairs(critic, coll, jax.random.key(cfg.seed), cfg.states, cfg.rollouts, progress=False)
+    ok = np.asarray(jax.vmap(env.verify)(p.states, p.actions)) == 0
+    refused = ~ok.all(1) | (p.actions == env.wait_action).all(1)
+    signed = np.abs(p.mc) > 0.01
     out = {"task": env.name, "pairs": cfg.states, "rollouts": cfg.rollouts,
-           "refused_equal_wait": float(np.mean(np.isclose(q_a[refused], q_w[refused]))) if refused.any() else None}
+           "refused_equal_wait": float(np.mean(np.isclose(p.q_a[refused], p.q_w[refused]))) if refused.any() else None}
     for name, part in (("refused", refused), ("legal", ~refused)):
         s = part & signed
         out[name] = {"pairs": int(part.sum()), "signed": int(s.sum()),
-                     "agreement": float(np.mean(np.sign(pred[s]) == np.sign(mc[s]))) if s.any() else None,
-                     "critic_positive": float(np.mean(pred[s] > 0)) if s.any() else None,
-                     "mc_mean": float(mc[s].mean()) if s.any() else None,
-                     "critic_mean": float(pred[s].mean()) if s.any() else None}
-    out["agreement"] = float(np.mean(np.sign(pred[signed]) == np.sign(mc[signed]))) if signed.any() else None
+                     "agreement": float(np.mean(np.sign(p.pred[s]) == np.sign(p.mc[s]))) if s.any() else None,
+                     "critic_positive": float(np.mean(p.pred[s] > 0)) if s.any() else None,
+                     "mc_mean": float(p.mc[s].mean()) if s.any() else None,
+                     "critic_mean": float(p.pred[s].mean()) if s.any() else None}
+    out["agreement"] = float(np.mean(np.sign(p.pred[signed]) == np.sign(p.mc[signed]))) if signed.any() else None
     return out
 
 

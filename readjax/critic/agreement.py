@@ -79,11 +79,23 @@ def _in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray
     return np.concatenate(out)
 
 
-def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int = 32,
-                   tol: float = 0.01, chunk: int | None = None, progress: bool = True) -> dict:
-    """The share of (state, random joint action) pairs whose critic advantage has the sign of the
-    Monte-Carlo one (module docstring); the rollouts run `chunk` states at a time (default: all 512
-    of the default check per call on a GPU, 64 on a CPU; the same estimates either way)."""
+@dataclasses.dataclass(frozen=True)
+class Pairs:
+    """The check's (state, random joint action) pairs: their Monte-Carlo returns of the action and of
+    WAIT (`q_a`, `q_w`), the Monte-Carlo advantage `mc` and the critic's `pred`."""
+    states: object
+    actions: np.ndarray
+    q_a: np.ndarray
+    q_w: np.ndarray
+    mc: np.ndarray
+    pred: np.ndarray
+
+
+def mc_pairs(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int = 32, chunk: int | None = None,
+             progress: bool = True) -> Pairs:
+    """The pairs of `sign_agreement` (module docstring); the rollouts run `chunk` states at a time
+    (default: all 512 of the default check per call on a GPU, 64 on a CPU; the same estimates
+    either way)."""
     env = critic.env
     if chunk is None:
         chunk = GPU_CHUNK if jax.default_backend() == "gpu" else CPU_CHUNK
@@ -96,8 +108,16 @@ def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollout
     with progress_bar(f"sign-agreement rollouts (x{rollouts})", 2 * n_states, unit="pair", enabled=progress) as bar:
         q_a = _in_chunks(q, keys, states, actions, chunk, bar)
         q_w = _in_chunks(q, keys, states, waits, chunk, bar)
-    mc = q_a - q_w / cfg.gamma
     pred = np.asarray(jax.jit(jax.vmap(lambda s, a: critic.joint_advantages(s, a[None])[0]))(states, actions))
+    return Pairs(states, np.asarray(actions), q_a, q_w, q_a - q_w / cfg.gamma, pred)
+
+
+def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int = 32,
+                   tol: float = 0.01, chunk: int | None = None, progress: bool = True) -> dict:
+    """The share of (state, random joint action) pairs whose critic advantage has the sign of the
+    Monte-Carlo one (`mc_pairs`)."""
+    p = mc_pairs(critic, cfg, key, n_states, rollouts, chunk, progress)
+    mc, pred = p.mc, p.pred
     signed = np.abs(mc) > tol
     agree = np.sign(pred[signed]) == np.sign(mc[signed])
     return {"sign_agreement": float(agree.mean()) if signed.any() else None,

@@ -393,7 +393,7 @@ def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Data
         while int(state.step) < cfg.steps:
             # Early stopping: decided from the held-out curve (saved with the checkpoints, so a resumed
             # run decides as the uninterrupted one); process 0's decision binds every process.
-            if sharding.agree(sel is not None and cfg.patience > 0 and sel.stalled(cfg.patience)):
+            if sel is not None and cfg.patience > 0 and sharding.agree(sel.stalled(cfg.patience)):
                 stopped = True
                 break
             first = int(state.step)
