@@ -24,6 +24,7 @@ import dataclasses
 from pathlib import Path
 from typing import Optional
 
+from readjax import task_paths
 from readjax.config import arg, guard, lazy_import, parse, validate
 from readjax.critic import pipeline
 from readjax.critic.pipeline import TrainCriticConfig
@@ -32,7 +33,6 @@ from readjax.planning import calibration
 from readjax.planning.calibration import CalibrateConfig
 from readjax.planning import evaluation
 from readjax.planning.evaluation import EvaluateConfig
-from readjax import task_paths
 from readjax.planning.llm import SPEC_HELP
 
 compilation_cache = lazy_import("readjax.compilation_cache")    # imports jax (seconds), which --help does not need

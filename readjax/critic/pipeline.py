@@ -17,9 +17,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Literal, Optional
 
-from readjax import wandb_log
+from readjax import task_paths, wandb_log
 from readjax.config import arg, lazy_import, validate
-from readjax import task_paths
 from readjax.critic import run_dir, training_run
 from readjax.errors import UserError
 from readjax.jsonio import save_json
