@@ -17,7 +17,7 @@
 # Run on the device, logging to $OUT as it goes:
 #   bash benchmarks/gpu_pending.sh compile      (carry .wheels-gpu)
 #   bash benchmarks/gpu_pending.sh critics      (carry .wheels-gpu and outputs/gpu/in)
-#   GATE_TASKS="'sort/*' 'sandwich/*'" bash benchmarks/gpu_pending.sh gate
+#   GATE_TASKS="sort/* sandwich/*" [GATE_PARALLEL=4] bash benchmarks/gpu_pending.sh gate
 #                                                (carry .wheels-gpu and outputs/gpu/cache: the default
 #                                                critics' quality gate, benchmarks/critic_gate.py)
 #   bash benchmarks/gpu_pending.sh physics      (carry .wheels-gpu: the three tabletop families'
@@ -59,11 +59,22 @@ elif [ "$part" = gate ]; then
   # batch 32, the 512 x 32 sign check), GATE_TASKS at a time (patterns, e.g. 'sort/*'), from the tree
   # in the working directory; the embedding cache carried in outputs/gpu/cache. What finishes within
   # GATE_TIMEOUT comes back summarised (gate.md, gate.json) with each critic's json files (gate.tgz).
+  # GATE_PARALLEL=N runs N train_critic processes at once, the tasks dealt round-robin (the compiles
+  # are CPU-bound and the card has room: each process gets 1/N of 90% of its memory); the critics
+  # are the same as one process's (every task's seed is its own), the wall times are not alone.
   export READJAX_CACHE="$PWD/outputs/gpu/cache"
-  # shellcheck disable=SC2086
-  PYTHONPATH=$PWD:/tmp/pyext timeout "${GATE_TIMEOUT:-520}" python3 -m experiments.train_critic --task ${GATE_TASKS:?} \
-     --out /tmp/gate --progress false > "$OUT/gate.log" 2>&1
-  echo "gate rc=$? $(date -u)" | tee -a "$OUT/gate.log"
+  n=${GATE_PARALLEL:-1}
+  read -r -a tasks <<< "${GATE_TASKS:?}"
+  for ((g = 0; g < n; g++)); do
+    mine=()
+    for ((i = g; i < ${#tasks[@]}; i += n)); do mine+=("${tasks[i]}"); done
+    [ ${#mine[@]} -gt 0 ] || continue
+    XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $n, 3))") PYTHONPATH=$PWD:/tmp/pyext \
+      timeout "${GATE_TIMEOUT:-520}" python3 -m experiments.train_critic --task "${mine[@]}" \
+      --out /tmp/gate --progress false > "$OUT/gate$g.log" 2>&1 &
+  done
+  wait
+  echo "gate done $(date -u)" | tee -a "$OUT/gate0.log"
   PYTHONPATH=$PWD:/tmp/pyext python3 benchmarks/critic_gate.py --root /tmp/gate --json "$OUT/gate.json" > "$OUT/gate.md"
   (cd /tmp/gate && find . -name '*.json' -not -path '*/checkpoints/*' -not -path '*/best_params/*' | tar czf "$OUT/gate.tgz" -T -)
 elif [ "$part" = speed ]; then

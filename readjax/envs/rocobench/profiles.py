@@ -17,10 +17,11 @@ LEVELS = {
 # (same reward unit and gamma) until measured on their own critics; `python -m experiments.calibrate
 # --critic DIR` measures a critic's own alpha, which evaluate then prefers. The tabletop tasks
 # simulate physics: 2,000 episodes take minutes with C MuJoCo on a CPU, still more than the paper's.
-# Their critics' held-out MSE is lowest after 1,000-2,000 Adam steps and rises from there (2.4k-8.5k
-# samples; docs/critic.md, "Model selection and the quality gate"): the held-out split is measured
-# every 1,000 steps and training stops 20 measurements after the best one.
-TABLETOP_SELECTION = dict(select_every=1_000, patience=20)
+# Their critics' held-out MSE is lowest within the first few thousand Adam steps and rises from there
+# (2.4k-11.7k samples; on sandwich/recipe1 at step 750; docs/critic.md, "Model selection and the
+# quality gate"): the held-out split is measured every 250 steps and training stops 80 measurements
+# (20,000 steps) after the best one.
+TABLETOP_SELECTION = dict(select_every=250, patience=80)
 SWEEP = TaskProfile(
     family="sweep",
     rules=(
