@@ -3,6 +3,7 @@ its fewest steps; each rule violation is detected and not simulated; MJX (jit + 
 give the same symbolic outcome; reset_random states are legal, varied and solvable; parse errors
 say what is wrong. Episodes step in C MuJoCo (`step_host`); MJX is compiled once per family."""
 
+import dataclasses
 import functools
 
 import jax
@@ -358,3 +359,29 @@ def test_collected_success_rate_is_the_tasks_success_not_any_progress():
     solved = np.isclose(total, solved_total)
     assert 0 < data.meta["success_rate"] < (total > 0).mean()
     assert data.meta["success_rate"] == pytest.approx(solved.mean())
+
+
+def test_refused_steps_are_also_recorded_as_wait_with_their_return():
+    """`refused_as_wait`: every kept step the rules refused (the engine's as_wait, checked here against
+    env.verify) gets an all-WAIT copy right after it, same features, reward and return; nothing else
+    in the data changes."""
+    from readjax.critic import collect
+    env = env_of("sort/sort2")
+    cfg = collect.CollectConfig(eps=0.6, random_start=0.0, explore=1.0)
+    key = jax.random.key(3)
+    out = collect.behavior_rollouts(env, cfg, states=True)(jax.random.split(key)[1], 8)   # collect's first chunk
+    steps, kept = out.steps, np.asarray(out.kept)
+    refused = (np.asarray(jax.vmap(jax.vmap(env.verify))(steps.state, steps.action)) != 0).any(-1)
+    all_wait = (np.asarray(steps.action) == env.wait_action).all(-1)
+    assert np.array_equal(np.asarray(steps.as_wait)[kept], (refused | all_wait)[kept])
+    plain = collect.collect(env, key, 8, cfg, chunk=8, progress=False)
+    twins = collect.collect(env, key, 8, dataclasses.replace(cfg, refused_as_wait=True), chunk=8, progress=False)
+    doubled = (refused & ~all_wait)[kept]          # plain's rows in order, those to be copied
+    assert 0 < doubled.sum() < len(plain) == kept.sum()
+    idx = np.repeat(np.arange(len(plain)), 1 + doubled)
+    for name in ("features", "reward", "done", "ret", "episode"):
+        assert np.array_equal(getattr(twins, name), getattr(plain, name)[idx]), name
+    expected = plain.actions[idx]
+    expected[np.flatnonzero(idx[1:] == idx[:-1]) + 1] = env.wait_action
+    assert np.array_equal(twins.actions, expected)
+    assert twins.meta["refused_as_wait"] and not plain.meta["refused_as_wait"]

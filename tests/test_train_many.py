@@ -26,7 +26,7 @@ SINGLE_CONFIG_KEYS = {
     "task", "out", "behavior", "mix", "llm", "base_url", "llm_episodes", "eps", "random_start", "explore",
     "episodes", "data", "gamma", "steps", "batch", "lr", "lr_schedule", "chunk", "checkpoint_seconds", "hidden",
     "depth", "held_out", "fused", "seed", "agreement_states", "agreement_rollouts", "wandb_mode", "wandb_project",
-    "progress"}
+    "progress", "refused_as_wait"}
 
 
 def _files(d):
@@ -136,6 +136,13 @@ def test_reproduce_reuses_a_glob_runs_dv_rocobench_critic_spelled_another_way(tm
     # DV-RoCoBench's default is eps-expert: not the expert's data
     ({"task": "sweep/Y1_G1"}, {"task": "sweep/Y1_G1", "mix": "llm:0,expert:100"}, False),
     ({"task": "sweep/Y1_G1", "steps": 900_000}, {"task": "sweep/Y1_G1", "steps": 300}, False),
+    # refused steps recorded as WAIT: the tabletop profiles' default, not Overcooked's; a config.json
+    # written before the field (no key) collected without them; with --data it is no part of the data
+    ({"task": "sweep/Y1_G1", "refused_as_wait": None}, {"task": "sweep/Y1_G1", "refused_as_wait": True}, True),
+    ({"task": "sweep/Y1_G1", "refused_as_wait": None}, {"task": "sweep/Y1_G1", "refused_as_wait": False}, False),
+    ({"task": "sweep/Y1_G1"}, {"task": "sweep/Y1_G1", "refused_as_wait": None}, False),
+    ({"task": "overcooked/cramped_room", "refused_as_wait": None}, {"task": "overcooked/cramped_room"}, True),
+    ({"task": "sweep/Y1_G1", "data": ["d.npz"], "refused_as_wait": True}, {"task": "sweep/Y1_G1", "data": ["d.npz"]}, True),
     # where and how a run shows itself is not what it is
     ({"task": "sweep/Y1_G1", "out": "a", "progress": True, "chunk": 10}, {"task": "sweep/Y1_G1", "out": "b", "progress": False}, True),
 ])

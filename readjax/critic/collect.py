@@ -9,6 +9,12 @@ the paper's resets to states the behaviour policy would not reach, for coverage.
 the behaviour policy before and after it; only the steps from that one on are kept (Monte-Carlo
 "exploring starts" at on-policy states and times): every return in the data is still a sample of
 Q^mu, and the critic sees what non-behaviour actions lead to, which scoring an LLM's proposal needs.
+
+With ``refused_as_wait`` (the DV-RoCoBench profiles' default, a departure from the paper's data), every
+kept step whose joint action changed nothing but the time (refused by the rules, the env's
+``info["as_wait"]``) is also recorded as an all-WAIT step with the same features and return: WAIT
+would have left the same state, so the return is a sample of Q^mu(s, WAIT) as well, and the critic
+sees the refused action and WAIT with the same target at the same state (docs/critic.md).
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ class CollectConfig:
     random_start: float = 0.5    # fraction of episodes started from reset_random
     explore: float = 1.0         # fraction of episodes with one uniformly random joint action (see above)
     gamma: float = 0.8           # see docs/critic.md: 0.95 hid one-step delays in the fit error
+    refused_as_wait: bool = False  # also record each refused step as an all-WAIT step (see above)
 
 
 def behavior_policy(env: Task, behavior: str, eps: float = 0.2) -> rollout.Policy:
@@ -116,6 +123,20 @@ def behavior_rollouts(env: Task, cfg: CollectConfig, states: bool = False) -> Ca
     return rollouts
 
 
+def with_wait_twins(rows: tuple, as_wait: np.ndarray, wait: int) -> tuple:
+    """The rows (features, actions, reward, done, ret, episode) with an all-WAIT copy right after each
+    row whose step changed nothing but the time (`as_wait`) and whose joint action is not all WAIT
+    already."""
+    actions = rows[1]
+    twin = as_wait & ~(actions == wait).all(-1)
+    idx = np.repeat(np.arange(len(actions)), 1 + twin)
+    copy = np.zeros(len(idx), bool)
+    copy[np.flatnonzero(twin) + np.arange(1, twin.sum() + 1)] = True     # the second of each repeated row
+    out = [x[idx] for x in rows]
+    out[1][copy] = wait
+    return tuple(out)
+
+
 def collect(env: Task, key: jax.Array, episodes: int, cfg: CollectConfig = CollectConfig(), task: str | None = None,
             chunk: int = 4096, progress: bool = True) -> Dataset:
     """Roll out `episodes` episodes (in chunks of at most `chunk`, each a step of the progress bar)
@@ -132,14 +153,17 @@ def collect(env: Task, key: jax.Array, episodes: int, cfg: CollectConfig = Colle
             out = jax.device_get(run(k, n))
             m, s = out.kept, out.steps
             ep = np.broadcast_to(np.arange(start, start + n)[:, None], m.shape)
-            parts.append((s.features[m].astype(np.float32), s.action[m].astype(np.int32),
-                          s.reward[m].astype(np.float32), s.done[m].astype(bool), out.ret[m].astype(np.float32),
-                          ep[m].astype(np.int32)))
+            rows = (s.features[m].astype(np.float32), s.action[m].astype(np.int32),
+                    s.reward[m].astype(np.float32), s.done[m].astype(bool), out.ret[m].astype(np.float32),
+                    ep[m].astype(np.int32))
+            if cfg.refused_as_wait and s.as_wait is not None:
+                rows = with_wait_twins(rows, np.asarray(s.as_wait)[m], env.wait_action)
+            parts.append(rows)
             solved.append(np.asarray(s.success).any(1))   # the env's own success, kept steps or not
             bar.update(n)
     feats, acts, rew, done, ret, ep = (np.concatenate([p[i] for p in parts]) for i in range(6))
     meta = dict(task=task or env.name, behavior=cfg.behavior, eps=cfg.eps, random_start=cfg.random_start,
-                explore=cfg.explore,
+                explore=cfg.explore, refused_as_wait=cfg.refused_as_wait,
                 gamma=cfg.gamma, reward_scale=reward_scale(env), episodes=episodes, steps=len(ret),
                 success_rate=float(np.concatenate(solved).mean()))   # the env's own success, within the horizon
     return Dataset(feats, acts, rew, done, ret, ep, meta)

@@ -57,6 +57,7 @@ class TrainCriticConfig:
     eps: float = arg(0.2, lo=0.0, hi=1.0, help="eps-expert: the chance that an agent acts at random instead")
     random_start: float = arg(0.5, lo=0.0, hi=1.0, help="the fraction of episodes started from reset_random")
     explore: float = arg(1.0, lo=0.0, hi=1.0, help="the fraction of episodes with one uniformly random joint action")
+    refused_as_wait: Optional[bool] = arg(None, help="also record each collected step whose joint action the rules refused as an all-WAIT step (same state, same return); default: the task profile's (true on DV-RoCoBench)")
     episodes: Optional[int] = arg(None, lo=1, hi=100_000_000, help="collected episodes; default: the task profile's (300,000 on Overcooked, else 2,000)")
     data: tuple[str, ...] = ()          # .npz datasets or episodes.jsonl logs to train on; no collection then
     gamma: float = arg(0.8, lo=0.0, hi=1.0, lo_open=True, help="the discount of the Monte-Carlo returns")
@@ -64,8 +65,8 @@ class TrainCriticConfig:
     batch: int = arg(32, lo=1, hi=1_000_000, help="samples per step (the paper's 32)")
     lr: float = arg(1e-3, lo=0.0, lo_open=True, hi=1.0, help="Adam's learning rate (the paper's 1e-3)")
     lr_schedule: Literal["constant", "cosine"] = "cosine"   # cosine: decayed to 0 over --steps
-    chunk: Optional[int] = arg(None, lo=1, help="steps per jitted call (progress, logging and model-selection granularity); default: the task profile's (1,000 on DV-RoCoBench), else min(10,000, max(100, steps / 20))")
-    patience: Optional[int] = arg(None, lo=0, help="stop training once the held-out MSE has not improved for this many chunks; 0: every step; default: the task profile's (20 on DV-RoCoBench, 0 on Overcooked)")
+    chunk: Optional[int] = arg(None, lo=1, help="steps per jitted call (progress, logging and model-selection granularity); default: the task profile's (250 on DV-RoCoBench), else min(10,000, max(100, steps / 20))")
+    patience: Optional[int] = arg(None, lo=0, help="stop training once the held-out MSE has not improved for this many chunks; 0: every step; default: the task profile's (80 on DV-RoCoBench, 0 on Overcooked)")
     checkpoint_seconds: float = arg(60.0, lo=0.0, help="wall seconds between checkpoints; 0: every chunk")
     hidden: int = arg(256, lo=1, hi=65536, help="units per hidden layer (the paper's 256)")
     depth: int = arg(1, lo=1, hi=16, help="hidden layers (the paper's 1)")
@@ -181,7 +182,8 @@ def prepare(cfg: TrainCriticConfig, mode: str) -> Callable[[], dict]:
     behavior = behavior_name(cfg, env, shares)
     episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes   # 0 is refused by its range
     n_llm = cfg.llm_episodes if cfg.llm_episodes is not None else env.profile.paper_episodes.get(cfg.task)
-    coll = CollectConfig(rollout_behavior(behavior, shares), cfg.eps, cfg.random_start, cfg.explore, cfg.gamma)
+    as_wait = cfg.refused_as_wait if cfg.refused_as_wait is not None else env.profile.refused_as_wait
+    coll = CollectConfig(rollout_behavior(behavior, shares), cfg.eps, cfg.random_start, cfg.explore, cfg.gamma, as_wait)
     job = Job(cfg, env, mode, config, shares, behavior, episodes, n_llm, coll)
     check_job(job)
     return functools.partial(start, job)

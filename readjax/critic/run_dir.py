@@ -22,7 +22,7 @@ llm_data, seeds_lib = lazy_import("readjax.critic.llm_data"), lazy_import("readj
 if TYPE_CHECKING:
     from readjax.critic.pipeline import TrainCriticConfig
 
-MISSING = {"seeds": 1, "arms": False, "patience": None}    # fields a config.json leaves out at their defaults (or that predate them)
+MISSING = {"seeds": 1, "arms": False, "patience": None, "refused_as_wait": False}    # fields a config.json leaves out at their defaults (or that predate them)
 PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is, not what: never in config.json
 GLOB = "*?["              # a --task with one of these is an fnmatch pattern
 # Where a run is or how it shows itself, not what its critic is; steps too under a constant learning
@@ -63,9 +63,13 @@ def identity(config: dict, drop=()) -> dict:
         return c
     if not c.get("data"):                 # --data files: the data is theirs, no behaviour or mix applies
         c.pop("mix", None)
+        if c.get("refused_as_wait") is None:
+            c["refused_as_wait"] = prof.refused_as_wait
         c["behavior"] = shares if shares is not None else (behavior or prof.behavior)
         if c.get("episodes") is None:
             c["episodes"] = prof.episodes
+    else:                                 # collection's option: no part of given data
+        c.pop("refused_as_wait", None)
     if shares is not None and shares["llm"]:
         if c.get("llm_episodes") is None:
             c["llm_episodes"] = prof.paper_episodes.get(task)

@@ -35,7 +35,8 @@ class TaskProfile:
     (readjax.critic.selection: steps between held-out measurements, None for `TrainConfig`'s rule)
     and of early stopping (measurements without a better held-out MSE; 0: the whole schedule).
     `gate_r2` and `gate_sign_agreement` are the critic quality gate's thresholds
-    (readjax.critic.quality). `arms` says that the family's tasks can be made with robot arms
+    (readjax.critic.quality). `refused_as_wait` is the critic data's default of recording each
+    refused step also as an all-WAIT step (readjax.critic.collect). `arms` says that the family's tasks can be made with robot arms
     (`make(name, arms=True)`, the commands' --arms true: their motion planning checks each
     rule-legal joint action on the host, a `MotionCheckedTask`); `readjax.envs.check_arms` asks it."""
 
@@ -54,6 +55,7 @@ class TaskProfile:
     gate_r2: float = 0.0                       # a critic's quality gate: held-out R^2 above this on every head
     gate_sign_agreement: float = 0.8           # ... and advantage-sign agreement with Monte-Carlo at least this
     arms: bool = False                         # the family's tasks take arms=True (a MotionCheckedTask then)
+    refused_as_wait: bool = False              # critic data: each refused step also recorded as WAIT (CollectConfig)
 
     def __post_init__(self):
         if not self.family or "/" in self.family:

@@ -39,6 +39,8 @@ class Transition:
     success: Any          # (...,) bool: the env's info["success"] after this step
     features: Any = None  # (..., F) env.features of the state the step was taken from, when asked
     state: Any = None     # the state the step was taken from (a pytree), when asked
+    as_wait: Any = None   # (...,) bool: the step changed nothing but the time, as all-WAIT does (the
+                          # env's info["as_wait"], where its info has one: a refused joint action)
 
 
 @struct.dataclass
@@ -104,7 +106,7 @@ def _run_device(env: Task, policy: Policy, starts: Starts, features: bool, state
             live = ~ended
             record = Transition(action=a, reward=jnp.where(live, r, 0.0), done=ended | d, valid=live,
                                 success=live & info["success"], features=env.features(s) if features else None,
-                                state=s if states else None)
+                                state=s if states else None, as_wait=info.get("as_wait"))
             return (s2, ended | d), record
 
         _, out = jax.lax.scan(body, (start.state, jnp.array(False)), (start.keys, jnp.arange(steps)))
@@ -125,6 +127,7 @@ def _run_host(env: Task, act: Callable, starts: Starts, features: bool, states: 
     done = np.ones((n, n_steps), bool)
     valid = np.zeros((n, n_steps), bool)
     success = np.zeros((n, n_steps), bool)
+    as_wait = None
     feats = None
     trace = jax.tree.map(lambda x: np.zeros((n, n_steps) + x.shape[1:], x.dtype), starts.state) if states else None
     for e in range(n):
@@ -141,10 +144,13 @@ def _run_host(env: Task, act: Callable, starts: Starts, features: bool, states: 
             actions[e, t] = a
             s, r, d, info = step(s, a)
             reward[e, t], done[e, t], valid[e, t], success[e, t] = float(r), bool(d), True, bool(info["success"])
+            if "as_wait" in info:
+                as_wait = np.zeros((n, n_steps), bool) if as_wait is None else as_wait
+                as_wait[e, t] = bool(info["as_wait"])
             if done[e, t]:
                 break
     return Transition(action=actions, reward=reward, done=done, valid=valid, success=success, features=feats,
-                      state=trace)
+                      state=trace, as_wait=as_wait)
 
 
 def runner(env: Task, policy: Policy, features: bool = True, states: bool = False) -> Callable[[Starts], Transition]:

@@ -150,7 +150,8 @@ class RocoEnv:
         return self.check(self.symbolic(state), jnp.asarray(joint_action, jnp.int32))
 
     def step(self, state: RocoState, joint_action):
-        """Returns (state, reward, done, info) with info = success, violations (per agent).
+        """Returns (state, reward, done, info) with info = success, violations (per agent) and
+        as_wait (nothing but the time changed: the joint action was refused, or all WAIT).
         With arms, a rule-legal joint action is planned by the jitted arm planner
         (`arm_planner`, arms/batched.py) and runs only when its motion plans, as in `step_host`
         (its ARM_* codes otherwise, the state kept but for the time); `arm_q` becomes where the
@@ -229,7 +230,8 @@ class RocoEnv:
         reward = (self.progress(sym2) - self.progress(sym)).astype(jnp.float32)
         success = self.solved(sym2)
         done = success | (new.time >= self.params.horizon)
-        return new, reward, done, {"success": success, "violations": violations}
+        # as_wait: the joint action changed nothing but the time (refused, or all WAIT), as WAIT does
+        return new, reward, done, {"success": success, "violations": violations, "as_wait": ~run}
 
     def features(self, state: RocoState) -> jax.Array:
         """Numeric state for the critic: object positions, robot positions, active welds (what is

@@ -20,8 +20,9 @@ LEVELS = {
 # Their critics' held-out MSE is lowest within the first few thousand Adam steps and rises from there
 # (2.4k-11.7k samples; on sandwich/recipe1 at step 750; docs/critic.md, "Model selection and the
 # quality gate"): the held-out split is measured every 250 steps and training stops 80 measurements
-# (20,000 steps) after the best one.
-TABLETOP_SELECTION = dict(select_every=250, patience=80)
+# (20,000 steps) after the best one. A refused joint action leaves the state as WAIT does: the data
+# records each refused step as a WAIT step too (readjax.critic.collect, `refused_as_wait`).
+TABLETOP_CRITIC = dict(select_every=250, patience=80, refused_as_wait=True)
 SWEEP = TaskProfile(
     family="sweep",
     rules=(
@@ -37,7 +38,7 @@ SWEEP = TaskProfile(
     action_help=("MOVE <cube> brings the robot's tool to the cube, SWEEP <cube> (Bob) sweeps it into the dustpan, "
                  "DUMP (Alice) empties the dustpan into the trash bin, WAIT does nothing."),
     threshold=-0.02,
-    **TABLETOP_SELECTION,
+    **TABLETOP_CRITIC,
     arms=True,           # its tasks take arms=True (their robot arms verify each joint action; docs/arms.md)
     paper_episodes={"sweep/Y1_G1": 70, "sweep/Y1_G2": 120, "sweep/Y2_G2": 240, "sweep/Y2_G3": 600,
                     "sweep/Y3_G3": 1400},
@@ -58,7 +59,7 @@ SANDWICH = TaskProfile(
     action_help=("PICK <food> picks up a food with the empty gripper, PUT <food> on <target> puts the held "
                  "food on the target, WAIT does nothing."),
     threshold=-0.02,
-    **TABLETOP_SELECTION,
+    **TABLETOP_CRITIC,
     arms=True,
     paper_episodes={f"sandwich/recipe{k}": 60 for k in range(1, 5)},
     disturbance=("recipe3", (0, 1, 2, 3)),     # the paper's Table 1: reset at step n = 0..3
@@ -80,7 +81,7 @@ SORT = TaskProfile(
     action_help=("PICK <cube> PLACE <panel> picks the cube up and places it on the panel in one step, "
                  "WAIT does nothing."),
     threshold=-0.02,
-    **TABLETOP_SELECTION,
+    **TABLETOP_CRITIC,
     arms=True,
     max_replans=10,      # the paper's limit on Sort Cubes
     paper_episodes={"sort/sort1": 230, "sort/sort2": 240, "sort/sort3": 300, "sort/sort4": 400,
