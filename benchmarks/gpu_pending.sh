@@ -69,9 +69,11 @@ elif [ "$part" = gate ]; then
     mine=()
     for ((i = g; i < ${#tasks[@]}; i += n)); do mine+=("${tasks[i]}"); done
     [ ${#mine[@]} -gt 0 ] || continue
+    out=/tmp/gate    # one exact task name writes OUT itself, not OUT/TASK: give it its own folder
+    [ ${#mine[@]} -gt 1 ] || [[ "${mine[0]}" == *[*?[]* ]] || out=/tmp/gate/${mine[0]}
     XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $n, 3))") PYTHONPATH=$PWD:/tmp/pyext \
       timeout "${GATE_TIMEOUT:-520}" python3 -m experiments.train_critic --task "${mine[@]}" \
-      --out /tmp/gate --progress false > "$OUT/gate$g.log" 2>&1 &
+      --out "$out" --progress false > "$OUT/gate$g.log" 2>&1 &
   done
   wait
   echo "gate done $(date -u)" | tee -a "$OUT/gate0.log"
