@@ -144,7 +144,11 @@ def test_reproduce_reuses_a_glob_runs_dv_rocobench_critic_spelled_another_way(tm
     ({"task": "overcooked/cramped_room", "refused_as_wait": None}, {"task": "overcooked/cramped_room"}, True),
     ({"task": "sweep/Y1_G1", "data": ["d.npz"], "refused_as_wait": True}, {"task": "sweep/Y1_G1", "data": ["d.npz"]}, True),
     # where and how a run shows itself is not what it is
-    ({"task": "sweep/Y1_G1", "out": "a", "progress": True, "chunk": 10}, {"task": "sweep/Y1_G1", "out": "b", "progress": False}, True),
+    ({"task": "sweep/Y1_G1", "out": "a", "progress": True}, {"task": "sweep/Y1_G1", "out": "b", "progress": False}, True),
+    # --chunk is the selection's granularity: part of the run; left out, the profile's
+    ({"task": "sweep/Y1_G1", "chunk": 10}, {"task": "sweep/Y1_G1", "chunk": None}, False),
+    ({"task": "sweep/Y1_G1", "chunk": 250}, {"task": "sweep/Y1_G1", "chunk": None}, True),
+    ({"task": "overcooked/cramped_room", "chunk": 10}, {"task": "overcooked/cramped_room", "chunk": None}, False),
 ])
 def test_identity_says_which_spellings_are_one_configuration(a, b, same):
     if same is None:        # the paper's count for this level, whatever it is

@@ -27,7 +27,8 @@ PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is,
 GLOB = "*?["              # a --task with one of these is an fnmatch pattern
 # Where a run is or how it shows itself, not what its critic is; steps too under a constant learning
 # rate (a stopped run may go on for more), never under the cosine schedule laid over the whole run.
-FREE = ("out", "progress", "wandb_mode", "chunk", "checkpoint_seconds", "fused", "agreement_states",
+# Not --chunk: it is the model selection's granularity (which step can be kept).
+FREE = ("out", "progress", "wandb_mode", "checkpoint_seconds", "fused", "agreement_states",
         "agreement_rollouts")
 
 
@@ -47,7 +48,8 @@ def identity(config: dict, drop=()) -> dict:
     one configuration are one run (resumable into each other, and found by `find_run`): --llm-episodes
     left out is the task's paper count; --behavior llm is --mix llm:100,expert:0; expert data is the
     expert's with or without --mix llm:0,expert:100 (the mix of one part keeps every row in order);
-    --episodes left out is the task profile's; --llm and --base-url do not matter without an LLM share.
+    --episodes left out is the task profile's, as are --chunk (where the profile sets `select_every`) and
+    --refused-as-wait; --llm and --base-url do not matter without an LLM share.
     A config of an unknown task or an unreadable --mix is compared as it is."""
     import readjax.envs
     c = {**MISSING, **{k: v for k, v in plain(dict(config)).items() if k not in FREE + PROCESSES + tuple(drop)}}
@@ -61,6 +63,8 @@ def identity(config: dict, drop=()) -> dict:
                   else {"llm": 0, "expert": 100} if (behavior or prof.behavior) == "expert" else None)
     except (KeyError, TypeError, ValueError):      # UserError is a ValueError
         return c
+    if c.get("chunk") is None and prof.select_every is not None:
+        c["chunk"] = prof.select_every
     if not c.get("data"):                 # --data files: the data is theirs, no behaviour or mix applies
         c.pop("mix", None)
         if c.get("refused_as_wait") is None:
