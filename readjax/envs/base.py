@@ -36,9 +36,10 @@ class TaskProfile:
     and of early stopping (measurements without a better held-out MSE; 0: the whole schedule).
     `gate_r2` and `gate_sign_agreement` are the critic quality gate's thresholds
     (readjax.critic.quality). `refused_as_wait` is the critic data's default of recording each
-    refused step also as an all-WAIT step (readjax.critic.collect). `arms` says that the family's tasks can be made with robot arms
-    (`make(name, arms=True)`, the commands' --arms true: their motion planning checks each
-    rule-legal joint action on the host, a `MotionCheckedTask`); `readjax.envs.check_arms` asks it."""
+    refused step also as an all-WAIT step (readjax.critic.collect). `arms` says that the family's
+    tasks can be made with robot arms (`make(name, arms=True)`, the commands' --arms true: their
+    motion planning checks each rule-legal joint action on the host, a `MotionCheckedTask`);
+    `readjax.envs.check_arms` asks it."""
 
     family: str
     rules: str
@@ -106,7 +107,8 @@ class Task(Protocol):
         """A legal state the behaviour policy would not start from (the critic's coverage)."""
 
     def step(self, state, joint_action) -> tuple[Any, Any, Any, dict]:
-        """(state, reward, done, info); info holds at least "success"."""
+        """(state, reward, done, info); info holds at least "success", and "as_wait" (bool: the joint
+        action changed nothing but the time, as all-WAIT does) where the task refuses actions."""
 
     def verify(self, state, joint_action) -> Any:
         """(n_agents,) violation codes, 0 where the action can run."""

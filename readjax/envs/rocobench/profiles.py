@@ -18,7 +18,7 @@ LEVELS = {
 # --critic DIR` measures a critic's own alpha, which evaluate then prefers. The tabletop tasks
 # simulate physics: 2,000 episodes take minutes with C MuJoCo on a CPU, still more than the paper's.
 # Their critics' held-out MSE is lowest within the first few thousand Adam steps and rises from there
-# (2.4k-11.7k samples; on sandwich/recipe1 at step 750; docs/critic.md, "Model selection and the
+# (3.7k-16.9k samples; on sandwich/recipe1 at step 750-1,500; docs/critic.md, "Model selection and the
 # quality gate"): the held-out split is measured every 250 steps and training stops 80 measurements
 # (20,000 steps) after the best one. A refused joint action leaves the state as WAIT does: the data
 # records each refused step as a WAIT step too (readjax.critic.collect, `refused_as_wait`).
