@@ -76,6 +76,10 @@ def table(a: Path, b: Path, labels: tuple[str, str], seeds: int | None) -> str:
 def methods_table(run: Path, ma: str, mb: str, seeds: int | None) -> str:
     """Two methods of one run, per task and over every task's episodes pooled."""
     rows = _rows(run)
+    present = sorted({m for _, m in rows})
+    for m in (ma, mb):
+        if m not in present:
+            raise SystemExit(f"{run} has no method {m!r}; its methods are {', '.join(present)}")
     tasks = sorted({t for t, m in rows if m == ma} & {t for t, m in rows if m == mb})
     lines, pooled = _header(ma, mb), ({"SR": [], "NQ": [], "ES": []}, {"SR": [], "NQ": [], "ES": []})
     for t in tasks:

@@ -293,3 +293,20 @@ def test_debug_keeps_the_traceback():
     from experiments import evaluate
     with pytest.raises(UserError, match="--seeds must be"):
         config.guard(evaluate.main, ["--seeds", "0", "--debug"])
+
+
+def test_compare_runs_refuses_a_method_the_run_does_not_hold(tmp_path, capsys):
+    """A method name not in the run is one line naming the run's methods, exit 2, not an empty row."""
+    if str(BENCHMARKS) not in sys.path:
+        sys.path.insert(0, str(BENCHMARKS))
+    compare_runs = importlib.import_module("compare_runs")
+    per = {"seed": [0, 1], "success": [1, 0], "nq": [3, 5], "es": [4, 6]}
+    rows = [{"task": "sort/sort1", "method": m, "per_seed": per} for m in ("central", "read-j")]
+    (tmp_path / "summary.json").write_text(json.dumps({"rows": rows}))
+    with pytest.raises(SystemExit) as e:
+        config.guard(compare_runs.main, ["--runs", str(tmp_path), "--methods", "read-j", "central-plan"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no method 'central-plan'" in err[0] and "central, read-j" in err[0]
+    text = compare_runs.main(["--runs", str(tmp_path), "--methods", "read-j", "central"])
+    assert "| all tasks | read-j vs central | 2 / 2 |" in text
