@@ -130,10 +130,8 @@ def with_wait_twins(rows: tuple, as_wait: np.ndarray, wait: int) -> tuple:
     actions = rows[1]
     twin = as_wait & ~(actions == wait).all(-1)
     idx = np.repeat(np.arange(len(actions)), 1 + twin)
-    copy = np.zeros(len(idx), bool)
-    copy[np.flatnonzero(twin) + np.arange(1, twin.sum() + 1)] = True     # the second of each repeated row
     out = [x[idx] for x in rows]
-    out[1][copy] = wait
+    out[1][np.r_[False, idx[1:] == idx[:-1]]] = wait      # the second of each repeated row
     return tuple(out)
 
 
@@ -145,7 +143,7 @@ def collect(env: Task, key: jax.Array, episodes: int, cfg: CollectConfig = Colle
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise ValueError(f"collect needs a whole number of episodes >= 1, got {episodes!r}")
     run = behavior_rollouts(env, cfg)
-    parts, solved = [], []
+    parts, solved, twinned = [], [], False
     with progress_bar(f"collecting {cfg.behavior} episodes", episodes, unit="episode", enabled=progress) as bar:
         for start in range(0, episodes, chunk):
             n = min(chunk, episodes - start)
@@ -156,14 +154,14 @@ def collect(env: Task, key: jax.Array, episodes: int, cfg: CollectConfig = Colle
             rows = (s.features[m].astype(np.float32), s.action[m].astype(np.int32),
                     s.reward[m].astype(np.float32), s.done[m].astype(bool), out.ret[m].astype(np.float32),
                     ep[m].astype(np.int32))
-            if cfg.refused_as_wait and s.as_wait is not None:
-                rows = with_wait_twins(rows, np.asarray(s.as_wait)[m], env.wait_action)
+            if cfg.refused_as_wait and s.as_wait is not None:      # a task whose step reports as_wait
+                rows, twinned = with_wait_twins(rows, np.asarray(s.as_wait)[m], env.wait_action), True
             parts.append(rows)
             solved.append(np.asarray(s.success).any(1))   # the env's own success, kept steps or not
             bar.update(n)
     feats, acts, rew, done, ret, ep = (np.concatenate([p[i] for p in parts]) for i in range(6))
     meta = dict(task=task or env.name, behavior=cfg.behavior, eps=cfg.eps, random_start=cfg.random_start,
-                explore=cfg.explore, refused_as_wait=cfg.refused_as_wait,
+                explore=cfg.explore, refused_as_wait=twinned,
                 gamma=cfg.gamma, reward_scale=reward_scale(env), episodes=episodes, steps=len(ret),
                 success_rate=float(np.concatenate(solved).mean()))   # the env's own success, within the horizon
     return Dataset(feats, acts, rew, done, ret, ep, meta)
