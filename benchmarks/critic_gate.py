@@ -41,6 +41,8 @@ def rows(root: Path) -> list[dict]:
                     "r2": m.get("r2"), "min_r2": q.get("min_r2"), "heads_below": q.get("heads_below"),
                     "last_chunk_r2_min": curve[-1]["r2_min"] if curve else None,
                     "sign_agreement": m.get("sign_agreement"), "pairs_with_sign": m.get("pairs_with_sign"),
+                    "sign_agreement_legal": m.get("sign_agreement_legal"),
+                    "legal_pairs_with_sign": m.get("legal_pairs_with_sign"), "legal_pairs": m.get("legal_pairs"),
                     "pairs": m.get("pairs"), "rollouts": m.get("rollouts"), "passed": q.get("passed"),
                     "failures": q.get("failures"), "wall_seconds": m.get("wall_seconds"),
                     "train_seconds": m.get("train_seconds"), "device": m.get("device")})
@@ -53,13 +55,15 @@ def _f(x, spec=".3f") -> str:
 
 def markdown(found: list[dict]) -> str:
     lines = ["| task | data | samples (episodes) | best step / steps | min R^2 over heads (heads <= 0) | worst head "
-             "at the last chunk | sign agreement (signed pairs, rollouts) | gate | wall s (training) | device |",
-             "|---" * 10 + "|"]
+             "at the last chunk | sign agreement (signed pairs, rollouts) | on legal actions (resolved of found) | gate "
+             "| wall s (training) | device |",
+             "|---" * 11 + "|"]
     for r in found:
         lines.append(
             f"| {r['task']} | {r['behavior']} | {r['samples']} ({r['episodes']}) | {r['best_step']} / {r['train_steps']} "
             f"| {_f(r['min_r2'])} ({r['heads_below']}) | {_f(r['last_chunk_r2_min'])} "
             f"| {_f(r['sign_agreement'])} ({r['pairs_with_sign']} of {r['pairs']}, x{r['rollouts']}) "
+            f"| {_f(r['sign_agreement_legal'])} ({r['legal_pairs_with_sign']} of {r['legal_pairs']}) "
             f"| {'passed' if r['passed'] else 'FAILED'} | {_f(r['wall_seconds'], '.0f')} ({_f(r['train_seconds'], '.0f')}) "
             f"| {r['device']} |")
     passed = sum(bool(r["passed"]) for r in found)

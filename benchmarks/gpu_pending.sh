@@ -17,7 +17,7 @@
 # Run on the device, logging to $OUT as it goes:
 #   bash benchmarks/gpu_pending.sh compile      (carry .wheels-gpu)
 #   bash benchmarks/gpu_pending.sh critics      (carry .wheels-gpu and outputs/gpu/in)
-#   GATE_TASKS="sort/* sandwich/*" [GATE_PARALLEL=4] bash benchmarks/gpu_pending.sh gate
+#   GATE_TASKS="sort/* sandwich/*" [GATE_PARALLEL=4] [GATE_ARGS="--seed 1"] bash benchmarks/gpu_pending.sh gate
 #                                                (carry .wheels-gpu and outputs/gpu/cache: the default
 #                                                critics' quality gate, benchmarks/critic_gate.py)
 #   bash benchmarks/gpu_pending.sh physics      (carry .wheels-gpu: the three tabletop families'
@@ -62,6 +62,7 @@ elif [ "$part" = gate ]; then
   # GATE_PARALLEL=N runs N train_critic processes at once, the tasks dealt round-robin (the compiles
   # are CPU-bound and the card has room: each process gets 1/N of 90% of its memory); the critics
   # are the same as one process's (every task's seed is its own), the wall times are not alone.
+  # GATE_ARGS adds train_critic flags to every process (e.g. "--seed 1": another seed's critics).
   export READJAX_CACHE="$PWD/outputs/gpu/cache"
   n=${GATE_PARALLEL:-1}
   read -r -a tasks <<< "${GATE_TASKS:?}"
@@ -73,7 +74,7 @@ elif [ "$part" = gate ]; then
     [ ${#mine[@]} -gt 1 ] || [[ "${mine[0]}" == *[*?[]* ]] || out=/tmp/gate/${mine[0]}
     XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $n, 3))") PYTHONPATH=$PWD:/tmp/pyext \
       timeout "${GATE_TIMEOUT:-520}" python3 -m experiments.train_critic --task "${mine[@]}" \
-      --out "$out" --progress false > "$OUT/gate$g.log" 2>&1 &
+      --out "$out" --progress false ${GATE_ARGS:-} > "$OUT/gate$g.log" 2>&1 &
   done
   wait
   echo "gate done $(date -u)" | tee -a "$OUT/gate0.log"

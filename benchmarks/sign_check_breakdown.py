@@ -37,7 +37,7 @@ def breakdown(cfg: Config) -> dict:
 
     critic = score.load(cfg.critic)
     env, coll = critic.env, CollectConfig(behavior="eps-expert", eps=cfg.eps, gamma=critic.gamma)
-    p = agreement.mc_pairs(critic, coll, jax.random.key(cfg.seed), cfg.states, cfg.rollouts, progress=False)
+    p, _ = agreement.mc_pairs(critic, coll, jax.random.key(cfg.seed), cfg.states, cfg.rollouts, progress=False)
     ok = np.asarray(jax.vmap(env.verify)(p.states, p.actions)) == 0
     refused = ~ok.all(1) | (p.actions == env.wait_action).all(1)
     signed = np.abs(p.mc) > 0.01

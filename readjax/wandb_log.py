@@ -156,7 +156,7 @@ def finish_critic(run, out: Path, data, train: dict, metrics: dict, success_rate
     art = wandb.Artifact(f"critic-{slug(meta['task'])}", type="critic",
                          description=f"readjax critic of {meta['task']} (experiments.train_critic)",
                          metadata={"task": meta["task"], "behavior": meta.get("behavior"), "gamma": meta["gamma"],
-                                   **{k: metrics.get(k) for k in ("train_steps", "sign_agreement", "r2", "mse",
+                                   **{k: metrics.get(k) for k in ("train_steps", "sign_agreement", "sign_agreement_legal", "r2", "mse",
                                                                   "dataset_episodes", "dataset_steps")}})
     for name in CRITIC_FILES:
         path = Path(out) / name

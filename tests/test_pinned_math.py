@@ -167,11 +167,17 @@ def test_single_step_and_disturbance_references():
 
 
 def test_the_quality_gate():
-    ok = quality.record({"r2": [0.3, 0.8, 0.01], "sign_agreement": 0.8, "best_step": 100}, 0.0, 0.8)
+    ok = quality.record({"r2": [0.3, 0.8, 0.01], "sign_agreement": 0.8, "sign_agreement_legal": 0.8,
+                         "legal_pairs_with_sign": 40, "best_step": 100}, 0.0, 0.8)
     assert ok["passed"] and ok["min_r2"] == 0.01 and ok["heads_below"] == 0 and ok["failures"] == []
-    bad = quality.record({"r2": [0.3, -0.2, 0.0], "sign_agreement": 0.79}, 0.0, 0.8)
+    assert ok["sign_agreement_legal"] == 0.8 and ok["legal_pairs_with_sign"] == 40
+    bad = quality.record({"r2": [0.3, -0.2, 0.0], "sign_agreement": 0.79, "sign_agreement_legal": 0.95}, 0.0, 0.8)
     assert not bad["passed"] and bad["heads_below"] == 2 and len(bad["failures"]) == 2
     assert "-0.200" in bad["failures"][0] and "0.790" in bad["failures"][1]
+    legal = quality.record({"r2": [0.3], "sign_agreement": 0.99, "sign_agreement_legal": 0.79}, 0.0, 0.8)
+    assert not legal["passed"] and legal["failures"] == [
+        "advantage-sign agreement on legal joint actions 0.790 (needs >= 0.8)"]
+    assert not quality.record({"r2": [0.3], "sign_agreement": 0.99}, 0.0, 0.8)["passed"]   # legal check unmeasured
     assert quality.warning("sort/sort1", "d", ok) is None
     assert quality.warning("sort/sort1", "d", bad).startswith("WARNING: the critic of sort/sort1 (d) fails")
     assert "no quality record" in quality.warning("sort/sort1", "d", None)
@@ -208,3 +214,44 @@ def test_the_noisy_oracles_mistake_rate_is_eps(cramped, eps):
         assert rate == eps
     else:
         assert abs(rate - eps) < 4 * math.sqrt(eps * (1 - eps) / total), rate
+
+
+class NegatedCritic(ExactCritic):
+    """The exact critic with every score's sign flipped: a sign check must fail it."""
+
+    def joint_advantages(self, state, joint_actions):
+        return -super().joint_advantages(state, joint_actions)
+
+
+def test_the_sign_checks_legal_pairs_score_the_exact_critic_right_and_its_negation_wrong(exact):
+    import jax
+    from readjax.critic import agreement, collect
+    cfg = collect.CollectConfig(behavior="random", random_start=0.0, explore=0.0, gamma=GAMMA)
+    good = agreement.sign_agreement(exact, cfg, jax.random.key(3), 64, 32, progress=False)
+    bad = agreement.sign_agreement(NegatedCritic(exact.env, exact.params, exact.table, GAMMA), cfg,
+                                   jax.random.key(3), 64, 32, progress=False)
+    # every state has a legal, not all-WAIT joint action; the same pairs for both critics
+    assert good["legal_pairs"] == bad["legal_pairs"] == 64
+    assert good["legal_pairs_with_sign"] == bad["legal_pairs_with_sign"] >= 16
+    # resolved at 2 SE, Monte-Carlo's sign is the exact one for nearly every pair (the episodes'
+    # truncation at the horizon moves a few late states' values)
+    assert good["sign_agreement_legal"] >= 0.9 and bad["sign_agreement_legal"] <= 0.1
+    assert good["sign_agreement_legal"] + bad["sign_agreement_legal"] == pytest.approx(1.0)
+
+
+def test_legal_joint_actions_run_and_are_not_all_wait():
+    import jax
+    import readjax.envs
+    from readjax.envs import rollout
+    env = readjax.envs.make_task("sort/sort1")
+    states = jax.vmap(env.reset_random)(jax.random.split(jax.random.key(0), 32))
+    actions, found = jax.jit(jax.vmap(lambda k, s: rollout.legal_joint_action(env, k, s)))(
+        jax.random.split(jax.random.key(1), 32), states)
+    verdict = np.asarray(jax.vmap(env.verify)(states, actions))
+    actions, found = np.asarray(actions), np.asarray(found)
+    assert found.all()
+    assert (verdict == 0).all() and (actions != env.wait_action).any(1).all()
+    assert len({tuple(a) for a in actions}) > 8          # random, not one fixed legal action
+    # uniform random joint actions of the same states are mostly refused: why the check needs these
+    random = np.asarray(rollout.random_joint_action(env, jax.random.key(2), (32,)))
+    assert (np.asarray(jax.vmap(env.verify)(states, random)) != 0).any(1).mean() > 0.5

@@ -55,6 +55,9 @@ class TinyGame:
         done = s2.t >= HORIZON
         return s2, reward, done, {"success": reward > 0}
 
+    def verify(self, s, a):
+        return jnp.zeros((2,), jnp.int32)          # every action runs
+
     def features(self, s):
         return jax.nn.one_hot(s.k, 3)
 

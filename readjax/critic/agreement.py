@@ -7,6 +7,14 @@ take that action and then follow the behaviour policy, all run by the same episo
 collection. Pairs whose Monte-Carlo advantage is within `tol` of zero have no sign and are left
 out (their share is reported). Both branches of a pair use the same rollout keys (common random
 numbers), so the exploration noise of the behaviour policy cancels in the difference.
+
+Uniform random joint actions are mostly refused by the DV-RoCoBench rules (sort1: all but 2 of 256),
+and a refused action is WAIT with the time spent, so the random pairs alone check little more than
+"refused below WAIT". The check therefore also draws, for the same states, one legal joint action
+that is not all WAIT (`rollout.legal_joint_action`: what a planner executes) and reports the
+agreement on those (`sign_agreement_legal`), counting only the pairs whose Monte-Carlo sign the
+rollouts resolve (|advantage| above `tol` and above twice its standard error); the quality gate
+needs both.
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ import numpy as np
 from readjax.critic.collect import CollectConfig, behavior_policy, behavior_rollouts, reward_scale, rollouts_of
 from readjax.envs import rollout
 from readjax.envs.base import Task
-from readjax.envs.rollout import Starts, random_joint_action
+from readjax.envs.rollout import Starts, legal_joint_action, random_joint_action
 from readjax.progress import bar as progress_bar
 
 
@@ -30,10 +38,11 @@ GPU_CHUNK, CPU_CHUNK = 512, 64
 
 
 def mc_q(env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
-    """fn(keys (n,), states (n, ...), joint actions (n, n_agents)) -> (n,) the mean discounted
-    return (critic units) of taking each action in its state, then following the behaviour policy:
-    `rollouts` episodes of 1 + horizon steps per pair; with k_i the i-th of `split(key, rollouts)`,
-    episode i's policy keys after its first step are `split(k_i, horizon)`."""
+    """fn(keys (n,), states (n, ...), joint actions (n, n_agents)) -> (n, rollouts) the discounted
+    returns (critic units) of taking each action in its state, then following the behaviour policy:
+    `rollouts` episodes of 1 + horizon steps per pair (their mean is the estimate of Q); with k_i
+    the i-th of `split(key, rollouts)`, episode i's policy keys after its first step are
+    `split(k_i, horizon)`."""
     run = rollout.runner(env, behavior_policy(env, cfg.behavior, cfg.eps), features=False)
     horizon = env.params.horizon
 
@@ -49,7 +58,7 @@ def mc_q(env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
 
     def q(keys, states, actions):
         s = starts(keys, states, actions)
-        return rollouts_of(s, run(s), reward_scale(env), cfg.gamma).ret[:, 0].reshape(-1, rollouts).mean(1)
+        return rollouts_of(s, run(s), reward_scale(env), cfg.gamma).ret[:, 0].reshape(-1, rollouts)
 
     return q
 
@@ -81,21 +90,27 @@ def _in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray
 
 @dataclasses.dataclass(frozen=True)
 class Pairs:
-    """The check's (state, random joint action) pairs: their Monte-Carlo returns of the action and of
-    WAIT (`q_a`, `q_w`), the Monte-Carlo advantage `mc` and the critic's `pred`."""
+    """The check's (state, joint action) pairs: their Monte-Carlo returns of the action and of WAIT
+    (`q_a`, `q_w`), the Monte-Carlo advantage `mc`, its standard error `se` (of the mean of the
+    rollouts' paired differences) and the critic's `pred`; `found` is False where no action of the
+    kind asked for was found (`legal_joint_action`)."""
     states: object
     actions: np.ndarray
     q_a: np.ndarray
     q_w: np.ndarray
     mc: np.ndarray
+    se: np.ndarray
     pred: np.ndarray
+    found: np.ndarray
 
 
 def mc_pairs(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int = 32, chunk: int | None = None,
-             progress: bool = True) -> Pairs:
-    """The pairs of `sign_agreement` (module docstring); the rollouts run `chunk` states at a time
-    (default: all 512 of the default check per call on a GPU, 64 on a CPU; the same estimates
-    either way)."""
+             progress: bool = True, legal: bool = False) -> tuple[Pairs, Pairs | None]:
+    """(random pairs, legal pairs or None): the pairs of `sign_agreement` (module docstring), one
+    uniform random joint action per state, and with `legal` one legal, not all-WAIT joint action
+    per state of the same states (`rollout.legal_joint_action`, its own key), whose WAIT branch is
+    the random pairs' (the same rollouts). The rollouts run `chunk` states at a time (default: all
+    512 of the default check per call on a GPU, 64 on a CPU; the same estimates either way)."""
     env = critic.env
     if chunk is None:
         chunk = GPU_CHUNK if jax.default_backend() == "gpu" else CPU_CHUNK
@@ -105,22 +120,49 @@ def mc_pairs(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int
     waits = jnp.broadcast_to(critic.wait, actions.shape)
     q = mc_q(env, cfg, rollouts)
     keys = jax.random.split(k_mc, n_states)    # common random numbers: the same rollout keys for both branches
-    with progress_bar(f"sign-agreement rollouts (x{rollouts})", 2 * n_states, unit="pair", enabled=progress) as bar:
-        q_a = _in_chunks(q, keys, states, actions, chunk, bar)
-        q_w = _in_chunks(q, keys, states, waits, chunk, bar)
+    with progress_bar(f"sign-agreement rollouts (x{rollouts})", (3 if legal else 2) * n_states, unit="pair",
+                      enabled=progress) as bar:
+        r_w = _in_chunks(q, keys, states, waits, chunk, bar)
+        parts = [_pairs(critic, cfg, states, actions, _in_chunks(q, keys, states, actions, chunk, bar), r_w,
+                        np.ones(n_states, bool))]
+        if legal:
+            pick = jax.jit(jax.vmap(lambda k, s: legal_joint_action(env, k, s)))
+            legal_actions, found = pick(jax.random.split(jax.random.fold_in(key, 1), n_states), states)
+            parts.append(_pairs(critic, cfg, states, legal_actions, _in_chunks(q, keys, states, legal_actions, chunk, bar),
+                                r_w, np.asarray(found)))
+    return parts[0], (parts[1] if legal else None)
+
+
+def _pairs(critic, cfg: CollectConfig, states, actions, r_a: np.ndarray, r_w: np.ndarray, found: np.ndarray) -> Pairs:
+    """Pairs from per-rollout returns of the action and of WAIT ((n, rollouts) each, the same keys)."""
+    diff = r_a - r_w / cfg.gamma
+    se = diff.std(1, ddof=1) / np.sqrt(diff.shape[1]) if diff.shape[1] > 1 else np.full(len(diff), np.inf)
     pred = np.asarray(jax.jit(jax.vmap(lambda s, a: critic.joint_advantages(s, a[None])[0]))(states, actions))
-    return Pairs(states, np.asarray(actions), q_a, q_w, q_a - q_w / cfg.gamma, pred)
+    return Pairs(states, np.asarray(actions), r_a.mean(1), r_w.mean(1), diff.mean(1), se, pred, found)
 
 
 def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int = 32,
                    tol: float = 0.01, chunk: int | None = None, progress: bool = True) -> dict:
     """The share of (state, random joint action) pairs whose critic advantage has the sign of the
-    Monte-Carlo one (`mc_pairs`)."""
-    p = mc_pairs(critic, cfg, key, n_states, rollouts, chunk, progress)
-    mc, pred = p.mc, p.pred
-    signed = np.abs(mc) > tol
-    agree = np.sign(pred[signed]) == np.sign(mc[signed])
-    return {"sign_agreement": float(agree.mean()) if signed.any() else None,
+    Monte-Carlo one (`mc_pairs`), pairs within `tol` of zero left out; and `sign_agreement_legal`,
+    the same share over one legal, not all-WAIT joint action per state (the actions a planner
+    executes), where only the pairs whose Monte-Carlo sign is resolved, |advantage| > max(tol, 2 SE),
+    count."""
+    p, legal = mc_pairs(critic, cfg, key, n_states, rollouts, chunk, progress, legal=True)
+    signed = np.abs(p.mc) > tol
+    resolved = legal.found & (np.abs(legal.mc) > np.maximum(tol, 2 * legal.se))
+    return {"sign_agreement": _agreement(p, signed),
             "pairs": int(n_states), "pairs_with_sign": int(signed.sum()), "tol": tol, "rollouts": rollouts,
-            "mc_advantage_abs_mean": float(np.abs(mc).mean()),
-            "critic_vs_mc_correlation": float(np.corrcoef(pred, mc)[0, 1]) if mc.std() > 0 else None}
+            "mc_advantage_abs_mean": float(np.abs(p.mc).mean()),
+            "critic_vs_mc_correlation": _correlation(p.pred, p.mc),
+            "sign_agreement_legal": _agreement(legal, resolved), "legal_pairs": int(legal.found.sum()),
+            "legal_pairs_with_sign": int(resolved.sum()),
+            "legal_critic_vs_mc_correlation": _correlation(legal.pred[legal.found], legal.mc[legal.found])}
+
+
+def _agreement(p: Pairs, mask: np.ndarray) -> float | None:
+    return float(np.mean(np.sign(p.pred[mask]) == np.sign(p.mc[mask]))) if mask.any() else None
+
+
+def _correlation(pred: np.ndarray, mc: np.ndarray) -> float | None:
+    return float(np.corrcoef(pred, mc)[0, 1]) if len(mc) > 1 and mc.std() > 0 else None

@@ -1,6 +1,7 @@
 """A critic's quality gate: does it fit the returns (held-out R^2 above `gate_r2` on every head)
 and rank actions as Monte-Carlo rollouts do (advantage-sign agreement of at least
-`gate_sign_agreement`)? The thresholds are the task profile's (0 and 0.8 unless a profile says
+`gate_sign_agreement`, both on uniform random joint actions and on legal ones:
+readjax.critic.agreement)? The thresholds are the task profile's (0 and 0.8 unless a profile says
 otherwise). The record goes into critic.json under "quality"; a failed gate is a WARNING from
 train_critic, evaluate (summary.md too) and reproduce (critics.md and the table's header), and the
 commands still run: a critic that fails is named, not hidden.
@@ -20,7 +21,8 @@ from readjax import jsonio
 
 
 def record(metrics: dict, gate_r2: float, gate_sign_agreement: float) -> dict:
-    """The "quality" record of a critic's metrics (held-out `r2` per head, `sign_agreement`)."""
+    """The "quality" record of a critic's metrics (held-out `r2` per head, `sign_agreement`,
+    `sign_agreement_legal`)."""
     r2 = metrics.get("r2") or []
     min_r2 = float(np.min(r2)) if len(r2) else None
     sign = metrics.get("sign_agreement")
@@ -29,8 +31,13 @@ def record(metrics: dict, gate_r2: float, gate_sign_agreement: float) -> dict:
         failures.append(f"held-out R^2 {_text(min_r2)} on its worst head (needs > {gate_r2:g} on every head)")
     if sign is None or not sign >= gate_sign_agreement:
         failures.append(f"advantage-sign agreement {_text(sign)} (needs >= {gate_sign_agreement:g})")
+    legal = metrics.get("sign_agreement_legal")
+    if legal is None or not legal >= gate_sign_agreement:
+        failures.append(f"advantage-sign agreement on legal joint actions {_text(legal)} "
+                        f"(needs >= {gate_sign_agreement:g})")
     return {"min_r2": min_r2, "heads_below": int(np.sum(np.asarray(r2) <= gate_r2)) if len(r2) else None,
-            "sign_agreement": sign, "thresholds": {"r2": gate_r2, "sign_agreement": gate_sign_agreement},
+            "sign_agreement": sign, "sign_agreement_legal": legal,
+            "legal_pairs_with_sign": metrics.get("legal_pairs_with_sign"), "thresholds": {"r2": gate_r2, "sign_agreement": gate_sign_agreement},
             "best_step": metrics.get("best_step"), "passed": not failures, "failures": failures}
 
 

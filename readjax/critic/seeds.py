@@ -196,8 +196,8 @@ def fit_seeds(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cf
 
 
 # Metrics summarised over seeds in OUT/seeds.json (lists are per head).
-SUMMARISED = ("r2", "mse", "sign_agreement", "critic_vs_mc_correlation", "pairs_with_sign", "final_loss",
-              "mc_advantage_abs_mean")
+SUMMARISED = ("r2", "mse", "sign_agreement", "critic_vs_mc_correlation", "pairs_with_sign", "sign_agreement_legal",
+              "legal_pairs_with_sign", "final_loss", "mc_advantage_abs_mean")
 
 
 def summary(metrics: list[dict], seeds: list[int]) -> dict:

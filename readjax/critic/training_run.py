@@ -69,7 +69,8 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
               f"chunks after step {metrics['best_step']} (--patience)")
     print(f"held-out R^2 per head (V ... joint Q): {[round(r, 3) for r in metrics['r2']]}")
     print(f"advantage-sign agreement with Monte-Carlo: {metrics['sign_agreement']} "
-          f"({metrics['pairs_with_sign']} of {metrics['pairs']} pairs have a sign)")
+          f"({metrics['pairs_with_sign']} of {metrics['pairs']} random pairs have a sign); on legal joint actions "
+          f"{metrics['sign_agreement_legal']} ({metrics['legal_pairs_with_sign']} of {metrics['legal_pairs']} resolved)")
     if sharding.is_main():     # several processes: the others computed the same, they wrote nothing
         print(f"wrote {out}/ (critic.json, params, checkpoints, config.json, metrics.json)")
     return metrics
@@ -156,7 +157,8 @@ def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, ru
         save_json(d / "metrics.json", m)
         metrics[i] = m
         print(f"seed {values[i]} ({d}): held-out R^2 per head {[round(r, 3) for r in m['r2']]}, advantage-sign "
-              f"agreement {m['sign_agreement']} ({m['pairs_with_sign']} of {m['pairs']} pairs have a sign)")
+              f"agreement {m['sign_agreement']} ({m['pairs_with_sign']} of {m['pairs']} pairs have a sign), on legal "
+              f"joint actions {m['sign_agreement_legal']}")
     over = seeds_lib.summary(metrics, values)
     over.update(wall_seconds=time.perf_counter() - t0, data_seconds=data_seconds,
                 check_seconds=sum(m.get("check_seconds", 0.0) for m in metrics),

@@ -67,6 +67,29 @@ def random_joint_action(env: Task, key, shape: tuple[int, ...] = ()) -> jax.Arra
     return jnp.floor(jax.random.uniform(key, shape + (env.n_agents,)) * n_actions).astype(jnp.int32)
 
 
+def legal_joint_action(env: Task, key, state, candidates: int = 16) -> tuple[jax.Array, jax.Array]:
+    """(joint action (n_agents,), found): a joint action of `state` that `env.verify` lets run and
+    that is not all WAIT, uniform over `candidates` draws. Each draw gives every agent an action
+    uniform over those `verify` lets run while the others WAIT (WAIT included), so a draw is a
+    random combination of individually legal actions; the draws the joint check refuses, or that
+    are all WAIT, are dropped. found is False where every draw was (the first draw is returned)."""
+    n_actions = [len(env.action_names(i)) for i in range(env.n_agents)]
+    width, wait = max(n_actions), jnp.full((env.n_agents,), env.wait_action, jnp.int32)
+    ids = jnp.arange(width, dtype=jnp.int32)
+
+    def alone(i):       # (width,) agent i's action j runs while the others WAIT
+        ok = jax.vmap(lambda j: env.verify(state, wait.at[i].set(j))[i] == 0)(jnp.minimum(ids, n_actions[i] - 1))
+        return ok & (ids < n_actions[i])
+
+    legal_alone = jnp.stack([alone(i) for i in range(env.n_agents)]) | (ids == env.wait_action)[None]
+    k_draw, k_pick = jax.random.split(key)
+    logits = jnp.where(legal_alone, 0.0, -jnp.inf)
+    draws = jax.random.categorical(k_draw, logits, shape=(candidates, env.n_agents)).astype(jnp.int32)
+    ok = jax.vmap(lambda a: (env.verify(state, a) == 0).all() & (a != wait).any())(draws)
+    pick = jax.random.categorical(k_pick, jnp.where(ok, 0.0, -jnp.inf))
+    return draws[jnp.where(ok.any(), pick, 0)], ok.any()
+
+
 def random_policy(env: Task) -> Policy:
     """Uniform over each agent's actions."""
     return lambda key, state: random_joint_action(env, key)

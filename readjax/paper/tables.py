@@ -323,12 +323,13 @@ def tokens_table(sources: dict[str, list[list[dict]]], data_tokens: dict[str, Op
 
 def critics_markdown(dirs: list[Path]) -> str:
     """critics.md: each critic a table used — its data (source, episodes, samples, LLM tokens), fit
-    (held-out R^2 of the joint head and the worst head, advantage-sign agreement, the quality gate,
+    (held-out R^2 of the joint head and the worst head, advantage-sign agreement on random and on legal
+    joint actions, the quality gate,
     the selected training step), threshold (calibrated alpha and its seeds, the expert's and other
     legal actions' score percentiles; ReAd-S's alpha per agent) and cost (wall seconds, device)."""
-    lines = ["| critic | data | samples | data tokens | joint R^2 | min R^2 (heads <= gate) | sign agreement | gate "
-             "| best step | alpha (calibration seeds) | expert p10 / p50 | other p10 / p50 / p90 | ReAd-S alphas "
-             "| wall s | device |", "|---" * 15 + "|"]
+    lines = ["| critic | data | samples | data tokens | joint R^2 | min R^2 (heads <= gate) | sign agreement | on legal actions "
+             "| gate | best step | alpha (calibration seeds) | expert p10 / p50 | other p10 / p50 / p90 | ReAd-S alphas "
+             "| wall s | device |", "|---" * 16 + "|"]
     for d in dirs:
         d = Path(d)
         m = json.loads((d / "metrics.json").read_text())
@@ -345,7 +346,8 @@ def critics_markdown(dirs: list[Path]) -> str:
         seeds = cal.get("seeds")
         lines.append(" | ".join([
             f"| {d.parent.name}/{d.name}", str(data), str(m.get("dataset_steps")), str(m.get("data_tokens", "-")),
-            _fmt(r2), f"{_fmt(q.get('min_r2'))} ({q.get('heads_below', '-')})", _fmt(m.get("sign_agreement")), gate,
+            _fmt(r2), f"{_fmt(q.get('min_r2'))} ({q.get('heads_below', '-')})", _fmt(m.get("sign_agreement")),
+            _fmt(m.get("sign_agreement_legal")), gate,
             str(m.get("best_step", "-")),
             f"{_fmt(cal.get('alpha'), 'g')} ({seeds[0]}-{seeds[-1]})" if seeds else _fmt(cal.get("alpha"), "g"),
             f"{_fmt(pe.get('p10'))} / {_fmt(pe.get('p50'))}",
