@@ -62,24 +62,26 @@ elif [ "$part" = gate ]; then
   # GATE_PARALLEL=N runs N train_critic processes at once, the tasks dealt round-robin (the compiles
   # are CPU-bound and the card has room: each process gets 1/N of 90% of its memory); the critics
   # are the same as one process's (every task's seed is its own), the wall times are not alone.
-  # GATE_ARGS adds train_critic flags to every process (e.g. "--seed 1": another seed's critics).
+  # GATE_ARGS adds train_critic flags to every process (e.g. "--seed 1": another seed's critics);
+  # GATE_ROOT (default /tmp/gate) and GATE_NAME (default gate: $OUT/gate.md, gate.json, gate.tgz)
+  # keep such a run apart from the default one's on a warm machine.
   export READJAX_CACHE="$PWD/outputs/gpu/cache"
-  n=${GATE_PARALLEL:-1}
+  n=${GATE_PARALLEL:-1} root=${GATE_ROOT:-/tmp/gate} name=${GATE_NAME:-gate}
   read -r -a tasks <<< "${GATE_TASKS:?}"
   for ((g = 0; g < n; g++)); do
     mine=()
     for ((i = g; i < ${#tasks[@]}; i += n)); do mine+=("${tasks[i]}"); done
     [ ${#mine[@]} -gt 0 ] || continue
-    out=/tmp/gate    # one exact task name writes OUT itself, not OUT/TASK: give it its own folder
-    [ ${#mine[@]} -gt 1 ] || [[ "${mine[0]}" == *[*?[]* ]] || out=/tmp/gate/${mine[0]}
+    out=$root    # one exact task name writes OUT itself, not OUT/TASK: give it its own folder
+    [ ${#mine[@]} -gt 1 ] || [[ "${mine[0]}" == *[*?[]* ]] || out=$root/${mine[0]}
     XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $n, 3))") PYTHONPATH=$PWD:/tmp/pyext \
       timeout "${GATE_TIMEOUT:-520}" python3 -m experiments.train_critic --task "${mine[@]}" \
-      --out "$out" --progress false ${GATE_ARGS:-} > "$OUT/gate$g.log" 2>&1 &
+      --out "$out" --progress false ${GATE_ARGS:-} > "$OUT/$name$g.log" 2>&1 &
   done
   wait
-  echo "gate done $(date -u)" | tee -a "$OUT/gate0.log"
-  PYTHONPATH=$PWD:/tmp/pyext python3 benchmarks/critic_gate.py --root /tmp/gate --json "$OUT/gate.json" > "$OUT/gate.md"
-  (cd /tmp/gate && find . -name '*.json' -not -path '*/checkpoints/*' -not -path '*/best_params/*' | tar czf "$OUT/gate.tgz" -T -)
+  echo "$name done $(date -u)" | tee -a "$OUT/${name}0.log"
+  PYTHONPATH=$PWD:/tmp/pyext python3 benchmarks/critic_gate.py --root "$root" --json "$OUT/$name.json" > "$OUT/$name.md"
+  (cd "$root" && find . -name '*.json' -not -path '*/checkpoints/*' -not -path '*/best_params/*' | tar czf "$OUT/$name.tgz" -T -)
 elif [ "$part" = speed ]; then
   # One call for the tabletop speed figures: the MJX expert step before (BASE: the tree of
   # .wheels-gpu/base.tar, `git archive 46bac33`) and after the Make Sandwich physics change, side by

@@ -210,6 +210,30 @@ def test_a_rerun_of_a_finished_run_keeps_its_metrics(trained, capsys):
     assert "is complete" in capsys.readouterr().out
 
 
+def test_a_finished_run_gated_before_the_legal_check_is_checked_again(trained, tmp_path, capsys):
+    out = copy_run(trained, tmp_path)
+    metrics, meta = (json.loads((out / f).read_text()) for f in ("metrics.json", "critic.json"))
+    legal_keys = ("sign_agreement_legal", "legal_pairs", "legal_pairs_with_sign", "legal_critic_vs_mc_correlation")
+    assert all(k in metrics for k in legal_keys) and "sign_agreement_legal" in meta["quality"]
+    old_metrics = {k: v for k, v in metrics.items() if k not in legal_keys}
+    old_metrics["quality"] = {k: v for k, v in metrics["quality"].items()
+                              if k not in ("sign_agreement_legal", "legal_pairs_with_sign")}
+    meta["quality"] = old_metrics["quality"]
+    save_json(out / "metrics.json", old_metrics)
+    save_json(out / "critic.json", meta)
+    from readjax.critic import quality
+    line = quality.warning(TASK, str(out), meta["quality"])
+    assert line and "gated before the sign check's legal-action part" in line
+    again = train_critic.main(args(out))
+    assert "checking it again" in capsys.readouterr().out
+    # the same check key: the legal part and the random part come out as the first run's
+    for k in ("sign_agreement", "pairs_with_sign", *legal_keys):
+        assert again[k] == metrics[k], k
+    stored = json.loads((out / "critic.json").read_text())["quality"]
+    assert stored["sign_agreement_legal"] == metrics["sign_agreement_legal"]
+    assert stored["passed"] == metrics["quality"]["passed"]
+
+
 def test_a_config_mismatch_names_the_file_and_the_flag(trained):
     with pytest.raises(run_dir.ConfigMismatch) as err:
         train_critic.main(args(trained, "--gamma", "0.5"))

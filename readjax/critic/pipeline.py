@@ -176,14 +176,14 @@ def prepare(cfg: TrainCriticConfig, mode: str) -> Callable[[], dict]:
     out = Path(cfg.out)
     config = run_dir.config_record(cfg)
     run_dir.check_resumable(out, cfg, config)
-    if run_dir.finished(out, cfg) is not None:
-        return functools.partial(keep_finished, cfg, env)
     shares = cfg.shares()
     behavior = behavior_name(cfg, env, shares)
-    episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes   # 0 is refused by its range
-    n_llm = cfg.llm_episodes if cfg.llm_episodes is not None else env.profile.paper_episodes.get(cfg.task)
     as_wait = cfg.refused_as_wait if cfg.refused_as_wait is not None else env.profile.refused_as_wait
     coll = CollectConfig(rollout_behavior(behavior, shares), cfg.eps, cfg.random_start, cfg.explore, cfg.gamma, as_wait)
+    if run_dir.finished(out, cfg) is not None:
+        return functools.partial(keep_finished, cfg, env, coll)
+    episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes   # 0 is refused by its range
+    n_llm = cfg.llm_episodes if cfg.llm_episodes is not None else env.profile.paper_episodes.get(cfg.task)
     job = Job(cfg, env, mode, config, shares, behavior, episodes, n_llm, coll)
     check_job(job)
     return functools.partial(start, job)
@@ -205,10 +205,11 @@ def check_job(job: Job) -> None:
                         f"{cfg.depth}, batch {cfg.batch}, hidden {cfg.hidden}")
 
 
-def keep_finished(cfg: TrainCriticConfig, env) -> dict:
-    """A finished run in --out: its quality record completed, its files kept; its metrics."""
+def keep_finished(cfg: TrainCriticConfig, env, coll) -> dict:
+    """A finished run in --out: its quality record completed (the sign check run again where the run
+    was checked before its legal-action part), its files kept; its metrics."""
     out = Path(cfg.out)
-    training_run.gate_finished(env, out, cfg.seeds)
+    training_run.gate_finished(cfg, env, out, coll)
     kept = "critic.json and metrics.json" if cfg.seeds == 1 else f"seed_0 .. seed_{cfg.seeds - 1} and seeds.json"
     done = run_dir.finished(out, cfg)
     steps = (f"stopped early at step {done['train_steps']} of {cfg.steps}" if done.get("stopped_early")

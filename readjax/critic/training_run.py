@@ -119,12 +119,22 @@ def gate(env, out: Path, metrics: dict) -> dict:
     return q
 
 
-def gate_finished(env, out: Path, seeds: int) -> None:
-    """A finished run trained before the gate existed gets its record from its metrics.json."""
-    for d in [out] if seeds == 1 else [seeds_lib.seed_dir(out, i) for i in range(seeds)]:
-        if "quality" not in json.loads((d / "critic.json").read_text()):
-            metrics = json.loads((d / "metrics.json").read_text())
-            metrics["quality"] = gate(env, d, metrics)
+def gate_finished(cfg: TrainCriticConfig, env, out: Path, coll: CollectConfig) -> None:
+    """A finished run trained before the gate gets its record from its metrics.json; one checked
+    before the sign check's legal-action part has its check run again (the same key, `seed + 7`)."""
+    values = seeds_lib.seed_values(cfg.seed, cfg.seeds)
+    for seed, d in zip(values, [out] if cfg.seeds == 1 else [seeds_lib.seed_dir(out, i) for i in range(cfg.seeds)]):
+        q = json.loads((d / "critic.json").read_text()).get("quality")
+        metrics = json.loads((d / "metrics.json").read_text())
+        if q is not None and "sign_agreement_legal" in q:
+            continue
+        if "sign_agreement_legal" not in metrics:
+            print(f"{d}: checked before the sign check's legal-action part; checking it again")
+            check = agreement.sign_agreement(score.load(d, env), coll, jax.random.key(seed + 7), cfg.agreement_states,
+                                             cfg.agreement_rollouts, progress=cfg.progress)
+            metrics.update(check)
+        metrics["quality"] = gate(env, d, metrics)
+        if sharding.is_main():
             save_json(d / "metrics.json", metrics)
 
 
