@@ -148,8 +148,8 @@ def test_the_jax_free_names_are_their_owners():
     compared = set()
     for owner in (CollectConfig, TrainConfig, ModelConfig):
         for f in dataclasses.fields(owner):
-            # --behavior's, --patience's and --refused-as-wait's defaults are the task profile's
-            if f.name in cli and f.name not in ("behavior", "patience", "refused_as_wait"):
+            # --behavior's, --patience's, --refused-as-wait's and --explore-legal's defaults are the profile's
+            if f.name in cli and f.name not in ("behavior", "patience", "refused_as_wait", "explore_legal"):
                 assert cli[f.name] == f.default, f"--{f.name}: {cli[f.name]!r}, {owner.__name__}'s {f.default!r}"
                 compared.add(f.name)
     assert compared >= {"eps", "random_start", "explore", "gamma", "steps", "batch", "lr", "lr_schedule", "chunk",

@@ -385,3 +385,24 @@ def test_refused_steps_are_also_recorded_as_wait_with_their_return():
     expected[np.flatnonzero(idx[1:] == idx[:-1]) + 1] = env.wait_action
     assert np.array_equal(twins.actions, expected)
     assert twins.meta["refused_as_wait"] and not plain.meta["refused_as_wait"]
+
+
+def test_legal_exploring_actions_run_and_change_only_the_exploring_step():
+    """`explore_legal`: the exploring action of every episode is a joint action the rules let run,
+    not all WAIT, where a uniform random one is mostly refused; the start states, the step it is
+    taken at and the behaviour's keys are those of the uniform draw."""
+    from readjax.critic import collect
+    env = env_of("sort/sort2")
+    cfg = collect.CollectConfig(random_start=0.5, explore=1.0)
+    key = jax.random.key(5)
+    uniform = collect.behavior_starts(env, cfg)(key, 32)
+    legal = collect.behavior_starts(env, dataclasses.replace(cfg, explore_legal=True))(key, 32)
+    for a, b in zip(jax.tree.leaves((uniform.state, uniform.keys, uniform.forced_step)),
+                    jax.tree.leaves((legal.state, legal.keys, legal.forced_step))):
+        assert np.array_equal(np.asarray(jax.random.key_data(a) if jnp.issubdtype(a.dtype, jax.dtypes.prng_key) else a),
+                              np.asarray(jax.random.key_data(b) if jnp.issubdtype(b.dtype, jax.dtypes.prng_key) else b))
+    refused = lambda s: (np.asarray(jax.vmap(env.verify)(s.state, s.forced_action)) != 0).any(-1)
+    assert not refused(legal).any() and (np.asarray(legal.forced_action) != env.wait_action).any(-1).all()
+    assert refused(uniform).mean() > 0.5
+    data = collect.collect(env, key, 8, dataclasses.replace(cfg, explore_legal=True), chunk=8, progress=False)
+    assert data.meta["explore_legal"]

@@ -26,7 +26,7 @@ SINGLE_CONFIG_KEYS = {
     "task", "out", "behavior", "mix", "llm", "base_url", "llm_episodes", "eps", "random_start", "explore",
     "episodes", "data", "gamma", "steps", "batch", "lr", "lr_schedule", "chunk", "checkpoint_seconds", "hidden",
     "depth", "held_out", "fused", "seed", "agreement_states", "agreement_rollouts", "wandb_mode", "wandb_project",
-    "progress", "refused_as_wait"}
+    "progress", "refused_as_wait", "explore_legal"}
 
 
 def _files(d):
@@ -139,6 +139,12 @@ def test_reproduce_reuses_a_glob_runs_dv_rocobench_critic_spelled_another_way(tm
     # refused steps recorded as WAIT: the tabletop profiles' default, not Overcooked's; a config.json
     # written before the field (no key) collected without them; with --data it is no part of the data
     ({"task": "sweep/Y1_G1", "refused_as_wait": None}, {"task": "sweep/Y1_G1", "refused_as_wait": True}, True),
+    # legal exploring actions: no profile's default yet (opt-in); a config.json without the key
+    # explored with uniform random ones; with --data it is no part of the data
+    ({"task": "sort/sort1", "explore_legal": None}, {"task": "sort/sort1", "explore_legal": True}, False),
+    ({"task": "sort/sort1", "explore_legal": None}, {"task": "sort/sort1"}, True),
+    ({"task": "sort/sort1", "explore_legal": True}, {"task": "sort/sort1", "explore_legal": True}, True),
+    ({"task": "sort/sort1", "data": ["d.npz"], "explore_legal": True}, {"task": "sort/sort1", "data": ["d.npz"]}, True),
     ({"task": "sweep/Y1_G1", "refused_as_wait": None}, {"task": "sweep/Y1_G1", "refused_as_wait": False}, False),
     ({"task": "sweep/Y1_G1"}, {"task": "sweep/Y1_G1", "refused_as_wait": None}, False),
     ({"task": "overcooked/cramped_room", "refused_as_wait": None}, {"task": "overcooked/cramped_room"}, True),

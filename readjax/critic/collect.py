@@ -15,6 +15,11 @@ kept step whose joint action changed nothing but the time (refused by the rules,
 ``info["as_wait"]``) is also recorded as an all-WAIT step with the same features and return: WAIT
 would have left the same state, so the return is a sample of Q^mu(s, WAIT) as well, and the critic
 sees the refused action and WAIT with the same target at the same state (docs/critic.md).
+
+With ``explore_legal`` (opt-in, `train_critic --explore-legal true`; a departure from the paper's data), the
+exploring action is a legal, not all-WAIT joint action (`rollout.legal_joint_action`) instead of a
+uniform random one, which the Sort rules refuse 99-100% of the time: the data then holds what legal
+non-behaviour moves lead to, the actions a planner executes (docs/critic.md).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ class CollectConfig:
     explore: float = 1.0         # fraction of episodes with one uniformly random joint action (see above)
     gamma: float = 0.8           # see docs/critic.md: 0.95 hid one-step delays in the fit error
     refused_as_wait: bool = False  # also record each refused step as an all-WAIT step (see above)
+    explore_legal: bool = False    # the exploring action a legal, not all-WAIT joint action (see above)
 
 
 def behavior_policy(env: Task, behavior: str, eps: float = 0.2) -> rollout.Policy:
@@ -94,7 +100,8 @@ def behavior_starts(env: Task, cfg: CollectConfig) -> Callable[[jax.Array, int],
         k_explore, k_when = jax.random.split(k_explore)
         explore = jax.random.uniform(k_explore) < cfg.explore
         t_explore = jnp.where(explore, jax.random.randint(k_when, (), 0, horizon), horizon)
-        return Starts(s0, jax.random.split(k_steps, horizon), t_explore, random_joint_action(env, k_first))
+        first = rollout.legal_joint_action(env, k_first, s0)[0] if cfg.explore_legal else random_joint_action(env, k_first)
+        return Starts(s0, jax.random.split(k_steps, horizon), t_explore, first)
 
     return jax.jit(lambda key, n: jax.vmap(one)(jax.random.split(key, n)), static_argnums=1)
 
@@ -161,7 +168,7 @@ def collect(env: Task, key: jax.Array, episodes: int, cfg: CollectConfig = Colle
             bar.update(n)
     feats, acts, rew, done, ret, ep = (np.concatenate([p[i] for p in parts]) for i in range(6))
     meta = dict(task=task or env.name, behavior=cfg.behavior, eps=cfg.eps, random_start=cfg.random_start,
-                explore=cfg.explore, refused_as_wait=twinned,
+                explore=cfg.explore, refused_as_wait=twinned, explore_legal=cfg.explore_legal,
                 gamma=cfg.gamma, reward_scale=reward_scale(env), episodes=episodes, steps=len(ret),
                 success_rate=float(np.concatenate(solved).mean()))   # the env's own success, within the horizon
     return Dataset(feats, acts, rew, done, ret, ep, meta)

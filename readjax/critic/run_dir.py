@@ -22,7 +22,7 @@ llm_data, seeds_lib = lazy_import("readjax.critic.llm_data"), lazy_import("readj
 if TYPE_CHECKING:
     from readjax.critic.pipeline import TrainCriticConfig
 
-MISSING = {"seeds": 1, "arms": False, "patience": None, "refused_as_wait": False}    # fields a config.json leaves out at their defaults (or that predate them)
+MISSING = {"seeds": 1, "arms": False, "patience": None, "refused_as_wait": False, "explore_legal": False}    # fields a config.json leaves out at their defaults (or that predate them)
 PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is, not what: never in config.json
 GLOB = "*?["              # a --task with one of these is an fnmatch pattern
 # Where a run is or how it shows itself, not what its critic is; steps too under a constant learning
@@ -49,7 +49,7 @@ def identity(config: dict, drop=()) -> dict:
     left out is the task's paper count; --behavior llm is --mix llm:100,expert:0; expert data is the
     expert's with or without --mix llm:0,expert:100 (the mix of one part keeps every row in order);
     --episodes left out is the task profile's, as are --chunk (where the profile sets `select_every`) and
-    --refused-as-wait; --llm and --base-url do not matter without an LLM share.
+    --refused-as-wait and --explore-legal; --llm and --base-url do not matter without an LLM share.
     A config of an unknown task or an unreadable --mix is compared as it is."""
     import readjax.envs
     c = {**MISSING, **{k: v for k, v in plain(dict(config)).items() if k not in FREE + PROCESSES + tuple(drop)}}
@@ -67,13 +67,15 @@ def identity(config: dict, drop=()) -> dict:
         c["chunk"] = prof.select_every
     if not c.get("data"):                 # --data files: the data is theirs, no behaviour or mix applies
         c.pop("mix", None)
-        if c.get("refused_as_wait") is None:
-            c["refused_as_wait"] = prof.refused_as_wait
+        for name in ("refused_as_wait", "explore_legal"):
+            if c.get(name) is None:
+                c[name] = getattr(prof, name)
         c["behavior"] = shares if shares is not None else (behavior or prof.behavior)
         if c.get("episodes") is None:
             c["episodes"] = prof.episodes
     else:                                 # collection's option: no part of given data
         c.pop("refused_as_wait", None)
+        c.pop("explore_legal", None)
     if shares is not None and shares["llm"]:
         if c.get("llm_episodes") is None:
             c["llm_episodes"] = prof.paper_episodes.get(task)
