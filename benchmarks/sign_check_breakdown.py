@@ -2,7 +2,9 @@
 the task's rules (or all WAIT), whose Monte-Carlo advantage is exactly -(1 - gamma) / gamma * Q(s, w)
 under common random numbers (the state stays as it is, the time advances, as after WAIT), and
 legal ones. Prints the share of each, the agreement on each and the mean Monte-Carlo and critic
-advantages.
+advantages; then the check's legal pairs (one legal, not all-WAIT joint action per state, the pairs
+whose Monte-Carlo sign is resolved at 2 SE): agreement, the shares that Monte-Carlo and the critic
+call positive, the two ways of disagreeing, means, medians and the correlation.
 
     python benchmarks/sign_check_breakdown.py --critic DIR [--states 256] [--rollouts 16] [--seed 7]
 
@@ -37,7 +39,8 @@ def breakdown(cfg: Config) -> dict:
 
     critic = score.load(cfg.critic)
     env, coll = critic.env, CollectConfig(behavior="eps-expert", eps=cfg.eps, gamma=critic.gamma)
-    p, _ = agreement.mc_pairs(critic, coll, jax.random.key(cfg.seed), cfg.states, cfg.rollouts, progress=False)
+    p, legal = agreement.mc_pairs(critic, coll, jax.random.key(cfg.seed), cfg.states, cfg.rollouts, progress=False,
+                                  legal=True)
     ok = np.asarray(jax.vmap(env.verify)(p.states, p.actions)) == 0
     refused = ~ok.all(1) | (p.actions == env.wait_action).all(1)
     signed = np.abs(p.mc) > 0.01
@@ -51,7 +54,24 @@ def breakdown(cfg: Config) -> dict:
                      "mc_mean": float(p.mc[s].mean()) if s.any() else None,
                      "critic_mean": float(p.pred[s].mean()) if s.any() else None}
     out["agreement"] = float(np.mean(np.sign(p.pred[signed]) == np.sign(p.mc[signed]))) if signed.any() else None
+    out["legal_check"] = legal_part(legal)
     return out
+
+
+def legal_part(p) -> dict:
+    import numpy as np
+    r = p.found & (np.abs(p.mc) > np.maximum(0.01, 2 * p.se))
+    mc, pred = p.mc[r], p.pred[r]
+    if not r.any():
+        return {"found": int(p.found.sum()), "resolved": 0}
+    return {"found": int(p.found.sum()), "resolved": int(r.sum()),
+            "agreement": float(np.mean(np.sign(pred) == np.sign(mc))),
+            "mc_positive": float(np.mean(mc > 0)), "critic_positive": float(np.mean(pred > 0)),
+            "mc_above_critic_below": float(np.mean((mc > 0) & (pred < 0))),
+            "mc_below_critic_above": float(np.mean((mc < 0) & (pred > 0))),
+            "mc_mean": float(mc.mean()), "critic_mean": float(pred.mean()),
+            "mc_median": float(np.median(mc)), "critic_median": float(np.median(pred)),
+            "correlation": float(np.corrcoef(pred, mc)[0, 1]) if len(mc) > 1 and mc.std() > 0 else None}
 
 
 def main(argv=None) -> dict:
@@ -61,6 +81,7 @@ def main(argv=None) -> dict:
     for name in ("refused", "legal"):
         print(f"  {name}: {result[name]}")
     print(f"  refused pairs whose two branches' returns are equal: {result['refused_equal_wait']}")
+    print(f"  the check's legal pairs: {result['legal_check']}")
     return result
 
 
