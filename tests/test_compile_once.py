@@ -7,6 +7,7 @@ import logging
 import re
 
 import jax
+import numpy as np
 import pytest
 
 import readjax.envs
@@ -63,3 +64,22 @@ def test_three_episodes_trace_each_function_once(task):
         assert counts["step"] == 1, counts
     assert counts["_joint"] == 1, counts   # one candidate per call
     assert counts["_local"] == env.n_agents, counts   # once per prefix length
+
+
+def test_sign_checks_of_one_task_compile_their_rollouts_once():
+    """The checks of a run's K seeds (critics of one task object) reuse the held-out rollouts, the
+    Monte-Carlo rollouts and the legal-action draw; a new task object builds its own, with the same
+    results."""
+    from readjax.critic import agreement, collect
+    from tiny_mdp import GAMMA, TinyGame
+    env, table = TinyGame(), np.random.default_rng(0).normal(size=(2, 4, 8)).astype(np.float32)
+    a, b = (Critic(env, model.init_params(2, 3, 8, model.ModelConfig(hidden=16), seed=s), table, GAMMA) for s in (1, 2))
+    cfg = collect.CollectConfig(behavior="random", random_start=0.0, explore=0.0, gamma=GAMMA)
+    with traces() as first:
+        agreement.sign_agreement(a, cfg, jax.random.key(3), 16, 4, progress=False)
+    with traces() as second:
+        got = agreement.sign_agreement(b, cfg, jax.random.key(3), 16, 4, progress=False)
+    assert sum(second.values()) < sum(first.values()) and "_run_device" not in second
+    assert sum(second.values()) <= 2, second          # the new critic's scores only
+    fresh = Critic(TinyGame(), b.params, table, GAMMA)
+    assert agreement.sign_agreement(fresh, cfg, jax.random.key(3), 16, 4, progress=False) == got

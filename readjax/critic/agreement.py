@@ -67,11 +67,44 @@ def held_out_states(env: Task, cfg: CollectConfig, key, n: int):
     """`n` live states visited by the behaviour policy (fresh episodes, random time steps)."""
     k_run, k_pick = jax.random.split(key)
     episodes = max(1, n)
-    out = behavior_rollouts(env, dataclasses.replace(cfg, explore=0.0), states=True)(k_run, episodes)
+    out = programs(env, cfg).held_out(k_run, episodes)
     valid = np.asarray(out.kept)
     rng = np.random.default_rng(int(jax.random.randint(k_pick, (), 0, 2 ** 30)))
     t = np.array([rng.choice(np.flatnonzero(v)) for v in valid])
     return jax.tree.map(lambda x: x[np.arange(episodes), t], out.steps.state)
+
+
+@dataclasses.dataclass(frozen=True)
+class Programs:
+    """The check's jitted pieces for one task object and collection config: the held-out states'
+    behaviour rollouts, the legal-action draw, and `mc_q` per number of rollouts (`q`)."""
+    held_out: Callable
+    legal: Callable
+    by_rollouts: dict
+
+    def q(self, env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
+        if rollouts not in self.by_rollouts:
+            self.by_rollouts[rollouts] = mc_q(env, cfg, rollouts)
+        return self.by_rollouts[rollouts]
+
+
+# Built once per (task object, collection config), so that the checks of a run's K seeds, or of
+# several critics of one task in a process, compile their rollouts once (a few entries kept).
+_PROGRAMS: dict = {}
+_KEPT = 8
+
+
+def programs(env: Task, cfg: CollectConfig) -> Programs:
+    """The cached `Programs` of (env, cfg): the same results as building them anew."""
+    key = (id(env), cfg)
+    hit = _PROGRAMS.get(key)
+    if hit is None or hit[0] is not env:
+        while len(_PROGRAMS) >= _KEPT:
+            _PROGRAMS.pop(next(iter(_PROGRAMS)))
+        made = Programs(held_out=behavior_rollouts(env, dataclasses.replace(cfg, explore=0.0), states=True),
+                        legal=jax.jit(jax.vmap(lambda k, s: legal_joint_action(env, k, s))), by_rollouts={})
+        hit = _PROGRAMS[key] = (env, made)
+    return hit[1]
 
 
 def _in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray:
@@ -118,7 +151,8 @@ def mc_pairs(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int
     states = held_out_states(env, cfg, k_states, n_states)
     actions = random_joint_action(env, k_act, (n_states,))
     waits = jnp.broadcast_to(critic.wait, actions.shape)
-    q = mc_q(env, cfg, rollouts)
+    made = programs(env, cfg)
+    q = made.q(env, cfg, rollouts)
     keys = jax.random.split(k_mc, n_states)    # common random numbers: the same rollout keys for both branches
     with progress_bar(f"sign-agreement rollouts (x{rollouts})", (3 if legal else 2) * n_states, unit="pair",
                       enabled=progress) as bar:
@@ -126,8 +160,7 @@ def mc_pairs(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int
         parts = [_pairs(critic, cfg, states, actions, _in_chunks(q, keys, states, actions, chunk, bar), r_w,
                         np.ones(n_states, bool))]
         if legal:
-            pick = jax.jit(jax.vmap(lambda k, s: legal_joint_action(env, k, s)))
-            legal_actions, found = pick(jax.random.split(jax.random.fold_in(key, 1), n_states), states)
+            legal_actions, found = made.legal(jax.random.split(jax.random.fold_in(key, 1), n_states), states)
             parts.append(_pairs(critic, cfg, states, legal_actions, _in_chunks(q, keys, states, legal_actions, chunk, bar),
                                 r_w, np.asarray(found)))
     return parts[0], (parts[1] if legal else None)
