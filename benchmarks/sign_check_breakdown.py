@@ -54,13 +54,13 @@ def breakdown(cfg: Config) -> dict:
                      "mc_mean": float(p.mc[s].mean()) if s.any() else None,
                      "critic_mean": float(p.pred[s].mean()) if s.any() else None}
     out["agreement"] = float(np.mean(np.sign(p.pred[signed]) == np.sign(p.mc[signed]))) if signed.any() else None
-    out["legal_check"] = legal_part(legal)
+    out["legal_check"] = legal_part(legal, agreement.resolved_signs(legal))
     return out
 
 
-def legal_part(p) -> dict:
+def legal_part(p, r) -> dict:
+    """The figures of the legal pairs `p` over those whose sign is resolved (`r`)."""
     import numpy as np
-    r = p.found & (np.abs(p.mc) > np.maximum(0.01, 2 * p.se))
     mc, pred = p.mc[r], p.pred[r]
     if not r.any():
         return {"found": int(p.found.sum()), "resolved": 0}

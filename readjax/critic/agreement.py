@@ -78,13 +78,15 @@ def held_out_states(env: Task, cfg: CollectConfig, key, n: int):
 class Programs:
     """The check's jitted pieces for one task object and collection config: the held-out states'
     behaviour rollouts, the legal-action draw, and `mc_q` per number of rollouts (`q`)."""
+    env: Task
+    cfg: CollectConfig
     held_out: Callable
     legal: Callable
     by_rollouts: dict
 
-    def q(self, env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
+    def q(self, rollouts: int) -> Callable:
         if rollouts not in self.by_rollouts:
-            self.by_rollouts[rollouts] = mc_q(env, cfg, rollouts)
+            self.by_rollouts[rollouts] = mc_q(self.env, self.cfg, rollouts)
         return self.by_rollouts[rollouts]
 
 
@@ -96,15 +98,14 @@ _KEPT = 8
 
 def programs(env: Task, cfg: CollectConfig) -> Programs:
     """The cached `Programs` of (env, cfg): the same results as building them anew."""
-    key = (id(env), cfg)
-    hit = _PROGRAMS.get(key)
-    if hit is None or hit[0] is not env:
+    made = _PROGRAMS.get((id(env), cfg))
+    if made is None or made.env is not env:
         while len(_PROGRAMS) >= _KEPT:
             _PROGRAMS.pop(next(iter(_PROGRAMS)))
-        made = Programs(held_out=behavior_rollouts(env, dataclasses.replace(cfg, explore=0.0), states=True),
-                        legal=jax.jit(jax.vmap(lambda k, s: legal_joint_action(env, k, s))), by_rollouts={})
-        hit = _PROGRAMS[key] = (env, made)
-    return hit[1]
+        made = _PROGRAMS[(id(env), cfg)] = Programs(
+            env, cfg, held_out=behavior_rollouts(env, dataclasses.replace(cfg, explore=0.0), states=True),
+            legal=jax.jit(jax.vmap(lambda k, s: legal_joint_action(env, k, s))), by_rollouts={})
+    return made
 
 
 def _in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray:
@@ -152,7 +153,7 @@ def mc_pairs(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int
     actions = random_joint_action(env, k_act, (n_states,))
     waits = jnp.broadcast_to(critic.wait, actions.shape)
     made = programs(env, cfg)
-    q = made.q(env, cfg, rollouts)
+    q = made.q(rollouts)
     keys = jax.random.split(k_mc, n_states)    # common random numbers: the same rollout keys for both branches
     with progress_bar(f"sign-agreement rollouts (x{rollouts})", (3 if legal else 2) * n_states, unit="pair",
                       enabled=progress) as bar:
@@ -183,7 +184,7 @@ def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollout
     count."""
     p, legal = mc_pairs(critic, cfg, key, n_states, rollouts, chunk, progress, legal=True)
     signed = np.abs(p.mc) > tol
-    resolved = legal.found & (np.abs(legal.mc) > np.maximum(tol, 2 * legal.se))
+    resolved = resolved_signs(legal, tol)
     return {"sign_agreement": _agreement(p, signed),
             "pairs": int(n_states), "pairs_with_sign": int(signed.sum()), "tol": tol, "rollouts": rollouts,
             "mc_advantage_abs_mean": float(np.abs(p.mc).mean()),
@@ -191,6 +192,11 @@ def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollout
             "sign_agreement_legal": _agreement(legal, resolved), "legal_pairs": int(legal.found.sum()),
             "legal_pairs_with_sign": int(resolved.sum()),
             "legal_critic_vs_mc_correlation": _correlation(legal.pred[legal.found], legal.mc[legal.found])}
+
+
+def resolved_signs(p: Pairs, tol: float = 0.01) -> np.ndarray:
+    """The pairs whose Monte-Carlo sign the rollouts resolve: found, |advantage| > max(tol, 2 SE)."""
+    return p.found & (np.abs(p.mc) > np.maximum(tol, 2 * p.se))
 
 
 def _agreement(p: Pairs, mask: np.ndarray) -> float | None:

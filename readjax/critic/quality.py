@@ -48,16 +48,14 @@ def _text(x: Optional[float]) -> str:
 def warning(task: str, where: str, q: Optional[dict]) -> Optional[str]:
     """One WARNING line for a critic that failed its gate (or has no record, or one made before the
     sign check's legal-action part), else None."""
+    head = f"WARNING: the critic of {task} ({where})"
     if q is None:
-        return f"WARNING: the critic of {task} ({where}) has no quality record (trained before the gate)"
-    again = "train_critic with the same --out checks it again"
-    if "sign_agreement_legal" not in q and q.get("passed"):
-        return (f"WARNING: the critic of {task} ({where}) was gated before the sign check's legal-action part "
-                f"({again})")
+        return f"{head} has no quality record (trained before the gate)"
+    old, again = "sign_agreement_legal" not in q, "train_critic with the same --out checks it again"
     if q.get("passed"):
-        return None
-    old = "" if "sign_agreement_legal" in q else f" (gated before the sign check's legal-action part: {again})"
-    return f"WARNING: the critic of {task} ({where}) fails its quality gate: {'; '.join(q['failures'])}{old}"
+        return f"{head} was gated before the sign check's legal-action part ({again})" if old else None
+    note = f" (gated before the sign check's legal-action part: {again})" if old else ""
+    return f"{head} fails its quality gate: {'; '.join(q['failures'])}{note}"
 
 
 def store(directory, q: dict) -> Path:
