@@ -145,6 +145,11 @@ def test_reproduce_reuses_a_glob_runs_dv_rocobench_critic_spelled_another_way(tm
     ({"task": "sort/sort1", "explore_legal": None}, {"task": "sort/sort1"}, True),
     ({"task": "sort/sort1", "explore_legal": True}, {"task": "sort/sort1", "explore_legal": True}, True),
     ({"task": "sort/sort1", "data": ["d.npz"], "explore_legal": True}, {"task": "sort/sort1", "data": ["d.npz"]}, True),
+    # LLM-policy data takes no exploring action: the flag is no part of it (a mix with an expert share keeps it)
+    ({"task": "sort/sort1", "behavior": "llm", "llm": "x", "explore_legal": True},
+     {"task": "sort/sort1", "behavior": "llm", "llm": "x"}, True),
+    ({"task": "sort/sort1", "mix": "llm:50,expert:50", "llm": "x", "explore_legal": True},
+     {"task": "sort/sort1", "mix": "llm:50,expert:50", "llm": "x"}, False),
     ({"task": "sweep/Y1_G1", "refused_as_wait": None}, {"task": "sweep/Y1_G1", "refused_as_wait": False}, False),
     ({"task": "sweep/Y1_G1"}, {"task": "sweep/Y1_G1", "refused_as_wait": None}, False),
     ({"task": "overcooked/cramped_room", "refused_as_wait": None}, {"task": "overcooked/cramped_room"}, True),

@@ -49,7 +49,8 @@ def identity(config: dict, drop=()) -> dict:
     left out is the task's paper count; --behavior llm is --mix llm:100,expert:0; expert data is the
     expert's with or without --mix llm:0,expert:100 (the mix of one part keeps every row in order);
     --episodes left out is the task profile's, as are --chunk (where the profile sets `select_every`) and
-    --refused-as-wait and --explore-legal; --llm and --base-url do not matter without an LLM share.
+    --refused-as-wait and --explore-legal (which does not matter without an expert share); --llm and
+    --base-url do not matter without an LLM share.
     A config of an unknown task or an unreadable --mix is compared as it is."""
     import readjax.envs
     c = {**MISSING, **{k: v for k, v in plain(dict(config)).items() if k not in FREE + PROCESSES + tuple(drop)}}
@@ -71,6 +72,8 @@ def identity(config: dict, drop=()) -> dict:
             if c.get(name) is None:
                 c[name] = getattr(prof, name)
         c["behavior"] = shares if shares is not None else (behavior or prof.behavior)
+        if shares is not None and not shares["expert"]:
+            c.pop("explore_legal", None)      # LLM-policy episodes take no exploring action
         if c.get("episodes") is None:
             c["episodes"] = prof.episodes
     else:                                 # collection's option: no part of given data

@@ -178,7 +178,7 @@ def fit_seeds(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cf
                            train_rows, n_train, cfg, fused=cfg.fused, interpret=not train.on_gpu(),
                            mesh=sharding.mesh(), mode=mode or default_mode())
     heldout = [train.make_evaluate(masks, jnp.asarray(table), test) for _, test in parts]
-    chunks = [train.make_evaluate(masks, jnp.asarray(table), test.sample(selection.ROWS, s))
+    chunks = [train.make_evaluate(masks, jnp.asarray(table), test.sample(selection.ROWS, s), resident=True)
               for s, (_, test) in zip(seeds, parts)]
     state, numbers, sel = train.train_chunks(run, state, cfg, Path(out), data, chunks, seeds=seeds, log=log,
                                              progress=progress)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any, Callable
 
 import jax
 import numpy as np
@@ -43,13 +44,14 @@ class Selection:
         self.params = [None] * n
         self.curve = [[] for _ in range(n)]    # per seed: {"step", "mse", "r2_min"} after each chunk
 
-    def update(self, step: int, params: list, heldout: list[dict]) -> None:
-        """Record one chunk's held-out metrics of every seed; keep params that improve the best."""
-        for i, (p, m) in enumerate(zip(params, heldout)):
+    def update(self, step: int, params: Callable[[int], Any], heldout: list[dict]) -> None:
+        """Record one chunk's held-out metrics of every seed; keep the params (`params(i)`: seed i's,
+        on the host; called only for a seed that improved) of those that improve the best."""
+        for i, m in enumerate(heldout):
             s = score(m)
             self.curve[i].append({"step": int(step), "mse": s, "r2_min": float(np.min(m["r2"]))})
             if s < self.best_score[i]:
-                self.best_step[i], self.best_score[i], self.params[i] = int(step), s, p
+                self.best_step[i], self.best_score[i], self.params[i] = int(step), s, params(i)
 
     def since_best(self, i: int) -> int:
         """Chunks measured after seed i's best one (0 before any)."""

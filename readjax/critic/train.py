@@ -237,18 +237,23 @@ def init(n_agents: int, feature_dim: int, embed_dim: int, model_cfg: model.Model
     return tx, TrainState(params, tx.init(params), jax.random.key(cfg.seed + 1), jnp.zeros((), jnp.int32))
 
 
-def make_evaluate(masks, table, data: Dataset, chunk: int = 4096) -> Callable[[Any], dict[str, list[float]]]:
+def make_evaluate(masks, table, data: Dataset, chunk: int = 4096,
+                  resident: bool = False) -> Callable[[Any], dict[str, list[float]]]:
     """fn(params) -> per-head MSE and R^2 of the returns on `data`, compiled once: `train_chunks`
-    measures the held-out split with it after every chunk."""
+    measures the held-out split with it after every chunk. With `resident` the rows are put on the
+    device once (the selection's sample, measured ~90 times a run), not copied there on every call;
+    the chunks and their predictions are the same."""
     @jax.jit
     def predict(params, f, a):       # params as an argument: closed over, XLA would constant-fold them
         return model.apply(params, f, a, table, masks)
 
     var = max(float(data.ret.var()), 1e-12)
+    parts = [(data.features[i:i + chunk], data.actions[i:i + chunk]) for i in range(0, len(data), chunk)]
+    if resident:
+        parts = jax.device_put(parts)
 
     def fn(params) -> dict[str, list[float]]:
-        preds = np.concatenate([np.asarray(predict(params, data.features[i:i + chunk], data.actions[i:i + chunk]))
-                                for i in range(0, len(data), chunk)], axis=1)
+        preds = np.concatenate([np.asarray(p) for p in [predict(params, f, a) for f, a in parts]], axis=1)
         err = preds - data.ret[None]
         mse = (err ** 2).mean(1)
         return {"mse": mse.tolist(), "r2": (1.0 - mse / var).tolist()}
@@ -409,10 +414,12 @@ def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Data
             losses.append(loss if stacked else loss[0])
             held = None
             if sel is not None or log:
-                host = jax.device_get(state.params)      # measured in this process, whatever the sharding
-                held = [h(params_of(host, i)) for i, h in enumerate(heldout)]
+                # On one device the params are measured where they are; over a mesh in this process
+                # (a host copy), whatever the sharding. Only a seed that improved is copied to the host.
+                where = state.params if run.place is _as_given else jax.device_get(state.params)
+                held = [h(params_of(where, i)) for i, h in enumerate(heldout)]
                 if sel is not None:
-                    sel.update(int(state.step), [params_of(host, i) for i in range(len(names))], held)
+                    sel.update(int(state.step), lambda i, p=where: jax.device_get(params_of(p, i)), held)
             # A synchronous save costs several chunks' worth on a GPU (docs/benchmarks.md): save on a
             # wall-clock interval.
             due = time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps
@@ -460,7 +467,7 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
                            {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}, cfg,
                            fused=cfg.fused, interpret=not on_gpu(), mesh=sharding.mesh(), heads=True)
     heldout = make_evaluate(masks, jnp.asarray(table), test_set)
-    chunks = make_evaluate(masks, jnp.asarray(table), test_set.sample(selection.ROWS, cfg.seed))
+    chunks = make_evaluate(masks, jnp.asarray(table), test_set.sample(selection.ROWS, cfg.seed), resident=True)
     state, numbers, sel = train_chunks(run, state, cfg, Path(out), data, [chunks], log=log, progress=progress)
     params = jax.device_get(state.params) if sel is None else sel.chosen(0, jax.device_get(state.params))
     metrics = heldout(params)
