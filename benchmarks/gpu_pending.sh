@@ -20,6 +20,8 @@
 #   GATE_TASKS="sort/* sandwich/*" [GATE_PARALLEL=4] [GATE_ARGS="--seed 1"] bash benchmarks/gpu_pending.sh gate
 #                                                (carry .wheels-gpu and outputs/gpu/cache: the default
 #                                                critics' quality gate, benchmarks/critic_gate.py)
+#   bash benchmarks/gpu_pending.sh seeds8       (carry .wheels-gpu with seeds-base.tar, and outputs/gpu/cache:
+#                                                `train_critic --seeds 8`'s wall time, the tree before and this one)
 #   bash benchmarks/gpu_pending.sh physics      (carry .wheels-gpu: the three tabletop families'
 #                                                MJX transitions/s)
 #   bash benchmarks/gpu_pending.sh arms         (carry .wheels-gpu: the transitions/s of the tasks
@@ -31,7 +33,7 @@
 # WHEELS names another wheel folder (e.g. .wheels-crit: .wheels-gpu without pyopengl / glfw, which
 # nothing here imports, plus orbax's dependencies, to stay under the carry limit with the data).
 set -uo pipefail
-part=${1:?compile, critics, gate, speed, physics, arms or short}
+part=${1:?compile, critics, gate, seeds8, speed, physics, arms or short}
 W=${WHEELS:-.wheels-gpu}
 # once per machine: a second part in the same call finds them installed
 [ -e /tmp/pyext/.done ] || { python3 -m pip install -q --no-deps --no-index --no-compile --target /tmp/pyext "$W"/*.whl > "$OUT/pip.log" 2>&1 && touch /tmp/pyext/.done; }
@@ -101,6 +103,20 @@ elif [ "$part" = speed ]; then
      --out /tmp/gate20k/sort/sort2 --progress false >> "$OUT/speed.log" 2>&1
   echo "gate20k rc=$? $(date -u)" | tee -a "$OUT/speed.log"
   PYTHONPATH=$PWD:/tmp/pyext python3 benchmarks/critic_gate.py --root /tmp/gate20k > "$OUT/gate20k.md"
+elif [ "$part" = seeds8 ]; then
+  # `train_critic --seeds 8` on cramped_room at the paper's schedule from BASE (.wheels-gpu/seeds-base.tar,
+  # a `git archive` of the tree before) and from this tree, one after the other, each compiling
+  # (no compilation cache); the embedding cache carried in. $OUT/seeds8-{base,new}.{log,json}.
+  mkdir -p /tmp/base8 && tar xf "$W"/seeds-base.tar -C /tmp/base8
+  export READJAX_CACHE="$PWD/outputs/gpu/cache" READJAX_COMPILATION_CACHE=off
+  for side in base new; do
+    tree=$([ $side = base ] && echo /tmp/base8 || echo "$PWD")
+    t0=$(date +%s.%N)
+    (cd "$tree" && PYTHONPATH=$tree:/tmp/pyext timeout "${SEEDS8_TIMEOUT:-280}" python3 -m experiments.train_critic \
+       --task overcooked/cramped_room --seeds 8 --out /tmp/s8-$side --progress false > "$OUT/seeds8-$side.log" 2>&1)
+    echo "seeds8 $side rc=$? wall $(echo "$(date +%s.%N) - $t0" | bc) s $(date -u)" | tee -a "$OUT/seeds8.txt"
+    cp /tmp/s8-$side/seeds.json "$OUT/seeds8-$side.json" 2>/dev/null
+  done
 elif [ "$part" = physics ]; then
   (cd /tmp/new && PYTHONPATH=/tmp/new:/tmp/pyext timeout 560 python3 benchmarks/rocobench_throughput.py \
      --tasks sort/sort4,sweep/Y3_G3,sandwich/recipe4 --batches 1024,4096,16384 --host-steps 20 \
