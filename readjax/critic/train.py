@@ -405,11 +405,13 @@ def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Data
             steps = min(cfg.chunk_size(), cfg.steps - first)
             state, chunk_losses, head_losses = run(state, steps)
             chunk_losses = np.asarray(chunk_losses).reshape(len(names), steps)      # a row per seed
-            for i, s in enumerate(names):
-                error = _diverged(chunk_losses[i], params_of(state.params, i), first, cfg, data, saved_step, out)
-                if error is not None:
-                    diverged = True
-                    raise TrainingDiverged(f"seed {s}: {error}") if stacked else error
+            # One check of every seed's params; each seed's own only when something is not finite.
+            if not (np.isfinite(chunk_losses).all() and bool(all_finite(state.params))):
+                for i, s in enumerate(names):
+                    error = _diverged(chunk_losses[i], params_of(state.params, i), first, cfg, data, saved_step, out)
+                    if error is not None:
+                        diverged = True
+                        raise TrainingDiverged(f"seed {s}: {error}") if stacked else error
             loss = [float(np.mean(c[-min(steps, LOSS_WINDOW):])) for c in chunk_losses]
             losses.append(loss if stacked else loss[0])
             held = None
