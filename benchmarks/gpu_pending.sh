@@ -66,7 +66,8 @@ elif [ "$part" = gate ]; then
   # are the same as one process's (every task's seed is its own), the wall times are not alone.
   # GATE_ARGS adds train_critic flags to every process (e.g. "--seed 1": another seed's critics);
   # GATE_ROOT (default /tmp/gate) and GATE_NAME (default gate: $OUT/gate.md, gate.json, gate.tgz)
-  # keep such a run apart from the default one's on a warm machine.
+  # keep such a run apart from the default one's on a warm machine; GATE_MEM sets each process's
+  # share of the card's memory (several gate runs at once, e.g. one per seed: 0.9 / all processes).
   export READJAX_CACHE="$PWD/outputs/gpu/cache"
   n=${GATE_PARALLEL:-1} root=${GATE_ROOT:-/tmp/gate} name=${GATE_NAME:-gate}
   read -r -a tasks <<< "${GATE_TASKS:?}"
@@ -76,7 +77,7 @@ elif [ "$part" = gate ]; then
     [ ${#mine[@]} -gt 0 ] || continue
     out=$root    # one exact task name writes OUT itself, not OUT/TASK: give it its own folder
     [ ${#mine[@]} -gt 1 ] || [[ "${mine[0]}" == *[*?[]* ]] || out=$root/${mine[0]}
-    XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $n, 3))") PYTHONPATH=$PWD:/tmp/pyext \
+    XLA_PYTHON_CLIENT_MEM_FRACTION=${GATE_MEM:-$(python3 -c "print(round(0.9 / $n, 3))")} PYTHONPATH=$PWD:/tmp/pyext \
       timeout "${GATE_TIMEOUT:-520}" python3 -m experiments.train_critic --task "${mine[@]}" \
       --out "$out" --progress false ${GATE_ARGS:-} > "$OUT/$name$g.log" 2>&1 &
   done
