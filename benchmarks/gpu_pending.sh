@@ -108,9 +108,10 @@ elif [ "$part" = seeds8 ]; then
   # `train_critic --seeds 8` on cramped_room at the paper's schedule from BASE (.wheels-gpu/seeds-base.tar,
   # a `git archive` of the tree before) and from this tree, one after the other, each compiling
   # (no compilation cache); the embedding cache carried in. $OUT/seeds8-{base,new}.{log,json}.
+  # SEEDS8_SIDES=new runs this tree's alone.
   mkdir -p /tmp/base8 && tar xf "$W"/seeds-base.tar -C /tmp/base8
   export READJAX_CACHE="$PWD/outputs/gpu/cache" READJAX_COMPILATION_CACHE=off
-  for side in base new; do
+  for side in ${SEEDS8_SIDES:-base new}; do
     tree=$([ $side = base ] && echo /tmp/base8 || echo "$PWD")
     t0=$(date +%s.%N)
     (cd "$tree" && PYTHONPATH=$tree:/tmp/pyext timeout "${SEEDS8_TIMEOUT:-280}" python3 -m experiments.train_critic \
