@@ -10,12 +10,10 @@
 # NEW_EXTRA / OLD_EXTRA: flags for the Sort critic of one tree only (e.g. NEW_EXTRA="--patience 0"
 # where NEW has a flag with a new default that OLD lacks).
 set -uo pipefail
-old=${1:?OLD_REV}; new=${2:-HEAD}; out=${3:-/tmp/compare_trees}
-root=$(git rev-parse --show-toplevel); py=${PYTHON:-$root/.venv/bin/python}
-rm -rf "$out"; mkdir -p "$out"
+DEFAULT_OUT=/tmp/compare_trees
+. "$(dirname "$0")/two_trees.sh"
 for side in old new; do
-  rev=$([ $side = old ] && echo "$old" || echo "$new")
-  git -C "$root" worktree add -q --detach "$out/tree-$side" "$rev"
+  tree_add $side
   extra=$([ $side = old ] && echo "${OLD_EXTRA:-}" || echo "${NEW_EXTRA:-}")
   (cd "$out/tree-$side" && export WANDB_MODE=disabled && o="$out/$side" && mkdir -p "$o" && {
     $py -m experiments.train_critic --task overcooked/cramped_room --out "$o/crit" --episodes 300 --steps 400 \
@@ -32,5 +30,5 @@ done
 wait
 (cd "$root" && $py benchmarks/compare_trees.py --old "$out/old" --new "$out/new")
 rc=$?
-git -C "$root" worktree remove --force "$out/tree-old"; git -C "$root" worktree remove --force "$out/tree-new"
+tree_remove old; tree_remove new
 exit $rc

@@ -5,17 +5,15 @@
 #
 #   bash benchmarks/sign_check_seeds.sh OLD_REV [NEW_REV] [OUT]      (NEW_REV default HEAD)
 set -uo pipefail
-old=${1:?OLD_REV}; new=${2:-HEAD}; out=${3:-/tmp/sign_check_seeds}
-root=$(git rev-parse --show-toplevel); py=${PYTHON:-$root/.venv/bin/python}
-rm -rf "$out"; mkdir -p "$out"
+DEFAULT_OUT=/tmp/sign_check_seeds
+. "$(dirname "$0")/two_trees.sh"
 for side in old new; do
-  rev=$([ $side = old ] && echo "$old" || echo "$new")
-  git -C "$root" worktree add -q --detach "$out/tree-$side" "$rev"
+  tree_add $side
   (cd "$out/tree-$side" && READJAX_COMPILATION_CACHE=off WANDB_MODE=disabled $py -m experiments.train_critic \
      --task overcooked/cramped_room --out "$out/$side" --seeds 4 --episodes 200 --steps 200 --batch 32 \
      --agreement-states 32 --agreement-rollouts 4 --progress false > "$out/$side.log" 2>&1)
-  echo "$side ($rev) rc=$?"
-  git -C "$root" worktree remove --force "$out/tree-$side"
+  echo "$side ($(rev_of $side)) rc=$?"
+  tree_remove $side
 done
 $py - "$out" <<'PY'
 import json, sys
