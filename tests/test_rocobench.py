@@ -396,7 +396,7 @@ def test_legal_exploring_actions_run_and_change_only_the_exploring_step():
     cfg = collect.CollectConfig(random_start=0.5, explore=1.0)
     key = jax.random.key(5)
     uniform = collect.behavior_starts(env, cfg)(key, 32)
-    legal = collect.behavior_starts(env, dataclasses.replace(cfg, explore_legal=True))(key, 32)
+    legal = collect.behavior_starts(env, dataclasses.replace(cfg, explore_legal=1.0))(key, 32)
     for a, b in zip(jax.tree.leaves((uniform.state, uniform.keys, uniform.forced_step)),
                     jax.tree.leaves((legal.state, legal.keys, legal.forced_step))):
         assert np.array_equal(np.asarray(jax.random.key_data(a) if jnp.issubdtype(a.dtype, jax.dtypes.prng_key) else a),
@@ -404,5 +404,25 @@ def test_legal_exploring_actions_run_and_change_only_the_exploring_step():
     refused = lambda s: (np.asarray(jax.vmap(env.verify)(s.state, s.forced_action)) != 0).any(-1)
     assert not refused(legal).any() and (np.asarray(legal.forced_action) != env.wait_action).any(-1).all()
     assert refused(uniform).mean() > 0.5
-    data = collect.collect(env, key, 8, dataclasses.replace(cfg, explore_legal=True), chunk=8, progress=False)
-    assert data.meta["explore_legal"]
+    data = collect.collect(env, key, 8, dataclasses.replace(cfg, explore_legal=1.0), chunk=8, progress=False)
+    assert data.meta["explore_legal"] == 1.0
+
+
+def test_a_fraction_of_legal_exploring_actions_mixes_the_two_draws_per_episode():
+    """`explore_legal=0.5`: each episode's exploring action is exactly the legal draw or exactly the
+    uniform draw of the same key (the two ends' actions), the legal one in about half the episodes;
+    the start states, steps and keys stay the uniform draw's."""
+    from readjax.critic import collect
+    env = env_of("sort/sort2")
+    cfg = collect.CollectConfig(random_start=0.5, explore=1.0)
+    key, n = jax.random.key(6), 256
+    draw = lambda f: collect.behavior_starts(env, dataclasses.replace(cfg, explore_legal=f))(key, n)
+    uniform, legal, mixed = draw(0.0), draw(1.0), draw(0.5)
+    assert np.array_equal(np.asarray(uniform.forced_step), np.asarray(mixed.forced_step))
+    assert np.array_equal(np.asarray(jax.random.key_data(uniform.keys)), np.asarray(jax.random.key_data(mixed.keys)))
+    u, g, m = (np.asarray(s.forced_action) for s in (uniform, legal, mixed))
+    is_legal, is_uniform = (m == g).all(-1), (m == u).all(-1)
+    assert (is_legal | is_uniform).all()
+    picked = is_legal & ~is_uniform          # the draws that differ tell which kind an episode took
+    differ = ~(u == g).all(-1)
+    assert 0.35 < picked[differ].mean() < 0.65, picked[differ].mean()     # binomial, sd ~0.03 here

@@ -16,10 +16,13 @@ kept step whose joint action changed nothing but the time (refused by the rules,
 would have left the same state, so the return is a sample of Q^mu(s, WAIT) as well, and the critic
 sees the refused action and WAIT with the same target at the same state (docs/critic.md).
 
-With ``explore_legal`` (opt-in, `train_critic --explore-legal true`; a departure from the paper's data), the
-exploring action is a legal, not all-WAIT joint action (`rollout.legal_joint_action`) instead of a
-uniform random one, which the Sort rules refuse 99-100% of the time: the data then holds what legal
-non-behaviour moves lead to, the actions a planner executes (docs/critic.md).
+With ``explore_legal`` (opt-in, `train_critic --explore-legal F`; a departure from the paper's data), the
+exploring action of a fraction F of the episodes is a legal, not all-WAIT joint action
+(`rollout.legal_joint_action`) instead of a uniform random one, which the Sort rules refuse 99-100% of
+the time: the data then holds what legal non-behaviour moves lead to, the actions a planner executes,
+and (0 < F < 1) what refused ones lead to as well (docs/critic.md). At F = 0 and F = 1 the draw is the
+one of a plain uniform or legal exploring action; in between, which kind an episode takes is drawn
+from a key of its own, so the start states, steps and keys stay those of the uniform draw.
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ class CollectConfig:
     explore: float = 1.0         # fraction of episodes with one uniformly random joint action (see above)
     gamma: float = 0.8           # see docs/critic.md: 0.95 hid one-step delays in the fit error
     refused_as_wait: bool = False  # also record each refused step as an all-WAIT step (see above)
-    explore_legal: bool = False    # the exploring action a legal, not all-WAIT joint action (see above)
+    explore_legal: float = 0.0     # the fraction of exploring actions drawn legal, not uniform (see above)
 
 
 def behavior_policy(env: Task, behavior: str, eps: float = 0.2) -> rollout.Policy:
@@ -100,10 +103,21 @@ def behavior_starts(env: Task, cfg: CollectConfig) -> Callable[[jax.Array, int],
         k_explore, k_when = jax.random.split(k_explore)
         explore = jax.random.uniform(k_explore) < cfg.explore
         t_explore = jnp.where(explore, jax.random.randint(k_when, (), 0, horizon), horizon)
-        first = rollout.legal_joint_action(env, k_first, s0)[0] if cfg.explore_legal else random_joint_action(env, k_first)
-        return Starts(s0, jax.random.split(k_steps, horizon), t_explore, first)
+        return Starts(s0, jax.random.split(k_steps, horizon), t_explore, exploring_action(env, cfg.explore_legal, k_first, s0))
 
     return jax.jit(lambda key, n: jax.vmap(one)(jax.random.split(key, n)), static_argnums=1)
+
+
+def exploring_action(env: Task, legal: float, key: jax.Array, state) -> jax.Array:
+    """One episode's exploring joint action: legal (`rollout.legal_joint_action`) with probability
+    `legal`, else uniform random, both drawn from `key`; which one from a key folded from it (only
+    when 0 < legal < 1, so that the two ends draw exactly what a single kind draws)."""
+    if legal <= 0.0:
+        return random_joint_action(env, key)
+    if legal >= 1.0:
+        return rollout.legal_joint_action(env, key, state)[0]
+    pick = jax.random.uniform(jax.random.fold_in(key, 1)) < legal
+    return jnp.where(pick, rollout.legal_joint_action(env, key, state)[0], random_joint_action(env, key))
 
 
 @jax.jit

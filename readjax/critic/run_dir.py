@@ -22,7 +22,7 @@ llm_data, seeds_lib = lazy_import("readjax.critic.llm_data"), lazy_import("readj
 if TYPE_CHECKING:
     from readjax.critic.pipeline import TrainCriticConfig
 
-MISSING = {"seeds": 1, "arms": False, "patience": None, "refused_as_wait": False, "explore_legal": False}    # fields a config.json leaves out at their defaults (or that predate them)
+MISSING = {"seeds": 1, "arms": False, "patience": None, "refused_as_wait": False, "explore_legal": 0.0}    # fields a config.json leaves out at their defaults (or that predate them)
 PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is, not what: never in config.json
 GLOB = "*?["              # a --task with one of these is an fnmatch pattern
 # Where a run is or how it shows itself, not what its critic is; steps too under a constant learning

@@ -36,8 +36,8 @@ class TaskProfile:
     and of early stopping (measurements without a better held-out MSE; 0: the whole schedule).
     `gate_r2` and `gate_sign_agreement` are the critic quality gate's thresholds
     (readjax.critic.quality). `refused_as_wait` is the critic data's default of recording each
-    refused step also as an all-WAIT step (readjax.critic.collect), `explore_legal` its default of a
-    legal exploring action instead of a uniform random one (the same module). `arms` says that the family's
+    refused step also as an all-WAIT step (readjax.critic.collect), `explore_legal` its default fraction of
+    legal exploring actions instead of uniform random ones (the same module). `arms` says that the family's
     tasks can be made with robot arms (`make(name, arms=True)`, the commands' --arms true: their
     motion planning checks each rule-legal joint action on the host, a `MotionCheckedTask`);
     `readjax.envs.check_arms` asks it."""
@@ -58,7 +58,7 @@ class TaskProfile:
     gate_sign_agreement: float = 0.8           # ... and advantage-sign agreement with Monte-Carlo at least this
     arms: bool = False                         # the family's tasks take arms=True (a MotionCheckedTask then)
     refused_as_wait: bool = False              # critic data: each refused step also recorded as WAIT (CollectConfig)
-    explore_legal: bool = False                # critic data: the exploring action a legal joint action (CollectConfig)
+    explore_legal: float = 0.0                 # critic data: the fraction of exploring actions drawn legal (CollectConfig)
 
     def __post_init__(self):
         if not self.family or "/" in self.family:
@@ -72,6 +72,8 @@ class TaskProfile:
                              f"reward_scale > 0")
         if (self.select_every is not None and self.select_every < 1) or self.patience < 0:
             raise ValueError(f"the {self.family} profile needs select_every >= 1 (or None) and patience >= 0")
+        if not 0.0 <= self.explore_legal <= 1.0:
+            raise ValueError(f"the {self.family} profile's explore_legal is a fraction in [0, 1], got {self.explore_legal}")
         if self.behavior not in ("eps-expert", "expert", "random"):
             raise ValueError(f"the {self.family} profile's behavior must be eps-expert, expert or random, "
                              f"got {self.behavior!r}")
