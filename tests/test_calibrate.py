@@ -209,3 +209,30 @@ def test_evaluate_refuses_a_critic_calibrated_on_the_evaluated_seeds(critic_dir,
     evaluate.main(common[:-4] + ["--first-seed", "3", "--progress", "false", "--max-replans", "1",
                                  "--out", str(tmp_path / "apart")])
     assert "CALIBRATION OVERLAP" not in (tmp_path / "apart" / "summary.md").read_text()
+
+
+def test_a_positive_threshold_is_named_where_it_starts():
+    """positive_note names exactly the positive thresholds; record_alphas reads a calibration record's
+    joint and per-agent ones."""
+    cal = {"alpha": -0.02, "local": {"agents": {"Alice": {"alpha": 0.013}, "Bob": {"alpha": 0.0}}}}
+    assert calibration.record_alphas(cal) == {"ReAd-J": -0.02, "ReAd-S Alice": 0.013, "ReAd-S Bob": 0.0}
+    assert calibration.record_alphas(None) == {}
+    note = calibration.positive_note("sweep/Y2_G2", calibration.record_alphas(cal))
+    assert note.startswith("NOTE:") and "(ReAd-S Alice 0.013)" in note and "Bob" not in note and "ReAd-J" not in note
+    assert calibration.positive_note("t", {"ReAd-J": -0.1, "ReAd-S Bob": 0.0}) is None
+    assert calibration.positive_note("t", {}) is None
+
+
+def test_evaluate_notes_a_positive_threshold_in_its_summary(critic_dir, tmp_path):
+    """summary.md and summary.json carry the NOTE for a run that starts ReAd from a positive threshold,
+    and not for a negative one."""
+    from experiments import evaluate
+    common = ["--task", TASK, "--method", "read-j", "--llm", "noisy-oracle:eps=0.3", "--critic", str(critic_dir),
+              "--seeds", "1", "--progress", "false", "--max-replans", "1", "--first-seed", "5"]
+    for threshold, noted in (("0.1", True), ("-0.1", False)):
+        out = tmp_path / threshold
+        evaluate.main(common + ["--threshold", threshold, "--out", str(out)])
+        notices = json.loads((out / "summary.json").read_text())["notices"]
+        lines = [n for n in notices if n.startswith("NOTE: ReAd's starting threshold")]
+        assert len(lines) == noted and (f"(ReAd-J {threshold})" in lines[0] if noted else True)
+        assert (f"is positive (ReAd-J {threshold})" in (out / "summary.md").read_text()) == noted

@@ -272,3 +272,20 @@ def test_a_rerun_recalibrates_critics_calibrated_on_the_evaluated_seeds(quick_al
     assert run["critics"]["sweep/Y3_G3"]["sha256"] == run_store.critic_fingerprint(meta_file.parent)
     text = (out / "single-step" / "table.md").read_text()
     assert "CALIBRATION OVERLAP" not in text and "PARTIAL" not in text
+
+
+def test_the_table_header_notes_a_critic_with_a_positive_threshold(tmp_path):
+    """critic_notices: a critic whose calibration holds a positive threshold is named with it (and one
+    without none is not)."""
+    from readjax.paper.reproduce import critic_notices
+    cfg = ReproduceConfig(table="roco", llm="noisy-oracle:eps=0.3", out=str(tmp_path))
+    q = {"passed": True, "failures": [], "sign_agreement_legal": 0.9}
+    dirs = []
+    for name, local in (("pos", 0.017), ("neg", -0.011)):
+        d = tmp_path / name
+        d.mkdir()
+        cal = {"alpha": -0.05, "seeds": [1000, 1001], "local": {"agents": {"Alice": {"alpha": -0.003}, "Bob": {"alpha": local}}}}
+        (d / "critic.json").write_text(json.dumps({"task": f"sweep/{name}", "quality": q, "calibration": cal}))
+        dirs.append(d)
+    lines = critic_notices(cfg, dirs)
+    assert len(lines) == 1 and "on sweep/pos is positive (ReAd-S Bob 0.017)" in lines[0], lines

@@ -278,14 +278,18 @@ def critic_data_tokens(cfg: ReproduceConfig, tasks) -> Optional[int]:
 
 
 def critic_notices(cfg: ReproduceConfig, dirs: list[Path]) -> list[str]:
-    """The header's lines about a table's critics: each that fails its quality gate, and each whose
-    thresholds were calibrated on the evaluated seeds (an old calibration --table-only reads)."""
+    """The header's lines about a table's critics: each that fails its quality gate, each with a
+    positive threshold, and each whose thresholds were calibrated on the evaluated seeds (an old
+    calibration --table-only reads)."""
     lines = []
     for d in dirs:
         meta = json.loads((d / "critic.json").read_text())
         line = quality.warning(meta["task"], str(d), meta.get("quality"))
         if line:
             lines.append(line + ".")
+        note = calibration.positive_note(meta["task"], calibration.record_alphas(meta.get("calibration")))
+        if note:
+            lines.append(note + ".")
         common = calibration.overlap(meta, range(cfg.n_seeds))
         if common:
             lines.append(f"CALIBRATION OVERLAP: {calibration.overlap_message(meta['task'], str(d), meta, common)}.")

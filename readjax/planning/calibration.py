@@ -266,6 +266,9 @@ def run(cfg: CalibrateConfig) -> dict:
         print(f"  {who}: alpha = {c['alpha']:g}; pass rate expert {c['pass_rate_expert']:.1%}, other "
               f"{'-' if other is None else f'{other:.1%}'}; at the joint alpha {cal['alpha']:g} the expert's "
               f"{c['pass_rate_expert_at_joint_alpha']:.1%} would pass")
+    note = positive_note(critic.env.name, record_alphas(cal))
+    if note:
+        print(note)
     if cfg.write:
         path = store(cfg.critic, cal)
         print(f"wrote calibration into {path} (experiments.evaluate uses it unless --threshold is given)")
@@ -337,6 +340,29 @@ def overlaps(metas: dict, alphas: dict, evaluated) -> dict[str, list[int]]:
             if common:
                 found[task] = common
     return found
+
+
+def positive_note(task: str, alphas: dict[str, float]) -> str | None:
+    """One NOTE line naming the thresholds of `alphas` ({"ReAd-J": a, "ReAd-S Alice": b, ...}) that are
+    positive, else None. The rule allows them (the expert's 10th percentile can lie above 0), and the
+    paper's relaxation halves a positive threshold toward 0 without reaching it, so within a step no
+    proposal scoring <= 0 passes (all-WAIT included): the step runs to its re-plan budget instead."""
+    positive = {k: a for k, a in alphas.items() if a is not None and a > 0}
+    if not positive:
+        return None
+    names = ", ".join(f"{k} {a:g}" for k, a in positive.items())
+    return (f"NOTE: ReAd's starting threshold on {task} is positive ({names}): relaxing halves it toward 0 "
+            f"without reaching it, so within a step no proposal scoring <= 0 (all-WAIT included) passes, and "
+            f"such a step runs to its re-plan budget")
+
+
+def record_alphas(cal: dict | None) -> dict[str, float]:
+    """{"ReAd-J": the joint alpha, "ReAd-S AGENT": each local one} of a calibration record (empty
+    without one)."""
+    if not isinstance(cal, dict):
+        return {}
+    local = (cal.get("local") or {}).get("agents") or {}
+    return {"ReAd-J": cal.get("alpha"), **{f"ReAd-S {who}": c.get("alpha") for who, c in local.items()}}
 
 
 def overlap_message(task: str, where: str, meta: dict | None, common: list[int]) -> str:

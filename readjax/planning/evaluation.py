@@ -225,7 +225,8 @@ def run(cfg: EvaluateConfig) -> list[dict]:
                        max_tokens=cfg.max_tokens, top_p=cfg.top_p,
                        cache=folder / "llm_cache.sqlite" if cfg.cache else None)
         alphas = task_alphas(cfg, envs, critics)
-        notices = quality_notices(critics, fingerprints) + check_calibration(cfg, critics, fingerprints, alphas)
+        notices = (quality_notices(critics, fingerprints) + check_calibration(cfg, critics, fingerprints, alphas)
+                   + threshold_notices(cfg, alphas))
         for line in notices:
             print(line, file=sys.stderr)
         for t, a in alphas.items():
@@ -239,6 +240,17 @@ def quality_notices(critics: dict, fingerprints: dict) -> list[str]:
     """A WARNING line for each critic that fails its quality gate (readjax.critic.quality)."""
     from readjax.critic import quality
     lines = [quality.warning(t, f["dir"], critics[t].meta.get("quality")) for t, f in fingerprints.items()]
+    return [line for line in lines if line]
+
+
+def threshold_notices(cfg: EvaluateConfig, alphas: dict) -> list[str]:
+    """A NOTE line for each task where a ReAd method evaluated starts from a positive threshold
+    (readjax.planning.calibration.positive_note)."""
+    joint = any(m in methods.NEEDS_CRITIC and not m.startswith("read-s") for m in cfg.method)
+    lines = []
+    for t, a in alphas.items():
+        used = ({"ReAd-J": a["alpha"]} if joint else {}) | {f"ReAd-S {who}": b["alpha"] for who, b in a.get("local", {}).items()}
+        lines.append(calibration.positive_note(t, used))
     return [line for line in lines if line]
 
 
