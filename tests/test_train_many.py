@@ -139,11 +139,16 @@ def test_reproduce_reuses_a_glob_runs_dv_rocobench_critic_spelled_another_way(tm
     # refused steps recorded as WAIT: the tabletop profiles' default, not Overcooked's; a config.json
     # written before the field (no key) collected without them; with --data it is no part of the data
     ({"task": "sweep/Y1_G1", "refused_as_wait": None}, {"task": "sweep/Y1_G1", "refused_as_wait": True}, True),
-    # legal exploring actions: no profile's default yet (opt-in); a config.json without the key
+    # legal exploring actions: 0 on every profile (opt-in); a config.json without the key
     # explored with uniform random ones; with --data it is no part of the data
     ({"task": "sort/sort1", "explore_legal": None}, {"task": "sort/sort1", "explore_legal": True}, False),
     ({"task": "sort/sort1", "explore_legal": None}, {"task": "sort/sort1"}, True),
     ({"task": "sort/sort1", "explore_legal": True}, {"task": "sort/sort1", "explore_legal": True}, True),
+    # a fraction of the episodes: a config.json's true / false (before it was a fraction) are 1 and 0
+    ({"task": "sort/sort1", "explore_legal": True}, {"task": "sort/sort1", "explore_legal": 1.0}, True),
+    ({"task": "sort/sort1", "explore_legal": False}, {"task": "sort/sort1", "explore_legal": 0.0}, True),
+    ({"task": "sort/sort1", "explore_legal": 0.5}, {"task": "sort/sort1", "explore_legal": 1.0}, False),
+    ({"task": "sort/sort1", "explore_legal": 0.5}, {"task": "sort/sort1"}, False),
     ({"task": "sort/sort1", "data": ["d.npz"], "explore_legal": True}, {"task": "sort/sort1", "data": ["d.npz"]}, True),
     # LLM-policy data takes no exploring action: the flag is no part of it (a mix with an expert share keeps it)
     ({"task": "sort/sort1", "behavior": "llm", "llm": "x", "explore_legal": True},
