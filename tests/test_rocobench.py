@@ -426,3 +426,28 @@ def test_a_fraction_of_legal_exploring_actions_mixes_the_two_draws_per_episode()
     picked = is_legal & ~is_uniform          # the draws that differ tell which kind an episode took
     differ = ~(u == g).all(-1)
     assert 0.35 < picked[differ].mean() < 0.65, picked[differ].mean()     # binomial, sd ~0.03 here
+
+
+def test_the_sign_check_gives_an_action_that_changes_only_the_time_the_returns_of_wait():
+    """A pair whose action the rules refuse (or all WAIT) has WAIT's returns exactly: the check's
+    stream that skips those rollouts gives every pair's returns bit for bit as running them all."""
+    from readjax.critic import agreement, collect
+    from readjax.progress import bar
+    env = env_of("sort/sort2")
+    cfg = collect.CollectConfig(refused_as_wait=True)
+    n = 12
+    states = agreement.held_out_states(env, cfg, jax.random.key(0), n)
+    made = agreement.programs(env, cfg)
+    legal, _ = made.legal(jax.random.split(jax.random.key(1), n), states)
+    uniform = collect.random_joint_action(env, jax.random.key(2), (n,))
+    mixed = jnp.where((jnp.arange(n) % 2 == 0)[:, None], legal, uniform)     # both kinds
+    waits = jnp.full_like(mixed, env.wait_action)
+    same = made.as_wait(states, mixed)
+    refused = (np.asarray(jax.vmap(env.verify)(states, mixed)) != 0).any(-1)
+    assert np.array_equal(same, refused) and same.any() and not same.all()
+    keys = jax.random.split(jax.random.key(3), n)
+    with bar("", 1, enabled=False) as b:
+        fast = agreement.returns(made.q(4), keys, states, [waits, mixed], [same], 5, b)
+        full = agreement.returns(made.q(4), keys, states, [waits, mixed], [np.zeros(n, bool)], 5, b)
+    assert np.array_equal(fast[0], full[0]) and np.array_equal(fast[1], full[1])
+    assert np.array_equal(full[1][same], full[0][same]) and not np.array_equal(full[1][~same], full[0][~same])

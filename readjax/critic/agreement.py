@@ -15,6 +15,12 @@ that is not all WAIT (`rollout.legal_joint_action`: what a planner executes) and
 agreement on those (`sign_agreement_legal`), counting only the pairs whose Monte-Carlo sign the
 rollouts resolve (|advantage| above `tol` and above twice its standard error); the quality gate
 needs both.
+
+A pair whose action the task reports as changing nothing but the time (`env.step`'s
+info["as_wait"]: refused by the rules, or all WAIT) has exactly WAIT's rollouts under common random
+numbers (the same next state, reward and keys), so its returns are WAIT's and its rollouts are not
+run: on DV-RoCoBench that is 99-100% of the random pairs. The rollouts that are run (WAIT's, then the
+other pairs') go through one compiled program in chunks of one size.
 """
 
 from __future__ import annotations
@@ -28,13 +34,15 @@ import numpy as np
 
 from readjax.critic.collect import CollectConfig, behavior_policy, behavior_rollouts, reward_scale, rollouts_of
 from readjax.envs import rollout
+from readjax.envs import base
 from readjax.envs.base import Task
 from readjax.envs.rollout import Starts, legal_joint_action, random_joint_action
 from readjax.progress import bar as progress_bar
 
 
-# States per rollout call of the check: a GPU runs 512 x 32 x (1 + horizon) steps at once in a few GiB.
-GPU_CHUNK, CPU_CHUNK = 512, 64
+# Pairs per rollout call of the check: 128 x 32 rollouts is 4,096 episodes at once on a GPU (MJX's
+# throughput is saturated from batch 4,096: docs/benchmarks.md), 64 on a CPU.
+GPU_CHUNK, CPU_CHUNK = 128, 64
 
 
 def mc_q(env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
@@ -74,14 +82,29 @@ def held_out_states(env: Task, cfg: CollectConfig, key, n: int):
     return jax.tree.map(lambda x: x[np.arange(episodes), t], out.steps.state)
 
 
+def as_wait_fn(env: Task) -> Callable:
+    """jit(fn(states (n, ...), joint actions (n, n_agents))) -> (n,) bool: whether `env.step` reports
+    each pair's action as changing nothing but the time (info["as_wait"]); all False for a task whose
+    step does not report it, or that steps on the host (checks motions)."""
+    step = jax.jit(jax.vmap(lambda state, action: env.step(state, action)[3].get("as_wait")))   # physics unused: compiled away
+
+    def fn(states, actions):
+        if base.checks_motion(env) or jax.eval_shape(step, states, actions) is None:
+            return np.zeros(actions.shape[0], bool)
+        return np.asarray(step(states, actions))
+
+    return fn
+
+
 @dataclasses.dataclass(frozen=True)
 class Programs:
     """The check's jitted pieces for one task object and collection config: the held-out states'
-    behaviour rollouts, the legal-action draw, and `mc_q` per number of rollouts (`q`)."""
+    behaviour rollouts, the legal-action draw, `as_wait_fn`, and `mc_q` per number of rollouts (`q`)."""
     env: Task
     cfg: CollectConfig
     held_out: Callable
     legal: Callable
+    as_wait: Callable
     by_rollouts: dict
 
     def q(self, rollouts: int) -> Callable:
@@ -104,7 +127,8 @@ def programs(env: Task, cfg: CollectConfig) -> Programs:
             _PROGRAMS.pop(next(iter(_PROGRAMS)))
         made = _PROGRAMS[(id(env), cfg)] = Programs(
             env, cfg, held_out=behavior_rollouts(env, dataclasses.replace(cfg, explore=0.0), states=True),
-            legal=jax.jit(jax.vmap(lambda k, s: legal_joint_action(env, k, s))), by_rollouts={})
+            legal=jax.jit(jax.vmap(lambda k, s: legal_joint_action(env, k, s))), as_wait=as_wait_fn(env),
+            by_rollouts={})
     return made
 
 
@@ -113,13 +137,31 @@ def _in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray
     repeating its final pair, so that one shape is compiled): every pair's estimate is its own,
     so the result is that of one call."""
     n = keys.shape[0]
-    size = min(size, n)
     out = []
     for lo in range(0, n, size):
         idx = np.minimum(np.arange(lo, lo + size), n - 1)
         out.append(np.asarray(q(keys[idx], jax.tree.map(lambda x: x[idx], states), actions[idx]))[:n - lo])
         bar.update(min(size, n - lo))
     return np.concatenate(out)
+
+
+def returns(q: Callable, keys, states, branches: list, same: list, size: int, bar) -> list[np.ndarray]:
+    """Per-rollout returns (n, rollouts) of each branch's actions (branches[0]: WAIT), by one stream
+    of `_in_chunks` calls: WAIT's for every state, then each other branch's where `same` (its (n,)
+    bool) is False; where it is True the pair's returns are WAIT's (module docstring)."""
+    n = keys.shape[0]
+    run = [np.arange(n)] + [np.flatnonzero(~m) for m in same]
+    idx = np.concatenate(run)
+    acts = jnp.concatenate([b[r] for b, r in zip(branches, run)])
+    bar.update(int(sum(m.sum() for m in same)))
+    r = _in_chunks(q, keys[idx], jax.tree.map(lambda x: x[idx], states), acts, size, bar)
+    out, at = [r[:n]], n
+    for m, ran in zip(same, run[1:]):
+        got = r[:n].copy()
+        got[ran] = r[at:at + len(ran)]
+        out.append(got)
+        at += len(ran)
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,8 +185,9 @@ def mc_pairs(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int
     """(random pairs, legal pairs or None): the pairs of `sign_agreement` (module docstring), one
     uniform random joint action per state, and with `legal` one legal, not all-WAIT joint action
     per state of the same states (`rollout.legal_joint_action`, its own key), whose WAIT branch is
-    the random pairs' (the same rollouts). The rollouts run `chunk` states at a time (default: all
-    512 of the default check per call on a GPU, 64 on a CPU; the same estimates either way)."""
+    the random pairs' (the same rollouts). The rollouts run `chunk` pairs at a time (default
+    GPU_CHUNK on a GPU, CPU_CHUNK on a CPU; the same estimates either way); a pair whose action
+    changes nothing but the time takes WAIT's (module docstring)."""
     env = critic.env
     if chunk is None:
         chunk = GPU_CHUNK if jax.default_backend() == "gpu" else CPU_CHUNK
@@ -153,17 +196,17 @@ def mc_pairs(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int
     actions = random_joint_action(env, k_act, (n_states,))
     waits = jnp.broadcast_to(critic.wait, actions.shape)
     made = programs(env, cfg)
-    q = made.q(rollouts)
     keys = jax.random.split(k_mc, n_states)    # common random numbers: the same rollout keys for both branches
-    with progress_bar(f"sign-agreement rollouts (x{rollouts})", (3 if legal else 2) * n_states, unit="pair",
+    branches, found = [waits, actions], [np.ones(n_states, bool)]
+    if legal:
+        legal_actions, ok = made.legal(jax.random.split(jax.random.fold_in(key, 1), n_states), states)
+        branches.append(legal_actions)
+        found.append(np.asarray(ok))
+    same = [made.as_wait(states, a) for a in branches[1:]]
+    with progress_bar(f"sign-agreement rollouts (x{rollouts})", len(branches) * n_states, unit="pair",
                       enabled=progress) as bar:
-        r_w = _in_chunks(q, keys, states, waits, chunk, bar)
-        parts = [_pairs(critic, cfg, states, actions, _in_chunks(q, keys, states, actions, chunk, bar), r_w,
-                        np.ones(n_states, bool))]
-        if legal:
-            legal_actions, found = made.legal(jax.random.split(jax.random.fold_in(key, 1), n_states), states)
-            parts.append(_pairs(critic, cfg, states, legal_actions, _in_chunks(q, keys, states, legal_actions, chunk, bar),
-                                r_w, np.asarray(found)))
+        r = returns(made.q(rollouts), keys, states, branches, same, min(chunk, n_states), bar)
+    parts = [_pairs(critic, cfg, states, a, r_a, r[0], f) for a, r_a, f in zip(branches[1:], r[1:], found)]
     return parts[0], (parts[1] if legal else None)
 
 
