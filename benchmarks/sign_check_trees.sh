@@ -16,7 +16,6 @@ CHECK_KEYS='("sign_agreement", "pairs_with_sign", "sign_agreement_legal", "legal
 for side in old new; do
   tree_add $side
   cp -r "$run" "$out/$side"
-  rm -rf "$out/$side/checkpoints"
   $py - "$out/$side" <<PY
 import json, sys
 d = sys.argv[1]
