@@ -5,15 +5,17 @@
 # seed + 7), then one gate table each (benchmarks/critic_gate.py). docs/critic.md, "Model selection
 # and the quality gate".
 #   bash benchmarks/sort_explore_gate.sh [SEED] [OUT] [FRACTIONS]   (default 2, outputs/sort_explore_gate, "0 1")
-#   TASKS='sort/sort1 sort/sort2' narrows the tasks (default 'sort/*').
+#   TASKS='sort/sort1 sort/sort2' narrows the tasks (default 'sort/*'); EPISODES=N collects N episodes
+#   instead of the profile's 2,000.
 # On the 2-core CPU a fraction takes ~40-60 min for the five tasks (most of it the five sign checks).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 seed=${1:-2}; out=${2:-outputs/sort_explore_gate}; fractions=${3:-0 1}; py=${PY:-.venv/bin/python}
 read -r -a tasks <<< "${TASKS:-sort/*}"
+more=(); [ -z "${EPISODES:-}" ] || more=(--episodes "$EPISODES")
 export WANDB_MODE=disabled
 for f in $fractions; do
-  $py -m experiments.train_critic --task "${tasks[@]}" --seed "$seed" --explore-legal "$f" \
+  $py -m experiments.train_critic --task "${tasks[@]}" --seed "$seed" --explore-legal "$f" "${more[@]}" \
     --out "$out/explore-legal-$f" --progress false
 done
 for f in $fractions; do
