@@ -33,8 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from readjax.critic.collect import CollectConfig, behavior_policy, behavior_rollouts, reward_scale, rollouts_of
-from readjax.envs import rollout
-from readjax.envs import base
+from readjax.envs import base, rollout
 from readjax.envs.base import Task
 from readjax.envs.rollout import Starts, legal_joint_action, random_joint_action
 from readjax.progress import bar as progress_bar
@@ -83,7 +82,7 @@ def held_out_states(env: Task, cfg: CollectConfig, key, n: int):
 
 
 def as_wait_fn(env: Task) -> Callable:
-    """jit(fn(states (n, ...), joint actions (n, n_agents))) -> (n,) bool: whether `env.step` reports
+    """fn(states (n, ...), joint actions (n, n_agents)) -> (n,) bool (one jitted call): whether `env.step` reports
     each pair's action as changing nothing but the time (info["as_wait"]); all False for a task whose
     step does not report it, or that steps on the host (checks motions)."""
     step = jax.jit(jax.vmap(lambda state, action: env.step(state, action)[3].get("as_wait")))   # physics unused: compiled away
