@@ -1,6 +1,7 @@
 """User mistakes around the critic end in one clear error (naming the file, the row, the
 step, the field) or are kept from doing harm, never in a NaN critic, a traceback or lost results."""
 
+import dataclasses
 import json
 import math
 import shutil
@@ -13,7 +14,7 @@ import readjax.critic
 import readjax.envs
 from experiments import train_critic
 from readjax import config
-from readjax.critic import collect, run_dir, score
+from readjax.critic import collect, pipeline, run_dir, score
 from readjax.critic.pipeline import TrainCriticConfig
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.critic.model import ModelConfig
@@ -238,6 +239,35 @@ def test_a_config_mismatch_names_the_file_and_the_flag(trained):
     with pytest.raises(run_dir.ConfigMismatch) as err:
         train_critic.main(args(trained, "--gamma", "0.5"))
     assert str(trained / "config.json") in str(err.value) and "--gamma 0.8 there, 0.5 now" in str(err.value)
+
+
+def test_config_json_records_the_profiles_count_where_episodes_is_left_out(tmp_path):
+    """So that a profile's count may change: a run collected under the old count stays that run."""
+    cfg = TrainCriticConfig(task=TASK, out=str(tmp_path / "run"))
+    job = pipeline.prepare(cfg, "disabled").args[0]          # nothing written yet
+    assert cfg.episodes is None and job.config["episodes"] == readjax.envs.profile(TASK).episodes == 300_000
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_older_config_json_without_the_count_is_the_run_its_dataset_collected(trained, tmp_path):
+    """A config.json written before the count was recorded has `episodes: null` where --episodes was
+    left out: its dataset says what the profile's count was then (200 here), not today's profile."""
+    out = tmp_path / "run"
+    shutil.copytree(trained, out)
+    config = json.loads((out / "config.json").read_text())
+    assert config["episodes"] == 200
+    save_json(out / "config.json", dict(config, episodes=None))
+    given = args(out)
+    i = given.index("--episodes")
+    profile_count = given[:i] + given[i + 2:]                   # --episodes left out
+    with pytest.raises(run_dir.ConfigMismatch) as err:           # today's count is 300,000: another run
+        train_critic.main(profile_count)
+    assert "--episodes 200 there, 300000 now" in str(err.value)
+    cfg = TrainCriticConfig(**dict(config, out=str(out), episodes=None))
+    assert run_dir.find_run(tmp_path, cfg) is None
+    assert run_dir.find_run(tmp_path, dataclasses.replace(cfg, episodes=200)) == out
+    metrics = train_critic.main(args(out))                      # --episodes 200: that run, complete
+    assert metrics["train_steps"] == 200 and json.loads((out / "config.json").read_text())["episodes"] is None
 
 
 @pytest.mark.parametrize("mode, refused", [("", False), ("bogus", True)], ids=["empty", "bogus"])

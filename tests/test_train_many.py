@@ -155,6 +155,10 @@ def test_reproduce_reuses_a_glob_runs_dv_rocobench_critic_spelled_another_way(tm
      {"task": "sort/sort1", "behavior": "llm", "llm": "x"}, True),
     ({"task": "sort/sort1", "mix": "llm:50,expert:50", "llm": "x", "explore_legal": True},
      {"task": "sort/sort1", "mix": "llm:50,expert:50", "llm": "x"}, False),
+    # nor --episodes, the behaviour policy's count (a mix with an expert share collects them)
+    ({"task": "sort/sort1", "behavior": "llm", "llm": "x", "episodes": 7}, {"task": "sort/sort1", "behavior": "llm", "llm": "x"}, True),
+    ({"task": "sort/sort1", "mix": "llm:50,expert:50", "llm": "x", "episodes": 7},
+     {"task": "sort/sort1", "mix": "llm:50,expert:50", "llm": "x"}, False),
     ({"task": "sweep/Y1_G1", "refused_as_wait": None}, {"task": "sweep/Y1_G1", "refused_as_wait": False}, False),
     ({"task": "sweep/Y1_G1"}, {"task": "sweep/Y1_G1", "refused_as_wait": None}, False),
     ({"task": "overcooked/cramped_room", "refused_as_wait": None}, {"task": "overcooked/cramped_room"}, True),

@@ -79,6 +79,20 @@ def check_rows(features, actions, reward, ret, where: Callable[[int], str], sour
                                f"{n_actions[agent]} actions (ids 0..{n_actions[agent] - 1}); {FIX}")
 
 
+def collected_episodes(path: str | os.PathLike) -> int | None:
+    """The behaviour policy's collected episodes of the dataset saved at `path` (the expert part's in
+    a mix), read from its metadata alone; None when there is no such file, it cannot be read, or its
+    data were not collected by `readjax.critic.collect` (logged LLM episodes)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error):
+        return None
+    part = meta.get("parts", {}).get("expert") if isinstance(meta, dict) and "mix" in meta else meta
+    collected = isinstance(part, dict) and "random_start" in part and isinstance(part.get("episodes"), int)
+    return part["episodes"] if collected else None
+
+
 @dataclasses.dataclass
 class Dataset:
     features: np.ndarray   # (N, F) float32

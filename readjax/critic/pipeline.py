@@ -37,7 +37,6 @@ if TYPE_CHECKING:
     from readjax.critic.dataset import Dataset
 
 LLM_EPISODES, LLM_REJECTED, LLM_CACHE = "llm_episodes.jsonl", "llm_episodes.rejected.jsonl", "llm_cache.sqlite"
-DATASET = "dataset.npz"       # a run's collected data, reused when it is started again
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,7 +174,8 @@ def prepare(cfg: TrainCriticConfig, mode: str) -> Callable[[], dict]:
     from readjax.critic.collect import CollectConfig
     env = readjax.envs.make_task(cfg.task, arms=cfg.arms)    # a task without arms is refused with --arms true
     out = Path(cfg.out)
-    config = run_dir.config_record(cfg)
+    episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes   # 0 is refused by its range
+    config = run_dir.config_record(cfg, episodes)
     run_dir.check_resumable(out, cfg, config)
     shares = cfg.shares()
     behavior = behavior_name(cfg, env, shares)
@@ -185,7 +185,6 @@ def prepare(cfg: TrainCriticConfig, mode: str) -> Callable[[], dict]:
                          legal)
     if run_dir.finished(out, cfg) is not None:
         return functools.partial(keep_finished, cfg, env, coll)
-    episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes   # 0 is refused by its range
     n_llm = cfg.llm_episodes if cfg.llm_episodes is not None else env.profile.paper_episodes.get(cfg.task)
     job = Job(cfg, env, mode, config, shares, behavior, episodes, n_llm, coll)
     check_job(job)
@@ -196,7 +195,7 @@ def check_job(job: Job) -> None:
     """The episode counts a collection needs (none when the data is given or already collected)
     and --fused's shapes."""
     cfg, shares = job.cfg, job.shares
-    if not cfg.data and not (Path(cfg.out) / DATASET).exists():
+    if not cfg.data and not (Path(cfg.out) / run_dir.DATASET).exists():
         if shares is None or not shares["llm"]:
             llm_data.check_episodes(job.episodes, cfg.held_out, "--episodes")
         elif job.n_llm is None:
@@ -232,8 +231,8 @@ def start(job: Job) -> dict:
     data = None
     if cfg.data:
         data = load_data(cfg, env).check_split(cfg.held_out)
-    elif (out / DATASET).exists():
-        data = Dataset.load(out / DATASET).validate(*vocabulary(env)).check_split(cfg.held_out)
+    elif (out / run_dir.DATASET).exists():
+        data = Dataset.load(out / run_dir.DATASET).validate(*vocabulary(env)).check_split(cfg.held_out)
     table = text_encoder.action_table(env)
     main_process = sharding.is_main()       # several processes: process 0 writes, every one computes
     if main_process:
@@ -250,7 +249,7 @@ def start(job: Job) -> dict:
             if cfg.arms:
                 data.meta["arms"] = True    # dataset.npz says so: --data refuses it for a run without arms
             if main_process:
-                data.save(out / DATASET)
+                data.save(out / run_dir.DATASET)
             data.validate(*vocabulary(env)).check_split(cfg.held_out)
         return training_run.train(cfg, env, out, data, table, run, job.coll, job.behavior, t0)
     except BaseException:

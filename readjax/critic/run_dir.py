@@ -19,11 +19,13 @@ from readjax.errors import UserError
 from readjax.jsonio import plain
 
 llm_data, seeds_lib = lazy_import("readjax.critic.llm_data"), lazy_import("readjax.critic.seeds")
+dataset = lazy_import("readjax.critic.dataset")
 if TYPE_CHECKING:
     from readjax.critic.pipeline import TrainCriticConfig
 
 MISSING = {"seeds": 1, "arms": False, "patience": None, "refused_as_wait": False, "explore_legal": 0.0}    # fields a config.json leaves out at their defaults (or that predate them)
 PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is, not what: never in config.json
+DATASET = "dataset.npz"   # a run's collected data, reused when it is started again
 GLOB = "*?["              # a --task with one of these is an fnmatch pattern
 # Where a run is or how it shows itself, not what its critic is; steps too under a constant learning
 # rate (a stopped run may go on for more), never under the cosine schedule laid over the whole run.
@@ -48,7 +50,8 @@ def identity(config: dict, drop=()) -> dict:
     one configuration are one run (resumable into each other, and found by `find_run`): --llm-episodes
     left out is the task's paper count; --behavior llm is --mix llm:100,expert:0; expert data is the
     expert's with or without --mix llm:0,expert:100 (the mix of one part keeps every row in order);
-    --episodes left out is the task profile's, as are --chunk (where the profile sets `select_every`) and
+    --episodes left out is the task profile's (config.json records the count since; `recorded` reads an
+    older one's from its dataset) and no part of LLM-policy data, as are --chunk (where the profile sets `select_every`) and
     --refused-as-wait and --explore-legal (which does not matter without an expert share); --llm and
     --base-url do not matter without an LLM share.
     A config of an unknown task or an unreadable --mix is compared as it is."""
@@ -74,7 +77,8 @@ def identity(config: dict, drop=()) -> dict:
         c["behavior"] = shares if shares is not None else (behavior or prof.behavior)
         if shares is not None and not shares["expert"]:
             c.pop("explore_legal", None)      # LLM-policy episodes take no exploring action
-        if c.get("episodes") is None:
+            c.pop("episodes", None)           # nor are they the behaviour policy's episodes
+        elif c.get("episodes") is None:
             c["episodes"] = prof.episodes
     else:                                 # collection's option: no part of given data
         c.pop("refused_as_wait", None)
@@ -100,12 +104,25 @@ def find_run(root: Path, cfg: TrainCriticConfig) -> Path | None:
             dirs.append(Path(top))
     for d in dict.fromkeys(dirs):
         try:
-            old = json.loads((d / "config.json").read_text())
+            old = recorded(d)
         except (OSError, ValueError):
             continue
         if isinstance(old, dict) and identity(old) == want and finished(d, cfg) is not None:
             return d
     return None
+
+
+def recorded(out: Path):
+    """The config.json in `out` (json.loads' value, a dict when it is a run's), a run's with the count of
+    episodes it collected written in where --episodes was left out: config.json records the profile's
+    count since the profiles' counts could change, an older one leaves it null, and its dataset.npz
+    says what null stood for (none there: nothing was collected, null stays the profile's)."""
+    old = json.loads((out / "config.json").read_text())
+    if isinstance(old, dict) and old.get("episodes") is None and not old.get("data"):
+        n = dataset.collected_episodes(out / DATASET)
+        if n is not None:
+            old["episodes"] = n
+    return old
 
 
 def patterns(task: str | tuple[str, ...]) -> tuple[str, ...]:
@@ -134,10 +151,15 @@ def task_names(task: str | tuple[str, ...]) -> list[str]:
     return names
 
 
-def config_record(cfg: TrainCriticConfig) -> dict:
+def config_record(cfg: TrainCriticConfig, episodes: int | None = None) -> dict:
     """What config.json holds: the fields but PROCESSES, and those of MISSING only where they are
-    used (a config.json is what it was before --seeds and --arms unless they are used)."""
+    used (a config.json is what it was before --seeds and --arms unless they are used); `episodes`,
+    the count the run collects (the profile's where --episodes is left out), where it collects the
+    behaviour policy's episodes (no --data, an expert share if a mix)."""
     config = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in PROCESSES}
+    shares = cfg.shares()
+    if episodes is not None and not cfg.data and (shares is None or shares["expert"]):
+        config["episodes"] = episodes
     for k, v in MISSING.items():
         if config[k] == v:
             del config[k]
@@ -159,7 +181,7 @@ def check_config(out: Path, config: dict, resumable: dict) -> None:
     if not path.exists():
         return
     try:
-        old = json.loads(path.read_text())
+        old = recorded(out)
         if not isinstance(old, dict):
             raise ValueError("not a JSON object")
     except (OSError, ValueError) as e:
