@@ -6,8 +6,8 @@
 # and the quality gate".
 #   bash benchmarks/sort_explore_gate.sh [SEED] [OUT] [FRACTIONS]   (default 2, outputs/sort_explore_gate, "0 1")
 #   TASKS='sort/sort1 sort/sort2' narrows the tasks (default 'sort/*'); EPISODES=N collects N episodes
-#   instead of the profile's 2,000.
-# On the 2-core CPU a fraction takes ~40-60 min for the five tasks (most of it the five sign checks).
+#   instead of the profile's 20,000 (EPISODES=2000: the earlier default).
+# On the 2-core CPU a fraction takes ~60-90 min for the five tasks at 20,000 episodes (~40-60 at 2,000).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 seed=${1:-2}; out=${2:-outputs/sort_explore_gate}; fractions=${3:-0 1}; py=${PY:-.venv/bin/python}

@@ -82,6 +82,9 @@ SORT = TaskProfile(
                  "WAIT does nothing."),
     threshold=-0.02,
     **TABLETOP_CRITIC,
+    # 10x the tabletop count: with 2,000 episodes the Sort critics fail the quality gate's legal-action
+    # part at some seeds (8 of 15 pass over seeds 0-2), with 20,000 all 15 pass (docs/critic.md).
+    episodes=20_000,
     arms=True,
     max_replans=10,      # the paper's limit on Sort Cubes
     paper_episodes={"sort/sort1": 230, "sort/sort2": 240, "sort/sort3": 300, "sort/sort4": 400,
