@@ -52,69 +52,88 @@ class Config:
     skip_checker: bool = False           # skip the host-vs-MJX collision-checker timing
 
 
-def main(argv=None):
-    args = parse(Config, argv, description=__doc__.split("\n")[0], bool_values=False)
-    codes = collections.Counter()
-    texts = collections.Counter()
-    t_plan, t_kin, t_act, t_act4 = [], [], [], []
-    err_kin, err_act, err_act4, sym_kin, sym_act, sym_act4 = [], [], [], [], [], []
-    vias = checked = 0
-    planner = None
-    for level in args.levels:
-        env = readjax.envs.make(f"sort/{level}")
-        sc = arm_scene.arm_scene(env)
-        if planner is None:
-            planner = motion.MotionPlanner(sc)
-            weld_model, weld_ids = motion.weld_scene(planner.space)
-        expert = jax.jit(env.expert)
-        for seed in range(args.seeds):
-            s = env.reset(jax.random.key(seed))
-            q = planner.home()
-            for _ in range(env.params.horizon):
-                a = np.asarray(expert(s))
-                obj = np.asarray(s.qpos, float)
-                plans, targets = sort_plans(planner, q, obj, a, args.retreat)
-                t0 = time.perf_counter()
-                res = planner.plan(q, obj, plans)
-                t_plan.append(time.perf_counter() - t0)
-                codes[res.name] += 1
-                if not res.ok:
-                    texts[res.text] += 1
-                else:
-                    vias += res.vias
-                    checked += res.checked
-                    for fn, times, errs, syms in (
-                            (lambda: motion.execute_kinematic(planner.space, res, obj), t_kin, err_kin, sym_kin),
-                            (lambda: motion.execute_actuated(weld_model, weld_ids, planner.space, res, obj), t_act, err_act, sym_act),
-                            (lambda: motion.execute_actuated(weld_model, weld_ids, planner.space, res, obj, substeps=4),
-                             t_act4, err_act4, sym_act4)):
-                        t0 = time.perf_counter()
-                        qpos = fn()
-                        times.append(time.perf_counter() - t0)
-                        st = s.replace(qpos=jax.numpy.asarray(qpos[:obj.size], jax.numpy.float32))
-                        panel = np.asarray(env.symbolic(st).panel)
-                        for name, p in targets.items():
-                            o = sort.CUBES.index(name)
-                            errs.append(float(np.linalg.norm(qpos[7 * o:7 * o + 2] - res.object_final[name][:2])))
-                            syms.append(int(panel[o]) == p)
-                    q = res.path[-1]
-                s, _, done, info = env.step_host(s, a)
-                if bool(done):
-                    break
-    n = sum(codes.values())
-    ms = lambda x: f"{1e3 * np.mean(x):.1f} ms (median {1e3 * np.median(x):.1f}, max {1e3 * np.max(x):.1f})"
+MODES = ("kinematic", "actuated, 2 substeps/row", "actuated, 4 substeps/row")
+
+
+@dataclasses.dataclass
+class Tally:
+    """What the plans and executions of every level and seed came to."""
+    codes: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    texts: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    t_plan: list = dataclasses.field(default_factory=list)
+    seconds: dict = dataclasses.field(default_factory=lambda: {m: [] for m in MODES})     # per execution
+    off: dict = dataclasses.field(default_factory=lambda: {m: [] for m in MODES})         # cube xy off plan, m
+    kept: dict = dataclasses.field(default_factory=lambda: {m: [] for m in MODES})        # symbolic outcome kept
+    vias: int = 0
+    checked: int = 0
+
+
+def executions(planner, weld_model, weld_ids, res, obj):
+    """The found plan's three executions, by mode name: each a function returning the final qpos."""
+    return {MODES[0]: lambda: motion.execute_kinematic(planner.space, res, obj),
+            MODES[1]: lambda: motion.execute_actuated(weld_model, weld_ids, planner.space, res, obj),
+            MODES[2]: lambda: motion.execute_actuated(weld_model, weld_ids, planner.space, res, obj, substeps=4)}
+
+
+def execute(tally: Tally, env, s, runs, res, obj, targets) -> None:
+    """Time each execution of a found plan and compare the cubes' resting places with the plan's
+    and their symbolic outcome (panel) with the action's."""
+    for mode, fn in runs.items():
+        t0 = time.perf_counter()
+        qpos = fn()
+        tally.seconds[mode].append(time.perf_counter() - t0)
+        st = s.replace(qpos=jax.numpy.asarray(qpos[:obj.size], jax.numpy.float32))
+        panel = np.asarray(env.symbolic(st).panel)
+        for name, p in targets.items():
+            o = sort.CUBES.index(name)
+            tally.off[mode].append(float(np.linalg.norm(qpos[7 * o:7 * o + 2] - res.object_final[name][:2])))
+            tally.kept[mode].append(int(panel[o]) == p)
+
+
+def episode(tally: Tally, env, expert, planner, welds, seed: int, retreat: bool) -> None:
+    """One expert episode of `env`, every joint action planned from the arms' last configuration."""
+    s = env.reset(jax.random.key(seed))
+    q = planner.home()
+    for _ in range(env.params.horizon):
+        a = np.asarray(expert(s))
+        obj = np.asarray(s.qpos, float)
+        plans, targets = sort_plans(planner, q, obj, a, retreat)
+        t0 = time.perf_counter()
+        res = planner.plan(q, obj, plans)
+        tally.t_plan.append(time.perf_counter() - t0)
+        tally.codes[res.name] += 1
+        if not res.ok:
+            tally.texts[res.text] += 1
+        else:
+            tally.vias += res.vias
+            tally.checked += res.checked
+            execute(tally, env, s, executions(planner, *welds, res, obj), res, obj, targets)
+            q = res.path[-1]
+        s, _, done, info = env.step_host(s, a)
+        if bool(done):
+            break
+
+
+def ms(x) -> str:
+    return f"{1e3 * np.mean(x):.1f} ms (median {1e3 * np.median(x):.1f}, max {1e3 * np.max(x):.1f})"
+
+
+def report(tally: Tally) -> None:
+    codes, n = tally.codes, sum(tally.codes.values())
     print(f"plans: {n}; outcomes: {dict(codes)}; ok {codes['ok'] / n:.1%}")
-    for t, k in texts.most_common(8):
+    for t, k in tally.texts.most_common(8):
         print(f"  {k} x {t}")
-    print(f"planning: {ms(t_plan)}; vias used {vias}; configurations checked per ok plan {checked / max(codes['ok'], 1):.0f}")
-    for name, t, e, sy in (("kinematic", t_kin, err_kin, sym_kin), ("actuated, 2 substeps/row", t_act, err_act, sym_act),
-                           ("actuated, 4 substeps/row", t_act4, err_act4, sym_act4)):
+    print(f"planning: {ms(tally.t_plan)}; vias used {tally.vias}; configurations checked per ok plan "
+          f"{tally.checked / max(codes['ok'], 1):.0f}")
+    for mode in MODES:
+        t, e, sy = tally.seconds[mode], tally.off[mode], tally.kept[mode]
         if t:
-            print(f"execute {name}: {ms(t)}; cube xy off plan: mean {1e3 * np.mean(e):.1f} mm, max {1e3 * np.max(e):.1f} mm; "
+            print(f"execute {mode}: {ms(t)}; cube xy off plan: mean {1e3 * np.mean(e):.1f} mm, max {1e3 * np.max(e):.1f} mm; "
                   f"symbolic outcome kept {np.mean(sy):.1%} of {len(sy)}")
-    if args.skip_checker:
-        return
-    # checker throughput
+
+
+def checker_throughput(planner) -> None:
+    """The host collision checker against the MJX one on 256 random configurations: time and agreement."""
     sp = planner.space
     rng = np.random.default_rng(0)
     Q = np.clip(planner.home()[None] + rng.normal(0, 0.3, (256, sp.nq_arms)), sp.lo, sp.hi)
@@ -136,6 +155,22 @@ def main(argv=None):
     for x, y, s_ in zip(a, b, same):
         if not s_:
             print("  host", sp.pair_names(x), "mjx", sp.pair_names(y))
+
+
+def main(argv=None):
+    args = parse(Config, argv, description=__doc__.split("\n")[0], bool_values=False)
+    tally, planner = Tally(), None
+    for level in args.levels:
+        env = readjax.envs.make(f"sort/{level}")
+        if planner is None:
+            planner = motion.MotionPlanner(arm_scene.arm_scene(env))
+            welds = motion.weld_scene(planner.space)
+        expert = jax.jit(env.expert)
+        for seed in range(args.seeds):
+            episode(tally, env, expert, planner, welds, seed, args.retreat)
+    report(tally)
+    if not args.skip_checker:
+        checker_throughput(planner)
 
 
 if __name__ == "__main__":

@@ -350,6 +350,106 @@ def check_data(data: Dataset, table: np.ndarray, cfg: TrainConfig) -> int:
     return n_agents
 
 
+@dataclasses.dataclass
+class _Chunks:
+    """The host state of one `train_chunks` call: what it checkpoints, measures and logs between
+    chunks (the chunks' losses, the step and wall time of the newest checkpoint)."""
+    run: TrainChunk
+    cfg: TrainConfig
+    out: Path
+    data: Dataset
+    heldout: Sequence[Callable]
+    seeds: list[int] | None
+    log: Callable[[dict], None] | None
+    ckpt: TrainCheckpoints
+    sel: selection.Selection | None
+    state: Any                  # the newest state (a chunk's as soon as it returns)
+    saved_step: int
+    saved_at: float
+    losses: list = dataclasses.field(default_factory=list)
+
+    @property
+    def stacked(self) -> bool:
+        return self.seeds is not None
+
+    @property
+    def names(self) -> list[int]:
+        return self.seeds if self.stacked else [self.cfg.seed]
+
+    def params_of(self, params, i: int):
+        return unstack(params, i) if self.stacked else params
+
+    def save(self, state) -> None:
+        self.ckpt.save(state)            # every process joins the checkpoints (orbax's saves are collective)
+        if self.sel is not None:
+            self.sel.save(self.out, self.stacked)
+        if sharding.is_main():           # one writes the progress file
+            save_json(self.out / PROGRESS, {"step": int(state.step), "loss": self.losses[-1] if self.losses else None})
+
+    def stalled(self) -> bool:
+        """Early stopping, decided from the held-out curve (saved with the checkpoints, so a resumed
+        run decides as the uninterrupted one); process 0's decision binds every process."""
+        return self.sel is not None and self.cfg.patience > 0 and sharding.agree(self.sel.stalled(self.cfg.patience))
+
+    def check(self, chunk_losses: np.ndarray, params, first: int) -> None:
+        """TrainingDiverged when a chunk that started at `first` left a non-finite loss or params:
+        one check of every seed's params, each seed's own only when something is not finite."""
+        if np.isfinite(chunk_losses).all() and bool(all_finite(params)):
+            return
+        for i, s in enumerate(self.names):
+            error = _diverged(chunk_losses[i], self.params_of(params, i), first, self.cfg, self.data,
+                              self.saved_step, self.out)
+            if error is not None:
+                raise TrainingDiverged(f"seed {s}: {error}") if self.stacked else error
+
+    def measure(self, state) -> list | None:
+        """Each seed's held-out numbers on the chunk's params (when selecting or logging), the
+        Selection updated. On one device the params are measured where they are; over a mesh in
+        this process (a host copy), whatever the sharding. Only a seed that improved is copied to
+        the host."""
+        if self.sel is None and not self.log:
+            return None
+        where = state.params if self.run.place is _as_given else jax.device_get(state.params)
+        held = [h(self.params_of(where, i)) for i, h in enumerate(self.heldout)]
+        if self.sel is not None:
+            self.sel.update(int(state.step), lambda i, p=where: jax.device_get(self.params_of(p, i)), held)
+        return held
+
+    def chunk(self, bar) -> None:
+        """One chunk of training from `self.state`: checked, recorded, measured, checkpointed when
+        due and logged."""
+        first = int(self.state.step)
+        steps = min(self.cfg.chunk_size(), self.cfg.steps - first)
+        state, chunk_losses, head_losses = self.run(self.state, steps)
+        self.state = state
+        chunk_losses = np.asarray(chunk_losses).reshape(len(self.names), steps)      # a row per seed
+        self.check(chunk_losses, state.params, first)
+        loss = [float(np.mean(c[-min(steps, LOSS_WINDOW):])) for c in chunk_losses]
+        self.losses.append(loss if self.stacked else loss[0])
+        held = self.measure(state)
+        # A synchronous save costs several chunks' worth on a GPU (docs/benchmarks.md): save on a
+        # wall-clock interval.
+        due = time.perf_counter() - self.saved_at >= self.cfg.checkpoint_seconds or int(state.step) >= self.cfg.steps
+        if sharding.agree(due):          # one decision, process 0's clock: a save needs every process
+            self.save(state)
+            self.saved_step, self.saved_at = int(state.step), time.perf_counter()
+        bar.update(steps)
+        bar.set_postfix(loss=f"{np.mean(loss):.4g}")
+        if self.log:
+            self.log(wandb_log.train_chunk(int(state.step), loss, np.asarray(head_losses).reshape(len(self.names), -1),
+                                           held, self.seeds))
+
+    def stop(self) -> None:
+        """On leaving (finished, or stopped, but not diverged): the last finished chunk is kept when
+        the newest checkpoint is older; a killed run keeps its last interval's checkpoint."""
+        try:
+            if int(self.state.step) > self.saved_step:
+                self.save(self.state)
+        except Exception as e:     # the state's buffers were donated to a chunk that did not finish
+            print(f"critic: could not checkpoint step {self.saved_step}+ on stopping ({type(e).__name__}); "
+                  f"the run resumes from step {self.saved_step}")
+
+
 def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Dataset, heldout: Sequence[Callable],
                  seeds: list[int] | None = None, log: Callable[[dict], None] | None = None, progress: bool = True):
     """The host loop of `fit` (one state) and of `seeds.fit_seeds` (the states of `seeds` stacked
@@ -371,79 +471,33 @@ def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Data
     Returns (state, the run's numbers for metrics.json: train_steps, resumed_from, train_seconds,
     steps_per_second, stopped_early and final_loss, the last chunk's loss: one per seed when `seeds`, from
     train_loss.json when no chunk ran; the Selection, None without cfg.select)."""
-    stacked = seeds is not None
-    names = seeds if stacked else [cfg.seed]
-
-    def params_of(params, i: int):
-        return unstack(params, i) if stacked else params
-
+    n = len(seeds) if seeds is not None else 1
     ckpt = TrainCheckpoints(out)
     state = run.place(resume(ckpt, state, out))
-    start = saved_step = int(state.step)
-    sel = selection.Selection.resume(out, len(names), state.params, stacked, start) if cfg.select else None
-    bar = progress_bar(f"critic training ({len(names)} seeds)" if stacked else "critic training", cfg.steps,
+    start = int(state.step)
+    sel = selection.Selection.resume(out, n, state.params, seeds is not None, start) if cfg.select else None
+    bar = progress_bar(f"critic training ({n} seeds)" if seeds is not None else "critic training", cfg.steps,
                        unit="step", initial=start, enabled=progress)
-    t0 = saved_at = time.perf_counter()
-    losses, diverged = [], False
-
-    def save(state):
-        ckpt.save(state)            # every process joins the checkpoints (orbax's saves are collective)
-        if sel is not None:
-            sel.save(out, stacked)
-        if sharding.is_main():      # one writes the progress file
-            save_json(out / PROGRESS, {"step": int(state.step), "loss": losses[-1] if losses else None})
-
-    stopped = False
+    t0 = time.perf_counter()
+    loop = _Chunks(run, cfg, out, data, heldout, seeds, log, ckpt, sel, state, saved_step=start, saved_at=t0)
+    stopped = diverged = False
     try:
-        while int(state.step) < cfg.steps:
-            # Early stopping: decided from the held-out curve (saved with the checkpoints, so a resumed
-            # run decides as the uninterrupted one); process 0's decision binds every process.
-            if sel is not None and cfg.patience > 0 and sharding.agree(sel.stalled(cfg.patience)):
+        while int(loop.state.step) < cfg.steps:
+            if loop.stalled():
                 stopped = True
                 break
-            first = int(state.step)
-            steps = min(cfg.chunk_size(), cfg.steps - first)
-            state, chunk_losses, head_losses = run(state, steps)
-            chunk_losses = np.asarray(chunk_losses).reshape(len(names), steps)      # a row per seed
-            # One check of every seed's params; each seed's own only when something is not finite.
-            if not (np.isfinite(chunk_losses).all() and bool(all_finite(state.params))):
-                for i, s in enumerate(names):
-                    error = _diverged(chunk_losses[i], params_of(state.params, i), first, cfg, data, saved_step, out)
-                    if error is not None:
-                        diverged = True
-                        raise TrainingDiverged(f"seed {s}: {error}") if stacked else error
-            loss = [float(np.mean(c[-min(steps, LOSS_WINDOW):])) for c in chunk_losses]
-            losses.append(loss if stacked else loss[0])
-            held = None
-            if sel is not None or log:
-                # On one device the params are measured where they are; over a mesh in this process
-                # (a host copy), whatever the sharding. Only a seed that improved is copied to the host.
-                where = state.params if run.place is _as_given else jax.device_get(state.params)
-                held = [h(params_of(where, i)) for i, h in enumerate(heldout)]
-                if sel is not None:
-                    sel.update(int(state.step), lambda i, p=where: jax.device_get(params_of(p, i)), held)
-            # A synchronous save costs several chunks' worth on a GPU (docs/benchmarks.md): save on a
-            # wall-clock interval.
-            due = time.perf_counter() - saved_at >= cfg.checkpoint_seconds or int(state.step) >= cfg.steps
-            if sharding.agree(due):          # one decision, process 0's clock: a save needs every process
-                save(state)
-                saved_step, saved_at = int(state.step), time.perf_counter()
-            bar.update(steps)
-            bar.set_postfix(loss=f"{np.mean(loss):.4g}")
-            if log:
-                log(wandb_log.train_chunk(int(state.step), loss, np.asarray(head_losses).reshape(len(names), -1),
-                                          held, seeds))
-    finally:   # a stopped run keeps its last finished chunk; a killed one its last interval's checkpoint
-        try:
-            if not diverged and int(state.step) > saved_step:
-                save(state)
-        except Exception as e:     # the state's buffers were donated to a chunk that did not finish
-            print(f"critic: could not checkpoint step {saved_step}+ on stopping ({type(e).__name__}); "
-                  f"the run resumes from step {saved_step}")
+            loop.chunk(bar)
+    except TrainingDiverged:     # nothing of the diverged state is saved
+        diverged = True
+        raise
+    finally:
+        if not diverged:
+            loop.stop()
         bar.close()
         ckpt.close()
+    state = loop.state
     seconds, step = time.perf_counter() - t0, int(state.step)
-    final = losses[-1] if losses else _read_progress(out, step, len(names) if stacked else None)
+    final = loop.losses[-1] if loop.losses else _read_progress(out, step, n if seeds is not None else None)
     return state, dict(train_steps=step, resumed_from=start, train_seconds=seconds,
                        steps_per_second=(step - start) / seconds if seconds > 0 else None, final_loss=final,
                        stopped_early=stopped), sel
