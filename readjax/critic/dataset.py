@@ -93,6 +93,61 @@ def collected_episodes(path: str | os.PathLike) -> int | None:
     return part["episodes"] if collected else None
 
 
+def _logged_episodes(path: Path, task: str | None, arms: bool | None):
+    """(line number, episode record) of each line of an episodes.jsonl that `Dataset.from_episodes`
+    reads: of `task` when given, run with (without) the arms when `arms` is True (False), not
+    recorded as incomplete (`"complete": false`: its queries failed for server reasons, so its
+    actions are not the planner's)."""
+    with open(path) as fh:
+        for lineno, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            try:
+                ep = json.loads(line)
+                if task is not None and ep.get("task") != task:
+                    continue
+                if arms is not None and bool(ep.get("arms", False)) != arms:
+                    continue
+                if ep.get("complete") is False:     # evaluate's incomplete episode: rerun, not data
+                    continue
+            except (json.JSONDecodeError, AttributeError) as e:
+                raise DatasetError(f"{path}:{lineno}: not a logged episode ({type(e).__name__}: {e})") from e
+            yield lineno, ep
+
+
+def _episode_rows(ep: dict, where: str, reward_scale: float, n_actions, feature_dim):
+    """One logged episode's (features, int32 joint actions, scaled rewards), checked (`check_rows`);
+    None for an episode of no steps. `where` names its line in errors."""
+    try:
+        steps = ep["steps"]
+        f = np.asarray([s["features"] for s in steps], np.float32)
+        a = np.asarray([s["joint_action"] for s in steps])
+        r = np.asarray([s["reward"] for s in steps], np.float32) * reward_scale
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise DatasetError(f"{where}: not a logged episode ({type(e).__name__}: {e})") from e
+    if not len(steps):
+        return None
+    if f.ndim != 2 or a.ndim != 2:
+        raise DatasetError(f"{where}: every step needs a list of features and a joint_action "
+                           f"list (got features {f.shape}, joint actions {a.shape})")
+    if a.dtype.kind == "f" and np.isfinite(a).all() and (a == np.round(a)).all():
+        a = a.astype(np.int64)      # ids written as 3.0
+    if a.dtype.kind not in "iu":
+        raise DatasetError(f"{where}: joint_action ids must be integers, got {a.dtype} values; {FIX}")
+    check_rows(f, a, r, r, lambda step: f"{where} (step {step})", where, n_actions, feature_dim)
+    return f, a.astype(np.int32), r
+
+
+def _check_same_shapes(path: Path, feats: list, acts: list, lines: list) -> None:
+    """Every episode with the first one's features and agents per step (checked after reading all
+    of them: a line that cannot be read is named first)."""
+    for f, a, line in zip(feats, acts, lines):
+        if f.shape[1] != feats[0].shape[1] or a.shape[1] != acts[0].shape[1]:
+            raise DatasetError(f"{path}:{int(line[0])}: {f.shape[1]} features and {a.shape[1]} agents per step, "
+                               f"the first episode (line {int(lines[0][0])}) has {feats[0].shape[1]} and "
+                               f"{acts[0].shape[1]} (episodes of several tasks? pass the task)")
+
+
 @dataclasses.dataclass
 class Dataset:
     features: np.ndarray   # (N, F) float32
@@ -215,52 +270,22 @@ class Dataset:
         if not path.exists():
             raise DatasetError(f"no episodes file at {path}")
         feats, acts, rews, dones, eps, lines = [], [], [], [], [], []
-        n_eps = 0
-        with open(path) as fh:
-            for lineno, line in enumerate(fh, 1):
-                if not line.strip():
-                    continue
-                try:
-                    ep = json.loads(line)
-                    if task is not None and ep.get("task") != task:
-                        continue
-                    if arms is not None and bool(ep.get("arms", False)) != arms:
-                        continue
-                    if ep.get("complete") is False:     # evaluate's incomplete episode: rerun, not data
-                        continue
-                    steps = ep["steps"]
-                    f = np.asarray([s["features"] for s in steps], np.float32)
-                    a = np.asarray([s["joint_action"] for s in steps])
-                    r = np.asarray([s["reward"] for s in steps], np.float32) * reward_scale
-                except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as e:
-                    raise DatasetError(f"{path}:{lineno}: not a logged episode ({type(e).__name__}: {e})") from e
-                if not len(steps):
-                    continue
-                if f.ndim != 2 or a.ndim != 2:
-                    raise DatasetError(f"{path}:{lineno}: every step needs a list of features and a joint_action "
-                                       f"list (got features {f.shape}, joint actions {a.shape})")
-                if a.dtype.kind == "f" and np.isfinite(a).all() and (a == np.round(a)).all():
-                    a = a.astype(np.int64)      # ids written as 3.0
-                if a.dtype.kind not in "iu":
-                    raise DatasetError(f"{path}:{lineno}: joint_action ids must be integers, got {a.dtype} values; {FIX}")
-                check_rows(f, a, r, r, lambda step, lineno=lineno: f"{path}:{lineno} (step {step})",
-                           f"{path}:{lineno}", n_actions, feature_dim)
-                a = a.astype(np.int32)
-                d = np.zeros(len(steps), bool)
-                d[-1] = True
-                feats.append(f), acts.append(a), rews.append(r), dones.append(d)
-                eps.append(np.full(len(steps), n_eps, np.int32))
-                lines.append(np.full(len(steps), lineno))
-                n_eps += 1
+        for lineno, ep in _logged_episodes(path, task, arms):
+            rows = _episode_rows(ep, f"{path}:{lineno}", reward_scale, n_actions, feature_dim)
+            if rows is None:
+                continue
+            f, a, r = rows
+            d = np.zeros(len(r), bool)
+            d[-1] = True
+            feats.append(f), acts.append(a), rews.append(r), dones.append(d)
+            eps.append(np.full(len(r), len(eps), np.int32))
+            lines.append(np.full(len(r), lineno))
+        n_eps = len(eps)
         if not n_eps:
             raise DatasetError(f"{path} holds no episodes" + (f" of task {task}" if task else "")
                                + ("" if arms is None else f" run {'with' if arms else 'without'} the robot arms"
                                   f" (evaluate --arms {str(arms).lower()})"))
-        for f, a, line in zip(feats, acts, lines):    # after the loop: a line that cannot be read is named first
-            if f.shape[1] != feats[0].shape[1] or a.shape[1] != acts[0].shape[1]:
-                raise DatasetError(f"{path}:{int(line[0])}: {f.shape[1]} features and {a.shape[1]} agents per step, "
-                                   f"the first episode (line {int(lines[0][0])}) has {feats[0].shape[1]} and "
-                                   f"{acts[0].shape[1]} (episodes of several tasks? pass the task)")
+        _check_same_shapes(path, feats, acts, lines)
         reward, done = np.concatenate(rews), np.concatenate(dones)
         meta = dict(task=task, behavior="logged", source=str(path), gamma=gamma, reward_scale=reward_scale,
                     episodes=n_eps, steps=int(len(reward)))

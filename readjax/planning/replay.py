@@ -191,15 +191,9 @@ def verdicts(env, step: dict, method: str, alpha: dict | float | None) -> list[d
         agent = q.get("agent")
         if agent != group:
             group, cur = agent, _start_alpha(alpha, None if agent is None else env.agents[agent])
-        response = q.get("response") or ""
-        kind = q.get("kind", "plan")
-        item = {"index": i, "kind": kind, "agent": None if agent is None else env.agents[agent],
-                "response": response, "action": None, "verdict": None, "reason": "", "score": q.get("score"),
-                "threshold": cur if gating and q.get("score") is not None else None, "feedback": None,
-                "executed": False, "tokens": (q.get("prompt_tokens") or 0) + (q.get("completion_tokens") or 0),
-                "seconds": q.get("seconds"), "cached": bool(q.get("cached"))}
+        item = _query_item(env, i, q, cur if gating and q.get("score") is not None else None)
         nxt = feedback[fb] if fb < len(feedback) else ""
-        if kind == "reflect":
+        if item["kind"] == "reflect":
             item.update(verdict="reflection", reason="self-reflection after a failed check")
         elif q.get("error"):
             item.update(verdict="failed", reason=f"the query failed: {' '.join(str(q['error']).split())}")
@@ -208,30 +202,8 @@ def verdicts(env, step: dict, method: str, alpha: dict | float | None) -> list[d
             item.update(verdict="parse", reason=str(q["parse_error"]))
             fb, item["feedback"] = fb + 1, nxt or None
         else:
-            item["action"] = _action_text(env, response, agent if kind != "dialog" else None)
-            quoted = [s for s in (response.strip(), _plan_line(env, response) if kind == "dialog" else "") if s]
-            mentions = any(s in nxt for s in quoted)
-            score, s_text = item["score"], "" if item["score"] is None else f"score {item['score']:.4f}"
-            if nxt.startswith(prompts.ADVANTAGE_HEADER) and mentions and "too low" in nxt:
-                th = _threshold_in(nxt)
-                th = th if th is not None else cur
-                item.update(verdict="advantage", threshold=th, feedback=nxt,
-                            reason=f"{s_text} is not above the threshold {_g(th)}")
-                fb += 1
-                if cur is not None:
-                    cur = relax(cur)
-            elif nxt.startswith(prompts.PHYSICS_HEADER) and mentions:
-                item.update(verdict="physics", feedback=nxt,
-                            reason=_physics_lines(
-                                nxt, response.strip() if response.strip() in nxt else _plan_line(env, response)))
-                fb += 1
-            elif kind == "dialog":
-                item.update(verdict="proposed", reason="dialog turn")
-            else:
-                why = (f"{s_text} > threshold {_g(cur)}" if gating and score is not None and cur is not None
-                       else f"{s_text} (scores do not gate: single-step)" if score is not None
-                       else "parsed and passed the physical check")
-                item.update(verdict="accepted", reason=why)
+            used, cur = _judge_parsed(env, item, agent, nxt, gating, cur)
+            fb += used
         if q.get("verdict"):        # logged by refine.refine (records since 2026-12-17): the record decides
             if q["verdict"] != item["verdict"]:
                 item.update(verdict=q["verdict"], reason=f"{q['verdict']} (as logged)")
@@ -240,6 +212,45 @@ def verdicts(env, step: dict, method: str, alpha: dict | float | None) -> list[d
         out.append(item)
     _mark_executed(env, step, out)
     return out
+
+
+def _query_item(env, i: int, q: dict, threshold) -> dict:
+    """A logged query as `verdicts` reports it, before its verdict."""
+    agent = q.get("agent")
+    return {"index": i, "kind": q.get("kind", "plan"), "agent": None if agent is None else env.agents[agent],
+            "response": q.get("response") or "", "action": None, "verdict": None, "reason": "",
+            "score": q.get("score"), "threshold": threshold, "feedback": None, "executed": False,
+            "tokens": (q.get("prompt_tokens") or 0) + (q.get("completion_tokens") or 0),
+            "seconds": q.get("seconds"), "cached": bool(q.get("cached"))}
+
+
+def _judge_parsed(env, item: dict, agent, nxt: str, gating: bool, cur) -> tuple[int, object]:
+    """The verdict of a query whose answer parsed, read from the next feedback turn `nxt` (an
+    advantage or physics turn that quotes the answer, or none): `item` updated; returns (feedback
+    turns used, the threshold in force after it: relaxed after a low score)."""
+    response, kind = item["response"], item["kind"]
+    item["action"] = _action_text(env, response, agent if kind != "dialog" else None)
+    quoted = [s for s in (response.strip(), _plan_line(env, response) if kind == "dialog" else "") if s]
+    mentions = any(s in nxt for s in quoted)
+    score, s_text = item["score"], "" if item["score"] is None else f"score {item['score']:.4f}"
+    if nxt.startswith(prompts.ADVANTAGE_HEADER) and mentions and "too low" in nxt:
+        th = _threshold_in(nxt)
+        th = th if th is not None else cur
+        item.update(verdict="advantage", threshold=th, feedback=nxt,
+                    reason=f"{s_text} is not above the threshold {_g(th)}")
+        return 1, (relax(cur) if cur is not None else None)
+    if nxt.startswith(prompts.PHYSICS_HEADER) and mentions:
+        item.update(verdict="physics", feedback=nxt,
+                    reason=_physics_lines(nxt, response.strip() if response.strip() in nxt else _plan_line(env, response)))
+        return 1, cur
+    if kind == "dialog":
+        item.update(verdict="proposed", reason="dialog turn")
+    else:
+        why = (f"{s_text} > threshold {_g(cur)}" if gating and score is not None and cur is not None
+               else f"{s_text} (scores do not gate: single-step)" if score is not None
+               else "parsed and passed the physical check")
+        item.update(verdict="accepted", reason=why)
+    return 0, cur
 
 
 def _mark_executed(env, step: dict, items: list[dict]) -> None:
