@@ -249,6 +249,23 @@ def test_config_json_records_the_profiles_count_where_episodes_is_left_out(tmp_p
     assert not (tmp_path / "run").exists()
 
 
+def test_a_tasks_own_count_is_its_default_and_its_runs_identity(tmp_path):
+    """A profile's `task_episodes` (Make Sandwich's recipe4) is the task's default, recorded as such;
+    the family's other tasks keep the family's count, and an older null means the task's own."""
+    counts = {}
+    for task in ("sandwich/recipe4", "sandwich/recipe1"):
+        cfg = TrainCriticConfig(task=task, out=str(tmp_path / task))
+        counts[task] = pipeline.prepare(cfg, "disabled").args[0].config["episodes"]
+        assert counts[task] == readjax.envs.profile(task).episodes_for(task)
+        null = run_dir.identity(dict(pipeline.prepare(cfg, "disabled").args[0].config, episodes=None))
+        assert null["episodes"] == counts[task]
+    assert counts == {"sandwich/recipe4": 10_000, "sandwich/recipe1": 2_000}
+    with pytest.raises(ValueError, match="task_episodes name tasks of other families"):
+        dataclasses.replace(readjax.envs.profile("sandwich/recipe1"), task_episodes={"sort/sort1": 5})
+    with pytest.raises(ValueError, match="episodes >= 1"):
+        dataclasses.replace(readjax.envs.profile("sandwich/recipe1"), task_episodes={"sandwich/recipe2": 0})
+
+
 def test_an_older_config_json_without_the_count_is_the_run_its_dataset_collected(trained, tmp_path):
     """A config.json written before the count was recorded has `episodes: null` where --episodes was
     left out: its dataset says what the profile's count was then (200 here), not today's profile."""

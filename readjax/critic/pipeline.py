@@ -58,7 +58,7 @@ class TrainCriticConfig:
     explore: float = arg(1.0, lo=0.0, hi=1.0, help="the fraction of episodes with one uniformly random joint action")
     refused_as_wait: Optional[bool] = arg(None, help="also record each collected step whose joint action the rules refused as an all-WAIT step (same state, same return); default: the task profile's (true on DV-RoCoBench)")
     explore_legal: Optional[float] = arg(None, lo=0.0, hi=1.0, help="the fraction of the collection's exploring actions drawn as a legal, not all-WAIT joint action instead of a uniform random one; default: the task profile's (0 on every family today)")
-    episodes: Optional[int] = arg(None, lo=1, hi=100_000_000, help="collected episodes; default: the task profile's (300,000 on Overcooked, 20,000 on Sort Cubes, else 2,000)")
+    episodes: Optional[int] = arg(None, lo=1, hi=100_000_000, help="collected episodes; default: the task profile's (300,000 on Overcooked, 20,000 on Sort Cubes, 10,000 on sandwich/recipe4, else 2,000)")
     data: tuple[str, ...] = ()          # .npz datasets or episodes.jsonl logs to train on; no collection then
     gamma: float = arg(0.8, lo=0.0, hi=1.0, lo_open=True, help="the discount of the Monte-Carlo returns")
     steps: int = arg(900_000, lo=1, help="training iterations (the paper's 9e5)")
@@ -174,7 +174,7 @@ def prepare(cfg: TrainCriticConfig, mode: str) -> Callable[[], dict]:
     from readjax.critic.collect import CollectConfig
     env = readjax.envs.make_task(cfg.task, arms=cfg.arms)    # a task without arms is refused with --arms true
     out = Path(cfg.out)
-    episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes   # 0 is refused by its range
+    episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes_for(env.name)   # 0 is refused by its range
     config = run_dir.config_record(cfg, episodes)
     run_dir.check_resumable(out, cfg, config)
     shares = cfg.shares()

@@ -79,7 +79,7 @@ def identity(config: dict, drop=()) -> dict:
             c.pop("explore_legal", None)      # LLM-policy episodes take no exploring action
             c.pop("episodes", None)           # nor are they the behaviour policy's episodes
         elif c.get("episodes") is None:
-            c["episodes"] = prof.episodes
+            c["episodes"] = prof.episodes_for(task)
     else:                                 # collection's option: no part of given data
         c.pop("refused_as_wait", None)
         c.pop("explore_legal", None)

@@ -28,8 +28,8 @@ class TaskProfile:
     Planning: `threshold` is ReAd's alpha in critic units (one unit of task progress is 1) and
     `max_replans` the re-plans per step; `rules` and `action_help` are the prompt's task text
     (`rules` is formatted with `agents` and the fields of the task's params). Critic data:
-    `behavior` and `episodes` are `train_critic`'s defaults, `paper_episodes` the paper's counts
-    per task, `reward_scale` maps the env's reward to critic units. `disturbance` is the level and
+    `behavior` and `episodes` are `train_critic`'s defaults (`task_episodes` a task's own count
+    where it differs: `episodes_for`), `paper_episodes` the paper's counts per task, `reward_scale` maps the env's reward to critic units. `disturbance` is the level and
     reset steps of the paper's disturbance test on this family (none when it has none).
     `select_every` and `patience` are the critic training's defaults of model selection
     (readjax.critic.selection: steps between held-out measurements, None for `TrainConfig`'s rule)
@@ -49,6 +49,7 @@ class TaskProfile:
     max_replans: int = 15                      # the paper's, except Sort Cubes (10)
     behavior: str = "eps-expert"               # critic data: "eps-expert", "expert" or "random"
     episodes: int = 2_000                      # critic data: collected episodes by default
+    task_episodes: Mapping[str, int] = dataclasses.field(default_factory=dict)   # ... a task's own, where it differs
     paper_episodes: Mapping[str, int] = dataclasses.field(default_factory=dict)
     reward_scale: float = 1.0
     disturbance: Optional[tuple[str, tuple[int, ...]]] = None   # (level, reset steps) of the paper's test
@@ -67,9 +68,12 @@ class TaskProfile:
             raise ValueError(f"the {self.family} profile needs the prompt's task rules")
         if not np.isfinite(self.threshold):
             raise ValueError(f"the {self.family} profile's threshold must be finite, got {self.threshold}")
-        if self.max_replans < 0 or self.episodes < 1 or not self.reward_scale > 0:
-            raise ValueError(f"the {self.family} profile needs max_replans >= 0, episodes >= 1 and "
+        if self.max_replans < 0 or min([self.episodes, *self.task_episodes.values()]) < 1 or not self.reward_scale > 0:
+            raise ValueError(f"the {self.family} profile needs max_replans >= 0, episodes >= 1 (task_episodes too) and "
                              f"reward_scale > 0")
+        if any(not name.startswith(f"{self.family}/") for name in self.task_episodes):
+            raise ValueError(f"the {self.family} profile's task_episodes name tasks of other families: "
+                             f"{sorted(self.task_episodes)}")
         if (self.select_every is not None and self.select_every < 1) or self.patience < 0:
             raise ValueError(f"the {self.family} profile needs select_every >= 1 (or None) and patience >= 0")
         if not 0.0 <= self.explore_legal <= 1.0:
@@ -77,6 +81,10 @@ class TaskProfile:
         if self.behavior not in ("eps-expert", "expert", "random"):
             raise ValueError(f"the {self.family} profile's behavior must be eps-expert, expert or random, "
                              f"got {self.behavior!r}")
+
+    def episodes_for(self, task: str) -> int:
+        """The critic data's default count of collected episodes for `task` (a full name)."""
+        return self.task_episodes.get(task, self.episodes)
 
 
 @runtime_checkable

@@ -62,6 +62,9 @@ SANDWICH = TaskProfile(
     **TABLETOP_CRITIC,
     arms=True,
     paper_episodes={f"sandwich/recipe{k}": 60 for k in range(1, 5)},
+    # recipe4's critic of 2,000 episodes failed the gate's legal-action part at seed 1 (0.770); with
+    # 10,000 it passes at seeds 0-2 (docs/critic.md). The other recipes pass with 2,000 at seeds 0-2.
+    task_episodes={"sandwich/recipe4": 10_000},
     disturbance=("recipe3", (0, 1, 2, 3)),     # the paper's Table 1: reset at step n = 0..3
 )
 
