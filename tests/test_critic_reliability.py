@@ -255,9 +255,10 @@ def test_a_tasks_own_count_is_its_default_and_its_runs_identity(tmp_path):
     counts = {}
     for task in ("sandwich/recipe4", "sandwich/recipe1"):
         cfg = TrainCriticConfig(task=task, out=str(tmp_path / task))
-        counts[task] = pipeline.prepare(cfg, "disabled").args[0].config["episodes"]
+        config = pipeline.prepare(cfg, "disabled").args[0].config
+        counts[task] = config["episodes"]
         assert counts[task] == readjax.envs.profile(task).episodes_for(task)
-        null = run_dir.identity(dict(pipeline.prepare(cfg, "disabled").args[0].config, episodes=None))
+        null = run_dir.identity(dict(config, episodes=None))
         assert null["episodes"] == counts[task]
     assert counts == {"sandwich/recipe4": 10_000, "sandwich/recipe1": 2_000}
     with pytest.raises(ValueError, match="task_episodes name tasks of other families"):

@@ -174,7 +174,8 @@ def prepare(cfg: TrainCriticConfig, mode: str) -> Callable[[], dict]:
     from readjax.critic.collect import CollectConfig
     env = readjax.envs.make_task(cfg.task, arms=cfg.arms)    # a task without arms is refused with --arms true
     out = Path(cfg.out)
-    episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes_for(env.name)   # 0 is refused by its range
+    # the profile's count for the task where --episodes is left out (0 is refused by its range)
+    episodes = cfg.episodes if cfg.episodes is not None else env.profile.episodes_for(env.name)
     config = run_dir.config_record(cfg, episodes)
     run_dir.check_resumable(out, cfg, config)
     shares = cfg.shares()

@@ -50,8 +50,8 @@ def identity(config: dict, drop=()) -> dict:
     one configuration are one run (resumable into each other, and found by `find_run`): --llm-episodes
     left out is the task's paper count; --behavior llm is --mix llm:100,expert:0; expert data is the
     expert's with or without --mix llm:0,expert:100 (the mix of one part keeps every row in order);
-    --episodes left out is the task profile's (config.json records the count since; `recorded` reads an
-    older one's from its dataset), as are --chunk (where the profile sets `select_every`),
+    --episodes left out is the task profile's count for the task (`episodes_for`; config.json
+    records the count since; `recorded` reads an older one's from its dataset), as are --chunk (where the profile sets `select_every`),
     --refused-as-wait and --explore-legal; --episodes and --explore-legal do not matter without an
     expert share, nor --llm and --base-url without an LLM share.
     A config of an unknown task or an unreadable --mix is compared as it is."""

@@ -471,12 +471,13 @@ def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Data
     Returns (state, the run's numbers for metrics.json: train_steps, resumed_from, train_seconds,
     steps_per_second, stopped_early and final_loss, the last chunk's loss: one per seed when `seeds`, from
     train_loss.json when no chunk ran; the Selection, None without cfg.select)."""
-    n = len(seeds) if seeds is not None else 1
+    stacked = seeds is not None
+    n = len(seeds) if stacked else 1
     ckpt = TrainCheckpoints(out)
     state = run.place(resume(ckpt, state, out))
     start = int(state.step)
-    sel = selection.Selection.resume(out, n, state.params, seeds is not None, start) if cfg.select else None
-    bar = progress_bar(f"critic training ({n} seeds)" if seeds is not None else "critic training", cfg.steps,
+    sel = selection.Selection.resume(out, n, state.params, stacked, start) if cfg.select else None
+    bar = progress_bar(f"critic training ({n} seeds)" if stacked else "critic training", cfg.steps,
                        unit="step", initial=start, enabled=progress)
     t0 = time.perf_counter()
     loop = _Chunks(run, cfg, out, data, heldout, seeds, log, ckpt, sel, state, saved_step=start, saved_at=t0)
@@ -497,7 +498,7 @@ def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Data
         ckpt.close()
     state = loop.state
     seconds, step = time.perf_counter() - t0, int(state.step)
-    final = loop.losses[-1] if loop.losses else _read_progress(out, step, n if seeds is not None else None)
+    final = loop.losses[-1] if loop.losses else _read_progress(out, step, n if stacked else None)
     return state, dict(train_steps=step, resumed_from=start, train_seconds=seconds,
                        steps_per_second=(step - start) / seconds if seconds > 0 else None, final_loss=final,
                        stopped_early=stopped), sel

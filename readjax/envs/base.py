@@ -29,8 +29,9 @@ class TaskProfile:
     `max_replans` the re-plans per step; `rules` and `action_help` are the prompt's task text
     (`rules` is formatted with `agents` and the fields of the task's params). Critic data:
     `behavior` and `episodes` are `train_critic`'s defaults (`task_episodes` a task's own count
-    where it differs: `episodes_for`), `paper_episodes` the paper's counts per task, `reward_scale` maps the env's reward to critic units. `disturbance` is the level and
-    reset steps of the paper's disturbance test on this family (none when it has none).
+    where it differs: `episodes_for`), `paper_episodes` the paper's counts per task,
+    `reward_scale` maps the env's reward to critic units. `disturbance` is the level and reset
+    steps of the paper's disturbance test on this family (none when it has none).
     `select_every` and `patience` are the critic training's defaults of model selection
     (readjax.critic.selection: steps between held-out measurements, None for `TrainConfig`'s rule)
     and of early stopping (measurements without a better held-out MSE; 0: the whole schedule).
