@@ -45,8 +45,9 @@ GPU_CHUNK, CPU_CHUNK = 128, 64
 
 
 def mc_q(env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
-    """fn(keys (n,), states (n, ...), joint actions (n, n_agents)) -> (n, rollouts) the discounted
-    returns (critic units) of taking each action in its state, then following the behaviour policy:
+    """fn(keys (n,), states (n, ...), joint actions (n, n_agents), or one per rollout (n, rollouts,
+    n_agents)) -> (n, rollouts) the discounted returns (critic units) of taking each action in its
+    state, then following the behaviour policy:
     `rollouts` episodes of 1 + horizon steps per pair (their mean is the estimate of Q); with k_i
     the i-th of `split(key, rollouts)`, episode i's policy keys after its first step are
     `split(k_i, horizon)`."""
@@ -57,8 +58,9 @@ def mc_q(env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
         ks = jax.random.split(key, rollouts)
         # Step 0 takes `action`: its policy key (the rollout's own) is never used.
         keys = jax.vmap(lambda k: jnp.concatenate([k[None], jax.random.split(k, horizon)]))(ks)
+        first = action if action.ndim == 2 else jnp.broadcast_to(action, (rollouts,) + action.shape)
         return Starts(jax.tree.map(lambda x: jnp.broadcast_to(x, (rollouts,) + x.shape), state), keys,
-                      jnp.zeros((rollouts,), jnp.int32), jnp.broadcast_to(action, (rollouts,) + action.shape))
+                      jnp.zeros((rollouts,), jnp.int32), first)
 
     starts = jax.jit(lambda keys, states, actions: jax.tree.map(
         lambda x: x.reshape((-1,) + x.shape[2:]), jax.vmap(pair)(keys, states, jnp.asarray(actions, jnp.int32))))
@@ -131,7 +133,7 @@ def programs(env: Task, cfg: CollectConfig) -> Programs:
     return made
 
 
-def _in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray:
+def in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray:
     """`q` over the pairs, `size` at a time (a step of `bar` each; the last chunk padded by
     repeating its final pair, so that one shape is compiled): every pair's estimate is its own,
     so the result is that of one call."""
@@ -146,14 +148,14 @@ def _in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray
 
 def returns(q: Callable, keys, states, branches: list, same: list, size: int, bar) -> list[np.ndarray]:
     """Per-rollout returns (n, rollouts) of each branch's actions (branches[0]: WAIT), by one stream
-    of `_in_chunks` calls: WAIT's for every state, then each other branch's where `same` (its (n,)
+    of `in_chunks` calls: WAIT's for every state, then each other branch's where `same` (its (n,)
     bool) is False; where it is True the pair's returns are WAIT's (module docstring)."""
     n = keys.shape[0]
     run = [np.arange(n)] + [np.flatnonzero(~m) for m in same]
     idx = np.concatenate(run)
     acts = jnp.concatenate([b[r] for b, r in zip(branches, run)])
     bar.update(int(sum(m.sum() for m in same)))
-    r = _in_chunks(q, keys[idx], jax.tree.map(lambda x: x[idx], states), acts, size, bar)
+    r = in_chunks(q, keys[idx], jax.tree.map(lambda x: x[idx], states), acts, size, bar)
     out, at = [r[:n]], n
     for m, ran in zip(same, run[1:]):
         got = r[:n].copy()

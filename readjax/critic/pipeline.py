@@ -76,6 +76,9 @@ class TrainCriticConfig:
     seeds: int = arg(1, lo=1, hi=4096, help="critics trained in one vmapped program, seeds --seed .. --seed+K-1 on one dataset (OUT/seed_i, OUT/seeds.json)")
     agreement_states: int = arg(512, lo=1, help="states of the advantage-sign check against Monte-Carlo rollouts")
     agreement_rollouts: int = arg(32, lo=1, help="Monte-Carlo rollouts per state and action of that check")
+    ranking_states: int = arg(128, lo=0, hi=1_000_000, help="states of each split of the ranking check, the planner-like candidates the critic is selected and gated on (docs/critic.md); 0: no ranking check (selection by held-out MSE, a gate without its ranking part)")
+    ranking_candidates: int = arg(6, lo=2, hi=64, help="noisy-oracle proposals drawn per state of the ranking check (duplicates dropped)")
+    ranking_rollouts: int = arg(16, lo=2, hi=4096, help="Monte-Carlo rollouts per candidate of the ranking check")
     wandb_mode: WandbMode = "offline"   # $WANDB_MODE wins when set
     wandb_project: str = "readjax"      # the wandb project of the run
     progress: bool = True               # progress bars (false: quiet, e.g. in CI logs)

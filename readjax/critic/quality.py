@@ -1,10 +1,15 @@
-"""A critic's quality gate: does it fit the returns (held-out R^2 above `gate_r2` on every head)
-and rank actions as Monte-Carlo rollouts do (advantage-sign agreement of at least
-`gate_sign_agreement`, both on uniform random joint actions and on legal ones:
-readjax.critic.agreement)? The thresholds are the task profile's (0 and 0.8 unless a profile says
-otherwise). The record goes into critic.json under "quality"; a failed gate is a WARNING from
-train_critic, evaluate (summary.md too) and reproduce (critics.md and the table's header), and the
-commands still run: a critic that fails is named, not hidden.
+"""A critic's quality gate, on what ReAd asks of a critic: does it order the planner's candidate
+actions as Monte-Carlo rollouts do (the ranking check, readjax.critic.ranking, on its *gate*
+states: pairwise accuracy at least RANK_ACCURACY and the lower end of its 95% bootstrap interval
+above RANK_LOW, chance being 0.5), and does it fit the returns (R^2 above `gate_r2` on every
+head, on the half of the held-out episodes that selection never read)? Both are measured on data
+used neither for training nor for selection; the thresholds were fixed before any critic was
+measured against them (docs/critic.md). The advantage-sign check against WAIT
+(readjax.critic.agreement) is recorded beside them, a diagnostic that no longer gates.
+
+The record goes into critic.json under "quality"; a failed gate is a WARNING from train_critic,
+evaluate (summary.md too) and reproduce (critics.md and the table's header), and the commands
+still run: a critic that fails is named, not hidden.
 
 Host-side, no jax.
 """
@@ -19,26 +24,36 @@ import numpy as np
 
 from readjax import jsonio
 
+RANK_ACCURACY = 0.7     # the gate's least pairwise ordering accuracy on the gate states
+RANK_LOW = 0.5          # ... and the least lower end of its 95% interval (better than chance)
+
 
 def record(metrics: dict, gate_r2: float, gate_sign_agreement: float) -> dict:
-    """The "quality" record of a critic's metrics (held-out `r2` per head, `sign_agreement`,
-    `sign_agreement_legal`)."""
+    """The "quality" record of a critic's metrics (gate-half `r2` per head, "ranking", the sign
+    check's `sign_agreement` and `sign_agreement_legal` as diagnostics: `gate_sign_agreement` is
+    reported beside them, not gated on)."""
     r2 = metrics.get("r2") or []
     min_r2 = float(np.min(r2)) if len(r2) else None
-    sign = metrics.get("sign_agreement")
+    rank = metrics.get("ranking") or {}
+    acc, ci = rank.get("rank_accuracy"), rank.get("rank_accuracy_ci")
     failures = []
     if min_r2 is None or not min_r2 > gate_r2:
         failures.append(f"held-out R^2 {_text(min_r2)} on its worst head (needs > {gate_r2:g} on every head)")
-    if sign is None or not sign >= gate_sign_agreement:
-        failures.append(f"advantage-sign agreement {_text(sign)} (needs >= {gate_sign_agreement:g})")
-    legal = metrics.get("sign_agreement_legal")
-    if legal is None or not legal >= gate_sign_agreement:
-        failures.append(f"advantage-sign agreement on legal joint actions {_text(legal)} "
-                        f"(needs >= {gate_sign_agreement:g})")
+    if acc is None or not acc >= RANK_ACCURACY:
+        failures.append(f"ranking accuracy {_text(acc)} on {rank.get('rank_pairs', 0)} candidate pairs "
+                        f"(needs >= {RANK_ACCURACY:g})")
+    elif ci is None or not ci[0] > RANK_LOW:
+        failures.append(f"ranking accuracy's 95% interval from {_text(ci[0] if ci else None)} (needs > {RANK_LOW:g})")
     return {"min_r2": min_r2, "heads_below": int(np.sum(np.asarray(r2) <= gate_r2)) if len(r2) else None,
-            "sign_agreement": sign, "sign_agreement_legal": legal,
-            "legal_pairs_with_sign": metrics.get("legal_pairs_with_sign"), "thresholds": {"r2": gate_r2, "sign_agreement": gate_sign_agreement},
-            "best_step": metrics.get("best_step"), "passed": not failures, "failures": failures}
+            "rank_accuracy": acc, "rank_accuracy_ci": ci, "rank_pairs": rank.get("rank_pairs"),
+            "rank_accuracy_joint": rank.get("rank_accuracy_joint"),
+            "rank_accuracy_sequential": rank.get("rank_accuracy_sequential"),
+            "sign_agreement": metrics.get("sign_agreement"), "sign_agreement_legal": metrics.get("sign_agreement_legal"),
+            "legal_pairs_with_sign": metrics.get("legal_pairs_with_sign"),
+            "thresholds": {"r2": gate_r2, "rank_accuracy": RANK_ACCURACY, "rank_low": RANK_LOW,
+                           "sign_agreement (diagnostic)": gate_sign_agreement},
+            "best_step": metrics.get("best_step"), "selected_by": metrics.get("selected_by"),
+            "passed": not failures, "failures": failures}
 
 
 def _text(x: Optional[float]) -> str:
@@ -47,15 +62,16 @@ def _text(x: Optional[float]) -> str:
 
 def warning(task: str, where: str, q: Optional[dict]) -> Optional[str]:
     """One WARNING line for a critic that failed its gate (or has no record, or one made before the
-    sign check's legal-action part), else None."""
+    ranking check), else None."""
     head = f"WARNING: the critic of {task} ({where})"
     if q is None:
         return f"{head} has no quality record (trained before the gate)"
-    old, again = "sign_agreement_legal" not in q, "train_critic with the same --out checks it again"
+    if "rank_accuracy" not in q:
+        return (f"{head} was gated before the ranking check (retrain it: train_critic selects and gates on "
+                f"the ranking check now)")
     if q.get("passed"):
-        return f"{head} was gated before the sign check's legal-action part ({again})" if old else None
-    note = f" (gated before the sign check's legal-action part: {again})" if old else ""
-    return f"{head} fails its quality gate: {'; '.join(q['failures'])}{note}"
+        return None
+    return f"{head} fails its quality gate: {'; '.join(q['failures'])}"
 
 
 def store(directory, q: dict) -> Path:

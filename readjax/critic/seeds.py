@@ -157,14 +157,26 @@ def splits(data: Dataset, held_out: float, seeds: list[int]):
 
 
 def fit_seeds(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, seeds: list[int],
-              out, log: Callable[[dict], None] | None = None, progress: bool = True, mode: str | None = None):
-    """`train.fit` for every seed in `seeds` at once, in one vmapped program, through the same host
-    loop (`train.train_chunks`); checkpoints of the stacked state go to `out`/checkpoints (a stopped
-    run resumes from the newest).
+              out, log: Callable[[dict], None] | None = None, progress: bool = True, mode: str | None = None,
+              ranking=None):
+    """([kept params per seed], [metrics per seed]): `fit_seeds_all`'s, the params each seed's
+    selection keeps."""
+    params, metrics = fit_seeds_all(data, table, model_cfg, cfg, seeds, out, log, progress, mode, ranking)
+    return [p[m["selected_by"] or "final"] for p, m in zip(params, metrics)], metrics
 
-    Returns ([params per seed], [metrics per seed]); seed i's metrics are what `train.fit` reports
-    for its seed (held-out per-head MSE / R^2 on its own split, its final loss), plus the program's
-    seed count. Seed i's params equal `train.fit` with seed `seeds[i]` to float tolerance."""
+
+def fit_seeds_all(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig,
+                  seeds: list[int], out, log: Callable[[dict], None] | None = None, progress: bool = True,
+                  mode: str | None = None, ranking=None):
+    """`train.fit_all` for every seed in `seeds` at once, in one vmapped program, through the same
+    host loop (`train.train_chunks`); checkpoints of the stacked state go to `out`/checkpoints (a
+    stopped run resumes from the newest). `ranking`: one measure for every seed (the same
+    selection states).
+
+    Returns ([{criterion: params} per seed], [metrics per seed]); seed i's metrics are what
+    `train.fit_all` reports for its seed (per-head MSE / R^2 on the gate half of its own held-out
+    split, its final loss), plus the program's seed count. Seed i's params equal `train.fit_all`
+    with seed `seeds[i]` to float tolerance."""
     n_agents = train.check_data(data, table, cfg)
     parts = splits(data, cfg.held_out, seeds)
     n_train = np.array([len(rows) for rows, _ in parts])
@@ -177,26 +189,30 @@ def fit_seeds(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cf
                            {k: jnp.asarray(getattr(data, k)) for k in ("features", "actions", "ret")},
                            train_rows, n_train, cfg, fused=cfg.fused, interpret=not train.on_gpu(),
                            mesh=sharding.mesh(), mode=mode or default_mode())
-    heldout = [train.make_evaluate(masks, jnp.asarray(table), test) for _, test in parts]
-    chunks = [train.make_evaluate(masks, jnp.asarray(table), test.sample(selection.ROWS, s), resident=True)
-              for s, (_, test) in zip(seeds, parts)]
+    halves = [selection.halves(test, s) for s, (_, test) in zip(seeds, parts)]
+    gates = [train.make_evaluate(masks, jnp.asarray(table), g) for _, g in halves]
+    chunks = [selection.measured(train.make_evaluate(masks, jnp.asarray(table), sel_set.sample(selection.ROWS, s),
+                                                     resident=True), ranking)
+              for s, (sel_set, _) in zip(seeds, halves)]
     state, numbers, sel = train.train_chunks(run, state, cfg, Path(out), data, chunks, seeds=seeds, log=log,
-                                             progress=progress)
+                                             progress=progress, select_by="mse" if ranking is None else "ranking")
     final = numbers["final_loss"]
-    last = [jax.device_get(unstack(state.params, i)) for i in range(len(seeds))]
-    params = last if sel is None else [sel.chosen(i, p) for i, p in enumerate(last)]
-    metrics = []
-    for i, (p, evaluate, (_, test)) in enumerate(zip(params, heldout, parts)):
-        m = evaluate(p)
+    metrics, params = [], []
+    for i, (evaluate, (_, test), (sel_set, gate_set)) in enumerate(zip(gates, parts, halves)):
+        last = jax.device_get(unstack(state.params, i))
+        p = {"final": last, **({c: sel.chosen(i, last, c) for c in sel.criteria} if sel is not None else {})}
+        m = evaluate(p[sel.kept] if sel is not None else last)
         m.update(numbers, final_loss=None if final is None else final[i], train_size=int(n_train[i]),
                  held_out_size=len(test), seed=seeds[i], seeds_in_program=len(seeds), seeds_mode=run.mode,
-                 **(sel.metrics(i) if sel is not None else {"best_step": None}))
+                 **selection.split_sizes(sel_set, gate_set, test),
+                 **(sel.metrics(i) if sel is not None else {"best_step": None, "selected_by": None}))
         metrics.append(m)
+        params.append(p)
     return params, metrics
 
 
 # Metrics summarised over seeds in OUT/seeds.json (lists are per head).
-SUMMARISED = ("r2", "mse", "sign_agreement", "critic_vs_mc_correlation", "pairs_with_sign", "sign_agreement_legal",
+SUMMARISED = ("r2", "mse", "rank_accuracy", "sign_agreement", "critic_vs_mc_correlation", "pairs_with_sign", "sign_agreement_legal",
               "legal_pairs_with_sign", "final_loss", "mc_advantage_abs_mean")
 
 

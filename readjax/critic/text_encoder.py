@@ -16,12 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
+from readjax import user_cache
+
 MODEL_NAME = "all-MiniLM-L6-v2"
 DIM = 384
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get("READJAX_CACHE", Path.home() / ".cache" / "readjax")) / "embeddings" / MODEL_NAME
+    return user_cache.root() / "embeddings" / MODEL_NAME
 
 
 def _key(text: str) -> str:

@@ -380,9 +380,10 @@ class _Chunks:
         return unstack(params, i) if self.stacked else params
 
     def save(self, state) -> None:
-        self.ckpt.save(state)            # every process joins the checkpoints (orbax's saves are collective)
-        if self.sel is not None:
-            self.sel.save(self.out, self.stacked)
+        """The checkpoint of `state`, the selection made up to it in the same orbax step; every
+        process joins (orbax's saves are collective)."""
+        kept = self.sel is not None and self.sel.ready()
+        self.ckpt.save(state, (self.sel.record(), self.sel.tree(self.stacked)) if kept else None)
         if sharding.is_main():           # one writes the progress file
             save_json(self.out / PROGRESS, {"step": int(state.step), "loss": self.losses[-1] if self.losses else None})
 
@@ -451,7 +452,8 @@ class _Chunks:
 
 
 def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Dataset, heldout: Sequence[Callable],
-                 seeds: list[int] | None = None, log: Callable[[dict], None] | None = None, progress: bool = True):
+                 seeds: list[int] | None = None, log: Callable[[dict], None] | None = None, progress: bool = True,
+                 select_by: str = "mse"):
     """The host loop of `fit` (one state) and of `seeds.fit_seeds` (the states of `seeds` stacked
     on a leading axis): resume from the newest checkpoint in `out` (`run.place` puts the state on
     the devices), then `run(state, steps)` -> (state, per-step losses, per-head losses) chunk by
@@ -460,10 +462,11 @@ def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Data
     With `log` (wandb), each chunk's `wandb_log.train_chunk`: the loss, and per head the train loss
     and the held-out MSE / R^2 measured by `heldout` (one evaluator per seed) on the chunk's params.
 
-    With cfg.select, the held-out split is measured after every chunk and the params of the best
-    chunk are kept (`selection.Selection`, saved and resumed with the checkpoints); with
-    cfg.patience > 0 too, training stops before cfg.steps once every seed has gone cfg.patience
-    chunks without a better held-out MSE (`stopped_early` in the numbers). The decision reads only
+    With cfg.select, `heldout` is measured after every chunk and the params of the best chunk by
+    `select_by` are kept ("mse", or "ranking" when `heldout` measures a ranking set too:
+    `selection.Selection`, saved and resumed in the checkpoints); with cfg.patience > 0 too,
+    training stops before cfg.steps once every seed has gone cfg.patience chunks without improving
+    on that criterion (`stopped_early` in the numbers). The decision reads only
     the saved curve, so a resumed run stops where the uninterrupted one does; the saved params are
     the best chunk's either way, so they are those of the whole schedule unless a later chunk would
     have beaten them.
@@ -476,7 +479,7 @@ def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Data
     ckpt = TrainCheckpoints(out)
     state = run.place(resume(ckpt, state, out))
     start = int(state.step)
-    sel = selection.Selection.resume(out, n, state.params, stacked, start) if cfg.select else None
+    sel = selection.Selection.resume(ckpt, out, n, select_by, state.params, stacked, start) if cfg.select else None
     bar = progress_bar(f"critic training ({n} seeds)" if stacked else "critic training", cfg.steps,
                        unit="step", initial=start, enabled=progress)
     t0 = time.perf_counter()
@@ -505,17 +508,30 @@ def train_chunks(run: TrainChunk, state, cfg: TrainConfig, out: Path, data: Data
 
 
 def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig, out: str | os.PathLike,
-        log: Callable[[dict], None] | None = None, progress: bool = True):
+        log: Callable[[dict], None] | None = None, progress: bool = True, ranking=None):
+    """Train on `data` (split by episode), checkpointing into `out`; resumes a stopped run.
+    Returns (the kept params, metrics): `fit_all`'s, the params its selection keeps."""
+    params, metrics = fit_all(data, table, model_cfg, cfg, out, log, progress, ranking)
+    return params[metrics["selected_by"] or "final"], metrics
+
+
+def fit_all(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: TrainConfig,
+            out: str | os.PathLike, log: Callable[[dict], None] | None = None, progress: bool = True, ranking=None):
     """Train on `data` (split by episode), checkpointing into `out`; resumes a stopped run.
 
     The data is checked first (`check_data`). A loss or parameters that become NaN or infinite stop
     training with TrainingDiverged (naming the step and the loss) before anything of that state is
-    checkpointed. `log` gets each chunk's curves (`train_chunks`; measuring the held-out split
-    after every chunk only then).
+    checkpointed. `log` gets each chunk's curves (`train_chunks`). With cfg.select, each chunk is
+    measured on the selection half of the held-out episodes (`selection.halves`) and, given
+    `ranking` (fn(params) -> the ranking numbers of the selection states: `ranking.make_measure`),
+    on those: the kept params are the best by ranking accuracy (ties: held-out MSE), else by MSE.
 
-    Returns (params, metrics) where metrics hold the held-out per-head MSE / R^2."""
+    Returns ({criterion: params} with "final", the last step's, and each selection criterion's
+    best, metrics) where metrics hold the per-head MSE / R^2 of the kept params on the gate half of
+    the held-out episodes (used neither for training nor for selection) and `selected_by`."""
     n_agents = check_data(data, table, cfg)
     train_set, test_set = data.split(cfg.held_out, seed=cfg.seed)
+    select_set, gate_set = selection.halves(test_set, cfg.seed)
     masks = model.subset_masks(n_agents)
     tx, state = init(n_agents, data.features.shape[1], table.shape[-1], model_cfg, cfg)
     # Not kept in a local: the chunk keeps only the rows it builds from these columns. The mesh is
@@ -523,11 +539,15 @@ def fit(data: Dataset, table: np.ndarray, model_cfg: model.ModelConfig, cfg: Tra
     run = make_train_chunk(tx, masks, jnp.asarray(table),
                            {k: jnp.asarray(getattr(train_set, k)) for k in ("features", "actions", "ret")}, cfg,
                            fused=cfg.fused, interpret=not on_gpu(), mesh=sharding.mesh(), heads=True)
-    heldout = make_evaluate(masks, jnp.asarray(table), test_set)
-    chunks = make_evaluate(masks, jnp.asarray(table), test_set.sample(selection.ROWS, cfg.seed), resident=True)
-    state, numbers, sel = train_chunks(run, state, cfg, Path(out), data, [chunks], log=log, progress=progress)
-    params = jax.device_get(state.params) if sel is None else sel.chosen(0, jax.device_get(state.params))
-    metrics = heldout(params)
+    gate_eval = make_evaluate(masks, jnp.asarray(table), gate_set)
+    chunks = selection.measured(make_evaluate(masks, jnp.asarray(table), select_set.sample(selection.ROWS, cfg.seed),
+                                              resident=True), ranking)
+    state, numbers, sel = train_chunks(run, state, cfg, Path(out), data, [chunks], log=log, progress=progress,
+                                       select_by="mse" if ranking is None else "ranking")
+    last = jax.device_get(state.params)
+    params = {"final": last, **({c: sel.chosen(0, last, c) for c in sel.criteria} if sel is not None else {})}
+    metrics = gate_eval(params[sel.kept] if sel is not None else last)
     metrics.update(numbers, train_size=len(train_set), held_out_size=len(test_set),
-                   **(sel.metrics(0) if sel is not None else {"best_step": None}))
+                   **selection.split_sizes(select_set, gate_set, test_set),
+                   **(sel.metrics(0) if sel is not None else {"best_step": None, "selected_by": None}))
     return params, metrics

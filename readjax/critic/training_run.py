@@ -21,6 +21,7 @@ from readjax.jsonio import save_json
 jax = lazy_import("jax")
 sharding = lazy_import("readjax.sharding")
 agreement, score = lazy_import("readjax.critic.agreement"), lazy_import("readjax.critic.score")
+ranking, model = lazy_import("readjax.critic.ranking"), lazy_import("readjax.critic.model")
 seeds_lib, quality = lazy_import("readjax.critic.seeds"), lazy_import("readjax.critic.quality")
 text_encoder = lazy_import("readjax.critic.text_encoder")
 if TYPE_CHECKING:
@@ -31,14 +32,14 @@ if TYPE_CHECKING:
     from readjax.critic.train import TrainConfig
 
 # metrics.json fields that are wall-clock measurements (each run, process or machine its own)
-TIMINGS = ("wall_seconds", "train_seconds", "steps_per_second", "data_seconds", "check_seconds")
+TIMINGS = ("wall_seconds", "train_seconds", "steps_per_second", "data_seconds", "check_seconds", "ranking_seconds")
 
 
 def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
           behavior: str, t0: float) -> dict:
     """Train, save the critic, check its advantage signs, write metrics."""
     from readjax.critic.model import ModelConfig
-    from readjax.critic.train import TrainConfig, fit, train_fit
+    from readjax.critic.train import TrainConfig, fit_all, train_fit
     rate = data.meta.get("success_rate", data.meta.get("llm_policy", {}).get("success_rate"))
     print(f"dataset: {len(data)} steps from {data.meta.get('episodes')} episodes ({behavior}, success rate "
           f"{'n/a' if rate is None else f'{rate:.2f}'})")
@@ -51,10 +52,13 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
                             checkpoint_seconds=cfg.checkpoint_seconds, held_out=cfg.held_out, seed=cfg.seed,
                             fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
+    sets, ranking_seconds = ranking_sets(cfg, env, coll)
     if cfg.seeds > 1:
-        return train_seeds(cfg, env, out, data, table, run, coll, behavior, t0, train_cfg, model_cfg, rate)
-    params, metrics = fit(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress)
-
+        return train_seeds(cfg, env, out, data, table, run, coll, behavior, t0, train_cfg, model_cfg, rate, sets)
+    every, metrics = fit_all(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress,
+                             ranking=select_measure(sets, table, env))
+    params = every[metrics["selected_by"] or "final"]
+    metrics.update(ranking_report(sets, table, env, every, metrics["selected_by"]), ranking_seconds=ranking_seconds)
     metrics = save_and_check(cfg, env, out, data, table, params, metrics, coll, behavior, model_cfg, cfg.seed, t0)
     metrics["data_seconds"] = data_seconds
     old = run_dir.previous_metrics(out)
@@ -68,12 +72,70 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
         print(f"stopped early at step {metrics['train_steps']}: no better held-out MSE for {train_cfg.patience} "
               f"chunks after step {metrics['best_step']} (--patience)")
     print(f"held-out R^2 per head (V ... joint Q): {[round(r, 3) for r in metrics['r2']]}")
+    print(ranking_line(metrics))
     print(f"advantage-sign agreement with Monte-Carlo: {metrics['sign_agreement']} "
           f"({metrics['pairs_with_sign']} of {metrics['pairs']} random pairs have a sign); on legal joint actions "
           f"{metrics['sign_agreement_legal']} ({metrics['legal_pairs_with_sign']} of {metrics['legal_pairs']} resolved)")
     if sharding.is_main():     # several processes: the others computed the same, they wrote nothing
         print(f"wrote {out}/ (critic.json, params, checkpoints, config.json, metrics.json)")
     return metrics
+
+
+def ranking_line(metrics: dict) -> str:
+    """The printout's line of the ranking check (the kept critic on the gate states)."""
+    r = metrics.get("ranking")
+    if not r:
+        return "ranking check: not run (--ranking-states 0)"
+    ci = r.get("rank_accuracy_ci")
+    return (f"ranking accuracy on planner-like candidates (gate states): {_num(r['rank_accuracy'])} over "
+            f"{r['rank_pairs']} resolved pairs" + (f", 95% interval [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "")
+            + f"; kept step {metrics.get('best_step')} (selected by {metrics.get('selected_by')})")
+
+
+def _num(x) -> str:
+    return "n/a" if x is None else f"{x:.3f}"
+
+
+def ranking_sets(cfg: TrainCriticConfig, env, coll: CollectConfig) -> tuple[dict | None, float]:
+    """({split: LabelSet} of the ranking check (readjax.critic.ranking; cached on disk), or None with
+    --ranking-states 0; the seconds they took (0 when cached, compiles included otherwise))."""
+    if not cfg.ranking_states:
+        return None, 0.0
+    t = time.perf_counter()
+    rcfg = ranking.RankingConfig(states=cfg.ranking_states, candidates=cfg.ranking_candidates,
+                                 rollouts=cfg.ranking_rollouts)
+    sets = {s: ranking.label_set(env, coll, rcfg, s, score.task_config(env), cfg.progress) for s in ranking.SPLITS}
+    return sets, time.perf_counter() - t
+
+
+def select_measure(sets: dict | None, table, env):
+    """The selection's ranking measure (fn(params) -> numbers), None without a ranking check."""
+    if sets is None:
+        return None
+    return ranking.make_measure(model.subset_masks(env.n_agents), jax.numpy.asarray(table), sets["select"],
+                                ranking.RankingConfig.tol)
+
+
+def ranking_report(sets: dict | None, table, env, every: dict, kept: str | None) -> dict:
+    """metrics.json's "ranking" (the kept params on the gate states, with a 95% interval: what the
+    gate reads) and "selection_comparison" (each criterion's params and the final ones on the
+    comparison states, with exact McNemar p's on the same pairs); {} without a ranking check."""
+    if sets is None:
+        return {}
+    masks, tab, tol = model.subset_masks(env.n_agents), jax.numpy.asarray(table), ranking.RankingConfig.tol
+    gate_numbers = ranking.make_measure(masks, tab, sets["gate"], tol, interval=True)(every[kept])
+    pairs = sets["compare"].pairs(tol)
+    predict = ranking.make_predict(masks, tab, sets["compare"])
+    right = {c: ranking.correct(predict(p), pairs) for c, p in every.items()}
+    comparison = {c: {"rank_accuracy": float(r.mean()) if r.size else None, "rank_pairs": int(r.size)}
+                  for c, r in right.items()}
+    names = sorted(right)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            comparison[f"mcnemar_{a}_vs_{b}"] = ranking.mcnemar_exact(right[a], right[b])
+    meta = {s: ls.meta for s, ls in sets.items()}
+    return {"ranking": dict(gate_numbers, kept=kept, label_sets=meta), "selection_comparison": comparison,
+            "rank_accuracy": gate_numbers["rank_accuracy"]}
 
 
 def save_and_check(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, params, metrics: dict,
@@ -120,19 +182,24 @@ def gate(env, out: Path, metrics: dict) -> dict:
 
 
 def gate_finished(cfg: TrainCriticConfig, env, out: Path, coll: CollectConfig) -> None:
-    """A finished run trained before the gate gets its record from its metrics.json; one checked
-    before the sign check's legal-action part has its check run again (the same key, `seed + 7`)."""
+    """A finished run gated before the ranking check (or before the gate) gets its record again
+    from its metrics.json, with the ranking check measured on its saved critic (the gate states;
+    no selection comparison: a finished run kept only the selected params) where --ranking-states
+    is not 0."""
     values = seeds_lib.seed_values(cfg.seed, cfg.seeds)
+    sets = None
     for seed, d in zip(values, [out] if cfg.seeds == 1 else [seeds_lib.seed_dir(out, i) for i in range(cfg.seeds)]):
         q = json.loads((d / "critic.json").read_text()).get("quality")
         metrics = json.loads((d / "metrics.json").read_text())
-        if q is not None and "sign_agreement_legal" in q:
+        if q is not None and "rank_accuracy" in q:
             continue
-        if "sign_agreement_legal" not in metrics:
-            print(f"{d}: checked before the sign check's legal-action part; checking it again")
-            check = agreement.sign_agreement(score.load(d, env), coll, jax.random.key(seed + 7), cfg.agreement_states,
-                                             cfg.agreement_rollouts, progress=cfg.progress)
-            metrics.update(check)
+        if "ranking" not in metrics and cfg.ranking_states:
+            print(f"{d}: gated before the ranking check; measuring it on the saved critic")
+            sets = sets or ranking_sets(cfg, env, coll)[0]
+            critic = score.load(d, env)
+            numbers = ranking.make_measure(critic.masks, critic.table, sets["gate"], ranking.RankingConfig.tol,
+                                           interval=True)(critic.params)
+            metrics["ranking"] = dict(numbers, kept="the finished run's critic", label_sets={"gate": sets["gate"].meta})
         metrics["quality"] = gate(env, d, metrics)
         if sharding.is_main():
             save_json(d / "metrics.json", metrics)
@@ -151,16 +218,22 @@ def save_critic(out: Path, params, table, meta: dict) -> None:
 
 
 def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
-                behavior: str, t0: float, train_cfg: TrainConfig, model_cfg: ModelConfig, rate) -> dict:
-    """--seeds K: the K critics in one program, each saved and checked into OUT/seed_i; OUT/seeds.json."""
+                behavior: str, t0: float, train_cfg: TrainConfig, model_cfg: ModelConfig, rate,
+                sets: dict | None = None) -> dict:
+    """--seeds K: the K critics in one program, each saved and checked into OUT/seed_i; OUT/seeds.json.
+    `sets`: the ranking check's label sets, shared by the seeds."""
     values = seeds_lib.seed_values(cfg.seed, cfg.seeds)
     log = (lambda d: run.log(d)) if run else None
     data_seconds = time.perf_counter() - t0       # the data: collected (compile included) or read
-    params, metrics = seeds_lib.fit_seeds(data, table, model_cfg, train_cfg, values, out, log=log,
-                                          progress=cfg.progress)
-    for i, (p, m) in enumerate(zip(params, metrics)):
+    every, metrics = seeds_lib.fit_seeds_all(data, table, model_cfg, train_cfg, values, out, log=log,
+                                             progress=cfg.progress, ranking=select_measure(sets, table, env))
+    params = []
+    for i, (e, m) in enumerate(zip(every, metrics)):
         d = seeds_lib.seed_dir(out, i)
         old = run_dir.previous_metrics(d)
+        p = e[m["selected_by"] or "final"]
+        params.append(p)
+        m.update(ranking_report(sets, table, env, e, m["selected_by"]))
         m = save_and_check(cfg, env, d, data, table, p, m, coll, behavior, model_cfg, values[i], t0)
         if m.get("final_loss") is None and old.get("train_steps") == m["train_steps"]:
             m["final_loss"] = old.get("final_loss")

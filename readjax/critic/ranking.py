@@ -1,0 +1,282 @@
+"""The ranking check: does the critic order the actions a planner proposes as Monte-Carlo
+rollouts do? This is what ReAd asks of it (the sign and order of A(s, a) among the proposals of
+one state), and what the critic is selected and gated on (readjax.critic.selection, quality).
+
+A label set, per task, collection config and split:
+- states: `states` live states of the data policy (`agreement.held_out_states`: fresh episodes of
+  the collection's start mix, `reset` and `reset_random`, at random time steps), drawn from a key of
+  the split's own (`split_key`), disjoint from the training data's keys (`jax.random.key(seed)`),
+  from evaluation (`env.reset` of seeds 0..N) and from calibration (expert episodes of seeds
+  1000..);
+- candidates: `candidates` proposals per state from `proposer`, a jitted copy of the SIMULATED
+  noisy oracle (readjax.planning.llm.noisy_oracle), which reads only the state: each agent takes
+  the expert's action with probability 1 - eps, else one mistake drawn uniformly from a wrong legal
+  action, an impossible one (`env.verify` refuses it) and a premature WAIT. Departure: the oracle's
+  fourth mistake, a malformed line, gives the planner no action to score and is redrawn here.
+  Duplicates within a state are dropped;
+- ReAd-S rows: a fraction `sequential` of the states asks for one agent's candidates after a
+  prefix (ReAd-S's question): agent i drawn uniformly in the planning order, the prefix a^{1:i-1}
+  taken from the state's first proposal, the candidates a^i from all of them; the critic orders
+  them by its head of agents 1..i (Q^{1:i}, which orders them as the local advantage does), and
+  the Monte-Carlo label lets agents after i act as the data policy does in that first step;
+- labels: Q of each candidate by `rollouts` Monte-Carlo episodes under the data policy
+  (`agreement.mc_q`, the episode engine of collection), all candidates of a state with the same
+  rollout keys (common random numbers). A pair of candidates counts when the rollouts resolve its
+  order: |mean paired difference| > max(tol, SE_RESOLVED standard errors) (3: a tie in Q is
+  resolved by the rollouts' noise about 1% of the time at 16 rollouts).
+
+Measures (`measure`): pairwise ordering accuracy over the resolved pairs (a tie of the critic
+counts as wrong), Kendall's tau over them ((concordant - discordant) / pairs) and a 95% interval of
+the accuracy by a bootstrap over states (the pairs of one state are not independent).
+
+Label sets are cached on disk (`$READJAX_CACHE/ranking`), keyed by everything that makes them, and
+reused by every seed, chunk and later run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from readjax import user_cache
+from readjax.critic import agreement, model
+from readjax.critic.collect import CollectConfig, behavior_policy
+from readjax.envs.base import Task
+from readjax.progress import bar as progress_bar
+
+SPLITS = ("select", "gate", "compare")    # selection, the quality gate, selection-criteria comparison
+VERSION = 1                               # of the label sets' making: part of the cache key
+BOOTSTRAP = 2000
+SE_RESOLVED = 3.0                         # a resolved pair's least |Q difference| in standard errors
+
+
+@dataclasses.dataclass(frozen=True)
+class RankingConfig:
+    states: int = 128        # states per split
+    candidates: int = 6      # proposals drawn per state (duplicates dropped)
+    rollouts: int = 16       # Monte-Carlo rollouts per candidate
+    eps: float = 0.3         # the proposer's mistake rate (the noisy oracle's default)
+    sequential: float = 0.5  # the fraction of states asking ReAd-S's question (one agent after a prefix)
+    tol: float = 0.01        # a resolved pair's least |Q difference| (critic units)
+
+
+@dataclasses.dataclass(frozen=True)
+class LabelSet:
+    """Candidates and their Monte-Carlo returns: features (n, F), actions (n, K, n_agents) (agents
+    outside a row's head read 0), head (n,) the head that orders row i's candidates, valid (n, K)
+    (distinct candidates), returns (n, K, R) per-rollout discounted returns, sequential (n,) bool."""
+    features: np.ndarray
+    actions: np.ndarray
+    head: np.ndarray
+    valid: np.ndarray
+    returns: np.ndarray
+    sequential: np.ndarray
+    meta: dict
+
+    def pairs(self, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(state, j, k, sign of Q_j - Q_k) of every pair j < k whose order the rollouts resolve."""
+        n, k = self.valid.shape
+        j, kk = np.triu_indices(k, 1)
+        diff = self.returns[:, j] - self.returns[:, kk]                      # (n, P, R)
+        mean = diff.mean(-1)
+        r = diff.shape[-1]
+        se = diff.std(-1, ddof=1) / np.sqrt(r) if r > 1 else np.full(mean.shape, np.inf)
+        ok = self.valid[:, j] & self.valid[:, kk] & (np.abs(mean) > np.maximum(tol, SE_RESOLVED * se))
+        s, p = np.nonzero(ok)
+        return s, j[p], kk[p], np.sign(mean[s, p])
+
+
+def split_key(split: str) -> jax.Array:
+    """The key of a split's states and rollouts: its own stream, none of training's, evaluation's
+    or calibration's."""
+    return jax.random.fold_in(jax.random.key(0x52414E4B), SPLITS.index(split))     # "RANK"
+
+
+def proposer(env: Task, eps: float) -> Callable:
+    """propose(key, state) -> joint action (n_agents,): the noisy oracle's draw (module docstring)."""
+    n = env.n_agents
+    n_actions = jnp.array([len(env.action_names(i)) for i in range(n)])
+    width, wait = int(max(len(env.action_names(i)) for i in range(n))), env.wait_action
+    ids = jnp.arange(width, dtype=jnp.int32)
+
+    def mistake(key, state, expert, i):
+        a = expert[i]
+        legal = jax.vmap(lambda b: env.verify(state, expert.at[i].set(b))[i] == 0)(jnp.minimum(ids, n_actions[i] - 1))
+        other = (ids < n_actions[i]) & (ids != a)
+        legal, illegal = legal & other, ~legal & other
+        k_kind, k_pick = jax.random.split(key)
+        kind = jax.random.randint(k_kind, (), 0, 3)         # 0 wrong, 1 impossible, 2 premature WAIT
+        pool = jnp.where((kind == 1) & illegal.any(), illegal, jnp.where(legal.any(), legal, illegal))
+        pick = jax.random.categorical(k_pick, jnp.where(pool, 0.0, -jnp.inf)).astype(jnp.int32)
+        drawn = jnp.where(pool.any(), pick, a)
+        return jnp.where((kind == 2) & (a != wait), wait, drawn)
+
+    def propose(key, state):
+        expert = jnp.asarray(env.expert(state), jnp.int32)
+        k_err, k_mis = jax.random.split(key)
+        err = jax.random.uniform(k_err, (n,)) < eps
+        wrong = jnp.stack([mistake(k, state, expert, i) for i, k in enumerate(jax.random.split(k_mis, n))])
+        return jnp.where(err, wrong, expert)
+
+    return propose
+
+
+def _candidates(env: Task, rcfg: RankingConfig) -> Callable:
+    """jit(fn(key, states)) -> (actions (n, K, n_agents), head (n,), sequential (n,), agent (n,)):
+    the rows of a label set (module docstring)."""
+    propose, n = proposer(env, rcfg.eps), env.n_agents
+
+    def one(key, state):
+        k_prop, k_seq, k_agent = jax.random.split(key, 3)
+        props = jax.vmap(propose, (0, None))(jax.random.split(k_prop, rcfg.candidates), state)   # (K, n)
+        seq = jax.random.uniform(k_seq) < rcfg.sequential
+        agent = jnp.where(seq, jax.random.randint(k_agent, (), 0, n), n - 1)
+        idx = jnp.arange(n)
+        rows = jnp.where(idx[None] < agent, props[:1], jnp.where(idx[None] == agent, props, 0))
+        actions = jnp.where(seq, rows, props)
+        return actions, (2 ** (agent + 1) - 1).astype(jnp.int32), seq, agent
+
+    return jax.jit(lambda key, states: jax.vmap(one)(jax.random.split(key, jax.tree.leaves(states)[0].shape[0]),
+                                                    states))
+
+
+def _first_actions(env: Task, coll: CollectConfig, rollouts: int) -> Callable:
+    """jit(fn(keys (n,), states, actions (n, K, n_agents), agent (n,), sequential (n,))) ->
+    (n, K, R, n_agents): each rollout's first joint action; in ReAd-S rows the agents after the
+    asked one act as the data policy does, drawn per rollout (the same draw for every candidate)."""
+    policy, n = behavior_policy(env, coll.behavior, coll.eps), env.n_agents
+
+    def one(key, state, actions, agent, seq):
+        ks = jax.random.split(jax.random.fold_in(key, 1), rollouts)
+        later = jax.vmap(policy, (0, None))(ks, state)                        # (R, n)
+        mine = (jnp.arange(n) <= agent) | ~seq
+        return jnp.where(mine[None, None], actions[:, None], later[None])   # (K, R, n)
+
+    return jax.jit(jax.vmap(one))
+
+
+def distinct(actions: np.ndarray) -> np.ndarray:
+    """(n, K) bool: each candidate not equal to an earlier one of its state."""
+    same = (actions[:, :, None] == actions[:, None, :]).all(-1)                # (n, K, K)
+    return ~np.tril(same, -1).any(-1)
+
+
+def build(env: Task, coll: CollectConfig, rcfg: RankingConfig, key, progress: bool = True) -> LabelSet:
+    """A label set drawn from `key` (module docstring)."""
+    k_states, k_cand, k_mc = jax.random.split(key, 3)
+    states = agreement.held_out_states(env, coll, k_states, rcfg.states)
+    actions, head, seq, agent = (np.asarray(x) for x in _candidates(env, rcfg)(k_cand, states))
+    valid = distinct(actions)
+    keys = jax.random.split(k_mc, rcfg.states)
+    first = np.asarray(_first_actions(env, coll, rcfg.rollouts)(keys, states, jnp.asarray(actions),
+                                                               jnp.asarray(agent), jnp.asarray(seq)))
+    s, c = np.nonzero(valid)
+    q = agreement.mc_q(env, coll, rcfg.rollouts)
+    chunk = max(1, (agreement.GPU_CHUNK * 32 if jax.default_backend() == "gpu" else agreement.CPU_CHUNK * 32)
+                // rcfg.rollouts)
+    with progress_bar(f"ranking rollouts (x{rcfg.rollouts})", len(s), unit="candidate", enabled=progress) as bar:
+        r = agreement.in_chunks(q, keys[s], jax.tree.map(lambda x: x[s], states), first[s, c], min(chunk, len(s)), bar)
+    returns = np.zeros(actions.shape[:2] + (rcfg.rollouts,), np.float32)
+    returns[s, c] = r
+    features = np.asarray(jax.jit(jax.vmap(env.features))(states), np.float32)
+    return LabelSet(features, actions.astype(np.int32), head, valid, returns, seq, {"states": rcfg.states})
+
+
+def cache_key(env: Task, coll: CollectConfig, rcfg: RankingConfig, split: str, task_config: dict) -> str:
+    """The hash of everything that makes a label set."""
+    what = {"version": VERSION, "task": env.name, "task_config": task_config, "collect": dataclasses.asdict(coll),
+            "ranking": dataclasses.asdict(rcfg), "split": split}
+    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def cache_path(env: Task, key: str, split: str) -> Path:
+    return user_cache.root() / "ranking" / f"{env.name.replace('/', '_').replace(':', '+')}-{split}-{key}.npz"
+
+
+def label_set(env: Task, coll: CollectConfig, rcfg: RankingConfig, split: str, task_config: dict,
+              progress: bool = True) -> LabelSet:
+    """The cached label set of `split`, built (and cached) when missing."""
+    key = cache_key(env, coll, rcfg, split, task_config)
+    path = cache_path(env, key, split)
+    fields = ("features", "actions", "head", "valid", "returns", "sequential")
+    if path.exists():
+        with np.load(path) as z:
+            return LabelSet(*(z[f] for f in fields), {"cache": str(path), "cached": True, "key": key})
+    ls = build(env, coll, rcfg, split_key(split), progress)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, **{f: getattr(ls, f) for f in fields})
+    tmp.replace(path)
+    return dataclasses.replace(ls, meta={"cache": str(path), "cached": False, "key": key})
+
+
+def make_predict(masks, table, ls: LabelSet) -> Callable:
+    """fn(params) -> (n, K) the critic's value of each candidate by its row's head, compiled once
+    for the set's shape (the rows on the device once)."""
+    n, k, a = ls.actions.shape
+    feats = jax.device_put(np.repeat(ls.features, k, 0))
+    acts = jax.device_put(ls.actions.reshape(n * k, a))
+    rows = jax.device_put(np.repeat(ls.head, k))
+
+    @jax.jit
+    def predict(params, f, x, h):
+        q = model.apply(params, f, x, table, masks)                         # (H, n*K)
+        return q[h, jnp.arange(h.shape[0])].reshape(n, k)
+
+    return lambda params: np.asarray(predict(params, feats, acts, rows))
+
+
+def make_measure(masks, table, ls: LabelSet, tol: float, interval: bool = False) -> Callable[[object], dict]:
+    """fn(params) -> the ranking numbers of `ls` (`score_pairs`)."""
+    predict, pairs = make_predict(masks, table, ls), ls.pairs(tol)
+    return lambda params: score_pairs(predict(params), pairs, ls.sequential, interval)
+
+
+def correct(pred: np.ndarray, pairs) -> np.ndarray:
+    """(P,) bool: the critic orders each resolved pair as the rollouts do (a tie is wrong)."""
+    s, j, k, sign = pairs
+    return np.sign(pred[s, j] - pred[s, k]) == sign
+
+
+def score_pairs(pred: np.ndarray, pairs, sequential: np.ndarray, interval: bool = False) -> dict:
+    """rank_accuracy, rank_tau and rank_pairs over the resolved `pairs`, the accuracy of the ReAd-J
+    and ReAd-S rows apart, and with `interval` the bootstrap interval of the accuracy."""
+    s, _, _, sign = pairs
+    ok = correct(pred, pairs)
+    tie = np.sign(pred[pairs[0], pairs[1]] - pred[pairs[0], pairs[2]]) == 0
+    out = {"rank_accuracy": float(ok.mean()) if ok.size else None,
+           "rank_tau": float((ok.sum() - (~ok & ~tie).sum()) / ok.size) if ok.size else None,
+           "rank_pairs": int(ok.size), "rank_states": int(len(np.unique(s)))}
+    for name, rows in (("joint", ~sequential[s]), ("sequential", sequential[s])):
+        out[f"rank_accuracy_{name}"] = float(ok[rows].mean()) if rows.any() else None
+        out[f"rank_pairs_{name}"] = int(rows.sum())
+    if interval:
+        out["rank_accuracy_ci"] = bootstrap_interval(ok, s)
+    return out
+
+
+def bootstrap_interval(ok: np.ndarray, state: np.ndarray, level: float = 0.95, seed: int = 0) -> list | None:
+    """The percentile interval of the accuracy over `BOOTSTRAP` resamples of the states (with
+    their pairs), or None without pairs."""
+    if not ok.size:
+        return None
+    ids, inv = np.unique(state, return_inverse=True)
+    right, total = np.bincount(inv, ok, len(ids)), np.bincount(inv, None, len(ids))
+    draw = np.random.default_rng(seed).integers(0, len(ids), (BOOTSTRAP, len(ids)))
+    acc = right[draw].sum(1) / total[draw].sum(1)
+    lo, hi = np.quantile(acc, [(1 - level) / 2, (1 + level) / 2])
+    return [float(lo), float(hi)]
+
+
+def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> float:
+    """The exact two-sided McNemar p of two bool vectors over the same pairs (1 with no discordant)."""
+    from scipy import stats as scipy_stats
+    x, y = int((a & ~b).sum()), int((~a & b).sum())
+    return 1.0 if x + y == 0 else float(scipy_stats.binomtest(x, x + y, 0.5).pvalue)
