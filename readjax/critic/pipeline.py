@@ -74,7 +74,7 @@ class TrainCriticConfig:
     fused: bool = False                 # GPU: all heads' forward + backward in one Pallas kernel
     seed: int = arg(0, lo=0, help="the seed of collection, split and training")
     seeds: int = arg(1, lo=1, hi=4096, help="critics trained in one vmapped program, seeds --seed .. --seed+K-1 on one dataset (OUT/seed_i, OUT/seeds.json)")
-    agreement_states: int = arg(512, lo=1, help="states of the advantage-sign check against Monte-Carlo rollouts")
+    agreement_states: int = arg(0, lo=0, help="states of the advantage-sign check against WAIT by Monte-Carlo rollouts (a diagnostic beside the ranking check, docs/critic.md; 512 is its earlier default); 0: not run")
     agreement_rollouts: int = arg(32, lo=1, help="Monte-Carlo rollouts per state and action of that check")
     ranking_states: int = arg(128, lo=0, hi=1_000_000, help="states of each split of the ranking check, the planner-like candidates the critic is selected and gated on (docs/critic.md); 0: no ranking check (selection by held-out MSE, a gate without its ranking part)")
     ranking_candidates: int = arg(6, lo=2, hi=64, help="noisy-oracle proposals drawn per state of the ranking check (duplicates dropped)")
@@ -156,7 +156,7 @@ def run_tasks(cfg: TrainCriticConfig, mode: str) -> dict:
         print(f"[{i + 1}/{len(names)}] {t} -> {outs[t]}")
         results[t] = job()
     print(f"{len(names)} critics in {cfg.out}/: " + "; ".join(
-        f"{t} sign agreement {_summary_value(m.get('sign_agreement'))}{_gate_text(m)}" for t, m in results.items()))
+        f"{t} ranking accuracy {_summary_value(m.get('rank_accuracy'))}{_gate_text(m)}" for t, m in results.items()))
     return results
 
 

@@ -54,7 +54,8 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
     sets, ranking_seconds = ranking_sets(cfg, env, coll)
     if cfg.seeds > 1:
-        return train_seeds(cfg, env, out, data, table, run, coll, behavior, t0, train_cfg, model_cfg, rate, sets)
+        return train_seeds(cfg, env, out, data, table, run, coll, behavior, t0, train_cfg, model_cfg, rate,
+                           (sets, ranking_seconds))
     every, metrics = fit_all(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress,
                              ranking=select_measure(sets, table, env))
     params = every[metrics["selected_by"] or "final"]
@@ -73,9 +74,11 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
               f"chunks after step {metrics['best_step']} (--patience)")
     print(f"held-out R^2 per head (V ... joint Q): {[round(r, 3) for r in metrics['r2']]}")
     print(ranking_line(metrics))
-    print(f"advantage-sign agreement with Monte-Carlo: {metrics['sign_agreement']} "
-          f"({metrics['pairs_with_sign']} of {metrics['pairs']} random pairs have a sign); on legal joint actions "
-          f"{metrics['sign_agreement_legal']} ({metrics['legal_pairs_with_sign']} of {metrics['legal_pairs']} resolved)")
+    if "sign_agreement" in metrics:
+        print(f"advantage-sign agreement with Monte-Carlo (diagnostic): {metrics['sign_agreement']} "
+              f"({metrics['pairs_with_sign']} of {metrics['pairs']} random pairs have a sign); on legal joint actions "
+              f"{metrics['sign_agreement_legal']} ({metrics['legal_pairs_with_sign']} of {metrics['legal_pairs']} "
+              f"resolved)")
     if sharding.is_main():     # several processes: the others computed the same, they wrote nothing
         print(f"wrote {out}/ (critic.json, params, checkpoints, config.json, metrics.json)")
     return metrics
@@ -133,6 +136,7 @@ def ranking_report(sets: dict | None, table, env, every: dict, kept: str | None)
     for i, a in enumerate(names):
         for b in names[i + 1:]:
             comparison[f"mcnemar_{a}_vs_{b}"] = ranking.mcnemar_exact(right[a], right[b])
+            comparison[f"discordant_{a}_vs_{b}"] = [int((right[a] & ~right[b]).sum()), int((~right[a] & right[b]).sum())]
     meta = {s: ls.meta for s, ls in sets.items()}
     return {"ranking": dict(gate_numbers, kept=kept, label_sets=meta), "selection_comparison": comparison,
             "rank_accuracy": gate_numbers["rank_accuracy"]}
@@ -147,10 +151,7 @@ def save_and_check(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table,
                 reward_scale=reward_scale(env), behavior=behavior)
     save_critic(out, params, table, meta)
     critic = score.load(out, env)
-    t_check = time.perf_counter()
-    check = agreement.sign_agreement(critic, coll, jax.random.key(seed + 7), cfg.agreement_states,
-                                     cfg.agreement_rollouts, progress=cfg.progress)
-    check["check_seconds"] = time.perf_counter() - t_check      # the sign check's rollouts, compile included
+    check = sign_check(cfg, critic, coll, seed)
     llm_policy = data.meta.get("parts", {}).get("llm", data.meta).get("llm_policy")
     if llm_policy is not None:     # what the LLM policy's data cost: the paper's "tokens for training Q"
         metrics.update(data_tokens=llm_policy["tokens"], llm_data=llm_policy)
@@ -167,6 +168,17 @@ def save_and_check(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table,
         metrics["processes"] = jax.process_count()
     metrics["quality"] = gate(env, out, metrics)
     return metrics
+
+
+def sign_check(cfg: TrainCriticConfig, critic, coll: CollectConfig, seed: int) -> dict:
+    """The advantage-sign check's numbers (readjax.critic.agreement; key `seed + 7`) and its
+    seconds, compile included; {} with --agreement-states 0."""
+    if not cfg.agreement_states:
+        return {}
+    t = time.perf_counter()
+    check = agreement.sign_agreement(critic, coll, jax.random.key(seed + 7), cfg.agreement_states,
+                                     cfg.agreement_rollouts, progress=cfg.progress)
+    return dict(check, check_seconds=time.perf_counter() - t)
 
 
 def gate(env, out: Path, metrics: dict) -> dict:
@@ -219,9 +231,10 @@ def save_critic(out: Path, params, table, meta: dict) -> None:
 
 def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
                 behavior: str, t0: float, train_cfg: TrainConfig, model_cfg: ModelConfig, rate,
-                sets: dict | None = None) -> dict:
+                ranked: tuple = (None, 0.0)) -> dict:
     """--seeds K: the K critics in one program, each saved and checked into OUT/seed_i; OUT/seeds.json.
-    `sets`: the ranking check's label sets, shared by the seeds."""
+    `ranked`: (the ranking check's label sets, shared by the seeds, and their seconds: `ranking_sets`)."""
+    sets, ranking_seconds = ranked
     values = seeds_lib.seed_values(cfg.seed, cfg.seeds)
     log = (lambda d: run.log(d)) if run else None
     data_seconds = time.perf_counter() - t0       # the data: collected (compile included) or read
@@ -239,11 +252,12 @@ def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, ru
             m["final_loss"] = old.get("final_loss")
         save_json(d / "metrics.json", m)
         metrics[i] = m
-        print(f"seed {values[i]} ({d}): held-out R^2 per head {[round(r, 3) for r in m['r2']]}, advantage-sign "
-              f"agreement {m['sign_agreement']} ({m['pairs_with_sign']} of {m['pairs']} pairs have a sign), on legal "
-              f"joint actions {m['sign_agreement_legal']}")
+        print(f"seed {values[i]} ({d}): held-out R^2 per head {[round(r, 3) for r in m['r2']]}; {ranking_line(m)}"
+              + (f"; advantage-sign agreement {m['sign_agreement']}, on legal joint actions "
+                 f"{m['sign_agreement_legal']}" if "sign_agreement" in m else ""))
     over = seeds_lib.summary(metrics, values)
     over.update(wall_seconds=time.perf_counter() - t0, data_seconds=data_seconds,
+                ranking_seconds=ranking_seconds,
                 check_seconds=sum(m.get("check_seconds", 0.0) for m in metrics),
                 device=jax.devices()[0].device_kind, devices=sharding.size())
     save_json(out / seeds_lib.SUMMARY, over)
@@ -253,8 +267,8 @@ def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, ru
         from readjax.critic.train import train_fit
         wandb_log.finish_critic(run, seeds_lib.seed_dir(out, 0), data,
                                 train_fit(params[0], data, table, cfg.held_out, values[0]), metrics[0], rate)
-    sa = over.get("sign_agreement")
+    ra = over.get("rank_accuracy")
     print(f"over {cfg.seeds} seeds: joint-head R^2 {over['r2']['mean'][-1]:.3f} +- {over['r2']['std'][-1]:.3f}"
-          + (f", sign agreement {sa['mean']:.3f} +- {sa['std']:.3f} (min {sa['min']:.3f})" if sa else ""))
+          + (f", ranking accuracy {ra['mean']:.3f} +- {ra['std']:.3f} (min {ra['min']:.3f})" if ra else ""))
     print(f"wrote {out}/ (seed_0 .. seed_{cfg.seeds - 1}, seeds.json, checkpoints, config.json)")
     return over

@@ -1,0 +1,98 @@
+"""Selection by the ranking check against selection by held-out MSE, from finished train_critic runs.
+
+Every run under ROOT (a folder holding metrics.json and critic.json, e.g. each OUT/TASK of
+`train_critic --task '*' --out ROOT`) carries, in metrics.json's "selection_comparison", the
+ranking accuracy of its ranking-selected, MSE-selected and final params on the ranking check's
+*comparison* states (used neither for training, selection nor the gate), and exact McNemar p's on
+the same pairs. This prints one markdown row per run (the accuracies, the kept steps, McNemar's
+ranking vs MSE, Holm-adjusted across the runs), the pooled McNemar over every run's pairs (the
+discordant counts added: runs are independent), the gate's verdict, and the run's seconds.
+
+    python benchmarks/critic_selection.py ROOT
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from scipy import stats as scipy_stats
+
+
+def runs(root: Path) -> list[tuple[str, dict, dict]]:
+    """(name, metrics, quality) of every finished run under `root`, in path order."""
+    out = []
+    for m in sorted(root.rglob("metrics.json")):
+        if "checkpoints" in m.parts:
+            continue
+        metrics = json.loads(m.read_text())
+        critic = m.parent / "critic.json"
+        q = json.loads(critic.read_text()).get("quality", {}) if critic.exists() else {}
+        out.append((str(m.parent.relative_to(root)) or ".", metrics, q))
+    return out
+
+
+def holm(ps: list[float]) -> list[float]:
+    """Holm's step-down adjusted p-values, in the order given."""
+    order = sorted(range(len(ps)), key=lambda i: ps[i])
+    adj, running = [0.0] * len(ps), 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (len(ps) - rank) * ps[i]))
+        adj[i] = running
+    return adj
+
+
+def fmt(x, digits: int = 3) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def table(rows: list[tuple[str, dict, dict]]) -> str:
+    have = [(n, m, q) for n, m, q in rows if m.get("selection_comparison")]
+    ps = [m["selection_comparison"].get("mcnemar_mse_vs_ranking", 1.0) for _, m, _ in have]
+    lines = ["| run | pairs | ranking-selected | MSE-selected | final | steps kept (ranking / MSE / last) | McNemar p "
+             "| Holm p | gate (rank acc [95%]) | passed | seconds (data / ranking / train / all) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (name, m, q), p, hp in zip(have, ps, holm(ps)):
+        c = m["selection_comparison"]
+        steps = m.get("best_steps", {})
+        ci = q.get("rank_accuracy_ci") or [None, None]
+        lines.append(
+            f"| {name} | {c['ranking']['rank_pairs']} | {fmt(c['ranking']['rank_accuracy'])} | "
+            f"{fmt(c['mse']['rank_accuracy'])} | {fmt(c['final']['rank_accuracy'])} | {steps.get('ranking')} / "
+            f"{steps.get('mse')} / {m.get('train_steps')} | {p:.3g} | {hp:.3g} | {fmt(q.get('rank_accuracy'))} "
+            f"[{fmt(ci[0])}, {fmt(ci[1])}] | {q.get('passed')} | {fmt(m.get('data_seconds'), 0)} / "
+            f"{fmt(m.get('ranking_seconds'), 0)} / {fmt(m.get('train_seconds'), 0)} / {fmt(m.get('wall_seconds'), 0)} |")
+    return "\n".join(lines)
+
+
+def pooled(rows: list[tuple[str, dict, dict]]) -> str:
+    """The pooled exact McNemar of ranking- vs MSE-selection over every run's comparison pairs,
+    from each run's discordant counts (`discordant_mse_vs_ranking`)."""
+    better = worse = 0
+    for _, m, _ in rows:
+        d = (m.get("selection_comparison") or {}).get("discordant_mse_vs_ranking")    # [MSE only, ranking only]
+        if d:
+            better, worse = better + d[1], worse + d[0]
+    if better + worse == 0:
+        return "pooled McNemar: no discordant pairs"
+    p = scipy_stats.binomtest(better, better + worse, 0.5).pvalue
+    return (f"pooled over {len(rows)} runs: ranking-selected right where MSE-selected wrong on {better} pairs, "
+            f"the reverse on {worse}; exact McNemar p = {p:.3g}")
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 1 or not Path(argv[0]).is_dir():
+        print("usage: python benchmarks/critic_selection.py ROOT (a folder of finished train_critic runs)", file=sys.stderr)
+        return 2
+    rows = runs(Path(argv[0]))
+    print(table(rows))
+    print()
+    print(pooled(rows))
+    passed = sum(1 for _, _, q in rows if q.get("passed"))
+    print(f"gate: {passed} of {len(rows)} runs pass")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
