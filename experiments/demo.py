@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None):
         print(f"== 1. training a small critic for {cfg.task} ==", flush=True)
         pipeline.run(TrainCriticConfig(task=cfg.task, out=str(critic_dir), episodes=cfg.critic_episodes,
                                        steps=cfg.critic_steps, batch=cfg.critic_batch, chunk=1000,
-                                       wandb_mode="disabled", agreement_states=256))
+                                       wandb_mode="disabled"))
     else:
         print(f"== 1. reusing the critic in {critic_dir} ==")
     if "calibration" not in json.loads((critic_dir / "critic.json").read_text()):

@@ -291,7 +291,7 @@ def test_train_critic_command_end_to_end(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "offline")
     out = tmp_path / "run"
     args = ["--task", "overcooked/cramped_room", "--out", str(out), "--episodes", "64", "--steps", "300",
-            "--chunk", "150", "--agreement-states", "16", "--agreement-rollouts", "4", "--progress", "false"]
+            "--chunk", "150", "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "16", "--agreement-rollouts", "4", "--progress", "false"]
     metrics = train_critic.main(args)
     for name in ("config.json", "metrics.json", "critic.json", "dataset.npz", "action_embeddings.npy"):
         assert (out / name).exists(), name

@@ -26,7 +26,7 @@ TASK = "overcooked/cramped_room"
 # Two chunks of 10 steps, a checkpoint after each (--checkpoint-seconds 0): a save is collective,
 # and on a wall-clock interval each process would decide it on its own clock.
 FLAGS = ["--task", TASK, "--episodes", "24", "--steps", "20", "--chunk", "10", "--checkpoint-seconds", "0",
-         "--batch", "64", "--hidden", "32", "--agreement-states", "6", "--agreement-rollouts", "2", "--progress", "false",
+         "--batch", "64", "--hidden", "32", "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "6", "--agreement-rollouts", "2", "--progress", "false",
          "--wandb-mode", "disabled"]
 # Each process prints what its train_critic.main returned (the metrics it computed).
 DRIVER = ("import json, sys; from experiments import train_critic; "

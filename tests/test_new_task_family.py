@@ -115,7 +115,7 @@ def test_a_new_family_trains_a_critic_and_evaluates_end_to_end(lamps, tmp_path):
 
     critic_dir = tmp_path / "critic"
     metrics = train_critic.main(["--task", lamps, "--out", str(critic_dir), "--steps", "3000", "--batch", "64",
-                                 "--agreement-states", "64", "--agreement-rollouts", "8", "--progress", "false",
+                                 "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "64", "--agreement-rollouts", "8", "--progress", "false",
                                  "--wandb-mode", "disabled"])
     config = json.loads((critic_dir / "critic.json").read_text())
     assert config["task"] == lamps and config["env_params"] == {"horizon": 6}

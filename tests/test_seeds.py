@@ -12,7 +12,7 @@ from readjax.critic import checkpoint, collect, model, seeds
 from readjax.critic.train import TrainConfig, fit
 
 TINY = ["--task", "overcooked/cramped_room", "--episodes", "24", "--steps", "300", "--batch", "64",
-        "--agreement-states", "8", "--agreement-rollouts", "2", "--progress", "false", "--hidden", "64"]
+        "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "8", "--agreement-rollouts", "2", "--progress", "false", "--hidden", "64"]
 
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,7 @@ from readjax.planning import episode_log, run_store
 
 TASK = "overcooked/cramped_room"
 TINY = ["--task", TASK, "--episodes", "24", "--steps", "300", "--batch", "64", "--chunk", "100",
-        "--agreement-states", "8", "--agreement-rollouts", "2", "--progress", "false"]
+        "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "8", "--agreement-rollouts", "2", "--progress", "false"]
 SPEC = "wandb:me/readjax/critic-overcooked-cramped_room:v0"
 SECRET = "sk-readjax-test-0123456789"     # in the environment of the runs; never in their files
 

@@ -32,7 +32,8 @@ quality = lazy_import("readjax.critic.quality")
 
 
 # What --quick changes in a critic (TrainCriticConfig fields), and its calibration's expert seeds.
-QUICK_CRITIC = {"episodes": 24, "steps": 300, "batch": 64, "agreement_states": 8, "agreement_rollouts": 2}
+QUICK_CRITIC = {"episodes": 24, "steps": 300, "batch": 64, "agreement_states": 8, "agreement_rollouts": 2,
+                "ranking_states": 8, "ranking_rollouts": 2}
 QUICK_LLM_EPISODES = 4
 QUICK_CALIBRATION_SEEDS = 2
 DEPARTURES = {"critic_steps": "9e5 training steps", "critic_batch": "batch 32",
