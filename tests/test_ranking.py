@@ -241,3 +241,16 @@ def test_the_gate_reads_the_ranking_accuracy_and_its_interval():
                                                                           "rank_accuracy_ci": [0.7, 0.9]}}, 0.0, 0.8)
     assert sign_only["passed"]          # the sign check is a diagnostic now
     assert "before the ranking check" in quality.warning("t", "d", {"passed": True, "sign_agreement_legal": 0.9})
+
+
+def test_llm_policy_critics_are_checked_under_the_simulated_oracle_where_it_can_be():
+    """LLM data: the checks' states and rollouts follow the jitted noisy oracle at the LLM's eps when
+    the LLM is the SIMULATED oracle (a function of the state), else eps-expert as a named stand-in."""
+    from readjax.critic import pipeline
+    from readjax.critic.config import TrainCriticConfig
+    oracle = TrainCriticConfig(task="sort/sort1", out="o", behavior="llm", llm="noisy-oracle:eps=0.4")
+    assert pipeline.rollout_policy(oracle, "llm", oracle.shares()) == ("noisy-oracle", 0.4)
+    real = TrainCriticConfig(task="sort/sort1", out="o", behavior="llm", llm="openai:m", eps=0.1)
+    assert pipeline.rollout_policy(real, "llm", real.shares()) == ("eps-expert", 0.1)
+    expert = TrainCriticConfig(task="sort/sort1", out="o", eps=0.3)
+    assert pipeline.rollout_policy(expert, "eps-expert", expert.shares()) == ("eps-expert", 0.3)

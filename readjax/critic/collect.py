@@ -48,7 +48,7 @@ BEHAVIORS = ("eps-expert", "expert", "random")      # the policies `collect` rol
 
 @dataclasses.dataclass(frozen=True)
 class CollectConfig:
-    behavior: Behavior = "eps-expert"
+    behavior: str = "eps-expert"   # a Behavior, or "noisy-oracle": the checks' stand-in for the SIMULATED LLM
     eps: float = 0.2             # eps-expert: chance that an agent acts at random instead
     random_start: float = 0.5    # fraction of episodes started from reset_random
     explore: float = 1.0         # fraction of episodes with one uniformly random joint action (see above)
@@ -57,8 +57,46 @@ class CollectConfig:
     explore_legal: float = 0.0     # the fraction of exploring actions drawn legal, not uniform (see above)
 
 
+def noisy_oracle_policy(env: Task, eps: float) -> rollout.Policy:
+    """policy(key, state) -> joint action: a jitted copy of the SIMULATED noisy oracle
+    (readjax.planning.llm.noisy_oracle), which reads only the state: each agent takes the expert's
+    action with probability 1 - eps, else one mistake drawn uniformly from a wrong legal action
+    (`env.verify` lets it run with the others at the expert's), an impossible one (it refuses it)
+    and a premature WAIT. Departures: the oracle's fourth mistake, a malformed line, is redrawn
+    (it leaves the planner no action), and a refused proposal is executed (as WAIT) rather than
+    sent back for a re-plan."""
+    n = env.n_agents
+    n_actions = jnp.array([len(env.action_names(i)) for i in range(n)])
+    width, wait = int(max(len(env.action_names(i)) for i in range(n))), env.wait_action
+    ids = jnp.arange(width, dtype=jnp.int32)
+
+    def mistake(key, state, expert, i):
+        a = expert[i]
+        legal = jax.vmap(lambda b: env.verify(state, expert.at[i].set(b))[i] == 0)(jnp.minimum(ids, n_actions[i] - 1))
+        other = (ids < n_actions[i]) & (ids != a)
+        legal, illegal = legal & other, ~legal & other
+        k_kind, k_pick = jax.random.split(key)
+        kind = jax.random.randint(k_kind, (), 0, 3)         # 0 wrong, 1 impossible, 2 premature WAIT
+        pool = jnp.where((kind == 1) & illegal.any(), illegal, jnp.where(legal.any(), legal, illegal))
+        pick = jax.random.categorical(k_pick, jnp.where(pool, 0.0, -jnp.inf)).astype(jnp.int32)
+        drawn = jnp.where(pool.any(), pick, a)
+        return jnp.where((kind == 2) & (a != wait), wait, drawn)
+
+    def policy(key, state):
+        expert = jnp.asarray(env.expert(state), jnp.int32)
+        k_err, k_mis = jax.random.split(key)
+        err = jax.random.uniform(k_err, (n,)) < eps
+        wrong = jnp.stack([mistake(k, state, expert, i) for i, k in enumerate(jax.random.split(k_mis, n))])
+        return jnp.where(err, wrong, expert)
+
+    return policy
+
+
 def behavior_policy(env: Task, behavior: str, eps: float = 0.2) -> rollout.Policy:
-    """policy(key, state) -> joint action."""
+    """policy(key, state) -> joint action; "noisy-oracle" (`noisy_oracle_policy` at `eps`) is the
+    checks' stand-in for the SIMULATED LLM's policy, not a collection behaviour."""
+    if behavior == "noisy-oracle":
+        return noisy_oracle_policy(env, eps)
     if behavior not in BEHAVIORS:
         raise ValueError(f"unknown behavior {behavior!r}; choose one of {', '.join(BEHAVIORS)}")
 

@@ -185,8 +185,7 @@ def prepare(cfg: TrainCriticConfig, mode: str) -> Callable[[], dict]:
     behavior = behavior_name(cfg, env, shares)
     as_wait = cfg.refused_as_wait if cfg.refused_as_wait is not None else env.profile.refused_as_wait
     legal = cfg.explore_legal if cfg.explore_legal is not None else env.profile.explore_legal
-    coll = CollectConfig(rollout_behavior(behavior, shares), cfg.eps, cfg.random_start, cfg.explore, cfg.gamma, as_wait,
-                         legal)
+    coll = CollectConfig(*rollout_policy(cfg, behavior, shares), cfg.random_start, cfg.explore, cfg.gamma, as_wait, legal)
     if run_dir.finished(out, cfg) is not None:
         return functools.partial(keep_finished, cfg, env, coll)
     n_llm = cfg.llm_episodes if cfg.llm_episodes is not None else env.profile.paper_episodes.get(cfg.task)
@@ -281,10 +280,16 @@ def behavior_name(cfg: TrainCriticConfig, env, shares: dict | None) -> str:
     return "expert" if not shares["llm"] else f"mix llm:{shares['llm']},expert:{shares['expert']}"
 
 
-def rollout_behavior(behavior: str, shares: dict | None) -> str:
-    """The rollout policy of the sign-agreement check's Monte-Carlo returns: the data's own, else
-    (LLM data, which JAX cannot roll out) eps-expert at --eps as its stand-in."""
-    return "eps-expert" if shares is not None and shares["llm"] else behavior
+def rollout_policy(cfg: TrainCriticConfig, behavior: str, shares: dict | None) -> tuple[str, float]:
+    """(policy, eps) of the checks' states and Monte-Carlo rollouts: the data's own behaviour at
+    --eps; for LLM data, which JAX cannot roll out, the jitted SIMULATED noisy oracle at its eps when
+    --llm is noisy-oracle (the oracle reads only the state: `collect.noisy_oracle_policy`), else
+    eps-expert at --eps as a stand-in. metrics.json's `agreement_policy` names it."""
+    if shares is None or not shares["llm"]:
+        return behavior, cfg.eps
+    if cfg.llm and cfg.llm.split(":")[0] == "noisy-oracle":
+        return "noisy-oracle", make_llm(cfg.llm).cfg.eps
+    return "eps-expert", cfg.eps
 
 
 def load_data(cfg: TrainCriticConfig, env) -> Dataset:

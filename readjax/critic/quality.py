@@ -53,6 +53,7 @@ def record(metrics: dict, gate_r2: float, gate_sign_agreement: float) -> dict:
             "thresholds": {"r2": gate_r2, "rank_accuracy": RANK_ACCURACY, "rank_low": RANK_LOW,
                            "sign_agreement (diagnostic)": gate_sign_agreement},
             "best_step": metrics.get("best_step"), "selected_by": metrics.get("selected_by"),
+            "check_policy": metrics.get("agreement_policy"),
             "passed": not failures, "failures": failures}
 
 

@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from readjax import user_cache
-from readjax.critic import agreement, model
+from readjax.critic import agreement, collect, model
 from readjax.critic.collect import CollectConfig, behavior_policy
 from readjax.envs.base import Task
 from readjax.progress import bar as progress_bar
@@ -100,32 +100,9 @@ def split_key(split: str) -> jax.Array:
 
 
 def proposer(env: Task, eps: float) -> Callable:
-    """propose(key, state) -> joint action (n_agents,): the noisy oracle's draw (module docstring)."""
-    n = env.n_agents
-    n_actions = jnp.array([len(env.action_names(i)) for i in range(n)])
-    width, wait = int(max(len(env.action_names(i)) for i in range(n))), env.wait_action
-    ids = jnp.arange(width, dtype=jnp.int32)
-
-    def mistake(key, state, expert, i):
-        a = expert[i]
-        legal = jax.vmap(lambda b: env.verify(state, expert.at[i].set(b))[i] == 0)(jnp.minimum(ids, n_actions[i] - 1))
-        other = (ids < n_actions[i]) & (ids != a)
-        legal, illegal = legal & other, ~legal & other
-        k_kind, k_pick = jax.random.split(key)
-        kind = jax.random.randint(k_kind, (), 0, 3)         # 0 wrong, 1 impossible, 2 premature WAIT
-        pool = jnp.where((kind == 1) & illegal.any(), illegal, jnp.where(legal.any(), legal, illegal))
-        pick = jax.random.categorical(k_pick, jnp.where(pool, 0.0, -jnp.inf)).astype(jnp.int32)
-        drawn = jnp.where(pool.any(), pick, a)
-        return jnp.where((kind == 2) & (a != wait), wait, drawn)
-
-    def propose(key, state):
-        expert = jnp.asarray(env.expert(state), jnp.int32)
-        k_err, k_mis = jax.random.split(key)
-        err = jax.random.uniform(k_err, (n,)) < eps
-        wrong = jnp.stack([mistake(k, state, expert, i) for i, k in enumerate(jax.random.split(k_mis, n))])
-        return jnp.where(err, wrong, expert)
-
-    return propose
+    """propose(key, state) -> joint action (n_agents,): the noisy oracle's draw (module docstring;
+    `collect.noisy_oracle_policy`)."""
+    return collect.noisy_oracle_policy(env, eps)
 
 
 def _candidates(env: Task, rcfg: RankingConfig) -> Callable:
