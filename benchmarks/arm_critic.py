@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     import arm_methods
     from readjax.planning import calibration
     from readjax.critic import pipeline
-    from readjax.critic.pipeline import TrainCriticConfig
+    from readjax.critic.config import TrainCriticConfig
     from readjax.planning import episode_log, evaluation
 
     out, walls, results, meta, episodes, data_motion = Path(cfg.out), {}, {}, {}, [], {}

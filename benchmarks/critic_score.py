@@ -39,10 +39,10 @@ def main(argv=None):
     directory = cfg.critic
     if directory is None:
         from readjax.critic import pipeline
+        from readjax.critic.config import TrainCriticConfig
         directory = tempfile.mkdtemp(prefix="critic_bench_")
-        pipeline.run(pipeline.TrainCriticConfig(task="overcooked/cramped_room", out=directory, episodes=64, steps=200,
-                                                agreement_states=8, agreement_rollouts=2, progress=False,
-                                                wandb_mode="disabled"))
+        pipeline.run(TrainCriticConfig(task="overcooked/cramped_room", out=directory, episodes=64, steps=200,
+                                       agreement_states=8, agreement_rollouts=2, progress=False, wandb_mode="disabled"))
     critic = readjax.critic.load(directory)
     env = critic.env
     state = env.reset_random(jax.random.key(0))

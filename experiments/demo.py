@@ -27,7 +27,7 @@ from typing import Optional
 from readjax import task_paths
 from readjax.config import arg, guard, lazy_import, parse, validate
 from readjax.critic import pipeline
-from readjax.critic.pipeline import TrainCriticConfig
+from readjax.critic.config import TrainCriticConfig
 from readjax.names import Method
 from readjax.planning import calibration
 from readjax.planning.calibration import CalibrateConfig

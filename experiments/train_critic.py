@@ -42,7 +42,7 @@ from __future__ import annotations
 
 from readjax.config import guard, parse
 from readjax.critic import pipeline
-from readjax.critic.pipeline import TrainCriticConfig
+from readjax.critic.config import TrainCriticConfig
 
 PROG = "python -m experiments.train_critic"
 

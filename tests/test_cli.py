@@ -135,7 +135,7 @@ def test_the_jax_free_names_are_their_owners():
     from readjax import names
     from readjax.critic.collect import Behavior, CollectConfig
     from readjax.critic.model import ModelConfig
-    from readjax.critic.pipeline import TrainCriticConfig
+    from readjax.critic.config import TrainCriticConfig
     from readjax.critic.train import TrainConfig
     from readjax.envs.rocobench.profiles import LEVELS
     from readjax.planning.methods import METHODS
@@ -171,7 +171,7 @@ def test_lazy_import_imports_at_the_first_attribute_and_patches_the_module(monke
 # ------------------------------------------------------------------ today's argv forms
 def test_todays_argv_forms_parse_to_the_same_configs(tmp_path):
     from experiments import calibrate, replay
-    from readjax.critic.pipeline import TrainCriticConfig
+    from readjax.critic.config import TrainCriticConfig
     from readjax.paper.reproduce import ReproduceConfig
     from readjax.paper.runs import TABLES
     from readjax.planning import evaluation
@@ -246,7 +246,7 @@ def test_a_config_file_is_read_and_flags_override_it(tmp_path, suffix):
 
 
 def test_a_config_file_is_checked_like_the_command_line(tmp_path):
-    from readjax.critic.pipeline import TrainCriticConfig
+    from readjax.critic.config import TrainCriticConfig
     from readjax.planning import evaluation
     bad = tmp_path / "bad.json"
     for values, msg in [({"sedes": 3}, r"unknown option\(s\) 'sedes'; the options are task, method"),

@@ -15,7 +15,7 @@ import readjax.envs
 from experiments import train_critic
 from readjax import config
 from readjax.critic import collect, pipeline, run_dir, score
-from readjax.critic.pipeline import TrainCriticConfig
+from readjax.critic.config import TrainCriticConfig
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.critic.model import ModelConfig
 from readjax.critic.score import CriticFileError, CriticMismatch

@@ -18,7 +18,7 @@ import readjax.critic
 from experiments import train_critic
 from readjax import sharding
 from readjax.critic.dataset import Dataset
-from readjax.critic.pipeline import TrainCriticConfig
+from readjax.critic.config import TrainCriticConfig
 from readjax.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]

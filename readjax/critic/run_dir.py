@@ -21,7 +21,7 @@ from readjax.jsonio import plain
 llm_data, seeds_lib = lazy_import("readjax.critic.llm_data"), lazy_import("readjax.critic.seeds")
 dataset = lazy_import("readjax.critic.dataset")
 if TYPE_CHECKING:
-    from readjax.critic.pipeline import TrainCriticConfig
+    from readjax.critic.config import TrainCriticConfig
 
 MISSING = {"seeds": 1, "arms": False, "patience": None, "refused_as_wait": False, "explore_legal": 0.0}    # fields a config.json leaves out at their defaults (or that predate them)
 PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is, not what: never in config.json

@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from readjax.critic.collect import CollectConfig
     from readjax.critic.dataset import Dataset
     from readjax.critic.model import ModelConfig
-    from readjax.critic.pipeline import TrainCriticConfig
+    from readjax.critic.config import TrainCriticConfig
     from readjax.critic.train import TrainConfig
 
 # metrics.json fields that are wall-clock measurements (each run, process or machine its own)

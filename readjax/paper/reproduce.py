@@ -18,7 +18,7 @@ import tyro
 
 from readjax.config import arg, flag, lazy_import, validate
 from readjax.critic import pipeline, run_dir
-from readjax.critic.pipeline import TrainCriticConfig
+from readjax.critic.config import TrainCriticConfig
 from readjax.errors import UserError
 from readjax.paper import tables, values
 from readjax.paper.runs import OVERCOOKED, ROCO_LEVELS, TABLE_NAMES, Run, Table, runs_of, slug
