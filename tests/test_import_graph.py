@@ -1,7 +1,8 @@
 """Import arrows point down, with no circles: every module under readjax/ and experiments/ is
-parsed with `ast`, every import it makes (those inside functions included, those under
-`if TYPE_CHECKING:` aside) is an arrow to the module it names, and the graph of those arrows must
-have no cycle.
+parsed with `ast`, every import it makes is an arrow to the module it names, and the graph of
+those arrows must have no cycle. Every import counts: those inside functions, those under
+`if TYPE_CHECKING:` (a circle of types is a circle too), and `lazy_import("name")` (an import
+deferred to its first use).
 
 An arrow goes to the module an import names: `from readjax.envs import plan_text` to
 readjax.envs.plan_text (a module), `from readjax.envs.base import Task` to readjax.envs.base, and
@@ -31,23 +32,25 @@ def modules(root: Path = ROOT) -> dict[str, Path]:
     return found
 
 
-def _is_type_checking(test: ast.expr) -> bool:
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or \
-        (isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+def _lazy_target(node: ast.AST) -> str | None:
+    """The module a `lazy_import("name")` call names (readjax.config.lazy_import), else None."""
+    if not isinstance(node, ast.Call) or len(node.args) != 1:
+        return None
+    func, arg = node.func, node.args[0]
+    called = func.id if isinstance(func, ast.Name) else func.attr if isinstance(func, ast.Attribute) else None
+    if called == "lazy_import" and isinstance(arg, ast.Constant) and isinstance(arg.value, str):
+        return arg.value
+    return None
 
 
 def _imports(tree: ast.AST):
-    """The Import / ImportFrom nodes of `tree`, at any depth, but not the bodies of
-    `if TYPE_CHECKING:` (their `else:` counts)."""
-    stack = [tree]
-    while stack:
-        node = stack.pop()
+    """The modules `tree` imports, at any depth (TYPE_CHECKING blocks included): its Import /
+    ImportFrom nodes, and the names of its `lazy_import("name")` calls as strings."""
+    for node in ast.walk(tree):
         if isinstance(node, (ast.Import, ast.ImportFrom)):
             yield node
-        if isinstance(node, ast.If) and _is_type_checking(node.test):
-            stack.extend(node.orelse)
-            continue
-        stack.extend(ast.iter_child_nodes(node))
+        elif (target := _lazy_target(node)) is not None:
+            yield target
 
 
 def _resolve(name: str, known: dict[str, Path]) -> str | None:
@@ -64,7 +67,9 @@ def arrows(name: str, path: Path, known: dict[str, Path]) -> set[str]:
     is_package = path.name == "__init__.py"
     found = set()
     for node in _imports(ast.parse(path.read_text(), filename=str(path))):
-        if isinstance(node, ast.Import):
+        if isinstance(node, str):              # lazy_import("name")
+            targets = [node]
+        elif isinstance(node, ast.Import):
             targets = [alias.name for alias in node.names]
         else:
             base = node.module or ""
@@ -143,6 +148,26 @@ def test_graph_sees_function_level_imports():
     graph = import_graph()
     assert len(graph) > 50
     assert "readjax.envs.overcooked.env" in graph["readjax.envs"]     # imported inside _make_overcooked
+
+
+def test_graph_sees_type_checking_and_lazy_imports(tmp_path):
+    (tmp_path / "readjax").mkdir()
+    for leaf in ("a", "b", "c", "d"):
+        (tmp_path / "readjax" / f"{leaf}.py").write_text("")
+    (tmp_path / "readjax" / "top.py").write_text(
+        "from typing import TYPE_CHECKING\n"
+        "from readjax.config import lazy_import\n"
+        "import readjax.config\n"
+        "b = lazy_import('readjax.b')\n"
+        "c = readjax.config.lazy_import('readjax.c')\n"
+        "if TYPE_CHECKING:\n"
+        "    from readjax.a import Thing\n"
+        "def f():\n"
+        "    from readjax import d\n")
+    (tmp_path / "readjax" / "config.py").write_text("")
+    known = modules(tmp_path)
+    assert arrows("readjax.top", known["readjax.top"], known) == {"readjax.a", "readjax.b", "readjax.c", "readjax.d",
+                                                                  "readjax.config"}
 
 
 def test_cycles_are_found():

@@ -2,16 +2,20 @@
 and the violation codes of `verify`.
 
 `env` (the dynamics), `expert`, `text` and `render` all import this module (and `layouts`);
-none of them imports `env`, so there is no import circle.
+none of them imports `env`, so there is no import circle: they name the task's type as `Game`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING, Protocol
 
 import jax
 import jax.numpy as jnp
 from flax import struct
+
+if TYPE_CHECKING:
+    from readjax.envs.overcooked import layouts
 
 # Object codes. A soup with `o` onions and `t` tomatoes is SOUP_BASE + o + 4 * t (o, t <= 3).
 EMPTY, ONION, TOMATO, DISH = 0, 1, 2, 3
@@ -62,6 +66,17 @@ class OvercookedParams:
             raise ValueError(f"onions_per_soup must be 1..3 (overcooked_ai's limit), got {self.onions_per_soup}")
         if self.cook_time < 1 or self.horizon < 1:
             raise ValueError("cook_time and horizon must be positive")
+
+
+class Game(Protocol):
+    """What `expert`, `text` and `render` read of an Overcooked task (env.Overcooked is one)."""
+
+    agents: tuple[str, ...]
+    layout: layouts.Layout
+    params: OvercookedParams
+
+    @property
+    def n_agents(self) -> int: ...
 
 
 @struct.dataclass

@@ -14,16 +14,13 @@ cell next to the subgoal the agent turns to face it, then interacts.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from readjax.envs.overcooked import core, layouts
-
-if TYPE_CHECKING:
-    from readjax.envs.overcooked.env import Overcooked
 
 _BIG = layouts.UNREACHABLE
 
@@ -55,7 +52,7 @@ class _Kitchen(NamedTuple):
     dish_wanted: jax.Array
 
 
-def expert_action(env: Overcooked, state: core.OvercookedState) -> jax.Array:
+def expert_action(env: core.Game, state: core.OvercookedState) -> jax.Array:
     """(n_agents,) action ids of the expert in `state`: read the kitchen, take each agent's view,
     allocate the jobs, choose each agent's subgoal, then move towards it."""
     lay = env.layout
@@ -83,7 +80,7 @@ def _tiles(lay: layouts.Layout) -> _Tiles:
     return _Tiles(is_pot, is_counter, is_serve, is_onion_disp, is_dish_disp, comp, reach)
 
 
-def _kitchen(env: Overcooked, state: core.OvercookedState, tiles: _Tiles) -> _Kitchen:
+def _kitchen(env: core.Game, state: core.OvercookedState, tiles: _Tiles) -> _Kitchen:
     """The pots' states; the pot to finish first (ready > cooking > the idle pot with the most
     onions), the onions it still needs and whether a dish is wanted for it."""
     lay, cap = env.layout, env.params.onions_per_soup

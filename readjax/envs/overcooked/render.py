@@ -7,15 +7,10 @@ they hold.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from PIL import Image, ImageDraw
 
 from readjax.envs.overcooked import core, layouts
-
-if TYPE_CHECKING:
-    from readjax.envs.overcooked.env import Overcooked
 
 FLOOR_RGB, COUNTER_RGB, LINE_RGB = (238, 232, 220), (150, 140, 128), (90, 84, 76)
 ITEM_RGB = {core.ONION: (236, 196, 64), core.TOMATO: (214, 56, 48), core.DISH: (250, 250, 250)}
@@ -37,7 +32,7 @@ def _item(draw: ImageDraw.ImageDraw, code: int, cx: float, cy: float, r: float) 
     draw.ellipse([cx - r, cy - r, cx + r, cy + r], fill=fill, outline=LINE_RGB)
 
 
-def render(env: Overcooked, state, cell_px: int = 48) -> np.ndarray:
+def render(env: core.Game, state, cell_px: int = 48) -> np.ndarray:
     """(height*cell_px, width*cell_px, 3) uint8 image of one (unbatched) state."""
     lay, ct = env.layout, env.params.cook_time
     pos, dirs, held = (np.asarray(x).tolist() for x in (state.pos, state.dir, state.held))

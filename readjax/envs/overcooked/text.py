@@ -9,16 +9,11 @@ of two onions, ready; ``{øø1`` cooking for 1 step).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from readjax.envs import plan_text
 from readjax.envs.errors import ParseError
 from readjax.envs.overcooked import core, layouts
-
-if TYPE_CHECKING:
-    from readjax.envs.overcooked.env import Overcooked
 
 ARROWS = ("↑", "↓", "→", "←")
 _ITEM_WORDS = {core.EMPTY: "nothing", core.ONION: "onion", core.TOMATO: "tomato", core.DISH: "dish"}
@@ -51,7 +46,7 @@ def _rc(lay: layouts.Layout, cell) -> str:
     return f"({y}, {x})"
 
 
-def grid_text(env: Overcooked, state) -> str:
+def grid_text(env: core.Game, state) -> str:
     lay, ct = env.layout, env.params.cook_time
     pos, dirs, held = (np.asarray(x).tolist() for x in (state.pos, state.dir, state.held))
     objects, ticks = np.asarray(state.objects), np.asarray(state.cook_tick)
@@ -77,7 +72,7 @@ def grid_text(env: Overcooked, state) -> str:
     return "\n".join(rows)
 
 
-def describe(env: Overcooked, state, agent: int | str | None = None) -> str:
+def describe(env: core.Game, state, agent: int | str | None = None) -> str:
     """The state in the paper's format; with `agent`, the same facts with that agent's own line first."""
     lay, p = env.layout, env.params
     objects, ticks = np.asarray(state.objects), np.asarray(state.cook_tick)
@@ -111,11 +106,11 @@ def describe(env: Overcooked, state, agent: int | str | None = None) -> str:
     return "\n".join(lines)
 
 
-def agent_index(env: Overcooked, agent: int | str) -> int:
+def agent_index(env: core.Game, agent: int | str) -> int:
     return plan_text.agent_index(env.agents, agent)
 
 
-def parse(env: Overcooked, text, agent: int | str | None = None):
+def parse(env: core.Game, text, agent: int | str | None = None):
     """Read lines ``NAME <agent> ACTION <action>`` (other lines are ignored).
 
     Returns the joint action (one id per agent), or with `agent` that agent's single action id.

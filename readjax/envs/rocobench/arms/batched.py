@@ -48,8 +48,8 @@ from readjax.envs.rocobench.arms import collision, ik, motion
 from readjax.envs.rocobench.arms.verify import LEVEL
 from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
-if TYPE_CHECKING:     # the annotations' task class (base imports this module)
-    from readjax.envs.rocobench import base
+if TYPE_CHECKING:
+    from readjax.envs.rocobench.arms.task import ArmedTask
 
 import_mujoco()
 from mujoco import mjx  # noqa: E402
@@ -163,7 +163,7 @@ class BatchedArmPlanner:
     exponentially slow there). `chunk`: the configurations an env checks at once; XLA's temporary
     memory grows with it by about one collision check each (0.43 MiB on the CPU)."""
 
-    def __init__(self, env: base.RocoEnv, samples: int = 12, n_vias: int = 16, via_segments: int = 2,
+    def __init__(self, env: ArmedTask, samples: int = 12, n_vias: int = 16, via_segments: int = 2,
                  via_scale=(0.3, 0.6, 1.0), chunk: int = 4):
         v = env.arms
         sp = v.space

@@ -47,8 +47,8 @@ from readjax.envs.rocobench import codes
 from readjax.envs.rocobench.arms import collision, ik, motion
 from readjax.envs.rocobench.arms import scene as arm_scene_mod
 
-if TYPE_CHECKING:     # the annotations' task class (base imports this module)
-    from readjax.envs.rocobench import base
+if TYPE_CHECKING:
+    from readjax.envs.rocobench.arms.task import ArmedTask
 
 CODES = {motion.OUT_OF_REACH: codes.ARM_OUT_OF_REACH, motion.IK_FAILED: codes.ARM_IK_FAILED,
          motion.COLLISION: codes.ARM_COLLISION}
@@ -58,7 +58,7 @@ LEVEL = 0.01         # m: a carry whose target lies within this of the start in 
 class ArmVerifier:
     """Plans a task's joint actions with its arms (see the module docstring)."""
 
-    def __init__(self, env: base.RocoEnv, cache: int = 2048):
+    def __init__(self, env: ArmedTask, cache: int = 2048):
         self.env = env
         self.scene = arm_scene_mod.arm_scene(env)
         self.planner = motion.MotionPlanner(self.scene)
