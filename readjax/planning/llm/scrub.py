@@ -69,9 +69,5 @@ class Scrubber:
         out.append(text[at:])
         return "".join(out)
 
-    def leaks(self, text: str) -> bool:
-        """Whether `text` still holds something this scrubber would mask (for checks and tests)."""
-        return self(text) != text
-
 
 NO_SECRET = Scrubber(None)

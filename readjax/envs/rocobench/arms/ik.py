@@ -237,10 +237,6 @@ class MjxIK:
         """jit(vmap(solve)) over keys, start configurations and targets (leading batch axis)."""
         return jit(jax.vmap(lambda k, q0, p, quat: self.solve(k, q0, p, quat)))
 
-    @functools.cached_property
-    def solve_from_batch(self):
-        return jit(jax.vmap(lambda s, p, quat: self.solve_from(s, p, quat)))
-
 
 # ---------------------------------------------------------------- C MuJoCo on the host
 class HostIK:
