@@ -268,9 +268,13 @@ def test_training_stops_early_at_the_same_step_when_resumed_and_keeps_the_best_p
     assert m["stopped_early"] and not m_full["stopped_early"]
     assert m["train_steps"] == 10 * (stop + 1 + patience) < cfg.steps
     assert m["best_step"] == 10 * (int(np.argmin(curve[:stop + 1])) + 1)
-    if min(curve) == min(curve[:stop + 1]):        # the full run's best chunk came before the stop
-        for x, y in zip(jax.tree.leaves(full), jax.tree.leaves(early)):
-            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # The params kept are the best chunk's up to the stop: those a run of only that many chunks keeps
+    # (the same steps under a constant learning rate; the full run's best chunk here comes later).
+    upto, m_upto = fit(data, table, small, dataclasses.replace(cfg, steps=10 * (stop + 1)), tmp_path / "upto",
+                       progress=False)
+    assert m_upto["best_step"] == m["best_step"] and not m_upto["stopped_early"]
+    for x, y in zip(jax.tree.leaves(upto), jax.tree.leaves(early)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
     def killed_after_first_chunk(_):
         raise KeyboardInterrupt

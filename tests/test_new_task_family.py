@@ -131,8 +131,7 @@ def test_a_new_family_trains_a_critic_and_evaluates_end_to_end(lamps, tmp_path):
     # The profile reached the planners: ReAd's threshold in the feedback, at most 1 + 3 queries per decision.
     read_j = [e for e in episodes if e["method"] == "read-j"]
     assert all(len(s["queries"]) <= 1 + PROFILE.max_replans for e in read_j for s in e["steps"])
-    assert any("-0.05" in f for e in read_j for s in e["steps"] for f in s["feedback"]) or \
-        all(s["accepted"] for e in read_j for s in e["steps"])
+    assert any("-0.05" in f for e in read_j for s in e["steps"] for f in s["feedback"])
 
 
 # ------------------------------------------------------------------ motion checks and arms

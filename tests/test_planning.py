@@ -213,7 +213,7 @@ def test_read_j_beats_central_plan(critic, oracle):
     c, c_es, c_nq = _sr("central", critic, oracle, SEEDS)
     print(f"\nSR over {SEEDS} seeds: read-j {j} (ES {j_es:.1f}, NQ {j_nq:.1f}), central {c} (ES {c_es:.1f}, "
           f"NQ {c_nq:.1f})")
-    assert _fisher_one_sided(j, SEEDS, c, SEEDS) < 0.05 or (j == c and j_es < c_es)
+    assert _fisher_one_sided(j, SEEDS, c, SEEDS) < 0.05
 
 
 ABLATION_SEEDS = 80

@@ -110,5 +110,5 @@ def test_read_j_scores_every_proposal_and_refines(env, critic):
     assert len(plan.queries) == 3 and not plan.accepted
     fb = [f for f in plan.feedback if "[Evaluation Score]" in f]
     assert fb and "raise the advantage score over 10!" in fb[0] and "Alice's plan" in fb[0]
-    if plan.scores:     # the best-scoring proposal is executed
-        assert critic.joint_advantage(state, plan.joint_action) == pytest.approx(max(plan.scores))
+    assert plan.scores      # the proposals were scored; the best-scoring one is executed
+    assert critic.joint_advantage(state, plan.joint_action) == pytest.approx(max(plan.scores))
