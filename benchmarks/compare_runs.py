@@ -1,7 +1,9 @@
 """Two evaluate runs side by side, or two methods of one run: per task, SR / NQ / ES of each with
-the tests of readjax.stats (SR: Fisher's exact; NQ, ES: Welch's t; two-sided) on their per-seed
-outcomes, and the SR difference's 95% Newcombe interval; with --methods also every task's
-episodes pooled ("all tasks").
+the paired tests of readjax.stats (episodes matched on their seed; SR: exact McNemar, NQ, ES:
+Wilcoxon signed-rank; two-sided) on their per-seed outcomes, and the SR difference's paired 95%
+Newcombe interval; with --methods also every task's (task, seed) pairs pooled ("all tasks"). A
+line whose two sides have different seeds has no test (its p columns say why). The p-values are
+raw: each line is its own question, with no adjustment for the others.
 
     python benchmarks/compare_runs.py --runs RUN_A RUN_B [--labels A B] [--seeds N]
     python benchmarks/compare_runs.py --runs RUN --methods read-j reflexion
@@ -31,11 +33,12 @@ class Config:
     methods: tuple[str, ...] = arg((), help="two methods of one run (--runs RUN) to compare, task by task and pooled")
 
 
-def outcomes(row: dict, seeds: int | None) -> dict[str, list[float]]:
+def outcomes(row: dict, seeds: int | None) -> dict[str, list]:
+    """A summary row's per-seed outcomes with their seeds (seeds 0 .. seeds - 1 with `seeds`)."""
     per = row["per_seed"]
     keep = [i for i, s in enumerate(per["seed"]) if seeds is None or s < seeds]
-    return {"SR": [float(per["success"][i]) for i in keep], "NQ": [per["nq"][i] for i in keep],
-            "ES": [per["es"][i] for i in keep]}
+    return {"seed": [int(per["seed"][i]) for i in keep], "SR": [float(per["success"][i]) for i in keep],
+            "NQ": [per["nq"][i] for i in keep], "ES": [per["es"][i] for i in keep]}
 
 
 def _mean(x: list[float]) -> str:
@@ -52,16 +55,19 @@ def _rows(run: Path) -> dict:
 
 def _line(task: str, method: str, x: dict, y: dict, name: str) -> str:
     c = stats.compare(x, y, name)
+    if c.unpaired:
+        return (f"| {task} | {method} | {len(x['SR'])} / {len(y['SR'])} | no test: {c.unpaired} | - | - | - |")
     ci = "-" if c.sr_ci is None else f"{c.sr_difference:+.2f} [{c.sr_ci[0]:+.2f}, {c.sr_ci[1]:+.2f}]"
-    return (f"| {task} | {method} | {len(x['SR'])} / {len(y['SR'])} "
+    return (f"| {task} | {method} | {c.pairs} "
             f"| {_mean(x['SR'])} / {_mean(y['SR'])} ({_p(c.p['SR'])}) | {ci} "
             f"| {_mean(x['NQ'])} / {_mean(y['NQ'])} ({_p(c.p['NQ'])}) "
             f"| {_mean(x['ES'])} / {_mean(y['ES'])} ({_p(c.p['ES'])}) |")
 
 
 def _header(la: str, lb: str) -> list[str]:
-    return [f"| task | method | seeds | SR {la} / {lb} (p) | SR difference [95% CI] | NQ {la} / {lb} (p) "
-            f"| ES {la} / {lb} (p) |", "|---|---|---|---|---|---|---|"]
+    return [f"| task | method | pairs | SR {la} / {lb} (McNemar p) | SR difference [paired 95% CI] "
+            f"| NQ {la} / {lb} (Wilcoxon p) "
+            f"| ES {la} / {lb} (Wilcoxon p) |", "|---|---|---|---|---|---|---|"]
 
 
 def table(a: Path, b: Path, labels: tuple[str, str], seeds: int | None) -> str:
@@ -81,13 +87,15 @@ def methods_table(run: Path, ma: str, mb: str, seeds: int | None) -> str:
         if m not in present:
             raise SystemExit(f"{run} has no method {m!r}; its methods are {', '.join(present)}")
     tasks = sorted({t for t, m in rows if m == ma} & {t for t, m in rows if m == mb})
-    lines, pooled = _header(ma, mb), ({"SR": [], "NQ": [], "ES": []}, {"SR": [], "NQ": [], "ES": []})
+    keys = ("seed", "SR", "NQ", "ES")
+    lines, pooled = _header(ma, mb), ({k: [] for k in keys}, {k: [] for k in keys})
     for t in tasks:
         x, y = outcomes(rows[(t, ma)], seeds), outcomes(rows[(t, mb)], seeds)
         lines.append(_line(t, f"{ma} vs {mb}", x, y, mb))
-        for k in pooled[0]:
-            pooled[0][k] += x[k]
-            pooled[1][k] += y[k]
+        for side, o in zip(pooled, (x, y)):
+            side["seed"] += [(t, s) for s in o["seed"]]
+            for k in keys[1:]:
+                side[k] += o[k]
     lines.append(_line("all tasks", f"{ma} vs {mb}", pooled[0], pooled[1], mb))
     return "\n".join(lines) + "\n"
 

@@ -309,4 +309,4 @@ def test_compare_runs_refuses_a_method_the_run_does_not_hold(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no method 'central-plan'" in err[0] and "central, read-j" in err[0]
     text = compare_runs.main(["--runs", str(tmp_path), "--methods", "read-j", "central"])
-    assert "| all tasks | read-j vs central | 2 / 2 |" in text
+    assert "| all tasks | read-j vs central | 2 |" in text

@@ -81,29 +81,16 @@ def _hypergeometric_two_sided(a: int, n1: int, b: int, n2: int) -> float:
     return sum(prob(x) for x in xs if prob(x) <= observed * (1 + 1e-7))
 
 
-def test_fisher_and_welch_against_hand_computation():
+def test_fisher_against_hand_computation():
     assert stats.fisher_p(10, 10, 0, 10) == pytest.approx(2 / math.comb(20, 10), rel=1e-9)   # 1.08e-5
     for a, b in ((4, 3), (9, 5), (1, 0), (7, 2), (10, 6)):
         assert stats.fisher_p(a, 10, b, 10) == pytest.approx(_hypergeometric_two_sided(a, 10, b, 10), rel=1e-9)
     assert stats.fisher_p(0, 0, 1, 10) is None
-    x, y = np.array([3.0, 5, 4, 8, 6]), np.array([9.0, 7, 12, 10, 11, 8])
-    se2x, se2y = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
-    t = (x.mean() - y.mean()) / math.sqrt(se2x + se2y)
-    df = (se2x + se2y) ** 2 / (se2x ** 2 / (x.size - 1) + se2y ** 2 / (y.size - 1))
-    from scipy.stats import t as student
-    assert stats.welch_p(x, y) == pytest.approx(2 * student.sf(abs(t), df), rel=1e-9)
-    assert stats.welch_p([1, 1, 1], [1, 1]) == 1.0 and stats.welch_p([1, 1], [2, 2]) == 0.0
-    assert stats.welch_p([1.0], [2.0, 3.0]) is None
 
 
-def test_newcombe_interval_matches_the_published_examples():
-    # Newcombe (1998), Statistics in Medicine 17:873, Table II: 56/70 - 48/80 -> (0.0524, 0.3339)
-    lo, hi = stats.sr_difference_ci(56, 70, 48, 80)
-    assert (round(lo, 4), round(hi, 4)) == (0.0524, 0.3339)
+def test_wilson_interval_matches_the_published_example():
     # Wilson's interval of 81/263 (Newcombe 1998, Statistics in Medicine 17:857, its example): (0.2553, 0.3662)
     assert tuple(round(v, 4) for v in stats.wilson(81, 263)) == (0.2553, 0.3662)
-    lo, hi = stats.sr_difference_ci(10, 10, 10, 10)
-    assert lo < 0 < hi
 
 
 def _row(task, method, success, nq, es, llm="noisy-oracle:eps=0.3"):
@@ -135,24 +122,26 @@ def test_a_table_tests_each_method_against_central_plan_and_averages_se_correctl
             eps += _row(t, m, rng.random(10) < p, rng.integers(10, 20, 10).astype(float), np.full(10, 5.0))
     table = tables.build("roco", {"runs": summary.summarize(eps)})
     y = table.cell("sweep/Y1_G1", "ReAd-J")
-    assert y.comparison.reference == "Central Plan"
-    assert y.comparison.p["SR"] == pytest.approx(2 / math.comb(20, 10), rel=1e-9)     # 10/10 vs 0/10
+    assert y.comparison.reference == "Central Plan" and y.comparison.pairs == 10
+    assert y.comparison.p["SR"] == pytest.approx(2 / 2 ** 10, rel=1e-9)     # 10/10 vs 0/10: 10 discordant seeds
     assert y.comparison.sr_difference == 1.0 and y.comparison.p["ES"] == 1.0        # equal constant ES
+    assert y.comparison.p_adjusted["SR"] > 0.05 and not y.comparison.differs("SR")   # Holm over the table
     assert table.cell("sweep/Y1_G1", "Central Plan").comparison is None
     avg = table.cell("average", "RoCo")
     ses = [table.cell(t, "RoCo").ours["SR"][1] for t in levels]
     assert avg.ours["SR"][1] == pytest.approx(math.sqrt(sum(s * s for s in ses)) / len(levels), rel=1e-12)
-    assert len(avg.outcomes["SR"]) == 10 * len(levels)
+    assert len(avg.outcomes["SR"]) == 10 * len(levels) and avg.comparison.pairs == 10 * len(levels)
     md = table.markdown()
-    assert "1.00 ± 0.00*" in md and "Fisher's exact" in md
+    assert "1.00 ± 0.00*" in md and "exact McNemar" in md       # the average: 140 discordant seeds
     table.write_csv(tmp_path / "t.csv")
     import csv
     lines = [r for r in csv.DictReader(open(tmp_path / "t.csv"))
              if r["row"] == "sweep/Y1_G1" and r["group"] == "ReAd-J"]
     sr = next(r for r in lines if r["metric"] == "SR")
-    assert sr["reference"] == "Central Plan" and sr["test"] == "fisher_exact"
-    assert float(sr["p_value"]) == pytest.approx(2 / math.comb(20, 10), rel=1e-5)
-    lo, hi = stats.sr_difference_ci(10, 10, 0, 10)
+    assert sr["reference"] == "Central Plan" and sr["test"] == "mcnemar_exact"
+    assert float(sr["p_value"]) == pytest.approx(2 / 2 ** 10, rel=1e-5)
+    assert float(sr["p_holm"]) == pytest.approx(y.comparison.p_adjusted["SR"], rel=1e-5)
+    lo, hi = stats.paired_sr_ci(0, 10, 0, 0)
     assert float(sr["sr_difference_ci_low"]) == pytest.approx(lo, rel=1e-5) and float(sr["sr_difference_ci_high"]) == 1
 
 

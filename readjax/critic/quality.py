@@ -45,6 +45,14 @@ def _text(x: Optional[float]) -> str:
     return "unmeasured" if x is None else f"{x:.3f}"
 
 
+def failure(q: Optional[dict]) -> Optional[str]:
+    """Why a critic with quality record `q` fails its gate (no record: trained before the gate), or
+    None when it passes."""
+    if q is None:
+        return "no quality record (trained before the gate)"
+    return None if q.get("passed") else "; ".join(q["failures"])
+
+
 def warning(task: str, where: str, q: Optional[dict]) -> Optional[str]:
     """One WARNING line for a critic that failed its gate (or has no record, or one made before the
     sign check's legal-action part), else None."""
@@ -55,7 +63,7 @@ def warning(task: str, where: str, q: Optional[dict]) -> Optional[str]:
     if q.get("passed"):
         return f"{head} was gated before the sign check's legal-action part ({again})" if old else None
     note = f" (gated before the sign check's legal-action part: {again})" if old else ""
-    return f"{head} fails its quality gate: {'; '.join(q['failures'])}{note}"
+    return f"{head} fails its quality gate: {failure(q)}{note}"
 
 
 def store(directory, q: dict) -> Path:

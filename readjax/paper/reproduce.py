@@ -16,6 +16,7 @@ from typing import Optional
 
 import tyro
 
+from readjax import stats
 from readjax.config import arg, flag, lazy_import, validate
 from readjax.critic import pipeline, run_dir
 from readjax.critic.pipeline import TrainCriticConfig
@@ -234,7 +235,8 @@ def reproduce_table(cfg: ReproduceConfig, table: str) -> Path:
         table_ = tables.tokens_table(sources, data_tokens, values.TOKENS)
     else:
         results = {r.name: run_rows(cfg, table, r) for r in runs_of(table)}
-        table_ = tables.build(table, results)
+        from readjax.planning import methods
+        table_ = tables.mark_gate(tables.build(table, results), gate_failures(cfg, table), methods.NEEDS_CRITIC)
     folder.mkdir(parents=True, exist_ok=True)
     present = [d for d in table_critics(cfg, table) if (d / "critic.json").exists()]
     notices = critic_notices(cfg, present) + (mix_sizes(cfg) if table == "data-mix" else [])
@@ -275,6 +277,19 @@ def critic_data_tokens(cfg: ReproduceConfig, tasks) -> Optional[int]:
             if n is not None:
                 total, any_llm = total + int(n), True
     return total if any_llm else None
+
+
+def gate_failures(cfg: ReproduceConfig, table: str) -> dict[tuple[str, Optional[int]], str]:
+    """Why each critic of a TABLE that fails its quality gate fails it, by (task, mix): what the
+    table's † marks say."""
+    failing = {}
+    for r in runs_of(table):
+        for task in critic_tasks(r):
+            path = find_critic(cfg, task, r.mix) / "critic.json"
+            why = quality.failure(json.loads(path.read_text()).get("quality")) if path.exists() else None
+            if why:
+                failing[(task, r.mix)] = why
+    return failing
 
 
 def critic_notices(cfg: ReproduceConfig, dirs: list[Path]) -> list[str]:
@@ -323,6 +338,9 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table, notices: list
              + (f" --seeds {cfg.seeds}" if cfg.seeds is not None else "") + (" --quick true" if cfg.quick else "") + (" --arms true" if cfg.arms else "")
              + "".join(f" {flag(k)} {getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
              + (f" --data-llm {cfg.data_llm}" if cfg.data_llm else "")]
+    family = tables.family_text(table_)
+    if family:
+        lines.append(f"Tests: {family}; * marks a Holm-adjusted p < {stats.ALPHA:g}.")
     if simulated:
         lines.append("The noisy oracle reads the simulator state, not the prompt: history, notices and feedback text "
                      "do not change its answers (each query draws afresh), so methods that differ only in their prompts "

@@ -10,10 +10,20 @@ written only when every level has a result.
 
 Tests (readjax.stats): every cell is compared with its table's reference method on the same task
 (`REFERENCE`: Central Plan where the table has it; ReAd-S in Table 1; the multi-step variant in
-Table 2; the 100% LLM-data critic in Table 7), SR by Fisher's exact test, NQ and ES by Welch's
-t-test, two-sided, on the per-seed outcomes of summary.json; an average row compares the levels'
-pooled episodes. table.csv carries each p and the SR difference with its 95% interval; table.md
-marks with * the cells that differ from their reference at p < 0.05.
+Table 2; the 100% LLM-data critic in Table 7), paired by seed (the same seed of the two methods is
+one pair; an average row pairs (level, seed) over every level): SR by the exact McNemar test, NQ and
+ES by the Wilcoxon signed-rank test, two-sided, on the per-seed outcomes of summary.json; cells
+whose seeds differ from their reference's get no test. The family of a table is every test of its
+comparisons with the reference (every cell and metric, averages included, copies not): Holm's
+step-down adjustment over it. table.csv carries each raw p beside its Holm-adjusted p and the SR
+difference with its paired 95% interval; table.md marks with * the cells whose adjusted p < 0.05
+and names the family and the tests.
+
+Honest rows: a cell whose per-episode outcomes (SR, NQ and ES of every seed) equal those of another
+method's cell on the same task is marked "= <that method>" (`mark_copies`): the same episodes, not a
+separate result (the prompt-blind SIMULATED LLM gives them to methods that differ only in their
+prompts); it stays out of the Holm family. A ReAd cell whose critic fails its quality gate is
+marked † (`mark_gate`), the reason in the table's notes and table.csv.
 """
 
 from __future__ import annotations
@@ -22,7 +32,7 @@ import csv
 import dataclasses
 import json
 from pathlib import Path
-from typing import Optional
+from typing import Collection, Optional
 
 from readjax import stats
 from readjax.paper import values
@@ -47,7 +57,9 @@ NAMES = {"read-s": "ReAd-S", "read-j": "ReAd-J", "roco": "RoCo", "roco-l": "RoCo
 
 @dataclasses.dataclass
 class Cell:
-    """One table cell: our values (mean, se per metric; None where not run) and the paper's."""
+    """One table cell: our values (mean, se per metric; None where not run) and the paper's, the
+    tasks and method whose episodes it holds, and its marks (a copy of another cell, a critic that
+    fails its gate)."""
     row: str
     group: str
     ours: Optional[dict[str, tuple[Optional[float], Optional[float]]]]
@@ -55,8 +67,13 @@ class Cell:
     seeds: int = 0
     llm: str = ""
     simulated: bool = False
-    outcomes: Optional[dict[str, list[float]]] = None     # per seed: SR 0/1, NQ, ES (the tests' input)
+    outcomes: Optional[dict[str, list]] = None             # per seed: "seed", SR 0/1, NQ, ES (the tests' input)
     comparison: Optional[stats.Comparison] = None          # against the table's reference (`compare_cells`)
+    tasks: tuple[str, ...] = ()                            # the task (an average: every level)
+    method: str = ""                                       # the method's key (read-j, central, ...)
+    mix: Optional[int] = None                              # data-mix: the critic's LLM share
+    copy_of: str = ""                                      # the method whose episodes these are (`mark_copies`)
+    gate: str = ""                                         # why its critic fails the quality gate (`mark_gate`)
 
 
 @dataclasses.dataclass
@@ -66,6 +83,7 @@ class Table:
     metrics: tuple[str, ...] = METRICS
     unit: str = ""                      # appended to the metric's column title (tokens: "M")
     notes: tuple[str, ...] = ()
+    family: int = 0                     # the tests Holm's adjustment ran over (`compare_cells`)
 
     @property
     def simulated(self) -> bool:
@@ -99,12 +117,7 @@ class Table:
             lines.append(f"| {row} | " + " | ".join(cells) + " |")
         notes = ["", "Each cell: ours (paper). ours = mean ± standard error over the seeds; '-' = not run, "
                      "'n/a' = the paper has no value."]
-        refs = sorted({c.comparison.reference for c in self.cells if c.comparison})
-        if refs:
-            notes.append(f"* after ours: differs from {' / '.join(refs)} on the same task at p < {stats.ALPHA:g} "
-                         "(two-sided; SR: Fisher's exact test, NQ and ES: Welch's t-test; average rows: the levels' "
-                         "episodes pooled); no * means these seeds do not separate the two. table.csv has every p "
-                         "and the SR difference's 95% interval (Newcombe).")
+        notes += test_notes(self) + copy_notes(self) + gate_notes(self)
         notes += [f"{n}" for n in self.notes]
         return "\n".join(lines + notes) + "\n"
 
@@ -112,14 +125,16 @@ class Table:
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["table", "row", "group", "metric", "ours_mean", "ours_se", "seeds", "paper_mean",
-                        "paper_spread", "llm", "simulated", "reference", "test", "p_value", "sr_difference",
-                        "sr_difference_ci_low", "sr_difference_ci_high"])
+                        "paper_spread", "llm", "simulated", "reference", "test", "pairs", "p_value", "p_holm",
+                        "holm_family", "sr_difference", "sr_difference_ci_low", "sr_difference_ci_high",
+                        "copy_of", "critic_gate", "no_test"])
             for c in self.cells:
                 for m in self.metrics:
                     mean, se = (c.ours or {}).get(m, (None, None))
                     pm, ps = (c.paper or {}).get(m, (None, None))
                     w.writerow([self.name, c.row, c.group, m, _num(mean), _num(se), c.seeds, _num(pm), _num(ps),
-                                c.llm, c.simulated] + _test_columns(c, m))
+                                c.llm, c.simulated] + _test_columns(c, m, self.family) + [c.copy_of, c.gate]
+                               + [c.comparison.unpaired if c.comparison else ""])
 
     def figure(self, path: Path) -> None:
         """One panel per metric: bars per column group over the rows, our standard errors as error
@@ -163,16 +178,16 @@ def _num(x) -> str:
     return "" if x is None else f"{x:.6g}"
 
 
-TESTS = {"SR": "fisher_exact", "NQ": "welch_t", "ES": "welch_t"}
-
-
-def _test_columns(c: Cell, m: str) -> list[str]:
-    """reference, test, p_value, sr_difference, its interval (SR rows only) of one csv line."""
+def _test_columns(c: Cell, m: str, family: int) -> list[str]:
+    """reference, test, pairs, raw p, Holm-adjusted p, the family's size, sr_difference and its
+    interval (SR rows only) of one csv line."""
     k = c.comparison
-    if k is None or m not in TESTS:
-        return ["", "", "", "", "", ""]
+    if k is None or m not in stats.TESTS:
+        return [""] * 9
     ci = k.sr_ci if m == "SR" and k.sr_ci else (None, None)
-    return [k.reference, TESTS[m], _num(k.p.get(m)), _num(k.sr_difference) if m == "SR" else "", _num(ci[0]), _num(ci[1])]
+    adjusted = k.p_adjusted.get(m)
+    return [k.reference, stats.TESTS[m], k.pairs, _num(k.p.get(m)), _num(adjusted), family if adjusted is not None else "",
+            _num(k.sr_difference) if m == "SR" else "", _num(ci[0]), _num(ci[1])]
 
 
 def _cell_text(c: Optional[Cell], m: str) -> str:
@@ -182,9 +197,65 @@ def _cell_text(c: Optional[Cell], m: str) -> str:
     ours = "-" if mean is None else f"{mean:.2f}" + ("" if se is None else f" ± {se:.2f}")
     if mean is not None and c.comparison is not None and c.comparison.differs(m):
         ours += "*"
+    if mean is not None and c.gate:
+        ours += "†"
     pm, ps = (c.paper or {}).get(m, (None, None))
     paper = "n/a" if pm is None else f"{pm:g}" + ("" if ps is None else f"±{ps:g}")
-    return f"{ours} ({paper})"
+    return f"{ours} ({paper})" + (f" = {c.copy_of}" if c.copy_of and mean is not None else "")
+
+
+def family_text(table: Table) -> str:
+    """The tests and the Holm family of a table in one sentence ("" for a table without tests)."""
+    refs = sorted({c.comparison.reference for c in table.cells if c.comparison})
+    if not refs:
+        return ""
+    metrics = ", ".join(m for m in table.metrics if m in stats.TESTS)
+    return (f"against {' / '.join(refs)} on the same task, paired by seed (SR: exact McNemar test on the discordant "
+            f"seeds, NQ and ES: Wilcoxon signed-rank test; two-sided; average rows: every level's (level, seed) pairs "
+            f"pooled); Holm family: the {table.family} tests of this table (every cell's against {' / '.join(refs)} "
+            f"on {metrics}, average rows included, copies ('=') left out)")
+
+
+def test_notes(table: Table) -> list[str]:
+    """The notes on a table's tests: the star, the tests, the Holm family; the cells left untested
+    because their seeds differ from their reference's."""
+    family = family_text(table)
+    if not family:
+        return []
+    lines = [f"* after ours: Holm-adjusted p < {stats.ALPHA:g}, tests {family}; no * means these seeds do not "
+             "separate the two after that adjustment. table.csv has every raw and Holm-adjusted p and the SR "
+             "difference's paired 95% interval (Newcombe)."]
+    unpaired = [f"{c.row} / {c.group}" for c in table.cells if c.comparison and c.comparison.unpaired]
+    if unpaired:
+        lines.append(f"No test where a cell's seeds differ from its reference's: {'; '.join(unpaired)}.")
+    return lines
+
+
+def copy_notes(table: Table) -> list[str]:
+    """The note on the cells marked '= X', and the methods every one of whose cells is a copy."""
+    copies = [c for c in table.cells if c.copy_of]
+    if not copies:
+        return []
+    whole = []
+    for name in dict.fromkeys(_series(table, c) for c in copies):
+        mine = [c for c in table.cells if _series(table, c) == name and c.ours]
+        others = {c.copy_of for c in mine}
+        if mine and all(c.copy_of for c in mine) and len(others) == 1:
+            whole.append(f"{name} = {others.pop()}")
+    line = ("= X after a cell: its per-episode outcomes (SR, NQ and ES of every seed) are those of X on the same "
+            "task: the same episodes, not a separate result; left out of the Holm family.")
+    if whole:
+        line += f" Every cell: {'; '.join(whole)}."
+    return [line]
+
+
+def gate_notes(table: Table) -> list[str]:
+    """The note on the cells marked †: each failing critic's task and reason."""
+    reasons = dict.fromkeys(c.gate for c in table.cells if c.gate)
+    if not reasons:
+        return []
+    return ["† after ours: the cell's critic fails its quality gate (readjax.critic.quality): " + "; ".join(reasons)
+            + "."]
 
 
 # ------------------------------------------------------------------ tables from summaries
@@ -192,35 +263,41 @@ def _find(rows: list[dict], task: str, method: str) -> Optional[dict]:
     return next((r for r in rows if r["task"] == task and r["method"] == method), None)
 
 
-def _outcomes(summary: Optional[dict]) -> Optional[dict[str, list[float]]]:
-    """A summary row's per-seed outcomes by metric (None for a summary written without them)."""
+def _outcomes(summary: Optional[dict]) -> Optional[dict[str, list]]:
+    """A summary row's per-seed outcomes by metric, with their seeds (None for a summary written
+    without them)."""
     per = (summary or {}).get("per_seed")
     if not isinstance(per, dict):
         return None
-    return {"SR": [float(x) for x in per["success"]], "NQ": list(per["nq"]), "ES": list(per["es"])}
+    return {"seed": [int(s) for s in per["seed"]], "SR": [float(x) for x in per["success"]],
+            "NQ": list(per["nq"]), "ES": list(per["es"])}
 
 
-def _cell(row: str, group: str, summary: Optional[dict], paper: Optional[str]) -> Cell:
+def _cell(row: str, group: str, summary: Optional[dict], paper: Optional[str], task: str, method: str,
+          mix: Optional[int] = None) -> Cell:
     ours = None
     if summary is not None and summary.get("sr") is not None:
         ours = {m: (summary[KEYS[m]], summary[KEYS[m] + "_se"]) for m in METRICS}
     return Cell(row, group, ours, values.parse(paper) if paper else None,
                 seeds=int(summary["seeds"]) if summary else 0, llm=summary["llm"] if summary else "",
-                simulated=bool(summary and summary["simulated"]), outcomes=_outcomes(summary) if ours else None)
+                simulated=bool(summary and summary["simulated"]), outcomes=_outcomes(summary) if ours else None,
+                tasks=(task,), method=method, mix=mix)
 
 
 def _average(cells: list[Cell], row: str, group: str, paper: Optional[str]) -> Cell:
     """The average over levels: mean of the levels' means, ± the standard error of that mean;
-    its outcomes are the levels' pooled (for the tests)."""
+    its outcomes are the levels' pooled, each keyed by (level, seed) (for the paired tests)."""
     ours, pooled = None, None
     if cells and all(c.ours for c in cells):
         ours = {m: (sum(c.ours[m][0] for c in cells) / len(cells),
                     stats.se_of_mean_of_means([c.ours[m][1] for c in cells])) for m in METRICS}
         if all(c.outcomes for c in cells):
             pooled = {m: [x for c in cells for x in c.outcomes[m]] for m in METRICS}
+            pooled["seed"] = [(c.tasks[0], s) for c in cells for s in c.outcomes["seed"]]
     return Cell(row, group, ours, values.parse(paper) if paper else None,
                 seeds=min((c.seeds for c in cells), default=0), llm=cells[0].llm if cells else "",
-                simulated=any(c.simulated for c in cells), outcomes=pooled)
+                simulated=any(c.simulated for c in cells), outcomes=pooled,
+                tasks=tuple(t for c in cells for t in c.tasks), method=cells[0].method if cells else "")
 
 
 # Each table's reference method, and the axis of the cell that names it ("group": the column
@@ -240,13 +317,62 @@ def reference_of(table: Table, c: Cell) -> Optional[Cell]:
     return table.cell(name, c.group) if axis == "row" else table.cell(c.row, name)
 
 
+def _series(table: Table, c: Cell) -> str:
+    """The name of the compared thing a cell belongs to (a method, a mix): its group or its row,
+    whichever axis names the table's reference."""
+    return c.group if REFERENCE.get(table.name, ("group",))[0] == "group" else c.row
+
+
+def _position(table: Table, c: Cell) -> str:
+    """The other axis: the task (or average, or disturbance) the cell is on."""
+    return c.row if REFERENCE.get(table.name, ("group",))[0] == "group" else c.group
+
+
+def mark_copies(table: Table) -> Table:
+    """Mark each cell whose per-episode outcomes equal those of another series' cell at the same
+    position ("= X", `Cell.copy_of`): X is the cell's reference where that one is equal, else the
+    first equal one earlier in the table; a reference cell is never marked."""
+    references = {id(r) for r in (reference_of(table, c) for c in table.cells) if r is not None}
+    for i, c in enumerate(table.cells):
+        if not c.outcomes or id(c) in references:
+            continue
+        ref = reference_of(table, c)
+        earlier = [o for o in table.cells[:i] if _position(table, o) == _position(table, c) and not o.copy_of]
+        same = next((o for o in ([ref] if ref else []) + earlier if o.outcomes == c.outcomes), None)
+        if same is not None:
+            c.copy_of = _series(table, same)
+    return table
+
+
 def compare_cells(table: Table) -> Table:
-    """Every cell's `comparison` with its reference, where both have per-seed outcomes."""
+    """Every cell's `comparison` with its reference, where both have per-seed outcomes; the copies
+    marked (`mark_copies`), and Holm's adjustment over the family of every other comparison's tests."""
+    mark_copies(table)
     for c in table.cells:
         ref = reference_of(table, c)
         if c.outcomes and ref is not None and ref.outcomes:
             name = ref.group if REFERENCE[table.name][0] == "group" else ref.row
             c.comparison = stats.compare(c.outcomes, ref.outcomes, name)
+    family = [(c, m) for c in table.cells if c.comparison and not c.copy_of for m in table.metrics
+              if c.comparison.p.get(m) is not None]
+    adjusted = stats.holm([c.comparison.p[m] for c, m in family])
+    by_cell: dict[int, dict[str, Optional[float]]] = {}
+    for (c, m), p in zip(family, adjusted):
+        by_cell.setdefault(id(c), {})[m] = p
+    for c in table.cells:
+        if c.comparison and id(c) in by_cell:
+            c.comparison = dataclasses.replace(c.comparison, p_adjusted=by_cell[id(c)])
+    table.family = len(family)
+    return table
+
+
+def mark_gate(table: Table, failing: dict[tuple[str, Optional[int]], str], needs_critic: Collection[str]) -> Table:
+    """Mark † (`Cell.gate`) each cell of a method in `needs_critic` whose critic fails its quality
+    gate: `failing` maps a critic's (task, mix) to why; an average is marked by its levels'."""
+    for c in table.cells:
+        if c.method in needs_critic:
+            why = [f"{t}: {failing[(t, c.mix)]}" for t in c.tasks if (t, c.mix) in failing]
+            c.gate = "; ".join(why)
     return table
 
 
@@ -256,7 +382,7 @@ def build(name: str, results: dict[str, list[dict]]) -> Table:
     if name == "roco":
         rows = results["runs"]
         for method in runs_of(name)[0].methods:
-            level_cells = [_cell(t, NAMES[method], _find(rows, t, method), values.ROCO[method][t])
+            level_cells = [_cell(t, NAMES[method], _find(rows, t, method), values.ROCO[method][t], t, method)
                            for t in ROCO_LEVELS]
             cells += level_cells
             cells.append(_average(level_cells, "average", NAMES[method], values.ROCO[method]["average"]))
@@ -264,29 +390,29 @@ def build(name: str, results: dict[str, list[dict]]) -> Table:
         rows = results["runs"]
         for method in runs_of(name)[0].methods:
             layout_cells = [_cell(NAMES[method], t.split("/")[1], _find(rows, t, method),
-                                  values.OVERCOOKED[method][t]) for t in OVERCOOKED]
+                                  values.OVERCOOKED[method][t], t, method) for t in OVERCOOKED]
             cells += layout_cells
             cells.append(_average(layout_cells, NAMES[method], "average", values.OVERCOOKED[method]["average"]))
     elif name == "disturbance":
         for run in runs_of(name):
             for method in run.methods:
                 cells.append(_cell(f"n = {run.disturb_at}", NAMES[method], _find(results[run.name], run.tasks[0], method),
-                                   values.DISTURBANCE[run.disturb_at][method]))
+                                   values.DISTURBANCE[run.disturb_at][method], run.tasks[0], method))
     elif name == "single-step":
         run = runs_of(name)[0]
         for method in run.methods:
             cells.append(_cell(NAMES[method], run.tasks[0], _find(results[run.name], run.tasks[0], method),
-                               values.SINGLE_STEP[method]))
+                               values.SINGLE_STEP[method], run.tasks[0], method))
     elif name == "data-mix":
         for run, x in zip(runs_of(name), MIXES):
             for method in run.methods:
                 cells.append(_cell(f"{x}%:{100 - x}%", NAMES[method], _find(results[run.name], run.tasks[0], method),
-                                   values.DATA_MIX.get(x, {}).get(method)))
+                                   values.DATA_MIX.get(x, {}).get(method), run.tasks[0], method, run.mix))
     elif name == "open-llm":
         run = runs_of(name)[0]
         for method in run.methods:
             cells.append(_cell(run.tasks[0], NAMES[method], _find(results[run.name], run.tasks[0], method),
-                               values.OPEN_LLM[method]))
+                               values.OPEN_LLM[method], run.tasks[0], method))
     else:
         raise ValueError(f"no table {name!r}")
     notes = ()
