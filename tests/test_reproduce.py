@@ -289,3 +289,30 @@ def test_the_table_header_notes_a_critic_with_a_positive_threshold(tmp_path):
         dirs.append(d)
     lines = critic_notices(cfg, dirs)
     assert len(lines) == 1 and "on sweep/pos is positive (ReAd-S Bob 0.017)" in lines[0], lines
+
+
+def test_a_critic_failing_its_gate_marks_its_cells_and_the_header_names_the_tests(tmp_path):
+    """gate_failures reads each critic's quality record: the failing one's ReAd cells get † with its
+    reason, the others none; the header names the paired tests and the Holm family."""
+    from readjax.paper.reproduce import gate_failures, header
+    from readjax.planning import methods, summary
+    cfg = ReproduceConfig(table="roco", llm="noisy-oracle:eps=0.3", out=str(tmp_path))
+    for task, q in (("sweep/Y1_G1", {"passed": False, "failures": ["held-out R^2 -0.539 on its worst head"]}),
+                    ("sweep/Y1_G2", {"passed": True, "failures": []})):
+        d = critic_dir(cfg, task)
+        d.mkdir(parents=True)
+        (d / "config.json").write_text("{}")
+        (d / "critic.json").write_text(json.dumps({"task": task, "quality": q}))
+    failing = gate_failures(cfg, "roco")
+    assert failing == {("sweep/Y1_G1", None): "held-out R^2 -0.539 on its worst head"}
+    eps = [{"task": t, "method": m, "seed": s, "llm": cfg.llm, "success": m == "read-j" or s % 2 == 0,
+            "nq": 10 + s + (m == "read-j"), "es": 5,
+            "prompt_tokens": 1, "completion_tokens": 1, "cache_hits": 0, "parse_errors": 0, "failed_queries": 0,
+            "simulated": True, "steps": [], "complete": True}
+           for t in ("sweep/Y1_G1", "sweep/Y1_G2") for m in ("read-j", "central") for s in range(4)]
+    table = tables.mark_gate(tables.build("roco", {"runs": summary.summarize(eps)}), failing, methods.NEEDS_CRITIC)
+    assert table.cell("sweep/Y1_G1", "ReAd-J").gate.startswith("sweep/Y1_G1: held-out R^2 -0.539")
+    assert table.cell("sweep/Y1_G2", "ReAd-J").gate == "" and table.cell("sweep/Y1_G1", "Central Plan").gate == ""
+    text = header(cfg, "roco", table)
+    assert "Tests: against Central Plan on the same task, paired by seed" in text
+    assert f"Holm family: the {table.family} tests of this table" in text and table.family > 0
