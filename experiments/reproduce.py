@@ -33,7 +33,9 @@ command again: nothing done is lost or repeated):
 4. DIR/TABLE/table.md and table.csv in the paper's layout with the paper's values beside ours
    (readjax.paper.values), and table.png (grouped bars of SR / ES / NQ with error bars, the
    paper's values as black marks). Every table names the LLM that made it, and says SIMULATED when
-   it was the noisy oracle.
+   it was the noisy oracle. Each cell is tested against its table's reference method, paired by
+   seed, with Holm's adjustment over the table (readjax.paper.tables); a cell with another
+   method's episodes is marked "= X", one whose critic fails its quality gate †.
 
 --critics-only true stops after steps 1 and 2 (and writes DIR/TABLE/critics.md): train the critics
 where a GPU is, evaluate elsewhere with the same --critics ROOT.
