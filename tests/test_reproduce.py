@@ -202,7 +202,12 @@ def test_table_only_writes_what_is_finished_and_runs_nothing(quick_all, tmp_path
     import shutil
     shutil.copytree(out / "single-step", partial_out / "single-step")
     reproduce.main(["single-step", "--quick", "true", "--out", str(partial_out), "--table-only", "true"])
-    assert _cells(partial_out / "single-step") == full
+    copy = _cells(partial_out / "single-step")
+    gates, full_gates = [c.pop("critic_gate") for c in copy], [c.pop("critic_gate") for c in full]
+    assert copy == full                       # the critics are not in the copy: only their gate is unknown
+    assert all(g == "" or g.startswith("sweep/Y3_G3: no critic at ") for g in gates) and any(gates)
+    assert [bool(g) for g in gates] == [c["row"].startswith("ReAd") for c in copy]
+    assert all(g == "" or "no critic" not in g for g in full_gates)
     text = (partial_out / "single-step" / "table.md").read_text()
     assert "PARTIAL" not in text and "every cell has all its seeds (1 per cell)" in text      # all finished: not partial
     empty = tmp_path / "empty"
@@ -293,7 +298,8 @@ def test_the_table_header_notes_a_critic_with_a_positive_threshold(tmp_path):
 
 def test_a_critic_failing_its_gate_marks_its_cells_and_the_header_names_the_tests(tmp_path):
     """gate_failures reads each critic's quality record: the failing one's ReAd cells get † with its
-    reason, the others none; the header names the paired tests and the Holm family."""
+    reason, a passing one's none, a missing one's "its gate is unknown"; the header names the
+    paired tests and the Holm family."""
     from readjax.paper.reproduce import gate_failures, header
     from readjax.planning import methods, summary
     cfg = ReproduceConfig(table="roco", llm="noisy-oracle:eps=0.3", out=str(tmp_path))
@@ -304,7 +310,10 @@ def test_a_critic_failing_its_gate_marks_its_cells_and_the_header_names_the_test
         (d / "config.json").write_text("{}")
         (d / "critic.json").write_text(json.dumps({"task": task, "quality": q}))
     failing = gate_failures(cfg, "roco")
-    assert failing == {("sweep/Y1_G1", None): "held-out R^2 -0.539 on its worst head"}
+    assert failing[("sweep/Y1_G1", None)] == "held-out R^2 -0.539 on its worst head"
+    assert ("sweep/Y1_G2", None) not in failing                     # passed
+    assert failing[("sweep/Y2_G2", None)].startswith("no critic at ")  # not trained: its gate is unknown
+    assert len(failing) == len(runs.ROCO_LEVELS) - 1
     eps = [{"task": t, "method": m, "seed": s, "llm": cfg.llm, "success": m == "read-j" or s % 2 == 0,
             "nq": 10 + s + (m == "read-j"), "es": 5,
             "prompt_tokens": 1, "completion_tokens": 1, "cache_hits": 0, "parse_errors": 0, "failed_queries": 0,

@@ -281,12 +281,13 @@ def critic_data_tokens(cfg: ReproduceConfig, tasks) -> Optional[int]:
 
 def gate_failures(cfg: ReproduceConfig, table: str) -> dict[tuple[str, Optional[int]], str]:
     """Why each critic of a TABLE that fails its quality gate fails it, by (task, mix): what the
-    table's † marks say."""
+    table's † marks say; a critic not found (--table-only elsewhere) is one whose gate is unknown."""
     failing = {}
     for r in runs_of(table):
         for task in critic_tasks(r):
             path = find_critic(cfg, task, r.mix) / "critic.json"
-            why = quality.failure(json.loads(path.read_text()).get("quality")) if path.exists() else None
+            why = (quality.failure(json.loads(path.read_text()).get("quality")) if path.exists()
+                   else f"no critic at {path.parent} (its gate is unknown)")
             if why:
                 failing[(task, r.mix)] = why
     return failing

@@ -22,8 +22,9 @@ and names the family and the tests.
 Honest rows: a cell whose per-episode outcomes (SR, NQ and ES of every seed) equal those of another
 method's cell on the same task is marked "= <that method>" (`mark_copies`): the same episodes, not a
 separate result (the prompt-blind SIMULATED LLM gives them to methods that differ only in their
-prompts); it stays out of the Holm family. A ReAd cell whose critic fails its quality gate is
-marked † (`mark_gate`), the reason in the table's notes and table.csv.
+prompts); it stays out of the Holm family. A ReAd cell whose critic fails its quality gate (or
+whose critic reproduce does not find, so that its gate is unknown) is marked † (`mark_gate`), the
+reason in the table's notes and table.csv.
 """
 
 from __future__ import annotations
