@@ -12,8 +12,9 @@ methods whose seeds differ are not tested at all, `Unpaired`). A pooled claim ov
   10: the two rates' Wilson intervals combined with the pairs' phi correlation).
 - NQ, ES: the Wilcoxon signed-rank test of the paired differences (`scipy.stats.wilcoxon`,
   two-sided, zero differences dropped, scipy's method="auto": the exact null distribution without
-  ties or zeros up to 50 pairs, an exact enumeration of the sign flips with ties or zeros up to
-  13 pairs, else the normal approximation with the ties' variance correction and no continuity
+  ties or zeros up to 50 pairs, the exact enumeration of the sign patterns with ties or zeros up
+  to 13 pairs (numpy's here, `signed_rank_enumerated`: the p of scipy's permutation test, faster),
+  else the normal approximation with the ties' variance correction and no continuity
   correction); p = 1 when every difference is 0, no test (None) with fewer than 2 pairs.
 - A family of tests (a table's): Holm's step-down adjusted p-values (`holm`).
 
@@ -36,6 +37,7 @@ Z95 = 1.959963984540054      # the standard normal's 97.5% quantile
 ALPHA = 0.05                  # the level at which tables mark a difference (on Holm-adjusted p)
 METRICS = ("SR", "NQ", "ES")
 TESTS = {"SR": "mcnemar_exact", "NQ": "wilcoxon_signed_rank", "ES": "wilcoxon_signed_rank"}
+ENUMERATED_PAIRS = 13         # scipy's: ties or zeros among this many pairs at most are enumerated exactly
 
 
 class Unpaired(ValueError):
@@ -66,13 +68,31 @@ def mcnemar_p(a: Sequence[float], b: Sequence[float]) -> Optional[float]:
 
 def wilcoxon_p(a: Sequence[float], b: Sequence[float]) -> Optional[float]:
     """The Wilcoxon signed-rank two-sided p of the paired differences a[i] - b[i] (zeros dropped);
-    1 when every difference is 0, None with fewer than 2 pairs."""
+    1 when every difference is 0, None with fewer than 2 pairs. scipy's method="auto": with ties
+    or zeros among up to ENUMERATED_PAIRS pairs, the enumeration of every sign pattern
+    (`signed_rank_enumerated`, which scipy runs as a permutation test, ~0.2 s a call; the same p),
+    else `scipy.stats.wilcoxon`."""
     d = np.asarray(a, np.float64) - np.asarray(b, np.float64)
     if d.size < 2:
         return None
-    if not np.any(d != 0):
+    nonzero = d[d != 0]
+    if nonzero.size == 0:
         return 1.0
+    ties = np.unique(np.abs(nonzero)).size < nonzero.size
+    if (ties or nonzero.size < d.size) and d.size <= ENUMERATED_PAIRS:
+        return signed_rank_enumerated(nonzero)
     return float(scipy_stats.wilcoxon(d, zero_method="wilcox", alternative="two-sided").pvalue)
+
+
+def signed_rank_enumerated(d: np.ndarray) -> float:
+    """The two-sided p of the signed-rank statistic of non-zero differences `d` (average ranks
+    for ties) over all 2^n sign patterns: 2 min(P(T+ >= t), P(T+ <= t)), capped at 1."""
+    r = scipy_stats.rankdata(np.abs(d))
+    t = r[d > 0].sum()
+    signs = (np.arange(2 ** d.size)[:, None] >> np.arange(d.size)) & 1
+    totals = signs @ r
+    tail = min(np.mean(totals >= t - 1e-9), np.mean(totals <= t + 1e-9))
+    return float(min(1.0, 2 * tail))
 
 
 def holm(ps: Sequence[Optional[float]]) -> list[Optional[float]]:

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.stats import binomtest, norm, rankdata
+from scipy.stats import binomtest, norm, rankdata, wilcoxon
 
 from readjax import stats
 
@@ -57,6 +57,11 @@ def test_wilcoxon_exact_and_with_ties_against_hand_computation():
     nq_b = [18, 20, 18, 26, 22, 23, 17, 20, 22, 19]
     d = np.subtract(nq_a, nq_b)
     assert stats.wilcoxon_p(nq_a, nq_b) == pytest.approx(_signed_rank_by_enumeration(d), rel=1e-9)
+    for seed in range(4):                                       # the same p as scipy's permutation test
+        rng = np.random.default_rng(seed)
+        x, y = rng.integers(10, 16, 10), rng.integers(10, 16, 10)
+        if np.any(x != y):
+            assert stats.wilcoxon_p(x, y) == pytest.approx(wilcoxon(x - y).pvalue, rel=1e-9)
     assert stats.wilcoxon_p([5, 5, 5], [5, 5, 5]) == 1.0       # every difference 0
     assert stats.wilcoxon_p([1.0], [2.0]) is None              # one pair
 

@@ -211,10 +211,12 @@ def family_text(table: Table) -> str:
     if not refs:
         return ""
     metrics = ", ".join(m for m in table.metrics if m in stats.TESTS)
+    pooled = any(c.comparison and "average" in (c.row, c.group) for c in table.cells)
     return (f"against {' / '.join(refs)} on the same task, paired by seed (SR: exact McNemar test on the discordant "
-            f"seeds, NQ and ES: Wilcoxon signed-rank test; two-sided; average rows: every level's (level, seed) pairs "
-            f"pooled); Holm family: the {table.family} tests of this table (every cell's against {' / '.join(refs)} "
-            f"on {metrics}, average rows included, copies ('=') left out)")
+            "seeds, NQ and ES: Wilcoxon signed-rank test; two-sided"
+            + ("; average rows: every level's (level, seed) pairs pooled" if pooled else "")
+            + f"); Holm family: the {table.family} tests of this table (every cell's against {' / '.join(refs)} "
+            f"on {metrics}" + (", average rows included" if pooled else "") + ", copies ('=') left out)")
 
 
 def test_notes(table: Table) -> list[str]:
@@ -255,7 +257,7 @@ def gate_notes(table: Table) -> list[str]:
     reasons = dict.fromkeys(c.gate for c in table.cells if c.gate)
     if not reasons:
         return []
-    return ["† after ours: the cell's critic fails its quality gate (readjax.critic.quality): " + "; ".join(reasons)
+    return ["† after ours: the cell's critic fails its quality gate (readjax.critic.quality) or was not found: " + "; ".join(reasons)
             + "."]
 
 
