@@ -170,6 +170,9 @@ def test_the_quality_gate():
     assert quality.warning("sort/sort1", "d", ok) is None
     assert quality.warning("sort/sort1", "d", bad).startswith("WARNING: the critic of sort/sort1 (d) fails")
     assert "no quality record" in quality.warning("sort/sort1", "d", None)
+    assert quality.failure(ok) is None and quality.failure(bad) == "; ".join(bad["failures"])     # the tables' † reason
+    assert quality.warning("sort/sort1", "d", bad).endswith(quality.failure(bad))
+    assert "no quality record" in quality.failure(None)
     assert not quality.record({"r2": [0.5]}, 0.0, 0.8)["passed"]          # an unmeasured sign check fails
     json.dumps(bad)
 
