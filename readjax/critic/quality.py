@@ -61,6 +61,16 @@ def _text(x: Optional[float]) -> str:
     return "unmeasured" if x is None else f"{x:.3f}"
 
 
+def failure(q: Optional[dict]) -> Optional[str]:
+    """Why a critic with quality record `q` fails its gate (no record: trained before the gate), or
+    None when it passes."""
+    if q is None:
+        return "no quality record (trained before the gate)"
+    if "rank_accuracy" not in q:
+        return "gated before the ranking check"
+    return None if q.get("passed") else "; ".join(q["failures"])
+
+
 def warning(task: str, where: str, q: Optional[dict]) -> Optional[str]:
     """One WARNING line for a critic that failed its gate (or has no record, or one made before the
     ranking check), else None."""
@@ -72,7 +82,7 @@ def warning(task: str, where: str, q: Optional[dict]) -> Optional[str]:
                 f"the ranking check now)")
     if q.get("passed"):
         return None
-    return f"{head} fails its quality gate: {'; '.join(q['failures'])}"
+    return f"{head} fails its quality gate: {failure(q)}"
 
 
 def store(directory, q: dict) -> Path:
