@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from scipy import stats as scipy_stats
+from readjax import stats
 
 
 def runs(root: Path) -> list[tuple[str, dict, dict]]:
@@ -33,16 +33,6 @@ def runs(root: Path) -> list[tuple[str, dict, dict]]:
     return out
 
 
-def holm(ps: list[float]) -> list[float]:
-    """Holm's step-down adjusted p-values, in the order given."""
-    order = sorted(range(len(ps)), key=lambda i: ps[i])
-    adj, running = [0.0] * len(ps), 0.0
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (len(ps) - rank) * ps[i]))
-        adj[i] = running
-    return adj
-
-
 def fmt(x, digits: int = 3) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
@@ -53,7 +43,7 @@ def table(rows: list[tuple[str, dict, dict]]) -> str:
     lines = ["| run | pairs | ranking-selected | MSE-selected | final | steps kept (ranking / MSE / last) | McNemar p "
              "| Holm p | gate (rank acc [95%]) | passed | seconds (data / ranking / train / all) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for (name, m, q), p, hp in zip(have, ps, holm(ps)):
+    for (name, m, q), p, hp in zip(have, ps, stats.holm(ps)):
         c = m["selection_comparison"]
         steps = m.get("best_steps", {})
         ci = q.get("rank_accuracy_ci") or [None, None]
@@ -76,7 +66,7 @@ def pooled(rows: list[tuple[str, dict, dict]]) -> str:
             better, worse = better + d[1], worse + d[0]
     if better + worse == 0:
         return "pooled McNemar: no discordant pairs"
-    p = scipy_stats.binomtest(better, better + worse, 0.5).pvalue
+    p = stats.mcnemar_p([1] * better + [0] * worse, [0] * better + [1] * worse)
     return (f"pooled over {len(rows)} runs: ranking-selected right where MSE-selected wrong on {better} pairs, "
             f"the reverse on {worse}; exact McNemar p = {p:.3g}")
 

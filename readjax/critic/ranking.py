@@ -250,10 +250,3 @@ def bootstrap_interval(ok: np.ndarray, state: np.ndarray, level: float = 0.95, s
     acc = right[draw].sum(1) / total[draw].sum(1)
     lo, hi = np.quantile(acc, [(1 - level) / 2, (1 + level) / 2])
     return [float(lo), float(hi)]
-
-
-def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> float:
-    """The exact two-sided McNemar p of two bool vectors over the same pairs (1 with no discordant)."""
-    from scipy import stats as scipy_stats
-    x, y = int((a & ~b).sum()), int((~a & b).sum())
-    return 1.0 if x + y == 0 else float(scipy_stats.binomtest(x, x + y, 0.5).pvalue)

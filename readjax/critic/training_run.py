@@ -22,6 +22,7 @@ jax = lazy_import("jax")
 sharding = lazy_import("readjax.sharding")
 agreement, score = lazy_import("readjax.critic.agreement"), lazy_import("readjax.critic.score")
 ranking, model = lazy_import("readjax.critic.ranking"), lazy_import("readjax.critic.model")
+stats = lazy_import("readjax.stats")
 seeds_lib, quality = lazy_import("readjax.critic.seeds"), lazy_import("readjax.critic.quality")
 text_encoder = lazy_import("readjax.critic.text_encoder")
 if TYPE_CHECKING:
@@ -135,7 +136,7 @@ def ranking_report(sets: dict | None, table, env, every: dict, kept: str | None)
     names = sorted(right)
     for i, a in enumerate(names):
         for b in names[i + 1:]:
-            comparison[f"mcnemar_{a}_vs_{b}"] = ranking.mcnemar_exact(right[a], right[b])
+            comparison[f"mcnemar_{a}_vs_{b}"] = stats.mcnemar_p(right[a], right[b])
             comparison[f"discordant_{a}_vs_{b}"] = [int((right[a] & ~right[b]).sum()), int((~right[a] & right[b]).sum())]
     meta = {s: ls.meta for s, ls in sets.items()}
     return {"ranking": dict(gate_numbers, kept=kept, label_sets=meta), "selection_comparison": comparison,
