@@ -151,12 +151,13 @@ def finish_critic(run, out: Path, data, train: dict, metrics: dict, success_rate
         run.summary.update({f"head/{b}/{k}": v for k, v in zip(("train_mse", "train_r2", "heldout_mse", "heldout_r2"),
                                                                 values)})
     run.summary.update({"data/episodes": metrics.get("dataset_episodes"), "data/steps": metrics["dataset_steps"],
-                        "data/success_rate": success_rate})
+                        "data/success_rate": success_rate, "ranking/accuracy": metrics.get("rank_accuracy"),
+                        "ranking/selected_by": metrics.get("selected_by")})
     meta = json.loads((Path(out) / "critic.json").read_text())
     art = wandb.Artifact(f"critic-{slug(meta['task'])}", type="critic",
                          description=f"readjax critic of {meta['task']} (experiments.train_critic)",
                          metadata={"task": meta["task"], "behavior": meta.get("behavior"), "gamma": meta["gamma"],
-                                   **{k: metrics.get(k) for k in ("train_steps", "sign_agreement", "sign_agreement_legal", "r2", "mse",
+                                   **{k: metrics.get(k) for k in ("train_steps", "rank_accuracy", "sign_agreement", "sign_agreement_legal", "r2", "mse",
                                                                   "dataset_episodes", "dataset_steps")}})
     for name in CRITIC_FILES:
         path = Path(out) / name

@@ -452,11 +452,11 @@ def tokens_table(sources: dict[str, list[list[dict]]], data_tokens: dict[str, Op
 
 def critics_markdown(dirs: list[Path]) -> str:
     """critics.md: each critic a table used — its data (source, episodes, samples, LLM tokens), fit
-    (held-out R^2 of the joint head and the worst head, advantage-sign agreement on random and on legal
-    joint actions, the quality gate,
+    (held-out R^2 of the joint head and the worst head, the ranking check's accuracy on the gate states
+    and the policy its states and rollouts followed (a stand-in for LLM data), the quality gate,
     the selected training step), threshold (calibrated alpha and its seeds, the expert's and other
     legal actions' score percentiles; ReAd-S's alpha per agent) and cost (wall seconds, device)."""
-    lines = ["| critic | data | samples | data tokens | joint R^2 | min R^2 (heads <= gate) | sign agreement | on legal actions "
+    lines = ["| critic | data | samples | data tokens | joint R^2 | min R^2 (heads <= gate) | ranking accuracy [95%] | checked under "
              "| gate | best step | alpha (calibration seeds) | expert p10 / p50 | other p10 / p50 / p90 | ReAd-S alphas "
              "| wall s | device |", "|---" * 16 + "|"]
     for d in dirs:
@@ -475,14 +475,19 @@ def critics_markdown(dirs: list[Path]) -> str:
         seeds = cal.get("seeds")
         lines.append(" | ".join([
             f"| {d.parent.name}/{d.name}", str(data), str(m.get("dataset_steps")), str(m.get("data_tokens", "-")),
-            _fmt(r2), f"{_fmt(q.get('min_r2'))} ({q.get('heads_below', '-')})", _fmt(m.get("sign_agreement")),
-            _fmt(m.get("sign_agreement_legal")), gate,
+            _fmt(r2), f"{_fmt(q.get('min_r2'))} ({q.get('heads_below', '-')})", _rank_text(q),
+            str(q.get("check_policy") or m.get("agreement_policy") or "-"), gate,
             str(m.get("best_step", "-")),
             f"{_fmt(cal.get('alpha'), 'g')} ({seeds[0]}-{seeds[-1]})" if seeds else _fmt(cal.get("alpha"), "g"),
             f"{_fmt(pe.get('p10'))} / {_fmt(pe.get('p50'))}",
             f"{_fmt(po.get('p10'))} / {_fmt(po.get('p50'))} / {_fmt(po.get('p90'))}", local_text,
             _fmt(m.get("wall_seconds"), ".0f"), f"{m.get('device')} |"]))
     return "\n".join(lines) + "\n"
+
+
+def _rank_text(q: dict) -> str:
+    ci = q.get("rank_accuracy_ci")
+    return _fmt(q.get("rank_accuracy")) + (f" [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "")
 
 
 def _fmt(x, spec: str = ".3f") -> str:
