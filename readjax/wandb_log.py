@@ -106,7 +106,8 @@ def train_chunk(step: int, loss: list[float], head_loss: np.ndarray, heldout: li
     """One training chunk's points, against train/step: train/loss (each step's batch MSE averaged
     over the heads, over the chunk's last steps), and per head head/BITS/train_loss (that window's
     batch MSE of the head), head/BITS/heldout_mse and head/BITS/heldout_r2 (the held-out split after
-    the chunk; at the last chunk, metrics.json's mse / r2).
+    the chunk; at the last chunk, metrics.json's mse / r2), and select/rank_accuracy (the ranking
+    check's accuracy on the selection states, when measured).
 
     `loss` has one value per seed, `head_loss` (seeds, heads) and `heldout` an evaluation per seed.
     With `seeds` (--seeds K) train/loss is the mean over seeds, train/loss_seed_S each seed's, and
@@ -116,6 +117,9 @@ def train_chunk(step: int, loss: list[float], head_loss: np.ndarray, heldout: li
     row = {"train/loss": float(np.mean(loss)), "train/step": step}
     if seeds is not None:
         row.update({f"train/loss_seed_{s}": v for s, v in zip(seeds, loss)})
+    ranked = [h["rank_accuracy"] for h in heldout if h.get("rank_accuracy") is not None]
+    if ranked:               # the selection states' ranking accuracy (the mean over seeds)
+        row["select/rank_accuracy"] = float(np.mean(ranked))
     values = {"train_loss": np.asarray(head_loss, float), "heldout_mse": np.array([h["mse"] for h in heldout]),
               "heldout_r2": np.array([h["r2"] for h in heldout])}      # each (seeds, heads)
     for i, bits in enumerate(head_bits(values["train_loss"].shape[1])):
