@@ -27,4 +27,4 @@ for g in "${groups[@]}"; do
 done
 wait
 cat "$out/streams.log"
-python3 benchmarks/critic_selection.py "$out"
+python3 benchmarks/critic_selection.py --root "$out"

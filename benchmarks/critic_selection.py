@@ -8,16 +8,25 @@ the same pairs. This prints one markdown row per run (the accuracies, the kept s
 ranking vs MSE, Holm-adjusted across the runs), the pooled McNemar over every run's pairs (the
 discordant counts added: runs are independent), the gate's verdict, and the run's seconds.
 
-    python benchmarks/critic_selection.py ROOT
+    python benchmarks/critic_selection.py --root ROOT
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
-import sys
 from pathlib import Path
 
 from readjax import stats
+from readjax.config import arg, guard, parse
+from readjax.errors import UserError
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Ranking- against MSE-selection, and the gate, of every finished train_critic run under a folder."""
+
+    root: str = arg(help="a folder of finished train_critic runs (metrics.json + critic.json), e.g. train_critic --task '*' --out ROOT")
 
 
 def runs(root: Path) -> list[tuple[str, dict, dict]]:
@@ -71,18 +80,17 @@ def pooled(rows: list[tuple[str, dict, dict]]) -> str:
             f"the reverse on {worse}; exact McNemar p = {p:.3g}")
 
 
-def main(argv: list[str]) -> int:
-    if len(argv) != 1 or not Path(argv[0]).is_dir():
-        print("usage: python benchmarks/critic_selection.py ROOT (a folder of finished train_critic runs)", file=sys.stderr)
-        return 2
-    rows = runs(Path(argv[0]))
-    print(table(rows))
+def main(argv=None) -> list:
+    cfg = parse(Config, argv, description=__doc__.split("\n")[0])
+    if not Path(cfg.root).is_dir():
+        raise UserError(f"--root {cfg.root}: no such folder")
+    found = runs(Path(cfg.root))
+    print(table(found))
     print()
-    print(pooled(rows))
-    passed = sum(1 for _, _, q in rows if q.get("passed"))
-    print(f"gate: {passed} of {len(rows)} runs pass")
-    return 0
+    print(pooled(found))
+    print(f"gate: {sum(1 for _, _, q in found if q.get('passed'))} of {len(found)} runs pass")
+    return found
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    guard(main)

@@ -10,10 +10,10 @@ import pytest
 
 import readjax.critic
 import readjax.envs
-from readjax.critic import checkpoint, collect, model, text_encoder
+from readjax.critic import checkpoint, collect, model, selection, text_encoder
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.critic.score import Critic
-from readjax.critic.train import TrainConfig, fit
+from readjax.critic.train import TrainConfig, evaluate, fit
 from readjax.envs.rollout import returns_to_go
 from tiny_mdp import GAMMA, HORIZON, USED_STEPS, TinyGame, exact_q
 
@@ -240,7 +240,14 @@ def test_training_keeps_the_best_held_out_step(tmp_path, cramped):
     curve = m["heldout_curve"]
     assert [c["step"] for c in curve] == list(range(10, 61, 10))
     best = min(curve, key=lambda c: c["mse"])
-    assert m["best_step"] == best["step"] and float(np.mean(m["mse"])) == pytest.approx(best["mse"], rel=1e-6)
+    assert m["best_step"] == best["step"] and m["selected_by"] == "mse"
+    # the reported MSE is the gate half's, which the curve (the selection half's) never read
+    _, test = data.split(cfg.held_out, seed=cfg.seed)
+    select_half, gate_half = selection.halves(test, cfg.seed)
+    assert len(select_half) + len(gate_half) == len(test) and m["gate_size"] == len(gate_half)
+    masks = model.subset_masks(2)
+    assert np.mean(evaluate(params, masks, jnp.asarray(table), select_half)["mse"]) == pytest.approx(best["mse"], rel=1e-5)
+    assert m["mse"] == pytest.approx(evaluate(params, masks, jnp.asarray(table), gate_half)["mse"], rel=1e-5)
     short, _ = fit(data, table, small, dataclasses.replace(cfg, steps=m["best_step"], select=False),
                    tmp_path / f"s{m['best_step']}", progress=False)
     for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(short)):

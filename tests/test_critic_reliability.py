@@ -211,27 +211,29 @@ def test_a_rerun_of_a_finished_run_keeps_its_metrics(trained, capsys):
     assert "is complete" in capsys.readouterr().out
 
 
-def test_a_finished_run_gated_before_the_legal_check_is_checked_again(trained, tmp_path, capsys):
+def test_a_finished_run_gated_before_the_ranking_check_is_measured_again(trained, tmp_path, capsys):
+    """A finished run whose records predate the ranking check is named in a WARNING, and started
+    again gets the ranking part measured on its saved critic: the numbers of the first run's gate
+    (the same cached gate states, the same params)."""
     out = copy_run(trained, tmp_path)
     metrics, meta = (json.loads((out / f).read_text()) for f in ("metrics.json", "critic.json"))
-    legal_keys = ("sign_agreement_legal", "legal_pairs", "legal_pairs_with_sign", "legal_critic_vs_mc_correlation")
-    assert all(k in metrics for k in legal_keys) and "sign_agreement_legal" in meta["quality"]
-    old_metrics = {k: v for k, v in metrics.items() if k not in legal_keys}
-    old_metrics["quality"] = {k: v for k, v in metrics["quality"].items()
-                              if k not in ("sign_agreement_legal", "legal_pairs_with_sign")}
+    rank_keys = ("ranking", "selection_comparison", "rank_accuracy")
+    assert all(k in metrics for k in rank_keys) and "rank_accuracy" in meta["quality"]
+    old_metrics = {k: v for k, v in metrics.items() if k not in rank_keys}
+    old_metrics["quality"] = {k: v for k, v in metrics["quality"].items() if not k.startswith("rank_")}
     meta["quality"] = old_metrics["quality"]
     save_json(out / "metrics.json", old_metrics)
     save_json(out / "critic.json", meta)
     from readjax.critic import quality
     line = quality.warning(TASK, str(out), meta["quality"])
-    assert line and "gated before the sign check's legal-action part" in line
-    again = train_critic.main(args(out))
-    assert "checking it again" in capsys.readouterr().out
-    # the same check key: the legal part and the random part come out as the first run's
-    for k in ("sign_agreement", "pairs_with_sign", *legal_keys):
-        assert again[k] == metrics[k], k
+    assert line and "gated before the ranking check" in line
+    train_critic.main(args(out))
+    assert "gated before the ranking check; measuring it" in capsys.readouterr().out
+    again = json.loads((out / "metrics.json").read_text())
+    for k in ("rank_accuracy", "rank_pairs", "rank_accuracy_ci"):
+        assert again["ranking"][k] == metrics["ranking"][k], k
     stored = json.loads((out / "critic.json").read_text())["quality"]
-    assert stored["sign_agreement_legal"] == metrics["sign_agreement_legal"]
+    assert stored["rank_accuracy"] == metrics["ranking"]["rank_accuracy"]
     assert stored["passed"] == metrics["quality"]["passed"]
 
 

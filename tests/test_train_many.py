@@ -26,7 +26,7 @@ SINGLE_CONFIG_KEYS = {
     "task", "out", "behavior", "mix", "llm", "base_url", "llm_episodes", "eps", "random_start", "explore",
     "episodes", "data", "gamma", "steps", "batch", "lr", "lr_schedule", "chunk", "checkpoint_seconds", "hidden",
     "depth", "held_out", "fused", "seed", "agreement_states", "agreement_rollouts", "wandb_mode", "wandb_project",
-    "progress", "refused_as_wait", "explore_legal"}
+    "progress", "refused_as_wait", "explore_legal", "ranking_states", "ranking_rollouts"}
 
 
 def _files(d):
