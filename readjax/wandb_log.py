@@ -105,8 +105,8 @@ def train_chunk(step: int, loss: list[float], head_loss: np.ndarray, heldout: li
                 seeds: list[int] | None = None) -> dict:
     """One training chunk's points, against train/step: train/loss (each step's batch MSE averaged
     over the heads, over the chunk's last steps), and per head head/BITS/train_loss (that window's
-    batch MSE of the head), head/BITS/heldout_mse and head/BITS/heldout_r2 (the held-out split after
-    the chunk; at the last chunk, metrics.json's mse / r2), and select/rank_accuracy (the ranking
+    batch MSE of the head), head/BITS/heldout_mse and head/BITS/heldout_r2 (the selection half of the
+    held-out episodes after the chunk: metrics.json's held-out curve), and select/rank_accuracy (the ranking
     check's accuracy on the selection states, when measured).
 
     `loss` has one value per seed, `head_loss` (seeds, heads) and `heldout` an evaluation per seed.

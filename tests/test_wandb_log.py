@@ -165,9 +165,9 @@ def test_train_critic_logs_curves_heads_dataset_agreement_and_the_critic_artifac
 
 
 def test_train_critic_logs_per_head_curves_per_chunk(runs):
-    """Each chunk's row holds every head's train loss and held-out MSE / R^2 (against train/step);
-    the last chunk's held-out values are metrics.json's, and the heads' train losses average to
-    train/loss (the same window of steps)."""
+    """Each chunk's row holds every head's train loss and held-out MSE / R^2 (against train/step) and
+    the selection states' ranking accuracy, the points of metrics.json's held-out curve; the heads'
+    train losses average to train/loss (the same window of steps)."""
     run = OfflineRun(runs["critic"])
     metrics = json.loads((runs["critic"] / "metrics.json").read_text())
     keys = [f"head/{b}/{k}" for b in ("00", "01", "10", "11") for k in ("train_loss", "heldout_mse", "heldout_r2")]
@@ -178,9 +178,15 @@ def test_train_critic_logs_per_head_curves_per_chunk(runs):
         assert np.mean([h[f"head/{b}/train_loss"] for b in ("00", "01", "10", "11")]) == \
             pytest.approx(h["train/loss"], rel=1e-5)
     assert len({h["head/11/heldout_r2"] for h in rows}) > 1         # a curve, not one value repeated
-    for i, b in enumerate(("00", "01", "10", "11")):
-        assert rows[-1][f"head/{b}/heldout_r2"] == pytest.approx(metrics["r2"][i], rel=1e-6, abs=1e-9)
-        assert rows[-1][f"head/{b}/heldout_mse"] == pytest.approx(metrics["mse"][i], rel=1e-6, abs=1e-12)
+    # the held-out values are the selection half's, each chunk's point of metrics.json's curve, with the
+    # ranking accuracy of the selection states
+    for h, point in zip(rows, metrics["heldout_curve"]):
+        heads = ("00", "01", "10", "11")
+        assert np.mean([h[f"head/{b}/heldout_mse"] for b in heads]) == pytest.approx(point["mse"], rel=1e-6)
+        assert min(h[f"head/{b}/heldout_r2"] for b in heads) == pytest.approx(point["r2_min"], rel=1e-6, abs=1e-9)
+        got, want = h.get("select/rank_accuracy"), point.get("rank_accuracy")
+        assert (got is None) == (want is None) and (want is None or got == pytest.approx(want))
+    assert any("select/rank_accuracy" in h for h in rows)      # expert data: its rollouts resolve pairs
     assert {(m.glob_name, m.step_metric) for m in run.metrics} >= {("train/*", "train/step"), ("head/*", "train/step")}
 
 
