@@ -1,10 +1,10 @@
-# Quick start: `make demo` and `make test` (each creates .venv when missing).
+# Quick start: `make demo`, `make test-fast` and `make test` (each creates .venv when missing).
 PYTHON ?= python3.11
 VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
-.PHONY: demo test install install-llm install-dev bench clean
+.PHONY: demo test test-fast install install-llm install-dev bench clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -36,6 +36,11 @@ demo: $(VENV)/.installed-dev
 # (docs/benchmarks.md, "The test suite's wall time").
 test: $(VENV)/.installed-dev
 	$(PY) -m pytest -q -n 2 --dist loadfile
+
+# The fast tier, for every edit: the same workers without the tests marked `slow` (subprocess
+# trainings, the arm planner's cold compile, the reproduce fixture); `make test` runs them all.
+test-fast: $(VENV)/.installed-dev
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow"
 
 # Benchmarks (not part of the tests); JaxMARL is installed without touching jax/flax.
 bench: $(VENV)/.installed-dev

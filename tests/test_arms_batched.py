@@ -85,18 +85,22 @@ def run_expert(fam, seeds=(0, 1)):
     raise AssertionError(f"{env.name}: the expert did not finish within the horizon")
 
 
+@pytest.mark.slow       # the arm planner's compile (minutes cold)
 def test_sort_expert_steps_as_on_the_host(sort):
     assert run_expert(sort) >= 2
 
 
+@pytest.mark.slow       # the arm planner's compile (minutes cold)
 def test_sandwich_expert_steps_as_on_the_host(sandwich):
     assert run_expert(sandwich) >= 8
 
 
+@pytest.mark.slow       # the arm planner's compile (minutes cold)
 def test_sweep_expert_steps_as_on_the_host(sweep):
     assert run_expert(sweep) >= 8
 
 
+@pytest.mark.slow       # the arm planner's compile (minutes cold)
 def test_parked_broom_collides_in_its_lane_only(sweep):
     """tests/test_arm_feedback.py's case: Bob's broom head parked in the dustpan's place at the first
     target; Alice's MOVE there collides (Alice-Bob), in a batch beside the expert's start state."""
@@ -122,6 +126,7 @@ def test_parked_broom_collides_in_its_lane_only(sweep):
     assert np.abs(np.asarray(j_start[0].arm_q) - np.asarray(s.arm_q)).max() > 0.05   # its arms moved
 
 
+@pytest.mark.slow       # the arm planner's compile (minutes cold)
 def test_foods_out_of_reach_fail_the_reach_check_in_their_lane_only(sandwich):
     """The foods Chad and Dave may PICK by the rules (each on his side) moved 2.8 m out along x:
     beyond their slides and reach, so the plan is `Out of reach` for both (RoCo names every robot
@@ -147,6 +152,7 @@ def test_foods_out_of_reach_fail_the_reach_check_in_their_lane_only(sandwich):
     assert (np.asarray(j_start[3]["violations"]) == 0).all()
 
 
+@pytest.mark.slow       # the arm planner's compile (minutes cold)
 def test_the_jitted_ik_passes_over_a_colliding_solution_as_the_host_does(sort):
     """The host's IK collision retry (tests/test_motion.py's case) in `solve_waypoint`: with
     pink_polygon put on Alice's elbow as her first IK solution of a low point has it, the jitted

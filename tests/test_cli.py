@@ -109,6 +109,7 @@ def test_choices_ranges_and_the_llm_spec_are_in_the_help(capsys, monkeypatch):
         assert table in top and text.split(" ")[0] in top
 
 
+@pytest.mark.slow       # a subprocess per entry point
 @pytest.mark.parametrize("cmd", [["-m", f"experiments.{n}"] for n in EXPERIMENTS]
                          + [[str(BENCHMARKS / f"{n}.py")] for n in SCRIPTS] + [["-m", "experiments.reproduce", "roco"]],
                          ids=lambda c: " ".join(c[-2:]) if c[0] == "-m" else Path(c[0]).name)

@@ -75,6 +75,7 @@ def _diff(a, b) -> float:
                for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
 
 
+@pytest.mark.slow       # two subprocess trainings
 def test_two_processes_train_the_critic_of_one_process(tmp_path):
     env = dict(os.environ, JAX_PLATFORMS="cpu", WANDB_MODE="disabled", PYTHONPATH=str(ROOT))
     for k in ("XLA_FLAGS", "READJAX_DEVICES", "JAX_COORDINATOR_ADDRESS"):

@@ -219,6 +219,7 @@ def test_read_j_beats_central_plan(critic, oracle):
 ABLATION_SEEDS = 80
 
 
+@pytest.mark.slow       # 4 x 80 episodes
 def test_critic_refinement_beats_single_step_and_a_random_critic_does_not(critic, random_critic, oracle):
     """Table 2's ablation measures the critic's refinement, not the physical check: single-step
     keeps the check and its re-plans (it plans exactly as Central Plan on this oracle, whose

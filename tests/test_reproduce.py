@@ -52,6 +52,7 @@ def _cells(folder: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow       # the reproduce fixture
 @pytest.mark.parametrize("table", runs.TABLE_NAMES)
 def test_every_table_is_written_with_paper_values_and_the_simulated_label(quick_all, table):
     out, folders = quick_all
@@ -68,6 +69,7 @@ def test_every_table_is_written_with_paper_values_and_the_simulated_label(quick_
     assert with_paper, f"{table}: no cell has the paper's value"
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_roco_table_has_every_level_and_method_and_the_papers_numbers(quick_all, tmp_path):
     """The roco table of all 14 levels, from the quick run's sweep/Y3_G3 summary rows given to every
     level (each level's NQ shifted by its index, so the average is of 14 different means)."""
@@ -94,6 +96,7 @@ def test_roco_table_has_every_level_and_method_and_the_papers_numbers(quick_all,
     assert len(nq) == 14 and float(avg["ours_mean"]) == pytest.approx(sum(nq) / 14, rel=1e-5)
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_dv_rocobench_critics_use_llm_policy_data_and_overcooked_expert_data(quick_all):
     out, _ = quick_all
     sweep = json.loads((out / "critics-quick" / "sweep/Y3_G3@noisy-oracle_eps=0.3" / "config.json").read_text())
@@ -107,6 +110,7 @@ def test_dv_rocobench_critics_use_llm_policy_data_and_overcooked_expert_data(qui
     assert run["alpha"]["sweep/Y3_G3"]["source"] == "critic"
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_disturbance_runs_reset_at_each_n(quick_all):
     out, _ = quick_all
     for n in range(4):
@@ -116,6 +120,7 @@ def test_disturbance_runs_reset_at_each_n(quick_all):
         assert all(e["reset_at"] == (n or None) for e in eps if e["steps_executed"] > n)
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_data_mix_critics_hold_the_stated_shares(quick_all):
     """Each mix's critic folder and the training config reproduce gives it (what its config.json
     holds); the 100% critic is the one the quick run trained."""
@@ -132,12 +137,14 @@ def test_data_mix_critics_hold_the_stated_shares(quick_all):
     assert cfg["mix"] == "llm:100,expert:0"
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_open_llm_uses_the_papers_sampling_settings(quick_all):
     out, _ = quick_all
     ident = json.loads((out / "open-llm" / "runs" / "run.json").read_text())["identity"]
     assert ident["temperature"] == 0.0 and ident["top_p"] == 0.1
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_tokens_reuse_the_runs_without_new_queries(quick_all):
     out, _ = quick_all
     cells = _cells(out / "tokens")
@@ -150,6 +157,7 @@ def test_tokens_reuse_the_runs_without_new_queries(quick_all):
     assert len(keys) == len(set(keys))
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_resume_after_a_crash_runs_only_what_is_missing(quick_all, tmp_path):
     """Cut single-step's episodes file mid-line (a crash), rerun: the finished records stay byte for
     byte, the cut and missing episodes run once, no critic is retrained."""
@@ -183,6 +191,7 @@ def test_bad_table_name_is_one_line_error(capsys):
     assert "robocop" in err and "roco" in err and err.count("\n") == 1
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_a_finished_critic_is_reused_with_other_agreement_settings(quick_all):
     """The advantage-sign check reads a critic without changing it: a finished critic rerun with
     other --agreement-states is reused as it is, not refused as another configuration."""
@@ -195,6 +204,7 @@ def test_a_finished_critic_is_reused_with_other_agreement_settings(quick_all):
     assert (d / "metrics.json").read_text() == before
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_table_only_writes_what_is_finished_and_runs_nothing(quick_all, tmp_path):
     out, _ = quick_all
     full = _cells(out / "single-step")
@@ -212,6 +222,7 @@ def test_table_only_writes_what_is_finished_and_runs_nothing(quick_all, tmp_path
     assert not (empty / "critics-quick").exists() and not (empty / "overcooked" / "runs").exists()
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_critics_only_trains_and_calibrates_and_evaluates_nothing(quick_all, tmp_path):
     """--critics-only: the critics a table needs (a copy of the quick ones, one removed) are
     trained and calibrated with ReAd-S's per-agent alphas; no evaluation runs; a later run with the
@@ -237,6 +248,7 @@ def test_critics_only_trains_and_calibrates_and_evaluates_nothing(quick_all, tmp
         reproduce.main(argv + ["--critics-only", "true", "--table-only", "true"])
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_the_default_flow_calibrates_on_seeds_no_table_evaluates(quick_all):
     out, _ = quick_all
     for meta_file in (out / "critics-quick").rglob("critic.json"):
@@ -247,6 +259,7 @@ def test_the_default_flow_calibrates_on_seeds_no_table_evaluates(quick_all):
     assert "gate" in md and "(1000-1001)" in md
 
 
+@pytest.mark.slow       # the reproduce fixture
 def test_a_rerun_recalibrates_critics_calibrated_on_the_evaluated_seeds(quick_all, tmp_path):
     """A critic calibrated the old way (on seeds 0 ...) is recalibrated on held-out seeds before it
     is used; --table-only before that names the overlap and reads no episode of another critic."""

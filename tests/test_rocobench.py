@@ -266,6 +266,7 @@ def test_mjx_merges_each_objects_welds_and_the_rules_never_switch_on_two(family)
                 break
 
 
+@pytest.mark.slow       # MJX's batched programs compile
 @pytest.mark.parametrize("name", ("sort/sort4", "sweep/Y1_G1", "sandwich/recipe1"))
 def test_mjx_batched_and_c_mujoco_agree(name):
     """The expert from reset and random actions from reset_random, 4 steps, 4 envs under jit(vmap):
@@ -387,6 +388,7 @@ def test_refused_steps_are_also_recorded_as_wait_with_their_return():
     assert twins.meta["refused_as_wait"] and not plain.meta["refused_as_wait"]
 
 
+@pytest.mark.slow       # a collection and its MJX compile
 def test_legal_exploring_actions_run_and_change_only_the_exploring_step():
     """`explore_legal`: the exploring action of every episode is a joint action the rules let run,
     not all WAIT, where a uniform random one is mostly refused; the start states, the step it is

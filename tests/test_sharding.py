@@ -11,6 +11,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from readjax import sharding
 
@@ -28,6 +29,7 @@ def test_one_device_changes_nothing():
     assert n == 5 and padded["a"].tolist() == [0, 1, 2, 3, 4, 4, 4, 4]
 
 
+@pytest.mark.slow       # a subprocess of 8 CPU devices trains
 def test_eight_devices_give_the_one_device_results(tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=8", WANDB_MODE="disabled",
                PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")

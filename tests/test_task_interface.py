@@ -13,13 +13,18 @@ import readjax.envs
 from readjax.envs.base import HostSteppedTask, Task, TaskProfile, missing_members
 
 BATCH = 2
+# The fast tier checks the Overcooked tasks (a tabletop task's MJX programs compile for a minute or
+# more on a 2-core CPU: sort/sort1 127 s, sandwich/recipe1 142 s under load); `make test` checks every
+# registered task.
+FAST = ("overcooked/cramped_room", "overcooked/forced_coordination")
+EVERY_TASK = [name if name in FAST else pytest.param(name, marks=pytest.mark.slow) for name in readjax.envs.names()]
 
 
 def _tree_shapes(tree):
     return jax.tree.map(lambda x: (x.shape, x.dtype), tree)
 
 
-@pytest.mark.parametrize("name", readjax.envs.names())
+@pytest.mark.parametrize("name", EVERY_TASK)
 def test_task_offers_the_interface(name):
     env = readjax.envs.make(name)
     assert isinstance(env, Task), missing_members(env)

@@ -118,6 +118,7 @@ def test_an_installed_package_registers_through_its_entry_point(tasks_dir, tmp_p
     assert p.stdout.split() == ["False", "lamps/two", "True"]
 
 
+@pytest.mark.slow       # five commands in subprocesses, one trains
 def test_a_module_family_from_the_shell_end_to_end(tasks_dir, tmp_path):
     critic, out = tmp_path / "critic", tmp_path / "eval"
     ok(run(tasks_dir, "-m", "experiments.train_critic", "--task", SPEC, "--out", str(critic), "--episodes", "200",

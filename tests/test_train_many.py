@@ -34,6 +34,7 @@ def _files(d):
     return sorted(str(p.relative_to(d)) for p in d.rglob("*") if p.is_file() and "d" not in p.relative_to(d).parts)
 
 
+@pytest.mark.slow       # critic trainings, one per task
 def test_a_glob_trains_a_critic_per_task_resumes_per_task_and_reproduce_reuses_them(tmp_path, capsys):
     root = tmp_path / "critics-quick"          # reproduce --quick --critics tmp_path: its critics folder
     # A glob that matches one task is still a set of tasks: OUT/TASK.
@@ -92,6 +93,7 @@ def test_data_is_one_tasks(tmp_path):
 ROCO = "sort/sort1"
 
 
+@pytest.mark.slow       # critic trainings, one per task
 def test_reproduce_reuses_a_glob_runs_dv_rocobench_critic_spelled_another_way(tmp_path, capsys):
     """The LLM-data critic of `train_critic --task GLOB --behavior llm` (folder TASK) is the one
     reproduce asks for (--mix llm:100,expert:0, folder TASK@LLM): find_critic returns the glob run's
