@@ -177,6 +177,7 @@ KILLED = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_a_run_killed_while_checkpointing_resumes_with_its_whole_selection(tmp_path, cramped, capfd):
     """Killed in the middle of a checkpoint's write, a run resumes from the newest checkpoint that
     was committed, whose selection is saved in it: the kept step and the held-out curve are those of
