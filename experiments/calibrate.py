@@ -1,9 +1,11 @@
-"""Measure ReAd's threshold alpha for a trained critic on held-out seeds and store it in critic.json.
+"""Measure ReAd's threshold alpha for a trained critic on held-out states and store it in critic.json.
 
-    python -m experiments.calibrate --critic runs/critic_cramped [--first-seed 1000 --seeds 10]
+    python -m experiments.calibrate --critic runs/critic_cramped [--first-seed 1000 --seeds 10] [--starts reset_random]
 
-The rule, the states and the record: readjax.planning.calibration. The default seeds (1000 ...)
-are disjoint from evaluate's (0 ...); evaluate refuses a critic calibrated on the seeds it evaluates.
+The rule, the states and the record: readjax.planning.calibration. The expert's episodes start
+from env.reset_random (states the expert never starts from; --starts reset: env.reset), on seeds
+(1000 ...) disjoint from evaluate's (0 ...), and no start state of a seed below --avoid-starts is
+scored; evaluate refuses a critic calibrated on the seeds it evaluates or on their start states.
 """
 
 from __future__ import annotations

@@ -75,7 +75,8 @@ def test_calibrate_stores_alpha_and_read_j_uses_it(critic_dir, capsys, monkeypat
     assert {k: v for k, v in meta.items() if k != "calibration"} == before     # every other key kept
     c = meta["calibration"]
     assert c == json.loads(json.dumps(cal)) and c["seeds"] == [1000, 1001, 1002] and c["states"] >= 3
-    assert c["state_kind"] == calibration.STATE_KIND
+    assert c["starts"] == "reset_random" and c["state_kind"] == calibration.STATE_KINDS["reset_random"]
+    assert c["avoid_starts"] == 1000 and len(c["state_ids"]) == len(set(c["state_ids"])) > 0
     for k in ("alpha", "rule", "percentiles", "pass_rate_expert", "pass_rate_other"):
         assert k in c
     assert set(c["percentiles"]) == {"expert", "other"} and c["percentiles"]["other"]["n"] > 0
@@ -138,7 +139,8 @@ def test_read_s_starts_each_agent_from_its_own_local_alpha(critic_dir, monkeypat
     local = cal["local"]
     critic = score.load(critic_dir, env)
     assert local["order"] == [env.agents[a] for a in critic.order] and set(local["agents"]) == set(env.agents)
-    m = calibration.measure_local(critic, cal["seeds"])
+    avoid = calibration.avoided(env, calibration.CalibrateConfig(critic=str(critic_dir)))
+    m = calibration.measure_local(critic, cal["seeds"], starts=cal["starts"], avoid=avoid)
     for i, who in enumerate(local["order"]):
         c, f = local["agents"][who], m[critic.order[i]]
         assert f["expert"].size == cal["states"] and f["other"].size > 0
@@ -146,7 +148,7 @@ def test_read_s_starts_each_agent_from_its_own_local_alpha(critic_dir, monkeypat
         assert c["pass_rate_expert"] >= 0.9 and c["percentiles"]["expert"]["n"] == cal["states"]
         assert c["pass_rate_expert_at_joint_alpha"] == float(np.mean(f["expert"] > cal["alpha"]))
     # the expert's local score at a state equals the critic's own local advantage of that action
-    state = env.reset(jax.random.key(cal["seeds"][0]))
+    state = next(calibration.expert_states(env, cal["seeds"][0], cal["starts"], avoid))[0]
     from readjax.envs.compiled import compiled
     joint = np.asarray(compiled(env).expert(state))
     first = critic.order[0]
@@ -180,14 +182,15 @@ def test_read_s_starts_each_agent_from_its_own_local_alpha(critic_dir, monkeypat
 
 
 def test_evaluate_refuses_a_critic_calibrated_on_the_evaluated_seeds(critic_dir, tmp_path, capsys):
-    """A threshold fit on the evaluated episodes is refused with one line and exit 2; allowed on
-    purpose, run.json and summary.md name the overlap. The default calibration never overlaps."""
+    """A threshold fit on the evaluated episodes (--starts reset on the evaluated seeds) is refused
+    with one line and exit 2; allowed on purpose, run.json and summary.md name the overlap. On
+    other seeds, Overcooked's single start state still overlaps."""
     import shutil
     from experiments import evaluate
     from readjax import config
     d = tmp_path / "critic"
     shutil.copytree(critic_dir, d)
-    calibrate.main(["--critic", str(d), "--first-seed", "1", "--seeds", "2"])      # seeds 1-2
+    calibrate.main(["--critic", str(d), "--first-seed", "1", "--seeds", "2", "--starts", "reset"])      # seeds 1-2
     common = ["--task", TASK, "--method", "read-j", "--llm", "noisy-oracle:eps=0.3", "--critic", str(d),
               "--seeds", "2", "--progress", "false", "--max-replans", "1"]
     capsys.readouterr()
@@ -204,11 +207,75 @@ def test_evaluate_refuses_a_critic_calibrated_on_the_evaluated_seeds(critic_dir,
     assert "CALIBRATION OVERLAP" in (tmp_path / "allowed" / "summary.md").read_text()
     notices = json.loads((tmp_path / "allowed" / "summary.json").read_text())["notices"]
     assert any(n.startswith("CALIBRATION OVERLAP") for n in notices) and any("no quality record" in n for n in notices)
-    assert json.loads((tmp_path / "allowed" / "run.json").read_text())["alpha"][TASK]["calibration_overlap"] == [1]
-    # seeds 3-4 do not overlap seeds 1-2
-    evaluate.main(common[:-4] + ["--first-seed", "3", "--progress", "false", "--max-replans", "1",
-                                 "--out", str(tmp_path / "apart")])
-    assert "CALIBRATION OVERLAP" not in (tmp_path / "apart" / "summary.md").read_text()
+    alpha = json.loads((tmp_path / "allowed" / "run.json").read_text())["alpha"][TASK]
+    assert alpha["calibration_overlap"] == [1] and alpha["calibration_start_overlap"] == [0, 1]
+    # seeds 3-4 are not seeds 1-2, but their start state is the one start state calibrated on
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        config.guard(evaluate.main, common[:-4] + ["--first-seed", "3", "--progress", "false", "--max-replans", "1",
+                                                   "--out", str(tmp_path / "apart")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1
+    assert "include the start state of 2 of the evaluated seeds (3-4)" in err and "--allow-calibration-overlap" in err
+    assert not (tmp_path / "apart" / "episodes.jsonl").exists()
+
+
+def test_the_default_calibration_scores_no_evaluated_start_state(critic_dir, tmp_path, capsys):
+    """Overcooked has one start state (reset ignores its key): the default calibration (expert
+    episodes from env.reset_random) scores other states, names its start kind, and evaluate runs
+    with it on seeds that include 1000-1001 (the calibration's own seeds) without an overlap."""
+    import shutil
+    from experiments import evaluate
+    d = tmp_path / "critic"
+    shutil.copytree(critic_dir, d)
+    cal = calibrate.main(["--critic", str(d), "--seeds", "2"])
+    env = readjax.envs.make(TASK)
+    start = calibration.state_id(env, env.reset(jax.random.key(0)))
+    assert set(calibration.start_ids(env, range(5))) == {start}               # one start state
+    assert cal["starts"] == "reset_random" and start not in cal["state_ids"]
+    assert cal["state_identity"]["of"] == "features" and cal["states"] >= len(cal["state_ids"]) > 0
+    meta = json.loads((d / "critic.json").read_text())
+    assert calibration.start_overlap(meta, env, range(1005)) == [] and calibration.overlap(meta, range(1005)) == []
+    evaluate.main(["--task", TASK, "--method", "read-j", "--llm", "noisy-oracle:eps=0.3", "--critic", str(d),
+                   "--seeds", "2", "--first-seed", "1000", "--progress", "false", "--max-replans", "1",
+                   "--out", str(tmp_path / "ok")])
+    assert "CALIBRATION OVERLAP" not in (tmp_path / "ok" / "summary.md").read_text()
+    # the same critic calibrated from env.reset (named, not the default) holds the start state
+    again = calibrate.main(["--critic", str(d), "--seeds", "2", "--starts", "reset", "--write", "false"])
+    assert again["starts"] == "reset" and again["state_kind"] == calibration.STATE_KINDS["reset"]
+    assert start in again["state_ids"] and again["skipped_states"] == 0
+    # a record without state identities (an older one) shows nothing held out: every seed overlaps
+    old = {"calibration": {k: v for k, v in cal.items() if k != "state_ids"}}
+    assert calibration.start_overlap(old, env, range(3)) == [0, 1, 2]
+
+
+def test_the_calibration_never_scores_a_state_it_avoids():
+    """A start state of seeds below --avoid-starts is stepped through, not scored: with every
+    state of the expert's episode from env.reset avoided, nothing is."""
+    env = readjax.envs.make(TASK)
+    states = [s for s, _ in calibration.expert_states(env, 0, "reset")]
+    every = {calibration.state_id(env, s) for s in states}
+    found = {"ids": [], "skipped": 0}
+    assert list(calibration.expert_states(env, 0, "reset", every, found)) == [] and found["skipped"] == len(states)
+    assert calibration.state_id(env, env.reset(jax.random.key(0))) in every
+
+
+def test_sort_and_sandwich_starts_are_identified_by_their_configuration():
+    """Sort's starts jitter the cubes of a level's few configurations, Make Sandwich's are spot
+    layouts: a state's identity is its configuration, so jittered starts of one configuration are
+    one identity (sort1: its 14 configurations), and env.reset_random can draw one of them."""
+    from readjax.envs.rocobench import sort
+    env = readjax.envs.make("sort/sort1")
+    assert calibration.identity_source(env) == "configuration"
+    ids = calibration.start_ids(env, range(200))
+    assert len(set(ids)) == len(sort.level_configs("sort1")) == 14
+    twin = next(s for s in range(1, 200) if ids[s] == ids[0])
+    a, b = env.reset(jax.random.key(0)), env.reset(jax.random.key(twin))
+    assert not np.array_equal(np.asarray(env.features(a)), np.asarray(env.features(b)))      # jittered apart
+    drawn = [calibration.state_id(env, env.reset_random(jax.random.key(s))) for s in range(1000, 1040)]
+    assert set(drawn) & set(ids)          # reset_random can start from a level's configuration: avoided
+    assert calibration.identity_source(readjax.envs.make("sandwich/recipe1")) == "configuration"
+    assert calibration.identity_source(readjax.envs.make("sweep/Y1_G1")) == "features"
 
 
 def test_a_positive_threshold_is_named_where_it_starts():

@@ -1,7 +1,9 @@
-"""ReAd's threshold alpha for a trained critic, measured on held-out seeds, and stored in critic.json.
+"""ReAd's threshold alpha for a trained critic, measured on held-out states, and stored in critic.json.
 
-The library behind `python -m experiments.calibrate`. Along the expert's episodes from seeds first_seed .. first_seed + seeds - 1 (`env.reset(key(seed))`,
-the expert's joint action executed until the episode ends or reaches the horizon), every state's
+The library behind `python -m experiments.calibrate`. Along the expert's episodes from seeds
+first_seed .. first_seed + seeds - 1 (`expert_states`: from `env.reset_random(key(seed))` by
+default, --starts reset for `env.reset(key(seed))`; the expert's joint action executed until the
+episode ends or reaches the horizon), every scored state's
 expert joint action and the other legal joint actions are scored with the critic's ReAd-J score
 (`Critic.joint_advantages`, one batched call per state). Legal: `verify` finds no violation and
 not every agent WAITs; the other actions exclude the expert's own. All legal joint actions are
@@ -29,12 +31,29 @@ sweep/Y3_G3 (docs/planning.md) the joint alpha (0.098) would refuse 58% and 44% 
 own local actions (Alice, Bob) where the rule refuses 10%, and ReAd-S spent NQ 195 against
 ReAd-J's 56, so ReAd-S starts each agent from its own alpha.
 
-Held-out seeds: the default seeds start at HELD_OUT_FIRST_SEED (1000), away from evaluate's
-(0, 1, ...): a threshold measured on the evaluated start states would be tuned to let the expert's
-(and a simulated LLM's correct) answers through on exactly those states. The record keeps its seeds
-and the kind of states (`STATE_KIND`); `overlap` finds the evaluated seeds among them, and evaluate
-and reproduce refuse a critic whose calibration overlaps what they evaluate (ReAd-S's per-agent
-alphas come from the same record, so the rule covers them too).
+Held-out states: a threshold measured on the evaluated start states would be tuned to let the
+expert's (and a simulated LLM's correct) answers through on exactly those states. Held-out seeds
+(HELD_OUT_FIRST_SEED, 1000, away from evaluate's 0, 1, ...) are not enough: Overcooked's `reset`
+ignores its key (every seed starts from the one start state, and the expert's episode from it is
+the same), Sort's levels hold 4 to 16 start configurations (a seed picks one and jitters the cubes
+by about 1.5 cm) and Make Sandwich's starts are spot layouts without jitter, so `reset` on other
+seeds revisits the evaluated starts. So by default the episodes start from `env.reset_random`
+(each env's "legal state the expert never starts from"; on Sort it can draw a level's start
+configuration with the robots elsewhere, and on Make Sandwich a layout with nothing built or held
+is a reset layout), and a state whose identity is that of `env.reset(key(s))` for a seed s below
+--avoid-starts (1000) is stepped through without being scored.
+
+A state's identity (`state_id`) is a short hash of its configuration where the env says which
+start configuration a state is in (`env.configuration`: Sort's cube-to-panel assignment and
+holders, Make Sandwich's food-to-spot layout, holders and stack; the robots and the jitter left
+out), else of its exact features (`env.features`, rounded to ID_DECIMALS: Overcooked, whose single
+start state is one identity, and Sweep Floor, whose jittered starts are practically never equal).
+The record keeps its seeds, its starts, the kind of states (`STATE_KINDS`) and the identity of
+every scored state ("state_ids"). `overlap` finds the evaluated seeds among a --starts reset
+calibration's seeds, `start_overlap` the evaluated seeds whose start state is among the scored
+states, and evaluate and reproduce refuse a critic whose calibration overlaps what they evaluate
+either way (ReAd-S's per-agent alphas come from the same states, so the rule covers them too).
+A record without identities (written before they existed) overlaps every evaluated seed.
 
 The result goes into critic.json under "calibration" (the file's other keys are kept; written
 atomically, strict JSON); `python -m experiments.evaluate` then starts ReAd from this alpha unless
@@ -45,15 +64,18 @@ changes the critic's fingerprint, so an evaluation with the calibrated critic is
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 from decimal import ROUND_FLOOR, Decimal
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
 from readjax import jsonio
 from readjax.config import arg, lazy_import, validate
+from readjax.errors import UserError
 from readjax.progress import bar as progress_bar
 
 # jax and what imports it at their first use: a command's --help reads CalibrateConfig without them.
@@ -64,7 +86,14 @@ compilation_cache = lazy_import("readjax.compilation_cache")
 
 PERCENTILES = (10, 25, 50, 75, 90)
 HELD_OUT_FIRST_SEED = 1000     # calibration's first seed: evaluations use seeds 0, 1, ... (evaluate's default)
-STATE_KIND = "expert episodes: env.reset(seed), the expert's joint action executed"
+STATE_KINDS = {   # the record's "state_kind" of each value of --starts
+    "reset_random": "expert episodes: env.reset_random(seed), the expert's joint action executed; states whose "
+                    "identity is that of env.reset(s) for s < avoid_starts are stepped through, not scored",
+    "reset": "expert episodes: env.reset(seed), the expert's joint action executed",
+}
+STATE_KIND = STATE_KINDS["reset"]        # the kind of every record written before --starts existed
+ID_DECIMALS = 4          # a state's identity: its configuration (or features) rounded to this many decimals
+ID_CHARS = 12            # ... hashed (sha1), the first ID_CHARS hex digits
 VERIFY_ALL = 65_536      # joint actions: verify every one when there are at most this many
 POOL_FACTOR = 16         # else verify a uniform sample of POOL_FACTOR x --max-candidates
 
@@ -74,6 +103,12 @@ class CalibrateConfig:
     """Measure ReAd's threshold alpha for a critic along expert episodes of held-out seeds and store it in critic.json."""
 
     critic: str                          # a critic directory (experiments.train_critic --out)
+    starts: Literal["reset_random", "reset"] = arg("reset_random", help="where the expert episodes start: "
+                                                   "env.reset_random(seed), states evaluation never starts from, "
+                                                   "or env.reset(seed), the evaluated start states' distribution")
+    avoid_starts: int = arg(HELD_OUT_FIRST_SEED, lo=0, hi=1_000_000, help="with --starts reset_random: no state "
+                            "is scored whose identity is that of env.reset(s) for a seed s below this (evaluate "
+                            "refuses a critic calibrated on a state it starts from)")
     seeds: int = arg(10, lo=1, hi=100_000, help="expert episodes, from seeds first_seed ...")
     first_seed: int = arg(HELD_OUT_FIRST_SEED, lo=0, help="the first expert episode's seed; the default keeps "
                           "clear of evaluate's seeds (evaluate refuses a critic calibrated on the seeds it evaluates)")
@@ -129,12 +164,82 @@ def decode(index: np.ndarray, counts: list[int]) -> np.ndarray:
     return out
 
 
+# ------------------------------------------------------------------ the states
+def identity_source(env) -> str:
+    """What a state's identity is made of: "configuration" where the env says which start
+    configuration a state is in (`env.configuration(state)`: Sort, Make Sandwich), else "features"
+    (`env.features(state)`, exact up to ID_DECIMALS: Overcooked, Sweep Floor)."""
+    return "configuration" if callable(getattr(env, "configuration", None)) else "features"
+
+
+def identity_fn(env):
+    """The jittable array a state's identity is the digest of (`identity_source`)."""
+    return env.configuration if identity_source(env) == "configuration" else env.features
+
+
+_JITTED: dict[int, tuple] = {}      # id(env) -> (env, its jitted identity_fn, its jitted batched reset's)
+
+
+def jitted_identity(env):
+    """(jit(identity_fn(env)), jit(vmap(key -> identity_fn(env)(env.reset(key))))), made once per env."""
+    if id(env) not in _JITTED or _JITTED[id(env)][0] is not env:
+        fn = identity_fn(env)
+        _JITTED[id(env)] = (env, jax.jit(fn), jax.jit(jax.vmap(lambda k: fn(env.reset(k)))))
+    return _JITTED[id(env)][1:]
+
+
+def digest(array) -> str:
+    """A state's identity: the first ID_CHARS hex digits of the sha1 of its array rounded to ID_DECIMALS."""
+    a = np.round(np.asarray(array, np.float64), ID_DECIMALS) + 0.0          # + 0.0: -0.0 is 0.0
+    return hashlib.sha1(np.ascontiguousarray(a).tobytes()).hexdigest()[:ID_CHARS]
+
+
+def state_id(env, state) -> str:
+    return digest(jitted_identity(env)[0](state))
+
+
+def start_ids(env, seeds) -> list[str]:
+    """The identity of env.reset(key(seed)) for each seed (one batched call)."""
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        return []
+    keys = jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
+    arrays = np.asarray(jitted_identity(env)[1](keys))
+    return [digest(a) for a in arrays]
+
+
+def start_state(env, seed: int, starts: str = "reset"):
+    """Where a calibration episode starts: env.reset_random(key(seed)) or env.reset(key(seed))."""
+    key = jax.random.key(int(seed))
+    return env.reset_random(key) if starts == "reset_random" else env.reset(key)
+
+
+def expert_states(env, seed: int, starts: str = "reset", avoid=frozenset(), found: dict | None = None):
+    """(state, expert joint action) along the expert's episode from `start_state(seed)` until it ends
+    or reaches the horizon; a state whose identity is in `avoid` is stepped through, not yielded.
+    `found` (a dict) collects "ids" (the yielded states' identities) and "skipped" (a count)."""
+    fns, ident = compiled_fns.compiled(env), jitted_identity(env)[0]
+    found = {"ids": [], "skipped": 0} if found is None else found
+    state = start_state(env, seed, starts)
+    for _ in range(episode.step_limit(env)):
+        joint = np.asarray(fns.expert(state), np.int32)
+        key = digest(ident(state))
+        if key in avoid:
+            found["skipped"] += 1
+        else:
+            found["ids"].append(key)
+            yield state, joint
+        state, _, done, _ = fns.step_one(state, joint)
+        if bool(done):
+            break
+
+
 def measure(critic: score.Critic, seeds, max_candidates: int = 512, sample_seed: int = 0,
-            progress: bool = True) -> dict:
+            progress: bool = True, starts: str = "reset", avoid=frozenset()) -> dict:
     """The expert's and the other legal joint actions' scores along the expert episodes of `seeds`
-    (a progress bar step per seed): {"expert": (n,) array, "other": (m,) array, "states": n}."""
+    (`expert_states`; a progress bar step per seed): {"expert": (n,) array, "other": (m,) array,
+    "states": n, "ids": the n states' identities, "skipped": states stepped through unscored}."""
     env = critic.env
-    fns = compiled_fns.compiled(env)
     counts = [len(env.action_names(i)) for i in range(env.n_agents)]
     total = int(np.prod(counts))
     k = min(total, max_candidates)
@@ -145,11 +250,9 @@ def measure(critic: score.Critic, seeds, max_candidates: int = 512, sample_seed:
     everything = decode(np.arange(total), counts) if total <= max(max_candidates, VERIFY_ALL) else None
     pool = total if everything is not None else min(total, POOL_FACTOR * max_candidates)
     rng = np.random.default_rng(sample_seed)
-    expert, other, states = [], [], 0
+    expert, other, states, found = [], [], 0, {"ids": [], "skipped": 0}
     for seed in progress_bar("calibrating ReAd-J", len(seeds), unit="seed", enabled=progress, iterable=seeds):
-        state = env.reset(jax.random.key(int(seed)))
-        for _ in range(episode.step_limit(env)):
-            joint = np.asarray(fns.expert(state), np.int32)
+        for state, joint in expert_states(env, seed, starts, avoid, found):
             cands = everything if everything is not None else decode(rng.choice(total, pool, replace=False), counts)
             ok = ~np.asarray(verify_many(state, jnp.asarray(cands))).any(axis=1)
             ok &= ~(cands == wait).all(axis=1) & ~(cands == joint).all(axis=1)
@@ -163,25 +266,20 @@ def measure(critic: score.Critic, seeds, max_candidates: int = 512, sample_seed:
             expert.append(float(s[0]))
             other.extend(s[1:1 + len(legal)].tolist())
             states += 1
-            state, _, done, _ = fns.step_one(state, joint)
-            if bool(done):
-                break
-    return {"expert": np.asarray(expert), "other": np.asarray(other), "states": states}
+    return {"expert": np.asarray(expert), "other": np.asarray(other), "states": states, **found}
 
 
-def measure_local(critic: score.Critic, seeds, progress: bool = True) -> dict:
+def measure_local(critic: score.Critic, seeds, progress: bool = True, starts: str = "reset", avoid=frozenset()) -> dict:
     """Per agent (in the critic's planning order): the ReAd-S scores of the expert's action given the
     expert's earlier actions, and of the agent's other actions that pass its physical check, along
-    the expert episodes of `seeds` (a progress bar step per seed): {agent: {"expert": (n,), "other": (m,)}}."""
+    the expert episodes of `seeds` (`expert_states`, the states `measure` scores; a progress bar step
+    per seed): {agent: {"expert": (n,), "other": (m,)}}."""
     env, order = critic.env, tuple(critic.order)
-    fns = compiled_fns.compiled(env)
     width = max(len(env.action_names(i)) for i in range(env.n_agents))
     verify_many = jax.jit(jax.vmap(env.verify, in_axes=(None, 0)))
     found = {a: {"expert": [], "other": []} for a in order}
     for seed in progress_bar("calibrating ReAd-S", len(seeds), unit="seed", enabled=progress, iterable=seeds):
-        state = env.reset(jax.random.key(int(seed)))
-        for _ in range(episode.step_limit(env)):
-            joint = np.asarray(fns.expert(state), np.int32)
+        for state, joint in expert_states(env, seed, starts, avoid):
             for i, agent in enumerate(order):
                 n = len(env.action_names(agent))
                 trials = np.full((width, env.n_agents), env.wait_action, np.int32)
@@ -194,9 +292,6 @@ def measure_local(critic: score.Critic, seeds, progress: bool = True) -> dict:
                 s = np.asarray(critic.local_advantages(state, joint[list(order[:i])], actions, order=order))
                 found[agent]["expert"].append(float(s[joint[agent]]))
                 found[agent]["other"].extend(s[ok].tolist())
-            state, _, done, _ = fns.step_one(state, joint)
-            if bool(done):
-                break
     return {a: {k: np.asarray(v) for k, v in f.items()} for a, f in found.items()}
 
 
@@ -208,10 +303,15 @@ def pass_rates(expert: np.ndarray, other: np.ndarray, alpha: float) -> dict:
 def calibrate(critic: score.Critic, cfg: CalibrateConfig) -> dict:
     """The "calibration" record of the critic (see the module docstring)."""
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
-    m = measure(critic, seeds, cfg.max_candidates, cfg.sample_seed, cfg.progress)
+    avoid = avoided(critic.env, cfg)
+    m = measure(critic, seeds, cfg.max_candidates, cfg.sample_seed, cfg.progress, cfg.starts, avoid)
+    if not m["states"]:
+        raise UserError(f"{critic.env.name}: the expert episodes of seeds {seed_text(seeds)} (--starts {cfg.starts}) "
+                        f"have no state outside the evaluated starts of seeds below {cfg.avoid_starts}: "
+                        f"calibrate on more seeds")
     alpha, cut = choose_alpha(m["expert"], cfg.expert_pass)
     local = {}
-    for agent, f in measure_local(critic, seeds, cfg.progress).items():
+    for agent, f in measure_local(critic, seeds, cfg.progress, cfg.starts, avoid).items():
         a, c = choose_alpha(f["expert"], cfg.expert_pass)
         local[critic.env.agents[agent]] = {"alpha": a, "expert_cutoff": c, **pass_rates(f["expert"], f["other"], a),
                                            # what one alpha for both scores (the paper's) would let through
@@ -227,8 +327,14 @@ def calibrate(critic: score.Critic, cfg: CalibrateConfig) -> dict:
         "expert_cutoff": cut,
         "percentiles": {"expert": percentiles(m["expert"]), "other": percentiles(m["other"])},
         "seeds": seeds,
-        "state_kind": STATE_KIND,
+        "starts": cfg.starts,
+        "state_kind": STATE_KINDS[cfg.starts],
         "states": m["states"],
+        # what evaluate checks its start states against (`start_overlap`)
+        "avoid_starts": cfg.avoid_starts if cfg.starts == "reset_random" else 0,
+        "skipped_states": m["skipped"],
+        "state_identity": identity_record(critic.env),
+        "state_ids": sorted(set(m["ids"])),
         "max_candidates": cfg.max_candidates,
         "sample_seed": cfg.sample_seed,
         **pass_rates(m["expert"], m["other"], alpha),
@@ -236,6 +342,17 @@ def calibrate(critic: score.Critic, cfg: CalibrateConfig) -> dict:
         # ReAd-S: each agent's alpha for its local advantage, by the same rule, in planning order
         "local": {"order": [critic.env.agents[a] for a in critic.order], "agents": local},
     }
+
+
+def avoided(env, cfg: CalibrateConfig) -> frozenset:
+    """The identities a calibration does not score: with --starts reset_random, those of the
+    start states of the seeds below --avoid-starts; none with --starts reset."""
+    return frozenset(start_ids(env, range(cfg.avoid_starts))) if cfg.starts == "reset_random" else frozenset()
+
+
+def identity_record(env) -> dict:
+    """How the record's "state_ids" were made (`identity_source`, `digest`)."""
+    return {"of": identity_source(env), "decimals": ID_DECIMALS, "chars": ID_CHARS, "hash": "sha1"}
 
 
 def _row(name: str, p: dict) -> str:
@@ -250,8 +367,9 @@ def run(cfg: CalibrateConfig) -> dict:
     compilation_cache.enable()
     critic = score.load(cfg.critic)
     cal = calibrate(critic, cfg)
-    print(f"{critic.env.name}: {cal['states']} states of the expert episodes from seeds "
-          f"{cal['seeds'][0]}-{cal['seeds'][-1]}; ReAd-J scores (critic units)")
+    skipped = f" ({cal['skipped_states']} evaluated start states stepped through)" if cal["skipped_states"] else ""
+    print(f"{critic.env.name}: {cal['states']} states of the expert episodes from env.{cfg.starts}(seed), seeds "
+          f"{cal['seeds'][0]}-{cal['seeds'][-1]}{skipped}; ReAd-J scores (critic units)")
     print(_row("expert", cal["percentiles"]["expert"]))
     print(_row("other", cal["percentiles"]["other"]))
     other = cal["pass_rate_other"]
@@ -299,17 +417,43 @@ def calibration_seeds(meta: dict | None) -> list[int] | None:
 
 
 def overlap(meta: dict | None, evaluated) -> list[int]:
-    """The evaluated seeds the critic's calibration was measured on (sorted). A calibration that
+    """The evaluated seeds the critic's calibration was measured on (sorted), for a calibration
+    from env.reset (its "starts", or no "starts": a record written before there was a choice);
+    a calibration from env.reset_random shares no seed's episode with evaluate. A calibration that
     does not record its seeds overlaps every evaluated seed: nothing shows it was held out."""
     evaluated = sorted(set(int(s) for s in evaluated))
     cal = (meta or {}).get("calibration")
-    if not isinstance(cal, dict):
+    if not isinstance(cal, dict) or cal.get("starts") == "reset_random":
         return []
     seeds = calibration_seeds(meta)
     if seeds is None:
         return evaluated
     used = set(seeds)
     return [s for s in evaluated if s in used]
+
+
+def calibration_ids(meta: dict | None, env) -> set[str] | None:
+    """The identities of the states a critic's calibration scored ("state_ids"); None when it has a
+    calibration without a readable list made as `identity_record(env)` says (an older record)."""
+    cal = (meta or {}).get("calibration")
+    ids = cal.get("state_ids") if isinstance(cal, dict) else None
+    if not isinstance(ids, list) or not all(isinstance(x, str) for x in ids):
+        return None                                   # (no env needed to say so)
+    return set(ids) if cal.get("state_identity") == identity_record(env) else None
+
+
+def start_overlap(meta: dict | None, env, evaluated) -> list[int]:
+    """The evaluated seeds (sorted) whose start state, env.reset(key(seed)), is among the states the
+    critic's calibration scored (by identity: `digest` of the state's configuration where the env
+    names it, else of its features). A calibration that does not record its states' identities
+    overlaps every evaluated seed: nothing shows its states were held out (`env` may then be None)."""
+    evaluated = sorted(set(int(s) for s in evaluated))
+    if not isinstance((meta or {}).get("calibration"), dict):
+        return []
+    used = calibration_ids(meta, env)
+    if used is None:
+        return evaluated
+    return [s for s, i in zip(evaluated, start_ids(env, evaluated)) if i in used]
 
 
 def seed_text(seeds) -> str:
@@ -337,6 +481,18 @@ def overlaps(metas: dict, alphas: dict, evaluated) -> dict[str, list[int]]:
     for task, alpha in alphas.items():
         if uses_calibration(alpha):
             common = overlap(metas.get(task), evaluated)
+            if common:
+                found[task] = common
+    return found
+
+
+def start_overlaps(metas: dict, envs: dict, alphas: dict, evaluated) -> dict[str, list[int]]:
+    """{task: evaluated seeds whose start state its critic's calibration scored} (`start_overlap`),
+    as `overlaps` (`envs`: each task's env)."""
+    found = {}
+    for task, alpha in alphas.items():
+        if uses_calibration(alpha):
+            common = start_overlap(metas.get(task), envs[task], evaluated)
             if common:
                 found[task] = common
     return found
@@ -371,3 +527,15 @@ def overlap_message(task: str, where: str, meta: dict | None, common: list[int])
     was = f"seeds {seed_text(seeds)}" if seeds is not None else "seeds it does not record"
     return (f"the critic of {task} ({where}) was calibrated on {was}, {len(common)} of the evaluated seeds "
             f"({seed_text(common)}): its thresholds were fit on the evaluated episodes")
+
+
+def start_overlap_message(task: str, where: str, meta: dict | None, common: list[int]) -> str:
+    """One line naming a critic calibrated on evaluated start states."""
+    cal = (meta or {}).get("calibration") or {}
+    how = f"from env.{cal['starts']}" if cal.get("starts") in STATE_KINDS else "from env.reset (an older record)"
+    if not isinstance(cal.get("state_ids"), list):
+        return (f"the critic of {task} ({where}) was calibrated on states it does not identify ({how}), so "
+                f"nothing shows the evaluated start states of seeds {seed_text(common)} were held out")
+    return (f"the critic of {task} ({where}) was calibrated on states {how} that include the start state of "
+            f"{len(common)} of the evaluated seeds ({seed_text(common)}): its thresholds were fit on states "
+            f"the evaluated episodes start from")

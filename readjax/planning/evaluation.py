@@ -255,19 +255,28 @@ def threshold_notices(cfg: EvaluateConfig, alphas: dict) -> list[str]:
 
 
 def check_calibration(cfg: EvaluateConfig, critics: dict, fingerprints: dict, alphas: dict) -> list[str]:
-    """Refuse (UserError) a critic calibrated on the evaluated seeds unless
-    --allow-calibration-overlap; then record each overlap in `alphas` (run.json's "alpha":
-    `calibration_overlap`) and return the lines a summary carries about it."""
+    """Refuse (UserError) a critic calibrated on the evaluated seeds, or on states the evaluated
+    episodes start from (`calibration.start_overlap`), unless --allow-calibration-overlap; then
+    record each overlap in `alphas` (run.json's "alpha": `calibration_overlap`, the seeds;
+    `calibration_start_overlap`, the seeds whose start state was calibrated on) and return the
+    lines a summary carries about them."""
     seeds = range(cfg.first_seed, cfg.first_seed + cfg.seeds)
     metas = {t: critics[t].meta for t in fingerprints}
     found = calibration.overlaps(metas, alphas, seeds)
+    starts = calibration.start_overlaps(metas, {t: critics[t].env for t in fingerprints}, alphas, seeds)
     lines = [calibration.overlap_message(t, fingerprints[t]["dir"], metas[t], common) for t, common in found.items()]
+    lines += [calibration.start_overlap_message(t, fingerprints[t]["dir"], metas[t], common)
+              for t, common in starts.items()]
     for t, common in found.items():
         alphas[t]["calibration_overlap"] = common          # run.json: which evaluated seeds it was fit on
+    for t, common in starts.items():
+        alphas[t]["calibration_start_overlap"] = common    # ... and whose start states it was fit on
     if lines and not cfg.allow_calibration_overlap:
-        raise UserError(f"{lines[0]}; recalibrate it on other seeds (python -m experiments.calibrate --critic "
-                        f"{fingerprints[next(iter(found))]['dir']}: seeds {calibration.HELD_OUT_FIRST_SEED}- by "
-                        f"default), evaluate other seeds, or pass --allow-calibration-overlap true")
+        task = next(iter(found), None) or next(iter(starts))
+        raise UserError(f"{lines[0]}; recalibrate it (python -m experiments.calibrate --critic "
+                        f"{fingerprints[task]['dir']}: from env.reset_random on seeds "
+                        f"{calibration.HELD_OUT_FIRST_SEED}- by default), evaluate other seeds, or pass "
+                        f"--allow-calibration-overlap true")
     return [f"CALIBRATION OVERLAP (--allow-calibration-overlap): {line}." for line in lines]
 
 

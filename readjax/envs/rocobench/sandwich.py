@@ -263,6 +263,17 @@ class MakeSandwich(base.RocoEnv):
     def solved(self, sym: SandwichSym):
         return (sym.prefix == len(self.recipe)) & (sym.on_board.sum() == len(self.recipe))
 
+    def configuration(self, state):
+        """Which spot layout a state is in, as `reset` draws them (no jitter): each food's table spot
+        (0 .. 23: SPOTS on Chad's side, then mirrored on Dave's; -1 off the spots), its holder (-1
+        none) and its level on the board (-1 off it); the robots left out."""
+        sym = self.symbolic(state)
+        spots = jnp.concatenate([jnp.asarray(SPOTS) * jnp.array([s, 1.0]) for s in SIDE_SIGN])      # (24, 2)
+        at = (jnp.abs(sym.xyz[:, None, :2] - spots[None]).max(-1) < XY_TOL) & (sym.held_by < 0)[:, None]
+        at &= (sym.xyz[:, 2] < 2 * HALF[2])[:, None]                      # lying on the table itself
+        spot = jnp.where(at.any(-1), jnp.argmax(at, -1), -1)
+        return jnp.concatenate([spot, sym.held_by, sym.level]).astype(jnp.int32)
+
     def sym_features(self, sym: SandwichSym):
         L = len(self.recipe)
         return jnp.concatenate([jax.nn.one_hot(sym.held_by, 2).ravel(), sym.on_board, sym.covered,

@@ -233,6 +233,12 @@ class SortCubes(base.RocoEnv):
     def solved(self, sym: SortSym):
         return (sym.panel == jnp.asarray(TARGET)).all()
 
+    def configuration(self, state):
+        """Which configuration a state is in, as `reset` draws them (the level's set, then jitter):
+        each cube's panel (-1 on none) and holder (-1 none); the positions and the robots left out."""
+        sym = self.symbolic(state)
+        return jnp.concatenate([sym.panel, sym.held]).astype(jnp.int32)
+
     def sym_features(self, sym: SortSym):
         return jnp.concatenate([jax.nn.one_hot(sym.panel, 7).ravel(), (sym.panel == jnp.asarray(TARGET)).astype(jnp.float32)])
 
