@@ -263,6 +263,7 @@ def test_a_rerun_recalibrates_critics_calibrated_on_the_evaluated_seeds(quick_al
     meta_file = out / "critics-quick" / "sweep/Y3_G3@noisy-oracle_eps=0.3" / "critic.json"
     meta = json.loads(meta_file.read_text())
     meta["calibration"]["seeds"] = [0, 1]
+    del meta["calibration"]["starts"]              # a record of before --starts: from env.reset
     meta_file.write_text(json.dumps(meta))
     argv = ["single-step", "--quick", "true", "--out", str(out), "--progress", "false"]
     old = (out / "single-step" / "runs" / "episodes.jsonl").read_bytes()
@@ -284,16 +285,35 @@ def test_the_table_header_notes_a_critic_with_a_positive_threshold(tmp_path):
     without none is not)."""
     from readjax.paper.reproduce import critic_notices
     cfg = ReproduceConfig(table="roco", llm="noisy-oracle:eps=0.3", out=str(tmp_path))
-    q = {"passed": True, "failures": [], "sign_agreement_legal": 0.9}
+    q = {"passed": True, "failures": [], "sign_agreement_legal": 0.9, "rank_accuracy": 0.9}
     dirs = []
-    for name, local in (("pos", 0.017), ("neg", -0.011)):
+    import readjax.envs
+    from readjax.planning import calibration
+    for name, local in (("Y1_G1", 0.017), ("Y1_G2", -0.011)):
         d = tmp_path / name
         d.mkdir()
-        cal = {"alpha": -0.05, "seeds": [1000, 1001], "local": {"agents": {"Alice": {"alpha": -0.003}, "Bob": {"alpha": local}}}}
+        cal = {"alpha": -0.05, "seeds": [1000, 1001], "local": {"agents": {"Alice": {"alpha": -0.003}, "Bob": {"alpha": local}}},
+               "starts": "reset_random", "state_ids": ["0123456789ab"],
+               "state_identity": calibration.identity_record(readjax.envs.make(f"sweep/{name}"))}
         (d / "critic.json").write_text(json.dumps({"task": f"sweep/{name}", "quality": q, "calibration": cal}))
         dirs.append(d)
     lines = critic_notices(cfg, dirs)
-    assert len(lines) == 1 and "on sweep/pos is positive (ReAd-S Bob 0.017)" in lines[0], lines
+    assert len(lines) == 1 and "on sweep/Y1_G1 is positive (ReAd-S Bob 0.017)" in lines[0], lines
+
+
+def test_the_table_header_names_a_critic_calibrated_on_unidentified_states(tmp_path):
+    """critic_notices: a calibration that records no state identities (from before they were
+    recorded) shows nothing held out: the header names it as an overlap with every evaluated seed."""
+    from readjax.paper.reproduce import critic_notices
+    cfg = ReproduceConfig(table="roco", llm="noisy-oracle:eps=0.3", out=str(tmp_path), seeds=3)
+    d = tmp_path / "old"
+    d.mkdir()
+    cal = {"alpha": -0.05, "seeds": [1000, 1001], "local": {"agents": {"Alice": {"alpha": -0.003}}}}
+    q = {"passed": True, "failures": [], "rank_accuracy": 0.9}
+    (d / "critic.json").write_text(json.dumps({"task": "sweep/Y1_G1", "quality": q, "calibration": cal}))
+    lines = critic_notices(cfg, [d])
+    assert len(lines) == 1 and lines[0].startswith("CALIBRATION OVERLAP") and "states it does not identify" in lines[0]
+    assert "seeds 0-2" in lines[0], lines
 
 
 def test_a_critic_failing_its_gate_marks_its_cells_and_the_header_names_the_tests(tmp_path):

@@ -133,26 +133,37 @@ def find_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> P
 
 def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Path:
     """Train (or resume, or reuse) a critic, and calibrate it when critic.json has no calibration,
-    one without ReAd-S's alphas, or one measured on seeds the tables evaluate (0 .. --seeds - 1):
-    thresholds are always fit on held-out seeds (`calibration_seeds`)."""
+    one without ReAd-S's alphas, or one measured on seeds the tables evaluate (0 .. --seeds - 1) or
+    on states their episodes start from: thresholds are always fit on held-out states
+    (calibrate's default, from env.reset_random, on `calibration_seeds`)."""
     out = find_critic(cfg, task, mix)
     pipeline.run(critic_config(cfg, task, mix, out))
     meta = json.loads((out / "critic.json").read_text())
     cal = meta.get("calibration")
-    if not isinstance(cal, dict) or "local" not in cal or calibration.overlap(meta, range(cfg.n_seeds)):
+    if not isinstance(cal, dict) or "local" not in cal or calibration.overlap(meta, range(cfg.n_seeds)) \
+            or calibration.start_overlap(meta, critic_env(meta), range(cfg.n_seeds)):
         ccfg = calibration.CalibrateConfig(critic=str(out), progress=cfg.progress, **calibration_seeds(cfg))
         record = calibration.calibrate(score.load(out), ccfg)
         calibration.store(out, record)
-        print(f"{task}: calibrated on seeds {calibration.seed_text(record['seeds'])}: alpha {record['alpha']:g}, "
+        print(f"{task}: calibrated from env.{record['starts']} on seeds {calibration.seed_text(record['seeds'])}: "
+              f"alpha {record['alpha']:g}, "
               f"ReAd-S " + ", ".join(f"{w} {a['alpha']:g}" for w, a in record["local"]["agents"].items()))
     return out
 
 
+def critic_env(meta: dict):
+    """The task a critic.json's critic was trained on (as readjax.critic.score.load makes it)."""
+    import readjax.envs
+    return readjax.envs.make(meta["task"], **meta.get("env_params", {}))
+
+
 def calibration_seeds(cfg: ReproduceConfig) -> dict:
     """The calibration's seeds: from HELD_OUT_FIRST_SEED (or past the evaluated seeds when there
-    are more of them), 2 with --quick, else calibrate's default count."""
+    are more of them), 2 with --quick, else calibrate's default count; the start states of the
+    seeds below the first are not scored (--avoid-starts)."""
     first = max(calibration.HELD_OUT_FIRST_SEED, cfg.n_seeds)
-    return {"first_seed": first, "seeds": QUICK_CALIBRATION_SEEDS if cfg.quick else calibration.CalibrateConfig.seeds}
+    return {"first_seed": first, "seeds": QUICK_CALIBRATION_SEEDS if cfg.quick else calibration.CalibrateConfig.seeds,
+            "avoid_starts": first}
 
 
 def eval_config(cfg: ReproduceConfig, table: str, run: Run, critics: tuple[str, ...]) -> evaluation.EvaluateConfig:
@@ -310,6 +321,12 @@ def critic_notices(cfg: ReproduceConfig, dirs: list[Path]) -> list[str]:
         common = calibration.overlap(meta, range(cfg.n_seeds))
         if common:
             lines.append(f"CALIBRATION OVERLAP: {calibration.overlap_message(meta['task'], str(d), meta, common)}.")
+        cal = meta.get("calibration")
+        identified = isinstance(cal, dict) and isinstance(cal.get("state_ids"), list)   # else no env is needed
+        common = calibration.start_overlap(meta, critic_env(meta) if identified else None, range(cfg.n_seeds))
+        if common:
+            lines.append(f"CALIBRATION OVERLAP: "
+                         f"{calibration.start_overlap_message(meta['task'], str(d), meta, common)}.")
     return lines
 
 
@@ -333,7 +350,8 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table, notices: list
              f"LLM: {llm}" + (" — SIMULATED (noisy oracle: the expert's action with noise, not a language model)"
                               if simulated else ""),
              f"Seeds: {cfg.n_seeds} per cell (evaluated seeds 0-{cfg.n_seeds - 1}; thresholds calibrated on seeds "
-             f"{calibration_seeds(cfg)['first_seed']}- along expert episodes). Ours: mean ± standard error over seeds; "
+             f"{calibration_seeds(cfg)['first_seed']}- along expert episodes from env.reset_random, none of their "
+             f"scored states an evaluated start state). Ours: mean ± standard error over seeds; "
              f"paper: as printed, {tables.PAPER_LLM.get(table, 'GPT-4-Turbo')}, 10 seeds.",
              f"Command: python -m experiments.reproduce {table} --llm {cfg.llm}"
              + (f" --base-url {cfg.base_url}" if cfg.base_url else "")
