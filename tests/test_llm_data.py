@@ -54,7 +54,7 @@ def check_llm_run(task, out, metrics, episodes):
     np.testing.assert_allclose(data.reward, np.asarray([s["reward"] for s in steps]) * reward_scale(env), rtol=1e-6)
     assert data.meta["behavior"] == "llm" and data.meta["mix"]["samples"] == {"llm": len(steps), "expert": 0}
     assert metrics["data_tokens"] == sum(e["prompt_tokens"] + e["completion_tokens"] for e in eps) > 0
-    assert metrics["dataset_steps"] == len(steps) and metrics["agreement_policy"] == "eps-expert"
+    assert metrics["dataset_steps"] == len(steps) and metrics["agreement_policy"] == "noisy-oracle"     # the SIMULATED LLM's jitted copy
     assert json.loads((out / "critic.json").read_text())["behavior"] == "llm"
 
 

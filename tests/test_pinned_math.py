@@ -156,24 +156,26 @@ def test_single_step_and_disturbance_references():
 
 
 def test_the_quality_gate():
-    ok = quality.record({"r2": [0.3, 0.8, 0.01], "sign_agreement": 0.8, "sign_agreement_legal": 0.8,
+    """R^2 above the threshold on every head and the ranking check's accuracy (>= 0.7, its interval
+    above 0.5) pass; the sign check is recorded, not gated on."""
+    rank = {"rank_accuracy": 0.8, "rank_accuracy_ci": [0.7, 0.9], "rank_pairs": 120}
+    ok = quality.record({"r2": [0.3, 0.8, 0.01], "ranking": rank, "sign_agreement": 0.1, "sign_agreement_legal": 0.2,
                          "legal_pairs_with_sign": 40, "best_step": 100}, 0.0, 0.8)
     assert ok["passed"] and ok["min_r2"] == 0.01 and ok["heads_below"] == 0 and ok["failures"] == []
-    assert ok["sign_agreement_legal"] == 0.8 and ok["legal_pairs_with_sign"] == 40
-    bad = quality.record({"r2": [0.3, -0.2, 0.0], "sign_agreement": 0.79, "sign_agreement_legal": 0.95}, 0.0, 0.8)
+    assert ok["sign_agreement_legal"] == 0.2 and ok["legal_pairs_with_sign"] == 40 and ok["rank_pairs"] == 120
+    bad = quality.record({"r2": [0.3, -0.2, 0.0], "ranking": dict(rank, rank_accuracy=0.69)}, 0.0, 0.8)
     assert not bad["passed"] and bad["heads_below"] == 2 and len(bad["failures"]) == 2
-    assert "-0.200" in bad["failures"][0] and "0.790" in bad["failures"][1]
-    legal = quality.record({"r2": [0.3], "sign_agreement": 0.99, "sign_agreement_legal": 0.79}, 0.0, 0.8)
-    assert not legal["passed"] and legal["failures"] == [
-        "advantage-sign agreement on legal joint actions 0.790 (needs >= 0.8)"]
-    assert not quality.record({"r2": [0.3], "sign_agreement": 0.99}, 0.0, 0.8)["passed"]   # legal check unmeasured
+    assert "-0.200" in bad["failures"][0] and "ranking accuracy 0.690" in bad["failures"][1]
+    wide = quality.record({"r2": [0.3], "ranking": dict(rank, rank_accuracy_ci=[0.5, 0.95])}, 0.0, 0.8)
+    assert not wide["passed"] and wide["failures"] == ["ranking accuracy's 95% interval from 0.500 (needs > 0.5)"]
     assert quality.warning("sort/sort1", "d", ok) is None
     assert quality.warning("sort/sort1", "d", bad).startswith("WARNING: the critic of sort/sort1 (d) fails")
     assert "no quality record" in quality.warning("sort/sort1", "d", None)
     assert quality.failure(ok) is None and quality.failure(bad) == "; ".join(bad["failures"])     # the tables' † reason
     assert quality.warning("sort/sort1", "d", bad).endswith(quality.failure(bad))
     assert "no quality record" in quality.failure(None)
-    assert not quality.record({"r2": [0.5]}, 0.0, 0.8)["passed"]          # an unmeasured sign check fails
+    assert quality.failure({"passed": True, "min_r2": 0.5}) == "gated before the ranking check"
+    assert not quality.record({"r2": [0.5]}, 0.0, 0.8)["passed"]          # an unmeasured ranking check fails
     json.dumps(bad)
 
 

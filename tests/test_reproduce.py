@@ -336,8 +336,9 @@ def test_a_critic_failing_its_gate_marks_its_cells_and_the_header_names_the_test
     from readjax.paper.reproduce import gate_failures, header
     from readjax.planning import methods, summary
     cfg = ReproduceConfig(table="roco", llm="noisy-oracle:eps=0.3", out=str(tmp_path))
-    for task, q in (("sweep/Y1_G1", {"passed": False, "failures": ["held-out R^2 -0.539 on its worst head"]}),
-                    ("sweep/Y1_G2", {"passed": True, "failures": []})):
+    for task, q in (("sweep/Y1_G1", {"passed": False, "rank_accuracy": 0.9,
+                                     "failures": ["held-out R^2 -0.539 on its worst head"]}),
+                    ("sweep/Y1_G2", {"passed": True, "rank_accuracy": 0.9, "failures": []})):
         d = critic_dir(cfg, task)
         d.mkdir(parents=True)
         (d / "config.json").write_text("{}")
