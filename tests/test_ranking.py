@@ -27,9 +27,9 @@ def test_the_proposer_is_the_expert_without_mistakes_and_never_it_with_every_age
     states = jax.vmap(env.reset_random)(jax.random.split(jax.random.key(0), 16))
     keys = jax.random.split(jax.random.key(1), 16)
     expert = np.asarray(jax.vmap(env.expert)(states))
-    exact = np.asarray(jax.vmap(ranking.proposer(env, 0.0))(keys, states))
+    exact = np.asarray(jax.vmap(collect.noisy_oracle_policy(env, 0.0))(keys, states))
     np.testing.assert_array_equal(exact, expert)
-    wrong = np.asarray(jax.vmap(ranking.proposer(env, 1.0))(keys, states))
+    wrong = np.asarray(jax.vmap(collect.noisy_oracle_policy(env, 1.0))(keys, states))
     assert (wrong != expert).all(), "with eps 1 every agent's action is a mistake (Overcooked has alternatives)"
 
 

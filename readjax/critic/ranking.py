@@ -8,7 +8,7 @@ A label set, per task, collection config and split:
   the split's own (`split_key`), disjoint from the training data's keys (`jax.random.key(seed)`),
   from evaluation (`env.reset` of seeds 0..N) and from calibration (expert episodes of seeds
   1000..);
-- candidates: `candidates` proposals per state from `proposer`, a jitted copy of the SIMULATED
+- candidates: `candidates` proposals per state from `collect.noisy_oracle_policy`, a jitted copy of the SIMULATED
   noisy oracle (readjax.planning.llm.noisy_oracle), which reads only the state: each agent takes
   the expert's action with probability 1 - eps, else one mistake drawn uniformly from a wrong legal
   action, an impossible one (`env.verify` refuses it) and a premature WAIT. Departure: the oracle's
@@ -99,16 +99,10 @@ def split_key(split: str) -> jax.Array:
     return jax.random.fold_in(jax.random.key(0x52414E4B), SPLITS.index(split))     # "RANK"
 
 
-def proposer(env: Task, eps: float) -> Callable:
-    """propose(key, state) -> joint action (n_agents,): the noisy oracle's draw (module docstring;
-    `collect.noisy_oracle_policy`)."""
-    return collect.noisy_oracle_policy(env, eps)
-
-
 def _candidates(env: Task, rcfg: RankingConfig) -> Callable:
     """jit(fn(key, states)) -> (actions (n, K, n_agents), head (n,), sequential (n,), agent (n,)):
     the rows of a label set (module docstring)."""
-    propose, n = proposer(env, rcfg.eps), env.n_agents
+    propose, n = collect.noisy_oracle_policy(env, rcfg.eps), env.n_agents
 
     def one(key, state):
         k_prop, k_seq, k_agent = jax.random.split(key, 3)
