@@ -23,8 +23,10 @@ seed=i)` loads one. With K=1 the run is the single-critic one. Several local dev
 through jax.sharding (`readjax.sharding`: episodes and batch rows, or the seeds, split over them).
 
 --task takes several names and fnmatch globs over the registered tasks (`--task 'sweep/*'
-sort/sort1`): one critic per matching task, one after another in this process, each in OUT/TASK
-(one exact name keeps OUT itself), each resumed or left as it is like a single run.
+sort/sort1`): one critic per matching task, each in OUT/TASK (one exact name keeps OUT itself), each
+resumed or left as it is like a single run; one after another in this process, or with --jobs N in N
+worker processes side by side (one GPU's memory split between them; each task's output in
+OUT/TASK/train_critic.log).
 
 Several processes (hosts) run the same command with `--coordinator HOST:PORT --num-processes N
 --process-id I` (or JAX's environment; `readjax.sharding.initialize`): the episodes are collected

@@ -5,6 +5,8 @@ glob is one clear error before anything is written; one exact task keeps OUT's l
 import dataclasses
 import json
 
+import jax
+import numpy as np
 import pytest
 
 import readjax.critic
@@ -179,3 +181,37 @@ def test_identity_says_which_spellings_are_one_configuration(a, b, same):
         same = True
     base = {"behavior": None, "mix": None, "llm": None, "llm_episodes": None, "episodes": None, "steps": 900_000}
     assert (run_dir.identity({**base, **a}) == run_dir.identity({**base, **b})) is same
+
+
+def _param_arrays(d):
+    return [np.asarray(x) for x in jax.tree.leaves(readjax.critic.load(d).params)]
+
+
+@pytest.mark.slow       # critic trainings in worker processes
+def test_jobs_trains_the_tasks_side_by_side_as_one_after_another_would(tmp_path, capsys):
+    """--jobs 2: each task in a worker process of its own, its output in OUT/TASK/train_critic.log,
+    the same critic as the task's run alone (one exact task, OUT itself); config.json does not record
+    --jobs (where a run is, not what), so the runs resume with or without it."""
+    root = tmp_path / "side"
+    both = train_critic.main(["--task", "overcooked/*", "--out", str(root), "--jobs", "2", *QUIET, *QUICK])
+    out = capsys.readouterr().out
+    assert list(both) == [CRAMPED, FORCED] and "2 workers" in out
+    for task in both:
+        d = root / task
+        assert both[task] == json.loads((d / "metrics.json").read_text())
+        assert f"{task} -> {d}" in (d / pipeline.WORKER_LOG).read_text()
+        assert set(json.loads((d / "config.json").read_text())) == SINGLE_CONFIG_KEYS
+    alone = tmp_path / "alone"
+    train_critic.main(["--task", CRAMPED, "--out", str(alone), *QUIET, *QUICK])
+    for a, b in zip(_param_arrays(root / CRAMPED), _param_arrays(alone), strict=True):
+        np.testing.assert_array_equal(a, b)
+    capsys.readouterr()
+    again = train_critic.main(["--task", "overcooked/*", "--out", str(root), *QUIET, *QUICK])   # no --jobs: complete
+    assert again == both and capsys.readouterr().out.count("is complete") == 2
+
+
+def test_jobs_is_one_hosts_and_refused_with_several_processes(tmp_path):
+    with pytest.raises(UserError, match=r"^--jobs 2 runs tasks side by side on one host: not with --num-processes 2"):
+        train_critic.main(["--task", "overcooked/*", "--out", str(tmp_path / "o"), "--jobs", "2",
+                           "--num-processes", "2", *QUIET])
+    assert not (tmp_path / "o").exists()

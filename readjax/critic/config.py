@@ -67,11 +67,15 @@ class TrainCriticConfig:
     coordinator: Optional[str] = None   # several processes: process 0's HOST:PORT, the same in every process (default: $JAX_COORDINATOR_ADDRESS)
     num_processes: Optional[int] = arg(None, lo=1, hi=65_536, help="processes (hosts) running this command together; default: JAX's cluster detection (srun, mpirun), else 1")
     process_id: Optional[int] = arg(None, lo=0, hi=65_535, help="this process's index, 0 .. --num-processes - 1 (process 0 writes the files)")
+    jobs: int = arg(1, lo=1, hi=64, help="several tasks: critics trained at once, each task in a worker process of its own (a GPU's memory split between them: XLA_PYTHON_CLIENT_MEM_FRACTION 0.9 / JOBS unless set), each worker's output in OUT/TASK/train_critic.log")
 
     def __post_init__(self):
         validate(self)
         if self.process_id is not None and self.num_processes is not None and self.process_id >= self.num_processes:
             raise UserError(f"--process-id {self.process_id} must be below --num-processes {self.num_processes}")
+        if self.jobs > 1 and self.num_processes not in (None, 1):
+            raise UserError(f"--jobs {self.jobs} runs tasks side by side on one host: not with --num-processes "
+                            f"{self.num_processes} (pass one of them)")
         if self.mix is not None and self.behavior is not None:
             raise UserError("--behavior and --mix both choose the data: pass one (--behavior llm is --mix "
                             "llm:100,expert:0)")

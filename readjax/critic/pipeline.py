@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
@@ -51,26 +52,95 @@ def run(cfg: TrainCriticConfig) -> dict:
                         "(--behavior llm / --mix), then train with --data DIR/llm_episodes.jsonl across processes")
     if not run_dir.several(cfg.task):
         return prepare(cfg, mode)()
+    preallocate = parent_environment() if cfg.jobs > 1 else None
     if cfg.data:
         raise UserError(f"--data holds one task's data: pass one --task with it, not {' '.join(run_dir.patterns(cfg.task))}")
-    return run_tasks(cfg, mode)
+    return run_tasks(cfg, mode, preallocate)
 
 
-def run_tasks(cfg: TrainCriticConfig, mode: str) -> dict:
-    """A critic per task of --task's names and globs, each in OUT/TASK, one after another."""
+def run_tasks(cfg: TrainCriticConfig, mode: str, preallocate: str | None = None) -> dict:
+    """A critic per task of --task's names and globs, each in OUT/TASK: one after another, or --jobs
+    at once (`preallocate`: the user's XLA_PYTHON_CLIENT_PREALLOCATE, for the workers)."""
     names = run_dir.task_names(cfg.task)
     # Every task's checks first, so that a bad flag or --out is refused before any critic trains.
     # OUT/TASK with a module task's ':' written as task_paths.path_part does (one OS-safe name).
     outs = {t: task_paths.task_path(cfg.out, t) for t in names}
     jobs = {t: prepare(dataclasses.replace(cfg, task=t, out=str(outs[t])), mode) for t in names}
     print(f"{len(names)} tasks: {', '.join(names)}")
-    results = {}
-    for i, (t, job) in enumerate(jobs.items()):
-        print(f"[{i + 1}/{len(names)}] {t} -> {outs[t]}")
-        results[t] = job()
+    if cfg.jobs > 1 and len(names) > 1:
+        results = run_side_by_side(cfg, mode, outs, preallocate)
+    else:
+        results = {}
+        for i, (t, job) in enumerate(jobs.items()):
+            print(f"[{i + 1}/{len(names)}] {t} -> {outs[t]}")
+            results[t] = job()
     print(f"{len(names)} critics in {cfg.out}/: " + "; ".join(
         f"{t} ranking accuracy {_summary_value(m.get('rank_accuracy'))}{_gate_text(m)}" for t, m in results.items()))
     return results
+
+
+WORKER_LOG = "train_critic.log"   # a --jobs worker's output, in its task's OUT/TASK
+
+
+def run_side_by_side(cfg: TrainCriticConfig, mode: str, outs: dict[str, Path], preallocate: str | None) -> dict:
+    """--jobs N: the tasks' runs in N worker processes (spawned: a fresh JAX in each), each worker
+    taking the next task when its last one ends; the tasks' metrics in --task's order. A task that
+    fails is named with its log; the others run on, and the run fails at the end."""
+    import concurrent.futures
+    import multiprocessing
+    workers = min(cfg.jobs, len(outs))
+    fraction = os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION") or f"{0.9 / workers:.3f}"
+    start_time, results, failed = time.monotonic(), {}, {}
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=worker_environment,
+                                                initargs=(fraction, preallocate)) as pool:
+        futures = {pool.submit(run_in_worker, dataclasses.replace(cfg, task=t, out=str(o), jobs=1, progress=False),
+                               mode): t for t, o in outs.items()}
+        print(f"{workers} workers, each with {fraction} of a GPU's memory; each task's output in OUT/TASK/{WORKER_LOG}")
+        for done in concurrent.futures.as_completed(futures):
+            t = futures[done]
+            try:
+                results[t] = done.result()
+            except Exception as e:      # a worker's error (or its crash): named, the others go on
+                failed[t] = f"{type(e).__name__}: {e}"
+                print(f"{t} FAILED after {time.monotonic() - start_time:.0f} s ({failed[t]}); see {outs[t] / WORKER_LOG}")
+                continue
+            print(f"[{len(results)}/{len(outs)}] {t} done at {time.monotonic() - start_time:.0f} s: ranking accuracy "
+                  f"{_summary_value(results[t].get('rank_accuracy'))}{_gate_text(results[t])}")
+    if failed:
+        raise RuntimeError(f"{len(failed)} of {len(outs)} tasks failed: " + "; ".join(f"{t} ({e})" for t, e in failed.items()))
+    return {t: results[t] for t in outs}
+
+
+def worker_environment(fraction: str, preallocate: str | None) -> None:
+    """A --jobs worker's JAX settings, set before its backend starts: its share of the GPU's memory,
+    preallocated as the user's environment says (the parent's own is off: `parent_environment`)."""
+    os.environ["XLA_PYTHON_CLIENT_MEM_FRACTION"] = fraction
+    if preallocate is None:
+        os.environ.pop("XLA_PYTHON_CLIENT_PREALLOCATE", None)
+    else:
+        os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = preallocate
+
+
+def parent_environment() -> str | None:
+    """--jobs N's parent checks every task (building each env) before the workers start: it allocates
+    GPU memory as it needs it, not the 75% JAX takes by default, which would leave the workers little.
+    Called before its backend starts; the user's setting, which the workers get."""
+    given = os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE")
+    os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+    return given
+
+
+def run_in_worker(cfg: TrainCriticConfig, mode: str) -> dict:
+    """One task's run in a --jobs worker, its output appended to OUT/TASK/train_critic.log."""
+    import contextlib
+    import sys
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    compilation_cache.enable()
+    with open(out / WORKER_LOG, "a", buffering=1) as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+        print(f"{cfg.task} -> {out} (pid {os.getpid()})", file=sys.stdout)
+        return prepare(cfg, mode)()
 
 
 def _gate_text(m: dict) -> str:

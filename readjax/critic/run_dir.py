@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 MISSING = {"seeds": 1, "arms": False, "patience": None, "refused_as_wait": False, "explore_legal": 0.0,
            "ranking_states": 0, "ranking_candidates": 6, "ranking_rollouts": 16}    # fields a config.json leaves out at their defaults (or that predate them)
-PROCESSES = ("coordinator", "num_processes", "process_id")   # where the run is, not what: never in config.json
+PROCESSES = ("coordinator", "num_processes", "process_id", "jobs")   # where the run is, not what: never in config.json
 DATASET = "dataset.npz"   # a run's collected data, reused when it is started again
 GLOB = "*?["              # a --task with one of these is an fnmatch pattern
 # Where a run is or how it shows itself, not what its critic is; steps too under a constant learning
