@@ -8,7 +8,7 @@ skips finished episodes (kill it, start it again: nothing lost, nothing counted 
 OUT/summary.json, summary.md and summary.png are written. LLM answers are cached in
 OUT/llm_cache.sqlite (a rerun from scratch costs no queries; NQ still counts them).
 
-Results are never silently wrong (docs/planning.md, "Resume, run identity, incomplete episodes"):
+Results are never silently wrong (docs/evaluate-runs.md):
 - A run is its result-affecting config (`readjax.planning.run_store.RUN_IDENTITY`, and a
   fingerprint of each critic used), kept in OUT/run.json. A rerun into the same --out with another
   one is refused, naming what differs; `--new-run true` puts it in OUT/run-N beside the first

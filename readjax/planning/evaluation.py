@@ -3,7 +3,7 @@ written as it goes and summarized (SR, ES, NQ).
 
 `EvaluateConfig` is `python -m experiments.evaluate`'s config and `run(cfg)` what the command does
 with it (the command's docstring tells the files it writes, resume, run identity, incomplete
-episodes and the lock; docs/planning.md the reasons). Everything that imports jax is imported at
+episodes and the lock; docs/evaluate-runs.md the reasons). Everything that imports jax is imported at
 its first use, so that the config (and --help) does not wait for it.
 """
 
