@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # `train_critic --seeds 4` (one program; lax.map and vmap) against 4 sequential single-seed
-# processes on one dataset (docs/critic.md, "Several seeds in one program").
+# processes on one dataset (docs/train-critic.md, "Several seeds in one program").
 #   bash benchmarks/critic_seeds.sh [OUT]     (default outputs/seeds_bench)
 set -euo pipefail
 cd "$(dirname "$0")/.."

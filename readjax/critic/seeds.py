@@ -40,7 +40,7 @@ SUMMARY = "seeds.json"
 def default_mode() -> str:
     """How the seeds share the program: "vmap" (batched; GPUs, where a step is bound by kernel count)
     or "map" (`lax.map`: one seed after another inside the program; the CPU, where XLA's batched
-    matmuls ran the seeds 1.7x slower than one at a time: docs/critic.md). $READJAX_SEEDS_MODE
+    matmuls ran the seeds 1.7x slower than one at a time: docs/train-critic.md). $READJAX_SEEDS_MODE
     (vmap or map) overrides it, for benchmarks/critic_seeds.sh."""
     mode = os.environ.get("READJAX_SEEDS_MODE", "")
     if mode:
