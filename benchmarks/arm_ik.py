@@ -1,4 +1,4 @@
-"""IK solves per second of the arms (docs/arms.md): the batched MJX solver at several
+"""IK solves per second of the arms (docs/arms-motion.md): the batched MJX solver at several
 batch sizes and the C MuJoCo host solver, on targets from forward kinematics of random in-limit
 configurations (tool above the table), started from the home pose.
 

@@ -1,5 +1,5 @@
 """Measure the motion planner on Sort Cubes' expert actions and the two execution options
-(docs/arms.md, "Motions"): `python benchmarks/arm_motion.py [--seeds 10] [--retreat]`.
+(docs/arms-motion.md, "Motions"): `python benchmarks/arm_motion.py [--seeds 10] [--retreat]`.
 
 Every expert joint action of sort1..sort5 (each seed one episode) becomes one joint plan set of
 all agents (PICK cube PLACE panel: two plans each, RoCo's waypoints), planned from the arms'

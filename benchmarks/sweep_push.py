@@ -1,4 +1,4 @@
-"""Would the broom push the cubes physically? (docs/arms.md "Sweep Floor under the arms")
+"""Would the broom push the cubes physically? (docs/arms-motion.md "Sweep Floor under the arms")
 `python benchmarks/sweep_push.py [--seeds 5] [--levels Y1_G1 ...] [--substeps 4]`.
 
 RoCo's broom pushes a cube into the dustpan through contact physics; ours grasps it with a weld

@@ -219,7 +219,7 @@ def test_host_and_mjx_collision_checks_agree(world, picked, blocked, mjx_checker
         a = planner.host.check_batch(Q, obj, h)
         b = mjx_checker.check_batch(Q, obj, h)
         same = (a == b).all(axis=(1, 2))
-        # MJX's capsule-box test misses a rare deep self-contact (docs/arms.md): ~1 in 1,000.
+        # MJX's capsule-box test misses a rare deep self-contact (docs/arms-motion.md): ~1 in 1,000.
         assert same.mean() >= 0.95, [(sp.pair_names(x), sp.pair_names(y)) for x, y, s in zip(a, b, same) if not s]
         assert a.any(axis=(1, 2)).sum() >= (2 if Q is not rows else 0)
     assert sp.pair_names(a[-1]) == sp.pair_names(b[-1]) == ["Alice-table"]

@@ -16,8 +16,8 @@ that passes the rules is also planned with the robot arms on the host (`arms/ver
 whose motion fails (out of reach, IK, collision: the `ARM_*` codes) is not simulated either, and
 the state carries the arms' configuration (`RocoState.arm_q`) the last executed motion left. The
 objects still move by the scripted mocap motion (docs/arms.md, "The arms in the tasks"). `step_host`
-plans with the host planner; the jitted `step` with the batched one (`arms/batched.py`, docs/arms.md
-"The jitted planner").
+plans with the host planner; the jitted `step` with the batched one (`arms/batched.py`,
+docs/arms-jitted-planner.md).
 """
 
 from __future__ import annotations

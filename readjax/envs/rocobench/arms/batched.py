@@ -22,7 +22,7 @@ vmap-able, so that a task made with `arms=True` steps under jit in batches
 - memory: an env checks `chunk` configurations at a time (the path's and the IK retry's), each
   check being most of what XLA allocates per env (docs/measurements/2026-12-22-arm-planner-memory.md).
 
-Departures from the host, measured in docs/arms.md ("The jitted planner"): float32 MJX kinematics
+Departures from the host, measured in docs/arms-jitted-planner.md: float32 MJX kinematics
 and collisions; its own random restarts and vias (from `key`); at most `via_segments` rescued
 segments per joint action (the host tries every colliding one) and `n_vias` = 16 by default (host
 64); the IK collision retry over the 12 restarts only (the host draws 8 more when all collide);

@@ -8,7 +8,7 @@ gripper), an object (its body's geoms) or ``table``. A check returns an (L, L) b
 the labels ``agents + objects + ("table",)``; `pair_names` turns it into RoCo's pair names
 ("Alice-Bob", "Alice-blue_square", "Bob-Bob" for a self-collision, "Chad-table").
 
-What counts (the allowed-pair rules, see docs/arms.md):
+What counts (the allowed-pair rules, see docs/arms-motion.md):
 - a contact counts when its penetration exceeds `tol` (1 mm) and it involves an arm or a held
   object; contacts among resting objects and between resting objects and the table never count
   (they are the scene lying still);

@@ -26,7 +26,7 @@ time (a joint plan; an agent with fewer waypoints or plans stays where it is).
    segment.
 The result carries the codes, RoCo's sentence (`PlanResult.text`), the dense joint path with the
 held objects and the planned final object poses; `execute_kinematic` writes it into a MuJoCo
-state (the faster of the two execution options, both measured in docs/arms.md).
+state (the faster of the two execution options, both measured in docs/arms-motion.md).
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ def pick_plans(start, quat_start, obj: str, grasp_xyz, quat, put_xyz=None, put_o
                retreat=None):
     """PICK (one plan) or PICK ... PUT/PLACE (two plans). `put_on` names an object the held one
     may touch at the end (what it is put on). `retreat` = (xyz, quat) adds a third plan back to
-    that pose after the release (not RoCo's: its arms stay where they let go; see docs/arms.md)."""
+    that pose after the release (not RoCo's: its arms stay where they let go; see docs/arms-motion.md)."""
     plans = [ArmPlan(approach(start, grasp_xyz, quat_start, quat), grasp=obj, allowed=((None, obj),))]
     if put_xyz is not None:
         allowed = ((obj, put_on),) if put_on else ()

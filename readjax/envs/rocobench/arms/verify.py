@@ -14,7 +14,7 @@ per-agent violation codes (`codes.ARM_*`) and RoCo's feedback lines. Per agent:
 - then to the place point holding it (Sort: over the panel, release; Sandwich's PICK: straight up
   to today's carrying height, still holding; PUT: over the target, release);
 - after a release, back to its rest pose (the arm's home, or the task's rest point, `arm_rest`):
-  the retreat that docs/arms.md measured (RoCo's arms stay where they let go, and 39% of Sort's
+  the retreat that docs/arms-motion.md measured (RoCo's arms stay where they let go, and 39% of Sort's
   expert joint actions then collide). The arms start a reset there too.
 
 Sweep's arms hold their tools from the start (`scene.TOOLS`: the grasp site sits at the tool's
