@@ -177,3 +177,23 @@ def test_embedded_smollm2_answers_parse_under_the_grammar(smollm2_path):
                           {"role": "user", "content": env.describe(env.reset())}], fmt, QueryContext(seed=seed))
         assert c.ok and c.text.startswith("Thought: ")
         assert env.parse(c.text).shape == (2,)
+
+
+def test_the_oracle_counts_tokens_with_smollm2s_tokenizer_not_whitespace_words(smollm2_path):
+    """The simulated oracle reports SmolLM2's token counts (llama.cpp, vocabulary only): a sentence
+    of action syntax is more tokens than words; the prompt is counted in SmolLM2's chat template,
+    as the smollm2 backend counts it; the settings name the counter."""
+    from readjax.planning.llm import tokenizer
+    sentence = "NAME Alice ACTION PICK blue_square PLACE panel2"
+    assert tokenizer.name().startswith("SmolLM2-135M-Instruct's tokenizer")
+    assert tokenizer.count_text(sentence) > len(sentence.split()) == 7
+    env = readjax.envs.make("overcooked/cramped_room")
+    messages = [{"role": "system", "content": prompts.system_prompt(env)},
+                {"role": "user", "content": env.describe(env.reset())}]
+    oracle = make("noisy-oracle:eps=0.3")
+    c = oracle.complete(messages, prompts.output_format(env), QueryContext(seed=0, env=env, state=env.reset()))
+    assert c.ok and c.prompt_tokens == tokenizer.count_messages(messages) != sum(len(m["content"].split()) for m in messages)
+    assert c.completion_tokens == tokenizer.count_text(c.text) != len(c.text.split())
+    assert oracle.settings["token_counter"] == tokenizer.name()
+    from readjax.planning.llm.smollm2 import SmolLM2Backend, SmolLM2Config
+    assert SmolLM2Backend(SmolLM2Config(n_ctx=512)).count_tokens(messages) == c.prompt_tokens

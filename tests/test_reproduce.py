@@ -335,7 +335,7 @@ def test_a_critic_failing_its_gate_marks_its_cells_and_the_header_names_the_test
     paired tests and the Holm family."""
     from readjax.paper.reproduce import gate_failures, header
     from readjax.planning import methods, summary
-    cfg = ReproduceConfig(table="roco", llm="noisy-oracle:eps=0.3", out=str(tmp_path))
+    cfg = ReproduceConfig(table="roco", llm="noisy-oracle:eps=0.3", out=str(tmp_path), critic_seeds=1)   # K critics: below
     for task, q in (("sweep/Y1_G1", {"passed": False, "rank_accuracy": 0.9,
                                      "failures": ["held-out R^2 -0.539 on its worst head"]}),
                     ("sweep/Y1_G2", {"passed": True, "rank_accuracy": 0.9, "failures": []})):
@@ -359,3 +359,66 @@ def test_a_critic_failing_its_gate_marks_its_cells_and_the_header_names_the_test
     text = header(cfg, "roco", table)
     assert "Tests: against Central Plan on the same task, paired by seed" in text
     assert f"Holm family: the {table.family} tests of this table" in text and table.family > 0
+
+
+def test_critics_per_task_defaults_to_three_on_the_roco_and_overcooked_tables():
+    base = {"llm": "noisy-oracle:eps=0.3"}
+    assert [ReproduceConfig(table=t, **base).critics_per_task(t) for t in ("roco", "overcooked", "single-step")] == [3, 3, 1]
+    assert ReproduceConfig(table="roco", quick=True, **base).critics_per_task("roco") == 1
+    assert ReproduceConfig(table="roco", quick=True, critic_seeds=2, **base).critics_per_task("single-step") == 2
+
+
+def test_k_critics_train_together_in_their_own_folder(tmp_path):
+    from readjax.paper.reproduce import member_dirs
+    cfg = ReproduceConfig(table="roco", llm="noisy-oracle:eps=0.3", out=str(tmp_path), quick=True, critic_seeds=2)
+    one, two = critic_dir(cfg, "sweep/Y1_G1"), critic_dir(cfg, "sweep/Y1_G1", critics=2)
+    assert one.parent.parent.name == "critics-quick" and two.parent.parent.name == "critics-quick-seeds2"
+    assert critic_config(cfg, "sweep/Y1_G1", None, two, 2).seeds == 2 and critic_config(cfg, "sweep/Y1_G1", None, one).seeds == 1
+    assert member_dirs(two, 2) == [two / "seed_0", two / "seed_1"] and member_dirs(one, 1) == [one]
+
+
+def test_methods_without_a_critic_run_once_and_read_methods_once_per_critic(monkeypatch, tmp_path):
+    """run_views with K = 2: the roco run's methods without a critic in OUT/roco/runs with no
+    critic, ReAd-S and ReAd-J in OUT/roco/runs/critic_i with critic i of every task; each view is
+    the shared rows and its critic's; the alpha = 0 run fixes evaluate's --threshold at 0."""
+    from readjax.paper import reproduce as rp
+    cfg = ReproduceConfig(table="roco", llm="noisy-oracle:eps=0.3", out=str(tmp_path), critic_seeds=2)
+    calls = []
+    monkeypatch.setattr(rp, "run_critics", lambda cfg, run, k: [tuple(f"{t}/seed_{i}" for t in run.tasks) for i in range(k)])
+
+    def rows(cfg, table, run, critics):
+        calls.append((run.name, run.methods, critics, rp.eval_config(cfg, table, run, critics).threshold))
+        return [{"run": run.name, "method": m} for m in run.methods]
+    monkeypatch.setattr(rp, "run_rows", rows)
+    main, alpha0 = runs.runs_of("roco")
+    views = rp.run_views(cfg, "roco", main)
+    assert calls == [("runs", ("roco", "central", "react", "reflexion", "mindagent"), (), None),
+                     ("runs/critic_0", ("read-s", "read-j"), tuple(f"{t}/seed_0" for t in runs.ROCO_LEVELS), None),
+                     ("runs/critic_1", ("read-s", "read-j"), tuple(f"{t}/seed_1" for t in runs.ROCO_LEVELS), None)]
+    assert [[r["run"] for r in v] for v in views] == [["runs"] * 5 + ["runs/critic_0"] * 2, ["runs"] * 5 + ["runs/critic_1"] * 2]
+    calls.clear()
+    rp.run_views(cfg, "roco", alpha0)
+    assert [(name, threshold) for name, _, _, threshold in calls] == [("alpha0/critic_0", 0.0), ("alpha0/critic_1", 0.0)]
+    assert rp.eval_config(cfg, "roco", alpha0, ()).out == str(tmp_path / "roco" / "alpha0")
+
+
+def test_table_10_says_it_is_the_simulated_run_under_llamas_settings(tmp_path):
+    from readjax.paper.reproduce import header
+    from readjax.planning import summary
+    cfg = ReproduceConfig(table="open-llm", llm="noisy-oracle:eps=0.3", out=str(tmp_path))
+    eps = [{"task": "sweep/Y2_G3", "method": m, "seed": s, "llm": cfg.llm, "success": True, "nq": 10, "es": 5,
+            "prompt_tokens": 1, "completion_tokens": 1, "cache_hits": 0, "parse_errors": 0, "failed_queries": 0,
+            "simulated": True, "steps": [], "complete": True} for m in ("read-j", "central") for s in range(3)]
+    text = header(cfg, "open-llm", tables.build("open-llm", {"runs": summary.summarize(eps)}))
+    assert "NOT AN OPEN MODEL: the same SIMULATED run as the roco table's sweep/Y2_G3 cells under Llama-3.1-70B's settings" in text
+
+
+def test_the_tokens_table_names_the_counter_its_rows_were_counted_by():
+    row = {"method": "central", "sr": 1.0, "prompt_tokens": 900, "completion_tokens": 100, "seeds": 10,
+           "llm": "noisy-oracle:eps=0.3", "simulated": True, "token_counter": "SmolLM2-135M-Instruct's tokenizer (x)"}
+    table = tables.tokens_table({"roco": [[row]], "overcooked": [[]]}, {}, values.TOKENS)
+    assert table.cell("roco", "Central Plan").ours["planning"][0] == pytest.approx(0.01)
+    assert "counted by SmolLM2-135M-Instruct's tokenizer (x)" in table.markdown()
+    views = [[dict(row, method="read-j")], [dict(row, method="read-j", prompt_tokens=1900)]]
+    two = tables.tokens_table({"roco": views}, {}, values.TOKENS)
+    assert two.cell("roco", "ReAd-J").ours["planning"][0] == pytest.approx(0.015)     # the mean over the critics

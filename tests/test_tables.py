@@ -133,3 +133,84 @@ def test_disturbance_copies_name_the_earlier_method():
     assert all(table.cell(f"n = {n}", m).copy_of == "RoCo" for n in range(4) for m in ("RoCo-L", "RoCo-P"))
     assert all(table.cell(f"n = {n}", "RoCo").copy_of == "" for n in range(4))
     assert table.family == 4 * 3
+
+
+def _critic_view(read_j: str):
+    """One critic's view of the roco table: Central Plan's episodes the same in every view (the
+    method without a critic ran once), ReAd-J's this critic's: "better" succeeds on every seed,
+    "same_sr" has Central Plan's successes, "worse" fails every seed; its NQ is Central Plan's + 3
+    on every seed, its ES Central Plan's."""
+    rng = np.random.default_rng(3)
+    eps = []
+    for t in tables.ROCO_LEVELS:
+        success, nq, es = rng.random(10) < 0.5, rng.integers(10, 20, 10).astype(float), rng.integers(5, 9, 10).astype(float)
+        eps += _episodes(t, "central", success, nq, es)
+        mine = {"better": np.ones(10, bool), "same_sr": success, "worse": np.zeros(10, bool)}[read_j]
+        eps += _episodes(t, "read-j", mine, nq + 3, es)
+    return tables.build("roco", {"runs": summary.summarize(eps)})
+
+
+def test_a_table_over_two_critics_keeps_each_critics_cells_and_pools_them(tmp_path):
+    views = [_critic_view("better"), _critic_view("same_sr")]
+    table = tables.pool(views, {"read-j", "read-s"})
+    c = table.cell("average", "ReAd-J")
+    assert [m.ours["SR"][0] for m in c.members] == [views[0].cell("average", "ReAd-J").ours["SR"][0],
+                                                     views[1].cell("average", "ReAd-J").ours["SR"][0]]
+    low, high = sorted(m.ours["SR"][0] for m in c.members)
+    assert c.ours["SR"][0] == pytest.approx((low + high) / 2) and c.spread["SR"][:2] == (low, high) and high == 1.0
+    assert c.ours["SR"][1] == pytest.approx(np.mean([m.ours["SR"][1] for m in c.members]))
+    central = table.cell("average", "Central Plan")
+    assert central.spread == {} and central.ours == views[0].cell("average", "Central Plan").ours   # ran once
+    text = _text(table, "average", "ReAd-J", "SR")
+    assert text.startswith(f"{c.ours['SR'][0]:.2f} ± {c.ours['SR'][1]:.2f} [{low:.2f}, 1.00]")
+    md = table.markdown()
+    assert "2 critics per task" in md and "holds for every one of the 2 critics" in md
+    table.write_csv(tmp_path / "t.csv")
+    lines = [x for x in csv.DictReader(open(tmp_path / "t.csv")) if x["row"] == "average" and x["metric"] == "SR"]
+    mine = {x["critic"]: x for x in lines if x["group"] == "ReAd-J"}
+    assert set(mine) == {"0", "1", "mean"}
+    assert float(mine["0"]["ours_mean"]) == 1.0 and float(mine["1"]["ours_mean"]) == pytest.approx(low)
+    assert mine["0"]["holm_family"] == str(views[0].family) and mine["0"]["star"] == "True"
+    assert mine["1"]["star"] == "False" and mine["mean"]["star"] == "False"
+    assert float(mine["mean"]["critics_min"]) == pytest.approx(low) and mine["mean"]["critics_sd"]
+    assert {x["critic"] for x in lines if x["group"] == "Central Plan"} == {"0", "1", "mean"}
+
+
+def test_a_pooled_cell_is_starred_only_where_every_critics_test_holds_with_one_sign():
+    """Critic 0's SR test holds, critic 1's does not: no star; both hold: a star; both hold with
+    opposite signs: no star. NQ (+3 on every seed for every critic) holds everywhere: a star."""
+    needs = {"read-j", "read-s"}
+    one_fails = tables.pool([_critic_view("better"), _critic_view("same_sr")], needs)
+    assert one_fails.cell("average", "ReAd-J").members[0].comparison.differs("SR")
+    assert not one_fails.cell("average", "ReAd-J").members[1].comparison.differs("SR")
+    assert "*" not in _text(one_fails, "average", "ReAd-J", "SR")
+    assert "*" in _text(one_fails, "average", "ReAd-J", "NQ")
+    both = tables.pool([_critic_view("better"), _critic_view("better")], needs)
+    assert "*" in _text(both, "average", "ReAd-J", "SR")
+    opposite = tables.pool([_critic_view("better"), _critic_view("worse")], needs)
+    assert all(m.comparison.differs("SR") for m in opposite.cell("average", "ReAd-J").members)
+    assert "*" not in _text(opposite, "average", "ReAd-J", "SR")
+
+
+def test_one_critic_is_the_table_as_it_was():
+    view = _critic_view("better")
+    assert tables.pool([view], {"read-j"}) is view and not view.views
+    assert "Holm family: the " in view.markdown()
+
+
+def test_the_roco_table_has_the_papers_alpha_0_rule_beside_the_calibrated_threshold():
+    rng = np.random.default_rng(4)
+    eps = {"runs": [], "alpha0": []}
+    for t in tables.ROCO_LEVELS:
+        for run, m in (("runs", "read-j"), ("runs", "central"), ("alpha0", "read-j"), ("alpha0", "read-s")):
+            eps[run] += _episodes(t, m, rng.random(10) < 0.7, rng.integers(10, 30, 10).astype(float),
+                                  rng.integers(5, 9, 10).astype(float))
+    table = tables.build("roco", {k: summary.summarize(v) for k, v in eps.items()})
+    groups = table.groups()
+    assert groups.index("ReAd-J (alpha = 0)") == groups.index("ReAd-J") + 1
+    assert groups.index("ReAd-S (alpha = 0)") == groups.index("ReAd-S") + 1
+    c = table.cell("sweep/Y1_G1", "ReAd-J (alpha = 0)")
+    assert c.method == "read-j" and c.ours is not None and c.comparison.reference == "Central Plan"
+    assert c.paper == table.cell("sweep/Y1_G1", "ReAd-J").paper                 # the paper's ReAd: its alpha = 0 rule
+    assert table.cell("sweep/Y1_G1", "ReAd-S").ours is None                      # not in this fake's calibrated run
+    assert "the paper's rule" in table.markdown()

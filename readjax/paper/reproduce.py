@@ -16,7 +16,6 @@ from typing import Optional
 
 import tyro
 
-from readjax import stats
 from readjax.config import arg, flag, lazy_import, validate
 from readjax.critic import pipeline, run_dir
 from readjax.critic.config import TrainCriticConfig
@@ -29,7 +28,7 @@ from readjax.planning.llm import SPEC_HELP
 # Imported at its first use (readjax.envs in the function that uses it): it imports jax (seconds),
 # which --help does not need.
 compilation_cache, score = lazy_import("readjax.compilation_cache"), lazy_import("readjax.critic.score")
-quality = lazy_import("readjax.critic.quality")
+quality, seeds_lib = lazy_import("readjax.critic.quality"), lazy_import("readjax.critic.seeds")
 
 
 # What --quick changes in a critic (TrainCriticConfig fields), and its calibration's expert seeds.
@@ -37,6 +36,7 @@ QUICK_CRITIC = {"episodes": 24, "steps": 300, "batch": 64, "agreement_states": 8
                 "ranking_states": 8, "ranking_rollouts": 2}
 QUICK_LLM_EPISODES = 4
 QUICK_CALIBRATION_SEEDS = 2
+VARIANCE_CRITICS = 3          # critics per task of the roco and overcooked tables (--critic-seeds' default)
 DEPARTURES = {"critic_steps": "9e5 training steps", "critic_batch": "batch 32",
               "critic_llm_episodes": "60-1,400 LLM-policy trajectories per level"}
 
@@ -54,6 +54,7 @@ class ReproduceConfig:
     max_tokens: Optional[int] = arg(None, lo=1, hi=32768, help="tokens per answer; default: the backend's")
     data_llm: Optional[str] = None      # the LLM that collects the critics' LLM-policy data; default --llm
     seeds: Optional[int] = arg(None, lo=1, hi=100_000, help="seeds per cell; default 10 (the paper's), 1 with --quick")
+    critic_seeds: Optional[int] = arg(None, lo=1, hi=64, help="critics per task (train_critic --seeds K), each calibrated and evaluated on the same episode seeds; default 3 for roco and overcooked, else 1; 1 with --quick")
     out: str = "outputs/reproduce"      # the folder of the tables (OUT/TABLE/) and, unless --critics, the critics
     critics: Optional[str] = None       # the folder of the critics (default --out): share them between LLMs' runs
     concurrency: int = arg(1, lo=1, hi=256, help="episodes in flight (server backends)")
@@ -78,6 +79,13 @@ class ReproduceConfig:
     def n_seeds(self) -> int:
         return self.seeds if self.seeds is not None else (1 if self.quick else 10)
 
+    def critics_per_task(self, table: str) -> int:
+        """K, the critics of each task a TABLE's ReAd cells are evaluated with: --critic-seeds, else
+        VARIANCE_CRITICS for the roco and overcooked tables (1 for the others and with --quick)."""
+        if self.critic_seeds is not None:
+            return self.critic_seeds
+        return VARIANCE_CRITICS if table in ("roco", "overcooked") and not self.quick else 1
+
     def table_dir(self, table: str) -> Path:
         """OUT/TABLE, or OUT/TABLE-arms with --arms true (runs with and without arms apart)."""
         return Path(self.out) / (f"{table}-arms" if self.arms else table)
@@ -88,11 +96,13 @@ def uses_llm_data(task: str) -> bool:
     return not task.startswith("overcooked/")
 
 
-def critic_dir(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Path:
-    """DIR/critics[-quick][-steps6000-batch256...]/TASK[@DATA-LLM][-llmX]: critics of other
-    settings apart; critics of expert data only (Overcooked, the 0% mix) have no LLM in the name."""
+def critic_dir(cfg: ReproduceConfig, task: str, mix: Optional[int] = None, critics: int = 1) -> Path:
+    """DIR/critics[-quick][-steps6000-batch256...][-seedsK]/TASK[@DATA-LLM][-llmX]: critics of other
+    settings apart (-seedsK: K critics trained together, in its seed_0 .. seed_K-1); critics of
+    expert data only (Overcooked, the 0% mix) have no LLM in the name."""
     name = "critics" + ("-quick" if cfg.quick else "") + "".join(
-        f"-{k.removeprefix('critic_').replace('_', '')}{getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
+        f"-{k.removeprefix('critic_').replace('_', '')}{getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None) \
+        + (f"-seeds{critics}" if critics > 1 else "")
     default_share = 100 if uses_llm_data(task) else 0
     llm_share = mix if mix is not None else default_share
     if llm_share == default_share:
@@ -101,10 +111,12 @@ def critic_dir(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Pa
     return Path(cfg.critics or cfg.out) / name / (task + ("@" + "-".join(parts) if parts else ""))
 
 
-def critic_config(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path) -> TrainCriticConfig:
-    """The training config of one critic of a table."""
+def critic_config(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path, critics: int = 1) -> TrainCriticConfig:
+    """The training config of a table's critic (`critics` > 1: that many, train_critic --seeds)."""
     from readjax.envs import profile
     fields = {"task": task, "out": str(out), "progress": cfg.progress, "wandb_mode": "disabled"}
+    if critics > 1:
+        fields["seeds"] = critics
     llm_share = mix if mix is not None else (100 if uses_llm_data(task) else None)
     if llm_share is not None:
         fields["mix"] = f"llm:{llm_share},expert:{100 - llm_share}"
@@ -120,24 +132,38 @@ def critic_config(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path
     return TrainCriticConfig(**({**QUICK_CRITIC, **fields} if cfg.quick else fields))
 
 
-def find_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Path:
+def find_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None, critics: int = 1) -> Path:
     """Where a table's critic is: critic_dir when reproduce has started it there, else a finished
     train_critic run of the same configuration anywhere under the critics root (e.g. the folders of
     `train_critic --task 'sweep/*' ... --out ROOT/critics`, named TASK, not TASK@LLM, and spelled
     --behavior llm or without --llm-episodes: run_dir.identity), else critic_dir (to train)."""
-    own = critic_dir(cfg, task, mix)
+    own = critic_dir(cfg, task, mix, critics)
     if (own / "config.json").exists():
         return own
-    return run_dir.find_run(Path(cfg.critics or cfg.out), critic_config(cfg, task, mix, own)) or own
+    return run_dir.find_run(Path(cfg.critics or cfg.out), critic_config(cfg, task, mix, own, critics)) or own
 
 
-def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) -> Path:
-    """Train (or resume, or reuse) a critic, and calibrate it when critic.json has no calibration,
-    one without ReAd-S's alphas, or one measured on seeds the tables evaluate (0 .. --seeds - 1) or
-    on states their episodes start from: thresholds are always fit on held-out states
-    (calibrate's default, from env.reset_random, on `calibration_seeds`)."""
-    out = find_critic(cfg, task, mix)
-    pipeline.run(critic_config(cfg, task, mix, out))
+def member_dirs(folder: Path, critics: int) -> list[Path]:
+    """The folders of the `critics` critics a critic run holds: itself, or its seed_0 .. seed_K-1."""
+    return [folder] if critics == 1 else [seeds_lib.seed_dir(folder, i) for i in range(critics)]
+
+
+def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None, critics: int = 1) -> list[Path]:
+    """Train (or resume, or reuse) a task's `critics` critics (one run), each calibrated on its own
+    (`calibrate_critic`); their folders."""
+    out = find_critic(cfg, task, mix, critics)
+    pipeline.run(critic_config(cfg, task, mix, out, critics))
+    members = member_dirs(out, critics)
+    for d in members:
+        calibrate_critic(cfg, task, d)
+    return members
+
+
+def calibrate_critic(cfg: ReproduceConfig, task: str, out: Path) -> None:
+    """Calibrate a critic when critic.json has no calibration, one without ReAd-S's alphas, or one
+    measured on seeds the tables evaluate (0 .. --seeds - 1) or on states their episodes start
+    from: thresholds are always fit on held-out states (calibrate's default, from env.reset_random,
+    on `calibration_seeds`)."""
     meta = json.loads((out / "critic.json").read_text())
     cal = meta.get("calibration")
     if not isinstance(cal, dict) or "local" not in cal or calibration.overlap(meta, range(cfg.n_seeds)) \
@@ -145,10 +171,9 @@ def ensure_critic(cfg: ReproduceConfig, task: str, mix: Optional[int] = None) ->
         ccfg = calibration.CalibrateConfig(critic=str(out), progress=cfg.progress, **calibration_seeds(cfg))
         record = calibration.calibrate(score.load(out), ccfg)
         calibration.store(out, record)
-        print(f"{task}: calibrated from env.{record['starts']} on seeds {calibration.seed_text(record['seeds'])}: "
+        print(f"{task} ({out}): calibrated from env.{record['starts']} on seeds {calibration.seed_text(record['seeds'])}: "
               f"alpha {record['alpha']:g}, "
               f"ReAd-S " + ", ".join(f"{w} {a['alpha']:g}" for w, a in record["local"]["agents"].items()))
-    return out
 
 
 def critic_env(meta: dict):
@@ -174,12 +199,11 @@ def eval_config(cfg: ReproduceConfig, table: str, run: Run, critics: tuple[str, 
         temperature=cfg.temperature if cfg.temperature is not None else run.temperature,
         top_p=cfg.top_p if cfg.top_p is not None else run.top_p, max_tokens=cfg.max_tokens,
         critic=critics, seeds=cfg.n_seeds, out=str(cfg.table_dir(table) / run.name), disturb_at=run.disturb_at,
-        concurrency=cfg.concurrency, progress=cfg.progress, arms=cfg.arms, new_run=True)
+        threshold=run.threshold, concurrency=cfg.concurrency, progress=cfg.progress, arms=cfg.arms, new_run=True)
 
 
-def evaluate_run(cfg: ReproduceConfig, table: str, run: Run) -> Path:
-    """The evaluation of one Run (critics first when it has ReAd methods); its folder."""
-    critics = tuple(str(d) for d in run_critics(cfg, run))
+def evaluate_run(cfg: ReproduceConfig, table: str, run: Run, critics: tuple[str, ...]) -> Path:
+    """The evaluation of one Run with these critics (one per task of its ReAd methods); its folder."""
     ecfg = eval_config(cfg, table, run, critics)
     out = run_folder(ecfg)
     rows = evaluation.run(ecfg)
@@ -190,9 +214,15 @@ def evaluate_run(cfg: ReproduceConfig, table: str, run: Run) -> Path:
     return out
 
 
-def run_critics(cfg: ReproduceConfig, run: Run) -> list[Path]:
-    """The critics a Run's ReAd methods score with, each trained and calibrated when missing."""
-    return [ensure_critic(cfg, t, run.mix) for t in critic_tasks(run)]
+def run_critics(cfg: ReproduceConfig, run: Run, critics: int = 1) -> list[tuple[str, ...]]:
+    """Per critic i < `critics`: the folders of critic i of each task whose critics the Run's ReAd
+    methods score with, each trained and calibrated when missing (--table-only: those found, none
+    trained)."""
+    if cfg.table_only:
+        found = [member_dirs(find_critic(cfg, t, run.mix, critics), critics) for t in critic_tasks(run)]
+        return [tuple(str(ds[i]) for ds in found if (ds[i] / "critic.json").exists()) for i in range(critics)]
+    trained = [ensure_critic(cfg, t, run.mix, critics) for t in critic_tasks(run)]
+    return [tuple(str(ds[i]) for ds in trained) for i in range(critics)]
 
 
 def critic_tasks(run: Run) -> tuple[str, ...]:
@@ -206,7 +236,10 @@ class IncompleteRun(UserError):
 
 
 def rows_of(folder: Path) -> list[dict]:
-    return json.loads((folder / "summary.json").read_text())["rows"]
+    """summary.json's rows, each with the backend's token counter when it names one (llm_settings)."""
+    found = json.loads((folder / "summary.json").read_text())
+    counter = (found.get("llm_settings") or {}).get("token_counter")
+    return [dict(r, token_counter=counter) if counter else r for r in found["rows"]]
 
 
 def run_folder(ecfg: evaluation.EvaluateConfig) -> Path:
@@ -216,12 +249,11 @@ def run_folder(ecfg: evaluation.EvaluateConfig) -> Path:
     return run_store.choose_run(out, run_store.run_identity(ecfg), prints, True) if out.is_dir() else out
 
 
-def finished_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
+def finished_rows(cfg: ReproduceConfig, table: str, run: Run, critics: tuple[str, ...]) -> list[dict]:
     """--table-only: the summary rows of the episodes a Run has finished so far (its seeds
-    first_seed .. --seeds - 1) in the folder of its current critics and settings, running
+    first_seed .. --seeds - 1) in the folder of these critics and its settings, running
     nothing; a run not started gives no rows."""
     from readjax.planning import summary
-    critics = tuple(str(d) for d in (find_critic(cfg, t, run.mix) for t in critic_tasks(run)) if (d / "critic.json").exists())
     path = run_folder(eval_config(cfg, table, run, critics)) / episode_log.EPISODES
     seeds = range(cfg.n_seeds)
     eps = [e for e in episode_log.load_episodes(path)
@@ -230,8 +262,34 @@ def finished_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
     return summary.summarize(eps)
 
 
-def run_rows(cfg: ReproduceConfig, table: str, run: Run) -> list[dict]:
-    return finished_rows(cfg, table, run) if cfg.table_only else rows_of(evaluate_run(cfg, table, run))
+def run_rows(cfg: ReproduceConfig, table: str, run: Run, critics: tuple[str, ...]) -> list[dict]:
+    if cfg.table_only:
+        return finished_rows(cfg, table, run, critics)
+    return rows_of(evaluate_run(cfg, table, run, critics))
+
+
+def run_views(cfg: ReproduceConfig, table: str, run: Run) -> list[list[dict]]:
+    """A Run's summary rows once per critic of its tasks (K = `critics_per_task`): with one critic,
+    its evaluation in OUT/TABLE/RUN; with K, its methods without a critic evaluated once there (the
+    same rows in every view) and its ReAd methods once per critic i in OUT/TABLE/RUN/critic_i."""
+    from readjax.planning import methods
+    k = cfg.critics_per_task(table)
+    members = run_critics(cfg, run, k)
+    if k == 1:
+        return [run_rows(cfg, table, run, members[0])]
+    plain = tuple(m for m in run.methods if m not in methods.NEEDS_CRITIC)
+    shared = run_rows(cfg, table, dataclasses.replace(run, methods=plain), ()) if plain else []
+    read = tuple(m for m in run.methods if m in methods.NEEDS_CRITIC)
+    if not read:
+        return [shared] * k
+    return [shared + run_rows(cfg, table, dataclasses.replace(run, name=f"{run.name}/critic_{i}", methods=read), members[i])
+            for i in range(k)]
+
+
+def table_views(cfg: ReproduceConfig, table: str) -> list[dict[str, list[dict]]]:
+    """A TABLE's summary rows by run name, once per critic (`run_views`)."""
+    per_run = {r.name: run_views(cfg, table, r) for r in runs_of(table)}
+    return [{name: views[i] for name, views in per_run.items()} for i in range(cfg.critics_per_task(table))]
 
 
 # ------------------------------------------------------------------ one table
@@ -241,14 +299,15 @@ def reproduce_table(cfg: ReproduceConfig, table: str) -> Path:
     if cfg.critics_only:
         return critics_of(cfg, table, folder)
     if table == "tokens":
-        sources = {t: [run_rows(cfg, t, r) for r in runs_of(t)] for t in ("roco", "overcooked")}
-        data_tokens = {t: critic_data_tokens(cfg, tasks) for t, tasks in (("roco", ROCO_LEVELS),
-                                                                          ("overcooked", OVERCOOKED))}
+        sources = {t: token_views(cfg, t) for t in ("roco", "overcooked")}
+        data_tokens = {t: critic_data_tokens(cfg, tasks, cfg.critics_per_task(t))
+                       for t, tasks in (("roco", ROCO_LEVELS), ("overcooked", OVERCOOKED))}
         table_ = tables.tokens_table(sources, data_tokens, values.TOKENS)
     else:
-        results = {r.name: run_rows(cfg, table, r) for r in runs_of(table)}
         from readjax.planning import methods
-        table_ = tables.mark_gate(tables.build(table, results), gate_failures(cfg, table), methods.NEEDS_CRITIC)
+        views = [tables.mark_gate(tables.build(table, results), gate_failures(cfg, table, i), methods.NEEDS_CRITIC)
+                 for i, results in enumerate(table_views(cfg, table))]
+        table_ = tables.pool(views, methods.NEEDS_CRITIC)
     folder.mkdir(parents=True, exist_ok=True)
     present = [d for d in table_critics(cfg, table) if (d / "critic.json").exists()]
     notices = critic_notices(cfg, present) + (mix_sizes(cfg) if table == "data-mix" else [])
@@ -260,17 +319,27 @@ def reproduce_table(cfg: ReproduceConfig, table: str) -> Path:
     return folder
 
 
+def token_views(cfg: ReproduceConfig, table: str) -> list[list[dict]]:
+    """The summary rows Tables 8-9 count of the roco or overcooked TABLE, per critic: its runs at
+    the calibrated thresholds (not the alpha = 0 ablation's)."""
+    plain = {r.name for r in runs_of(table) if r.threshold is None}
+    return [[row for name, rows in view.items() if name in plain for row in rows] for view in table_views(cfg, table)]
+
+
 def table_critics(cfg: ReproduceConfig, table: str) -> list[Path]:
-    """The folders of the critics a TABLE's runs score with (tokens: the roco and overcooked runs')."""
-    return list(dict.fromkeys(find_critic(cfg, task, r.mix) for t in (("roco", "overcooked") if table == "tokens" else (table,))
-                              for r in runs_of(t) for task in critic_tasks(r)))
+    """The folders of the critics a TABLE's runs score with (tokens: the roco and overcooked runs'),
+    every one of a task's K (`critics_per_task`)."""
+    return list(dict.fromkeys(d for t in (("roco", "overcooked") if table == "tokens" else (table,))
+                              for r in runs_of(t) for task in critic_tasks(r)
+                              for d in member_dirs(find_critic(cfg, task, r.mix, cfg.critics_per_task(t)),
+                                                   cfg.critics_per_task(t))))
 
 
 def critics_of(cfg: ReproduceConfig, table: str, folder: Path) -> Path:
     """--critics-only: every critic of the TABLE trained (or reused) and calibrated, DIR/TABLE/critics.md."""
     for t in (("roco", "overcooked") if table == "tokens" else (table,)):
         for r in runs_of(t):
-            run_critics(cfg, r)
+            run_critics(cfg, r, cfg.critics_per_task(t))
     used = table_critics(cfg, table)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "critics.md").write_text(f"# Critics of {table}\n\n" + tables.critics_markdown(used))
@@ -278,12 +347,13 @@ def critics_of(cfg: ReproduceConfig, table: str, folder: Path) -> Path:
     return folder
 
 
-def critic_data_tokens(cfg: ReproduceConfig, tasks) -> Optional[int]:
-    """The LLM tokens that collecting the critics' data cost (train_critic's metrics `data_tokens`);
-    None when no critic of these tasks used LLM data."""
+def critic_data_tokens(cfg: ReproduceConfig, tasks, critics: int = 1) -> Optional[int]:
+    """The LLM tokens that collecting the critics' data cost (train_critic's metrics `data_tokens`;
+    a task's K critics share one data set: the first one's); None when no critic of these tasks
+    used LLM data."""
     total, any_llm = 0, False
     for t in tasks:
-        p = find_critic(cfg, t) / "metrics.json"
+        p = member_dirs(find_critic(cfg, t, None, critics), critics)[0] / "metrics.json"
         if p.exists():
             n = json.loads(p.read_text()).get("data_tokens")
             if n is not None:
@@ -291,13 +361,14 @@ def critic_data_tokens(cfg: ReproduceConfig, tasks) -> Optional[int]:
     return total if any_llm else None
 
 
-def gate_failures(cfg: ReproduceConfig, table: str) -> dict[tuple[str, Optional[int]], str]:
-    """Why each critic of a TABLE that fails its quality gate fails it, by (task, mix): what the
-    table's † marks say; a critic not found (--table-only elsewhere) is one whose gate is unknown."""
-    failing = {}
+def gate_failures(cfg: ReproduceConfig, table: str, member: int = 0) -> dict[tuple[str, Optional[int]], str]:
+    """Why each critic of a TABLE (critic `member` of its tasks' K) that fails its quality gate fails
+    it, by (task, mix): what the table's † marks say; a critic not found (--table-only elsewhere) is
+    one whose gate is unknown."""
+    failing, k = {}, cfg.critics_per_task(table)
     for r in runs_of(table):
         for task in critic_tasks(r):
-            path = find_critic(cfg, task, r.mix) / "critic.json"
+            path = member_dirs(find_critic(cfg, task, r.mix, k), k)[member] / "critic.json"
             why = (quality.failure(json.loads(path.read_text()).get("quality")) if path.exists()
                    else f"no critic at {path.parent} (its gate is unknown)")
             if why:
@@ -335,8 +406,9 @@ def mix_sizes(cfg: ReproduceConfig) -> list[str]:
     each mix is the paper's LLM-policy trajectory count plus expert episodes in its share)."""
     from readjax.paper.runs import MIXES
     parts = []
+    k = cfg.critics_per_task("data-mix")
     for x in MIXES:
-        p = find_critic(cfg, "sweep/Y3_G3", x) / "metrics.json"
+        p = member_dirs(find_critic(cfg, "sweep/Y3_G3", x, k), k)[0] / "metrics.json"
         if p.exists():
             m = json.loads(p.read_text())
             parts.append(f"{x}%: {m.get('dataset_steps')} samples / {m.get('dataset_episodes')} episodes")
@@ -355,17 +427,24 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table, notices: list
              f"paper: as printed, {tables.PAPER_LLM.get(table, 'GPT-4-Turbo')}, 10 seeds.",
              f"Command: python -m experiments.reproduce {table} --llm {cfg.llm}"
              + (f" --base-url {cfg.base_url}" if cfg.base_url else "")
-             + (f" --seeds {cfg.seeds}" if cfg.seeds is not None else "") + (" --quick true" if cfg.quick else "") + (" --arms true" if cfg.arms else "")
+             + (f" --seeds {cfg.seeds}" if cfg.seeds is not None else "")
+             + (f" --critic-seeds {cfg.critic_seeds}" if cfg.critic_seeds is not None else "")
+             + (" --quick true" if cfg.quick else "") + (" --arms true" if cfg.arms else "")
              + "".join(f" {flag(k)} {getattr(cfg, k)}" for k in DEPARTURES if getattr(cfg, k) is not None)
              + (f" --data-llm {cfg.data_llm}" if cfg.data_llm else "")]
+    lines += critics_lines(cfg, table)
     family = tables.family_text(table_)
     if family:
-        lines.append(f"Tests: {family}; * marks a Holm-adjusted p < {stats.ALPHA:g}.")
+        lines.append(f"Tests: {family}; {tables.star_rule(table_)}.")
     if simulated:
         lines.append("The noisy oracle reads the simulator state, not the prompt: history, notices and feedback text "
                      "do not change its answers (each query draws afresh), so methods that differ only in their prompts "
                      "(RoCo, RoCo-L, RoCo-P; the history of any method) give the same episodes. What it measures is "
                      "what the checks and the critic's filtering do with a noisy proposer.")
+    if table == "tokens":
+        lines.append(table_.notes[0])           # who counted the tokens
+    if simulated and table == "open-llm":
+        lines.append(OPEN_LLM_SIMULATED)
     if cfg.table_only:
         seeds = sorted({c.seeds for c in table_.cells if c.ours})
         if seeds == [cfg.n_seeds] and all(c.ours for c in table_.cells):
@@ -383,6 +462,24 @@ def header(cfg: ReproduceConfig, table: str, table_: tables.Table, notices: list
         if getattr(cfg, k) is not None:
             lines.append(f"Departure: {flag(k)} {getattr(cfg, k)} (the paper: {paper}).")
     return "\n".join(lines) + "\n"
+
+
+OPEN_LLM_SIMULATED = (
+    "NOT AN OPEN MODEL: the same SIMULATED run as the roco table's sweep/Y2_G3 cells under Llama-3.1-70B's settings. "
+    "The noisy oracle samples no text, so temperature 0 and top_p 0.1 change none of its answers: these cells are "
+    "what the roco table's sweep/Y2_G3 cells would be with this table's critics, not what Llama-3.1-70B does; "
+    "the paper's values beside them are the real model's.")
+
+
+def critics_lines(cfg: ReproduceConfig, table: str) -> list[str]:
+    """The header's line on a TABLE's critics per task (none for a table without ReAd methods or with one critic each)."""
+    k = cfg.critics_per_task(table)
+    names = ("roco", "overcooked") if table == "tokens" else (table,)
+    if k == 1 or table == "tokens" or not any(critic_tasks(r) for t in names for r in runs_of(t)):
+        return []
+    return [f"Critics: {k} per task (train_critic --seeds {k}: the same data, another initialisation, batch order and "
+            f"held-out split each), each calibrated on its own and evaluated on the same episode seeds; the methods "
+            f"without a critic ran once, their episodes shared by every critic's family."]
 
 
 def run(cfg: ReproduceConfig) -> list[Path]:

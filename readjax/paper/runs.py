@@ -11,7 +11,7 @@ from typing import Literal, Optional
 from readjax.names import LEVELS
 
 TABLES = {       # TABLE (the first word): what it reproduces; `runs_of` holds what each one runs
-    "roco": "the DV-RoCoBench table (14 levels) and its figure",
+    "roco": "the DV-RoCoBench table (14 levels) and its figure, with ReAd at the paper's alpha = 0 beside it",
     "overcooked": "the Overcooked-AI table, both layouts",
     "disturbance": "Table 1: read-s roco roco-l roco-p on sandwich/recipe3, reset after n = 0, 1, 2, 3 steps",
     "single-step": "Table 2: read-j, read-s and their single-step variants on sweep/Y3_G3",
@@ -24,13 +24,15 @@ TABLE_NAMES = tuple(t for t in TABLES if t != "all")
 Table = Literal[tuple(TABLES)]
 ROCO_LEVELS = tuple(f"{family}/{level}" for family, levels in LEVELS.items() for level in levels)
 OVERCOOKED = ("overcooked/cramped_room", "overcooked/forced_coordination")
+PAPER_ALPHA = 0.0     # the paper's rule: a proposal passes when its advantage score is >= 0 (its Section 3.3)
 MIXES = (0, 25, 50, 75, 100)       # percent of the critic's samples from the LLM policy (the rest: expert)
 
 
 @dataclasses.dataclass(frozen=True)
 class Run:
     """One `experiments.evaluate` run (one --out): tasks x methods at one disturb_at, each task's
-    critic by key (`critic_dir`), optional LLM setting overrides (open-llm)."""
+    critic by key (`critic_dir`), optional LLM setting overrides (open-llm), optionally ReAd's
+    alpha fixed (`threshold`: evaluate --threshold; the paper's rule is 0)."""
     name: str
     tasks: tuple[str, ...]
     methods: tuple[str, ...]
@@ -38,6 +40,7 @@ class Run:
     mix: Optional[int] = None           # data-mix: the critics' LLM share (percent)
     temperature: Optional[float] = None
     top_p: Optional[float] = None
+    threshold: Optional[float] = None   # ReAd's alpha instead of each critic's calibrated one (an ablation)
 
 
 def slug(spec: str) -> str:
@@ -48,7 +51,8 @@ def slug(spec: str) -> str:
 
 def runs_of(table: str) -> list[Run]:
     if table == "roco":
-        return [Run("runs", ROCO_LEVELS, ("read-s", "read-j", "roco", "central", "react", "reflexion", "mindagent"))]
+        return [Run("runs", ROCO_LEVELS, ("read-s", "read-j", "roco", "central", "react", "reflexion", "mindagent")),
+                Run("alpha0", ROCO_LEVELS, ("read-s", "read-j"), threshold=PAPER_ALPHA)]
     if table == "overcooked":
         return [Run("runs", OVERCOOKED, ("read-j", "central", "react", "reflexion", "mindagent"))]
     if table == "disturbance":

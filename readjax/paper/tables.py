@@ -35,9 +35,11 @@ import json
 from pathlib import Path
 from typing import Collection, Optional
 
+import numpy as np
+
 from readjax import stats
 from readjax.paper import values
-from readjax.paper.runs import MIXES, OVERCOOKED, ROCO_LEVELS, runs_of
+from readjax.paper.runs import MIXES, OVERCOOKED, PAPER_ALPHA, ROCO_LEVELS, runs_of
 
 METRICS = ("SR", "NQ", "ES")
 KEYS = {"SR": "sr", "NQ": "nq", "ES": "es"}
@@ -75,6 +77,15 @@ class Cell:
     mix: Optional[int] = None                              # data-mix: the critic's LLM share
     copy_of: str = ""                                      # the method whose episodes these are (`mark_copies`)
     gate: str = ""                                         # why its critic fails the quality gate (`mark_gate`)
+    members: list["Cell"] = dataclasses.field(default_factory=list)   # per critic: this cell in its view (`pool`)
+    spread: dict[str, tuple[float, float, float]] = dataclasses.field(default_factory=dict)  # min, max, SD of the critics' means
+    claims: dict[str, bool] = dataclasses.field(default_factory=dict)  # the star of a pooled cell (`every_critic_claim`)
+
+    def starred(self, metric: str) -> bool:
+        """The * of a metric: the Holm-adjusted test against the reference (a pooled cell: every critic's)."""
+        if self.members:
+            return self.claims.get(metric, False)
+        return self.comparison is not None and self.comparison.differs(metric)
 
 
 @dataclasses.dataclass
@@ -85,6 +96,7 @@ class Table:
     unit: str = ""                      # appended to the metric's column title (tokens: "M")
     notes: tuple[str, ...] = ()
     family: int = 0                     # the tests Holm's adjustment ran over (`compare_cells`)
+    views: list["Table"] = dataclasses.field(default_factory=list)   # per critic, the table it pools (`pool`)
 
     @property
     def simulated(self) -> bool:
@@ -118,24 +130,33 @@ class Table:
             lines.append(f"| {row} | " + " | ".join(cells) + " |")
         notes = ["", "Each cell: ours (paper). ours = mean ± standard error over the seeds; '-' = not run, "
                      "'n/a' = the paper has no value."]
-        notes += test_notes(self) + copy_notes(self) + gate_notes(self)
+        notes += critic_notes(self) + test_notes(self) + copy_notes(self) + gate_notes(self)
         notes += [f"{n}" for n in self.notes]
         return "\n".join(lines + notes) + "\n"
 
     def write_csv(self, path: Path) -> None:
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["table", "row", "group", "metric", "ours_mean", "ours_se", "seeds", "paper_mean",
+            w.writerow(["table", "row", "group", "metric", "critic", "ours_mean", "ours_se", "seeds", "paper_mean",
                         "paper_spread", "llm", "simulated", "reference", "test", "pairs", "p_value", "p_holm",
                         "holm_family", "sr_difference", "sr_difference_ci_low", "sr_difference_ci_high",
-                        "copy_of", "critic_gate", "no_test"])
+                        "copy_of", "critic_gate", "no_test", "star", "critics_min", "critics_max", "critics_sd"])
             for c in self.cells:
-                for m in self.metrics:
-                    mean, se = (c.ours or {}).get(m, (None, None))
-                    pm, ps = (c.paper or {}).get(m, (None, None))
-                    w.writerow([self.name, c.row, c.group, m, _num(mean), _num(se), c.seeds, _num(pm), _num(ps),
-                                c.llm, c.simulated] + _test_columns(c, m, self.family) + [c.copy_of, c.gate]
-                               + [c.comparison.unpaired if c.comparison else ""])
+                for critic, x, family in self.csv_cells(c):
+                    for m in self.metrics:
+                        mean, se = (x.ours or {}).get(m, (None, None))
+                        pm, ps = (x.paper or {}).get(m, (None, None))
+                        spread = [_num(v) for v in x.spread[m]] if m in x.spread else ["", "", ""]
+                        w.writerow([self.name, x.row, x.group, m, critic, _num(mean), _num(se), x.seeds, _num(pm),
+                                    _num(ps), x.llm, x.simulated] + _test_columns(x, m, family) + [x.copy_of, x.gate]
+                                   + [x.comparison.unpaired if x.comparison else "", x.starred(m)] + spread)
+
+    def csv_cells(self, c: Cell) -> list[tuple[str, Cell, int]]:
+        """table.csv's lines of a cell: (critic, cell, Holm family size): one, critic ""; a pooled
+        cell's each critic's (critic i, in that critic's family) and the pooled one ("mean")."""
+        if not c.members:
+            return [("", c, self.family)]
+        return [(str(i), m, v.family) for i, (m, v) in enumerate(zip(c.members, self.views))] + [("mean", c, 0)]
 
     def figure(self, path: Path) -> None:
         """One panel per metric: bars per column group over the rows, our standard errors as error
@@ -196,7 +217,9 @@ def _cell_text(c: Optional[Cell], m: str) -> str:
         return "-"
     mean, se = (c.ours or {}).get(m, (None, None))
     ours = "-" if mean is None else f"{mean:.2f}" + ("" if se is None else f" ± {se:.2f}")
-    if mean is not None and c.comparison is not None and c.comparison.differs(m):
+    if mean is not None and m in c.spread:
+        ours += f" [{c.spread[m][0]:.2f}, {c.spread[m][1]:.2f}]"
+    if mean is not None and c.starred(m):
         ours += "*"
     if mean is not None and c.gate:
         ours += "†"
@@ -205,18 +228,44 @@ def _cell_text(c: Optional[Cell], m: str) -> str:
     return f"{ours} ({paper})" + (f" = {c.copy_of}" if c.copy_of and mean is not None else "")
 
 
+def compared(table: Table) -> list[Cell]:
+    """The cells that carry tests: the table's, or a pooled table's per-critic cells."""
+    return [m for c in table.cells for m in (c.members or [c]) if m.comparison]
+
+
 def family_text(table: Table) -> str:
     """The tests and the Holm family of a table in one sentence ("" for a table without tests)."""
-    refs = sorted({c.comparison.reference for c in table.cells if c.comparison})
+    cells = compared(table)
+    refs = sorted({c.comparison.reference for c in cells})
     if not refs:
         return ""
     metrics = ", ".join(m for m in table.metrics if m in stats.TESTS)
-    pooled = any(c.comparison and "average" in (c.row, c.group) for c in table.cells)
+    pooled = any("average" in (c.row, c.group) for c in cells)
+    size = (f"per critic, the {' / '.join(str(n) for n in dict.fromkeys(v.family for v in table.views))} tests of this "
+            "table with that critic's ReAd cells" if table.views else f"the {table.family} tests of this table")
     return (f"against {' / '.join(refs)} on the same task, paired by seed (SR: exact McNemar test on the discordant "
             "seeds, NQ and ES: Wilcoxon signed-rank test; two-sided"
             + ("; average rows: every level's (level, seed) pairs pooled" if pooled else "")
-            + f"); Holm family: the {table.family} tests of this table (every cell's against {' / '.join(refs)} "
+            + f"); Holm family: {size} (every cell's against {' / '.join(refs)} "
             f"on {metrics}" + (", average rows included" if pooled else "") + ", copies ('=') left out)")
+
+
+def star_rule(table: Table) -> str:
+    """What a * means in this table."""
+    if table.views:
+        return (f"* only where the test holds for every one of the {len(table.views)} critics: its Holm-adjusted "
+                f"p < {stats.ALPHA:g} in each critic's family, the difference of the same sign")
+    return f"* marks a Holm-adjusted p < {stats.ALPHA:g}"
+
+
+def critic_notes(table: Table) -> list[str]:
+    """The note on a table pooled over critics (`pool`)."""
+    if not table.views:
+        return []
+    return [f"{len(table.views)} critics per task: ours = the mean over the critics of their cells' means ± the mean "
+            "of their standard errors over seeds; [low, high] after a ReAd cell: the lowest and highest of the "
+            "critics' means (the spread across critics; table.csv has their SD and every critic's cell). A method "
+            "without a critic ran once: its cell is in every critic's family."]
 
 
 def test_notes(table: Table) -> list[str]:
@@ -225,10 +274,10 @@ def test_notes(table: Table) -> list[str]:
     family = family_text(table)
     if not family:
         return []
-    lines = [f"* after ours: Holm-adjusted p < {stats.ALPHA:g}, tests {family}; no * means these seeds do not "
-             "separate the two after that adjustment. table.csv has every raw and Holm-adjusted p and the SR "
-             "difference's paired 95% interval (Newcombe)."]
-    unpaired = [f"{c.row} / {c.group}" for c in table.cells if c.comparison and c.comparison.unpaired]
+    lines = [f"* after ours: {star_rule(table).removeprefix('* ').removeprefix('marks a ')}, tests {family}; no * "
+             "means these seeds do not separate the two after that adjustment. table.csv has every raw and "
+             "Holm-adjusted p and the SR difference's paired 95% interval (Newcombe)."]
+    unpaired = list(dict.fromkeys(f"{c.row} / {c.group}" for c in compared(table) if c.comparison.unpaired))
     if unpaired:
         lines.append(f"No test where a cell's seeds differ from its reference's: {'; '.join(unpaired)}.")
     return lines
@@ -379,16 +428,74 @@ def mark_gate(table: Table, failing: dict[tuple[str, Optional[int]], str], needs
     return table
 
 
+def pool(views: list[Table], needs_critic: Collection[str]) -> Table:
+    """The table over K critics from each critic's view (the same cells in the same order: `build`,
+    `compare_cells` and `mark_gate` with critic i's ReAd cells beside the cells of the methods
+    without a critic, which every view shares): each cell pooled (`pooled_cell`), its * only where
+    every critic's holds (`every_critic_claim`). One view is the table as it is."""
+    if len(views) == 1:
+        return views[0]
+    first = views[0]
+    if any([(c.row, c.group) for c in v.cells] != [(c.row, c.group) for c in first.cells] for v in views):
+        raise ValueError("the critics' views of a table hold different cells")
+    cells = [pooled_cell([v.cells[i] for v in views], [reference_of(v, v.cells[i]) for v in views],
+                         c.method in needs_critic) for i, c in enumerate(first.cells)]
+    return Table(first.name, cells, first.metrics, first.unit, first.notes, views=list(views))
+
+
+def pooled_cell(members: list[Cell], references: list[Optional[Cell]], per_critic: bool) -> Cell:
+    """One cell over K critics: the mean of their means ± the mean of their standard errors; with
+    `per_critic` (a ReAd cell) the min, max and SD (ddof 1) of their means; a copy where every
+    critic's is a copy of the same method; the gates of the critics that fail it."""
+    c0, ours, spread = members[0], None, {}
+    if all(m.ours for m in members):
+        ours = {}
+        for metric in c0.ours:
+            means, ses = [m.ours[metric][0] for m in members], [m.ours[metric][1] for m in members]
+            if any(x is None for x in means):
+                ours[metric] = (None, None)
+                continue
+            ours[metric] = (float(np.mean(means)), None if any(x is None for x in ses) else float(np.mean(ses)))
+            if per_critic:
+                spread[metric] = (min(means), max(means), float(np.std(means, ddof=1)))
+    copy = c0.copy_of if all(m.copy_of == c0.copy_of for m in members) else ""
+    gate = "; ".join(f"critic {i}: {m.gate}" for i, m in enumerate(members) if m.gate)
+    claims = {metric: every_critic_claim(members, references, metric) for metric in stats.TESTS}
+    return dataclasses.replace(c0, ours=ours, outcomes=None, comparison=None, copy_of=copy, gate=gate,
+                               seeds=min(m.seeds for m in members), members=list(members), spread=spread,
+                               claims=claims)
+
+
+def every_critic_claim(members: list[Cell], references: list[Optional[Cell]], metric: str) -> bool:
+    """A pooled cell's * on `metric`: every critic's test against its reference holds (Holm-adjusted
+    p < ALPHA in that critic's family) and every critic's difference from it has the same sign."""
+    signs = set()
+    for c, ref in zip(members, references):
+        if c.comparison is None or not c.comparison.differs(metric) or ref is None or not ref.ours:
+            return False
+        signs.add(float(np.sign(c.ours[metric][0] - ref.ours[metric][0])))
+    return len(signs) == 1 and 0.0 not in signs
+
+
+def threshold_suffix(run) -> str:
+    """A Run's column-group suffix: its fixed alpha (the ablation), else nothing."""
+    return "" if run.threshold is None else f" (alpha = {run.threshold:g})"
+
+
 def build(name: str, results: dict[str, list[dict]]) -> Table:
     """The Table of one TABLE (not tokens: `tokens_table`) from its runs' summary rows."""
     cells: list[Cell] = []
     if name == "roco":
-        rows = results["runs"]
-        for method in runs_of(name)[0].methods:
-            level_cells = [_cell(t, NAMES[method], _find(rows, t, method), values.ROCO[method][t], t, method)
-                           for t in ROCO_LEVELS]
-            cells += level_cells
-            cells.append(_average(level_cells, "average", NAMES[method], values.ROCO[method]["average"]))
+        for run in runs_of(name):
+            rows = results.get(run.name, [])
+            for method in run.methods:
+                group = NAMES[method] + threshold_suffix(run)
+                level_cells = [_cell(t, group, _find(rows, t, method), values.ROCO[method][t], t, method)
+                               for t in ROCO_LEVELS]
+                cells += level_cells
+                cells.append(_average(level_cells, "average", group, values.ROCO[method]["average"]))
+        order = runs_of(name)[0].methods             # an ablation's columns beside its method's
+        cells.sort(key=lambda c: order.index(c.method))
     elif name == "overcooked":
         rows = results["runs"]
         for method in runs_of(name)[0].methods:
@@ -419,6 +526,10 @@ def build(name: str, results: dict[str, list[dict]]) -> Table:
     else:
         raise ValueError(f"no table {name!r}")
     notes = ()
+    if name == "roco":
+        notes = (f"(alpha = {PAPER_ALPHA:g}): ReAd with the paper's rule (a proposal passes when its advantage score "
+                 f"is >= {PAPER_ALPHA:g}; Section 3.3) in place of each critic's calibrated thresholds (critics.md); "
+                 "the paper's values beside it are its ReAd rows, made with that rule.",)
     if name == "data-mix":
         notes = ("Rows: LLM-policy % : expert %. The paper reports three mixes; its rows printed \"0%:100%\" are "
                  "shown here at 100%:0% (all LLM data): they equal its Table 2 multi-step rows and main-table Y3_G3 "
@@ -430,13 +541,16 @@ def build(name: str, results: dict[str, list[dict]]) -> Table:
 def tokens_table(sources: dict[str, list[list[dict]]], data_tokens: dict[str, Optional[int]],
                  paper: dict[str, dict[str, tuple]]) -> Table:
     """Tables 8 and 9: millions of tokens (prompt + completion) per method over a benchmark's whole
-    evaluation (the per-episode mean x the episodes counted), and for the critics' data (ReAd rows)."""
+    evaluation (the per-episode mean x the episodes counted), and for the critics' data (ReAd rows).
+    `sources`: per benchmark, its summary rows once per critic (K views: a ReAd method's planning
+    tokens are the mean over them; a method without a critic has the same rows in each)."""
     cells = []
-    for bench, runs in sources.items():
-        rows = [r for run in runs for r in run]
+    for bench, views in sources.items():
         for method, (paper_plan, paper_data) in paper[bench].items():
-            mine = [r for r in rows if r["method"] == method and r["sr"] is not None]
-            plan = sum(((r["prompt_tokens"] or 0) + (r["completion_tokens"] or 0)) * r["seeds"] for r in mine) / 1e6
+            per_view = [[r for r in view if r["method"] == method and r["sr"] is not None] for view in views]
+            mine = per_view[0] if per_view else []
+            plan = float(np.mean([sum(((r["prompt_tokens"] or 0) + (r["completion_tokens"] or 0)) * r["seeds"]
+                                      for r in rows) for rows in per_view])) / 1e6 if mine else 0.0
             data = data_tokens.get(bench) / 1e6 if method.startswith("read") and data_tokens.get(bench) else None
             ours = {"planning": (plan, None) if mine else (None, None), "critic data": (data, None),
                     "total": (plan + (data or 0.0), None) if mine else (None, None)}
@@ -446,8 +560,18 @@ def tokens_table(sources: dict[str, list[list[dict]]], data_tokens: dict[str, Op
             cells.append(Cell(bench, NAMES[method], ours, ref, seeds=min((r["seeds"] for r in mine), default=0),
                               llm=mine[0]["llm"] if mine else "", simulated=any(r["simulated"] for r in mine)))
     return Table("tokens", cells, metrics=("planning", "critic data", "total"), unit=" (M)",
-                 notes=("Tokens = prompt + completion tokens counted by the backend; the paper's are GPT-4-Turbo's "
-                        "over its whole evaluation (10 seeds per cell).",))
+                 notes=(f"Tokens = prompt + completion tokens, {token_counter_text(sources)}; the paper's are "
+                        "GPT-4-Turbo's over its whole evaluation (10 seeds per cell)."
+                        + (" A ReAd method's planning tokens: the mean over its critics' evaluations."
+                           if any(len(v) > 1 for v in sources.values()) else ""),))
+
+
+def token_counter_text(sources: dict[str, list[list[dict]]]) -> str:
+    """Who counted the tokens of these summary rows: the counter each names (summary.json's
+    llm_settings "token_counter": a backend that reports none), else the backend."""
+    counters = sorted({r.get("token_counter") or "the backend's own count" for views in sources.values()
+                       for view in views for r in view})
+    return "counted by " + (" and by ".join(counters) if counters else "the backend")
 
 
 def critics_markdown(dirs: list[Path]) -> str:

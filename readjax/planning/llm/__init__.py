@@ -28,7 +28,8 @@ def make(spec: str, base_url: str | None = None, api_key_env: str = "OPENAI_API_
     flagged. `temperature`, `max_tokens` (in [1, 32768]) and `top_p` (in (0, 1]) default to the
     backend's (None); top_p unset is not sent at all. The backend's `settings` are the sampling values
     it uses ({"temperature", "max_tokens", "top_p"}; top_p None: the server's / llama.cpp's default;
-    all None for the simulated oracle, which samples no text). Out-of-range values and an unusable
+    all None for the simulated oracle, which samples no text, and names its token counter:
+    readjax.planning.llm.tokenizer). Out-of-range values and an unusable
     cache file are an LLMSpecError (a UserError)."""
     kind, _, arg = spec.partition(":")
     given = {"temperature": temperature, "max_response_chars": max_response_chars, "max_tokens": max_tokens,
@@ -61,7 +62,8 @@ def make(spec: str, base_url: str | None = None, api_key_env: str = "OPENAI_API_
             except ValueError:
                 raise LLMSpecError(f"noisy-oracle eps must be a number, got {value!r}") from None
         oracle = NoisyOracle(NoisyOracleConfig(eps=eps))
-        oracle.settings = {"temperature": None, "max_tokens": None, "top_p": None}
+        from readjax.planning.llm import tokenizer
+        oracle.settings = {"temperature": None, "max_tokens": None, "top_p": None, "token_counter": tokenizer.name()}
         return oracle
     else:
         raise LLMSpecError(f"unknown LLM spec {spec!r}; use one of: {', '.join(SPECS)}")

@@ -7,7 +7,8 @@ premature WAIT, or a malformed line. It re-plans when given feedback: every quer
 (the draw is seeded by the query's sample key, so reruns repeat exactly).
 
 Departure from a real LLM: it reads the simulator state from the query context instead of
-parsing the prompt text. Every result made with it is labelled simulated.
+parsing the prompt text. Every result made with it is labelled simulated. Its token counts are
+SmolLM2's tokenizer's (readjax.planning.llm.tokenizer; whitespace words where that is missing).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 
 from readjax.envs.compiled import compiled
 
+from readjax.planning.llm import tokenizer
 from readjax.planning.llm.base import Completion, Message, OutputFormat, QueryContext, check_number
 
 MISTAKES = ("wrong", "impossible", "wait", "malformed")
@@ -47,10 +49,10 @@ class NoisyOracle:
 
     def complete(self, messages: Sequence[Message], output: OutputFormat | None = None,
                  context: QueryContext | None = None) -> Completion:
-        prompt_words = sum(len(str(m.get("content", "")).split()) for m in messages)
+        prompt_tokens = tokenizer.count_messages(messages)
         if output is None:      # free text (a self-reflection): nothing to get wrong
             text = "The last plan failed; I will follow the feedback and choose an action that makes progress."
-            return Completion(text, prompt_words, len(text.split()))
+            return Completion(text, prompt_tokens, tokenizer.count_text(text))
         if context is None or context.env is None or context.state is None:
             return Completion("", error="noisy-oracle needs the query context (env and state)")
         env, state = context.env, context.state
@@ -72,7 +74,7 @@ class NoisyOracle:
                 a = self._mistake(kind, i, a, expert, state, verify_fn, env, rng)
             lines.append(f"NAME {agent_name} ACTION {names[i][a]}")
         text = "\n".join(lines) + "\n"
-        return Completion(text, prompt_words, len(text.split()))
+        return Completion(text, prompt_tokens, tokenizer.count_text(text))
 
     @staticmethod
     def _mistake(kind, i, a, expert, state, verify_fn, env, rng) -> int:
