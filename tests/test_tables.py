@@ -1,7 +1,8 @@
 """The paper tables' honest rows and multiplicity control: copies of another method's episodes
 marked "= X" and left out of the Holm family, the star on the Holm-adjusted p, raw and adjusted
 p side by side in table.csv, cells without pairs untested, and cells whose critic fails its gate
-marked †."""
+marked †; a table over K critics (each critic's cells kept, pooled with their range, starred
+only where every critic's test holds); the roco table's alpha = 0 columns."""
 
 from __future__ import annotations
 
@@ -214,3 +215,18 @@ def test_the_roco_table_has_the_papers_alpha_0_rule_beside_the_calibrated_thresh
     assert c.paper == table.cell("sweep/Y1_G1", "ReAd-J").paper                 # the paper's ReAd: its alpha = 0 rule
     assert table.cell("sweep/Y1_G1", "ReAd-S").ours is None                      # not in this fake's calibrated run
     assert "the paper's rule" in table.markdown()
+
+
+def test_critics_md_lists_each_critic_of_a_seeds_run_with_its_runs_data(tmp_path):
+    run = tmp_path / "critics-seeds2" / "overcooked" / "cramped_room"
+    (run / "seed_1").mkdir(parents=True)
+    (run / "config.json").write_text('{"mix": null}')
+    for i, alpha in ((0, 0.25), (1, -0.5)):
+        d = run / f"seed_{i}"
+        d.mkdir(exist_ok=True)
+        (d / "metrics.json").write_text('{"dataset_steps": 152}')
+        (d / "critic.json").write_text(f'{{"behavior": "expert", "calibration": {{"alpha": {alpha}}}}}')
+    md = tables.critics_markdown([run / "seed_0", run / "seed_1"])
+    rows = md.splitlines()[2:]
+    assert rows[0].startswith("| overcooked/cramped_room/seed_0 | expert | 152 ") and " 0.25 " in rows[0]
+    assert rows[1].startswith("| overcooked/cramped_room/seed_1 | expert | 152 ") and " -0.5 " in rows[1]

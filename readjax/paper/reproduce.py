@@ -1,9 +1,11 @@
 """Reproduce one of the paper's tables: critics, thresholds, evaluations, the table.
 
 `ReproduceConfig` is `python -m experiments.reproduce`'s config (that command's docstring tells
-the steps and the folders) and `run(cfg)` what it does: per table, each critic trained (or resumed,
-or reused: `readjax.critic.pipeline`) and calibrated on held-out seeds, each run evaluated
-(`readjax.planning.evaluation`), then table.md / table.csv / table.png (`readjax.paper.tables`).
+the steps and the folders) and `run(cfg)` what it does: per table, each task's K critics trained
+together (or resumed, or reused: `readjax.critic.pipeline`) and each calibrated on held-out seeds,
+each run evaluated (`readjax.planning.evaluation`; with K critics its ReAd methods once per critic,
+`run_views`), then table.md / table.csv / table.png (`readjax.paper.tables`, pooled over the
+critics by `tables.pool`).
 What each table runs is `readjax.paper.runs`; the paper's values are `readjax.paper.values`.
 """
 

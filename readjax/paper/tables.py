@@ -25,6 +25,14 @@ separate result (the prompt-blind SIMULATED LLM gives them to methods that diffe
 prompts); it stays out of the Holm family. A ReAd cell whose critic fails its quality gate (or
 whose critic reproduce does not find, so that its gate is unknown) is marked † (`mark_gate`), the
 reason in the table's notes and table.csv.
+
+Critic variance (`pool`): with K critics per task, `build` makes one view per critic (critic i's
+ReAd cells beside the cells of the methods without a critic, which ran once and are the same in
+every view), each with its own tests and its own Holm family; the pooled cell is the mean of the
+critics' means ± the mean of their standard errors over seeds, a ReAd cell with the critics' range
+[low, high] beside it (table.csv: every critic's line, its own p and Holm p, and the mean's line
+with the critics' min, max and SD), and its * only where every critic's adjusted test holds with
+the same sign (`every_critic_claim`).
 """
 
 from __future__ import annotations
@@ -303,7 +311,9 @@ def copy_notes(table: Table) -> list[str]:
 
 def gate_notes(table: Table) -> list[str]:
     """The note on the cells marked †: each failing critic's task and reason."""
-    reasons = dict.fromkeys(c.gate for c in table.cells if c.gate)
+    reasons = dict.fromkeys((f"critic {i}: " if c.members else "") + m.gate for c in table.cells if len(c.tasks) == 1
+                            for i, m in enumerate(c.members or [c]) if m.gate)     # an average's are its levels'
+    reasons = reasons or dict.fromkeys(c.gate for c in table.cells if c.gate)
     if not reasons:
         return []
     return ["† after ours: the cell's critic fails its quality gate (readjax.critic.quality) or was not found: " + "; ".join(reasons)
@@ -579,14 +589,16 @@ def critics_markdown(dirs: list[Path]) -> str:
     (held-out R^2 of the joint head and the worst head, the ranking check's accuracy on the gate states
     and the policy its states and rollouts followed (a stand-in for LLM data), the quality gate,
     the selected training step), threshold (calibrated alpha and its seeds, the expert's and other
-    legal actions' score percentiles; ReAd-S's alpha per agent) and cost (wall seconds, device)."""
+    legal actions' score percentiles; ReAd-S's alpha per agent) and cost (wall seconds, device).
+    Critic i of a `--seeds K` run (DIR/seed_i) takes its data from its run's config.json."""
     lines = ["| critic | data | samples | data tokens | joint R^2 | min R^2 (heads <= gate) | ranking accuracy [95%] | checked under "
              "| gate | best step | alpha (calibration seeds) | expert p10 / p50 | other p10 / p50 / p90 | ReAd-S alphas "
              "| wall s | device |", "|---" * 16 + "|"]
     for d in dirs:
         d = Path(d)
         m = json.loads((d / "metrics.json").read_text())
-        cfg = json.loads((d / "config.json").read_text())
+        member = not (d / "config.json").exists()        # critic i of a --seeds K run: its run's config
+        cfg = json.loads(((d.parent if member else d) / "config.json").read_text())
         meta = json.loads((d / "critic.json").read_text())
         cal = meta.get("calibration") or {}
         pe, po = (cal.get("percentiles") or {}).get("expert", {}), (cal.get("percentiles") or {}).get("other", {})
@@ -598,7 +610,7 @@ def critics_markdown(dirs: list[Path]) -> str:
         gate = "-" if not q else ("passed" if q.get("passed") else "**FAILED**")
         seeds = cal.get("seeds")
         lines.append(" | ".join([
-            f"| {d.parent.name}/{d.name}", str(data), str(m.get("dataset_steps")), str(m.get("data_tokens", "-")),
+            f"| {d.parent.parent.name + '/' if member else ''}{d.parent.name}/{d.name}", str(data), str(m.get("dataset_steps")), str(m.get("data_tokens", "-")),
             _fmt(r2), f"{_fmt(q.get('min_r2'))} ({q.get('heads_below', '-')})", _rank_text(q),
             str(q.get("check_policy") or m.get("agreement_policy") or "-"), gate,
             str(m.get("best_step", "-")),

@@ -8,6 +8,7 @@ in use (the oracle records it in summary.json's llm_settings, and the token tabl
 
 from __future__ import annotations
 
+import atexit
 import functools
 import threading
 from pathlib import Path
@@ -45,6 +46,7 @@ def counter() -> tuple[Callable[[str], int], str]:
         import llama_cpp
         path = default_model_path()
         vocab = llama_cpp.Llama(model_path=str(path), vocab_only=True, verbose=False)
+        atexit.register(vocab.close)        # before interpreter teardown, which llama.cpp's own free does not survive
     except (ImportError, LLMSpecError, OSError, ValueError, RuntimeError) as e:
         why = " ".join(str(e).split())[:200]
         return (lambda text: len(text.split())), f"whitespace words (SmolLM2's tokenizer unavailable: {why})"
