@@ -86,7 +86,8 @@ def test_roco_table_has_every_level_and_method_and_the_papers_numbers(quick_all,
     cells = _cells(tmp_path)
     levels = {c["row"] for c in cells} - {"average"}
     assert levels == set(runs.ROCO_LEVELS)
-    assert {c["group"] for c in cells} == {tables.NAMES[m] for m in runs.runs_of("roco")[0].methods}
+    alpha0 = {tables.NAMES[m] + " (alpha = 0)" for m in runs.runs_of("roco")[1].methods}   # its own run: "-" here
+    assert {c["group"] for c in cells} == {tables.NAMES[m] for m in runs.runs_of("roco")[0].methods} | alpha0
     sr = next(c for c in cells if c["row"] == "sweep/Y1_G1" and c["group"] == "RoCo" and c["metric"] == "SR")
     assert (float(sr["paper_mean"]), float(sr["paper_spread"])) == values.parse(
         values.ROCO["roco"]["sweep/Y1_G1"])["SR"]
