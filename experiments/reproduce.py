@@ -15,6 +15,9 @@ TABLE is one of (the paper's table it reproduces; `readjax.paper.runs` holds wha
                roco and overcooked runs (run first when missing; no new queries when they exist)
   open-llm     Table 10: sweep/Y2_G3, read-j central react reflexion mindagent, temperature 0 and
                top_p 0.1 unless given (the paper's Llama-3.1-70B settings; pass --base-url)
+  proposer     not in the paper, SIMULATED: read-j read-s central on sweep/Y2_G2, sort/sort2 and
+               sandwich/recipe2 against the noisy oracle's mistake rate eps = 0.1 ... 0.9, the same
+               critics and thresholds at every eps (readjax.paper.proposer)
   all          every table above
 
 What it does, in order, every step reused when its output exists (kill it anywhere, run the same

@@ -212,3 +212,16 @@ def se_of_mean_of_means(ses: Sequence[Optional[float]]) -> float:
     sqrt(sum se_i^2) / L."""
     ses = [s or 0.0 for s in ses]
     return math.sqrt(sum(s * s for s in ses)) / len(ses)
+
+
+def bootstrap_mean_ci(xs: Sequence[float], resamples: int = 2000, level: float = 0.95,
+                      seed: int = 0) -> Optional[tuple[float, float]]:
+    """The percentile bootstrap interval of the mean of `xs` (`resamples` draws of len(xs) values
+    with replacement, numpy's generator seeded by `seed`: the same xs give the same interval);
+    None without values."""
+    x = np.asarray(xs, np.float64)
+    if x.size == 0:
+        return None
+    means = np.random.default_rng(seed).choice(x, size=(resamples, x.size), replace=True).mean(axis=1)
+    low, high = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return float(low), float(high)

@@ -22,7 +22,8 @@ def tiny_runs(table: str) -> list[runs.Run]:
     """A table's runs at their smallest, for `quick_all`: single-step and disturbance as they are;
     roco on sweep/Y3_G3 alone and overcooked on cramped_room alone (all their methods); data-mix's
     five runs with read-j and the 100% critic (single-step's; the mixes' own critics are tested
-    below from their configurations); open-llm with Central Plan (no critic). Three critics in all
+    below from their configurations); open-llm with Central Plan (no critic); proposer's first two
+    eps on sweep/Y3_G3 (single-step's critic). Three critics in all
     instead of 20; the full tables' layouts are tested below from summary rows."""
     full = runs.runs_of(table)
     if table == "roco":
@@ -33,6 +34,8 @@ def tiny_runs(table: str) -> list[runs.Run]:
         return [dataclasses.replace(r, methods=("read-j",), mix=100) for r in full]
     if table == "open-llm":
         return [dataclasses.replace(r, methods=("central",)) for r in full]
+    if table == "proposer":
+        return [dataclasses.replace(r, tasks=("sweep/Y3_G3",)) for r in full[:2]]
     return full
 
 
@@ -66,7 +69,10 @@ def test_every_table_is_written_with_paper_values_and_the_simulated_label(quick_
     assert ran, f"{table}: no cell has our value"
     assert all(c["simulated"] == "True" for c in ran)
     with_paper = [c for c in cells if c["paper_mean"] != ""]
-    assert with_paper, f"{table}: no cell has the paper's value"
+    if table == "proposer":          # not one of the paper's tables: no paper value anywhere
+        assert not with_paper and "SIMULATED proposer" in md
+    else:
+        assert with_paper, f"{table}: no cell has the paper's value"
 
 
 @pytest.mark.slow       # the reproduce fixture

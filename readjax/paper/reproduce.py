@@ -21,7 +21,7 @@ from readjax.config import arg, flag, lazy_import, validate
 from readjax.critic import pipeline, run_dir
 from readjax.critic.config import TrainCriticConfig
 from readjax.errors import UserError
-from readjax.paper import tables, values
+from readjax.paper import proposer, tables, values
 from readjax.paper.runs import OVERCOOKED, ROCO_LEVELS, TABLE_NAMES, Run, Table, runs_of, slug
 from readjax.planning import calibration, episode_log, evaluation, run_store
 from readjax.planning.llm import SPEC_HELP
@@ -170,7 +170,7 @@ def eval_config(cfg: ReproduceConfig, table: str, run: Run, critics: tuple[str, 
     """The evaluate config of one Run. --new-run: a run of other critics (retrained, recalibrated)
     or settings goes to OUT/TABLE/RUN/run-N beside the earlier one, whose episodes stay."""
     return evaluation.EvaluateConfig(
-        task=run.tasks, method=run.methods, llm=cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
+        task=run.tasks, method=run.methods, llm=run.llm or cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
         temperature=cfg.temperature if cfg.temperature is not None else run.temperature,
         top_p=cfg.top_p if cfg.top_p is not None else run.top_p, max_tokens=cfg.max_tokens,
         critic=critics, seeds=cfg.n_seeds, out=str(cfg.table_dir(table) / run.name), disturb_at=run.disturb_at,
@@ -248,7 +248,8 @@ def reproduce_table(cfg: ReproduceConfig, table: str) -> Path:
     else:
         results = {r.name: run_rows(cfg, table, r) for r in runs_of(table)}
         from readjax.planning import methods
-        table_ = tables.mark_gate(tables.build(table, results), gate_failures(cfg, table), methods.NEEDS_CRITIC)
+        built = proposer.build(results, runs_of(table)) if table == "proposer" else tables.build(table, results)
+        table_ = tables.mark_gate(built, gate_failures(cfg, table), methods.NEEDS_CRITIC)
     folder.mkdir(parents=True, exist_ok=True)
     present = [d for d in table_critics(cfg, table) if (d / "critic.json").exists()]
     notices = critic_notices(cfg, present) + (mix_sizes(cfg) if table == "data-mix" else [])

@@ -18,6 +18,7 @@ TABLES = {       # TABLE (the first word): what it reproduces; `runs_of` holds w
     "data-mix": "Table 7: critics from LLM:expert sample mixes 0:100 ... 100:0, read-j and read-s on sweep/Y3_G3",
     "tokens": "Tables 8 and 9: tokens per method for planning and for the critics' data (from roco and overcooked)",
     "open-llm": "Table 10: sweep/Y2_G3 at temperature 0 and top_p 0.1 unless given (pass --base-url)",
+    "proposer": "SIMULATED: read-j read-s central against the noisy oracle's eps 0.1-0.9 on three levels, the same critics",
     "all": "every table above",
 }
 TABLE_NAMES = tuple(t for t in TABLES if t != "all")
@@ -25,12 +26,15 @@ Table = Literal[tuple(TABLES)]
 ROCO_LEVELS = tuple(f"{family}/{level}" for family, levels in LEVELS.items() for level in levels)
 OVERCOOKED = ("overcooked/cramped_room", "overcooked/forced_coordination")
 MIXES = (0, 25, 50, 75, 100)       # percent of the critic's samples from the LLM policy (the rest: expert)
+PROPOSER_EPS = (0.1, 0.3, 0.5, 0.7, 0.9)   # the proposer sweep's noisy-oracle mistake rates
+PROPOSER_LEVELS = ("sweep/Y2_G2", "sort/sort2", "sandwich/recipe2")
 
 
 @dataclasses.dataclass(frozen=True)
 class Run:
     """One `experiments.evaluate` run (one --out): tasks x methods at one disturb_at, each task's
-    critic by key (`critic_dir`), optional LLM setting overrides (open-llm)."""
+    critic by key (`critic_dir`), optional LLM setting overrides (open-llm; proposer: its own LLM,
+    the critics still those of --llm's data)."""
     name: str
     tasks: tuple[str, ...]
     methods: tuple[str, ...]
@@ -38,6 +42,7 @@ class Run:
     mix: Optional[int] = None           # data-mix: the critics' LLM share (percent)
     temperature: Optional[float] = None
     top_p: Optional[float] = None
+    llm: Optional[str] = None           # proposer: the LLM this run plans with (default --llm)
 
 
 def slug(spec: str) -> str:
@@ -61,4 +66,7 @@ def runs_of(table: str) -> list[Run]:
     if table == "open-llm":
         return [Run("runs", ("sweep/Y2_G3",), ("read-j", "central", "react", "reflexion", "mindagent"),
                     temperature=0.0, top_p=0.1)]
+    if table == "proposer":
+        return [Run(f"eps{e:g}", PROPOSER_LEVELS, ("read-j", "read-s", "central"), llm=f"noisy-oracle:eps={e:g}")
+                for e in PROPOSER_EPS]
     raise ValueError(table)

@@ -33,7 +33,7 @@ import csv
 import dataclasses
 import json
 from pathlib import Path
-from typing import Collection, Optional
+from typing import ClassVar, Collection, Optional
 
 from readjax import stats
 from readjax.paper import values
@@ -49,6 +49,7 @@ TITLES = {
     "data-mix": "Critic data: LLM-policy % : expert % on sweep/Y3_G3 (Table 7)",
     "tokens": "Tokens for planning and for the critics' data (Tables 8 and 9)",
     "open-llm": "sweep/Y2_G3 with an open model, temperature 0, top_p 0.1 (Table 10)",
+    "proposer": "SR and NQ against the SIMULATED proposer's mistake rate eps, the same critics (not in the paper)",
 }
 PAPER_LLM = {"open-llm": "Llama-3.1-70B-Instruct (temperature 0, top_p 0.1)"}   # else GPT-4-Turbo
 NAMES = {"read-s": "ReAd-S", "read-j": "ReAd-J", "roco": "RoCo", "roco-l": "RoCo-L", "roco-p": "RoCo-P",
@@ -85,6 +86,7 @@ class Table:
     unit: str = ""                      # appended to the metric's column title (tokens: "M")
     notes: tuple[str, ...] = ()
     family: int = 0                     # the tests Holm's adjustment ran over (`compare_cells`)
+    extra_columns: ClassVar[tuple[str, ...]] = ()    # a subclass's own csv columns after the common ones (`extra`)
 
     @property
     def simulated(self) -> bool:
@@ -128,14 +130,18 @@ class Table:
             w.writerow(["table", "row", "group", "metric", "ours_mean", "ours_se", "seeds", "paper_mean",
                         "paper_spread", "llm", "simulated", "reference", "test", "pairs", "p_value", "p_holm",
                         "holm_family", "sr_difference", "sr_difference_ci_low", "sr_difference_ci_high",
-                        "copy_of", "critic_gate", "no_test"])
+                        "copy_of", "critic_gate", "no_test", *self.extra_columns])
             for c in self.cells:
                 for m in self.metrics:
                     mean, se = (c.ours or {}).get(m, (None, None))
                     pm, ps = (c.paper or {}).get(m, (None, None))
                     w.writerow([self.name, c.row, c.group, m, _num(mean), _num(se), c.seeds, _num(pm), _num(ps),
                                 c.llm, c.simulated] + _test_columns(c, m, self.family) + [c.copy_of, c.gate]
-                               + [c.comparison.unpaired if c.comparison else ""])
+                               + [c.comparison.unpaired if c.comparison else ""] + self.extra(c, m))
+
+    def extra(self, c: Cell, m: str) -> list[str]:
+        """The values of `extra_columns` on one csv line (none here)."""
+        return []
 
     def figure(self, path: Path) -> None:
         """One panel per metric: bars per column group over the rows, our standard errors as error
@@ -287,6 +293,12 @@ def _cell(row: str, group: str, summary: Optional[dict], paper: Optional[str], t
                 tasks=(task,), method=method, mix=mix)
 
 
+def run_cell(row: str, group: str, rows: list[dict], task: str, method: str) -> Cell:
+    """The cell of `method` on `task` from one run's summary rows, without a paper value (a table
+    the paper does not have: readjax.paper.proposer)."""
+    return _cell(row, group, _find(rows, task, method), None, task, method)
+
+
 def _average(cells: list[Cell], row: str, group: str, paper: Optional[str]) -> Cell:
     """The average over levels: mean of the levels' means, ± the standard error of that mean;
     its outcomes are the levels' pooled, each keyed by (level, seed) (for the paired tests)."""
@@ -307,7 +319,7 @@ def _average(cells: list[Cell], row: str, group: str, paper: Optional[str]) -> C
 # group, "row": the row); the single-step variants are compared with their multi-step method.
 REFERENCE = {"roco": ("group", "Central Plan"), "open-llm": ("group", "Central Plan"),
              "overcooked": ("row", "Central Plan"), "disturbance": ("group", "ReAd-S"),
-             "data-mix": ("row", "100%:0%"), "single-step": ("row", None)}
+             "data-mix": ("row", "100%:0%"), "single-step": ("row", None), "proposer": ("group", "Central Plan")}
 
 
 def reference_of(table: Table, c: Cell) -> Optional[Cell]:
