@@ -45,6 +45,8 @@ def test_steps_count_requeries_by_the_cause_before_them():
     assert (t1["requery_physics"], t1["requery_advantage"], t1["exhausted"], t1["repeats"]) == (1, 0, 0, 0)
     # the last refusal of an exhausted call causes no re-query
     assert (t2["queries"], t2["requery_advantage"], t2["exhausted"], t2["repeats"]) == (3, 2, 1, 1)
+    assert [(n["first_refused"], n["later"], n["later_refused"]) for n in (t0, t1, t2)] == [(1, 3, 2), (1, 1, 0), (1, 2, 2)]
+    assert query_causes.refusal_rates(t0) == (1.0, 2 / 3)
     for s in READ_J["steps"]:
         n = query_causes.step_counts(s)
         assert n["queries"] == n["calls"] + sum(n[f"requery_{c}"] for c in query_causes.CAUSES) + n["requery_other"]
@@ -61,6 +63,8 @@ def test_read_s_calls_are_per_agent_and_other_kinds_are_their_own():
 def test_by_method_and_by_step_are_per_episode_means():
     rows = {r["method"]: r for r in query_causes.by_method([READ_J, CENTRAL, dict(CENTRAL, seed=1)])}
     assert rows["read-j"]["queries"] == 9 and rows["read-j"]["requeries"] == 6
+    assert query_causes.refusal_rates(rows["read-j"]) == (1.0, 4 / 6)
+    assert query_causes.refusal_rates(rows["central"]) == (0.5, 0.5)
     assert (rows["read-j"]["requery_advantage"], rows["read-j"]["requery_physics"], rows["read-j"]["requery_parse"]) \
         == (4, 1, 1)
     assert rows["central"]["episodes"] == 2 and rows["central"]["queries"] == 4

@@ -16,8 +16,11 @@ A call whose last verdict is not "accepted" ran out of its re-plan budget (`exha
 fallback executed). A refused query whose answer is the same text as an earlier refused answer of
 the same call is a `repeat` (the proposer offered what it had just been told failed); `executed
 refused` counts the steps whose executed answer (the accepted one) had been refused earlier in
-the same call (a proposal refused on its score, accepted once alpha had relaxed). Queries of
-other kinds (Reflexion's "reflect", RoCo's "dialog") are counted by their kind.
+the same call (a proposal refused on its score, accepted once alpha had relaxed). The refusal rate
+of a call's first proposal beside that of its re-proposals (`refusal_rates`) says whether the
+feedback helped the proposer (the SIMULATED noisy oracle draws every answer afresh: the two are
+the same but for the relaxing threshold). Queries of other kinds (Reflexion's "reflect", RoCo's
+"dialog") are counted by their kind.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ CAUSES = ("advantage", "physics", "parse", "failed", "overflow")
 CAUSE_TEXT = {"advantage": "critic below threshold", "physics": "physical verification refused",
               "parse": "malformed answer", "failed": "backend failed", "overflow": "context overflow"}
 COUNTS = ("queries", "calls", *(f"requery_{c}" for c in CAUSES), "requery_other", "exhausted", "repeats",
-          "executed_refused")
+          "executed_refused", "first_refused", "later", "later_refused")
 
 
 def calls(queries: list[dict]) -> list[list[dict]]:
@@ -48,8 +51,10 @@ def calls(queries: list[dict]) -> list[list[dict]]:
 
 def step_counts(step: dict) -> dict[str, int]:
     """One step record's counts (COUNTS): its queries, its calls, its re-queries by cause, its
-    calls that ran out of budget, its repeats of refused answers, and whether an answer refused
-    earlier in its call was executed."""
+    calls that ran out of budget, its repeats of refused answers, whether an answer refused
+    earlier in its call was executed, the calls whose first proposal was refused, and the plan
+    queries after a call's first (`later`) and how many of them were refused: the refusal rates of
+    first proposals and of re-proposals (`refusal_rates`)."""
     queries = step.get("queries") or []
     n = dict.fromkeys(COUNTS, 0)
     n["queries"] = len(queries)
@@ -67,7 +72,18 @@ def step_counts(step: dict) -> dict[str, int]:
                 n["repeats"] += q.get("response") in refused
                 refused.add(q.get("response"))
         n["exhausted"] += call[-1].get("verdict") != "accepted"
+        n["first_refused"] += call[0].get("verdict") != "accepted"
+        n["later"] += len(call) - 1
+        n["later_refused"] += sum(q.get("verdict") != "accepted" for q in call[1:])
     return n
+
+
+def refusal_rates(row: dict) -> tuple[float | None, float | None]:
+    """(first proposals refused / calls, re-proposals refused / re-proposals) of a `by_method` row or
+    of `step_counts`: a proposer that learns from the feedback has the second below the first."""
+    first = row["first_refused"] / row["calls"] if row["calls"] else None
+    later = row["later_refused"] / row["later"] if row["later"] else None
+    return first, later
 
 
 def episode_steps(ep: dict) -> list[dict]:
@@ -115,13 +131,16 @@ def write_csv(rows: list[dict], path: Path) -> None:
 
 def markdown(rows: list[dict]) -> str:
     """`by_method` rows as a table: per episode, NQ, the re-queries by cause, exhausted calls,
-    repeats of refused answers and refused answers executed."""
+    repeats of refused answers and refused answers executed; the refusal rates of first proposals
+    and of re-proposals."""
     head = (["task", "method", "episodes", "NQ", "steps", "re-queries"] + [CAUSE_TEXT[c] for c in CAUSES]
-            + ["other kinds", "budget ran out", "repeats of a refused answer", "refused answer executed"])
+            + ["other kinds", "budget ran out", "repeats of a refused answer", "refused answer executed",
+               "first proposals refused", "re-proposals refused"])
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for r in rows:
         cells = [r["task"], r["method"], str(r["episodes"]), f"{r['queries']:.2f}", f"{r['steps'] / r['episodes']:.2f}",
                  f"{r['requeries']:.2f}", *(f"{r[f'requery_{c}']:.2f}" for c in CAUSES), f"{r['requery_other']:.2f}",
-                 f"{r['exhausted']:.2f}", f"{r['repeats']:.2f}", f"{r['executed_refused']:.2f}"]
+                 f"{r['exhausted']:.2f}", f"{r['repeats']:.2f}", f"{r['executed_refused']:.2f}",
+                 *("-" if x is None else f"{x:.3f}" for x in refusal_rates(r))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
