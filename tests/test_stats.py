@@ -1,6 +1,7 @@
 """readjax.stats' paired tests against hand computation: the exact McNemar test, the Wilcoxon
 signed-rank test (exact, with ties by enumeration of the sign flips, and the normal approximation),
-Holm's step-down adjustment, Newcombe's paired interval, and the pairing of episodes by seed."""
+Holm's step-down adjustment, Newcombe's paired interval, the pairing of episodes by seed, and
+the bootstrap interval of a mean."""
 
 from __future__ import annotations
 
@@ -139,3 +140,16 @@ def test_star_follows_the_adjusted_p():
     assert not c.differs("SR")                                  # not in a family: no adjusted p
     assert stats.Comparison("B", 10, {"SR": 0.01}, 0.5, None, p_adjusted={"SR": 0.04}).differs("SR")
     assert not stats.Comparison("B", 10, {"SR": 0.01}, 0.5, None, p_adjusted={"SR": 0.06}).differs("SR")
+
+
+def test_bootstrap_interval_of_the_mean_is_seeded_and_brackets_it():
+    """The percentile bootstrap of a mean: the same values give the same interval, it holds the
+    sample mean, a constant sample's is that constant, and more values make it narrower."""
+    xs = [10, 12, 14, 16, 18, 20]
+    low, high = stats.bootstrap_mean_ci(xs)
+    assert stats.bootstrap_mean_ci(xs) == (low, high)
+    assert 10 <= low < 15 < high <= 20
+    assert stats.bootstrap_mean_ci([7, 7, 7]) == (7.0, 7.0)
+    wide, narrow = stats.bootstrap_mean_ci(xs), stats.bootstrap_mean_ci(xs * 10)
+    assert narrow[1] - narrow[0] < wide[1] - wide[0]
+    assert stats.bootstrap_mean_ci([]) is None
