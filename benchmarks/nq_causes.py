@@ -46,7 +46,8 @@ def main(argv=None) -> str:
     rows = query_causes.by_method(eps)
     text = ("Per episode (means over the episodes): NQ, steps, the re-queries (NQ - refinement calls) by the verdict "
             "of the query before each, the calls that ran out of budget, the refused answers offered again in the "
-            "same call, and the steps that executed an answer refused earlier in their call.\n\n"
+            "same call, the steps that executed an answer refused earlier in their call, and the refusal rates of "
+            "the calls' first proposals and of their re-proposals.\n\n"
             + query_causes.markdown(rows))
     print(text)
     if cfg.out:
