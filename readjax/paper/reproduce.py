@@ -22,7 +22,7 @@ from readjax.config import arg, flag, lazy_import, validate
 from readjax.critic import pipeline, run_dir
 from readjax.critic.config import TrainCriticConfig
 from readjax.errors import UserError
-from readjax.paper import tables, values
+from readjax.paper import proposer, tables, values
 from readjax.paper.runs import OVERCOOKED, ROCO_LEVELS, TABLE_NAMES, Run, Table, runs_of, slug
 from readjax.planning import calibration, episode_log, evaluation, run_store
 from readjax.planning.llm import SPEC_HELP
@@ -197,7 +197,7 @@ def eval_config(cfg: ReproduceConfig, table: str, run: Run, critics: tuple[str, 
     """The evaluate config of one Run. --new-run: a run of other critics (retrained, recalibrated)
     or settings goes to OUT/TABLE/RUN/run-N beside the earlier one, whose episodes stay."""
     return evaluation.EvaluateConfig(
-        task=run.tasks, method=run.methods, llm=cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
+        task=run.tasks, method=run.methods, llm=run.llm or cfg.llm, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
         temperature=cfg.temperature if cfg.temperature is not None else run.temperature,
         top_p=cfg.top_p if cfg.top_p is not None else run.top_p, max_tokens=cfg.max_tokens,
         critic=critics, seeds=cfg.n_seeds, out=str(cfg.table_dir(table) / run.name), disturb_at=run.disturb_at,
@@ -295,6 +295,11 @@ def table_views(cfg: ReproduceConfig, table: str) -> list[dict[str, list[dict]]]
 
 
 # ------------------------------------------------------------------ one table
+def build_table(table: str, results: dict[str, list[dict]]) -> tables.Table:
+    """One critic's view of `table` from its runs' summary rows (the proposer sweep's own layout)."""
+    return proposer.build(results, runs_of(table)) if table == "proposer" else tables.build(table, results)
+
+
 def reproduce_table(cfg: ReproduceConfig, table: str) -> Path:
     """Run one TABLE and write DIR/TABLE/table.{md,csv,png}; returns DIR/TABLE."""
     folder = cfg.table_dir(table)
@@ -307,7 +312,7 @@ def reproduce_table(cfg: ReproduceConfig, table: str) -> Path:
         table_ = tables.tokens_table(sources, data_tokens, values.TOKENS)
     else:
         from readjax.planning import methods
-        views = [tables.mark_gate(tables.build(table, results), gate_failures(cfg, table, i), methods.NEEDS_CRITIC)
+        views = [tables.mark_gate(build_table(table, results), gate_failures(cfg, table, i), methods.NEEDS_CRITIC)
                  for i, results in enumerate(table_views(cfg, table))]
         table_ = tables.pool(views, methods.NEEDS_CRITIC)
     folder.mkdir(parents=True, exist_ok=True)

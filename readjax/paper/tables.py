@@ -41,7 +41,7 @@ import csv
 import dataclasses
 import json
 from pathlib import Path
-from typing import Collection, Optional
+from typing import ClassVar, Collection, Optional
 
 import numpy as np
 
@@ -59,6 +59,7 @@ TITLES = {
     "data-mix": "Critic data: LLM-policy % : expert % on sweep/Y3_G3 (Table 7)",
     "tokens": "Tokens for planning and for the critics' data (Tables 8 and 9)",
     "open-llm": "sweep/Y2_G3 with an open model, temperature 0, top_p 0.1 (Table 10)",
+    "proposer": "SR and NQ against the SIMULATED proposer's mistake rate eps, the same critics (not in the paper)",
 }
 PAPER_LLM = {"open-llm": "Llama-3.1-70B-Instruct (temperature 0, top_p 0.1)"}   # else GPT-4-Turbo
 NAMES = {"read-s": "ReAd-S", "read-j": "ReAd-J", "roco": "RoCo", "roco-l": "RoCo-L", "roco-p": "RoCo-P",
@@ -105,6 +106,7 @@ class Table:
     notes: tuple[str, ...] = ()
     family: int = 0                     # the tests Holm's adjustment ran over (`compare_cells`)
     views: list["Table"] = dataclasses.field(default_factory=list)   # per critic, the table it pools (`pool`)
+    extra_columns: ClassVar[tuple[str, ...]] = ()    # a subclass's own csv columns after the common ones (`extra`)
 
     @property
     def simulated(self) -> bool:
@@ -148,7 +150,7 @@ class Table:
             w.writerow(["table", "row", "group", "metric", "critic", "ours_mean", "ours_se", "seeds", "paper_mean",
                         "paper_spread", "llm", "simulated", "reference", "test", "pairs", "p_value", "p_holm",
                         "holm_family", "sr_difference", "sr_difference_ci_low", "sr_difference_ci_high",
-                        "copy_of", "critic_gate", "no_test", "star", "critics_min", "critics_max", "critics_sd"])
+                        "copy_of", "critic_gate", "no_test", "star", "critics_min", "critics_max", "critics_sd", *self.extra_columns])
             for c in self.cells:
                 for critic, x, family in self.csv_cells(c):
                     for m in self.metrics:
@@ -157,7 +159,7 @@ class Table:
                         spread = [_num(v) for v in x.spread[m]] if m in x.spread else ["", "", ""]
                         w.writerow([self.name, x.row, x.group, m, critic, _num(mean), _num(se), x.seeds, _num(pm),
                                     _num(ps), x.llm, x.simulated] + _test_columns(x, m, family) + [x.copy_of, x.gate]
-                                   + [x.comparison.unpaired if x.comparison else "", x.starred(m)] + spread)
+                                   + [x.comparison.unpaired if x.comparison else "", x.starred(m)] + spread + self.extra(x, m))
 
     def csv_cells(self, c: Cell) -> list[tuple[str, Cell, int]]:
         """table.csv's lines of a cell: (critic, cell, Holm family size): one, critic ""; a pooled
@@ -165,6 +167,10 @@ class Table:
         if not c.members:
             return [("", c, self.family)]
         return [(str(i), m, v.family) for i, (m, v) in enumerate(zip(c.members, self.views))] + [("mean", c, 0)]
+
+    def extra(self, c: Cell, m: str) -> list[str]:
+        """The values of `extra_columns` on one csv line (none here)."""
+        return []
 
     def figure(self, path: Path) -> None:
         """One panel per metric: bars per column group over the rows, our standard errors as error
@@ -346,6 +352,12 @@ def _cell(row: str, group: str, summary: Optional[dict], paper: Optional[str], t
                 tasks=(task,), method=method, mix=mix)
 
 
+def run_cell(row: str, group: str, rows: list[dict], task: str, method: str) -> Cell:
+    """The cell of `method` on `task` from one run's summary rows, without a paper value (a table
+    the paper does not have: readjax.paper.proposer)."""
+    return _cell(row, group, _find(rows, task, method), None, task, method)
+
+
 def _average(cells: list[Cell], row: str, group: str, paper: Optional[str]) -> Cell:
     """The average over levels: mean of the levels' means, ± the standard error of that mean;
     its outcomes are the levels' pooled, each keyed by (level, seed) (for the paired tests)."""
@@ -366,7 +378,7 @@ def _average(cells: list[Cell], row: str, group: str, paper: Optional[str]) -> C
 # group, "row": the row); the single-step variants are compared with their multi-step method.
 REFERENCE = {"roco": ("group", "Central Plan"), "open-llm": ("group", "Central Plan"),
              "overcooked": ("row", "Central Plan"), "disturbance": ("group", "ReAd-S"),
-             "data-mix": ("row", "100%:0%"), "single-step": ("row", None)}
+             "data-mix": ("row", "100%:0%"), "single-step": ("row", None), "proposer": ("group", "Central Plan")}
 
 
 def reference_of(table: Table, c: Cell) -> Optional[Cell]:
