@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The speed table's rows (docs/benchmarks.md, "Where users wait") in one call on the device machine,
+# The speed rows where users wait (critic, arms, Make Sandwich, evaluate, --seeds 8) in one device call,
 # each with its own time limit; each part's output in $OUT/speed-PART.log and a line per part in
 # $OUT/speed.txt. "Cold": each part with an empty compilation cache and ranking-label cache of its
 # own (only the sentence-embedding cache is carried in: READJAX_CACHE's embeddings).
