@@ -429,3 +429,20 @@ def test_the_tokens_table_names_the_counter_its_rows_were_counted_by():
     views = [[dict(row, method="read-j")], [dict(row, method="read-j", prompt_tokens=1900)]]
     two = tables.tokens_table({"roco": views}, {}, values.TOKENS)
     assert two.cell("roco", "ReAd-J").ours["planning"][0] == pytest.approx(0.015)     # the mean over the critics
+
+
+def test_a_smaller_ranking_check_is_a_named_departure_in_its_own_critics_folder(tmp_path):
+    """--critic-ranking-states / --critic-ranking-rollouts reach train_critic, put the critics in a
+    folder of their own (their config differs: the same folder would refuse them) and are named
+    in the table's header and its command line."""
+    from readjax.paper import reproduce as rp
+    cfg = ReproduceConfig(table="single-step", llm="noisy-oracle:eps=0.3", out=str(tmp_path),
+                          critic_ranking_states=32, critic_ranking_rollouts=8)
+    d = critic_dir(cfg, "sweep/Y1_G1")
+    assert d.parent.parent.name == "critics-rankingstates32-rankingrollouts8"
+    t = critic_config(cfg, "sweep/Y1_G1", None, d)
+    assert (t.ranking_states, t.ranking_rollouts) == (32, 8)
+    assert critic_config(dataclasses.replace(cfg, critic_ranking_states=None), "sweep/Y1_G1", None, d).ranking_states == 128
+    text = rp.header(cfg, "single-step", rp.tables.Table("single-step", []))
+    assert "--critic-ranking-states 32 --critic-ranking-rollouts 8" in text
+    assert "Departure: --critic-ranking-states 32" in text and "Departure: --critic-ranking-rollouts 8" in text

@@ -40,7 +40,9 @@ QUICK_LLM_EPISODES = 4
 QUICK_CALIBRATION_SEEDS = 2
 VARIANCE_CRITICS = 3          # critics per task of the roco and overcooked tables (--critic-seeds' default)
 DEPARTURES = {"critic_steps": "9e5 training steps", "critic_batch": "batch 32",
-              "critic_llm_episodes": "60-1,400 LLM-policy trajectories per level"}
+              "critic_llm_episodes": "60-1,400 LLM-policy trajectories per level",
+              "critic_ranking_states": "no ranking check; train_critic's gate: 128 states per split",
+              "critic_ranking_rollouts": "no ranking check; train_critic's gate: 16 rollouts per candidate"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +66,8 @@ class ReproduceConfig:
     critic_steps: Optional[int] = arg(None, lo=1, help="a departure from the paper (named in the table's header): train_critic --steps; default its 9e5")
     critic_batch: Optional[int] = arg(None, lo=1, hi=1_000_000, help="a departure: train_critic --batch; default its 32")
     critic_llm_episodes: Optional[int] = arg(None, lo=2, help="a departure: LLM-policy episodes per critic; default the paper's trajectory counts (60-1,400 per level)")
+    critic_ranking_states: Optional[int] = arg(None, lo=1, help="train_critic --ranking-states (the critics' ranking check, their selection and gate: states per split); default its 128; smaller on a CPU, named in the header")
+    critic_ranking_rollouts: Optional[int] = arg(None, lo=2, help="train_critic --ranking-rollouts (that check's rollouts per candidate); default its 16")
     agreement_states: Optional[int] = arg(None, lo=1, help="train_critic's advantage-sign check (a diagnostic, not the method): states; default its 512")
     agreement_rollouts: Optional[int] = arg(None, lo=1, help="that check's rollouts per state and action; default its 32")
     table_only: bool = False            # write the tables from the episodes finished so far and run nothing
@@ -129,7 +133,8 @@ def critic_config(cfg: ReproduceConfig, task: str, mix: Optional[int], out: Path
             fields["llm_episodes"] = cfg.critic_llm_episodes or (QUICK_LLM_EPISODES if cfg.quick else
                                                                  profile(task).paper_episodes[task])
     departures = {"steps": cfg.critic_steps, "batch": cfg.critic_batch, "agreement_states": cfg.agreement_states,
-                  "agreement_rollouts": cfg.agreement_rollouts}
+                  "agreement_rollouts": cfg.agreement_rollouts, "ranking_states": cfg.critic_ranking_states,
+                  "ranking_rollouts": cfg.critic_ranking_rollouts}
     fields.update({k: v for k, v in departures.items() if v is not None})
     return TrainCriticConfig(**({**QUICK_CRITIC, **fields} if cfg.quick else fields))
 
