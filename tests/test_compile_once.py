@@ -62,24 +62,25 @@ def test_three_episodes_trace_each_function_once(task):
         assert counts["_plan"] == 1 and counts["_finish"] == 1 and counts["step"] == 0, counts
     else:
         assert counts["step"] == 1, counts
-    assert counts["_joint"] == 1, counts   # one candidate per call
-    assert counts["_local"] == env.n_agents, counts   # once per prefix length
+    assert counts["joint_advantages"] == 1, counts   # one candidate per call
+    assert counts["local_advantages"] == env.n_agents, counts   # once per prefix length
 
 
 def test_sign_checks_of_one_task_compile_their_rollouts_once():
-    """The checks of a run's K seeds (critics of one task object) reuse the held-out rollouts, the
-    Monte-Carlo rollouts and the legal-action draw; a new task object builds its own, with the same
-    results."""
+    """The checks of a run's K seeds (critics of one task object, one `agreement.Programs`) reuse the
+    held-out rollouts, the Monte-Carlo rollouts and the legal-action draw, and the second critic's
+    scores compile nothing; a new task object with its own programs gives the same results."""
     from readjax.critic import agreement, collect
     from tiny_mdp import GAMMA, TinyGame
     env, table = TinyGame(), np.random.default_rng(0).normal(size=(2, 4, 8)).astype(np.float32)
     a, b = (Critic(env, model.init_params(2, 3, 8, model.ModelConfig(hidden=16), seed=s), table, GAMMA) for s in (1, 2))
     cfg = collect.CollectConfig(behavior="random", random_start=0.0, explore=0.0, gamma=GAMMA)
+    made = agreement.programs(env, cfg)
     with traces() as first:
-        agreement.sign_agreement(a, cfg, jax.random.key(3), 16, 4, progress=False)
+        agreement.sign_agreement(a, cfg, jax.random.key(3), 16, 4, progress=False, made=made)
     with traces() as second:
-        got = agreement.sign_agreement(b, cfg, jax.random.key(3), 16, 4, progress=False)
-    assert sum(second.values()) < sum(first.values()) and "_run_device" not in second
-    assert sum(second.values()) <= 2, second          # the new critic's scores only
+        got = agreement.sign_agreement(b, cfg, jax.random.key(3), 16, 4, progress=False, made=made)
+    assert first["pair_starts"] == 1 and first["pair_advantages"] == 1, first
+    assert sum(second.values()) == 0, second
     fresh = Critic(TinyGame(), b.params, table, GAMMA)
     assert agreement.sign_agreement(fresh, cfg, jax.random.key(3), 16, 4, progress=False) == got

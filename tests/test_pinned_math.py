@@ -10,31 +10,19 @@ import numpy as np
 import pytest
 
 from readjax import stats
-from readjax.critic import model, quality
+from readjax.critic import quality
 from readjax.critic.score import Critic
 from readjax.paper import tables
 from readjax.planning import summary
-from tiny_mdp import GAMMA, TinyGame, exact_q
-
-
-class ExactCritic(Critic):
-    """Heads that return the tiny game's exact Q^mu of their subset (bit i: agent i fixed, the
-    other agent averaged over mu's uniform actions): the scoring code on top of exact values."""
-
-    def _q(self, params, kernel, heads, features, actions):
-        q = jnp.asarray(exact_q(), jnp.float32)
-        k = jnp.argmax(features, axis=-1)
-        a0, a1 = actions[:, 0], actions[:, 1]
-        by_head = {0: q[k].mean(axis=(1, 2)), 1: q[k, a0].mean(axis=1), 2: q[k, :, a1].mean(axis=1), 3: q[k, a0, a1]}
-        return jnp.stack([by_head[h] for h in heads])
+from tiny_mdp import GAMMA, TinyGame, exact_params, exact_q
 
 
 @pytest.fixture(scope="module")
 def exact():
-    env = TinyGame()
-    table = np.random.default_rng(0).normal(size=(2, 4, 8)).astype(np.float32)
-    params = model.init_params(2, 3, 8, model.ModelConfig(hidden=16))
-    return ExactCritic(env, params, table, GAMMA)
+    """A critic whose heads return the tiny game's exact Q^mu of their subset (`tiny_mdp.exact_params`):
+    the scoring code on top of exact values."""
+    params, table = exact_params()
+    return Critic(TinyGame(), params, table, GAMMA)
 
 
 def test_read_j_is_q_minus_q_of_wait_over_gamma(exact):
@@ -210,11 +198,10 @@ def test_the_noisy_oracles_mistake_rate_is_eps(cramped, eps):
         assert abs(rate - eps) < 4 * math.sqrt(eps * (1 - eps) / total), rate
 
 
-class NegatedCritic(ExactCritic):
-    """The exact critic with every score's sign flipped: a sign check must fail it."""
-
-    def joint_advantages(self, state, joint_actions):
-        return -super().joint_advantages(state, joint_actions)
+def negated(critic: Critic) -> Critic:
+    """The critic with every head's output negated, so every score's sign is flipped: a sign check must fail it."""
+    params = dict(critic.params, out={k: -v for k, v in critic.params["out"].items()})
+    return Critic(critic.env, params, critic.table, critic.gamma)
 
 
 def test_the_sign_checks_legal_pairs_score_the_exact_critic_right_and_its_negation_wrong(exact):
@@ -222,8 +209,7 @@ def test_the_sign_checks_legal_pairs_score_the_exact_critic_right_and_its_negati
     from readjax.critic import agreement, collect
     cfg = collect.CollectConfig(behavior="random", random_start=0.0, explore=0.0, gamma=GAMMA)
     good = agreement.sign_agreement(exact, cfg, jax.random.key(3), 64, 32, progress=False)
-    bad = agreement.sign_agreement(NegatedCritic(exact.env, exact.params, exact.table, GAMMA), cfg,
-                                   jax.random.key(3), 64, 32, progress=False)
+    bad = agreement.sign_agreement(negated(exact), cfg, jax.random.key(3), 64, 32, progress=False)
     # every state has a legal, not all-WAIT joint action; the same pairs for both critics
     assert good["legal_pairs"] == bad["legal_pairs"] == 64
     assert good["legal_pairs_with_sign"] == bad["legal_pairs_with_sign"] >= 16

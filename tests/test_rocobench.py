@@ -438,8 +438,8 @@ def test_the_sign_check_gives_an_action_that_changes_only_the_time_the_returns_o
     env = env_of("sort/sort2")
     cfg = collect.CollectConfig(refused_as_wait=True)
     n = 12
-    states = agreement.held_out_states(env, cfg, jax.random.key(0), n)
     made = agreement.programs(env, cfg)
+    states = agreement.held_out_states(env, cfg, jax.random.key(0), n, made)
     legal, _ = made.legal(jax.random.split(jax.random.key(1), n), states)
     uniform = collect.random_joint_action(env, jax.random.key(2), (n,))
     mixed = jnp.where((jnp.arange(n) % 2 == 0)[:, None], legal, uniform)     # both kinds

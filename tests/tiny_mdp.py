@@ -75,3 +75,36 @@ def exact_q(gamma: float = GAMMA) -> np.ndarray:
         nxt = (np.arange(3)[:, None, None] + a[:, None] + a[None, :]) % 3
         q = r + gamma * v[nxt]
     return q
+
+
+EXACT_HIDDEN = 48      # one hidden unit per (k, a0, a1) of the joint head
+
+
+def exact_params(gamma: float = GAMMA) -> tuple[dict, np.ndarray]:
+    """(params, table) of a critic (one hidden layer of EXACT_HIDDEN, 8-d embeddings) whose heads return
+    the exact Q^mu of their subset (bit i: agent i fixed, the other agent averaged over mu's uniform
+    actions) at every (k, a0, a1): each head has one unit per value of what it reads (k, and the
+    actions of its agents), on exactly when the input is that value (relu(sum of its ones - (m - 1))
+    is 1 there and at most 0 elsewhere), with that value's Q as its output weight. The table holds
+    one-hot embeddings, so each agent's projected table rows are its kernel rows exactly."""
+    from readjax.critic import model
+    q = exact_q(gamma)
+    by_head = {0: q.mean(axis=(1, 2))[:, None, None], 1: q.mean(axis=2)[:, :, None], 2: q.mean(axis=1)[:, None, :],
+               3: q}
+    state = np.zeros((4, 3, EXACT_HIDDEN), np.float32)
+    action = np.zeros((4, 2, 8, EXACT_HIDDEN), np.float32)      # (head, agent, embedding, unit)
+    bias, out = np.zeros((4, EXACT_HIDDEN), np.float32), np.zeros((4, EXACT_HIDDEN, 1), np.float32)
+    for h, value in by_head.items():
+        agents = [i for i in range(2) if h >> i & 1]
+        for u, (k, a0, a1) in enumerate(np.ndindex(*value.shape)):
+            state[h, k, u] = 1.0
+            for i in agents:
+                action[h, i, (a0, a1)[i], u] = 1.0
+            bias[h, u] = -float(len(agents))
+            out[h, u, 0] = value[k, a0, a1]
+    head, agent = model.pairs(2)
+    params = {"state_kernel": state, "action_kernel": action[head, agent], "bias": bias,
+              "out": {"kernel": out, "bias": np.zeros((4, 1), np.float32)}}
+    table = np.zeros((2, 4, 8), np.float32)
+    table[:, np.arange(4), np.arange(4)] = 1.0
+    return params, table

@@ -26,15 +26,18 @@ other pairs') go through one compiled program in chunks of one size.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from readjax.critic import score
 from readjax.critic.collect import CollectConfig, behavior_policy, behavior_rollouts, reward_scale, rollouts_of
 from readjax.envs import base, rollout
 from readjax.envs.base import Task
+from readjax.envs.compiled import compiled
 from readjax.envs.rollout import Starts, legal_joint_action, random_joint_action
 from readjax.progress import bar as progress_bar
 
@@ -50,9 +53,21 @@ def mc_q(env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
     state, then following the behaviour policy:
     `rollouts` episodes of 1 + horizon steps per pair (their mean is the estimate of Q); with k_i
     the i-th of `split(key, rollouts)`, episode i's policy keys after its first step are
-    `split(k_i, horizon)`."""
+    `split(k_i, horizon)`. Built once per `Programs` and number of rollouts (`Programs.q`)."""
     run = rollout.runner(env, behavior_policy(env, cfg.behavior, cfg.eps), features=False)
     horizon = env.params.horizon
+
+    def q(keys, states, actions):
+        s = pair_starts(keys, states, jnp.asarray(actions, jnp.int32), rollouts, horizon)
+        return rollouts_of(s, run(s), reward_scale(env), cfg.gamma).ret[:, 0].reshape(-1, rollouts)
+
+    return q
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def pair_starts(keys, states, actions, rollouts: int, horizon: int) -> Starts:
+    """The `Starts` of `mc_q`'s rollouts, `rollouts` per pair (pair-major): each pair's state, the
+    rollouts' keys and first actions (`mc_q`)."""
 
     def pair(key, state, action):
         ks = jax.random.split(key, rollouts)
@@ -62,21 +77,15 @@ def mc_q(env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
         return Starts(jax.tree.map(lambda x: jnp.broadcast_to(x, (rollouts,) + x.shape), state), keys,
                       jnp.zeros((rollouts,), jnp.int32), first)
 
-    starts = jax.jit(lambda keys, states, actions: jax.tree.map(
-        lambda x: x.reshape((-1,) + x.shape[2:]), jax.vmap(pair)(keys, states, jnp.asarray(actions, jnp.int32))))
-
-    def q(keys, states, actions):
-        s = starts(keys, states, actions)
-        return rollouts_of(s, run(s), reward_scale(env), cfg.gamma).ret[:, 0].reshape(-1, rollouts)
-
-    return q
+    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), jax.vmap(pair)(keys, states, actions))
 
 
-def held_out_states(env: Task, cfg: CollectConfig, key, n: int):
-    """`n` live states visited by the behaviour policy (fresh episodes, random time steps)."""
+def held_out_states(env: Task, cfg: CollectConfig, key, n: int, made: Programs | None = None):
+    """`n` live states visited by the behaviour policy (fresh episodes, random time steps); `made`:
+    the `Programs` of (env, cfg) to run them with (built anew without)."""
     k_run, k_pick = jax.random.split(key)
     episodes = max(1, n)
-    out = programs(env, cfg).held_out(k_run, episodes)
+    out = programs_of(env, cfg, made).held_out(k_run, episodes)
     valid = np.asarray(out.kept)
     rng = np.random.default_rng(int(jax.random.randint(k_pick, (), 0, 2 ** 30)))
     t = np.array([rng.choice(np.flatnonzero(v)) for v in valid])
@@ -99,37 +108,51 @@ def as_wait_fn(env: Task) -> Callable:
 
 @dataclasses.dataclass(frozen=True)
 class Programs:
-    """The check's jitted pieces for one task object and collection config: the held-out states'
-    behaviour rollouts, the legal-action draw, `as_wait_fn`, and `mc_q` per number of rollouts (`q`)."""
+    """The Monte-Carlo checks' jitted programs of one task object and collection config: the
+    held-out states' behaviour rollouts, the legal-action draw, `as_wait_fn`, `mc_q` per number of
+    rollouts (`q`) and any other program of the checks (`get`), each built on first use. The caller
+    that checks several critics of one task (a run's K seeds, the ranking check's label sets) makes
+    one and passes it to each check, which then compiles its rollouts once; they close over the
+    task, so they live and die with this object."""
     env: Task
     cfg: CollectConfig
-    held_out: Callable
-    legal: Callable
-    as_wait: Callable
-    by_rollouts: dict
+    built: dict = dataclasses.field(default_factory=dict)
+
+    def get(self, name, make: Callable) -> Callable:
+        """The program `make()` built the first time `name` (hashable) is asked for."""
+        if name not in self.built:
+            self.built[name] = make()
+        return self.built[name]
+
+    @property
+    def held_out(self) -> Callable:
+        return self.get("held_out", lambda: behavior_rollouts(self.env, dataclasses.replace(self.cfg, explore=0.0),
+                                                              states=True))
+
+    @property
+    def legal(self) -> Callable:
+        return self.get("legal", lambda: jax.jit(jax.vmap(lambda k, s: legal_joint_action(self.env, k, s))))
+
+    @property
+    def as_wait(self) -> Callable:
+        return self.get("as_wait", lambda: as_wait_fn(self.env))
 
     def q(self, rollouts: int) -> Callable:
-        if rollouts not in self.by_rollouts:
-            self.by_rollouts[rollouts] = mc_q(self.env, self.cfg, rollouts)
-        return self.by_rollouts[rollouts]
-
-
-# Built once per (task object, collection config), so that the checks of a run's K seeds, or of
-# several critics of one task in a process, compile their rollouts once (a few entries kept).
-_PROGRAMS: dict = {}
-_KEPT = 8
+        return self.get(("q", rollouts), lambda: mc_q(self.env, self.cfg, rollouts))
 
 
 def programs(env: Task, cfg: CollectConfig) -> Programs:
-    """The cached `Programs` of (env, cfg): the same results as building them anew."""
-    made = _PROGRAMS.get((id(env), cfg))
-    if made is None or made.env is not env:
-        while len(_PROGRAMS) >= _KEPT:
-            _PROGRAMS.pop(next(iter(_PROGRAMS)))
-        made = _PROGRAMS[(id(env), cfg)] = Programs(
-            env, cfg, held_out=behavior_rollouts(env, dataclasses.replace(cfg, explore=0.0), states=True),
-            legal=jax.jit(jax.vmap(lambda k, s: legal_joint_action(env, k, s))), as_wait=as_wait_fn(env),
-            by_rollouts={})
+    """New `Programs` of (env, cfg)."""
+    return Programs(env, cfg)
+
+
+def programs_of(env: Task, cfg: CollectConfig, made: Programs | None) -> Programs:
+    """`made`, checked to be the programs of (env, cfg), or new ones when None."""
+    if made is None:
+        return programs(env, cfg)
+    if made.env is not env or made.cfg != cfg:
+        raise ValueError(f"the check's programs were made for {made.env.name} and {made.cfg}, not for {env.name} "
+                         f"and {cfg}")
     return made
 
 
@@ -182,21 +205,22 @@ class Pairs:
 
 
 def mc_pairs(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int = 32, chunk: int | None = None,
-             progress: bool = True, legal: bool = False) -> tuple[Pairs, Pairs | None]:
+             progress: bool = True, legal: bool = False, made: Programs | None = None) -> tuple[Pairs, Pairs | None]:
     """(random pairs, legal pairs or None): the pairs of `sign_agreement` (module docstring), one
     uniform random joint action per state, and with `legal` one legal, not all-WAIT joint action
     per state of the same states (`rollout.legal_joint_action`, its own key), whose WAIT branch is
     the random pairs' (the same rollouts). The rollouts run `chunk` pairs at a time (default
     GPU_CHUNK on a GPU, CPU_CHUNK on a CPU; the same estimates either way); a pair whose action
-    changes nothing but the time takes WAIT's (module docstring)."""
+    changes nothing but the time takes WAIT's (module docstring). `made`: the `Programs` of
+    (critic.env, cfg) to run them with (built anew without)."""
     env = critic.env
+    made = programs_of(env, cfg, made)
     if chunk is None:
         chunk = GPU_CHUNK if jax.default_backend() == "gpu" else CPU_CHUNK
     k_states, k_act, k_mc = jax.random.split(key, 3)
-    states = held_out_states(env, cfg, k_states, n_states)
+    states = held_out_states(env, cfg, k_states, n_states, made)
     actions = random_joint_action(env, k_act, (n_states,))
-    waits = jnp.broadcast_to(critic.wait, actions.shape)
-    made = programs(env, cfg)
+    waits = jnp.full(actions.shape, env.wait_action, jnp.int32)
     keys = jax.random.split(k_mc, n_states)    # common random numbers: the same rollout keys for both branches
     branches, found = [waits, actions], [np.ones(n_states, bool)]
     if legal:
@@ -215,18 +239,20 @@ def _pairs(critic, cfg: CollectConfig, states, actions, r_a: np.ndarray, r_w: np
     """Pairs from per-rollout returns of the action and of WAIT ((n, rollouts) each, the same keys)."""
     diff = r_a - r_w / cfg.gamma
     se = diff.std(1, ddof=1) / np.sqrt(diff.shape[1]) if diff.shape[1] > 1 else np.full(len(diff), np.inf)
-    pred = np.asarray(jax.jit(jax.vmap(lambda s, a: critic.joint_advantages(s, a[None])[0]))(states, actions))
+    features = jax.vmap(compiled(critic.env).features)(states)
+    pred = np.asarray(score.pair_advantages(critic.arrays, features, jnp.asarray(actions, jnp.int32)))
     return Pairs(states, np.asarray(actions), r_a.mean(1), r_w.mean(1), diff.mean(1), se, pred, found)
 
 
 def sign_agreement(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int = 32,
-                   tol: float = 0.01, chunk: int | None = None, progress: bool = True) -> dict:
+                   tol: float = 0.01, chunk: int | None = None, progress: bool = True,
+                   made: Programs | None = None) -> dict:
     """The share of (state, random joint action) pairs whose critic advantage has the sign of the
     Monte-Carlo one (`mc_pairs`), pairs within `tol` of zero left out; and `sign_agreement_legal`,
     the same share over one legal, not all-WAIT joint action per state (the actions a planner
     executes), where only the pairs whose Monte-Carlo sign is resolved, |advantage| > max(tol, 2 SE),
-    count."""
-    p, legal = mc_pairs(critic, cfg, key, n_states, rollouts, chunk, progress, legal=True)
+    count. `made`: as `mc_pairs`'s."""
+    p, legal = mc_pairs(critic, cfg, key, n_states, rollouts, chunk, progress, legal=True, made=made)
     signed = np.abs(p.mc) > tol
     resolved = resolved_signs(legal, tol)
     return {"sign_agreement": _agreement(p, signed),

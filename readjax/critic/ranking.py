@@ -36,6 +36,7 @@ reused by every seed, chunk and later run.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 from pathlib import Path
@@ -49,6 +50,7 @@ from readjax import user_cache
 from readjax.critic import agreement, collect, model
 from readjax.critic.collect import CollectConfig, behavior_policy
 from readjax.envs.base import Task
+from readjax.envs.compiled import compiled
 from readjax.progress import bar as progress_bar
 
 SPLITS = ("select", "gate", "compare")    # selection, the quality gate, selection-criteria comparison
@@ -139,24 +141,28 @@ def distinct(actions: np.ndarray) -> np.ndarray:
     return ~np.tril(same, -1).any(-1)
 
 
-def build(env: Task, coll: CollectConfig, rcfg: RankingConfig, key, progress: bool = True) -> LabelSet:
-    """A label set drawn from `key` (module docstring)."""
+def build(env: Task, coll: CollectConfig, rcfg: RankingConfig, key, progress: bool = True,
+          made: agreement.Programs | None = None) -> LabelSet:
+    """A label set drawn from `key` (module docstring); `made`: the checks' `agreement.Programs` of
+    (env, coll) to run it with (built anew without; the label sets of one run share one)."""
+    made = agreement.programs_of(env, coll, made)
     k_states, k_cand, k_mc = jax.random.split(key, 3)
-    states = agreement.held_out_states(env, coll, k_states, rcfg.states)
-    actions, head, seq, agent = (np.asarray(x) for x in _candidates(env, rcfg)(k_cand, states))
+    states = agreement.held_out_states(env, coll, k_states, rcfg.states, made)
+    propose = made.get(("ranking candidates", rcfg), lambda: _candidates(env, rcfg))
+    actions, head, seq, agent = (np.asarray(x) for x in propose(k_cand, states))
     valid = distinct(actions)
     keys = jax.random.split(k_mc, rcfg.states)
-    first = np.asarray(_first_actions(env, coll, rcfg.rollouts)(keys, states, jnp.asarray(actions),
-                                                               jnp.asarray(agent), jnp.asarray(seq)))
+    first_actions = made.get(("ranking first actions", rcfg.rollouts), lambda: _first_actions(env, coll, rcfg.rollouts))
+    first = np.asarray(first_actions(keys, states, jnp.asarray(actions), jnp.asarray(agent), jnp.asarray(seq)))
     s, c = np.nonzero(valid)
-    q = agreement.mc_q(env, coll, rcfg.rollouts)
+    q = made.q(rcfg.rollouts)
     chunk = max(1, (agreement.GPU_CHUNK * 32 if jax.default_backend() == "gpu" else agreement.CPU_CHUNK * 32)
                 // rcfg.rollouts)
     with progress_bar(f"ranking rollouts (x{rcfg.rollouts})", len(s), unit="candidate", enabled=progress) as bar:
         r = agreement.in_chunks(q, keys[s], jax.tree.map(lambda x: x[s], states), first[s, c], min(chunk, len(s)), bar)
     returns = np.zeros(actions.shape[:2] + (rcfg.rollouts,), np.float32)
     returns[s, c] = r
-    features = np.asarray(jax.jit(jax.vmap(env.features))(states), np.float32)
+    features = np.asarray(jax.vmap(compiled(env).features)(states), np.float32)
     return LabelSet(features, actions.astype(np.int32), head, valid, returns, seq, {"states": rcfg.states})
 
 
@@ -172,15 +178,15 @@ def cache_path(env: Task, key: str, split: str) -> Path:
 
 
 def label_set(env: Task, coll: CollectConfig, rcfg: RankingConfig, split: str, task_config: dict,
-              progress: bool = True) -> LabelSet:
-    """The cached label set of `split`, built (and cached) when missing."""
+              progress: bool = True, made: agreement.Programs | None = None) -> LabelSet:
+    """The cached label set of `split`, built (and cached) when missing (`build`, with `made`)."""
     key = cache_key(env, coll, rcfg, split, task_config)
     path = cache_path(env, key, split)
     fields = ("features", "actions", "head", "valid", "returns", "sequential")
     if path.exists():
         with np.load(path) as z:
             return LabelSet(*(z[f] for f in fields), {"cache": str(path), "cached": True, "key": key})
-    ls = build(env, coll, rcfg, split_key(split), progress)
+    ls = build(env, coll, rcfg, split_key(split), progress, made)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.npz")
     np.savez(tmp, **{f: getattr(ls, f) for f in fields})
@@ -189,25 +195,30 @@ def label_set(env: Task, coll: CollectConfig, rcfg: RankingConfig, split: str, t
 
 
 def make_predict(masks, table, ls: LabelSet) -> Callable:
-    """fn(params) -> (n, K) the critic's value of each candidate by its row's head, compiled once
-    for the set's shape (the rows on the device once)."""
+    """fn(params) -> (n, K) the critic's value of each candidate by its row's head (`predict`; the
+    rows on the device once); `masks` are every head's (`model.subset_masks`)."""
     n, k, a = ls.actions.shape
+    if not np.array_equal(np.asarray(masks), model.subset_masks(a)):
+        raise ValueError(f"make_predict scores by every head of a critic of {a} agents (model.subset_masks({a}))")
     feats = jax.device_put(np.repeat(ls.features, k, 0))
     acts = jax.device_put(ls.actions.reshape(n * k, a))
     rows = jax.device_put(np.repeat(ls.head, k))
+    table = jnp.asarray(table)
+    return lambda params: np.asarray(predict(params, table, feats, acts, rows, a)).reshape(n, k)
 
-    @jax.jit
-    def predict(params, f, x, h):
-        q = model.apply(params, f, x, table, masks)                         # (H, n*K)
-        return q[h, jnp.arange(h.shape[0])].reshape(n, k)
 
-    return lambda params: np.asarray(predict(params, feats, acts, rows))
+@functools.partial(jax.jit, static_argnums=5)
+def predict(params, table, features, actions, heads, n_agents: int) -> jax.Array:
+    """(B,) the value of row i's head `heads[i]` at (features[i], actions[i]), over every head of a
+    critic of `n_agents` agents; compiled once per row count and critic shape."""
+    q = model.apply(params, features, actions, table, model.subset_masks(n_agents))      # (H, B)
+    return q[heads, jnp.arange(heads.shape[0])]
 
 
 def make_measure(masks, table, ls: LabelSet, tol: float, interval: bool = False) -> Callable[[object], dict]:
     """fn(params) -> the ranking numbers of `ls` (`score_pairs`)."""
-    predict, pairs = make_predict(masks, table, ls), ls.pairs(tol)
-    return lambda params: score_pairs(predict(params), pairs, ls.sequential, interval)
+    values, pairs = make_predict(masks, table, ls), ls.pairs(tol)
+    return lambda params: score_pairs(values(params), pairs, ls.sequential, interval)
 
 
 def correct(pred: np.ndarray, pairs) -> np.ndarray:

@@ -5,8 +5,13 @@
 - ReAd-S: ``local_advantage(s, prefix, a_i) = Q^{1:i}(s, a^{1:i-1}, a_i) - Q^{1:i-1}(s, a^{1:i-1})``
   for agent i = len(prefix) in the planning order (any order works: every subset has a head).
 
-Batched forms score K candidates in one call. Each function compiles once per candidate count
-and prefix length; only the heads a score needs are evaluated.
+A critic is data: `CriticArrays` (a pytree: the params, the embedding table and the heads'
+first-layer kernel as leaves, the agent count, WAIT's id and gamma as static data), and the scores
+are module-level jitted functions of (critic arrays, a state's features, actions). Two critics of
+one task and model size have one tree structure and the same leaf shapes, so a score compiles once
+per candidate count and prefix length for all of them. `Critic` binds the arrays to the task they
+score (its `env`, its critic.json `meta`): its methods take a state, compute its features with the
+task's jitted `features` (readjax.envs.compiled) and call the jitted scores.
 """
 
 from __future__ import annotations
@@ -25,61 +30,120 @@ import readjax.envs
 from readjax import jsonio
 from readjax.critic import checkpoint, model
 from readjax.envs.base import Task
+from readjax.envs.compiled import compiled
 from readjax.errors import UserError
 
 
+def _static():
+    return dataclasses.field(metadata={"static": True})
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class CriticArrays:
+    """What the jitted scores take: the stacked heads' `params`, the action-embedding `table` (n, A, d)
+    and every head's first-layer `kernel` (`model.first_layer_kernel`, computed once: the params are
+    fixed) as leaves; `n_agents`, `wait_action` and `gamma` as the pytree's static data (hashable;
+    gamma is a constant of the compiled scores, as it was of the per-critic ones)."""
+    params: dict
+    table: jax.Array
+    kernel: jax.Array
+    n_agents: int = _static()
+    wait_action: int = _static()
+    gamma: float = _static()
+
+    @classmethod
+    def build(cls, params, table, gamma: float, n_agents: int, wait_action: int) -> "CriticArrays":
+        table = jnp.asarray(table)
+        return cls(params, table, first_layer_kernel(params, table, n_agents), int(n_agents), int(wait_action),
+                   float(gamma))
+
+    @property
+    def masks(self) -> np.ndarray:
+        """(2**n, n) numpy: the heads' agent subsets (`model.subset_masks`)."""
+        return model.subset_masks(self.n_agents)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def first_layer_kernel(params, table, n_agents: int) -> jax.Array:
+    """Every head's first-layer kernel (`model.first_layer_kernel`) of a critic of `n_agents` agents."""
+    return model.first_layer_kernel(params, table, model.subset_masks(n_agents))
+
+
+def head_values(critic: CriticArrays, heads: tuple[int, ...], features, actions) -> jax.Array:
+    """(len(heads), B) values of the given heads (a static tuple of head ids) at features (B, F) and
+    joint actions (B, n), from the critic's precomputed kernel (traced inside the scores below)."""
+    kernel, hidden = critic.kernel, critic.params["bias"].shape[-1]
+    cols = kernel.reshape(kernel.shape[0], -1, hidden)[:, np.array(heads)].reshape(kernel.shape[0], -1)
+    return model.heads_forward(model.select(critic.params, heads), cols,
+                               model.first_layer_input(features, actions, critic.table))
+
+
+@jax.jit
+def joint_advantages(critic: CriticArrays, features, joint_actions) -> jax.Array:
+    """(K,) ReAd-J scores of K joint actions (K, n_agents) at a state's features (F,)."""
+    n = critic.n_agents
+    joint_actions = jnp.asarray(joint_actions, jnp.int32).reshape(-1, n)
+    k = joint_actions.shape[0]
+    f = jnp.broadcast_to(features, (k + 1,) + features.shape)
+    acts = jnp.concatenate([joint_actions, jnp.full((1, n), critic.wait_action, jnp.int32)], 0)
+    q = head_values(critic, (2 ** n - 1,), f, acts)[0]
+    return q[:k] - q[k] / critic.gamma
+
+
+@jax.jit
+def pair_advantages(critic: CriticArrays, features, joint_actions) -> jax.Array:
+    """(n,) the ReAd-J score of each pair of a state's features (n, F) and a joint action (n, n_agents)."""
+    return jax.vmap(lambda f, a: joint_advantages(critic, f, a[None])[0])(features, joint_actions)
+
+
+@functools.partial(jax.jit, static_argnames="order")
+def local_advantages(critic: CriticArrays, features, prefix, actions, order: tuple[int, ...]) -> jax.Array:
+    """(K,) ReAd-S scores of K candidate actions (K,) of agent order[len(prefix)] after the earlier
+    agents' actions `prefix` (in `order`, a static permutation of the agents), at features (F,)."""
+    i, k = prefix.shape[0], actions.shape[0]
+    agent = order[i]
+    before = model.subset_index(order[:i])
+    after = before | (1 << agent)
+    joint = jnp.zeros((k, critic.n_agents), jnp.int32)
+    for j, a in enumerate(order[:i]):
+        joint = joint.at[:, a].set(prefix[j])
+    joint = joint.at[:, agent].set(actions)
+    q = head_values(critic, (after, before), jnp.broadcast_to(features, (k,) + features.shape), joint)
+    return q[0] - q[1]
+
+
+@jax.jit
+def values(critic: CriticArrays, features, joint_action) -> jax.Array:
+    """(2**n,) every head's value at features (F,) and one joint action (n,): V(s) first, the joint Q last."""
+    q = head_values(critic, tuple(range(2 ** critic.n_agents)), features[None],
+                    jnp.asarray(joint_action, jnp.int32)[None])
+    return q[:, 0]
+
+
 class Critic:
+    """A critic bound to the task it scores: `arrays` (CriticArrays, what the jitted scores take),
+    `env` and critic.json's `meta`. The methods take a state and call the module-level scores."""
+
     def __init__(self, env: Task, params, table: np.ndarray, gamma: float, meta: dict | None = None):
         self.env = env
-        self.params = params
-        self.table = jnp.asarray(table)
-        self.gamma = float(gamma)
         self.meta = meta or {}
-        self.n_agents = env.n_agents
-        self.masks = model.subset_masks(self.n_agents)   # numpy: `apply` reads the heads' pairs from it
-        self.wait = jnp.full((self.n_agents,), env.wait_action, jnp.int32)
-        self.order = tuple(range(self.n_agents))   # the env's planning order
-        # Every head's first-layer kernel, once: the scores below only slice it (the params are fixed).
-        self.kernel = jax.jit(lambda p, t: model.first_layer_kernel(p, t, self.masks))(params, self.table)
+        self.arrays = CriticArrays.build(params, table, gamma, env.n_agents, env.wait_action)
+        self.order = tuple(range(env.n_agents))   # the env's planning order
 
-    # ---------------------------------------------------------------- core
-    def _q(self, params, kernel, heads: tuple[int, ...], features, actions):
-        """(len(heads), B) values of the given heads, from `self.kernel` (passed as `kernel`)."""
-        hidden = params["bias"].shape[-1]
-        cols = kernel.reshape(kernel.shape[0], -1, hidden)[:, np.array(heads)].reshape(kernel.shape[0], -1)
-        return model.heads_forward(model.select(params, heads), cols,
-                                   model.first_layer_input(features, actions, self.table))
+    params = property(lambda self: self.arrays.params)
+    table = property(lambda self: self.arrays.table)
+    gamma = property(lambda self: self.arrays.gamma)
+    masks = property(lambda self: self.arrays.masks)
+    n_agents = property(lambda self: self.arrays.n_agents)
 
-    # The jitted scores take the params as an argument: closed over, XLA would constant-fold them.
-    @functools.partial(jax.jit, static_argnums=0)
-    def _joint(self, params, kernel, state, joint_actions):
-        joint_actions = jnp.asarray(joint_actions, jnp.int32).reshape(-1, self.n_agents)
-        k = joint_actions.shape[0]
-        feats = self.env.features(state)
-        f = jnp.broadcast_to(feats, (k + 1,) + feats.shape)
-        acts = jnp.concatenate([joint_actions, self.wait[None]], 0)
-        q = self._q(params, kernel, (2 ** self.n_agents - 1,), f, acts)[0]
-        return q[:k] - q[k] / self.gamma
+    def features(self, state) -> jax.Array:
+        return compiled(self.env).features(state)
 
-    @functools.partial(jax.jit, static_argnums=(0, 5))
-    def _local(self, params, kernel, state, prefix, order, actions):
-        i = prefix.shape[0]
-        agent = order[i]
-        before = model.subset_index(order[:i])
-        after = before | (1 << agent)
-        k = actions.shape[0]
-        feats = self.env.features(state)
-        joint = jnp.zeros((k, self.n_agents), jnp.int32)
-        for j, a in enumerate(order[:i]):
-            joint = joint.at[:, a].set(prefix[j])
-        joint = joint.at[:, agent].set(actions)
-        q = self._q(params, kernel, (after, before), jnp.broadcast_to(feats, (k,) + feats.shape), joint)
-        return q[0] - q[1]
-
-    # ---------------------------------------------------------------- public
     def joint_advantages(self, state, joint_actions) -> jax.Array:
         """(K,) ReAd-J scores of K joint actions (K, n_agents)."""
-        return self._joint(self.params, self.kernel, state, joint_actions)
+        acts = jnp.asarray(joint_actions, jnp.int32).reshape(-1, self.n_agents)
+        return joint_advantages(self.arrays, self.features(state), acts)
 
     def joint_advantage(self, state, joint_action) -> float:
         return float(np.asarray(self.joint_advantages(state, joint_action))[0])
@@ -92,19 +156,15 @@ class Critic:
         prefix = jnp.asarray(prefix_actions, jnp.int32).reshape(-1)
         if prefix.shape[0] >= self.n_agents:
             raise ValueError(f"{prefix.shape[0]} earlier actions given, but there are only {self.n_agents} agents")
-        return self._local(self.params, self.kernel, state, prefix, order, jnp.asarray(actions, jnp.int32).reshape(-1))
+        return local_advantages(self.arrays, self.features(state), prefix,
+                                jnp.asarray(actions, jnp.int32).reshape(-1), order=order)
 
     def local_advantage(self, state, prefix_actions, action, order=None) -> float:
         return float(np.asarray(self.local_advantages(state, prefix_actions, [action], order))[0])
 
     def values(self, state, joint_action) -> np.ndarray:
         """(2**n,) every head's value of (state, joint action): V(s) first, the joint Q last."""
-        f = self.env.features(state)[None]
-        a = jnp.asarray(joint_action, jnp.int32)[None]
-        return np.asarray(self._q(self.params, self.kernel, tuple(range(2 ** self.n_agents)), f, a)[:, 0])
-
-    def __hash__(self):
-        return id(self)
+        return np.asarray(values(self.arrays, self.features(state), jnp.asarray(joint_action, jnp.int32)))
 
 
 def _finite(tree) -> bool:
@@ -200,9 +260,11 @@ def read_meta(directory: str | os.PathLike) -> dict:
 
 
 def feature_dim(env: Task) -> int:
-    """The length of `env.features` of a reset state (from shapes alone where the task traces)."""
+    """The length of `env.features` of a reset state (from shapes alone where the task traces; by the
+    task's jitted functions, traced once per task object)."""
+    fns = compiled(env)
     try:
-        return int(jax.eval_shape(lambda key: env.features(env.reset(key)), jax.random.key(0)).shape[0])
+        return int(jax.eval_shape(fns.features, jax.eval_shape(fns.reset, jax.random.key(0))).shape[0])
     except Exception:      # a task whose reset does not trace
         return int(np.asarray(env.features(env.reset(jax.random.key(0)))).shape[0])
 

@@ -53,15 +53,17 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
                             checkpoint_seconds=cfg.checkpoint_seconds, held_out=cfg.held_out, seed=cfg.seed,
                             fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
-    sets, ranking_seconds = ranking_sets(cfg, env, coll)
+    made = agreement.programs(env, coll)      # the checks' rollouts, compiled once for the label sets and every seed
+    sets, ranking_seconds = ranking_sets(cfg, env, coll, made)
     if cfg.seeds > 1:
         return train_seeds(cfg, env, out, data, table, run, coll, behavior, t0, train_cfg, model_cfg, rate,
-                           (sets, ranking_seconds))
+                           (sets, ranking_seconds), made)
     every, metrics = fit_all(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress,
                              ranking=select_measure(sets, table, env))
     params = every[metrics["selected_by"] or "final"]
     metrics.update(ranking_report(sets, table, env, every, metrics["selected_by"]), ranking_seconds=ranking_seconds)
-    metrics = save_and_check(cfg, env, out, data, table, params, metrics, coll, behavior, model_cfg, cfg.seed, t0)
+    metrics = save_and_check(cfg, env, out, data, table, params, metrics, coll, behavior, model_cfg, cfg.seed, t0,
+                             made)
     metrics["data_seconds"] = data_seconds
     old = run_dir.previous_metrics(out)
     if metrics.get("final_loss") is None and old.get("train_steps") == metrics["train_steps"]:
@@ -100,15 +102,17 @@ def _num(x) -> str:
     return "n/a" if x is None else f"{x:.3f}"
 
 
-def ranking_sets(cfg: TrainCriticConfig, env, coll: CollectConfig) -> tuple[dict | None, float]:
+def ranking_sets(cfg: TrainCriticConfig, env, coll: CollectConfig, made=None) -> tuple[dict | None, float]:
     """({split: LabelSet} of the ranking check (readjax.critic.ranking; cached on disk), or None with
-    --ranking-states 0; the seconds they took (0 when cached, compiles included otherwise))."""
+    --ranking-states 0; the seconds they took (0 when cached, compiles included otherwise)). `made`:
+    the checks' `agreement.Programs` of (env, coll), new ones without."""
     if not cfg.ranking_states:
         return None, 0.0
     t = time.perf_counter()
     rcfg = ranking.RankingConfig(states=cfg.ranking_states, candidates=cfg.ranking_candidates,
                                  rollouts=cfg.ranking_rollouts)
-    sets = {s: ranking.label_set(env, coll, rcfg, s, score.task_config(env), cfg.progress) for s in ranking.SPLITS}
+    made = agreement.programs_of(env, coll, made)
+    sets = {s: ranking.label_set(env, coll, rcfg, s, score.task_config(env), cfg.progress, made) for s in ranking.SPLITS}
     return sets, time.perf_counter() - t
 
 
@@ -144,15 +148,17 @@ def ranking_report(sets: dict | None, table, env, every: dict, kept: str | None)
 
 
 def save_and_check(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, params, metrics: dict,
-                   coll: CollectConfig, behavior: str, model_cfg: ModelConfig, seed: int, t0: float) -> dict:
-    """Save the critic of `seed` into `out`, run its advantage-sign check, complete its metrics."""
+                   coll: CollectConfig, behavior: str, model_cfg: ModelConfig, seed: int, t0: float,
+                   made=None) -> dict:
+    """Save the critic of `seed` into `out`, run its advantage-sign check (with `made`, the checks'
+    `agreement.Programs`), complete its metrics."""
     from readjax.critic.collect import reward_scale
     meta = dict(score.task_config(env), gamma=cfg.gamma, model=dataclasses.asdict(model_cfg),
                 feature_dim=int(data.features.shape[1]), encoder=text_encoder.MODEL_NAME,
                 reward_scale=reward_scale(env), behavior=behavior)
     save_critic(out, params, table, meta)
     critic = score.load(out, env)
-    check = sign_check(cfg, critic, coll, seed)
+    check = sign_check(cfg, critic, coll, seed, made)
     llm_policy = data.meta.get("parts", {}).get("llm", data.meta).get("llm_policy")
     if llm_policy is not None:     # what the LLM policy's data cost: the paper's "tokens for training Q"
         metrics.update(data_tokens=llm_policy["tokens"], llm_data=llm_policy)
@@ -171,14 +177,15 @@ def save_and_check(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table,
     return metrics
 
 
-def sign_check(cfg: TrainCriticConfig, critic, coll: CollectConfig, seed: int) -> dict:
-    """The advantage-sign check's numbers (readjax.critic.agreement; key `seed + 7`) and its
-    seconds, compile included; {} with --agreement-states 0."""
+def sign_check(cfg: TrainCriticConfig, critic, coll: CollectConfig, seed: int, made=None) -> dict:
+    """The advantage-sign check's numbers (readjax.critic.agreement; key `seed + 7`; `made`: its
+    `agreement.Programs`, new ones without) and its seconds, compile included; {} with
+    --agreement-states 0."""
     if not cfg.agreement_states:
         return {}
     t = time.perf_counter()
     check = agreement.sign_agreement(critic, coll, jax.random.key(seed + 7), cfg.agreement_states,
-                                     cfg.agreement_rollouts, progress=cfg.progress)
+                                     cfg.agreement_rollouts, progress=cfg.progress, made=made)
     return dict(check, check_seconds=time.perf_counter() - t)
 
 
@@ -232,9 +239,11 @@ def save_critic(out: Path, params, table, meta: dict) -> None:
 
 def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
                 behavior: str, t0: float, train_cfg: TrainConfig, model_cfg: ModelConfig, rate,
-                ranked: tuple = (None, 0.0)) -> dict:
+                ranked: tuple = (None, 0.0), made=None) -> dict:
     """--seeds K: the K critics in one program, each saved and checked into OUT/seed_i; OUT/seeds.json.
-    `ranked`: (the ranking check's label sets, shared by the seeds, and their seconds: `ranking_sets`)."""
+    `ranked`: (the ranking check's label sets, shared by the seeds, and their seconds: `ranking_sets`);
+    `made`: the checks' `agreement.Programs`, shared by the seeds' sign checks."""
+    made = agreement.programs_of(env, coll, made)
     sets, ranking_seconds = ranked
     values = seeds_lib.seed_values(cfg.seed, cfg.seeds)
     log = (lambda d: run.log(d)) if run else None
@@ -248,7 +257,7 @@ def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, ru
         p = e[m["selected_by"] or "final"]
         params.append(p)
         m.update(ranking_report(sets, table, env, e, m["selected_by"]))
-        m = save_and_check(cfg, env, d, data, table, p, m, coll, behavior, model_cfg, values[i], t0)
+        m = save_and_check(cfg, env, d, data, table, p, m, coll, behavior, model_cfg, values[i], t0, made)
         if m.get("final_loss") is None and old.get("train_steps") == m["train_steps"]:
             m["final_loss"] = old.get("final_loss")
         save_json(d / "metrics.json", m)

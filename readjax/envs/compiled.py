@@ -35,6 +35,8 @@ class CompiledTask:
         self.verify = jax.jit(env.verify)
         self.features = jax.jit(env.features)
         self.expert = jax.jit(env.expert)
+        # where the task says which start configuration a state is in (calibration's state identity)
+        self.configuration = jax.jit(env.configuration) if callable(getattr(env, "configuration", None)) else None
         self.host = host_stepping(env)
         # step_host reuses one MjData per env: concurrent episodes of one env take turns (callers
         # of `env.step_host` outside `step_one` hold it too).

@@ -173,19 +173,10 @@ def identity_source(env) -> str:
 
 
 def identity_fn(env):
-    """The jittable array a state's identity is the digest of (`identity_source`)."""
-    return env.configuration if identity_source(env) == "configuration" else env.features
-
-
-_JITTED: dict[int, tuple] = {}      # id(env) -> (env, its jitted identity_fn, its jitted batched reset's)
-
-
-def jitted_identity(env):
-    """(jit(identity_fn(env)), jit(vmap(key -> identity_fn(env)(env.reset(key))))), made once per env."""
-    if id(env) not in _JITTED or _JITTED[id(env)][0] is not env:
-        fn = identity_fn(env)
-        _JITTED[id(env)] = (env, jax.jit(fn), jax.jit(jax.vmap(lambda k: fn(env.reset(k)))))
-    return _JITTED[id(env)][1:]
+    """The jitted function whose array a state's identity is the digest of (`identity_source`): the
+    task's own jitted `configuration` or `features` (readjax.envs.compiled)."""
+    fns = compiled_fns.compiled(env)
+    return fns.configuration if identity_source(env) == "configuration" else fns.features
 
 
 def digest(array) -> str:
@@ -195,7 +186,7 @@ def digest(array) -> str:
 
 
 def state_id(env, state) -> str:
-    return digest(jitted_identity(env)[0](state))
+    return digest(identity_fn(env)(state))
 
 
 def start_ids(env, seeds) -> list[str]:
@@ -204,7 +195,8 @@ def start_ids(env, seeds) -> list[str]:
     if not seeds:
         return []
     keys = jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
-    arrays = np.asarray(jitted_identity(env)[1](keys))
+    ident, reset = identity_fn(env), compiled_fns.compiled(env).reset
+    arrays = np.asarray(jax.vmap(lambda k: ident(reset(k)))(keys))
     return [digest(a) for a in arrays]
 
 
@@ -218,7 +210,7 @@ def expert_states(env, seed: int, starts: str = "reset", avoid=frozenset(), foun
     """(state, expert joint action) along the expert's episode from `start_state(seed)` until it ends
     or reaches the horizon; a state whose identity is in `avoid` is stepped through, not yielded.
     `found` (a dict) collects "ids" (the yielded states' identities) and "skipped" (a count)."""
-    fns, ident = compiled_fns.compiled(env), jitted_identity(env)[0]
+    fns, ident = compiled_fns.compiled(env), identity_fn(env)
     found = {"ids": [], "skipped": 0} if found is None else found
     state = start_state(env, seed, starts)
     for _ in range(episode.step_limit(env)):
@@ -243,7 +235,7 @@ def measure(critic: score.Critic, seeds, max_candidates: int = 512, sample_seed:
     counts = [len(env.action_names(i)) for i in range(env.n_agents)]
     total = int(np.prod(counts))
     k = min(total, max_candidates)
-    verify_many = jax.jit(jax.vmap(env.verify, in_axes=(None, 0)))
+    verify_many = jax.vmap(compiled_fns.compiled(env).verify, in_axes=(None, 0))   # the task's jitted verify, batched
     wait = np.full(env.n_agents, env.wait_action, np.int32)
     # Legal joint actions can be rare (sort/sort4: 22^3 of them, few legal), so the legal ones are
     # drawn from a verified pool: every joint action up to VERIFY_ALL, else a uniform sample.
@@ -276,7 +268,7 @@ def measure_local(critic: score.Critic, seeds, progress: bool = True, starts: st
     per seed): {agent: {"expert": (n,), "other": (m,)}}."""
     env, order = critic.env, tuple(critic.order)
     width = max(len(env.action_names(i)) for i in range(env.n_agents))
-    verify_many = jax.jit(jax.vmap(env.verify, in_axes=(None, 0)))
+    verify_many = jax.vmap(compiled_fns.compiled(env).verify, in_axes=(None, 0))   # the task's jitted verify, batched
     found = {a: {"expert": [], "other": []} for a in order}
     for seed in progress_bar("calibrating ReAd-S", len(seeds), unit="seed", enabled=progress, iterable=seeds):
         for state, joint in expert_states(env, seed, starts, avoid):
