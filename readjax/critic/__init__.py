@@ -6,7 +6,7 @@ The names below come from readjax.critic.score at their first use: it imports ja
 the package is also the home of jax-free modules that a command's --help imports (its config,
 readjax.critic.pipeline)."""
 
-__all__ = ["Critic", "CriticFileError", "CriticMismatch", "load"]
+__all__ = ["Critic", "CriticArrays", "CriticFileError", "CriticMismatch", "load"]
 
 
 def __getattr__(name: str):
