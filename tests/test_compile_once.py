@@ -49,7 +49,7 @@ def test_three_episodes_trace_each_function_once(task):
     env = readjax.envs.make(task)          # a fresh task object: nothing traced yet
     table = text_encoder.action_table(env)
     params = model.init_params(env.n_agents, int(env.features(env.reset(jax.random.key(0))).shape[0]),
-                               table.shape[-1], model.ModelConfig(hidden=32))
+                               table.shape[-1], model.ModelConfig(hidden=24))
     critic = Critic(env, params, table, 0.8)
     llm = make_llm("noisy-oracle:eps=0.3")
     with traces() as counts:
@@ -62,6 +62,7 @@ def test_three_episodes_trace_each_function_once(task):
         assert counts["_plan"] == 1 and counts["_finish"] == 1 and counts["step"] == 0, counts
     else:
         assert counts["step"] == 1, counts
+    # The scores are shared by every critic of a shape in the process: hidden=24 is this test's own.
     assert counts["joint_advantages"] == 1, counts   # one candidate per call
     assert counts["local_advantages"] == env.n_agents, counts   # once per prefix length
 

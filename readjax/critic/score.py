@@ -39,7 +39,7 @@ def _static():
 
 
 @jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)     # arrays: compared and hashed by identity
 class CriticArrays:
     """What the jitted scores take: the stacked heads' `params`, the action-embedding `table` (n, A, d)
     and every head's first-layer `kernel` (`model.first_layer_kernel`, computed once: the params are
@@ -101,6 +101,7 @@ def pair_advantages(critic: CriticArrays, features, joint_actions) -> jax.Array:
 def local_advantages(critic: CriticArrays, features, prefix, actions, order: tuple[int, ...]) -> jax.Array:
     """(K,) ReAd-S scores of K candidate actions (K,) of agent order[len(prefix)] after the earlier
     agents' actions `prefix` (in `order`, a static permutation of the agents), at features (F,)."""
+    prefix, actions = jnp.asarray(prefix, jnp.int32).reshape(-1), jnp.asarray(actions, jnp.int32).reshape(-1)
     i, k = prefix.shape[0], actions.shape[0]
     agent = order[i]
     before = model.subset_index(order[:i])
@@ -119,6 +120,12 @@ def values(critic: CriticArrays, features, joint_action) -> jax.Array:
     q = head_values(critic, tuple(range(2 ** critic.n_agents)), features[None],
                     jnp.asarray(joint_action, jnp.int32)[None])
     return q[:, 0]
+
+
+def action_ids(x):
+    """Action ids for the jitted scores: host values as an int32 numpy array (no device op before the
+    call), jax arrays and tracers as they are (the scores cast them)."""
+    return x if isinstance(x, jax.Array) else np.asarray(x, np.int32)
 
 
 class Critic:
@@ -142,8 +149,7 @@ class Critic:
 
     def joint_advantages(self, state, joint_actions) -> jax.Array:
         """(K,) ReAd-J scores of K joint actions (K, n_agents)."""
-        acts = jnp.asarray(joint_actions, jnp.int32).reshape(-1, self.n_agents)
-        return joint_advantages(self.arrays, self.features(state), acts)
+        return joint_advantages(self.arrays, self.features(state), action_ids(joint_actions))
 
     def joint_advantage(self, state, joint_action) -> float:
         return float(np.asarray(self.joint_advantages(state, joint_action))[0])
@@ -153,18 +159,17 @@ class Critic:
         order = tuple(int(a) for a in (order if order is not None else self.order))
         if sorted(order) != list(range(self.n_agents)):
             raise ValueError(f"order must be a permutation of the agents 0..{self.n_agents - 1}, got {order}")
-        prefix = jnp.asarray(prefix_actions, jnp.int32).reshape(-1)
-        if prefix.shape[0] >= self.n_agents:
-            raise ValueError(f"{prefix.shape[0]} earlier actions given, but there are only {self.n_agents} agents")
-        return local_advantages(self.arrays, self.features(state), prefix,
-                                jnp.asarray(actions, jnp.int32).reshape(-1), order=order)
+        if np.size(prefix_actions) >= self.n_agents:
+            raise ValueError(f"{np.size(prefix_actions)} earlier actions given, but there are only {self.n_agents} agents")
+        return local_advantages(self.arrays, self.features(state), action_ids(prefix_actions), action_ids(actions),
+                                order=order)
 
     def local_advantage(self, state, prefix_actions, action, order=None) -> float:
         return float(np.asarray(self.local_advantages(state, prefix_actions, [action], order))[0])
 
     def values(self, state, joint_action) -> np.ndarray:
         """(2**n,) every head's value of (state, joint action): V(s) first, the joint Q last."""
-        return np.asarray(values(self.arrays, self.features(state), jnp.asarray(joint_action, jnp.int32)))
+        return np.asarray(values(self.arrays, self.features(state), action_ids(joint_action)))
 
 
 def _finite(tree) -> bool:
