@@ -1,4 +1,5 @@
-"""Latency of one advantage score and of 64 candidates in one call, after warm-up.
+"""Latency of one advantage score and of 64 candidates in one call, after warm-up; and the first
+calls of a second critic of the task (other params: the scores are compiled already).
 
 Usage: python benchmarks/critic_score.py [--critic DIR]   (trains a small critic when none is given)
 """
@@ -16,6 +17,8 @@ import numpy as np
 
 import readjax.critic
 from readjax.config import guard, parse
+from readjax.critic import model
+from readjax.critic.score import Critic
 
 
 def _median_ms(fn, reps: int = 200) -> float:
@@ -59,6 +62,14 @@ def main(argv=None):
     print("|---|---|")
     for name, fn in rows:
         print(f"| {name} | {_median_ms(fn):.3f} |")
+    other = Critic(env, model.init_params(env.n_agents, critic.meta["feature_dim"], critic.table.shape[-1],
+                                          model.ModelConfig(**critic.meta["model"]), seed=1), critic.table, critic.gamma)
+    t0 = time.perf_counter()
+    jax.block_until_ready([fn() for fn in (lambda: other.joint_advantages(state, cands[:1]),
+                                           lambda: other.joint_advantages(state, cands),
+                                           lambda: other.local_advantages(state, [3], cands[:1, 1]),
+                                           lambda: other.local_advantages(state, [3], cands[:, 1]))])
+    print(f"\nA second critic of the task (other params), its first four calls above: {time.perf_counter() - t0:.3f} s")
 
 
 if __name__ == "__main__":

@@ -125,7 +125,12 @@ def values(critic: CriticArrays, features, joint_action) -> jax.Array:
 def action_ids(x):
     """Action ids for the jitted scores: host values as an int32 numpy array (no device op before the
     call), jax arrays and tracers as they are (the scores cast them)."""
-    return x if isinstance(x, jax.Array) else np.asarray(x, np.int32)
+    if isinstance(x, jax.Array):
+        return x
+    try:
+        return np.asarray(x, np.int32)
+    except jax.errors.TracerArrayConversionError:        # a list holding tracers
+        return jnp.asarray(x, jnp.int32)
 
 
 class Critic:
@@ -159,10 +164,10 @@ class Critic:
         order = tuple(int(a) for a in (order if order is not None else self.order))
         if sorted(order) != list(range(self.n_agents)):
             raise ValueError(f"order must be a permutation of the agents 0..{self.n_agents - 1}, got {order}")
-        if np.size(prefix_actions) >= self.n_agents:
-            raise ValueError(f"{np.size(prefix_actions)} earlier actions given, but there are only {self.n_agents} agents")
-        return local_advantages(self.arrays, self.features(state), action_ids(prefix_actions), action_ids(actions),
-                                order=order)
+        prefix = action_ids(prefix_actions)
+        if prefix.size >= self.n_agents:
+            raise ValueError(f"{prefix.size} earlier actions given, but there are only {self.n_agents} agents")
+        return local_advantages(self.arrays, self.features(state), prefix, action_ids(actions), order=order)
 
     def local_advantage(self, state, prefix_actions, action, order=None) -> float:
         return float(np.asarray(self.local_advantages(state, prefix_actions, [action], order))[0])
