@@ -2,20 +2,34 @@
 and head values (cramped_room, random params), the sign check (tiny game), a ranking label set with
 its predictions and measure, calibration's measures and state identities (sort/sort1).
 
-  PYTHONPATH=OLD python benchmarks/critic_same_scores.py dump old.pkl
-  PYTHONPATH=NEW python benchmarks/critic_same_scores.py dump new.pkl
-  python benchmarks/critic_same_scores.py compare old.pkl new.pkl
+  PYTHONPATH=OLD python benchmarks/critic_same_scores.py --dump old.pkl
+  PYTHONPATH=NEW python benchmarks/critic_same_scores.py --dump new.pkl
+  python benchmarks/critic_same_scores.py --old old.pkl --new new.pkl
 """
 
+from __future__ import annotations
+
+import dataclasses
 import pickle
 import sys
 from pathlib import Path
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from readjax.config import guard, parse
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The critic's numbers of a tree, or two trees' compared."""
+    dump: Optional[str] = None   # write this tree's numbers to this file
+    old: Optional[str] = None    # with --new: compare two files written by --dump
+    new: Optional[str] = None    # with --old: the other file
 
 
 def dump(path):
@@ -83,5 +97,13 @@ def compare(old, new):
         print(k, same(o[k], n[k]))
 
 
+def main(argv=None):
+    cfg = parse(Config, argv, description=__doc__.split("\n")[0])
+    if cfg.dump:
+        dump(cfg.dump)
+    if cfg.old and cfg.new:
+        compare(cfg.old, cfg.new)
+
+
 if __name__ == "__main__":
-    {"dump": dump, "compare": compare}[sys.argv[1]](*sys.argv[2:])
+    guard(main)
