@@ -91,7 +91,7 @@ def compare(env, cases, batch: int, n_vias: int = 16, via_segments: int = 2):
     from readjax.envs.rocobench.arms import ik as IK
     from readjax.envs.rocobench.arms.batched import BatchedArmPlanner
     planner = env.arm_planner if (n_vias, via_segments) == (16, 2) else BatchedArmPlanner(
-        env, n_vias=n_vias, via_segments=via_segments)
+        env.task, env.arms, n_vias=n_vias, via_segments=via_segments)
     plan = IK.jit(jax.vmap(planner.plan))
     agree, pairs, dq, times, ends = 0, collections.Counter(), 0.0, [], []
     for c in range(0, len(cases), batch):

@@ -144,7 +144,6 @@ def main(argv=None) -> int:
     rows = []
     for name in (t.strip() for t in cfg.tasks.split(",") if t.strip()):
         env = readjax.envs.make(name, arms=True)
-        env.physics, env.arm_planner                    # built outside any trace
         fn, shapes = program(env, cfg.part)
         for b in batches:
             mem, lower_s, compile_s, cpu = measure(fn, shapes(b))

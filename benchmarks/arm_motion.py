@@ -1,13 +1,14 @@
 """Measure the motion planner on Sort Cubes' expert actions and the two execution options
-(docs/arms.md, "Motions"): `python benchmarks/arm_motion.py [--seeds 10] [--retreat]`.
+(docs/arms.md, "Motions"): `python benchmarks/arm_motion.py [--seeds 10]`.
 
-Every expert joint action of sort1..sort5 (each seed one episode) becomes one joint plan set of
-all agents (PICK cube PLACE panel: two plans each, RoCo's waypoints), planned from the arms'
-configuration after the previous action (home at the start). Found paths are executed both ways
-(kinematic write with the held cube following its gripper; simulated with the position
-actuators and a weld from the tool), each timed, and the cube's resting place is compared with the
-planned one and with the symbolic outcome (its panel). The episode advances with the task's own
-step (the arms are not part of today's task state)."""
+Every expert joint action of sort1..sort5 with arms (each seed one episode) is planned as the
+task plans it (`ArmVerifier.plan`: the plans of `ArmVerifier.action_plans`, PICK cube PLACE
+panel being grasp, carry and back to rest, RoCo's waypoints), from the arms' configuration the
+last executed motion left (`RocoState.arm_q`). Found paths are executed both ways (kinematic
+write with the held cube following its gripper; simulated with the position actuators and a weld
+from the tool), each timed, and the cube's resting place is compared with the planned one and with
+the symbolic outcome (its panel). The episode advances with the task's `step_host`, which reuses
+the verifier's plan."""
 
 from __future__ import annotations
 
@@ -22,24 +23,12 @@ import readjax.envs
 from readjax.envs.rocobench import sort
 from readjax.config import guard, parse
 from readjax.envs.rocobench.arms import collision, motion
-from readjax.envs.rocobench.arms import scene as arm_scene
 
 
-def sort_plans(planner, q, obj, action, retreat=False):
-    plans, targets = {}, {}
-    for i, a in enumerate(np.asarray(action).tolist()):
-        if a == 0:
-            continue
-        c, p = (a - 1) // len(sort.PANELS), (a - 1) % len(sort.PANELS)
-        agent = sort.AGENTS[i]
-        p0, quat0 = planner.tool_pose(q, agent)
-        p_home, quat_home = planner.tool_pose(planner.home(), agent)
-        grasp = obj[7 * c:7 * c + 3] + [0.0, 0.0, sort.HOLD]
-        put = np.array([sort.PANEL_X[p], sort.PANEL_Y, sort.CUBE_HALF + sort.HOLD + 0.006])
-        plans[agent] = motion.pick_plans(p0, quat0, sort.CUBES[c], grasp, quat_home, put,
-                                    retreat=(p_home, quat_home) if retreat else None)
-        targets[sort.CUBES[c]] = p
-    return plans, targets
+def targets_of(action) -> dict[str, int]:
+    """{cube name: panel index} of the PICK ... PLACE actions of a Sort joint action."""
+    return {sort.CUBES[(a - 1) // len(sort.PANELS)]: (a - 1) % len(sort.PANELS)
+            for a in np.asarray(action).tolist() if a != 0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,7 +37,6 @@ class Config:
 
     seeds: int = 10                      # expert episodes per level
     levels: tuple[str, ...] = tuple(sort.LEVEL_STEPS)   # the Sort levels
-    retreat: bool = False                # after each PLACE, back to the home pose (a third plan)
     skip_checker: bool = False           # skip the host-vs-MJX collision-checker timing
 
 
@@ -90,25 +78,24 @@ def execute(tally: Tally, env, s, runs, res, obj, targets) -> None:
             tally.kept[mode].append(int(panel[o]) == p)
 
 
-def episode(tally: Tally, env, expert, planner, welds, seed: int, retreat: bool) -> None:
-    """One expert episode of `env`, every joint action planned from the arms' last configuration."""
+def episode(tally: Tally, env, expert, welds, seed: int) -> None:
+    """One expert episode of `env` (a Sort task with arms), every joint action planned by the task."""
     s = env.reset(jax.random.key(seed))
-    q = planner.home()
+    planner = env.arms.planner
     for _ in range(env.params.horizon):
         a = np.asarray(expert(s))
         obj = np.asarray(s.qpos, float)
-        plans, targets = sort_plans(planner, q, obj, a, retreat)
         t0 = time.perf_counter()
-        res = planner.plan(q, obj, plans)
+        res = env.arms.plan(s, a)
         tally.t_plan.append(time.perf_counter() - t0)
-        tally.codes[res.name] += 1
-        if not res.ok:
-            tally.texts[res.text] += 1
-        else:
-            tally.vias += res.vias
-            tally.checked += res.checked
-            execute(tally, env, s, executions(planner, *welds, res, obj), res, obj, targets)
-            q = res.path[-1]
+        if res is not None:
+            tally.codes[res.name] += 1
+            if not res.ok:
+                tally.texts[res.text] += 1
+            else:
+                tally.vias += res.vias
+                tally.checked += res.checked
+                execute(tally, env, s, executions(planner, *welds, res, obj), res, obj, targets_of(a))
         s, _, done, info = env.step_host(s, a)
         if bool(done):
             break
@@ -161,13 +148,13 @@ def main(argv=None):
     args = parse(Config, argv, description=__doc__.split("\n")[0], bool_values=False)
     tally, planner = Tally(), None
     for level in args.levels:
-        env = readjax.envs.make(f"sort/{level}")
+        env = readjax.envs.make(f"sort/{level}", arms=True)
         if planner is None:
-            planner = motion.MotionPlanner(arm_scene.arm_scene(env))
+            planner = env.arms.planner
             welds = motion.weld_scene(planner.space)
         expert = jax.jit(env.expert)
         for seed in range(args.seeds):
-            episode(tally, env, expert, planner, welds, seed, args.retreat)
+            episode(tally, env, expert, welds, seed)
     report(tally)
     if not args.skip_checker:
         checker_throughput(planner)

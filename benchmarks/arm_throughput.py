@@ -92,7 +92,6 @@ def main(argv=None) -> int:
 
     for name in (t.strip() for t in cfg.tasks.split(",") if t.strip()):
         env = readjax.envs.make(name, arms=True)
-        env.physics, env.arm_planner                    # built outside any trace
         if cfg.host_steps:
             t0 = time.perf_counter()
             tps, first, share = host_row(env, cfg.host_steps)

@@ -3,12 +3,15 @@
 # critic, calibrate, evaluate with the SIMULATED noisy-oracle, a bad --task) run from a worktree of
 # OLD and of NEW, then compared (benchmarks/compare_trees.py): metrics.json / critic.json /
 # summary.json field by field (timings left out), the critics' parameters bit for bit, the episodes,
-# the logs with the folders' names replaced, exit codes.
+# the logs with the folders' names replaced, exit codes. Then short tabletop episodes of both trees
+# (benchmarks/tabletop_episodes.py, this tree's script against each tree's library: the jitted
+# step, step_host, with and without arms) compared array for array.
 #
 #   bash benchmarks/compare_trees.sh OLD_REV [NEW_REV] [OUT]      (NEW_REV default HEAD)
 #
 # NEW_EXTRA / OLD_EXTRA: flags for the Sort critic of one tree only (e.g. NEW_EXTRA="--patience 0"
-# where NEW has a flag with a new default that OLD lacks).
+# where NEW has a flag with a new default that OLD lacks). STEPPERS: the tabletop steppers
+# (default "jit host host-arms jit-arms"; jit-arms is the arm planner's cold compile, minutes).
 set -uo pipefail
 DEFAULT_OUT=/tmp/compare_trees
 . "$(dirname "$0")/two_trees.sh"
@@ -25,10 +28,14 @@ for side in old new; do
     $py -m experiments.evaluate --task overcooked/cramped_room --method read-j read-s central --critic "$o/crit" \
       --llm noisy-oracle --seeds 3 --out "$o/eval" --progress false > "$o/eval.log" 2>&1; echo "evaluate $?"
     $py -m experiments.evaluate --task nosuch/task --llm noisy-oracle --out "$o/bad" > "$o/bad.log" 2>&1; echo "bad-task $?"
+    # shellcheck disable=SC2086
+    PYTHONPATH="$out/tree-$side" $py "$root/benchmarks/tabletop_episodes.py" --out "$o/tabletop" \
+      --steppers ${STEPPERS:-jit host host-arms jit-arms} > "$o/tabletop.log" 2>&1; echo "tabletop $?"
   } > "$o/rc") &
 done
 wait
 (cd "$root" && $py benchmarks/compare_trees.py --old "$out/old" --new "$out/new")
 rc=$?
+(cd "$root" && $py benchmarks/tabletop_episodes.py --compare "$out/old/tabletop" "$out/new/tabletop") || rc=1
 tree_remove old; tree_remove new
 exit $rc

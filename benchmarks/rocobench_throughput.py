@@ -134,9 +134,6 @@ def make_task(name: str):
     except (ImportError, AttributeError, KeyError, ValueError) as e:   # the task's module is not written yet
         print(f"skipping {name}: {type(e).__name__}: {e}", flush=True)
         return None
-    # Build the MJX model outside any trace: `env.physics` is created lazily, and when that first
-    # happens inside a jit its cached mjx.Data holds tracers, which a second jitted function trips on.
-    env.physics
     return env
 
 

@@ -55,10 +55,10 @@ def parked(env, start):
 def test_default_tasks_have_no_arms():
     env = readjax.envs.make("sort/sort1")
     s = env.reset(jax.random.key(0))
-    assert env.arms is None and s.arm_q is None and len(jax.tree.leaves(s)) == 5
+    assert not readjax.envs.checks_motion(env) and s.arm_q is None and len(jax.tree.leaves(s)) == 5
     assert env.motion_feedback(s, np.zeros(3, np.int32)) == []
     sweep = readjax.envs.make("sweep/Y1_G1")
-    assert sweep.arms is None and sweep.reset(jax.random.key(0)).arm_q is None
+    assert not readjax.envs.checks_motion(sweep) and sweep.reset(jax.random.key(0)).arm_q is None
 
 
 def test_the_experts_step_plans_and_keeps_the_symbolic_step(env, start):

@@ -24,7 +24,7 @@ N_REACHABLE, N_FAR = 120, 8           # one MJX batch of 128 targets per arm
 
 @pytest.fixture(scope="module")
 def sort_scene():
-    return arm_scene.arm_scene("sort/sort1")
+    return arm_scene.arm_scene(readjax.envs.make("sort/sort1"))
 
 
 def test_every_level_compiles_with_arms_in_mujoco_and_mjx():

@@ -25,7 +25,6 @@ class Family:
 
     def __init__(self, name):
         self.env = env = readjax.envs.make(name, arms=True)
-        env.physics, env.arm_planner                                  # built outside any trace
         self.expert, self.sym = jax.jit(env.expert), jax.jit(env.symbolic)
         self.step = ik.jit(jax.vmap(env.step))
 

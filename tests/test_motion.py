@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import readjax.envs
-from readjax.envs.rocobench import sort
+from readjax.envs.rocobench import sort, sweep
 from readjax.envs.rocobench.arms import collision as C
 from readjax.envs.rocobench.arms import motion as M
 from readjax.envs.rocobench.arms import scene as arm_scene
@@ -27,33 +27,50 @@ def world():
     return env, sc, planner, obj
 
 
-def _pick_place(planner, obj, agent="Alice", cube=0, panel=0):
-    q0 = planner.home()
-    p0, quat0 = planner.tool_pose(q0, agent)
+@pytest.fixture(scope="module")
+def armed():
+    return readjax.envs.make("sort/sort1", arms=True)
+
+
+def _joint(env, **actions):
+    """The joint action of `env` where the named agents do their action texts and the others WAIT."""
+    a = np.zeros(len(env.agents), np.int32)
+    for agent, text in actions.items():
+        a[env.agents.index(agent)] = env.parse_action(text)
+    return a
+
+
+def _pick_place(armed, agent="Alice", cube=0, panel=0):
+    """`agent`'s PICK cube PLACE panel from the start, the others WAITing, turned into plans by the
+    task's own path (`ArmVerifier.action_plans`)."""
+    s = armed.reset(jax.random.key(0))
+    plans, hold = armed.arms.action_plans(s, _joint(armed, **{agent: f"PICK {sort.CUBES[cube]} PLACE {sort.PANELS[panel]}"}))
+    obj = np.asarray(s.qpos, float)
     grasp = obj[7 * cube:7 * cube + 3] + [0.0, 0.0, sort.HOLD]
     put = np.array([sort.PANEL_X[panel], sort.PANEL_Y, sort.CUBE_HALF + sort.HOLD + 0.006])
-    plans = {agent: M.pick_plans(p0, quat0, sort.CUBES[cube], grasp, quat0, put)}
-    return q0, plans, grasp, put
+    return np.asarray(s.arm_q, float), plans, hold, grasp, put
 
 
 @pytest.fixture(scope="module")
-def picked(world):
+def picked(world, armed):
     env, sc, planner, obj = world
-    q0, plans, grasp, put = _pick_place(planner, obj)
-    return q0, plans, grasp, put, planner.plan(q0, obj, plans)
+    q0, plans, hold, grasp, put = _pick_place(armed)
+    return q0, plans, grasp, put, planner.plan(q0, obj, plans, hold)
 
 
 def test_reachable_pick_place_gives_waypoints_ik_and_a_free_path(world, picked):
     env, sc, planner, obj = world
     q0, plans, grasp, put, res = picked
     assert res.ok and res.text == "" and res.code == M.OK, res.text
-    # RoCo's waypoints: up to the lift height, across, the hover 0.1 m above, the target.
+    # RoCo's waypoints: up to the lift height, across, the hover 0.1 m above, the target; then
+    # carrying to the panel, and back to the rest pose after the release.
     pick = [p for p, _ in plans["Alice"][0].poses]
-    assert len(plans["Alice"]) == 2
-    np.testing.assert_allclose(pick[-1], grasp)
-    np.testing.assert_allclose(pick[-2], grasp + [0, 0, M.HOVER])
+    assert list(plans) == ["Alice"] and len(plans["Alice"]) == 3
+    np.testing.assert_allclose(pick[-1], grasp, atol=1e-6)
+    np.testing.assert_allclose(pick[-2], grasp + [0, 0, M.HOVER], atol=1e-6)
     assert all(p[2] >= M.LIFT_Z - 1e-9 for p in pick[:-2])
-    np.testing.assert_allclose(plans["Alice"][1].poses[-1][0], put)
+    np.testing.assert_allclose(plans["Alice"][1].poses[-1][0], put, atol=1e-6)
+    np.testing.assert_allclose(plans["Alice"][2].poses[-1][0], planner.tool_pose(q0, "Alice")[0], atol=1e-6)
     # IK at every waypoint: the solutions put the grasp site on the targets (C MuJoCo FK).
     for k, Qk in enumerate(res.waypoints_q):
         for w, (p, quat) in enumerate(plans["Alice"][k].poses):
@@ -63,7 +80,7 @@ def test_reachable_pick_place_gives_waypoints_ik_and_a_free_path(world, picked):
     for s in planner.space.arm_slices[1:]:                 # Bob and Chad stay at home
         assert np.allclose(res.path[:, s], q0[s][None])
     # The dense path is collision-free, the cube held (it may touch Alice's gripper only).
-    assert res.events == [{"Alice": ("grasp", "blue_square")}, {"Alice": ("release", "blue_square")}]
+    assert res.events == [{"Alice": ("grasp", "blue_square")}, {"Alice": ("release", "blue_square")}, {}]
     assert len(res.path) > 8 * len(plans["Alice"][0].poses)
     for q, k in zip(res.path, res.path_plan):
         hold = res.holdings[max(k, 0)]
@@ -225,20 +242,41 @@ def test_host_and_mjx_collision_checks_agree(world, picked, blocked, mjx_checker
     assert sp.pair_names(a[-1]) == sp.pair_names(b[-1]) == ["Alice-table"]
 
 
-def test_action_plans_follow_roco():
-    """PICK: 1 plan, PICK...PUT: 2 (3 with a retreat), SWEEP: 3, DUMP: 2 (move, then rotate);
-    waypoints lift to LIFT_Z (RoCo's z = 0.3) when lower and hover 0.1 m above the target."""
+def test_action_plans_follow_roco(armed):
+    """The task's path from a joint action to plans (`ArmVerifier.action_plans`): Sort's PICK ...
+    PLACE is 3 plans (grasp, carry, back to rest), Sweep's SWEEP 3 (grasp, along the table, rest),
+    DUMP 3 (over the bin, the turn by DUMP_TILT in place, rest); a WAIT plans nothing, and a joint
+    action the rules refuse has no plans. Waypoints lift to LIFT_Z (RoCo's z = 0.3) when lower and
+    hover 0.1 m above the target."""
+    s = armed.reset(jax.random.key(0))
+    expert = np.asarray(armed.expert(s))
+    plans, _ = armed.arms.action_plans(s, expert)
+    acting = [agent for agent, x in zip(armed.agents, expert) if x != 0]
+    assert acting and list(plans) == acting and all(len(p) == 3 for p in plans.values())
+    assert armed.arms.action_plans(s, _joint(armed)) is None                         # all WAIT
+    twice = _joint(armed, Alice="PICK blue_square PLACE panel1", Bob="PICK blue_square PLACE panel3")
+    assert (np.asarray(armed.verify(s, twice)) != 0).any()
+    assert armed.arms.action_plans(s, twice) is None                                 # the rules refuse it
+    env = readjax.envs.make("sweep/Y1_G1", arms=True)
+    s = env.reset(jax.random.key(0))
+    n, k = env.n_cubes, 0
+    bottom = np.asarray(env.object_xyz(s))[k] - [0, 0, sweep.CUBE + 0.0005]
+    at_cube = s.replace(mocap=jax.numpy.asarray(np.stack([bottom + sweep.PAN_AT, bottom + sweep.BROOM_AT]), jax.numpy.float32))
+    cube = env.object_names[k]
+    plans, _ = env.arms.action_plans(at_cube, _joint(env, Bob=f"SWEEP {cube}"))
+    assert list(plans) == ["Bob"] and len(plans["Bob"]) == 3
+    start, along = plans["Bob"][0].poses[-1][0], np.array([p for p, _ in plans["Bob"][1].poses])
+    u = (np.arange(len(along)) + 1.0) / len(along)                                   # a straight line, no lift
+    np.testing.assert_allclose(along, start + (along[-1] - start) * u[:, None], atol=1e-9)
+    in_pan = s.replace(eq=s.eq.at[n + k].set(True))
+    plans, _ = env.arms.action_plans(in_pan, _joint(env, Alice="DUMP"))
+    over, turn, rest = plans["Alice"]
+    assert len(plans) == 1 and all(np.allclose(p, over.poses[-1][0]) for p, _ in turn.poses)
+    angle = 2 * np.arccos(abs(np.dot(turn.poses[-1][1], over.poses[-1][1])))
+    assert abs(angle - M.DUMP_TILT) < 1e-6
+    np.testing.assert_allclose(rest.poses[-1][0], env.arms.rest_pose[0][0], atol=1e-6)
     down = np.array([0.0, 1.0, 0.0, 0.0])
     start, target = np.array([0.0, -0.2, 0.05]), np.array([0.4, 0.1, 0.03])
-    assert len(M.pick_plans(start, down, "cube", target, down)) == 1
-    assert len(M.pick_plans(start, down, "cube", target, down, target + [0.1, 0, 0])) == 2
-    assert len(M.pick_plans(start, down, "cube", target, down, target, retreat=(start, down))) == 3
-    sweep = M.sweep_plans(start, down, target, target + [0.0, -0.1, 0.0], down)
-    assert len(sweep) == 3 and all(abs(p[2] - target[2]) < 1e-9 for p, _ in sweep[1].poses)
-    dump = M.dump_plans(start, down, [0.68, 0.0, 0.2], down)
-    assert len(dump) == 2 and all(np.allclose(p, [0.68, 0.0, 0.2]) for p, _ in dump[1].poses)
-    turn = 2 * np.arccos(abs(np.dot(dump[1].poses[-1][1], down)))
-    assert abs(turn - M.DUMP_TILT) < 1e-6
     way = M.approach(start, target, down, down)
     assert way[0][0][2] == M.LIFT_Z and np.allclose(way[-2][0], target + [0, 0, M.HOVER])
     assert M.LIFT_Z == pytest.approx(0.15)

@@ -11,21 +11,22 @@ increase) and whether it is done (`solved`). `step` ties them together:
 A joint action that fails verification is not simulated (RoCo's physical verification):
 the state comes back unchanged and `info["violations"]` says why.
 
-With `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`; every family) a joint action
-that passes the rules is also planned with the robot arms on the host (`arms/verify.py`): one
-whose motion fails (out of reach, IK, collision: the `ARM_*` codes) is not simulated either, and
-the state carries the arms' configuration (`RocoState.arm_q`) the last executed motion left. The
-objects still move by the scripted mocap motion (docs/arms.md, "The arms in the tasks"). `step_host`
-plans with the host planner; the jitted `step` with the batched one (`arms/batched.py`, docs/arms.md
-"The jitted planner").
+A task object is built whole by its constructor (the MuJoCo model, the MJX physics, the host
+stepper and the jitted symbolic reader) and holds no state that changes: `jax.jit(env.step)` is
+safe anywhere. `step_host` steps one environment in C MuJoCo (`host.HostStepper`, which the task
+holds).
+
+With `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`; every family) the task comes
+wrapped in its robot arms (`arms/armed.py`, `ArmedTask`): a joint action that passes the rules
+is also planned with the arms, and one whose motion fails (out of reach, IK, collision: the
+`ARM_*` codes) is not simulated either; the state carries the arms' configuration
+(`RocoState.arm_q`) the last executed motion left (docs/arms.md, "The arms in the tasks").
 """
 
 from __future__ import annotations
 
 import dataclasses
 import re
-import threading
-import time
 from typing import Any, ClassVar
 
 import jax
@@ -36,7 +37,7 @@ from flax import struct
 from readjax.envs import plan_text
 from readjax.envs.base import TaskProfile
 from readjax.envs.errors import ParseError
-from readjax.envs.rocobench import physics, scene
+from readjax.envs.rocobench import host, physics, scene
 from readjax.envs.rocobench import render as rendering
 # The result codes, also read by the tasks as base.OK, base.WAIT, ...
 from readjax.envs.rocobench.codes import (  # noqa: F401
@@ -47,8 +48,6 @@ from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
 mujoco = import_mujoco()
 
-_ARMS_LOCK = threading.Lock()
-
 
 @struct.dataclass
 class RocoState:
@@ -57,7 +56,7 @@ class RocoState:
     mocap: jax.Array     # (n_robots, 3) end-effector positions
     eq: jax.Array        # (n_welds,) bool: which weld constraints are active (grasps, dustpan contents)
     time: jax.Array      # () int32 high-level steps taken
-    arm_q: Any = None    # (nq_arms,) the arms' joints (arms=True only; None: no arms, no leaves)
+    arm_q: Any = None    # (nq_arms,) the arms' joints (arms=True only, arms/armed.py; None: no arms, no leaves)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,21 +89,10 @@ class RocoEnv:
         self._actions = actions
         self.mj_model = scene.build_model(spec)
         self.object_names = tuple(o.name for o in spec.objects)
-        self._mjx = None
-        self._host = None
+        self.physics = physics.MjxPhysics(self.mj_model)
+        self.host = host.HostStepper(self)
+        self._symbolic = jax.jit(self.symbolic)
         self._lookup = {_norm(a): i for i, a in enumerate(actions)}
-        self._arms = None
-
-    @property
-    def arms(self):
-        """The arms' verifier (`arms/verify.py`) of a task made with arms=True, built on first use
-        (after the subclass has set up its task); None without arms."""
-        if self.params.arms and self._arms is None:
-            with _ARMS_LOCK:
-                if self._arms is None:
-                    from readjax.envs.rocobench.arms.verify import ArmVerifier
-                    self._arms = ArmVerifier(self)
-        return self._arms
 
     # ------------------------------------------------------------------ contract
     @property
@@ -117,15 +105,6 @@ class RocoEnv:
 
     def action_names(self, agent: int | str = 0) -> tuple[str, ...]:
         return self._actions
-
-    @property
-    def physics(self) -> physics.MjxPhysics:
-        if self._mjx is None:
-            # Made concrete even when first touched inside a trace (jit of `step`), so later traces
-            # do not capture that trace's arrays.
-            with jax.ensure_compile_time_eval():
-                self._mjx = physics.MjxPhysics(self.mj_model)
-        return self._mjx
 
     def reset(self, key: jax.Array) -> RocoState:
         """A start state of this level; the key randomises placements within the level's layout."""
@@ -142,8 +121,7 @@ class RocoEnv:
         qpos = jnp.concatenate([xyz, jnp.tile(jnp.array([1.0, 0, 0, 0]), (n, 1))], -1).reshape(-1)
         return RocoState(qpos=qpos.astype(jnp.float32), qvel=jnp.zeros(6 * n, jnp.float32),
                          mocap=jnp.asarray(mocap, jnp.float32), eq=jnp.asarray(eq, bool),
-                         time=jnp.zeros((), jnp.int32),
-                         arm_q=None if self.arms is None else jnp.asarray(self.arms.rest_q, jnp.float32))
+                         time=jnp.zeros((), jnp.int32))
 
     def verify(self, state: RocoState, joint_action) -> jax.Array:
         """(n_agents,) violation codes (OK when the action can run)."""
@@ -151,75 +129,28 @@ class RocoEnv:
 
     def step(self, state: RocoState, joint_action):
         """Returns (state, reward, done, info) with info = success, violations (per agent) and
-        as_wait (nothing but the time changed: the joint action was refused, or all WAIT).
-        With arms, a rule-legal joint action is planned by the jitted arm planner
-        (`arm_planner`, arms/batched.py) and runs only when its motion plans, as in `step_host`
-        (its ARM_* codes otherwise, the state kept but for the time); `arm_q` becomes where the
-        planned path ends. On a CPU, jit it with `arms.ik.jit` (MJX kinematics of the arms)."""
-        a = jnp.asarray(joint_action, jnp.int32)
-        sym, violations, run, mocap, eq = self._plan(state, a)
-        if self.arms is not None:
-            arm = self.arm_planner.plan(state, a, _arm_key(state, a))
-            failed = run & (arm.codes != OK).any()
-            violations, run = jnp.where(failed, arm.codes, violations), run & ~failed
+        as_wait (nothing but the time changed: the joint action was refused, or all WAIT)."""
+        sym, violations, run, mocap, eq = self.prepare_step(state, joint_action)
         qpos, qvel = self.physics.run(state.qpos, state.qvel, mocap, eq)
-        new, reward, done, info = self._finish(state, sym, violations, run, qpos, qvel, mocap, eq)
-        if self.arms is not None:
-            new = new.replace(arm_q=jnp.where(run, arm.arm_q_end, state.arm_q))
-        return new, reward, done, info
-
-    @property
-    def arm_planner(self):
-        """The jitted arm planner (`arms/batched.py`) of a task with arms, built on first use
-        outside any trace (its MJX models must not capture a trace's arrays)."""
-        planner = vars(self).get("_arm_planner")
-        if planner is None and self.arms is not None:          # the host verifier it builds on, first
-            with _ARMS_LOCK, jax.ensure_compile_time_eval():
-                from readjax.envs.rocobench.arms.batched import BatchedArmPlanner
-                planner = vars(self).setdefault("_arm_planner", BatchedArmPlanner(self))
-        return planner
+        return self.finish_step(state, sym, violations, run, qpos, qvel, mocap, eq)
 
     def step_host(self, state: RocoState, joint_action, frames: list | None = None, frame_every: int = 3,
                   timings: dict | None = None):
-        """`step` for one environment with the physics in C MuJoCo (same motion, same rules).
-        With `frames` (a list), a rendered image of every `frame_every`-th substep is appended (with
-        arms, as many of the arms along their planned path, `render.arm_frames`); with
-        `timings` (a dict), the seconds spent in the C substeps are added to its "physics_s".
-        With arms, a rule-legal joint action runs only when the arms' motion plans (its ARM_* codes
-        otherwise), and the new state's `arm_q` is where the planned path ends."""
-        if self._host is None:
-            self._host = (physics.HostPhysics(self.mj_model), jax.jit(self._plan), jax.jit(self._finish))
-        host, plan, finish = self._host
-        a = jnp.asarray(joint_action, jnp.int32)
-        sym, violations, run, mocap, eq = plan(state, a)
-        arm = self.arms.plan(state, a) if self.arms is not None and bool(run) else None
-        if arm is not None and not arm.ok:
-            violations, run = jnp.asarray(self.arms.codes(arm)), jnp.asarray(False)
-        if bool(run):
-            record = None
-            if frames is not None and arm is None:
-                record = lambda i, d: frames.append(rendering.render_data(self, d)) if i % frame_every == 0 else None
-            t0 = time.perf_counter()
-            qpos, qvel = host.run(state.qpos, state.qvel, mocap, eq, on_substep=record)
-            if timings is not None:
-                timings["physics_s"] = timings.get("physics_s", 0.0) + time.perf_counter() - t0
-            if frames is not None and arm is not None:       # the arms along their planned path
-                frames += rendering.arm_frames(self, arm, state, qpos, frame_every)
-        else:
-            qpos, qvel = state.qpos, state.qvel
-        new, reward, done, info = finish(state, sym, violations, run, qpos, qvel, mocap, eq)
-        if arm is not None and arm.ok:
-            new = new.replace(arm_q=jnp.asarray(arm.path[-1], jnp.float32))
-        return new, reward, done, info
+        """`step` for one environment with the physics in C MuJoCo (same motion, same rules;
+        `host.HostStepper.step`, which says what `frames` and `timings` collect)."""
+        return self.host.step(state, joint_action, frames, frame_every, timings)
 
-    def _plan(self, state, a):
+    def prepare_step(self, state, joint_action):
+        """What a step decides before the physics: (symbolic state, violations, whether the motion
+        runs, the per-substep mocap targets and weld states)."""
+        a = jnp.asarray(joint_action, jnp.int32)
         sym = self.symbolic(state)
         violations = self.check(sym, a)
         run = jnp.all(violations == OK) & jnp.any(a != WAIT)
         mocap, eq = physics.schedule(self.motion(sym, state, a), state.mocap, state.eq)
         return sym, violations, run, mocap, eq
 
-    def _finish(self, state, sym, violations, run, qpos, qvel, mocap_seq, eq_seq):
+    def finish_step(self, state, sym, violations, run, qpos, qvel, mocap_seq, eq_seq):
         """The step's result from the substeps' final qpos / qvel and the schedule's (the last row of
         `mocap_seq` / `eq_seq`, taken here, inside the jitted function)."""
         mocap, eq = mocap_seq[-1], eq_seq[-1]
@@ -248,21 +179,17 @@ class RocoEnv:
         """`symbolic(state)` as numpy arrays, through one jitted call: the text functions run on the
         host once per prompt, and `symbolic` run op by op there was most of the planning loop's own
         cost (benchmarks/eval_throughput.py --part host)."""
-        fn = vars(self).get("_symbolic_jit")
-        if fn is None:
-            fn = vars(self)["_symbolic_jit"] = jax.jit(self.symbolic)
-        return jax.device_get(fn(state))
+        return jax.device_get(self._symbolic(state))
 
     @property
     def checks_motion(self) -> bool:
         """Whether the arms plan each rule-legal joint action on the host (`MotionCheckedTask`):
-        a task made with arms=True."""
-        return bool(self.params.arms)
+        only the task wrapped in its arms (arms/armed.py)."""
+        return False
 
     def motion_feedback(self, state: RocoState, joint_action, agents=None) -> list[str]:
-        """RoCo's lines for a rule-legal joint action whose arm motion fails (host code; [] without
-        arms, or when it plans); with `agents`, only failures involving them (`ArmVerifier.feedback`)."""
-        return [] if self.arms is None else self.arms.feedback(state, joint_action, agents)
+        """[]: no arms, no motion to fail (the armed task's says why a motion fails)."""
+        return []
 
     def arm_rest(self) -> np.ndarray | None:
         """(n_agents, 3) where each arm's tool rests, pointing down: at the start and after each
@@ -358,15 +285,6 @@ class RocoEnv:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
-
-
-def _arm_key(state: RocoState, a) -> jax.Array:
-    """The arm planner's random key, a hash of the state's objects and arms and the joint action:
-    a rerun, or the same proposal in another batch, plans the same (the host seeds by them too)."""
-    bits = jax.lax.bitcast_convert_type(jnp.concatenate([state.qpos, state.arm_q]), jnp.uint32)
-    mix = jnp.arange(1, bits.size + 1, dtype=jnp.uint32) * jnp.uint32(2654435761)
-    h = (bits * mix).sum() + (a.astype(jnp.uint32) * (jnp.arange(1, a.size + 1, dtype=jnp.uint32) * jnp.uint32(40503))).sum()
-    return jax.random.fold_in(jax.random.key(0), h)
 
 
 def _norm(text: str) -> str:

@@ -100,6 +100,12 @@ ARM_FAMILIES = tuple(family for family, profile in PROFILES.items() if profile.a
 
 
 def make(family: str, level: str, **overrides):
-    """`readjax.envs.make("<family>/<level>", horizon=...)` lands here."""
-    module = importlib.import_module(f"readjax.envs.rocobench.{family}")
-    return module.make(level, **overrides)
+    """`readjax.envs.make("<family>/<level>", horizon=..., arms=...)` lands here: the family's task,
+    with arms=True wrapped in its robot arms (arms/armed.py)."""
+    from readjax.envs.rocobench import base
+    params = base.make_params(overrides)
+    task = importlib.import_module(f"readjax.envs.rocobench.{family}").make(level, horizon=params.horizon)
+    if not params.arms:
+        return task
+    from readjax.envs.rocobench.arms.armed import ArmedTask
+    return ArmedTask(task, params)

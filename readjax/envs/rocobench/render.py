@@ -23,17 +23,21 @@ _ARM_MODELS: dict = {}        # id(ArmScene) -> (the scene, kept alive; its mode
 
 
 def render(env, state, width: int = 480, height: int = 360) -> np.ndarray:
-    """An image of a task's state; a task with arms is drawn with its arms at `state.arm_q`."""
-    if env.arms is not None:
-        return render_data(env, arm_data(env, state.arm_q, state.qpos, state.mocap, state.eq), width, height,
-                           model=arm_model(env))
+    """An image of a task's state."""
     return render_data(env, env.mj_data(state), width, height)
 
 
-def arm_model(env):
-    """The task's arm scene for images: its arms (Sweep's tools on their grippers) and objects, the
-    mocap end-effectors' stand-in geoms hidden (the arms take their place)."""
-    sc = env.arms.scene
+def render_arms(env, arms, state, width: int = 480, height: int = 360) -> np.ndarray:
+    """An image of the state of a task with arms (`arms`: its `arms.verify.ArmVerifier`), the
+    arms at `state.arm_q`."""
+    return render_data(env, arm_data(arms, state.arm_q, state.qpos, state.mocap, state.eq), width, height,
+                       model=arm_model(arms))
+
+
+def arm_model(arms):
+    """The arm scene of a task's verifier `arms` for images: its arms (Sweep's tools on their
+    grippers) and objects, the mocap end-effectors' stand-in geoms hidden (the arms take their place)."""
+    sc = arms.scene
     if id(sc) not in _ARM_MODELS:
         mujoco = import_mujoco()
         m = mujoco.MjModel.from_xml_string(sc.xml)
@@ -43,12 +47,12 @@ def arm_model(env):
     return _ARM_MODELS[id(sc)][1]
 
 
-def arm_data(env, arm_q, obj_qpos, mocap, eq):
+def arm_data(arms, arm_q, obj_qpos, mocap, eq):
     """C MuJoCo data of the arm scene: the arms at `arm_q` (nq_arms,), the objects at `obj_qpos`."""
     mujoco = import_mujoco()
-    m = arm_model(env)
+    m = arm_model(arms)
     d = mujoco.MjData(m)
-    d.qpos[:] = env.arms.space.qpos(np.asarray(arm_q, float), np.asarray(obj_qpos, float))
+    d.qpos[:] = arms.space.qpos(np.asarray(arm_q, float), np.asarray(obj_qpos, float))
     d.mocap_pos[:] = np.asarray(mocap)
     d.eq_active[:] = np.asarray(eq)
     mujoco.mj_kinematics(m, d)
@@ -56,18 +60,19 @@ def arm_data(env, arm_q, obj_qpos, mocap, eq):
     return d
 
 
-def arm_frames(env, res, state, obj_final, frame_every: int = 3, width: int = 480, height: int = 360) -> list:
-    """Images of an executed arm motion (`PlanResult` res, planned from `state`): the arms along
+def arm_frames(env, arms, res, state, obj_final, frame_every: int = 3, width: int = 480, height: int = 360) -> list:
+    """Images of an executed arm motion (`PlanResult` res, planned from `state` by `arms`, the
+    task's verifier): the arms along
     the planned path, each held object at its gripper (its grasp pose), objects riding in a tool
     following it until it lets go; the others where they lay, and once let go where the step's
     physics left them (`obj_final`: the new state's qpos). As many images as the physics substeps
     would give at `frame_every`."""
     from readjax.envs.rocobench.arms import collision
     from readjax.envs.rocobench.physics import SUBSTEPS
-    v, mujoco, m = env.arms, import_mujoco(), arm_model(env)
+    v, mujoco, m = arms, import_mujoco(), arm_model(arms)
     sp = v.space
     obj, final = np.asarray(state.qpos, float).copy(), np.asarray(obj_final, float)
-    d = arm_data(env, state.arm_q, obj, state.mocap, state.eq)
+    d = arm_data(arms, state.arm_q, obj, state.mocap, state.eq)
     site = lambda i: (d.site_xpos[sp.sites[i]].copy(), d.site_xmat[sp.sites[i]].reshape(3, 3).copy())
     riding = {}                                  # object index -> (agent index, pose in its site frame)
     for k in np.nonzero(np.asarray(state.eq) & v.tool_weld)[0]:

@@ -382,4 +382,4 @@ class MakeSandwich(base.RocoEnv):
 
 
 def make(level: str, **overrides) -> MakeSandwich:
-    return MakeSandwich(level, base.make_params(overrides))
+    return MakeSandwich(level, base.RocoParams(**overrides))

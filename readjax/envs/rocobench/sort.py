@@ -299,4 +299,4 @@ class SortCubes(base.RocoEnv):
 
 
 def make(level: str, **overrides) -> SortCubes:
-    return SortCubes(level, base.make_params(overrides))
+    return SortCubes(level, base.RocoParams(**overrides))

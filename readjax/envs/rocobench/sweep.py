@@ -271,4 +271,4 @@ class SweepFloor(base.RocoEnv):
 
 
 def make(level: str, **overrides) -> SweepFloor:
-    return SweepFloor(level, base.make_params(overrides))
+    return SweepFloor(level, base.RocoParams(**overrides))

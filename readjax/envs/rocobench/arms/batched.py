@@ -1,6 +1,6 @@
 """The arms' verification of one joint action as a pure JAX function (the GPU path): jit- and
 vmap-able, so that a task made with `arms=True` steps under jit in batches
-(`RocoEnv.step`). `BatchedArmPlanner.plan(state, joint_action, key)` mirrors the host's
+(`armed.ArmedTask.step`). `BatchedArmPlanner.plan(state, joint_action, key)` mirrors the host's
 `ArmVerifier.plans` + `MotionPlanner.plan` with fixed shapes:
 
 - per agent up to `N_SLOTS` plans, in the host's order (to the grasp point and grasp; to the place
@@ -45,11 +45,11 @@ from flax import struct
 
 from readjax.envs.rocobench import codes
 from readjax.envs.rocobench.arms import collision, ik, motion
-from readjax.envs.rocobench.arms.verify import LEVEL
+from readjax.envs.rocobench.arms.verify import LEVEL, ArmVerifier
 from readjax.envs.rocobench.mujoco_setup import import_mujoco
 
 if TYPE_CHECKING:
-    from readjax.envs.rocobench.arms.task import ArmedTask
+    from readjax.envs.rocobench.arms.task import TabletopTask
 
 import_mujoco()
 from mujoco import mjx  # noqa: E402
@@ -156,16 +156,16 @@ def _pair(L, a, b, on):
 
 
 class BatchedArmPlanner:
-    """The jitted planner of a task with arms (see the module docstring). Built from the host
-    verifier (`env.arms`: rest poses, grips, weld tables, reach regions, the collision space, the
+    """The jitted planner of a task with arms (see the module docstring). Built from the task's host
+    verifier (`verifier`, verify.ArmVerifier: rest poses, grips, weld tables, reach regions, the collision space, the
     host IK's start draws); kinematics and collisions on MJX of the arm scene. On a CPU, jit what
     calls `plan` with `ik.jit` (XLA's fusion emitters make MJX kinematics of the arms
     exponentially slow there). `chunk`: the configurations an env checks at once; XLA's temporary
     memory grows with it by about one collision check each (0.43 MiB on the CPU)."""
 
-    def __init__(self, env: ArmedTask, samples: int = 12, n_vias: int = 16, via_segments: int = 2,
-                 via_scale=(0.3, 0.6, 1.0), chunk: int = 4):
-        v = env.arms
+    def __init__(self, env: TabletopTask, verifier: ArmVerifier, samples: int = 12, n_vias: int = 16,
+                 via_segments: int = 2, via_scale=(0.3, 0.6, 1.0), chunk: int = 4):
+        v = verifier
         sp = v.space
         self.env, self.space = env, sp
         self.samples, self.n_vias, self.via_segments, self.chunk = samples, n_vias, via_segments, chunk

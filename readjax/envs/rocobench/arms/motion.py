@@ -2,13 +2,13 @@
 all arms at once checked for collisions, batched random via-configurations when a straight
 segment collides, outcomes as data and as RoCo's sentences, and execution of a found path.
 
-An agent's action becomes one or more *plans* (RoCo's convention): PICK -> one plan to the grasp
-point; PICK ... PUT/PLACE -> two (to the grasp point, then carrying to the put point); SWEEP ->
-three (to the start of the sweep, the sweep along the table, lifting off); DUMP -> two (over the
-bin, then rotating the tool in place). A plan is a list of end-effector pose targets
-(`approach`): a lift to `LIFT_Z` when the start is lower, a few points interpolated at that
-height, a hover `HOVER` (0.1 m) above the target, the target. All agents' plan k run at the same
-time (a joint plan; an agent with fewer waypoints or plans stays where it is).
+An agent's action becomes one or more *plans* (RoCo's convention), built from the task's scripted
+motion by `verify.ArmVerifier.action_plans` (the one path from a joint action to plans; the
+jitted planner mirrors it): to the grasp point and grasp; to the place point, carrying; DUMP's
+turn of the tool by `DUMP_TILT`; after a release, back to the rest pose. A plan is a list of
+end-effector pose targets (`approach`): a lift to `LIFT_Z` when the start is lower, a few points
+interpolated at that height, a hover `HOVER` (0.1 m) above the target, the target. All agents'
+plan k run at the same time (a joint plan; an agent with fewer waypoints or plans stays where it is).
 
 `MotionPlanner.plan(...)` checks, in RoCo's order:
 1. reach: every waypoint of every agent within `ik.reach_of(arm)` -> OUT_OF_REACH, naming every
@@ -129,40 +129,6 @@ def tilt(quat, angle):
     """The orientation turned by `angle` about its own x axis (the dustpan's dump)."""
     c, s = np.cos(angle / 2), np.sin(angle / 2)
     return collision.quat_mul(np.asarray(quat, float), np.array([c, s, 0.0, 0.0]), np)
-
-
-def pick_plans(start, quat_start, obj: str, grasp_xyz, quat, put_xyz=None, put_on: str | None = None,
-               retreat=None):
-    """PICK (one plan) or PICK ... PUT/PLACE (two plans). `put_on` names an object the held one
-    may touch at the end (what it is put on). `retreat` = (xyz, quat) adds a third plan back to
-    that pose after the release (not RoCo's: its arms stay where they let go; see docs/arms.md)."""
-    plans = [ArmPlan(approach(start, grasp_xyz, quat_start, quat), grasp=obj, allowed=((None, obj),))]
-    if put_xyz is not None:
-        allowed = ((obj, put_on),) if put_on else ()
-        plans.append(ArmPlan(approach(grasp_xyz, put_xyz, quat, quat), holds=obj, release=True, allowed=allowed))
-        if retreat is not None:
-            plans.append(ArmPlan(approach(put_xyz, retreat[0], quat, retreat[1], hover=0.0)))
-    return plans
-
-
-def sweep_plans(start, quat_start, sweep_from, sweep_to, quat, obj: str | None = None):
-    """SWEEP (three plans): to the start of the sweep, along the table to its end, lift off."""
-    allowed = ((None, obj),) if obj else ()
-    return [ArmPlan(approach(start, sweep_from, quat_start, quat), allowed=allowed),
-            ArmPlan(approach(sweep_from, sweep_to, quat, quat, lift=False), allowed=allowed),
-            ArmPlan(approach(sweep_to, np.asarray(sweep_to) + [0, 0, HOVER], quat, quat, lift=False, n_interp=0))]
-
-
-def dump_plans(start, quat_start, over_xyz, quat, holds: str | None = None):
-    """DUMP (two plans): move over the bin, then turn the tool in place by DUMP_TILT."""
-    q2 = tilt(quat, DUMP_TILT)
-    return [ArmPlan(approach(start, over_xyz, quat_start, quat, hover=0.0), holds=holds),
-            ArmPlan([(np.asarray(over_xyz, float), slerp(quat, q2, u)) for u in (1 / 3, 2 / 3, 1.0)],
-                    holds=holds, release=holds is not None)]
-
-
-def wait_plans():
-    return []
 
 
 # ---------------------------------------------------------------- results

@@ -1,6 +1,6 @@
 """Tabletop scenes with robot arms (opt-in; the tasks' default scenes are unchanged).
 
-`arm_scene(name_or_env)` takes a task's scene (`scene.build_xml(env.spec)`, byte for byte what the
+`arm_scene(env)` takes a task's scene (`scene.build_xml(env.spec)`, byte for byte what the
 task runs today) and adds one arm per agent, RoCo's robots at RoCo's placements:
 
 | family   | agent | arm (gripper)          | RoCo placement     | here (m)             | yaw (deg) |
@@ -247,8 +247,5 @@ def _scene_from_spec(spec: base_scene.SceneSpec, family: str | None = None) -> A
 
 
 def arm_scene(task) -> ArmScene:
-    """An `ArmScene` for a task: a task name ("sort/sort1") or an env made by `readjax.envs.make`."""
-    if isinstance(task, str):
-        import readjax.envs
-        task = readjax.envs.make(task)
+    """An `ArmScene` for a task made by `readjax.envs.make`."""
     return _scene_from_spec(task.spec)

@@ -1,11 +1,11 @@
-"""What the arms read of the tabletop task they plan for: `ArmedTask`, the members of a
+"""What the arms read of the tabletop task they plan for: `TabletopTask`, the members of a
 readjax.envs.rocobench.base.RocoEnv that the host verifier (verify.py) and the batched planner
 (batched.py) call. A protocol, so that the arms' modules name the task's type without importing
-the task's module (which builds them)."""
+the task's module."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:
     import jax
@@ -14,15 +14,12 @@ if TYPE_CHECKING:
     from readjax.envs.rocobench import physics, scene
 
 
-class ArmedTask(Protocol):
-    """A tabletop task made with arms, as its arms see it."""
+class TabletopTask(Protocol):
+    """A tabletop task, as its arms see it."""
 
     name: str
     agents: tuple[str, ...]
     spec: scene.SceneSpec
-
-    @property
-    def arms(self) -> Any: ...            # the host verifier (verify.ArmVerifier) of the task
 
     def arm_rest(self) -> np.ndarray | None: ...
     def arm_tool_welds(self) -> np.ndarray: ...

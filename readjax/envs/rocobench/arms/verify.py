@@ -48,7 +48,7 @@ from readjax.envs.rocobench.arms import collision, ik, motion
 from readjax.envs.rocobench.arms import scene as arm_scene_mod
 
 if TYPE_CHECKING:
-    from readjax.envs.rocobench.arms.task import ArmedTask
+    from readjax.envs.rocobench.arms.task import TabletopTask
 
 CODES = {motion.OUT_OF_REACH: codes.ARM_OUT_OF_REACH, motion.IK_FAILED: codes.ARM_IK_FAILED,
          motion.COLLISION: codes.ARM_COLLISION}
@@ -58,7 +58,7 @@ LEVEL = 0.01         # m: a carry whose target lies within this of the start in 
 class ArmVerifier:
     """Plans a task's joint actions with its arms (see the module docstring)."""
 
-    def __init__(self, env: ArmedTask, cache: int = 2048):
+    def __init__(self, env: TabletopTask, cache: int = 2048):
         self.env = env
         self.scene = arm_scene_mod.arm_scene(env)
         self.planner = motion.MotionPlanner(self.scene)
@@ -119,8 +119,21 @@ class ArmVerifier:
         """The objects in a tool (Sweep's dustpan) at the start of a step."""
         return tuple(self.space.objects[o] for o in self.weld_obj[np.asarray(state.eq) & self.tool_weld])
 
+    def action_plans(self, state, joint_action):
+        """(plans, hold) of a joint action from `state`: {agent: [ArmPlan, ...]} for the acting
+        agents (`plans`) and what each arm holds at the start (`holding`); None where there is
+        nothing to plan (a rule fails: the rules speak first, as in RoCo; or every agent WAITs).
+        The one path from a joint action to the arms' plans (the batched planner mirrors it)."""
+        a = np.asarray(joint_action, np.int32)
+        v, scripted, put_on, carry = jax.device_get(self._info(state, jnp.asarray(a)))
+        if not ((np.asarray(v) == codes.OK).all() and (a != codes.WAIT).any()):
+            return None
+        hold = self.holding(state)
+        return self.plans(state, a, scripted, np.asarray(put_on), np.asarray(carry), hold), hold
+
     def plans(self, state, a, scripted, put_on, carry, hold: collision.Holding) -> dict:
-        """{agent: [ArmPlan, ...]} for the acting agents (see the module docstring). The grasp site
+        """{agent: [ArmPlan, ...]} for the acting agents (see the module docstring), from the
+        task's scripted motion `scripted` (`env.motion`), `put_on` and `carry`. The grasp site
         goes to the scripted motion's points plus the arm's grip offset (a tool's handle; zero for
         a gripper). `carry` (`env.arm_carry`): a SWEEP carries along the table, a DUMP turns the
         tool by `motion.DUMP_TILT` over its target before letting go. Objects riding in a tool
@@ -182,11 +195,9 @@ class ArmVerifier:
             if key in self._cache:
                 self._cache.move_to_end(key)
                 return self._cache[key]
-            v, scripted, put_on, carry = jax.device_get(self._info(state, jnp.asarray(a)))
-            res = None
-            if (np.asarray(v) == codes.OK).all() and (a != codes.WAIT).any():
-                hold = self.holding(state)
-                plans = self.plans(state, a, scripted, np.asarray(put_on), np.asarray(carry), hold)
+            found, res = self.action_plans(state, a), None
+            if found is not None:
+                plans, hold = found
                 self.planner.rng = np.random.default_rng(zlib.crc32(key))
                 res = self.planner.plan(np.asarray(state.arm_q, float), np.asarray(state.qpos, float), plans, hold)
             self._cache[key] = res
