@@ -26,7 +26,6 @@ is also planned with the arms, and one whose motion fails (out of reach, IK, col
 from __future__ import annotations
 
 import dataclasses
-import re
 from typing import Any, ClassVar
 
 import jax
@@ -36,8 +35,7 @@ from flax import struct
 
 from readjax.envs import plan_text
 from readjax.envs.base import TaskProfile
-from readjax.envs.errors import ParseError
-from readjax.envs.rocobench import host, physics, scene
+from readjax.envs.rocobench import host, physics, scene, text
 from readjax.envs.rocobench import render as rendering
 # The result codes, also read by the tasks as base.OK, base.WAIT, ...
 from readjax.envs.rocobench.codes import (  # noqa: F401
@@ -92,7 +90,7 @@ class RocoEnv:
         self.physics = physics.MjxPhysics(self.mj_model)
         self.host = host.HostStepper(self)
         self._symbolic = jax.jit(self.symbolic)
-        self._lookup = {_norm(a): i for i, a in enumerate(actions)}
+        self.parser = text.ActionParser(actions, self.verbs, self.object_names, self.extra_targets(), self.shape_hint)
 
     # ------------------------------------------------------------------ contract
     @property
@@ -224,37 +222,17 @@ class RocoEnv:
     def describe(self, state, agent=None) -> str: raise NotImplementedError
     def violation_line(self, agent: int, action: str, code: int) -> str: raise NotImplementedError
 
-    # ------------------------------------------------------------------ text
+    # ------------------------------------------------------------------ text (text.py)
     def violation_text(self, violations, joint_action) -> list[str]:
         """RoCo-style feedback lines for the agents whose actions fail."""
-        lines = []
-        for i, (v, a) in enumerate(zip(np.asarray(violations).tolist(), np.asarray(joint_action).tolist())):
-            if v != OK:
-                lines.append(self.violation_line(i, self._actions[a], v))
-        return lines
+        return text.violation_text(self.violation_line, self._actions, violations, joint_action)
 
     def agent_index(self, agent) -> int:
         return plan_text.agent_index(self.agents, agent, "robot")
 
-    def parse_action(self, text: str) -> int:
-        """One action's text ("PICK cheese", "PUT ham on cutting_board") -> its id, or a ParseError
-        that says what is wrong (unknown verb, unknown object, wrong shape)."""
-        key = _norm(text)
-        if key in self._lookup:
-            return self._lookup[key]
-        words = key.split()
-        verbs = ", ".join(self.verbs.values())
-        if not words:
-            raise ParseError(f"empty action; the actions are {verbs}")
-        if words[0] not in self.verbs:
-            raise ParseError(f"unknown action {words[0]!r}; the actions are {verbs}")
-        names = set(self.object_names) | set(self.extra_targets())
-        unknown = [w for w in words[1:] if w not in names and w not in ("on", "place")]
-        if unknown:
-            raise ParseError(f"unknown object {unknown[0]!r} in {text.strip()!r}; the objects are "
-                             f"{', '.join(self.object_names + tuple(self.extra_targets()))}")
-        raise ParseError(f"{text.strip()!r} is not a valid action: {self.verbs[words[0]]} "
-                         f"({self.shape_hint(words)})")
+    def parse_action(self, action: str) -> int:
+        """One action's text -> its id, or a ParseError that says what is wrong (`text.ActionParser.action`)."""
+        return self.parser.action(action)
 
     def extra_targets(self) -> tuple[str, ...]:
         return ()
@@ -262,10 +240,10 @@ class RocoEnv:
     def shape_hint(self, words) -> str:
         return "check the object names and their order"
 
-    def parse(self, text, agent: int | str | None = None):
+    def parse(self, answer, agent: int | str | None = None):
         """RoCo's syntax: ``NAME <robot> ACTION <action>`` lines (an ``EXECUTE`` line and any other
         text are ignored). Returns the joint action, or with `agent` that robot's action id alone."""
-        return plan_text.parse_plan(text, self.agents, lambda i, words: self.parse_action(words), agent, "robot")
+        return self.parser.plan(answer, self.agents, agent)
 
     # ------------------------------------------------------------------ images
     def render(self, state: RocoState, width: int = 480, height: int = 360) -> np.ndarray:
@@ -285,13 +263,6 @@ class RocoEnv:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
-
-
-def _norm(text: str) -> str:
-    """Case, surrounding punctuation, brackets and repeated spaces do not matter."""
-    t = text.strip().strip(".,;").replace("[", "").replace("]", "")
-    t = re.sub(r"\s+", " ", t).lower()
-    return t
 
 
 def make_params(overrides: dict[str, Any]) -> RocoParams:
