@@ -1,5 +1,5 @@
 """What the three DV-RoCoBench tasks share: the state (a MuJoCo simulation), the step, the
-violation codes, the parser of RoCo's action syntax and rendering.
+violation codes, the parser of RoCo's action syntax (text.py) and rendering.
 
 A task subclass supplies the scene, reads its symbolic state from the simulation
 (`symbolic`), checks a joint action against its rules (`check`), turns a legal joint action into
@@ -12,8 +12,8 @@ A joint action that fails verification is not simulated (RoCo's physical verific
 the state comes back unchanged and `info["violations"]` says why.
 
 A task object is built whole by its constructor (the MuJoCo model, the MJX physics, the host
-stepper and the jitted symbolic reader) and holds no state that changes: `jax.jit(env.step)` is
-safe anywhere. `step_host` steps one environment in C MuJoCo (`host.HostStepper`, which the task
+stepper, the jitted symbolic reader and the action parser) and holds no state that changes:
+`jax.jit(env.step)` is safe anywhere. `step_host` steps one environment in C MuJoCo (`host.HostStepper`, which the task
 holds).
 
 With `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`; every family) the task comes
