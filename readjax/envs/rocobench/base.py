@@ -12,8 +12,9 @@ A joint action that fails verification is not simulated (RoCo's physical verific
 the state comes back unchanged and `info["violations"]` says why.
 
 A task object is built whole by its constructor (the MuJoCo model, the MJX physics, the host
-stepper, the jitted symbolic reader and the action parser) and holds no state that changes:
-`jax.jit(env.step)` is safe anywhere. `step_host` steps one environment in C MuJoCo (`host.HostStepper`, which the task
+stepper, the jitted symbolic reader and the action parser); nothing its jitted functions read
+changes afterwards (the host stepper's MjData is C MuJoCo's scratch), so `jax.jit(env.step)` is
+safe anywhere. `step_host` steps one environment in C MuJoCo (`host.HostStepper`, which the task
 holds).
 
 With `arms=True` (`readjax.envs.make("sort/sort1", arms=True)`; every family) the task comes
