@@ -211,3 +211,32 @@ def test_images_show_the_arms_at_arm_q_and_along_their_path(env, start):
     assert (frames[0] != frames[len(frames) // 2]).any()
     # The path ends where the new state's arms are (arm_q is float32: a few edge pixels differ).
     assert (frames[-1] != env.render(s2)).any(-1).mean() < 0.002
+
+
+def test_concurrent_plans_of_one_task_run_at_once_and_plan_as_one_at_a_time(env, start, parked):
+    """Two threads planning with one task's verifier at once (each with a planner of its own: the
+    verifier's, and one built for the second) plan what one thread alone plans: the
+    expert's joint action from the start (it plans), and Alice's PICK alone from the parked state
+    (it collides with Bob's arm)."""
+    import threading
+
+    s, a = start
+    fresh = readjax.envs.make("sort/sort1", arms=True)
+    gate, out = threading.Barrier(2), {}
+
+    cases = {"start": (s, a), "parked": (parked, np.array([a[0], base.WAIT, base.WAIT], np.int32))}
+
+    def run(name):
+        gate.wait()
+        out[name] = fresh.arms.plan(*cases[name])
+
+    threads = [threading.Thread(target=run, args=(n,)) for n in cases]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for name, case in cases.items():
+        alone = env.arms.plan(*case)
+        assert out[name].code == alone.code and out[name].text == alone.text
+        np.testing.assert_array_equal(out[name].path, alone.path)
+    assert out["start"].ok and not out["parked"].ok

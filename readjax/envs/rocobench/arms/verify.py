@@ -28,7 +28,10 @@ so a re-check of the same proposal and the step that executes it cost one plan a
 answer on every rerun. The cache (2,048 plans; a plan pickles to 9-36 KB on sort4 and Y3_G3, so up to ~75 MB) belongs to the task object, which
 `experiments.evaluate` makes once per task: methods that propose the same joint action in the same
 state (RoCo, RoCo-L and RoCo-P with the noisy oracle; every method's first step of a seed) plan it
-once in a sweep.
+once in a sweep. Threads planning with one verifier at once each take a planner of their own (an
+idle one, or one built for it; the lock guards only the cache and the idle planners), so that
+concurrent episodes do not plan one at a time (two asking for the same plan at once both plan
+it); a plan depends only on its key, so which planner runs it does not matter.
 """
 
 from __future__ import annotations
@@ -71,8 +74,9 @@ class ArmVerifier:
         self.weld_offset = np.array([w.offset for w in env.spec.welds], float)
         self.tool_weld = np.asarray(env.arm_tool_welds(), bool)
         self._info = jax.jit(self._rules_and_motion)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()           # the cache's and the idle planners'
         self._cache: collections.OrderedDict = collections.OrderedDict()
+        self._idle = [self.planner]             # planners no thread is planning with
         self._cache_size = cache
 
     def _rest(self, points):
@@ -99,13 +103,14 @@ class ArmVerifier:
                 self.env.arm_carry(sym, a))
 
     # ---------------------------------------------------------------- targets
-    def holding(self, state) -> collision.Holding:
+    def holding(self, state, planner: motion.MotionPlanner | None = None) -> collision.Holding:
         """What each arm holds at the start of a step (the active welds), the object hanging at its
-        weld offset below the grasp site, as today's mocap end-effector carries it."""
+        weld offset below the grasp site, as today's mocap end-effector carries it (`planner`'s
+        kinematics, `self.planner` by default)."""
         sp = self.space
         q = np.asarray(state.arm_q, float)
         obj = np.asarray(state.qpos, float)
-        p, R = self.planner.host.site_poses(q, obj)
+        p, R = (planner or self.planner).host.site_poses(q, obj)
         hold = collision.Holding.none(len(sp.agents))
         for k in np.nonzero(np.asarray(state.eq) & ~self.tool_weld)[0]:
             i, o = self.weld_agent[k], self.weld_obj[k]
@@ -119,19 +124,21 @@ class ArmVerifier:
         """The objects in a tool (Sweep's dustpan) at the start of a step."""
         return tuple(self.space.objects[o] for o in self.weld_obj[np.asarray(state.eq) & self.tool_weld])
 
-    def action_plans(self, state, joint_action):
+    def action_plans(self, state, joint_action, planner: motion.MotionPlanner | None = None):
         """(plans, hold) of a joint action from `state`: {agent: [ArmPlan, ...]} for the acting
         agents (`plans`) and what each arm holds at the start (`holding`); None where there is
         nothing to plan (a rule fails: the rules speak first, as in RoCo; or every agent WAITs).
-        The one path from a joint action to the arms' plans (the batched planner mirrors it)."""
+        The one path from a joint action to the arms' plans (the batched planner mirrors it);
+        `planner` does the kinematics (`self.planner` by default)."""
         a = np.asarray(joint_action, np.int32)
         v, scripted, put_on, carry = jax.device_get(self._info(state, jnp.asarray(a)))
         if not ((np.asarray(v) == codes.OK).all() and (a != codes.WAIT).any()):
             return None
-        hold = self.holding(state)
-        return self.plans(state, a, scripted, np.asarray(put_on), np.asarray(carry), hold), hold
+        hold = self.holding(state, planner)
+        return self.plans(state, a, scripted, np.asarray(put_on), np.asarray(carry), hold, planner), hold
 
-    def plans(self, state, a, scripted, put_on, carry, hold: collision.Holding) -> dict:
+    def plans(self, state, a, scripted, put_on, carry, hold: collision.Holding,
+              planner: motion.MotionPlanner | None = None) -> dict:
         """{agent: [ArmPlan, ...]} for the acting agents (see the module docstring), from the
         task's scripted motion `scripted` (`env.motion`), `put_on` and `carry`. The grasp site
         goes to the scripted motion's points plus the arm's grip offset (a tool's handle; zero for
@@ -144,7 +151,7 @@ class ArmVerifier:
         eq = np.asarray(state.eq)
         grasp, release = np.asarray(scripted.grasp), np.asarray(scripted.release)
         pick, place = np.asarray(scripted.pick, float) + self.grip, np.asarray(scripted.place, float) + self.grip
-        p, R = self.planner.host.site_poses(np.asarray(state.arm_q, float), np.asarray(state.qpos, float))
+        p, R = (planner or self.planner).host.site_poses(np.asarray(state.arm_q, float), np.asarray(state.qpos, float))
         riding = self.riding(state)
         out = {}
         for i, agent in enumerate(self.env.agents):
@@ -195,15 +202,21 @@ class ArmVerifier:
             if key in self._cache:
                 self._cache.move_to_end(key)
                 return self._cache[key]
-            found, res = self.action_plans(state, a), None
+            planner = self._idle.pop() if self._idle else motion.MotionPlanner(self.scene)
+        try:
+            found, res = self.action_plans(state, a, planner), None
             if found is not None:
                 plans, hold = found
-                self.planner.rng = np.random.default_rng(zlib.crc32(key))
-                res = self.planner.plan(np.asarray(state.arm_q, float), np.asarray(state.qpos, float), plans, hold)
+                planner.rng = np.random.default_rng(zlib.crc32(key))
+                res = planner.plan(np.asarray(state.arm_q, float), np.asarray(state.qpos, float), plans, hold)
+        finally:
+            with self._lock:
+                self._idle.append(planner)
+        with self._lock:
             self._cache[key] = res
             if len(self._cache) > self._cache_size:
                 self._cache.popitem(last=False)
-            return res
+        return res
 
     def codes(self, res: motion.PlanResult | None) -> np.ndarray:
         """(n_agents,) violation codes of a plan: every agent out of reach, the failing agent's for
