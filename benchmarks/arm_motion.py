@@ -1,5 +1,5 @@
 """Measure the motion planner on Sort Cubes' expert actions and the two execution options
-(docs/arms.md, "Motions"): `python benchmarks/arm_motion.py [--seeds 10]`.
+(docs/arms-motion.md, "Motions"): `python benchmarks/arm_motion.py [--seeds 10]`.
 
 Every expert joint action of sort1..sort5 with arms (each seed one episode) is planned as the
 task plans it (`ArmVerifier.plan`: the plans of `ArmVerifier.action_plans`, PICK cube PLACE

@@ -59,7 +59,7 @@ def test_three_episodes_trace_each_function_once(task):
     fns = compiled(env)
     assert counts["features"] == 1 and counts["verify"] == 1 and counts["expert"] == 1, counts
     if fns.host:                           # C MuJoCo steps: the plan and the finish are jitted once
-        assert counts["_plan"] == 1 and counts["_finish"] == 1 and counts["step"] == 0, counts
+        assert counts["prepare_step"] == 1 and counts["finish_step"] == 1 and counts["step"] == 0, counts
     else:
         assert counts["step"] == 1, counts
     # The scores are shared by every critic of a shape in the process: hidden=24 is this test's own.

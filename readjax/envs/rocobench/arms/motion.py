@@ -26,7 +26,7 @@ plan k run at the same time (a joint plan; an agent with fewer waypoints or plan
    segment.
 The result carries the codes, RoCo's sentence (`PlanResult.text`), the dense joint path with the
 held objects and the planned final object poses; `execute_kinematic` writes it into a MuJoCo
-state (the faster of the two execution options, both measured in docs/arms.md).
+state (the faster of the two execution options, both measured in docs/arms-motion.md).
 """
 
 from __future__ import annotations
