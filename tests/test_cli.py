@@ -40,11 +40,13 @@ def _help(cls, argv, capsys, monkeypatch) -> str:
 
 def _options(text: str) -> dict[str, str]:
     """{--flag: its help text} from a help page (an option's help may start on the next line)."""
-    lines = [line.strip(" │") for line in text.splitlines()]
     options, current = {}, None
-    for line in lines:
+    for raw in text.splitlines():
+        raw = raw.strip("│")
+        line = raw.strip()
+        indent = len(raw) - len(raw.lstrip())     # a wrapped help line is indented past the flags' column
         m = re.match(r"(--[a-z0-9-]+)(?:, --[a-z0-9-]+)?(?: \S+)*?(?:\s{2,}(.*))?$", line)
-        if m and line.startswith("--"):
+        if m and line.startswith("--") and indent <= 2:
             current = m.group(1)
             options[current] = (m.group(2) or "").strip()
         elif current and line and not line.startswith(("╰", "╭", "-h")):
