@@ -11,9 +11,9 @@ given=${READJAX_CACHE:-/nonexistent}
 row() {   # row NAME LIMIT COMMAND...: one part, timed, logged
   local name=$1 limit=$2; shift 2
   mkdir -p "$fresh/$name/cache" && cp -r "$given/embeddings" "$fresh/$name/cache/" 2>/dev/null
-  local t0; t0=$(date +%s.%N)
+  local t0; t0=$(date +%s)
   READJAX_CACHE=$fresh/$name/cache READJAX_COMPILATION_CACHE=$fresh/$name/jax timeout "$limit" "$@" > "$out/speed-$name.log" 2>&1
-  echo "$name rc=$? wall $(echo "$(date +%s.%N) - $t0" | bc) s $(date -u +%FT%TZ)" | tee -a "$out/speed.txt"
+  echo "$name rc=$? wall $(( $(date +%s) - t0 )) s $(date -u +%FT%TZ)" | tee -a "$out/speed.txt"
 }
 for p in $parts; do
   case $p in
