@@ -208,6 +208,10 @@ def test_jobs_trains_the_tasks_side_by_side_as_one_after_another_would(tmp_path,
     capsys.readouterr()
     again = train_critic.main(["--task", "overcooked/*", "--out", str(root), *QUIET, *QUICK])   # no --jobs: complete
     assert again == both and capsys.readouterr().out.count("is complete") == 2
+    # with --jobs, finished tasks are reported here, no worker started for them
+    again = train_critic.main(["--task", "overcooked/*", "--out", str(root), "--jobs", "2", *QUIET, *QUICK])
+    out = capsys.readouterr().out
+    assert again == both and out.count("is complete") == 2 and "workers" not in out
 
 
 def test_jobs_is_one_hosts_and_refused_with_several_processes(tmp_path):

@@ -65,15 +65,17 @@ def run_tasks(cfg: TrainCriticConfig, mode: str, preallocate: str | None = None)
     # Every task's checks first, so that a bad flag or --out is refused before any critic trains.
     # OUT/TASK with a module task's ':' written as task_paths.path_part does (one OS-safe name).
     outs = {t: task_paths.task_path(cfg.out, t) for t in names}
-    jobs = {t: prepare(dataclasses.replace(cfg, task=t, out=str(outs[t])), mode) for t in names}
+    cfgs = {t: dataclasses.replace(cfg, task=t, out=str(outs[t])) for t in names}
+    jobs = {t: prepare(cfgs[t], mode) for t in names}
     print(f"{len(names)} tasks: {', '.join(names)}")
-    if cfg.jobs > 1 and len(names) > 1:
-        results = run_side_by_side(cfg, mode, outs, preallocate)
-    else:
-        results = {}
-        for i, (t, job) in enumerate(jobs.items()):
+    # --jobs: the unfinished tasks in workers; a finished one is only reported, here
+    side = [t for t in names if run_dir.finished(outs[t], cfgs[t]) is None] if cfg.jobs > 1 else []
+    results = run_side_by_side(cfg, mode, {t: outs[t] for t in side}, preallocate) if len(side) > 1 else {}
+    for i, (t, job) in enumerate(jobs.items()):
+        if t not in results:
             print(f"[{i + 1}/{len(names)}] {t} -> {outs[t]}")
             results[t] = job()
+    results = {t: results[t] for t in names}
     print(f"{len(names)} critics in {cfg.out}/: " + "; ".join(
         f"{t} ranking accuracy {_summary_value(m.get('rank_accuracy'))}{_gate_text(m)}" for t, m in results.items()))
     return results
@@ -84,7 +86,7 @@ WORKER_LOG = "train_critic.log"   # a --jobs worker's output, in its task's OUT/
 
 def run_side_by_side(cfg: TrainCriticConfig, mode: str, outs: dict[str, Path], preallocate: str | None) -> dict:
     """--jobs N: the tasks' runs in N worker processes (spawned: a fresh JAX in each), each worker
-    taking the next task when its last one ends; the tasks' metrics in --task's order. A task that
+    taking the next task when its last one ends; the tasks' metrics by task. A task that
     fails is named with its log; the others run on, and the run fails at the end."""
     import concurrent.futures
     import multiprocessing
@@ -109,7 +111,7 @@ def run_side_by_side(cfg: TrainCriticConfig, mode: str, outs: dict[str, Path], p
                   f"{_summary_value(results[t].get('rank_accuracy'))}{_gate_text(results[t])}")
     if failed:
         raise RuntimeError(f"{len(failed)} of {len(outs)} tasks failed: " + "; ".join(f"{t} ({e})" for t, e in failed.items()))
-    return {t: results[t] for t in outs}
+    return results
 
 
 def worker_environment(fraction: str, preallocate: str | None) -> None:
@@ -134,12 +136,11 @@ def parent_environment() -> str | None:
 def run_in_worker(cfg: TrainCriticConfig, mode: str) -> dict:
     """One task's run in a --jobs worker, its output appended to OUT/TASK/train_critic.log."""
     import contextlib
-    import sys
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     compilation_cache.enable()
     with open(out / WORKER_LOG, "a", buffering=1) as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-        print(f"{cfg.task} -> {out} (pid {os.getpid()})", file=sys.stdout)
+        print(f"{cfg.task} -> {out} (pid {os.getpid()})")
         return prepare(cfg, mode)()
 
 
