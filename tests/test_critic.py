@@ -14,6 +14,7 @@ from readjax.critic import checkpoint, collect, model, selection, text_encoder
 from readjax.critic.dataset import Dataset, DatasetError
 from readjax.critic.score import Critic
 from readjax.critic.train import TrainConfig, evaluate, fit
+from readjax.envs import rollout
 from readjax.envs.rollout import returns_to_go
 from tiny_mdp import GAMMA, HORIZON, USED_STEPS, TinyGame, exact_q
 
@@ -22,6 +23,27 @@ def test_returns_to_go_restart_at_episode_ends():
     r = np.array([0, 1, 0, 2, 0, 0, 1], np.float32)
     d = np.array([0, 0, 1, 0, 1, 0, 1], bool)
     np.testing.assert_allclose(returns_to_go(r, d, 0.5), [0.5, 1, 0, 2, 0, 0.5, 1])
+
+
+def test_the_work_queue_gives_each_episodes_scan_return(cramped):
+    """The Monte-Carlo returns' work queue (fewer slots than episodes, so ended episodes' slots take
+    new ones; a capacity that splits the episodes unevenly; exploring actions at several steps and
+    none) gives each episode the discounted return the scan engine records for it."""
+    env = cramped.env
+    n, steps, gamma = 40, env.params.horizon + 1, 0.8
+    k_start, k_keys, k_act, k_when = jax.random.split(jax.random.key(3), 4)
+    state = jax.vmap(env.reset_random)(jax.random.split(k_start, n))
+    keys = jax.vmap(lambda k: jax.random.split(k, steps))(jax.random.split(k_keys, n))
+    forced = jax.random.randint(k_when, (n,), 0, steps + 3)          # beyond the steps: never forced
+    starts = rollout.Starts(state, keys, forced, rollout.random_joint_action(env, k_act, (n,)))
+    policy = collect.behavior_policy(env, "eps-expert", 0.3)
+    rec = rollout.runner(env, policy, features=False)(starts)
+    want = np.asarray(returns_to_go(rec.reward, rec.done, gamma)[:, 0])
+    lengths = np.asarray(rec.valid).sum(1)
+    assert lengths.min() < lengths.max() and np.abs(want).max() > 0   # episodes end at different steps
+    got = rollout.returns_runner(env, policy, gamma, slots=6, capacity=16)(starts)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert got.shape == (n,)
 
 
 def test_collection_is_consistent_and_covers_random_starts(cramped):

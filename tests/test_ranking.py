@@ -107,13 +107,35 @@ def test_label_sets_are_cached_and_keyed_by_what_makes_them(tmp_path, monkeypatc
     rcfg = ranking.RankingConfig(states=4, candidates=3, rollouts=2)
     first = ranking.label_set(env, TINY_COLL, rcfg, "select", {"t": 1}, progress=False)
     assert not first.meta["cached"] and Path(first.meta["cache"]).exists()
-    monkeypatch.setattr(ranking, "build", lambda *a, **k: pytest.fail("built again"))
+    monkeypatch.setattr(ranking, "build_many", lambda *a, **k: pytest.fail("built again"))
     again = ranking.label_set(env, TINY_COLL, rcfg, "select", {"t": 1}, progress=False)
     assert again.meta["cached"] and np.array_equal(again.returns, first.returns)
     keys = {ranking.cache_key(env, TINY_COLL, rcfg, s, {"t": 1}) for s in ranking.SPLITS}
     keys |= {ranking.cache_key(env, dataclasses.replace(TINY_COLL, eps=0.1), rcfg, "select", {"t": 1}),
              ranking.cache_key(env, TINY_COLL, dataclasses.replace(rcfg, rollouts=3), "select", {"t": 1})}
     assert len(keys) == 5
+
+
+def test_label_sets_built_together_are_those_built_one_by_one(tmp_path, monkeypatch):
+    """The splits' rollouts run in one stream of the work queue; each set is the one built alone,
+    and `label_sets` builds only the splits not in the cache."""
+    monkeypatch.setenv("READJAX_CACHE", str(tmp_path))
+    env = TinyGame()
+    rcfg = ranking.RankingConfig(states=12, candidates=4, rollouts=8)
+    keys = [ranking.split_key(s) for s in ranking.SPLITS]
+    together = ranking.build_many(env, TINY_COLL, rcfg, keys, progress=False)
+    for k, ls in zip(keys, together):
+        alone = ranking.build(env, TINY_COLL, rcfg, k, progress=False)
+        for f in ranking.FIELDS:
+            np.testing.assert_allclose(getattr(ls, f), getattr(alone, f), rtol=1e-6, atol=1e-6)
+    assert not np.array_equal(together[0].returns, together[1].returns)
+    ranking.label_set(env, TINY_COLL, rcfg, "gate", {"t": 1}, progress=False)
+    built = []
+    real = ranking.build_many
+    monkeypatch.setattr(ranking, "build_many", lambda e, c, r, ks, *a, **k: built.append(len(ks)) or real(e, c, r, ks, *a, **k))
+    sets = ranking.label_sets(env, TINY_COLL, rcfg, ranking.SPLITS, {"t": 1}, progress=False)
+    assert built == [2] and sets["gate"].meta["cached"] and not sets["select"].meta["cached"]
+    np.testing.assert_allclose(sets["compare"].returns, together[2].returns, rtol=1e-6, atol=1e-6)
 
 
 def test_the_splits_draw_different_states():

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from readjax.critic import score
-from readjax.critic.collect import CollectConfig, behavior_policy, behavior_rollouts, reward_scale, rollouts_of
+from readjax.critic.collect import CollectConfig, behavior_policy, behavior_rollouts, reward_scale
 from readjax.envs import base, rollout
 from readjax.envs.base import Task
 from readjax.envs.compiled import compiled
@@ -42,24 +42,44 @@ from readjax.envs.rollout import Starts, legal_joint_action, random_joint_action
 from readjax.progress import bar as progress_bar
 
 
-# Pairs per rollout call of the check: 128 x 32 rollouts is 4,096 episodes at once on a GPU (MJX's
-# throughput is saturated from batch 4,096: docs/benchmarks.md), 64 on a CPU.
-GPU_CHUNK, CPU_CHUNK = 128, 64
+# The Monte-Carlo episodes' work queue (rollout.returns_runner): episodes stepped at once (MJX's
+# throughput is saturated from batch 4,096 on a GPU: docs/benchmarks.md), and QUEUE_CAPACITY times
+# that per compiled call (a step of the checks' progress bars).
+GPU_SLOTS, CPU_SLOTS = 4096, 512
+QUEUE_CAPACITY = 8
 
 
-def mc_q(env: Task, cfg: CollectConfig, rollouts: int) -> Callable:
+def slots() -> int:
+    return GPU_SLOTS if jax.default_backend() == "gpu" else CPU_SLOTS
+
+
+def pairs_per_call(rollouts: int) -> int:
+    """The pairs of `rollouts` episodes each that fill one call of the work queue."""
+    return max(1, QUEUE_CAPACITY * slots() // rollouts)
+
+
+def episode_returns(env: Task, cfg: CollectConfig) -> Callable:
+    """fn(starts) -> (episodes,) the discounted returns (critic units) of behaviour-policy episodes
+    from `starts` (`rollout.returns_runner`: a work queue on one device). One per `Programs`: every
+    number of rollouts and every check of the task share its compiled program."""
+    run = rollout.returns_runner(env, behavior_policy(env, cfg.behavior, cfg.eps), cfg.gamma, slots(),
+                                 QUEUE_CAPACITY * slots())
+    return lambda starts: run(starts) * np.float32(reward_scale(env))
+
+
+def mc_q(env: Task, run: Callable, rollouts: int) -> Callable:
     """fn(keys (n,), states (n, ...), joint actions (n, n_agents), or one per rollout (n, rollouts,
     n_agents)) -> (n, rollouts) the discounted returns (critic units) of taking each action in its
     state, then following the behaviour policy:
-    `rollouts` episodes of 1 + horizon steps per pair (their mean is the estimate of Q); with k_i
-    the i-th of `split(key, rollouts)`, episode i's policy keys after its first step are
-    `split(k_i, horizon)`. Built once per `Programs` and number of rollouts (`Programs.q`)."""
-    run = rollout.runner(env, behavior_policy(env, cfg.behavior, cfg.eps), features=False)
+    `rollouts` episodes of 1 + horizon steps per pair (their mean is the estimate of Q), run by
+    `run` (`episode_returns`); with k_i the i-th of `split(key, rollouts)`, episode i's policy keys
+    after its first step are `split(k_i, horizon)`. Built once per `Programs` and number of
+    rollouts (`Programs.q`)."""
     horizon = env.params.horizon
 
     def q(keys, states, actions):
         s = pair_starts(keys, states, jnp.asarray(actions, jnp.int32), rollouts, horizon)
-        return rollouts_of(s, run(s), reward_scale(env), cfg.gamma).ret[:, 0].reshape(-1, rollouts)
+        return run(s).reshape(-1, rollouts)
 
     return q
 
@@ -109,8 +129,8 @@ def as_wait_fn(env: Task) -> Callable:
 @dataclasses.dataclass(frozen=True)
 class Programs:
     """The Monte-Carlo checks' jitted programs of one task object and collection config: the
-    held-out states' behaviour rollouts, the legal-action draw, `as_wait_fn`, `mc_q` per number of
-    rollouts (`q`) and any other program of the checks (`get`), each built on first use. The caller
+    held-out states' behaviour rollouts, the legal-action draw, `as_wait_fn`, the Monte-Carlo
+    episodes' returns (`returns`), `mc_q` per number of rollouts (`q`) and any other program of the checks (`get`), each built on first use. The caller
     that checks several critics of one task (a run's K seeds, the ranking check's label sets) makes
     one and passes it to each check, which then compiles its rollouts once; they close over the
     task, so they live and die with this object."""
@@ -137,8 +157,12 @@ class Programs:
     def as_wait(self) -> Callable:
         return self.get("as_wait", lambda: as_wait_fn(self.env))
 
+    @property
+    def returns(self) -> Callable:
+        return self.get("returns", lambda: episode_returns(self.env, self.cfg))
+
     def q(self, rollouts: int) -> Callable:
-        return self.get(("q", rollouts), lambda: mc_q(self.env, self.cfg, rollouts))
+        return self.get(("q", rollouts), lambda: mc_q(self.env, self.returns, rollouts))
 
 
 def programs(env: Task, cfg: CollectConfig) -> Programs:
@@ -157,15 +181,15 @@ def programs_of(env: Task, cfg: CollectConfig, made: Programs | None) -> Program
 
 
 def in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray:
-    """`q` over the pairs, `size` at a time (a step of `bar` each; the last chunk padded by
-    repeating its final pair, so that one shape is compiled): every pair's estimate is its own,
-    so the result is that of one call."""
+    """`q` over the pairs, `size` at a time (a step of `bar` each; `q`'s episode engine keeps its
+    compiled shapes whatever the size): every pair's estimate is its own, so the result is that of
+    one call."""
     n = keys.shape[0]
     out = []
     for lo in range(0, n, size):
-        idx = np.minimum(np.arange(lo, lo + size), n - 1)
-        out.append(np.asarray(q(keys[idx], jax.tree.map(lambda x: x[idx], states), actions[idx]))[:n - lo])
-        bar.update(min(size, n - lo))
+        idx = np.arange(lo, min(lo + size, n))
+        out.append(np.asarray(q(keys[idx], jax.tree.map(lambda x: x[idx], states), actions[idx])))
+        bar.update(len(idx))
     return np.concatenate(out)
 
 
@@ -210,13 +234,13 @@ def mc_pairs(critic, cfg: CollectConfig, key, n_states: int = 512, rollouts: int
     uniform random joint action per state, and with `legal` one legal, not all-WAIT joint action
     per state of the same states (`rollout.legal_joint_action`, its own key), whose WAIT branch is
     the random pairs' (the same rollouts). The rollouts run `chunk` pairs at a time (default
-    GPU_CHUNK on a GPU, CPU_CHUNK on a CPU; the same estimates either way); a pair whose action
+    `pairs_per_call(rollouts)`; the same estimates either way); a pair whose action
     changes nothing but the time takes WAIT's (module docstring). `made`: the `Programs` of
     (critic.env, cfg) to run them with (built anew without)."""
     env = critic.env
     made = programs_of(env, cfg, made)
     if chunk is None:
-        chunk = GPU_CHUNK if jax.default_backend() == "gpu" else CPU_CHUNK
+        chunk = pairs_per_call(rollouts)
     k_states, k_act, k_mc = jax.random.split(key, 3)
     states = held_out_states(env, cfg, k_states, n_states, made)
     actions = random_joint_action(env, k_act, (n_states,))

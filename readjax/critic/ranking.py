@@ -54,7 +54,7 @@ from readjax.envs.compiled import compiled
 from readjax.progress import bar as progress_bar
 
 SPLITS = ("select", "gate", "compare")    # selection, the quality gate, selection-criteria comparison
-VERSION = 1                               # of the label sets' making: part of the cache key
+VERSION = 2                               # of the label sets' making: part of the cache key
 BOOTSTRAP = 2000
 SE_RESOLVED = 3.0                         # a resolved pair's least |Q difference| in standard errors
 
@@ -141,29 +141,61 @@ def distinct(actions: np.ndarray) -> np.ndarray:
     return ~np.tril(same, -1).any(-1)
 
 
-def build(env: Task, coll: CollectConfig, rcfg: RankingConfig, key, progress: bool = True,
-          made: agreement.Programs | None = None) -> LabelSet:
-    """A label set drawn from `key` (module docstring); `made`: the checks' `agreement.Programs` of
-    (env, coll) to run it with (built anew without; the label sets of one run share one)."""
-    made = agreement.programs_of(env, coll, made)
+@dataclasses.dataclass(frozen=True)
+class Rows:
+    """A label set's rows before their rollouts: the states, candidates (`_candidates`), the distinct
+    ones (`valid`), each state's rollout key and each candidate's rollouts' first joint actions."""
+    states: object
+    actions: np.ndarray
+    head: np.ndarray
+    sequential: np.ndarray
+    valid: np.ndarray
+    keys: jax.Array
+    first: np.ndarray
+
+
+def draw(env: Task, coll: CollectConfig, rcfg: RankingConfig, key, made: agreement.Programs) -> Rows:
+    """The rows of the label set drawn from `key` (module docstring)."""
     k_states, k_cand, k_mc = jax.random.split(key, 3)
     states = agreement.held_out_states(env, coll, k_states, rcfg.states, made)
     propose = made.get(("ranking candidates", rcfg), lambda: _candidates(env, rcfg))
     actions, head, seq, agent = (np.asarray(x) for x in propose(k_cand, states))
-    valid = distinct(actions)
     keys = jax.random.split(k_mc, rcfg.states)
     first_actions = made.get(("ranking first actions", rcfg.rollouts), lambda: _first_actions(env, coll, rcfg.rollouts))
     first = np.asarray(first_actions(keys, states, jnp.asarray(actions), jnp.asarray(agent), jnp.asarray(seq)))
-    s, c = np.nonzero(valid)
-    q = made.q(rcfg.rollouts)
-    chunk = max(1, (agreement.GPU_CHUNK * 32 if jax.default_backend() == "gpu" else agreement.CPU_CHUNK * 32)
-                // rcfg.rollouts)
-    with progress_bar(f"ranking rollouts (x{rcfg.rollouts})", len(s), unit="candidate", enabled=progress) as bar:
-        r = agreement.in_chunks(q, keys[s], jax.tree.map(lambda x: x[s], states), first[s, c], min(chunk, len(s)), bar)
-    returns = np.zeros(actions.shape[:2] + (rcfg.rollouts,), np.float32)
-    returns[s, c] = r
-    features = np.asarray(jax.vmap(compiled(env).features)(states), np.float32)
-    return LabelSet(features, actions.astype(np.int32), head, valid, returns, seq, {"states": rcfg.states})
+    return Rows(states, actions, head, seq, distinct(actions), keys, first)
+
+
+def build_many(env: Task, coll: CollectConfig, rcfg: RankingConfig, keys: list, progress: bool = True,
+               made: agreement.Programs | None = None) -> list[LabelSet]:
+    """The label sets drawn from each of `keys` (module docstring), their rollouts in one stream of
+    the work queue (each episode's return is its own: the sets are those built one by one); `made`:
+    the checks' `agreement.Programs` of (env, coll) to run them with (built anew without)."""
+    made = agreement.programs_of(env, coll, made)
+    rows = [draw(env, coll, rcfg, k, made) for k in keys]
+    picks = [np.nonzero(r.valid) for r in rows]
+    q_keys = jnp.concatenate([r.keys[s] for r, (s, _) in zip(rows, picks)])
+    q_states = jax.tree.map(lambda *x: jnp.concatenate(x), *(jax.tree.map(lambda x: x[s], r.states)
+                                                            for r, (s, _) in zip(rows, picks)))
+    q_first = np.concatenate([r.first[s, c] for r, (s, c) in zip(rows, picks)])
+    with progress_bar(f"ranking rollouts (x{rcfg.rollouts})", len(q_first), unit="candidate", enabled=progress) as bar:
+        ret = agreement.in_chunks(made.q(rcfg.rollouts), q_keys, q_states, q_first,
+                                  agreement.pairs_per_call(rcfg.rollouts), bar)
+    out, at = [], 0
+    for r, (s, c) in zip(rows, picks):
+        returns = np.zeros(r.actions.shape[:2] + (rcfg.rollouts,), np.float32)
+        returns[s, c] = ret[at:at + len(s)]
+        at += len(s)
+        features = np.asarray(jax.vmap(compiled(env).features)(r.states), np.float32)
+        out.append(LabelSet(features, r.actions.astype(np.int32), r.head, r.valid, returns, r.sequential,
+                            {"states": rcfg.states}))
+    return out
+
+
+def build(env: Task, coll: CollectConfig, rcfg: RankingConfig, key, progress: bool = True,
+          made: agreement.Programs | None = None) -> LabelSet:
+    """The label set drawn from `key` (`build_many` of one)."""
+    return build_many(env, coll, rcfg, [key], progress, made)[0]
 
 
 def cache_key(env: Task, coll: CollectConfig, rcfg: RankingConfig, split: str, task_config: dict) -> str:
@@ -177,21 +209,35 @@ def cache_path(env: Task, key: str, split: str) -> Path:
     return user_cache.root() / "ranking" / f"{env.name.replace('/', '_').replace(':', '+')}-{split}-{key}.npz"
 
 
+FIELDS = ("features", "actions", "head", "valid", "returns", "sequential")
+
+
+def label_sets(env: Task, coll: CollectConfig, rcfg: RankingConfig, splits, task_config: dict,
+               progress: bool = True, made: agreement.Programs | None = None) -> dict[str, LabelSet]:
+    """{split: the cached label set of each of `splits`}, the missing ones built together
+    (`build_many`, with `made`) and cached."""
+    keys = {s: cache_key(env, coll, rcfg, s, task_config) for s in splits}
+    paths = {s: cache_path(env, keys[s], s) for s in splits}
+    out = {}
+    for s in splits:
+        if paths[s].exists():
+            with np.load(paths[s]) as z:
+                out[s] = LabelSet(*(z[f] for f in FIELDS), {"cache": str(paths[s]), "cached": True, "key": keys[s]})
+    missing = [s for s in splits if s not in out]
+    for s, ls in zip(missing, build_many(env, coll, rcfg, [split_key(s) for s in missing], progress, made)
+                     if missing else []):
+        paths[s].parent.mkdir(parents=True, exist_ok=True)
+        tmp = paths[s].with_name(paths[s].stem + ".tmp.npz")
+        np.savez(tmp, **{f: getattr(ls, f) for f in FIELDS})
+        tmp.replace(paths[s])
+        out[s] = dataclasses.replace(ls, meta={"cache": str(paths[s]), "cached": False, "key": keys[s]})
+    return out
+
+
 def label_set(env: Task, coll: CollectConfig, rcfg: RankingConfig, split: str, task_config: dict,
               progress: bool = True, made: agreement.Programs | None = None) -> LabelSet:
-    """The cached label set of `split`, built (and cached) when missing (`build`, with `made`)."""
-    key = cache_key(env, coll, rcfg, split, task_config)
-    path = cache_path(env, key, split)
-    fields = ("features", "actions", "head", "valid", "returns", "sequential")
-    if path.exists():
-        with np.load(path) as z:
-            return LabelSet(*(z[f] for f in fields), {"cache": str(path), "cached": True, "key": key})
-    ls = build(env, coll, rcfg, split_key(split), progress, made)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, **{f: getattr(ls, f) for f in fields})
-    tmp.replace(path)
-    return dataclasses.replace(ls, meta={"cache": str(path), "cached": False, "key": key})
+    """The cached label set of `split` (`label_sets` of one)."""
+    return label_sets(env, coll, rcfg, (split,), task_config, progress, made)[split]
 
 
 def make_predict(masks, table, ls: LabelSet) -> Callable:

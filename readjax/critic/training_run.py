@@ -112,7 +112,7 @@ def ranking_sets(cfg: TrainCriticConfig, env, coll: CollectConfig, made=None) ->
     rcfg = ranking.RankingConfig(states=cfg.ranking_states, candidates=cfg.ranking_candidates,
                                  rollouts=cfg.ranking_rollouts)
     made = agreement.programs_of(env, coll, made)
-    sets = {s: ranking.label_set(env, coll, rcfg, s, score.task_config(env), cfg.progress, made) for s in ranking.SPLITS}
+    sets = ranking.label_sets(env, coll, rcfg, ranking.SPLITS, score.task_config(env), cfg.progress, made)
     return sets, time.perf_counter() - t
 
 

@@ -188,6 +188,67 @@ def runner(env: Task, policy: Policy, features: bool = True, states: bool = Fals
     return sharding.over_rows(jax.jit(lambda starts: _run_device(env, policy, starts, features, states)))
 
 
+def _queue_device(env: Task, policy: Policy, starts: Starts, n, gamma, slots: int) -> jax.Array:
+    """(capacity,) the discounted return of each of the first `n` episodes of `starts` (0 after them),
+    `slots` episodes stepped at a time: a slot whose episode ended takes the next one waiting, so no
+    step is spent on an ended episode except while the queue's last ones run (pure, jittable)."""
+    cap, steps = starts.keys.shape[:2]
+    load = lambda idx: jax.tree.map(lambda x: x[jnp.minimum(idx, cap - 1)], starts.state)
+    first = jnp.arange(slots)
+    step = jax.vmap(lambda s, a: env.step(s, a)[:3])
+
+    def body(c):
+        task, state, t, ret, disc, nxt, out = c
+        live, tk = task < n, jnp.minimum(task, cap - 1)
+        policy_a = jax.vmap(policy)(starts.keys[tk, t], state)
+        a = jnp.where((t == starts.forced_step[tk])[:, None], starts.forced_action[tk], policy_a)
+        s2, r, d = step(state, a)
+        ret, disc, t = ret + disc * r, disc * gamma, t + 1
+        end = live & (d | (t >= steps))
+        out = out.at[jnp.where(end, task, cap)].set(ret, mode="drop")
+        new = jnp.where(end, nxt + jnp.cumsum(end) - 1, task)
+        fresh = load(new)
+        pick = lambda f, x: jnp.where(end.reshape(end.shape + (1,) * (x.ndim - 1)), f, x)
+        return (new, jax.tree.map(pick, fresh, s2), jnp.where(end, 0, t), jnp.where(end, 0.0, ret),
+                jnp.where(end, 1.0, disc), nxt + end.sum(), out)
+
+    init = (first, load(first), jnp.zeros(slots, jnp.int32), jnp.zeros(slots, jnp.float32),
+            jnp.ones(slots, jnp.float32), jnp.asarray(slots, jnp.int32), jnp.zeros(cap, jnp.float32))
+    return jax.lax.while_loop(lambda c: (c[0] < n).any(), body, init)[-1]
+
+
+def returns_runner(env: Task, policy: Policy, gamma: float, slots: int, capacity: int) -> Callable[[Starts], np.ndarray]:
+    """`fn(starts) -> (n,)` the discounted return (unscaled rewards) of each episode of `starts` under
+    `policy`: `returns_to_go(runner(env, policy)(starts).reward, ...)[:, 0]` to float rounding, with
+    the same keys and forced actions. On one device, for a device-stepped task, the episodes run
+    through a work queue (`_queue_device`: `slots` at a time, no steps after an episode's end; one
+    compiled program for `capacity` episodes, their count as data); elsewhere through `runner`: on
+    the host one episode at a time, on several devices in pieces of `slots` (the last padded by
+    repeating its final episode, so that one shape is compiled)."""
+    if not host_stepping(env) and sharding.size() == 1:
+        queue = jax.jit(lambda s, m: _queue_device(env, policy, s, m, gamma, min(slots, capacity)))
+        return lambda starts: _in_pieces(starts, capacity, True, lambda part, m: queue(part, jnp.asarray(m, jnp.int32)))
+    run = runner(env, policy, features=False)
+
+    def scan(part, m):
+        steps = run(part)
+        return returns_to_go(steps.reward, steps.done, gamma)[:, 0]
+
+    host = host_stepping(env)
+    return lambda starts: _in_pieces(starts, starts.keys.shape[0] if host else slots, not host, scan)
+
+
+def _in_pieces(starts: Starts, size: int, pad: bool, fn: Callable) -> np.ndarray:
+    """np.concatenate of fn(piece, count) over pieces of `size` episodes of `starts` (each padded to
+    `size` by repeating its final episode where `pad`), each cut to its count."""
+    total, out = starts.keys.shape[0], [np.zeros(0, np.float32)]
+    for lo in range(0, total, max(size, 1)):
+        m = min(size, total - lo)
+        idx = np.minimum(np.arange(lo, lo + size), total - 1) if pad else np.arange(lo, lo + m)
+        out.append(np.asarray(fn(jax.tree.map(lambda x: x[idx], starts), m))[:m])
+    return np.concatenate(out)
+
+
 @struct.dataclass
 class EpisodeStats:
     success: jax.Array   # (episodes,) bool
