@@ -9,7 +9,7 @@ warm seconds of each engine, their ratio, and the largest difference between the
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import statistics
 import time
@@ -18,6 +18,7 @@ import jax
 import numpy as np
 
 from readjax import envs
+from readjax.config import arg, guard, parse
 from readjax.critic import agreement, collect
 from readjax.critic.collect import CollectConfig, behavior_policy
 from readjax.envs import rollout
@@ -74,14 +75,19 @@ def one_task(name: str, states: int, rollouts: int, reps: int) -> dict:
             "slots": slots}
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--tasks", nargs="+", default=["sandwich/recipe1", "overcooked/cramped_room"])
-    p.add_argument("--states", type=int, default=128)
-    p.add_argument("--rollouts", type=int, default=16)
-    p.add_argument("--reps", type=int, default=3)
-    p.add_argument("--json", default=None)
-    a = p.parse_args()
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The Monte-Carlo checks' episode engines side by side (scan and work queue)."""
+
+    tasks: tuple[str, ...] = arg(("sandwich/recipe1", "overcooked/cramped_room"), help="registered task names")
+    states: int = arg(128, help="held-out states (x 6 noisy-oracle candidates)")
+    rollouts: int = arg(16, help="Monte-Carlo episodes per candidate")
+    reps: int = arg(3, help="warm repetitions per engine (their median is reported)")
+    json: str | None = arg(None, help="write the rows to this JSON file")
+
+
+def main(argv=None) -> list:
+    a = parse(Config, argv, description=__doc__.split("\n")[0])
     rows = []
     for name in a.tasks:
         r = one_task(name, a.states, a.rollouts, a.reps)
@@ -93,7 +99,8 @@ def main() -> None:
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)
+    return rows
 
 
 if __name__ == "__main__":
-    main()
+    guard(main)

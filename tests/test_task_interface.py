@@ -3,6 +3,7 @@
 nothing, the expert's action text parses back to its ids, describe and render."""
 
 import dataclasses
+import inspect
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +11,9 @@ import numpy as np
 import pytest
 
 import readjax.envs
-from readjax.envs.base import HostSteppedTask, Task, TaskProfile, missing_members
+from readjax.envs.base import (HostSteppedTask, MotionCheckedTask, Task, TaskProfile, checks_motion, missing_members,
+                               protocol_members)
+from readjax.envs.compiled import host_stepping
 
 BATCH = 2
 # The fast tier checks the Overcooked tasks (a tabletop task's MJX programs compile for a minute or
@@ -79,6 +82,19 @@ def test_task_renders(name):
     except RenderUnavailable as e:
         pytest.skip(str(e))
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8 and img.std() > 0
+
+
+@pytest.mark.parametrize("arms", [False, True])
+def test_interface_members_are_found_statically(arms):
+    """Python 3.12's isinstance on a runtime protocol looks members up with inspect.getattr_static
+    (no __getattr__): every member of the interfaces a task implements is found that way, the
+    armed wrapper's included, and the checks built on isinstance see what it is."""
+    env = readjax.envs.make("sweep/Y1_G1", arms=arms)
+    protocols = (Task, HostSteppedTask) + ((MotionCheckedTask,) if arms else ())
+    for protocol in protocols:
+        for member in protocol_members(protocol):
+            inspect.getattr_static(env, member)          # raises AttributeError where it is missing
+    assert checks_motion(env) is arms and host_stepping(env)
 
 
 def test_host_stepped_tasks_are_the_mujoco_ones():

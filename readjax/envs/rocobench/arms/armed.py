@@ -8,7 +8,10 @@ action that passes the task's rules is planned with the arms and runs only when 
 (its ARM_* codes otherwise, the state kept but for the time); the state carries the arms'
 configuration (`RocoState.arm_q`), where the last executed motion's path ended. The objects still
 move by the task's scripted mocap motion. Everything else (features, rules, text, the critic's
-view) is the wrapped task's (`task`), reached through attribute lookup.
+view) is the wrapped task's (`task`): the Task interface's members by forwarding properties
+declared on the class (Python 3.12's `isinstance` on a runtime protocol looks members up
+statically, with `inspect.getattr_static`, and would not see `__getattr__`'s), the rest through
+attribute lookup.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from readjax.envs import base as base_protocol
 from readjax.envs.rocobench import base, host
 from readjax.envs.rocobench import render as rendering
 from readjax.envs.rocobench.arms.batched import BatchedArmPlanner
@@ -30,6 +34,9 @@ class ArmedTask:
         if task.params.horizon != params.horizon:
             raise ValueError(f"{task.name}: the task's horizon {task.params.horizon} is not the arms' {params.horizon}")
         self.task, self.params = task, params
+        self.name, self.agents = task.name, task.agents
+        if "profile" in vars(task):          # `readjax.envs.make` sets it on the task it returns
+            self.profile = task.profile
         self.arms = ArmVerifier(task)
         self.arm_planner = BatchedArmPlanner(task, self.arms)
         self.host = host.HostStepper(task, self.arms)
@@ -83,6 +90,18 @@ class ArmedTask:
 
     def __repr__(self) -> str:
         return repr(self.task)
+
+
+def _forwarded(name: str) -> property:
+    return property(lambda self: getattr(self.task, name), doc=f"The wrapped task's `{name}`.")
+
+
+# The interface members ArmedTask does not define itself, forwarded to the task by class-level
+# properties (module docstring); the data attributes are the instance's own (set in __init__).
+for _member in sorted(set(base_protocol.protocol_members(base_protocol.HostSteppedTask))
+                      | set(base_protocol.protocol_members(base_protocol.MotionCheckedTask))):
+    if _member not in vars(ArmedTask) and _member not in ("name", "agents", "params", "profile"):
+        setattr(ArmedTask, _member, _forwarded(_member))
 
 
 def _arm_key(state: base.RocoState, a) -> jax.Array:
