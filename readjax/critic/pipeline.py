@@ -230,7 +230,6 @@ def start(job: Job) -> dict:
     run = wandb_run(cfg, job.mode) if main_process else None
     if main_process:
         save_json(out / "config.json", job.config)       # the run starts here: every check of the input has passed
-    early = training_run.start_ranking_sets(cfg, env, job.coll)     # beside the collection
     try:
         if data is None:
             data = collect(job, llm)
@@ -239,7 +238,7 @@ def start(job: Job) -> dict:
             if main_process:
                 data.save(out / run_dir.DATASET)
             data.validate(*vocabulary(env)).check_split(cfg.held_out)
-        return training_run.train(cfg, env, out, data, table, run, job.coll, job.behavior, t0, early)
+        return training_run.train(cfg, env, out, data, table, run, job.coll, job.behavior, t0)
     except BaseException:
         wandb_log.fail(run)
         raise

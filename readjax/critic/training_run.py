@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -38,9 +37,8 @@ TIMINGS = ("wall_seconds", "train_seconds", "steps_per_second", "data_seconds", 
 
 
 def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
-          behavior: str, t0: float, early: "EarlySets | None" = None) -> dict:
-    """Train, save the critic, check its advantage signs, write metrics. `early`: the ranking
-    check's label sets started before the data (`start_ranking_sets`); built here without."""
+          behavior: str, t0: float) -> dict:
+    """Train, save the critic, check its advantage signs, write metrics."""
     from readjax.critic.model import ModelConfig
     from readjax.critic.train import TrainConfig, fit_all, train_fit
     rate = data.meta.get("success_rate", data.meta.get("llm_policy", {}).get("success_rate"))
@@ -55,9 +53,8 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
                             checkpoint_seconds=cfg.checkpoint_seconds, held_out=cfg.held_out, seed=cfg.seed,
                             fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
-    early = early or start_ranking_sets(cfg, env, coll, background=False)
-    made = early.made        # the checks' rollouts, compiled once for the label sets and every seed
-    sets, ranking_seconds = early.result()
+    made = agreement.programs(env, coll)      # the checks' rollouts, compiled once for the label sets and every seed
+    sets, ranking_seconds = ranking_sets(cfg, env, coll, made)
     if cfg.seeds > 1:
         return train_seeds(cfg, env, out, data, table, run, coll, behavior, t0, train_cfg, model_cfg, rate,
                            (sets, ranking_seconds), made)
@@ -103,41 +100,6 @@ def ranking_line(metrics: dict) -> str:
 
 def _num(x) -> str:
     return "n/a" if x is None else f"{x:.3f}"
-
-
-class EarlySets:
-    """The ranking check's label sets (`ranking_sets`) of a run, built on a daemon thread from the
-    moment the run starts, so that their compiles and rollouts overlap the data's collection (or
-    built at once with `background` False); `result()` waits for them. `made`: the checks'
-    `agreement.Programs` they ran with, for the run's sign checks."""
-
-    def __init__(self, cfg: TrainCriticConfig, env, coll: CollectConfig, background: bool):
-        self.made = agreement.programs(env, coll)
-        self._out: dict = {}
-        work = lambda: self._out.update(value=ranking_sets(cfg, env, coll, self.made))
-        if not background:
-            work()
-            return
-        def guarded():
-            try:
-                work()
-            except BaseException as e:       # re-raised by result(), in the run's thread
-                self._out["error"] = e
-        self._thread = threading.Thread(target=guarded, name="ranking label sets", daemon=True)
-        self._thread.start()
-
-    def result(self) -> tuple[dict | None, float]:
-        if "value" not in self._out and "error" not in self._out:
-            self._thread.join()
-        if "error" in self._out:
-            raise self._out["error"]
-        return self._out["value"]
-
-
-def start_ranking_sets(cfg: TrainCriticConfig, env, coll: CollectConfig, background: bool = True) -> EarlySets:
-    """The run's label sets, started now (`EarlySets`); in the run's own thread where several
-    processes run it (their collectives must come in one order) or with --ranking-states 0."""
-    return EarlySets(cfg, env, coll, background and bool(cfg.ranking_states) and jax.process_count() == 1)
 
 
 def ranking_sets(cfg: TrainCriticConfig, env, coll: CollectConfig, made=None) -> tuple[dict | None, float]:
