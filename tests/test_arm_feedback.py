@@ -127,6 +127,7 @@ def test_a_sort_episode_feeds_the_failed_motion_back_and_executes_the_replan(env
     assert expected in llm.prompts[1]                               # the re-plan's prompt carries it
 
 
+@pytest.mark.slow       # 6 s on the 2-core CPU: the full suite only
 def test_sandwich_holds_a_picked_food_across_steps():
     env = readjax.envs.make("sandwich/recipe1", arms=True)
     expert = jax.jit(env.expert)
@@ -147,6 +148,7 @@ def test_sandwich_holds_a_picked_food_across_steps():
     assert float(r) == 1.0 and bool(np.asarray(env.symbolic(s2).on_board).any())
 
 
+@pytest.mark.slow       # 7 s on the 2-core CPU: the full suite only
 def test_sweep_sweeps_and_dumps_with_the_tools_on_the_arms():
     """Y1_G1, seed 0: the expert's 5 steps (MOVE both tools, SWEEP; twice; DUMP) plan and run as
     without arms; the swept cube hangs from the broom during the SWEEP's carry, the DUMP turns the
@@ -213,6 +215,7 @@ def test_images_show_the_arms_at_arm_q_and_along_their_path(env, start):
     assert (frames[-1] != env.render(s2)).any(-1).mean() < 0.002
 
 
+@pytest.mark.slow       # 8 s on the 2-core CPU: the full suite only
 def test_concurrent_plans_of_one_task_run_at_once_and_plan_as_one_at_a_time(env, start, parked):
     """Two threads planning with one task's verifier at once (each with a planner of its own: the
     verifier's, and one built for the second) plan what one thread alone plans: the

@@ -27,6 +27,7 @@ def sort_scene():
     return arm_scene.arm_scene(readjax.envs.make("sort/sort1"))
 
 
+@pytest.mark.slow       # 8 s on the 2-core CPU: the full suite only
 def test_every_level_compiles_with_arms_in_mujoco_and_mjx():
     for name in ALL:
         env = readjax.envs.make(name)
@@ -125,6 +126,7 @@ def solved(request, sort_scene):
     return arm, solver, host, pos, quat, starts, res
 
 
+@pytest.mark.slow       # 24 s on the 2-core CPU: the full suite only
 def test_ik_solves_reachable_targets_and_fails_outside_reach(solved):
     arm, solver, host, pos, quat, starts, res = solved
     ok = res.success[:N_REACHABLE]
@@ -171,6 +173,7 @@ def _expert_targets(name, seed=0):
 
 
 @pytest.mark.parametrize("name", ["sort/sort4", "sort/sort5", "sweep/Y1_G2", "sandwich/recipe2"])
+@pytest.mark.slow       # 11 s on the 2-core CPU: the full suite only
 def test_ik_reaches_the_experts_targets(name):
     """Gripper pointing down at every point the expert moves an end-effector to (host IK, the same
     solver). Make Sandwich's UR5e (Chad) reaches its far row of foods (y = 0.2) because it stands

@@ -186,6 +186,7 @@ def test_the_jitted_ik_passes_over_a_colliding_solution_as_the_host_does(sort):
     np.testing.assert_allclose(q[sp.arm_slices[1].start:], q0[sp.arm_slices[1].start:], atol=1e-6)   # the others stay
 
 
+@pytest.mark.slow       # 6 s on the 2-core CPU: the full suite only
 def test_cond_any_runs_its_branch_for_every_lane_or_none():
     """Under vmap (and a vmapped scan) `cond_any` gives `lax.cond`'s results lane by lane, and runs
     the true branch not at all when no lane's predicate holds."""

@@ -19,6 +19,7 @@ from readjax.planning import episode_log
 ORACLE = ["--llm", "noisy-oracle:eps=0.3", "--progress", "false", "--wandb", "disabled"]
 
 
+@pytest.mark.slow       # 5 s on the 2-core CPU: the full suite only
 def test_evaluate_with_arms_runs_and_records_it(tmp_path):
     out = tmp_path / "eval"
     argv = ["--task", "sort/sort1", "--method", "central", "--seeds", "2", "--out", str(out)] + ORACLE
@@ -56,6 +57,7 @@ def test_a_critic_without_arms_scores_the_task_with_them():
         score.check_task(score.task_config(armed), plain)
 
 
+@pytest.mark.slow       # 205 s on the 2-core CPU: the full suite only
 def test_train_critic_with_arms_trains_on_the_task_with_them_and_its_critic_scores_only_such_tasks(tmp_path):
     from experiments import train_critic
     from readjax.critic import load

@@ -115,6 +115,7 @@ def test_calibrate_stores_alpha_and_read_j_uses_it(critic_dir, capsys, monkeypat
         assert seen == [want] and plan.scores and all(math.isfinite(x) for x in plan.scores)
 
 
+@pytest.mark.slow       # 5 s on the 2-core CPU: the full suite only
 def test_evaluate_records_which_alpha_it_used(critic_dir, tmp_path):
     from experiments import evaluate
     if "calibration" not in json.loads((critic_dir / "critic.json").read_text()):
@@ -130,6 +131,7 @@ def test_evaluate_records_which_alpha_it_used(critic_dir, tmp_path):
     assert run["alpha"] == {TASK: {"alpha": 0.1, "source": "--threshold"}}
 
 
+@pytest.mark.slow       # 9 s on the 2-core CPU: the full suite only
 def test_read_s_starts_each_agent_from_its_own_local_alpha(critic_dir, monkeypatch, tmp_path):
     """The calibration measures each agent's local-advantage alpha by the same rule as the joint
     one, and ReAd-S's scoring starts agent by agent from it (the paper's single alpha is a departure
@@ -181,6 +183,7 @@ def test_read_s_starts_each_agent_from_its_own_local_alpha(critic_dir, monkeypat
                                            for w in env.agents}
 
 
+@pytest.mark.slow       # 10 s on the 2-core CPU: the full suite only
 def test_evaluate_refuses_a_critic_calibrated_on_the_evaluated_seeds(critic_dir, tmp_path, capsys):
     """A threshold fit on the evaluated episodes (--starts reset on the evaluated seeds) is refused
     with one line and exit 2; allowed on purpose, run.json and summary.md name the overlap. On
@@ -220,6 +223,7 @@ def test_evaluate_refuses_a_critic_calibrated_on_the_evaluated_seeds(critic_dir,
     assert not (tmp_path / "apart" / "episodes.jsonl").exists()
 
 
+@pytest.mark.slow       # 11 s on the 2-core CPU: the full suite only
 def test_the_default_calibration_scores_no_evaluated_start_state(critic_dir, tmp_path, capsys):
     """Overcooked has one start state (reset ignores its key): the default calibration (expert
     episodes from env.reset_random) scores other states, names its start kind, and evaluate runs
@@ -290,6 +294,7 @@ def test_a_positive_threshold_is_named_where_it_starts():
     assert calibration.positive_note("t", {}) is None
 
 
+@pytest.mark.slow       # 5 s on the 2-core CPU: the full suite only
 def test_evaluate_notes_a_positive_threshold_in_its_summary(critic_dir, tmp_path):
     """summary.md and summary.json carry the NOTE for a run that starts ReAd from a positive threshold,
     and not for a negative one."""

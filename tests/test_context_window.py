@@ -31,6 +31,7 @@ def _rounds(planner, env, n):
         planner.rounds.append(Round(t, env, state, [], f"Step {t}: executed " + "NAME Alice ACTION north " * 8, []))
 
 
+@pytest.mark.slow       # 9 s on the 2-core CPU: the full suite only
 def test_the_token_count_is_llama_cpps_own(smollm2, env):
     messages = [{"role": "system", "content": prompts.system_prompt(env)},
                 {"role": "user", "content": env.describe(env.reset())}]

@@ -228,6 +228,7 @@ def test_batched_scores_match_single_scores(tiny_critic):
         critic.local_advantages(s, [], [0], order=(0, 0))
 
 
+@pytest.mark.slow       # 11 s on the 2-core CPU: the full suite only
 def test_training_resumes_exactly_where_it_stopped(tmp_path, cramped):
     data = collect.collect(cramped.env, jax.random.key(2), 32, collect.CollectConfig(behavior="random"))
     table = np.random.default_rng(0).normal(size=(2, 6, 8)).astype(np.float32)
@@ -251,6 +252,7 @@ def test_training_resumes_exactly_where_it_stopped(tmp_path, cramped):
     assert m["best_step"] == straight_metrics["best_step"] and m["heldout_curve"] == straight_metrics["heldout_curve"]
 
 
+@pytest.mark.slow       # 6 s on the 2-core CPU: the full suite only
 def test_training_keeps_the_best_held_out_step(tmp_path, cramped):
     """Selection: the returned params are those of the chunk with the lowest held-out MSE (the
     curve's minimum), which a run of exactly that many steps reproduces; without selection, the last."""
@@ -278,6 +280,7 @@ def test_training_keeps_the_best_held_out_step(tmp_path, cramped):
     assert m_last["best_step"] is None and "heldout_curve" not in m_last
 
 
+@pytest.mark.slow       # 7 s on the 2-core CPU: the full suite only
 def test_training_stops_early_at_the_same_step_when_resumed_and_keeps_the_best_params(tmp_path, cramped):
     """Early stopping: with patience P the run ends P chunks after its best one (before `steps`),
     keeps the params of the full schedule's best chunk when that comes first, and a run stopped
@@ -318,6 +321,7 @@ def test_training_stops_early_at_the_same_step_when_resumed_and_keeps_the_best_p
     assert m_again["train_steps"] == m["train_steps"] and m_again["resumed_from"] == m["train_steps"]
 
 
+@pytest.mark.slow       # 23 s on the 2-core CPU: the full suite only
 def test_train_critic_command_end_to_end(tmp_path, monkeypatch):
     from experiments import train_critic
     from readjax.critic import run_dir

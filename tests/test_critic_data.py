@@ -84,6 +84,7 @@ def saved(tmp_path_factory):
     return env, dirs
 
 
+@pytest.mark.slow       # 8 s on the 2-core CPU: the full suite only
 def test_a_second_critic_of_a_task_compiles_nothing_and_scores_its_own_params(saved):
     env, (d1, d2) = saved
     state = env.reset(jax.random.key(0))

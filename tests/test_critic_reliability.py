@@ -63,6 +63,7 @@ def saved(data: Dataset, path, **changes) -> str:
 
 # ---------------------------------------------------------------- datasets
 
+@pytest.mark.slow       # 21 s on the 2-core CPU: the full suite only
 def test_nan_features_name_the_file_row_and_column(small_data, tmp_path, capsys):
     features = small_data.features.copy()
     features[7, 3] = np.nan
@@ -192,6 +193,7 @@ def test_a_relabelled_critic_with_other_features_is_a_mismatch(trained, tmp_path
 
 # ---------------------------------------------------------------- the command's run directory
 
+@pytest.mark.slow       # 15 s on the 2-core CPU: the full suite only
 def test_a_failed_start_does_not_block_the_corrected_command(tmp_path):
     out = tmp_path / "run"
     with pytest.raises(DatasetError, match="no dataset"):
@@ -291,6 +293,7 @@ def test_an_older_config_json_without_the_count_is_the_run_its_dataset_collected
 
 
 @pytest.mark.parametrize("mode, refused", [("", False), ("bogus", True)], ids=["empty", "bogus"])
+@pytest.mark.slow       # 14 s on the 2-core CPU: the full suite only
 def test_an_invalid_wandb_mode_fails_before_collection(tmp_path, monkeypatch, mode, refused):
     """An empty WANDB_MODE (a shell leftover) is unset: the flag's mode (disabled) counts."""
     monkeypatch.setenv("WANDB_MODE", mode)

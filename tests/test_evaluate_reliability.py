@@ -45,6 +45,7 @@ def _strict(text):
 
 
 # ------------------------------------------------------------------ 1. resume checks the config
+@pytest.mark.slow       # 10 s on the 2-core CPU: the full suite only
 def test_a_rerun_with_another_config_is_refused_or_runs_beside_the_first(tmp_path):
     cfg = _cfg(tmp_path)
     evaluation.run(cfg)
@@ -77,6 +78,7 @@ def test_a_rerun_with_another_config_is_refused_or_runs_beside_the_first(tmp_pat
         evaluation.run(dataclasses.replace(other, new_run=False))
 
 
+@pytest.mark.slow       # 25 s on the 2-core CPU: the full suite only
 def test_a_critic_retrained_into_the_same_folder_is_another_run(tmp_path):
     from experiments import train_critic
     critic = tmp_path / "critic"
@@ -116,6 +118,7 @@ def switchable():
     server.close()
 
 
+@pytest.mark.slow       # 7 s on the 2-core CPU: the full suite only
 def test_a_server_outage_leaves_incomplete_episodes_that_the_rerun_runs_again(switchable, tmp_path, monkeypatch):
     server, state = switchable
     monkeypatch.delenv("READJAX_TEST_KEY", raising=False)
@@ -151,6 +154,7 @@ def test_a_server_outage_leaves_incomplete_episodes_that_the_rerun_runs_again(sw
 
 
 # ------------------------------------------------------------------ 3. duplicates, two processes
+@pytest.mark.slow       # 6 s on the 2-core CPU: the full suite only
 def test_duplicate_tasks_methods_and_records_are_counted_once(tmp_path):
     cfg = _cfg(tmp_path, task=(TASK, TASK), method=("central", "react", "central"), seeds=3)
     assert cfg.task == (TASK,) and cfg.method == ("central", "react")
@@ -164,6 +168,7 @@ def test_duplicate_tasks_methods_and_records_are_counted_once(tmp_path):
     assert {r["method"]: r["seeds"] for r in rows} == {"central": 3, "react": 3}
 
 
+@pytest.mark.slow       # 15 s on the 2-core CPU: the full suite only
 def test_a_second_process_on_the_same_out_stops_at_once_naming_the_first(tmp_path):
     out = tmp_path / "eval"
     cmd = [sys.executable, "-m", "experiments.evaluate", "--task", TASK, "--method", "central", "--llm", "noisy-oracle",
@@ -196,6 +201,7 @@ class _Stop(Exception):
     pass
 
 
+@pytest.mark.slow       # 10 s on the 2-core CPU: the full suite only
 def test_a_million_seeds_are_generated_lazily(tmp_path, monkeypatch):
     cfg = _cfg(tmp_path, seeds=1_000_000)
     evaluation.run(_cfg(tmp_path / "warm", seeds=1))      # compile and trace outside the measurement
@@ -245,6 +251,7 @@ def test_a_disturbance_beyond_the_horizon_is_refused_before_any_work(tmp_path):
 
 
 # ------------------------------------------------------------------ 6. damaged files, NaN, unwritable --out
+@pytest.mark.slow       # 6 s on the 2-core CPU: the full suite only
 def test_malformed_lines_are_set_aside_and_counted(tmp_path):
     cfg = _cfg(tmp_path)
     evaluation.run(cfg)

@@ -149,6 +149,7 @@ def llama_server(smollm2_path):
     proc.wait(10)
 
 
+@pytest.mark.slow       # 14 s on the 2-core CPU: the full suite only
 def test_openai_backend_against_a_real_server(llama_server):
     env = readjax.envs.make("overcooked/cramped_room")
     backend = make("openai:smollm2", base_url=llama_server, constrain="llama-cpp", temperature=0.7)
@@ -168,6 +169,7 @@ def test_a_prompt_over_a_real_servers_window_is_an_overflow_not_a_server_failure
     assert c.ok and c.context_overflow and c.text == ""
 
 
+@pytest.mark.slow       # 20 s on the 2-core CPU: the full suite only
 def test_embedded_smollm2_answers_parse_under_the_grammar(smollm2_path):
     env = readjax.envs.make("overcooked/cramped_room")
     llm = make("smollm2")

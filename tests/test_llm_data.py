@@ -58,10 +58,12 @@ def check_llm_run(task, out, metrics, episodes):
     assert json.loads((out / "critic.json").read_text())["behavior"] == "llm"
 
 
+@pytest.mark.slow       # 50 s on the 2-core CPU: the full suite only
 def test_llm_policy_episodes_start_from_random_states_and_are_the_dataset_overcooked(cramped_run):
     check_llm_run("overcooked/cramped_room", *cramped_run, episodes=3)
 
 
+@pytest.mark.slow       # 58 s on the 2-core CPU: the full suite only
 def test_llm_policy_episodes_start_from_random_states_and_are_the_dataset_rocobench(tmp_path):
     out = tmp_path / "sandwich"
     metrics = train("sandwich/recipe1", out, "--behavior", "llm", "--llm", LLM, "--llm-episodes", "4",
@@ -69,6 +71,7 @@ def test_llm_policy_episodes_start_from_random_states_and_are_the_dataset_rocobe
     check_llm_run("sandwich/recipe1", out, metrics, episodes=4)
 
 
+@pytest.mark.slow       # 27 s on the 2-core CPU: the full suite only
 def test_a_stopped_collection_resumes_without_rerunning_finished_episodes(cramped_run, tmp_path, capsys):
     """The state a kill leaves mid-collection: config.json, two finished episodes and a line cut
     mid-write. The rerun runs the third episode only and ends with the uninterrupted run's data."""
@@ -89,6 +92,7 @@ def test_a_stopped_collection_resumes_without_rerunning_finished_episodes(crampe
     np.testing.assert_array_equal(a.features, b.features)
 
 
+@pytest.mark.slow       # 18 s on the 2-core CPU: the full suite only
 def test_mix_takes_the_stated_shares_by_sample_count(cramped_run, tmp_path):
     first, _ = cramped_run
     out = tmp_path / "mix"

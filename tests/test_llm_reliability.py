@@ -213,6 +213,7 @@ def _eval_cfg(out, **kw):
     return evaluation.EvaluateConfig(**{**base, **kw})
 
 
+@pytest.mark.slow       # 6 s on the 2-core CPU: the full suite only
 def test_another_top_p_or_max_tokens_is_another_run(tmp_path):
     from readjax.errors import UserError
     cfg = _eval_cfg(tmp_path, top_p=0.1)

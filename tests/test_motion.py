@@ -182,6 +182,7 @@ def mjx_checker(world):
     return C.MjxChecker(world[2].space)
 
 
+@pytest.mark.slow       # 22 s on the 2-core CPU: the full suite only
 def test_a_via_configuration_rescues_a_colliding_segment(world, blocked, mjx_checker):
     env, sc, planner, obj = world
     sp, host = planner.space, planner.host

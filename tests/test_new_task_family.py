@@ -110,6 +110,7 @@ def lamps():
     readjax.envs._REGISTRY.pop("lamps/two")
 
 
+@pytest.mark.slow       # 32 s on the 2-core CPU: the full suite only
 def test_a_new_family_trains_a_critic_and_evaluates_end_to_end(lamps, tmp_path):
     from experiments import evaluate, train_critic
 

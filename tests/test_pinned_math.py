@@ -168,6 +168,7 @@ def test_the_quality_gate():
 
 
 @pytest.mark.parametrize("eps", [0.0, 0.3, 1.0])
+@pytest.mark.slow       # 5 s on the 2-core CPU: the full suite only
 def test_the_noisy_oracles_mistake_rate_is_eps(cramped, eps):
     """Each agent's line is the expert's action with probability 1 - eps: over 1,200 agent lines
     (600 queries at different states and sample keys) the share of other lines is eps within 4
@@ -204,6 +205,7 @@ def negated(critic: Critic) -> Critic:
     return Critic(critic.env, params, critic.table, critic.gamma)
 
 
+@pytest.mark.slow       # 7 s on the 2-core CPU: the full suite only
 def test_the_sign_checks_legal_pairs_score_the_exact_critic_right_and_its_negation_wrong(exact):
     import jax
     from readjax.critic import agreement, collect
@@ -219,6 +221,7 @@ def test_the_sign_checks_legal_pairs_score_the_exact_critic_right_and_its_negati
     assert good["sign_agreement_legal"] + bad["sign_agreement_legal"] == pytest.approx(1.0)
 
 
+@pytest.mark.slow       # 8 s on the 2-core CPU: the full suite only
 def test_legal_joint_actions_run_and_are_not_all_wait():
     import jax
     import readjax.envs

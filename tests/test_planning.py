@@ -51,6 +51,7 @@ def test_threshold_relaxes_after_failed_attempts():
 
 
 @pytest.mark.parametrize("method", list(methods.METHODS))
+@pytest.mark.slow       # 51 s on the 2-core CPU: the full suite only
 def test_every_method_runs_a_full_episode(method, critic, oracle):
     env = critic.env
     planner = methods.make(method, env, oracle, critic if method in methods.NEEDS_CRITIC else None)
@@ -207,6 +208,7 @@ def random_critic(critic):
     return Critic(critic.env, params, np.asarray(critic.table), critic.gamma)
 
 
+@pytest.mark.slow       # 59 s on the 2-core CPU: the full suite only
 def test_read_j_beats_central_plan(critic, oracle):
     """The paper's first claim on the same simulated LLM (eps = 0.3 per action), one-sided Fisher test."""
     j, j_es, j_nq = _sr("read-j", critic, oracle, SEEDS)
@@ -259,6 +261,7 @@ def test_disturbance_resets_the_env_and_only_roco_p_is_told(oracle):
         assert ep["disturb_at"] == 3 and ep["reset_at"] == 3
 
 
+@pytest.mark.slow       # 11 s on the 2-core CPU: the full suite only
 def test_evaluate_writes_results_resumes_and_logs_train_a_critic(tmp_path, oracle):
     from readjax.critic.dataset import Dataset
     from readjax.planning import evaluation

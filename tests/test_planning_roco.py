@@ -99,6 +99,7 @@ def test_parse_errors_of_multi_word_actions_are_fed_back(env, central_episodes):
     assert any("fails:" in f for e in central_episodes for s in e["steps"] for f in s["feedback"])
 
 
+@pytest.mark.slow       # 8 s on the 2-core CPU: the full suite only
 def test_read_j_scores_every_proposal_and_refines(env, critic):
     oracle = make_llm("noisy-oracle:eps=0.3")
     ep = episode.run_episode(env, methods.make("read-j", env, oracle, critic), seed=1)

@@ -22,6 +22,7 @@ from tiny_mdp import GAMMA, TinyGame, exact_q
 TINY_COLL = collect.CollectConfig(behavior="random", eps=0.0, random_start=0.0, explore=0.0, gamma=GAMMA)
 
 
+@pytest.mark.slow       # 34 s on the 2-core CPU: the full suite only
 def test_the_proposer_is_the_expert_without_mistakes_and_never_it_with_every_agent_wrong(cramped):
     env = cramped.env
     states = jax.vmap(env.reset_random)(jax.random.split(jax.random.key(0), 16))
@@ -33,6 +34,7 @@ def test_the_proposer_is_the_expert_without_mistakes_and_never_it_with_every_age
     assert (wrong != expert).all(), "with eps 1 every agent's action is a mistake (Overcooked has alternatives)"
 
 
+@pytest.mark.slow       # 7 s on the 2-core CPU: the full suite only
 def test_labels_are_the_exact_q_values_of_the_behaviour_policy():
     """TinyGame's Q^mu under the uniform policy is known exactly: the joint rows' Monte-Carlo means
     match Q(s, a0, a1), and the ReAd-S rows' match Q^{1:i}: the mean over the later agents' actions."""
@@ -54,6 +56,7 @@ def test_labels_are_the_exact_q_values_of_the_behaviour_policy():
     assert (ls.head[ls.sequential] == 1).any() and (ls.head[~ls.sequential] == 3).all()
 
 
+@pytest.mark.slow       # 5 s on the 2-core CPU: the full suite only
 def test_an_exact_critic_orders_every_resolved_pair_and_its_negation_none():
     env, q = TinyGame(), exact_q()
     # Q differs only where a candidate earns the match (the values of the colours are equal): with
@@ -116,6 +119,7 @@ def test_label_sets_are_cached_and_keyed_by_what_makes_them(tmp_path, monkeypatc
     assert len(keys) == 5
 
 
+@pytest.mark.slow       # 25 s on the 2-core CPU: the full suite only
 def test_label_sets_built_together_are_those_built_one_by_one(tmp_path, monkeypatch):
     """The splits' rollouts run in one stream of the work queue; each set is the one built alone,
     and `label_sets` builds only the splits not in the cache."""
@@ -138,6 +142,7 @@ def test_label_sets_built_together_are_those_built_one_by_one(tmp_path, monkeypa
     np.testing.assert_allclose(sets["compare"].returns, together[2].returns, rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.slow       # 11 s on the 2-core CPU: the full suite only
 def test_the_splits_draw_different_states():
     env = TinyGame()
     rcfg = ranking.RankingConfig(states=16, candidates=3, rollouts=2)
@@ -153,6 +158,7 @@ TABLE = np.random.default_rng(0).normal(size=(2, 6, 8)).astype(np.float32)
 SMALL = model.ModelConfig(hidden=16)
 
 
+@pytest.mark.slow       # 10 s on the 2-core CPU: the full suite only
 def test_selection_keeps_the_best_ranked_step_and_the_best_mse_step_beside_it(tmp_path, cramped):
     """A ranking measure that prefers step 30 is what selection keeps; the MSE's best step and the
     final params are returned beside it, and each is what a run of exactly that many steps gives."""

@@ -64,6 +64,7 @@ def _copy_with(folder: Path, dest: Path, change) -> Path:
     return dest
 
 
+@pytest.mark.slow       # 36 s on the 2-core CPU: the full suite only
 def test_replay_matches_the_log_and_writes_a_frame_per_step(runs, tmp_path, capsys):
     gif = tmp_path / "cramped.gif"
     code = experiments.replay.cli_main([str(runs["cramped"]), "--task", CRAMPED, "--method", "read-j", "--seed", "0",

@@ -141,6 +141,7 @@ def browser():
     b.close()
 
 
+@pytest.mark.slow       # 26 s on the 2-core CPU: the full suite only
 def test_the_page_is_one_self_contained_file(page):
     text = page.read_text()
     assert text.count("<script>") == 1                            # ours; none from an LLM answer
@@ -157,6 +158,7 @@ def html_escaped(s: str) -> str:
     return html.escape(s, quote=True)
 
 
+@pytest.mark.slow       # 10 s on the 2-core CPU: the full suite only
 def test_loads_in_chromium_without_errors_and_shows_the_table(page, browser, tmp_path):
     browser.load(page)
     assert browser.errors() == []

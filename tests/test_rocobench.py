@@ -362,6 +362,7 @@ def test_collected_success_rate_is_the_tasks_success_not_any_progress():
     assert data.meta["success_rate"] == pytest.approx(solved.mean())
 
 
+@pytest.mark.slow       # 7 s on the 2-core CPU: the full suite only
 def test_refused_steps_are_also_recorded_as_wait_with_their_return():
     """`refused_as_wait`: every kept step the rules refused (the engine's as_wait, checked here against
     env.verify) gets an all-WAIT copy right after it, same features, reward and return; nothing else
@@ -410,6 +411,7 @@ def test_legal_exploring_actions_run_and_change_only_the_exploring_step():
     assert data.meta["explore_legal"] == 1.0
 
 
+@pytest.mark.slow       # 7 s on the 2-core CPU: the full suite only
 def test_a_fraction_of_legal_exploring_actions_mixes_the_two_draws_per_episode():
     """`explore_legal=0.5`: each episode's exploring action is exactly the legal draw or exactly the
     uniform draw of the same key (the two ends' actions), the legal one in about half the episodes;
@@ -430,6 +432,7 @@ def test_a_fraction_of_legal_exploring_actions_mixes_the_two_draws_per_episode()
     assert 0.35 < picked[differ].mean() < 0.65, picked[differ].mean()     # binomial, sd ~0.03 here
 
 
+@pytest.mark.slow       # 33 s on the 2-core CPU: the full suite only
 def test_the_sign_check_gives_an_action_that_changes_only_the_time_the_returns_of_wait():
     """A pair whose action the rules refuse (or all WAIT) has WAIT's returns exactly: the check's
     stream that skips those rollouts gives every pair's returns bit for bit as running them all."""

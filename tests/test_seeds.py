@@ -28,6 +28,7 @@ def _close(a, b, rtol=1e-4, atol=1e-5):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
 
 
+@pytest.mark.slow       # 23 s on the 2-core CPU: the full suite only
 def test_vmapped_seeds_equal_separate_runs(tmp_path, small):
     data, table, mcfg, cfg = small
     cfg = dataclasses.replace(cfg, seed=5)
@@ -45,6 +46,7 @@ def test_vmapped_seeds_equal_separate_runs(tmp_path, small):
     assert not np.allclose(params[0]["bias"], params[1]["bias"])   # the seeds differ
 
 
+@pytest.mark.slow       # 11 s on the 2-core CPU: the full suite only
 def test_seeds_resume_exactly(tmp_path, small):
     data, table, mcfg, cfg = small
     straight, _ = seeds.fit_seeds(data, table, mcfg, cfg, [0, 1], tmp_path / "a", progress=False)
@@ -63,6 +65,7 @@ def test_seeds_resume_exactly(tmp_path, small):
 HEADS = ("00", "01", "10", "11")
 
 
+@pytest.mark.slow       # 8 s on the 2-core CPU: the full suite only
 def test_each_chunk_logs_the_per_head_curves(tmp_path, small):
     """fit and fit_seeds hand `log` each chunk's per-head train loss and held-out MSE / R^2; the
     last chunk's held-out values are the returned metrics' (--seeds K: their mean and spread)."""
@@ -89,6 +92,7 @@ def _files(d):
     return sorted({p.relative_to(d).parts[0] for p in d.rglob("*")} - {"wandb"})
 
 
+@pytest.mark.slow       # 91 s on the 2-core CPU: the full suite only
 def test_train_critic_seeds_command(tmp_path, monkeypatch):
     from experiments import train_critic
     monkeypatch.setenv("WANDB_MODE", "disabled")

@@ -97,6 +97,7 @@ def test_a_bad_module_is_one_line_and_exit_2(tasks_dir, monkeypatch, capsys, spe
     assert not (tasks_dir / "never").exists()
 
 
+@pytest.mark.slow       # 5 s on the 2-core CPU: the full suite only
 def test_a_bad_module_from_the_shell_is_one_line_and_exit_2(tasks_dir):
     p = run(tasks_dir, "-m", "experiments.train_critic", "--task", "no_such_module:lamps/two", "--out",
             str(tasks_dir / "never"), timeout=300)
@@ -104,6 +105,7 @@ def test_a_bad_module_from_the_shell_is_one_line_and_exit_2(tasks_dir):
     assert p.stderr.startswith("error: task 'no_such_module:lamps/two': no module named 'no_such_module'")
 
 
+@pytest.mark.slow       # 5 s on the 2-core CPU: the full suite only
 def test_an_installed_package_registers_through_its_entry_point(tasks_dir, tmp_path):
     dist = tmp_path / "my_lamps-1.0.dist-info"
     dist.mkdir()

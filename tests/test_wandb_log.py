@@ -130,6 +130,7 @@ def runs(tmp_path_factory):
     return {"critic": critic, "metrics": metrics, "eval": out, "rows": rows, "base": base}
 
 
+@pytest.mark.slow       # 24 s on the 2-core CPU: the full suite only
 def test_train_critic_logs_curves_heads_dataset_agreement_and_the_critic_artifact(runs):
     run = OfflineRun(runs["critic"])
     metrics = runs["metrics"]
@@ -296,6 +297,7 @@ def test_online_without_a_login_runs_offline(tmp_path, monkeypatch, capsys):
     OfflineRun(tmp_path)
 
 
+@pytest.mark.slow       # 11 s on the 2-core CPU: the full suite only
 def test_an_empty_wandb_mode_is_unset(runs, tmp_path, monkeypatch):
     """A shell's leftover `WANDB_MODE=` runs train_critic to completion in its default mode (offline):
     the empty variable is removed before wandb reads it (in this process, on the fixture's data)."""
