@@ -22,7 +22,7 @@ for p in $parts; do
               cp "$fresh/c1/metrics.json" "$out/speed-critic-metrics.json" 2>/dev/null ;;
     arms)     row arms 240 python3 benchmarks/arm_throughput.py --tasks sweep/Y3_G3 --batches 4096 --steps 2 --reps 2 \
                 --host-steps 0 --json "$out/speed-arms.json" ;;
-    sandwich) row sandwich 120 python3 benchmarks/rocobench_throughput.py --tasks sandwich/recipe4 --batches 16384 \
+    sandwich) row sandwich 180 python3 benchmarks/rocobench_throughput.py --tasks sandwich/recipe4 --batches 16384 \
                 --reps 3 --host-steps 0 --json "$out/speed-sandwich.json" ;;
     evaluate) row evaluate 120 python3 benchmarks/evaluate_compile.py --task sweep/Y3_G3 --seeds 3 --json "$out/speed-evaluate.json" ;;
     seeds8)   row seeds8 240 python3 -m experiments.train_critic --task overcooked/cramped_room --seeds 8 --out "$fresh/c8" \
