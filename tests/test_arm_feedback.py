@@ -215,6 +215,32 @@ def test_images_show_the_arms_at_arm_q_and_along_their_path(env, start):
     assert (frames[-1] != env.render(s2)).any(-1).mean() < 0.002
 
 
+@pytest.mark.slow       # a task with arms built and drawn
+def test_what_drawing_keeps_lives_and_dies_with_its_task():
+    """The renderers (one per task or arms verifier and image size) are reused by a second image,
+    and once the tasks that drew are gone no renderer of theirs is left (none kept for the process)."""
+    import gc
+    import weakref
+
+    import mujoco
+    from readjax.envs.rocobench.render import RenderUnavailable
+    live = lambda: sum(isinstance(o, mujoco.Renderer) for o in gc.get_objects())
+    gc.collect()
+    before = live()
+    armed, plain = readjax.envs.make("sort/sort1", arms=True), readjax.envs.make("sort/sort1")
+    try:
+        first, second = armed.render(armed.reset(jax.random.key(0))), plain.render(plain.reset(jax.random.key(0)))
+    except RenderUnavailable as e:
+        pytest.skip(str(e))
+    assert live() == before + 2
+    assert np.array_equal(armed.render(armed.reset(jax.random.key(0))), first) and live() == before + 2
+    gone = [weakref.ref(armed), weakref.ref(armed.arms), weakref.ref(plain)]
+    del armed, plain
+    gc.collect()
+    assert [r() is None for r in gone] == [True] * len(gone)
+    assert live() == before
+
+
 @pytest.mark.slow       # 8 s on the 2-core CPU: the full suite only
 def test_concurrent_plans_of_one_task_run_at_once_and_plan_as_one_at_a_time(env, start, parked):
     """Two threads planning with one task's verifier at once (each with a planner of its own: the

@@ -8,6 +8,7 @@ or from OSMesa with ``MUJOCO_GL=osmesa``. Where neither works, `render` raises
 from __future__ import annotations
 
 import os
+import weakref
 
 import numpy as np
 
@@ -18,8 +19,11 @@ class RenderUnavailable(RuntimeError):
     """No offscreen OpenGL context could be made here."""
 
 
-_RENDERERS: dict = {}
-_ARM_MODELS: dict = {}        # id(ArmScene) -> (the scene, kept alive; its model for images)
+# Made on first use (no OpenGL context can be made before an image is asked for) and kept for
+# as long as their owner lives: renderers per task object or arms verifier, {(width, height): it};
+# the arm scene's image model per arms verifier.
+_RENDERERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_ARM_MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def render(env, state, width: int = 480, height: int = 360) -> np.ndarray:
@@ -31,20 +35,19 @@ def render_arms(env, arms, state, width: int = 480, height: int = 360) -> np.nda
     """An image of the state of a task with arms (`arms`: its `arms.verify.ArmVerifier`), the
     arms at `state.arm_q`."""
     return render_data(env, arm_data(arms, state.arm_q, state.qpos, state.mocap, state.eq), width, height,
-                       model=arm_model(arms))
+                       arms=arms)
 
 
 def arm_model(arms):
     """The arm scene of a task's verifier `arms` for images: its arms (Sweep's tools on their
     grippers) and objects, the mocap end-effectors' stand-in geoms hidden (the arms take their place)."""
-    sc = arms.scene
-    if id(sc) not in _ARM_MODELS:
+    if arms not in _ARM_MODELS:
         mujoco = import_mujoco()
-        m = mujoco.MjModel.from_xml_string(sc.xml)
+        m = mujoco.MjModel.from_xml_string(arms.scene.xml)
         mocap_geoms = m.body_mocapid[m.geom_bodyid] >= 0
         m.geom_rgba[mocap_geoms, 3] = 0.0
-        _ARM_MODELS[id(sc)] = (sc, m)
-    return _ARM_MODELS[id(sc)][1]
+        _ARM_MODELS[arms] = m
+    return _ARM_MODELS[arms]
 
 
 def arm_data(arms, arm_q, obj_qpos, mocap, eq):
@@ -102,24 +105,24 @@ def arm_frames(env, arms, res, state, obj_final, frame_every: int = 3, width: in
             d.qpos[:] = sp.qpos(res.path[t], obj)
             mujoco.mj_kinematics(m, d)
         mujoco.mj_camlight(m, d)
-        out.append(render_data(env, d, width, height, model=m))
+        out.append(render_data(env, d, width, height, arms=arms))
     return out
 
 
-def render_data(env, data, width: int = 480, height: int = 360, model=None) -> np.ndarray:
+def render_data(env, data, width: int = 480, height: int = 360, arms=None) -> np.ndarray:
     """An image of C MuJoCo data of `env`'s scene (used mid-motion by `step_host(frames=...)`), or
-    of `model`'s (the arm scene, `arm_model`)."""
+    of the arm scene of `arms` (a task's verifier: `arm_model`)."""
     mujoco = import_mujoco()
-    model = env.mj_model if model is None else model
-    key = (id(model), width, height)
-    if key not in _RENDERERS:
+    owner, model = (env, env.mj_model) if arms is None else (arms, arm_model(arms))
+    mine = _RENDERERS.setdefault(owner, {})
+    if (width, height) not in mine:
         try:
-            _RENDERERS[key] = mujoco.Renderer(model, height, width)
+            mine[(width, height)] = mujoco.Renderer(model, height, width)
         except Exception as e:  # no display, no EGL/OSMesa library, no context
             raise RenderUnavailable(
                 f"offscreen rendering is not available (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}): "
                 f"{type(e).__name__}: {e}. Install Mesa's EGL (libegl-mesa0) or OSMesa (libosmesa6) "
                 "and set MUJOCO_GL=egl or osmesa.") from e
-    r = _RENDERERS[key]
+    r = mine[(width, height)]
     r.update_scene(data, camera="overview")
     return r.render().copy()
