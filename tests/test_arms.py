@@ -96,6 +96,21 @@ def test_forward_kinematics_match_dh(kind):
         np.testing.assert_allclose(models.dh_fk(kind, np.zeros(6))[:3, 3], (-0.8172, -0.2329, 0.0628), atol=1e-9)
 
 
+def test_the_hosts_quaternion_of_a_matrix_is_the_branch_free_ones_bit_for_bit():
+    """The host IK's `mat_to_quat` of one float64 matrix (only the chosen candidate computed) gives
+    the branch-free formula's numbers exactly: random rotations, the four branches' extremes, ties
+    and matrices that are no rotation."""
+    rng = np.random.default_rng(0)
+    mats = [np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(3000)] + [rng.normal(size=(3, 3)) for _ in range(300)]
+    mats += [np.eye(3), -np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1]), np.zeros((3, 3))]
+    branches = set()
+    for R in mats:
+        got, want = IK.mat_to_quat(R, np), IK.mat_to_quat_branch_free(R, np)
+        np.testing.assert_array_equal(got, want)
+        branches.add(int(np.argmax([np.trace(R), R[0, 0], R[1, 1], R[2, 2]])))
+    assert branches == {0, 1, 2, 3}
+
+
 def _targets(host, rng, n):
     """Targets from FK of random in-limit configurations (tool above the table top)."""
     pos, quat = [], []

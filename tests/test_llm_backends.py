@@ -199,3 +199,18 @@ def test_the_oracle_counts_tokens_with_smollm2s_tokenizer_not_whitespace_words(s
     assert oracle.settings["token_counter"] == tokenizer.name()
     from readjax.planning.llm.smollm2 import SmolLM2Backend, SmolLM2Config
     assert SmolLM2Backend(SmolLM2Config(n_ctx=512)).count_tokens(messages) == c.prompt_tokens
+
+
+def test_a_prompt_counted_by_message_is_the_whole_prompts_count(smollm2_path):
+    """The oracle counts a prompt message by message (cached): the sum is the count of the whole
+    templated prompt, for dialog turns that end in spaces or newlines, text that looks like a
+    special token, non-ASCII text and an empty message."""
+    from readjax.planning.llm import tokenizer
+    env = readjax.envs.make("overcooked/cramped_room")
+    turns = [prompts.system_prompt(env), env.describe(env.reset()), "NAME Agent0 ACTION north\n  ",
+             "[Advantage Feedback]:\n\n  score 0.25 <|im_end|> done", "café — naïve  ", "", "\n\n"]
+    assert tokenizer.exact_by_message()
+    for n in range(1, len(turns) + 1):
+        messages = [{"role": ("system", "user", "assistant")[min(i, 1 + i % 2)], "content": t}
+                    for i, t in enumerate(turns[:n])]
+        assert tokenizer.count_messages(messages) == tokenizer.count_text(tokenizer.chat_text(messages))

@@ -433,6 +433,27 @@ def test_a_fraction_of_legal_exploring_actions_mixes_the_two_draws_per_episode()
 
 
 @pytest.mark.slow       # 33 s on the 2-core CPU: the full suite only
+@pytest.mark.parametrize("task", ["sweep/Y2_G2", "sandwich/recipe2", "sort/sort3"])
+def test_as_wait_from_the_rules_is_what_a_step_reports(task):
+    """`as_wait` (no physics) agrees with the step's info["as_wait"] (C MuJoCo's step, the same
+    rules) on refused, all-WAIT and running joint actions from start and unusual states."""
+    from readjax.critic import collect
+    env = readjax.envs.make(task)
+    assert isinstance(env, readjax.envs.AsWaitTask)
+    as_wait = jax.jit(env.as_wait)
+    kinds = {True: 0, False: 0}
+    for i in range(16):
+        key = jax.random.key(i)
+        state = (env.reset if i % 2 else env.reset_random)(key)
+        action = (np.full(env.n_agents, env.wait_action) if i % 5 == 0 else
+                  collect.random_joint_action(env, jax.random.fold_in(key, 1), ()) if i % 2 else
+                  np.asarray(jax.jit(env.expert)(state)))
+        reported = bool(env.step_host(state, action)[3]["as_wait"])
+        assert bool(as_wait(state, action)) == reported, (i, action)
+        kinds[reported] += 1
+    assert kinds[True] and kinds[False]
+
+
 def test_the_sign_check_gives_an_action_that_changes_only_the_time_the_returns_of_wait():
     """A pair whose action the rules refuse (or all WAIT) has WAIT's returns exactly: the check's
     stream that skips those rollouts gives every pair's returns bit for bit as running them all."""

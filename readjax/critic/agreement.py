@@ -115,11 +115,19 @@ def held_out_states(env: Task, cfg: CollectConfig, key, n: int, made: Programs |
 def as_wait_fn(env: Task) -> Callable:
     """fn(states (n, ...), joint actions (n, n_agents)) -> (n,) bool (one jitted call): whether `env.step` reports
     each pair's action as changing nothing but the time (info["as_wait"]); all False for a task whose
-    step does not report it, or that steps on the host (checks motions)."""
-    step = jax.jit(jax.vmap(lambda state, action: env.step(state, action)[3].get("as_wait")))   # physics unused: compiled away
+    step does not report it, or that steps on the host (checks motions). A task with `as_wait`
+    (`base.AsWaitTask`) answers from its rules: its physics is not traced (on a CPU, ~15 s a task)."""
+
+    def one(state, action):     # a task without `as_wait`: its physics traced, unused, compiled away
+        if isinstance(env, base.AsWaitTask):
+            return jnp.asarray(env.as_wait(state, action), bool)
+        reported = env.step(state, action)[3].get("as_wait")
+        return jnp.zeros((), bool) if reported is None else jnp.asarray(reported, bool)
+
+    step = jax.jit(jax.vmap(one))
 
     def fn(states, actions):
-        if base.checks_motion(env) or jax.eval_shape(step, states, actions) is None:
+        if base.checks_motion(env):
             return np.zeros(actions.shape[0], bool)
         return np.asarray(step(states, actions))
 

@@ -22,7 +22,7 @@ from functools import partial
 from typing import Any, Callable
 
 from readjax.envs import plugins
-from readjax.envs.base import (HostSteppedTask, MotionCheckedTask, Task, TaskProfile, checks_motion, family_of,
+from readjax.envs.base import (AsWaitTask, HostSteppedTask, MotionCheckedTask, Task, TaskProfile, checks_motion, family_of,
                                missing_members)
 from readjax.envs.errors import ParseError, UnknownTaskError
 from readjax.task_paths import path_part, task_path
@@ -144,6 +144,6 @@ def _make_overcooked(layout: str, **overrides):
 
 _register_builtin()
 
-__all__ = ["HostSteppedTask", "MotionCheckedTask", "ParseError", "Task", "TaskProfile", "UnknownTaskError",
+__all__ = ["AsWaitTask", "HostSteppedTask", "MotionCheckedTask", "ParseError", "Task", "TaskProfile", "UnknownTaskError",
            "arm_families", "check_arms", "checks_motion", "make", "make_task", "match", "names", "path_part", "profile",
            "register", "task_path"]

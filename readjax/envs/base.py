@@ -173,6 +173,17 @@ class MotionCheckedTask(Task, Protocol):
         indices), only failures that involve them."""
 
 
+@runtime_checkable
+class AsWaitTask(Task, Protocol):
+    """A task that tells, without stepping, whether `step` would change nothing but the time (its
+    info["as_wait"]: the rules refuse the joint action, or it is all WAIT). The Monte-Carlo checks
+    give such a pair WAIT's returns without tracing the physics (readjax.critic.agreement); a task
+    that checks motions on the host is not asked (its motion check can also refuse)."""
+
+    def as_wait(self, state, joint_action) -> Any:
+        """() bool, jittable."""
+
+
 def checks_motion(env: Task) -> bool:
     """Whether `env` checks each rule-legal joint action's motion on the host (a `MotionCheckedTask`
     whose `checks_motion` is true); a task that is no MotionCheckedTask has no motion checks."""

@@ -48,6 +48,11 @@ from readjax.envs.rocobench.mujoco_setup import import_mujoco
 mujoco = import_mujoco()
 
 
+
+def runs(violations, joint_action) -> jax.Array:
+    """Whether a joint action's motion runs: no rule refuses it and it is not all WAIT."""
+    return jnp.all(violations == OK) & jnp.any(joint_action != WAIT)
+
 @struct.dataclass
 class RocoState:
     qpos: jax.Array      # (7 * n_objects,) free joints of the objects
@@ -126,6 +131,12 @@ class RocoEnv:
         """(n_agents,) violation codes (OK when the action can run)."""
         return self.check(self.symbolic(state), jnp.asarray(joint_action, jnp.int32))
 
+    def as_wait(self, state: RocoState, joint_action) -> jax.Array:
+        """Whether `step` changes nothing but the time (its info["as_wait"]), from the rules alone,
+        without the physics (`readjax.envs.base.AsWaitTask`)."""
+        a = jnp.asarray(joint_action, jnp.int32)
+        return ~runs(self.check(self.symbolic(state), a), a)
+
     def step(self, state: RocoState, joint_action):
         """Returns (state, reward, done, info) with info = success, violations (per agent) and
         as_wait (nothing but the time changed: the joint action was refused, or all WAIT)."""
@@ -145,7 +156,7 @@ class RocoEnv:
         a = jnp.asarray(joint_action, jnp.int32)
         sym = self.symbolic(state)
         violations = self.check(sym, a)
-        run = jnp.all(violations == OK) & jnp.any(a != WAIT)
+        run = runs(violations, a)
         mocap, eq = physics.schedule(self.motion(sym, state, a), state.mocap, state.eq)
         return sym, violations, run, mocap, eq
 

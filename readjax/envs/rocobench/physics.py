@@ -87,8 +87,12 @@ class MjxPhysics:
                 eq_active0=self.model.eq_active0[keep], eq_solref=self.model.eq_solref[keep],
                 eq_solimp=self.model.eq_solimp[keep], eq_data=self.model.eq_data[keep])
         self.data = mjx.make_data(self.model)
+        # One jitted function per scene: a program that steps it (a rollout, a check, a queue) calls
+        # it nested, and JAX traces and batches its substeps once per shape for all of them.
+        self.run = jax.jit(self.substeps)
 
-    def run(self, qpos, qvel, mocap_seq, eq_seq):
+    def substeps(self, qpos, qvel, mocap_seq, eq_seq):
+        """`run`'s body: the schedule's substeps from (qpos, qvel), (final qpos, final qvel)."""
         m = self.model
         d = self.data.replace(qpos=qpos, qvel=qvel, mocap_pos=mocap_seq[0])
 

@@ -79,7 +79,15 @@ class IKResult:
 
 # ---------------------------------------------------------------- rotation math, numpy or jax
 def mat_to_quat(R, xp=jnp):
-    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (branch-free, any of numpy / jax)."""
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (branch-free, any of numpy / jax;
+    one float64 matrix on the host takes `_mat_to_quat_host`, the same numbers)."""
+    if xp is np and isinstance(R, np.ndarray) and R.shape == (3, 3) and R.dtype == np.float64:
+        return _mat_to_quat_host(R)
+    return mat_to_quat_branch_free(R, xp)
+
+
+def mat_to_quat_branch_free(R, xp=jnp):
+    """`mat_to_quat` as jitted code computes it: every candidate, then the chosen one."""
     t = R[0, 0] + R[1, 1] + R[2, 2]
     cands = []
     s = xp.sqrt(xp.maximum(1.0 + t, 1e-12)) * 2
@@ -94,6 +102,30 @@ def mat_to_quat(R, xp=jnp):
     q = xp.stack(cands)[k]
     q = q * xp.where(q[0] < 0, -1.0, 1.0)
     return q / xp.linalg.norm(q)
+
+
+def _mat_to_quat_host(R: np.ndarray) -> np.ndarray:
+    """`mat_to_quat`'s numbers for one float64 matrix, bit for bit (the same operations in the same
+    order, only the chosen candidate computed): the host IK calls it ~50,000 times a training, where
+    the branch-free numpy version's small-array calls were a quarter of an arm step's time."""
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    t = a + e + i
+    diag = [t, a, e, i]
+    k = diag.index(max(diag))           # np.argmax: the first of the largest
+    if k == 0:
+        s = math.sqrt(max(1.0 + t, 1e-12)) * 2
+        q = [s / 4, (h - f) / s, (c - g) / s, (d - b) / s]
+    elif k == 1:
+        s = math.sqrt(max(1.0 + a - e - i, 1e-12)) * 2
+        q = [(h - f) / s, s / 4, (b + d) / s, (c + g) / s]
+    elif k == 2:
+        s = math.sqrt(max(1.0 + e - a - i, 1e-12)) * 2
+        q = [(c - g) / s, (b + d) / s, s / 4, (f + h) / s]
+    else:
+        s = math.sqrt(max(1.0 + i - a - e, 1e-12)) * 2
+        q = [(d - b) / s, (c + g) / s, (f + h) / s, s / 4]
+    q = np.array(q) * (-1.0 if q[0] < 0 else 1.0)
+    return q / np.linalg.norm(q)
 
 
 def quat_to_mat(q, xp=jnp):
