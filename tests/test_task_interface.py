@@ -102,6 +102,17 @@ def test_host_stepped_tasks_are_the_mujoco_ones():
     assert host == {n for n in readjax.envs.names() if not n.startswith("overcooked/")}
 
 
+def test_an_episode_steps_a_host_simulated_task_on_the_host_on_every_backend(monkeypatch):
+    """On a GPU the rollouts of a tabletop task without arms run batched (MJX), its episodes' one
+    environment C MuJoCo, as on a CPU; Overcooked has no host simulator and steps jitted."""
+    from readjax.envs.compiled import CompiledTask, episode_host_stepping
+    sweep, cramped = readjax.envs.make("sweep/Y1_G1"), readjax.envs.make("overcooked/cramped_room")
+    monkeypatch.setattr("jax.default_backend", lambda: "gpu")
+    assert not host_stepping(sweep) and episode_host_stepping(sweep) and CompiledTask(sweep).host
+    assert not episode_host_stepping(cramped) and not CompiledTask(cramped).host
+    assert host_stepping(readjax.envs.make("sweep/Y1_G1", arms=True))
+
+
 def test_registration_needs_a_profile_and_a_task():
     with pytest.raises(TypeError, match="TaskProfile"):
         readjax.envs.register("nofamily/x", lambda: None, None)

@@ -15,17 +15,25 @@ from readjax.envs.base import HostSteppedTask, Task, checks_motion
 
 
 def host_stepping(env: Task) -> bool:
-    """Whether one environment of `env` steps on the host (`step_host`, C MuJoCo) rather than
-    through the jitted `step`: on a CPU, for tasks that have a host simulator (C MuJoCo for one
-    environment is faster there than MJX, and needs no MJX compile; docs/benchmarks.md); on any
-    backend for a task whose check runs on the host (`checks_motion`: a tabletop task made with
-    arms=True)."""
+    """Whether `env`'s rollouts (critic data, Monte-Carlo checks) step one environment at a time on
+    the host (`step_host`, C MuJoCo) rather than batched through the jitted `step`: on a CPU, for
+    tasks that have a host simulator (C MuJoCo for one environment is faster there than any MJX
+    batch; docs/benchmarks.md); on any backend for a task whose check runs on the host
+    (`checks_motion`: a tabletop task made with arms=True)."""
     return isinstance(env, HostSteppedTask) and (jax.default_backend() == "cpu" or checks_motion(env))
+
+
+def episode_host_stepping(env: Task) -> bool:
+    """Whether an episode's single environment (`CompiledTask.step_one`: evaluate, replay) steps on
+    the host: every task with a host simulator, on every backend. C MuJoCo for one environment
+    needs no MJX compile (an H100's first evaluate episode on sweep/Y3_G3 took 11.7 s cold with
+    the MJX step) and gives a GPU machine's episodes the physics of a CPU's."""
+    return isinstance(env, HostSteppedTask)
 
 
 class CompiledTask:
     """`env`'s jittable functions under one `jax.jit` each, plus `step_one`, the single-environment
-    step of the episode runner and the host-side rollouts (`host_stepping` picks which)."""
+    step of the episode runner and the host-side rollouts (`episode_host_stepping` picks which)."""
 
     def __init__(self, env: Task):
         self.env = env
@@ -37,7 +45,7 @@ class CompiledTask:
         self.expert = jax.jit(env.expert)
         # where the task says which start configuration a state is in (calibration's state identity)
         self.configuration = jax.jit(env.configuration) if callable(getattr(env, "configuration", None)) else None
-        self.host = host_stepping(env)
+        self.host = episode_host_stepping(env)
         # step_host reuses one MjData per env: concurrent episodes of one env take turns (callers
         # of `env.step_host` outside `step_one` hold it too).
         self.host_lock = threading.Lock()
