@@ -56,9 +56,9 @@ def reset_to_start(initial, t: int):
 def run_episode(env: Task, planner: Planner, seed: int, disturb_at: int | None = None,
                 limit: int | None = None, max_failed_fraction: float = 0.0, start=None) -> dict:
     """One episode; returns its JSON-ready record (`episodes.jsonl` holds one per line; NaN or
-    infinite numbers are made null when it is written). The task's
-    jitted functions are shared by every episode (`compiled`); a task with a host simulator steps
-    there on every backend (`compiled.episode_host_stepping`). `start`: a state from `env.reset_random` to begin in
+    infinite numbers are made null when it is written). The task's jitted functions are shared by
+    every episode (`compiled`); a task with a host simulator steps there on every backend
+    (`compiled.episode_host_stepping`). `start`: a state from `env.reset_random` to begin in
     instead of `env.reset(key(seed))` (the critic's LLM-policy data, `readjax.critic.llm_data`);
     the record's `"start"` says `"random"` then, else `"reset"`."""
     limit = limit or step_limit(env)

@@ -48,10 +48,10 @@ from readjax.envs.rocobench.mujoco_setup import import_mujoco
 mujoco = import_mujoco()
 
 
-
 def runs(violations, joint_action) -> jax.Array:
     """Whether a joint action's motion runs: no rule refuses it and it is not all WAIT."""
     return jnp.all(violations == OK) & jnp.any(joint_action != WAIT)
+
 
 @struct.dataclass
 class RocoState:
