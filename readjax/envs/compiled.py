@@ -20,7 +20,7 @@ def host_stepping(env: Task) -> bool:
     tasks that have a host simulator (C MuJoCo for one environment is faster there than any MJX
     batch; docs/benchmarks.md); on any backend for a task whose check runs on the host
     (`checks_motion`: a tabletop task made with arms=True)."""
-    return isinstance(env, HostSteppedTask) and (jax.default_backend() == "cpu" or checks_motion(env))
+    return episode_host_stepping(env) and (jax.default_backend() == "cpu" or checks_motion(env))
 
 
 def episode_host_stepping(env: Task) -> bool:
