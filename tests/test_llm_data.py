@@ -16,10 +16,12 @@ from readjax import config
 from readjax.critic import llm_data, pipeline
 from readjax.critic.collect import reward_scale
 from readjax.critic.dataset import Dataset
+from readjax.envs.compiled import compiled
 from readjax.errors import UserError
 
 LLM = "noisy-oracle:eps=0.3"
-SMALL = ["--steps", "20", "--batch", "16", "--hidden", "32", "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "8", "--agreement-rollouts", "2",
+SMALL = ["--steps", "20", "--batch", "16", "--hidden", "32", "--ranking-states", "8", "--ranking-rollouts", "2",
+         "--ranking-llm-episodes", "2", "--agreement-states", "8", "--agreement-rollouts", "2",
          "--wandb-mode", "disabled", "--progress", "false"]
 
 
@@ -56,6 +58,53 @@ def check_llm_run(task, out, metrics, episodes):
     assert metrics["data_tokens"] == sum(e["prompt_tokens"] + e["completion_tokens"] for e in eps) > 0
     assert metrics["dataset_steps"] == len(steps) and metrics["agreement_policy"] == "noisy-oracle"     # the SIMULATED LLM's jitted copy
     assert json.loads((out / "critic.json").read_text())["behavior"] == "llm"
+    check_gate_on_logged_states(env, out, metrics, eps)
+
+
+def check_gate_on_logged_states(env, out, metrics, data_episodes):
+    """The gate's states are the states of the LLM policy's own check episodes (seeds apart from the
+    data's), replayed from their logged starts and actions: the LOGGED label set's features are
+    logged features of those episodes, and the gate reads that set."""
+    check = [json.loads(line) for line in (out / pipeline.LLM_CHECK_EPISODES).read_text().splitlines()]
+    n = len(check)
+    assert [e["seed"] for e in check] == [llm_data.episode_seed(0, llm_data.CHECK_FIRST + j) for j in range(n)]
+    assert not {e["seed"] for e in check} & {e["seed"] for e in data_episodes}
+    states = llm_data.replay_states(env, check, jax.random.key(0), 1.0, 0)
+    logged_feats = np.asarray([s["features"] for e in check for s in e["steps"]])
+    assert len(states) == len(logged_feats)
+    np.testing.assert_allclose(np.stack([np.asarray(env.features(s)) for s in states]), logged_feats, atol=llm_data.ATOL)
+    rank = metrics["ranking"]
+    assert rank["gate_states"].startswith("the LLM policy's logged states") and "policy_states" in rank
+    sets = rank["label_sets"]
+    assert sets["logged"]["states"] == min(len(states), 8)          # --ranking-states 8
+    with np.load(sets["logged"]["cache"]) as z:
+        feats = z["features"]
+    assert len(feats) == sets["logged"]["states"]
+    assert all(np.abs(logged_feats - f).max(1).min() <= llm_data.ATOL for f in feats)
+    q = json.loads((out / "critic.json").read_text())["quality"]
+    assert q["gate_states"] == rank["gate_states"] and q["rank_accuracy"] == rank["rank_accuracy"]
+
+
+def test_replay_states_refuses_a_log_the_simulator_does_not_reproduce(tmp_path):
+    """A logged joint action changed after the fact: the replay's next state is not the logged one."""
+    from readjax.planning import episode, llm as llm_lib, methods
+    env = readjax.envs.make("overcooked/cramped_room")
+    planner = methods.make("llm-policy", env, llm_lib.make(LLM))
+    key = jax.random.key(0)
+    record = episode.run_episode(env, planner, llm_data.episode_seed(0, 0), limit=8)     # from env.reset
+    states = llm_data.replay_states(env, [record], key, 0.0, 0)
+    assert len(states) == len(record["steps"])
+    np.testing.assert_allclose(env.features(states[-1]), record["steps"][-1]["features"], atol=llm_data.ATOL)
+    wait = [env.wait_action] * env.n_agents
+    step = compiled(env).step_one
+    moved = next(t for t in range(len(states) - 1)      # a step whose logged action did more than WAIT would
+                 if not np.allclose(env.features(step(states[t], np.asarray(wait, np.int32))[0]),
+                                    record["steps"][t + 1]["features"], atol=1e-3))
+    record["steps"][moved]["joint_action"] = wait
+    with pytest.raises(ValueError, match=f"step {moved + 1}: the replayed state's features differ"):
+        llm_data.replay_states(env, [record], key, 0.0, 0)
+    with pytest.raises(ValueError, match="draw the other kind"):
+        llm_data.replay_states(env, [record], key, 1.0, 0)
 
 
 @pytest.mark.slow       # 50 s on the 2-core CPU: the full suite only

@@ -61,6 +61,7 @@ class TrainCriticConfig:
     ranking_states: int = arg(128, lo=0, hi=1_000_000, help="states of each split of the ranking check, the planner-like candidates the critic is selected and gated on (docs/critic.md); 0: no ranking check (selection by held-out MSE, a gate without its ranking part)")
     ranking_candidates: int = arg(6, lo=2, hi=64, help="noisy-oracle proposals drawn per state of the ranking check (duplicates dropped)")
     ranking_rollouts: int = arg(16, lo=2, hi=4096, help="Monte-Carlo rollouts per candidate of the ranking check")
+    ranking_llm_episodes: int = arg(16, lo=0, hi=100_000, help="data with an LLM part collected by this run: episodes of the LLM policy run apart (seeds of their own, never trained on) whose logged states the critic is gated on (OUT/llm_check_episodes.jsonl; docs/critic.md); 0: gated on the data policy's jitted stand-in's states")
     wandb_mode: WandbMode = "offline"   # $WANDB_MODE wins when set
     wandb_project: str = "readjax"      # the wandb project of the run
     progress: bool = True               # progress bars (false: quiet, e.g. in CI logs)

@@ -12,6 +12,11 @@ episodes.
 Starts mirror `collect.behavior_starts`: a fraction `random_start` of the episodes begins in
 `env.reset_random`, the rest in `env.reset`. `Dataset.from_episodes` turns the file into rows.
 
+The ranking check's episodes (`CHECK_FIRST`): more episodes of the same policy, numbered from
+CHECK_FIRST (seeds and starts of their own, never in the data), logged to a file of their own;
+`replay_states` re-simulates them from their starts and logged joint actions into the states the
+LLM policy was in, which the critic is gated on (readjax.critic.ranking, `logged_label_set`).
+
 `mix` combines datasets by shares of their SAMPLE (transition) counts: the total is the largest
 number both parts can fill at their shares without repeating a sample, each part's rows drawn
 uniformly without replacement (a row keeps the return-to-go of its whole episode, so every kept
@@ -36,6 +41,8 @@ from readjax.progress import bar as progress_bar
 
 PARTS = ("llm", "expert")
 SEED_BASE = 1_000_000       # LLM-policy episode seeds: SEED_BASE * (seed + 1) + i, apart from evaluate's 0..N
+CHECK_FIRST = 500_000       # the ranking check's episodes: i = CHECK_FIRST + j (the data's are i < CHECK_FIRST)
+ATOL = 2e-6                 # a replayed state's features against the logged ones (rounded to 6 decimals)
 MIX_RULE = ("total = the largest sample count that every part with a share can fill without repeating a sample "
             "(min over parts of available * 100 / share); each part's rows drawn uniformly without replacement")
 
@@ -75,15 +82,40 @@ def start_state(env: Task, key: jax.Array, i: int, random_start: float) -> Any |
 
 def collect_episodes(env: Task, path: str | os.PathLike, episodes: int, run: Callable[[int, Any], dict],
                      key: jax.Array, random_start: float, seed: int = 0, done: Iterable[int] = (),
-                     progress: bool = False) -> int:
-    """Run the LLM policy's episodes 0..`episodes`-1 (seeds `episode_seed(seed, i)`) whose seed is
-    not in `done`, each by `run(seed, start)` from `start_state`, appending each record to `path`
-    as it finishes. Returns how many ran."""
+                     progress: bool = False, first: int = 0) -> int:
+    """Run the LLM policy's episodes first..first+`episodes`-1 (seeds `episode_seed(seed, i)`) whose
+    seed is not in `done`, each by `run(seed, start)` from `start_state`, appending each record to
+    `path` as it finishes. Returns how many ran."""
     path, done = Path(path), set(done)
-    todo = [i for i in range(episodes) if episode_seed(seed, i) not in done]
-    for i in progress_bar("LLM-policy episodes", len(todo), unit="episode", enabled=progress, iterable=todo):
+    todo = [i for i in range(first, first + episodes) if episode_seed(seed, i) not in done]
+    what = "LLM-policy episodes" if first < CHECK_FIRST else "LLM-policy check episodes"
+    for i in progress_bar(what, len(todo), unit="episode", enabled=progress, iterable=todo):
         jsonio.append_line(path, run(episode_seed(seed, i), start_state(env, key, i, random_start)))
     return len(todo)
+
+
+def replay_states(env: Task, records: list[dict], key: jax.Array, random_start: float, seed: int = 0) -> list:
+    """The state before every logged step of `records` (episodes of `collect_episodes` with these
+    `key`, `random_start` and `seed`), re-simulated from each episode's start (`start_state` of its
+    index, or `env.reset` of its seed) with the task's episode step (`compiled(env).step_one`, as the
+    episode runner stepped it). ValueError where a replayed state's features differ from the logged
+    ones by more than ATOL (the log is not of this task, key or start mix)."""
+    fns, states = compiled(env), []
+    for r in records:
+        i = int(r["seed"]) - episode_seed(seed, 0)
+        start = start_state(env, key, i, random_start)
+        if (start is None) != (r.get("start", "reset") == "reset"):
+            raise ValueError(f"episode seed {r['seed']}: logged start {r.get('start')!r}, this key and "
+                             f"--random-start {random_start:g} draw the other kind")
+        state = env.reset(jax.random.key(int(r["seed"]))) if start is None else start
+        for s in r["steps"]:
+            f = np.asarray(fns.features(state))
+            if not np.allclose(f, s["features"], atol=ATOL, rtol=0):
+                raise ValueError(f"episode seed {r['seed']} step {s['t']}: the replayed state's features differ from "
+                                 f"the logged ones by {np.abs(f - np.asarray(s['features'])).max():.3g}")
+            states.append(state)
+            state = fns.step_one(state, np.asarray(s["joint_action"], np.int32))[0]
+    return states
 
 
 def totals(records: list[dict]) -> dict:

@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from readjax.critic.dataset import Dataset
 
 LLM_EPISODES, LLM_REJECTED, LLM_CACHE = "llm_episodes.jsonl", "llm_episodes.rejected.jsonl", "llm_cache.sqlite"
+LLM_CHECK_EPISODES, LLM_CHECK_REJECTED = "llm_check_episodes.jsonl", "llm_check_episodes.rejected.jsonl"
 
 
 def run(cfg: TrainCriticConfig) -> dict:
@@ -225,7 +226,7 @@ def start(job: Job) -> dict:
     if main_process:
         out.mkdir(parents=True, exist_ok=True)
     llm = None
-    if data is None and job.shares is not None and job.shares["llm"]:     # a bad spec is refused before config.json
+    if job.shares is not None and job.shares["llm"]:     # a bad spec is refused before config.json
         llm = make_llm(cfg.llm, base_url=cfg.base_url, cache=out / LLM_CACHE)
     run = wandb_run(cfg, job.mode) if main_process else None
     if main_process:
@@ -238,7 +239,8 @@ def start(job: Job) -> dict:
             if main_process:
                 data.save(out / run_dir.DATASET)
             data.validate(*vocabulary(env)).check_split(cfg.held_out)
-        return training_run.train(cfg, env, out, data, table, run, job.coll, job.behavior, t0)
+        logged = check_states(cfg, env, out, llm) if llm is not None else None
+        return training_run.train(cfg, env, out, data, table, run, job.coll, job.behavior, t0, logged)
     except BaseException:
         wandb_log.fail(run)
         raise
@@ -312,6 +314,35 @@ def collect(job: Job, llm) -> Dataset:
                                    dataclasses.replace(job.coll, behavior="expert"), task=cfg.task,
                                    progress=cfg.progress)
     return llm_data.mix(parts, shares, seed=cfg.seed)
+
+
+def check_states(cfg: TrainCriticConfig, env, out: Path, llm) -> tuple[list, str] | None:
+    """(states, source): the states of the LLM policy's check episodes (--ranking-llm-episodes of
+    them, `llm_data.CHECK_FIRST` on, logged to OUT/llm_check_episodes.jsonl and resumed like the
+    data's), replayed (`llm_data.replay_states`); None without a ranking check or with 0 episodes."""
+    n = cfg.ranking_llm_episodes
+    if not cfg.ranking_states or not n:
+        return None
+    path = out / LLM_CHECK_EPISODES
+    wanted = {llm_data.episode_seed(cfg.seed, llm_data.CHECK_FIRST + j) for j in range(n)}
+
+    def complete():
+        found = [r for r in episode_log.scan_episodes(path, out / LLM_CHECK_REJECTED)
+                 if r["task"] == cfg.task and int(r["seed"]) in wanted]
+        return [r for r in found if summary.is_complete(r)]
+
+    planner = methods.make("llm-policy", env, llm)
+    llm_data.collect_episodes(env, path, n, lambda seed, start: episode.run_episode(env, planner, seed, start=start),
+                              jax.random.key(cfg.seed), cfg.random_start, cfg.seed,
+                              done={int(r["seed"]) for r in complete()}, progress=cfg.progress,
+                              first=llm_data.CHECK_FIRST)
+    records = sorted((r for r in episode_log.load_episodes(path) if r["task"] == cfg.task and int(r["seed"]) in wanted
+                      and summary.is_complete(r)), key=lambda r: int(r["seed"]))
+    if len(records) < n:
+        raise UserError(f"{n - len(records)} of {n} LLM-policy check episodes in {path} are incomplete (queries "
+                        f"failed for server reasons); run the same command again to retry them")
+    states = llm_data.replay_states(env, records, jax.random.key(cfg.seed), cfg.random_start, cfg.seed)
+    return states, f"{len(states)} states of {n} check episodes, {path.name}"
 
 
 def llm_policy_data(cfg: TrainCriticConfig, env, out: Path, llm, n: int) -> Dataset:

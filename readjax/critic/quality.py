@@ -1,7 +1,8 @@
 """A critic's quality gate, on what ReAd asks of a critic: does it order the planner's candidate
 actions as Monte-Carlo rollouts do (the ranking check, readjax.critic.ranking, on its *gate*
 states: pairwise accuracy at least RANK_ACCURACY and the lower end of its 95% bootstrap interval
-above RANK_LOW, chance being 0.5), and does it fit the returns (R^2 above `gate_r2` on every
+above RANK_LOW, chance being 0.5; an LLM-policy critic's gate states are the LLM's logged states
+where the run collected them, `gate_states` says which), and does it fit the returns (R^2 above `gate_r2` on every
 head, on the half of the held-out episodes that selection never read)? Both are measured on data
 used neither for training nor for selection; the thresholds were fixed before any critic was
 measured against them (docs/critic.md). The advantage-sign check against WAIT
@@ -53,7 +54,7 @@ def record(metrics: dict, gate_r2: float, gate_sign_agreement: float) -> dict:
             "thresholds": {"r2": gate_r2, "rank_accuracy": RANK_ACCURACY, "rank_low": RANK_LOW,
                            "sign_agreement (diagnostic)": gate_sign_agreement},
             "best_step": metrics.get("best_step"), "selected_by": metrics.get("selected_by"),
-            "check_policy": metrics.get("agreement_policy"),
+            "check_policy": metrics.get("agreement_policy"), "gate_states": rank.get("gate_states"),
             "passed": not failures, "failures": failures}
 
 

@@ -29,6 +29,12 @@ Measures (`measure`): pairwise ordering accuracy over the resolved pairs (a tie 
 counts as wrong), Kendall's tau over them ((concordant - discordant) / pairs) and a 95% interval of
 the accuracy by a bootstrap over states (the pairs of one state are not independent).
 
+An LLM-policy critic's gate states (`logged_label_set`, split LOGGED): the states the LLM policy
+was in, replayed from its logged check episodes (readjax.critic.llm_data.replay_states), with the
+same candidates and labels; the rollouts follow the data policy's jitted copy where there is one
+(the SIMULATED noisy oracle reads only the state), else a named stand-in (the CollectConfig's
+behaviour).
+
 Label sets are cached on disk (`$READJAX_CACHE/ranking`), keyed by everything that makes them, and
 reused by every seed, chunk and later run.
 """
@@ -54,6 +60,7 @@ from readjax.envs.compiled import compiled
 from readjax.progress import bar as progress_bar
 
 SPLITS = ("select", "gate", "compare")    # selection, the quality gate, selection-criteria comparison
+LOGGED = "logged"                         # the gate of an LLM-policy critic: the LLM's logged states
 VERSION = 2                               # of the label sets' making: part of the cache key
 BOOTSTRAP = 2000
 SE_RESOLVED = 3.0                         # a resolved pair's least |Q difference| in standard errors
@@ -98,7 +105,7 @@ class LabelSet:
 def split_key(split: str) -> jax.Array:
     """The key of a split's states and rollouts: its own stream, none of training's, evaluation's
     or calibration's."""
-    return jax.random.fold_in(jax.random.key(0x52414E4B), SPLITS.index(split))     # "RANK"
+    return jax.random.fold_in(jax.random.key(0x52414E4B), (SPLITS + (LOGGED,)).index(split))     # "RANK"
 
 
 def _candidates(env: Task, rcfg: RankingConfig) -> Callable:
@@ -154,25 +161,29 @@ class Rows:
     first: np.ndarray
 
 
-def draw(env: Task, coll: CollectConfig, rcfg: RankingConfig, key, made: agreement.Programs) -> Rows:
-    """The rows of the label set drawn from `key` (module docstring)."""
+def draw(env: Task, coll: CollectConfig, rcfg: RankingConfig, key, made: agreement.Programs,
+         states=None) -> Rows:
+    """The rows of the label set drawn from `key` (module docstring), at `states` (a batch) where
+    given, else at `rcfg.states` held-out states of the data policy."""
     k_states, k_cand, k_mc = jax.random.split(key, 3)
-    states = agreement.held_out_states(env, coll, k_states, rcfg.states, made)
+    if states is None:
+        states = agreement.held_out_states(env, coll, k_states, rcfg.states, made)
     propose = made.get(("ranking candidates", rcfg), lambda: _candidates(env, rcfg))
     actions, head, seq, agent = (np.asarray(x) for x in propose(k_cand, states))
-    keys = jax.random.split(k_mc, rcfg.states)
+    keys = jax.random.split(k_mc, len(head))
     first_actions = made.get(("ranking first actions", rcfg.rollouts), lambda: _first_actions(env, coll, rcfg.rollouts))
     first = np.asarray(first_actions(keys, states, jnp.asarray(actions), jnp.asarray(agent), jnp.asarray(seq)))
     return Rows(states, actions, head, seq, distinct(actions), keys, first)
 
 
 def build_many(env: Task, coll: CollectConfig, rcfg: RankingConfig, keys: list, progress: bool = True,
-               made: agreement.Programs | None = None) -> list[LabelSet]:
-    """The label sets drawn from each of `keys` (module docstring), their rollouts in one stream of
-    the work queue (each episode's return is its own: the sets are those built one by one); `made`:
-    the checks' `agreement.Programs` of (env, coll) to run them with (built anew without)."""
+               made: agreement.Programs | None = None, states: list | None = None) -> list[LabelSet]:
+    """The label sets drawn from each of `keys` (module docstring; at `states[i]` where given), their
+    rollouts in one stream of the work queue (each episode's return is its own: the sets are those
+    built one by one); `made`: the checks' `agreement.Programs` of (env, coll) to run them with
+    (built anew without)."""
     made = agreement.programs_of(env, coll, made)
-    rows = [draw(env, coll, rcfg, k, made) for k in keys]
+    rows = [draw(env, coll, rcfg, k, made, None if states is None else states[i]) for i, k in enumerate(keys)]
     picks = [np.nonzero(r.valid) for r in rows]
     q_keys = jnp.concatenate([r.keys[s] for r, (s, _) in zip(rows, picks)])
     q_states = jax.tree.map(lambda *x: jnp.concatenate(x), *(jax.tree.map(lambda x: x[s], r.states)
@@ -188,7 +199,7 @@ def build_many(env: Task, coll: CollectConfig, rcfg: RankingConfig, keys: list, 
         at += len(s)
         features = np.asarray(jax.vmap(compiled(env).features)(r.states), np.float32)
         out.append(LabelSet(features, r.actions.astype(np.int32), r.head, r.valid, returns, r.sequential,
-                            {"states": rcfg.states}))
+                            {"states": int(len(r.head))}))
     return out
 
 
@@ -226,12 +237,46 @@ def label_sets(env: Task, coll: CollectConfig, rcfg: RankingConfig, splits, task
     missing = [s for s in splits if s not in out]
     for s, ls in zip(missing, build_many(env, coll, rcfg, [split_key(s) for s in missing], progress, made)
                      if missing else []):
-        paths[s].parent.mkdir(parents=True, exist_ok=True)
-        tmp = paths[s].with_name(paths[s].stem + ".tmp.npz")
-        np.savez(tmp, **{f: getattr(ls, f) for f in FIELDS})
-        tmp.replace(paths[s])
+        save(ls, paths[s])
         out[s] = dataclasses.replace(ls, meta={"cache": str(paths[s]), "cached": False, "key": keys[s]})
     return out
+
+
+def pick_states(states: list, n: int) -> list:
+    """`n` of `states` drawn uniformly without replacement (the LOGGED split's own stream), in their
+    order; all of them when there are no more than `n`."""
+    if len(states) <= n:
+        return list(states)
+    rng = np.random.default_rng(int(jax.random.randint(split_key(LOGGED), (), 0, 2 ** 31 - 1)))
+    return [states[i] for i in np.sort(rng.choice(len(states), n, replace=False))]
+
+
+def logged_label_set(env: Task, coll: CollectConfig, rcfg: RankingConfig, states: list, task_config: dict,
+                     source: str, progress: bool = True, made: agreement.Programs | None = None) -> LabelSet:
+    """The LOGGED label set: the candidates and Monte-Carlo labels (as every split's) at `states`,
+    states an LLM policy was in (`llm_data.replay_states`; at most `rcfg.states` of them,
+    `pick_states`), cached under the hash of their features beside everything else that makes a
+    label set; `source` names them in its meta."""
+    states = pick_states(states, rcfg.states)
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
+    feats = np.asarray(jax.vmap(compiled(env).features)(batch), np.float32)
+    key = cache_key(env, coll, rcfg, LOGGED, dict(task_config, states=hashlib.sha256(feats.tobytes()).hexdigest()))
+    path = cache_path(env, key, LOGGED)
+    meta = {"cache": str(path), "key": key, "source": source, "states": len(states)}
+    if path.exists():
+        with np.load(path) as z:
+            return LabelSet(*(z[f] for f in FIELDS), dict(meta, cached=True))
+    ls = build_many(env, coll, rcfg, [split_key(LOGGED)], progress, made, [batch])[0]
+    save(ls, path)
+    return dataclasses.replace(ls, meta=dict(meta, cached=False))
+
+
+def save(ls: LabelSet, path: Path) -> None:
+    """`ls`'s arrays at `path` (.npz), written whole or not at all."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, **{f: getattr(ls, f) for f in FIELDS})
+    tmp.replace(path)
 
 
 def label_set(env: Task, coll: CollectConfig, rcfg: RankingConfig, split: str, task_config: dict,

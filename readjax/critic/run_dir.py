@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from readjax.critic.config import TrainCriticConfig
 
 MISSING = {"seeds": 1, "arms": False, "patience": None, "refused_as_wait": False, "explore_legal": 0.0,
-           "ranking_states": 0, "ranking_candidates": 6, "ranking_rollouts": 16}    # fields a config.json leaves out at their defaults (or that predate them)
+           "ranking_states": 0, "ranking_candidates": 6, "ranking_rollouts": 16, "ranking_llm_episodes": 16}    # fields a config.json leaves out at their defaults (or that predate them)
 PROCESSES = ("coordinator", "num_processes", "process_id", "jobs")   # where the run is, not what: never in config.json
 DATASET = "dataset.npz"   # a run's collected data, reused when it is started again
 GLOB = "*?["              # a --task with one of these is an fnmatch pattern
@@ -32,7 +32,7 @@ GLOB = "*?["              # a --task with one of these is an fnmatch pattern
 # rate (a stopped run may go on for more), never under the cosine schedule laid over the whole run.
 # Not --chunk: it is the model selection's granularity (which step can be kept).
 FREE = ("out", "progress", "wandb_mode", "checkpoint_seconds", "fused", "agreement_states",
-        "agreement_rollouts")
+        "agreement_rollouts", "ranking_llm_episodes")
 
 
 class ConfigMismatch(UserError, ValueError):

@@ -37,8 +37,9 @@ TIMINGS = ("wall_seconds", "train_seconds", "steps_per_second", "data_seconds", 
 
 
 def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
-          behavior: str, t0: float) -> dict:
-    """Train, save the critic, check its advantage signs, write metrics."""
+          behavior: str, t0: float, logged: tuple | None = None) -> dict:
+    """Train, save the critic, check its advantage signs, write metrics; `logged`: (states, source)
+    of the LLM policy's check episodes, the gate's states then (`ranking_sets`)."""
     from readjax.critic.model import ModelConfig
     from readjax.critic.train import TrainConfig, fit_all, train_fit
     rate = data.meta.get("success_rate", data.meta.get("llm_policy", {}).get("success_rate"))
@@ -54,7 +55,7 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
                             fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
     made = agreement.programs(env, coll)      # the checks' rollouts, compiled once for the label sets and every seed
-    sets, ranking_seconds = ranking_sets(cfg, env, coll, made)
+    sets, ranking_seconds = ranking_sets(cfg, env, coll, made, logged)
     if cfg.seeds > 1:
         return train_seeds(cfg, env, out, data, table, run, coll, behavior, t0, train_cfg, model_cfg, rate,
                            (sets, ranking_seconds), made)
@@ -93,7 +94,8 @@ def ranking_line(metrics: dict) -> str:
     if not r:
         return "ranking check: not run (--ranking-states 0)"
     ci = r.get("rank_accuracy_ci")
-    return (f"ranking accuracy on planner-like candidates (gate states): {_num(r['rank_accuracy'])} over "
+    where = "the LLM policy's logged states" if str(r.get("gate_states", "")).startswith("the LLM") else "gate states"
+    return (f"ranking accuracy on planner-like candidates ({where}): {_num(r['rank_accuracy'])} over "
             f"{r['rank_pairs']} resolved pairs" + (f", 95% interval [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "")
             + f"; kept step {metrics.get('best_step')} (selected by {metrics.get('selected_by')})")
 
@@ -102,10 +104,12 @@ def _num(x) -> str:
     return "n/a" if x is None else f"{x:.3f}"
 
 
-def ranking_sets(cfg: TrainCriticConfig, env, coll: CollectConfig, made=None) -> tuple[dict | None, float]:
+def ranking_sets(cfg: TrainCriticConfig, env, coll: CollectConfig, made=None,
+                 logged: tuple | None = None) -> tuple[dict | None, float]:
     """({split: LabelSet} of the ranking check (readjax.critic.ranking; cached on disk), or None with
     --ranking-states 0; the seconds they took (0 when cached, compiles included otherwise)). `made`:
-    the checks' `agreement.Programs` of (env, coll), new ones without."""
+    the checks' `agreement.Programs` of (env, coll), new ones without. `logged`: (states, source) of
+    an LLM policy's check episodes (`llm_data.replay_states`): their LOGGED set is added, the gate's."""
     if not cfg.ranking_states:
         return None, 0.0
     t = time.perf_counter()
@@ -113,6 +117,10 @@ def ranking_sets(cfg: TrainCriticConfig, env, coll: CollectConfig, made=None) ->
                                  rollouts=cfg.ranking_rollouts)
     made = agreement.programs_of(env, coll, made)
     sets = ranking.label_sets(env, coll, rcfg, ranking.SPLITS, score.task_config(env), cfg.progress, made)
+    if logged is not None:
+        states, source = logged
+        sets[ranking.LOGGED] = ranking.logged_label_set(env, coll, rcfg, states, score.task_config(env), source,
+                                                        progress=cfg.progress, made=made)
     return sets, time.perf_counter() - t
 
 
@@ -126,12 +134,19 @@ def select_measure(sets: dict | None, table, env):
 
 def ranking_report(sets: dict | None, table, env, every: dict, kept: str | None) -> dict:
     """metrics.json's "ranking" (the kept params on the gate states, with a 95% interval: what the
-    gate reads) and "selection_comparison" (each criterion's params and the final ones on the
-    comparison states, with exact McNemar p's on the same pairs); {} without a ranking check."""
+    gate reads; the LOGGED states where there are, the data policy's gate states then beside them
+    as "policy_states") and "selection_comparison" (each criterion's params and the final ones on
+    the comparison states, with exact McNemar p's on the same pairs); {} without a ranking check."""
     if sets is None:
         return {}
     masks, tab, tol = model.subset_masks(env.n_agents), jax.numpy.asarray(table), ranking.RankingConfig.tol
-    gate_numbers = ranking.make_measure(masks, tab, sets["gate"], tol, interval=True)(every[kept])
+    on_gate = ranking.make_measure(masks, tab, sets["gate"], tol, interval=True)(every[kept])
+    if ranking.LOGGED in sets:
+        gate_numbers = ranking.make_measure(masks, tab, sets[ranking.LOGGED], tol, interval=True)(every[kept])
+        gate_numbers.update(gate_states=f"the LLM policy's logged states ({sets[ranking.LOGGED].meta['source']})",
+                            policy_states=on_gate)
+    else:
+        gate_numbers = dict(on_gate, gate_states="the data policy's held-out states")
     pairs = sets["compare"].pairs(tol)
     predict = ranking.make_predict(masks, tab, sets["compare"])
     right = {c: ranking.correct(predict(p), pairs) for c, p in every.items()}

@@ -599,7 +599,8 @@ def token_counter_text(sources: dict[str, list[list[dict]]]) -> str:
 def critics_markdown(dirs: list[Path]) -> str:
     """critics.md: each critic a table used — its data (source, episodes, samples, LLM tokens), fit
     (held-out R^2 of the joint head and the worst head, the ranking check's accuracy on the gate states
-    and the policy its states and rollouts followed (a stand-in for LLM data), the quality gate,
+    and the policy its rollouts followed with whose states the gate read (an LLM-policy critic's
+    own logged states where its run collected them), the quality gate,
     the selected training step), threshold (calibrated alpha and its seeds, the expert's and other
     legal actions' score percentiles; ReAd-S's alpha per agent) and cost (wall seconds, device).
     Critic i of a `--seeds K` run (DIR/seed_i) takes its data from its run's config.json."""
@@ -624,13 +625,22 @@ def critics_markdown(dirs: list[Path]) -> str:
         lines.append(" | ".join([
             f"| {d.parent.parent.name + '/' if member else ''}{d.parent.name}/{d.name}", str(data), str(m.get("dataset_steps")), str(m.get("data_tokens", "-")),
             _fmt(r2), f"{_fmt(q.get('min_r2'))} ({q.get('heads_below', '-')})", _rank_text(q),
-            str(q.get("check_policy") or m.get("agreement_policy") or "-"), gate,
+            _checked_under(q, m), gate,
             str(m.get("best_step", "-")),
             f"{_fmt(cal.get('alpha'), 'g')} ({seeds[0]}-{seeds[-1]})" if seeds else _fmt(cal.get("alpha"), "g"),
             f"{_fmt(pe.get('p10'))} / {_fmt(pe.get('p50'))}",
             f"{_fmt(po.get('p10'))} / {_fmt(po.get('p50'))} / {_fmt(po.get('p90'))}", local_text,
             _fmt(m.get("wall_seconds"), ".0f"), f"{m.get('device')} |"]))
     return "\n".join(lines) + "\n"
+
+
+def _checked_under(q: dict, m: dict) -> str:
+    """The policy of the ranking check's rollouts and whose states the gate read."""
+    policy = str(q.get("check_policy") or m.get("agreement_policy") or "-")
+    states = q.get("gate_states")
+    if not states:
+        return policy
+    return policy + (", the LLM's logged states" if states.startswith("the LLM") else ", the data policy's states")
 
 
 def _rank_text(q: dict) -> str:
