@@ -214,3 +214,15 @@ def test_a_prompt_counted_by_message_is_the_whole_prompts_count(smollm2_path):
         messages = [{"role": ("system", "user", "assistant")[min(i, 1 + i % 2)], "content": t}
                     for i, t in enumerate(turns[:n])]
         assert tokenizer.count_messages(messages) == tokenizer.count_text(tokenizer.chat_text(messages))
+
+
+def test_whitespace_words_count_the_whole_prompt_not_by_message(monkeypatch):
+    """Without SmolLM2's vocabulary the count is whitespace words of the templated prompt, where a
+    special token joins the word beside it (8 here; the sum by message, which counts the special
+    tokens apart, would be 13), so the whole prompt is counted."""
+    from readjax.planning.llm import tokenizer
+    words = tokenizer.Counter(lambda text: len(text.split()), "whitespace words (test)", by_message=False)
+    monkeypatch.setattr(tokenizer, "counter", lambda: words)
+    messages = [{"role": "system", "content": "two words"}, {"role": "user", "content": "three more words"}]
+    assert not tokenizer.exact_by_message()
+    assert tokenizer.count_messages(messages) == len(tokenizer.chat_text(messages).split()) == 8

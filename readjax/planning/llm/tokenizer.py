@@ -12,6 +12,7 @@ in use (the oracle records it in summary.json's llm_settings, and the token tabl
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import functools
 import threading
 from pathlib import Path
@@ -41,10 +42,20 @@ def chat_text(messages: Sequence[Message]) -> str:
     return "".join(f"<|im_start|>{m['role']}\n{m['content']}<|im_end|>\n" for m in messages) + "<|im_start|>assistant\n"
 
 
+@dataclasses.dataclass(frozen=True)
+class Counter:
+    """A token counter: `count(text)`, its `name`, and whether a prompt's count is the sum of its
+    messages' (`by_message`: true for SmolLM2's vocabulary, which llama.cpp splits at the
+    template's special tokens; false for whitespace words, where `<|im_end|>` joins a message's last
+    word)."""
+    count: Callable[[str], int]
+    name: str
+    by_message: bool
+
+
 @functools.lru_cache(maxsize=1)
-def counter() -> tuple[Callable[[str], int], str]:
-    """(count(text) -> tokens, its name): SmolLM2's vocabulary through llama.cpp, else whitespace words
-    (the name says why)."""
+def counter() -> Counter:
+    """SmolLM2's vocabulary through llama.cpp, else whitespace words (the name says why)."""
     try:
         import llama_cpp
         path = default_model_path()
@@ -52,27 +63,27 @@ def counter() -> tuple[Callable[[str], int], str]:
         atexit.register(vocab.close)        # before interpreter teardown, which llama.cpp's own free does not survive
     except (ImportError, LLMSpecError, OSError, ValueError, RuntimeError) as e:
         why = " ".join(str(e).split())[:200]
-        return (lambda text: len(text.split())), f"whitespace words (SmolLM2's tokenizer unavailable: {why})"
+        return Counter(lambda text: len(text.split()), f"whitespace words (SmolLM2's tokenizer unavailable: {why})",
+                       by_message=False)
 
     def count(text: str) -> int:
         with _LOCK:
             return len(vocab.tokenize(text.encode("utf-8"), add_bos=False, special=True))
 
-    return count, f"SmolLM2-135M-Instruct's tokenizer (llama.cpp, vocabulary of {path.name})"
+    return Counter(count, f"SmolLM2-135M-Instruct's tokenizer (llama.cpp, vocabulary of {path.name})", by_message=True)
 
 
 def name() -> str:
-    return counter()[1]
+    return counter().name
 
 
 def count_text(text: str) -> int:
-    return counter()[0](text)
+    return counter().count(text)
 
 
 def exact_by_message() -> bool:
-    """Whether a prompt's count is the sum of its messages' (SmolLM2's vocabulary; not whitespace words,
-    where the template's `<|im_end|>` joins a message's last word)."""
-    return name().startswith("SmolLM2")
+    """Whether a prompt's count is the sum of its messages' (`Counter.by_message`)."""
+    return counter().by_message
 
 
 @functools.lru_cache(maxsize=8192)
