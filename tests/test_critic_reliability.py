@@ -23,8 +23,8 @@ from readjax.critic.train import TrainConfig, TrainingDiverged, fit, save_json
 from readjax.errors import UserError
 
 TASK = "overcooked/cramped_room"
-TINY = ["--episodes", "200", "--steps", "200", "--batch", "32", "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "16",
-        "--agreement-rollouts", "2", "--progress", "false", "--wandb-mode", "disabled"]
+TINY = ["--episodes", "200", "--steps", "200", "--batch", "32", "--ranking-states", "8", "--ranking-rollouts", "2",
+        "--progress", "false", "--wandb-mode", "disabled"]
 
 
 def args(out, *extra):

@@ -33,7 +33,7 @@ def logged_runs(tmp_path_factory) -> dict:
         base = tmp_path_factory.mktemp("logged")
         critic = base / "critic"
         train_critic.main(["--task", CRAMPED, "--episodes", "24", "--steps", "300", "--batch", "64",
-                           "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "8", "--agreement-rollouts", "2", "--out", str(critic),
+                           "--ranking-states", "8", "--ranking-rollouts", "2", "--out", str(critic),
                            "--wandb-mode", "disabled", "--progress", "false"])
         common = ["--llm", ORACLE, "--seeds", "1", "--progress", "false", "--wandb", "disabled"]
         evaluate.main(["--task", CRAMPED, "--method", "read-j", "read-s", "central", "--critic", str(critic),
