@@ -160,6 +160,7 @@ def test_ik_solves_reachable_targets_and_fails_outside_reach(solved):
         assert np.linalg.norm(p - pos[k]) < 0.01
 
 
+@pytest.mark.slow       # 16-22 s alone on the 2-core CPU (the MJX IK solver's compile): the full suite only
 def test_host_ik_gives_the_same_solutions(solved):
     arm, solver, host, pos, quat, starts, res = solved
     for k in list(range(4)) + [N_REACHABLE]:                  # four reachable targets, one far

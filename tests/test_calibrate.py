@@ -64,6 +64,7 @@ def test_calibration_seeds_and_their_overlap_with_evaluated_seeds():
     assert calibration.CalibrateConfig(critic="d").first_seed == calibration.HELD_OUT_FIRST_SEED == 1000
 
 
+@pytest.mark.slow       # 40 s alone on the 2-core CPU (the session's expert critic): the full suite only
 def test_calibrate_stores_alpha_and_read_j_uses_it(critic_dir, capsys, monkeypatch):
     before = json.loads((critic_dir / "critic.json").read_text())
     cal = calibrate.main(["--critic", str(critic_dir), "--seeds", "3"])
@@ -264,6 +265,7 @@ def test_the_calibration_never_scores_a_state_it_avoids():
     assert calibration.state_id(env, env.reset(jax.random.key(0))) in every
 
 
+@pytest.mark.slow       # 7 s alone on the 2-core CPU: the full suite only
 def test_sort_and_sandwich_starts_are_identified_by_their_configuration():
     """Sort's starts jitter the cubes of a level's few configurations, Make Sandwich's are spot
     layouts: a state's identity is its configuration, so jittered starts of one configuration are

@@ -44,7 +44,8 @@ def traces():
         logger.setLevel(old_level)
 
 
-@pytest.mark.parametrize("task", ["overcooked/cramped_room", "sort/sort1"])
+@pytest.mark.parametrize("task", ["overcooked/cramped_room",
+                                  pytest.param("sort/sort1", marks=pytest.mark.slow)])   # 9 s alone on the 2-core CPU
 def test_three_episodes_trace_each_function_once(task):
     env = readjax.envs.make(task)          # a fresh task object: nothing traced yet
     table = text_encoder.action_table(env)
@@ -67,6 +68,7 @@ def test_three_episodes_trace_each_function_once(task):
     assert counts["local_advantages"] == env.n_agents, counts   # once per prefix length
 
 
+@pytest.mark.slow       # 7 s alone on the 2-core CPU: the full suite only
 def test_sign_checks_of_one_task_compile_their_rollouts_once():
     """The checks of a run's K seeds (critics of one task object, one `agreement.Programs`) reuse the
     held-out rollouts, the Monte-Carlo rollouts and the legal-action draw, and the second critic's

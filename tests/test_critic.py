@@ -25,6 +25,7 @@ def test_returns_to_go_restart_at_episode_ends():
     np.testing.assert_allclose(returns_to_go(r, d, 0.5), [0.5, 1, 0, 2, 0, 0.5, 1])
 
 
+@pytest.mark.slow       # 10 s alone on the 2-core CPU: the full suite only
 def test_the_work_queue_gives_each_episodes_scan_return(cramped):
     """The Monte-Carlo returns' work queue (fewer slots than episodes, so ended episodes' slots take
     new ones; a capacity that splits the episodes unevenly; exploring actions at several steps and
@@ -89,6 +90,7 @@ def test_dataset_files_and_logged_episodes(tmp_path, cramped):
         Dataset.from_episodes(log, gamma=0.5)
 
 
+@pytest.mark.slow       # 14 s alone on the 2-core CPU (the sentence encoder's load): the full suite only
 def test_text_encoder_caches_on_disk(tmp_path, monkeypatch):
     monkeypatch.setenv("READJAX_CACHE", str(tmp_path))
     first = text_encoder.embed(["north", "interact", "north"])
@@ -123,6 +125,7 @@ def test_factorised_heads_equal_the_papers_masked_concatenation(depth):
         np.asarray(want)[list(heads)], rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow       # 8 s alone on the 2-core CPU: the full suite only
 def test_fused_kernel_gives_the_autodiff_loss_and_gradients():
     """The GPU step's one-kernel forward + backward (run here in Pallas interpret mode) equals jax.grad
     of `apply`, for all heads and parameters, and so does a few steps of training with it."""
@@ -179,6 +182,7 @@ def _tmpdir():
     return tempfile.mkdtemp(prefix="tiny_critic_")
 
 
+@pytest.mark.slow       # 15 s alone on the 2-core CPU (the tiny critic's training): the full suite only
 def test_heads_recover_exact_q_of_the_behaviour(tiny_critic):
     critic, metrics = tiny_critic
     q = exact_q()
@@ -199,6 +203,7 @@ def test_heads_recover_exact_q_of_the_behaviour(tiny_critic):
     assert np.mean(errors) < 0.03, np.mean(errors)
 
 
+@pytest.mark.slow       # the tiny critic's training (15 s alone on the 2-core CPU): the full suite only
 def test_local_advantages_sum_to_the_joint_advantage(tiny_critic):
     critic, _ = tiny_critic
     q = exact_q()
@@ -218,6 +223,7 @@ def test_local_advantages_sum_to_the_joint_advantage(tiny_critic):
         assert np.corrcoef(joint, exact.ravel())[0, 1] > 0.98
 
 
+@pytest.mark.slow       # the tiny critic's training (15 s alone on the 2-core CPU): the full suite only
 def test_batched_scores_match_single_scores(tiny_critic):
     critic, _ = tiny_critic
     s = TinyGame().reset().replace(k=jnp.int32(2))

@@ -215,6 +215,7 @@ def test_a_via_configuration_rescues_a_colliding_segment(world, blocked, mjx_che
     assert not any(host.check(q, obj, hold).any() for q in res.path)
 
 
+@pytest.mark.slow       # 20 s alone on the 2-core CPU (the MJX collision check's compile): the full suite only
 def test_host_and_mjx_collision_checks_agree(world, picked, blocked, mjx_checker):
     """Two batches: the pick-and-place path (the cube held), and the blocked straight segment,
     configurations around home perturbed by 0.3 rad (some touching) and a gripper in the table."""

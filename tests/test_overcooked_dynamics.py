@@ -45,6 +45,7 @@ def _compare_episode(env, mdp, start, actions, states, sparse, shaped, where):
         assert np.allclose(shaped[t], ref_shaped), f"{where} step {t}: shaped {shaped[t]} != {ref_shaped}"
 
 
+@pytest.mark.slow       # 7-8 s each alone on the 2-core CPU: the full suite only (the expert episodes stay fast)
 @pytest.mark.parametrize("setting", SETTINGS)
 @pytest.mark.parametrize("task", ["overcooked/cramped_room", "overcooked/forced_coordination"])
 def test_random_play_matches_reference(task, setting):

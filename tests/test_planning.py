@@ -78,6 +78,7 @@ def test_read_needs_a_critic(oracle):
         methods.make("read-x", readjax.envs.make(TASK), oracle)
 
 
+@pytest.mark.slow       # 39 s alone on the 2-core CPU (the session's expert critic, trained once): the full suite only
 def test_refinement_feedback_uses_the_papers_words(critic, oracle):
     planner = methods.make("read-j", critic.env, oracle, critic, PlannerConfig(threshold=10.0, max_replans=2))
     planner.begin_episode(0)
@@ -106,6 +107,7 @@ class _Recording:
         return self.llm.complete(messages, output, ctx)
 
 
+@pytest.mark.slow       # the session's expert critic (39 s alone on the 2-core CPU): the full suite only
 def test_advantage_feedback_header_and_pass_message_are_where_the_paper_puts_them(critic, oracle):
     """Appendix H: every advantage feedback starts "[Advantage Feedback]:" then "[Evaluation Score]:";
     an accepted proposal's dialog ends "The advantage score is high enough." (ReAd-J: H <- {d}, the
@@ -131,6 +133,7 @@ def test_advantage_feedback_header_and_pass_message_are_where_the_paper_puts_the
     assert "The advantage score is high enough." in llm.prompts[-1][-1]["content"]
 
 
+@pytest.mark.slow       # the session's expert critic (39 s alone on the 2-core CPU): the full suite only
 def test_read_s_later_agents_see_the_earlier_agents_dialog(critic, oracle):
     """Algorithm 2's H <- H u {d}: the second agent's prompt holds the first agent's accepted
     answer and its evaluation ("... is high enough.", appendix H)."""
@@ -149,6 +152,7 @@ def test_read_s_later_agents_see_the_earlier_agents_dialog(critic, oracle):
     assert "[Advantage Feedback]" not in llm.prompts[0][-1]["content"]
 
 
+@pytest.mark.slow       # the session's expert critic (39 s alone on the 2-core CPU): the full suite only
 def test_history_line_records_the_executed_actions_score(critic, oracle):
     """When nothing passes, the best-scoring proposal is executed: the history line (and
     `executed_scores`) give its score, not the last proposal's; ReAd-S gives each agent's."""

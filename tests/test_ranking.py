@@ -104,6 +104,7 @@ def test_the_bootstrap_interval_resamples_states():
     assert one_state == [0.8, 0.8]           # one state: every resample is the same
 
 
+@pytest.mark.slow       # 5 s alone on the 2-core CPU, 10 s beside other tests: the full suite only
 def test_label_sets_are_cached_and_keyed_by_what_makes_them(tmp_path, monkeypatch):
     monkeypatch.setenv("READJAX_CACHE", str(tmp_path))
     env = TinyGame()
@@ -227,6 +228,7 @@ def test_a_run_killed_while_checkpointing_resumes_with_its_whole_selection(tmp_p
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow       # 7 s alone on the 2-core CPU: the full suite only
 def test_a_checkpoint_without_its_selection_resumes_with_a_warning(tmp_path, cramped, capfd):
     """A checkpoint that holds no selection (one written before the checkpoints held it, whose
     selection file is of another step) resumes with the selection started afresh, named in a

@@ -454,6 +454,7 @@ def test_as_wait_from_the_rules_is_what_a_step_reports(task):
     assert kinds[True] and kinds[False]
 
 
+@pytest.mark.slow       # 25 s alone on the 2-core CPU: the full suite only
 def test_the_sign_check_gives_an_action_that_changes_only_the_time_the_returns_of_wait():
     """A pair whose action the rules refuse (or all WAIT) has WAIT's returns exactly: the check's
     stream that skips those rollouts gives every pair's returns bit for bit as running them all."""

@@ -165,6 +165,7 @@ def test_train_critic_logs_curves_heads_dataset_agreement_and_the_critic_artifac
     assert json.loads(art.metadata)["task"] == TASK
 
 
+@pytest.mark.slow       # 36 s alone on the 2-core CPU (the runs fixture): the full suite only
 def test_train_critic_logs_per_head_curves_per_chunk(runs):
     """Each chunk's row holds every head's train loss and held-out MSE / R^2 (against train/step) and
     the selection states' ranking accuracy, the points of metrics.json's held-out curve; the heads'
@@ -191,6 +192,7 @@ def test_train_critic_logs_per_head_curves_per_chunk(runs):
     assert {(m.glob_name, m.step_metric) for m in run.metrics} >= {("train/*", "train/step"), ("head/*", "train/step")}
 
 
+@pytest.mark.slow       # the runs fixture (36 s alone on the 2-core CPU): the full suite only
 def test_evaluate_logs_the_episodes_table_results_charts_and_groups_by_table(runs):
     run = OfflineRun(runs["eval"])
     assert run.run.job_type == "evaluate" and run.run.run_group == "overcooked"     # reproduce's TABLE
@@ -220,6 +222,7 @@ def test_evaluate_logs_the_episodes_table_results_charts_and_groups_by_table(run
     assert run.summary["replays"]["count"] == 2
 
 
+@pytest.mark.slow       # the runs fixture (36 s alone on the 2-core CPU): the full suite only
 def test_no_api_key_is_in_the_runs_files(runs):
     for folder in (runs["critic"] / "wandb", runs["eval"] / "wandb"):
         for f in folder.rglob("*"):
@@ -227,6 +230,7 @@ def test_no_api_key_is_in_the_runs_files(runs):
                 assert SECRET.encode() not in f.read_bytes(), f
 
 
+@pytest.mark.slow       # the runs fixture (36 s alone on the 2-core CPU): the full suite only
 def test_an_uncached_wandb_critic_offline_and_a_malformed_spec_are_refused(runs, monkeypatch, tmp_path):
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("READJAX_WANDB_ARTIFACTS", str(runs["base"] / "artifacts"))
@@ -240,6 +244,7 @@ def test_an_uncached_wandb_critic_offline_and_a_malformed_spec_are_refused(runs,
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow       # the runs fixture (36 s alone on the 2-core CPU): the full suite only
 def test_a_wandb_critic_is_downloaded_into_the_cache(runs, monkeypatch, tmp_path):
     """Online resolution with wandb's public API replaced (no network here): a version is fetched
     once, an alias every time unless offline, a failure is one UserError and leaves nothing behind."""
