@@ -32,15 +32,17 @@ install-dev: $(VENV)/.installed-dev
 demo: $(VENV)/.installed-dev
 	$(PY) -m experiments.demo
 
-# Two workers (pytest-xdist), each test file on one of them so its module fixtures are built once
-# (docs/benchmarks.md, "The test suite's wall time").
+# Two workers (pytest-xdist), each test file on one of them so its module fixtures are built once;
+# files that share costly fixtures name one xdist_group (tests/conftest.py; docs/benchmarks.md,
+# "The test suite's wall time").
 test: $(VENV)/.installed-dev
-	$(PY) -m pytest -q -n 2 --dist loadfile
+	$(PY) -m pytest -q -n 2 --dist loadgroup
 
 # The fast tier, for every edit: the same workers without the tests marked `slow` (subprocess
-# trainings, the arm planner's cold compile, the reproduce fixture); `make test` runs them all.
+# trainings, cold compiles, the reproduce fixture, other tests over 5 s on 2 cores); `make test`
+# runs them all.
 test-fast: $(VENV)/.installed-dev
-	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow"
+	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not slow"
 
 # Benchmarks (not part of the tests); JaxMARL is installed without touching jax/flax.
 bench: $(VENV)/.installed-dev

@@ -71,3 +71,14 @@ def smollm2_model():
         return str(default_model_path())
     except LLMSpecError as e:
         pytest.skip(str(e))
+
+
+def pytest_collection_modifyitems(config, items):
+    """`make test` and `make test-fast` run `-n 2 --dist loadgroup`: each test file is one unit of
+    work kept on one worker, as `--dist loadfile` keeps it, so that its module fixtures are built
+    once; files that build the same costly objects name one `xdist_group` ("critic_runs":
+    test_replay.py and test_report.py read the same logged runs, made once a worker, and
+    test_critic_reliability.py's train_critic run shares their process's imports and traces)."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))

@@ -23,6 +23,9 @@ from readjax.critic.train import TrainConfig, TrainingDiverged, fit, save_json
 from readjax.errors import UserError
 
 TASK = "overcooked/cramped_room"
+# On test_replay.py's xdist worker (conftest.py): the two files' train_critic runs share one process's
+# imports and first traces (29.5 s together against 35.4 s apart on the 2-core CPU).
+pytestmark = pytest.mark.xdist_group("critic_runs")
 TINY = ["--episodes", "200", "--steps", "200", "--batch", "32", "--ranking-states", "8", "--ranking-rollouts", "2",
         "--progress", "false", "--wandb-mode", "disabled"]
 

@@ -24,6 +24,8 @@ from readjax.planning import replay
 
 CRAMPED, SANDWICH = "overcooked/cramped_room", "sandwich/recipe1"
 ORACLE = "noisy-oracle:eps=0.3"          # a SIMULATED LLM
+# test_report.py reads the same runs: both files run on one xdist worker (conftest.py), which makes them once.
+pytestmark = pytest.mark.xdist_group("critic_runs")
 _RUNS: dict = {}
 
 

@@ -30,6 +30,8 @@ from experiments import report
 from readjax.planning import replay
 from test_replay import CRAMPED, SANDWICH, logged_runs
 
+pytestmark = pytest.mark.xdist_group("critic_runs")     # on test_replay.py's worker, which makes the runs once
+
 BROWSER = next((shutil.which(b) for b in ("chromium", "chromium-browser", "google-chrome") if shutil.which(b)), None)
 HOSTILE = '<script>console.error("injected")</script><img src=x onerror="console.error(1)">&amp; </details>'
 
