@@ -226,7 +226,8 @@ def start(job: Job) -> dict:
     if main_process:
         out.mkdir(parents=True, exist_ok=True)
     llm = None
-    if job.shares is not None and job.shares["llm"]:     # a bad spec is refused before config.json
+    needs_llm = data is None or (cfg.ranking_states and cfg.ranking_llm_episodes)     # the data, or the check episodes
+    if job.shares is not None and job.shares["llm"] and needs_llm:     # a bad spec is refused before config.json
         llm = make_llm(cfg.llm, base_url=cfg.base_url, cache=out / LLM_CACHE)
     run = wandb_run(cfg, job.mode) if main_process else None
     if main_process:
@@ -319,39 +320,25 @@ def collect(job: Job, llm) -> Dataset:
 def check_states(cfg: TrainCriticConfig, env, out: Path, llm) -> tuple[list, str] | None:
     """(states, source): the states of the LLM policy's check episodes (--ranking-llm-episodes of
     them, `llm_data.CHECK_FIRST` on, logged to OUT/llm_check_episodes.jsonl and resumed like the
-    data's), replayed (`llm_data.replay_states`); None without a ranking check or with 0 episodes."""
+    data's: `run_llm_episodes`), replayed (`llm_data.replay_states`); None without a ranking check
+    or with 0 episodes."""
     n = cfg.ranking_llm_episodes
     if not cfg.ranking_states or not n:
         return None
     path = out / LLM_CHECK_EPISODES
+    run_llm_episodes(cfg, env, path, out / LLM_CHECK_REJECTED, llm, n, llm_data.CHECK_FIRST)
     wanted = {llm_data.episode_seed(cfg.seed, llm_data.CHECK_FIRST + j) for j in range(n)}
-
-    def complete():
-        found = [r for r in episode_log.scan_episodes(path, out / LLM_CHECK_REJECTED)
-                 if r["task"] == cfg.task and int(r["seed"]) in wanted]
-        return [r for r in found if summary.is_complete(r)]
-
-    planner = methods.make("llm-policy", env, llm)
-    llm_data.collect_episodes(env, path, n, lambda seed, start: episode.run_episode(env, planner, seed, start=start),
-                              jax.random.key(cfg.seed), cfg.random_start, cfg.seed,
-                              done={int(r["seed"]) for r in complete()}, progress=cfg.progress,
-                              first=llm_data.CHECK_FIRST)
     records = sorted((r for r in episode_log.load_episodes(path) if r["task"] == cfg.task and int(r["seed"]) in wanted
                       and summary.is_complete(r)), key=lambda r: int(r["seed"]))
-    if len(records) < n:
-        raise UserError(f"{n - len(records)} of {n} LLM-policy check episodes in {path} are incomplete (queries "
-                        f"failed for server reasons); run the same command again to retry them")
     states = llm_data.replay_states(env, records, jax.random.key(cfg.seed), cfg.random_start, cfg.seed)
     return states, f"{len(states)} states of {n} check episodes, {path.name}"
 
 
-def llm_policy_data(cfg: TrainCriticConfig, env, out: Path, llm, n: int) -> Dataset:
-    """Run the LLM policy's episodes not yet in OUT/llm_episodes.jsonl (complete ones are kept,
-    incomplete ones run again) and read them into a Dataset; a UserError while any stays incomplete."""
-    from readjax.critic.collect import reward_scale
-    from readjax.critic.dataset import Dataset, DatasetError
-    path, rejected = out / LLM_EPISODES, out / LLM_REJECTED
-    wanted = {llm_data.episode_seed(cfg.seed, i) for i in range(n)}
+def run_llm_episodes(cfg: TrainCriticConfig, env, path: Path, rejected: Path, llm, n: int, first: int = 0) -> list[dict]:
+    """Run the LLM policy's episodes first..first+n-1 not yet complete in `path` (complete ones are
+    kept, incomplete ones run again; `llm_data.collect_episodes`); the complete records without
+    their steps, a UserError while any stays incomplete."""
+    wanted = {llm_data.episode_seed(cfg.seed, first + i) for i in range(n)}
 
     def records():
         return [r for r in episode_log.scan_episodes(path, rejected) if r["task"] == cfg.task and int(r["seed"]) in wanted]
@@ -360,15 +347,26 @@ def llm_policy_data(cfg: TrainCriticConfig, env, out: Path, llm, n: int) -> Data
     ran = llm_data.collect_episodes(env, path, n, lambda seed, start: episode.run_episode(env, planner, seed, start=start),
                                     jax.random.key(cfg.seed), cfg.random_start, cfg.seed,
                                     done={int(r["seed"]) for r in records() if summary.is_complete(r)},
-                                    progress=cfg.progress)
-    print(f"LLM-policy episodes: {ran} run now, {n - ran} already in {path}")
+                                    progress=cfg.progress, first=first)
+    what = "LLM-policy episodes" if not first else "LLM-policy check episodes"
+    print(f"{what}: {ran} run now, {n - ran} already in {path}")
     found = records()
     complete = [r for r in found if summary.is_complete(r)]
     missing = wanted - {int(r["seed"]) for r in complete}
     if missing:
         error = next((summary.first_error(r) for r in found if not summary.is_complete(r)), None)
-        raise UserError(f"{len(missing)} of {n} LLM-policy episodes in {path} are incomplete (queries failed for "
+        raise UserError(f"{len(missing)} of {n} {what} in {path} are incomplete (queries failed for "
                         f"server reasons: {error}); run the same command again to retry them")
+    return complete
+
+
+def llm_policy_data(cfg: TrainCriticConfig, env, out: Path, llm, n: int) -> Dataset:
+    """Run the LLM policy's episodes not yet in OUT/llm_episodes.jsonl (`run_llm_episodes`) and read
+    them into a Dataset; a UserError while any stays incomplete."""
+    from readjax.critic.collect import reward_scale
+    from readjax.critic.dataset import Dataset, DatasetError
+    path = out / LLM_EPISODES
+    complete = run_llm_episodes(cfg, env, path, out / LLM_REJECTED, llm, n)
     n_actions, features = vocabulary(env)
     data = Dataset.from_episodes(path, gamma=cfg.gamma, reward_scale=reward_scale(env), task=cfg.task,
                                  n_actions=n_actions, feature_dim=features)
