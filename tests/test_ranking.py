@@ -143,6 +143,30 @@ def test_label_sets_built_together_are_those_built_one_by_one(tmp_path, monkeypa
     np.testing.assert_allclose(sets["compare"].returns, together[2].returns, rtol=1e-6, atol=1e-6)
 
 
+def test_labels_made_beside_the_collection_are_those_made_after_it(tmp_path, monkeypatch):
+    """train_critic makes the ranking labels on a thread while it collects the data
+    (`training_run.labels_ahead`); they are the labels made in turn, into an empty cache."""
+    from readjax.critic import training_run
+    from readjax.critic.config import TrainCriticConfig
+    env = TinyGame()
+    cfg = TrainCriticConfig(task="tiny", out=str(tmp_path / "run"), ranking_states=6, ranking_candidates=3,
+                            ranking_rollouts=4, progress=False)
+    monkeypatch.setenv("READJAX_CACHE", str(tmp_path / "beside"))
+    ahead = training_run.labels_ahead(cfg, env, TINY_COLL)
+    assert ahead is not None
+    data = collect.collect(env, jax.random.key(0), 64, TINY_COLL, progress=False)     # meanwhile, on this thread
+    made, (beside, seconds) = training_run.labelled(cfg, env, TINY_COLL, ahead, None)
+    assert len(data) > 0 and seconds > 0 and made.env is env
+    monkeypatch.setenv("READJAX_CACHE", str(tmp_path / "in_turn"))
+    in_turn, _ = training_run.ranking_sets(cfg, env, TINY_COLL)
+    assert set(beside) == set(in_turn) == set(ranking.SPLITS)
+    for s in ranking.SPLITS:
+        assert not beside[s].meta["cached"] and not in_turn[s].meta["cached"]
+        assert str(tmp_path / "beside") in beside[s].meta["cache"]
+        for f in ranking.FIELDS:
+            np.testing.assert_array_equal(getattr(beside[s], f), getattr(in_turn[s], f))
+
+
 @pytest.mark.slow       # 11 s on the 2-core CPU: the full suite only
 def test_the_splits_draw_different_states():
     env = TinyGame()

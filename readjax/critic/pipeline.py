@@ -233,7 +233,9 @@ def start(job: Job) -> dict:
     if main_process:
         save_json(out / "config.json", job.config)       # the run starts here: every check of the input has passed
     try:
+        ahead = None
         if data is None:
+            ahead = training_run.labels_ahead(cfg, env, job.coll)     # made while the data is collected
             data = collect(job, llm)
             if cfg.arms:
                 data.meta["arms"] = True    # dataset.npz says so: --data refuses it for a run without arms
@@ -241,7 +243,7 @@ def start(job: Job) -> dict:
                 data.save(out / run_dir.DATASET)
             data.validate(*vocabulary(env)).check_split(cfg.held_out)
         logged = check_states(cfg, env, out, llm) if llm is not None else None
-        return training_run.train(cfg, env, out, data, table, run, job.coll, job.behavior, t0, logged)
+        return training_run.train(cfg, env, out, data, table, run, job.coll, job.behavior, t0, logged, ahead)
     except BaseException:
         wandb_log.fail(run)
         raise

@@ -10,6 +10,7 @@ import dataclasses
 import json
 import sys
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -19,7 +20,7 @@ from readjax.critic import run_dir
 from readjax.jsonio import save_json
 
 jax = lazy_import("jax")
-sharding = lazy_import("readjax.sharding")
+sharding, compiled_lib = lazy_import("readjax.sharding"), lazy_import("readjax.envs.compiled")
 agreement, score = lazy_import("readjax.critic.agreement"), lazy_import("readjax.critic.score")
 ranking, model = lazy_import("readjax.critic.ranking"), lazy_import("readjax.critic.model")
 stats = lazy_import("readjax.stats")
@@ -37,9 +38,10 @@ TIMINGS = ("wall_seconds", "train_seconds", "steps_per_second", "data_seconds", 
 
 
 def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
-          behavior: str, t0: float, logged: tuple | None = None) -> dict:
+          behavior: str, t0: float, logged: tuple | None = None, ahead: Future | None = None) -> dict:
     """Train, save the critic, check its advantage signs, write metrics; `logged`: (states, source)
-    of the LLM policy's check episodes, the gate's states then (`ranking_sets`)."""
+    of the LLM policy's check episodes, the gate's states then (`ranking_sets`); `ahead`: the
+    ranking check's labels being made beside the data (`labels_ahead`)."""
     from readjax.critic.model import ModelConfig
     from readjax.critic.train import TrainConfig, fit_all, train_fit
     rate = data.meta.get("success_rate", data.meta.get("llm_policy", {}).get("success_rate"))
@@ -54,15 +56,15 @@ def train(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, col
                             checkpoint_seconds=cfg.checkpoint_seconds, held_out=cfg.held_out, seed=cfg.seed,
                             fused=cfg.fused)
     model_cfg = ModelConfig(hidden=cfg.hidden, depth=cfg.depth)
-    made = agreement.programs(env, coll)      # the checks' rollouts, compiled once for the label sets and every seed
-    sets, ranking_seconds = ranking_sets(cfg, env, coll, made, logged)
+    made, (sets, ranking_seconds) = labelled(cfg, env, coll, ahead, logged)
     if cfg.seeds > 1:
         return train_seeds(cfg, env, out, data, table, run, coll, behavior, t0, train_cfg, model_cfg, rate,
-                           (sets, ranking_seconds), made)
+                           (sets, ranking_seconds), made, data_seconds, ahead is not None)
     every, metrics = fit_all(data, table, model_cfg, train_cfg, out, log=log, progress=cfg.progress,
                              ranking=select_measure(sets, table, env))
     params = every[metrics["selected_by"] or "final"]
-    metrics.update(ranking_report(sets, table, env, every, metrics["selected_by"]), ranking_seconds=ranking_seconds)
+    metrics.update(ranking_report(sets, table, env, every, metrics["selected_by"]), ranking_seconds=ranking_seconds,
+                   ranking_beside_data=ahead is not None)
     metrics = save_and_check(cfg, env, out, data, table, params, metrics, coll, behavior, model_cfg, cfg.seed, t0,
                              made)
     metrics["data_seconds"] = data_seconds
@@ -113,15 +115,57 @@ def ranking_sets(cfg: TrainCriticConfig, env, coll: CollectConfig, made=None,
     if not cfg.ranking_states:
         return None, 0.0
     t = time.perf_counter()
-    rcfg = ranking.RankingConfig(states=cfg.ranking_states, candidates=cfg.ranking_candidates,
-                                 rollouts=cfg.ranking_rollouts)
     made = agreement.programs_of(env, coll, made)
-    sets = ranking.label_sets(env, coll, rcfg, ranking.SPLITS, score.task_config(env), cfg.progress, made)
-    if logged is not None:
-        states, source = logged
-        sets[ranking.LOGGED] = ranking.logged_label_set(env, coll, rcfg, states, score.task_config(env), source,
-                                                        progress=cfg.progress, made=made)
-    return sets, time.perf_counter() - t
+    sets = ranking.label_sets(env, coll, ranking_config(cfg), ranking.SPLITS, score.task_config(env), cfg.progress,
+                              made)
+    seconds = time.perf_counter() - t
+    return add_logged(cfg, env, coll, made, sets, logged, seconds)
+
+
+def ranking_config(cfg: TrainCriticConfig) -> ranking.RankingConfig:
+    return ranking.RankingConfig(states=cfg.ranking_states, candidates=cfg.ranking_candidates,
+                                 rollouts=cfg.ranking_rollouts)
+
+
+def add_logged(cfg: TrainCriticConfig, env, coll: CollectConfig, made, sets: dict, logged: tuple | None,
+               seconds: float) -> tuple[dict, float]:
+    """(`sets` with the LOGGED set of `logged`'s states added where given, `seconds` plus its own)."""
+    if logged is None:
+        return sets, seconds
+    t = time.perf_counter()
+    states, source = logged
+    sets[ranking.LOGGED] = ranking.logged_label_set(env, coll, ranking_config(cfg), states, score.task_config(env),
+                                                    source, progress=cfg.progress, made=made)
+    return sets, seconds + time.perf_counter() - t
+
+
+def labels_ahead(cfg: TrainCriticConfig, env, coll: CollectConfig) -> Future | None:
+    """The ranking check's label sets (`ranking_sets`, with new `agreement.Programs`) made on a
+    thread of their own, so that a run that collects its data makes them meanwhile (compiles and
+    rollouts of the two overlap; the results are those made one after the other); the future of
+    (programs, (sets, seconds)). None (made in turn, by `labelled`) without a ranking check, on
+    several devices or processes (their collectives must run in one order everywhere) and for a
+    host-stepped task (its Python stepping would only share the interpreter)."""
+    if not cfg.ranking_states or sharding.size() > 1 or jax.process_count() > 1 or compiled_lib.host_stepping(env):
+        return None
+
+    def make():
+        made = agreement.programs(env, coll)
+        return made, ranking_sets(cfg, env, coll, made)
+    pool = ThreadPoolExecutor(1, thread_name_prefix="ranking-labels")
+    future = pool.submit(make)
+    pool.shutdown(wait=False)
+    return future
+
+
+def labelled(cfg: TrainCriticConfig, env, coll: CollectConfig, ahead: Future | None, logged: tuple | None):
+    """(the checks' `agreement.Programs`, (label sets, seconds)): those `ahead` made (`labels_ahead`)
+    with the LOGGED set of `logged` added, else made now (`ranking_sets`)."""
+    if ahead is None:
+        made = agreement.programs(env, coll)      # the checks' rollouts, compiled once for the label sets and every seed
+        return made, ranking_sets(cfg, env, coll, made, logged)
+    made, (sets, seconds) = ahead.result()
+    return made, add_logged(cfg, env, coll, made, sets, logged, seconds)
 
 
 def select_measure(sets: dict | None, table, env):
@@ -254,15 +298,19 @@ def save_critic(out: Path, params, table, meta: dict) -> None:
 
 def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
                 behavior: str, t0: float, train_cfg: TrainConfig, model_cfg: ModelConfig, rate,
-                ranked: tuple = (None, 0.0), made=None) -> dict:
+                ranked: tuple = (None, 0.0), made=None, data_seconds: float | None = None,
+                beside_data: bool = False) -> dict:
     """--seeds K: the K critics in one program, each saved and checked into OUT/seed_i; OUT/seeds.json.
     `ranked`: (the ranking check's label sets, shared by the seeds, and their seconds: `ranking_sets`);
-    `made`: the checks' `agreement.Programs`, shared by the seeds' sign checks."""
+    `made`: the checks' `agreement.Programs`, shared by the seeds' sign checks; `data_seconds`: the
+    data's (from `t0` to now when not given); `beside_data`: the labels were made beside the data
+    (`labels_ahead`)."""
     made = agreement.programs_of(env, coll, made)
     sets, ranking_seconds = ranked
     values = seeds_lib.seed_values(cfg.seed, cfg.seeds)
     log = (lambda d: run.log(d)) if run else None
-    data_seconds = time.perf_counter() - t0       # the data: collected (compile included) or read
+    if data_seconds is None:
+        data_seconds = time.perf_counter() - t0       # the data: collected (compile included) or read
     every, metrics = seeds_lib.fit_seeds_all(data, table, model_cfg, train_cfg, values, out, log=log,
                                              progress=cfg.progress, ranking=select_measure(sets, table, env))
     params = []
@@ -282,7 +330,7 @@ def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, ru
                  f"{m['sign_agreement_legal']}" if "sign_agreement" in m else ""))
     over = seeds_lib.summary(metrics, values)
     over.update(wall_seconds=time.perf_counter() - t0, data_seconds=data_seconds,
-                ranking_seconds=ranking_seconds,
+                ranking_seconds=ranking_seconds, ranking_beside_data=beside_data,
                 check_seconds=sum(m.get("check_seconds", 0.0) for m in metrics),
                 device=jax.devices()[0].device_kind, devices=sharding.size())
     save_json(out / seeds_lib.SUMMARY, over)
