@@ -18,11 +18,25 @@ call instead of every sample, and runs all heads' first layers as one matmul (do
 from __future__ import annotations
 
 import dataclasses
+import functools
+import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import nnx
+
+
+# XLA options of every program that runs the critic's network (training, the held-out and ranking
+# measures, the scores): deterministic GPU kernels. XLA's GPU autotuner otherwise picks kernels by
+# timing, so two cold runs (empty compilation caches) of one training on one dataset gave different
+# parameters (one H100, 1e5 steps: largest difference 2.35, ranking accuracy 0.798 against 0.867);
+# with this option they are equal bit for bit (three cold runs of the paper's schedule too). It
+# costs training speed there: 19,704-21,459 steps/s against 24,510-25,773 in earlier calls
+# (benchmarks/critic_repeat.sh; docs/critic.md, "Reproducible on a GPU"). READJAX_DETERMINISTIC=0
+# turns it off. A CPU ignores it.
+COMPILER_OPTIONS = {} if os.environ.get("READJAX_DETERMINISTIC") == "0" else {"xla_gpu_deterministic_ops": True}
+jit = functools.partial(jax.jit, compiler_options=COMPILER_OPTIONS)    # jax.jit with COMPILER_OPTIONS
 
 
 @dataclasses.dataclass(frozen=True)

@@ -298,7 +298,7 @@ def make_predict(masks, table, ls: LabelSet) -> Callable:
     return lambda params: np.asarray(predict(params, table, feats, acts, rows, a)).reshape(n, k)
 
 
-@functools.partial(jax.jit, static_argnums=5)
+@functools.partial(model.jit, static_argnums=5)
 def predict(params, table, features, actions, heads, n_agents: int) -> jax.Array:
     """(B,) the value of row i's head `heads[i]` at (features[i], actions[i]), over every head of a
     critic of `n_agents` agents; compiled once per row count and critic shape."""

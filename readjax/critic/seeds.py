@@ -124,7 +124,7 @@ def make_seeds_chunk(tx, masks, table, data: dict[str, jax.Array], train_rows: n
             state, rows, mine, n)
         return state, losses, heads
 
-    jitted = jax.jit(chunk, static_argnums=4, donate_argnums=0)
+    jitted = model.jit(chunk, static_argnums=4, donate_argnums=0)
     put = sharding.shard_leading if split_seeds else sharding.replicate
     mine = put(jnp.asarray(train_rows, jnp.int32), mesh) if mesh is not None else jnp.asarray(train_rows, jnp.int32)
     n = put(jnp.asarray(n_train, jnp.int32), mesh) if mesh is not None else jnp.asarray(n_train, jnp.int32)

@@ -147,7 +147,7 @@ def scan_chunk(tx, loss_grads: Callable, batch: Callable, arrays, n: int, cfg: T
     # The data is an argument, not a closed-over constant: XLA would fold a constant into the program,
     # and the compile time grows with the dataset (docs/benchmarks.md: "The H100, the one-GEMM first
     # layer and the fused kernel").
-    jitted = jax.jit(chunk, static_argnums=2, donate_argnums=0)
+    jitted = model.jit(chunk, static_argnums=2, donate_argnums=0)
     if mesh is not None:
         arrays = sharding.replicate(arrays, mesh)
 
@@ -243,7 +243,7 @@ def make_evaluate(masks, table, data: Dataset, chunk: int = 4096,
     measures the held-out split with it after every chunk. With `resident` the rows are put on the
     device once (the selection's sample, measured ~90 times a run), not copied there on every call;
     the chunks and their predictions are the same."""
-    @jax.jit
+    @model.jit
     def predict(params, f, a):       # params as an argument: closed over, XLA would constant-fold them
         return model.apply(params, f, a, table, masks)
 
