@@ -87,3 +87,23 @@ def test_sign_checks_of_one_task_compile_their_rollouts_once():
     assert sum(second.values()) == 0, second
     fresh = Critic(TinyGame(), b.params, table, GAMMA)
     assert agreement.sign_agreement(fresh, cfg, jax.random.key(3), 16, 4, progress=False) == got
+
+
+def test_threads_asking_at_once_get_one_compiled_task():
+    """`compiled(env)` is kept on the task object; threads that ask for it at the same moment all get
+    the one stored there (and so one host lock and one set of traces)."""
+    import threading
+    env = readjax.envs.make_task("overcooked/cramped_room")
+    start, got = threading.Barrier(8), []
+
+    def ask():
+        start.wait()
+        got.append(compiled(env))
+
+    threads = [threading.Thread(target=ask) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(got) == 8 and all(c is got[0] for c in got) and compiled(env) is got[0]
+    assert compiled(readjax.envs.make_task("overcooked/cramped_room")) is not got[0]     # per task object

@@ -58,14 +58,10 @@ class CompiledTask:
             return self.env.step_host(state, joint_action)
 
 
-_LOCK = threading.Lock()
-
-
 def compiled(env: Task) -> CompiledTask:
-    """The CompiledTask of `env`, made on first use and kept on the task object (it lives and dies
-    with it)."""
-    with _LOCK:
-        c = vars(env).get("_compiled")
-        if c is None:
-            c = vars(env)["_compiled"] = CompiledTask(env)
-        return c
+    """The CompiledTask of `env`, kept on the task object (it lives and dies with it; no global
+    registry holds a task). Made on first use: building it traces nothing (the wrappers trace at
+    their first call), and `dict.setdefault` is atomic, so threads asking at once all get the one
+    that was stored."""
+    c = vars(env).get("_compiled")
+    return c if c is not None else vars(env).setdefault("_compiled", CompiledTask(env))
