@@ -4,25 +4,34 @@ the largest parameter difference, and each run's training seconds. With --labels
 run's ranking labels (made beside its collection, in $READJAX_CACHE) against the same label sets
 made now, in turn, into an empty cache.
 
-    python benchmarks/critic_repeat.py OUT --task TASK [--labels] [--json FILE]"""
+    python benchmarks/critic_repeat.py --out OUT --task TASK [--labels true] [--json FILE]"""
 
-import argparse
+from __future__ import annotations
+
 import dataclasses
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
+from typing import Optional
 
-import jax
-import numpy as np
+from readjax.config import guard, lazy_import, parse
 
-import readjax.envs
-from readjax.critic import pipeline, ranking, score, training_run
-from readjax.critic.collect import CollectConfig
-from readjax.critic.config import TrainCriticConfig
+jax, np = lazy_import("jax"), lazy_import("numpy")
+
+
+@dataclasses.dataclass
+class Config:
+    """Compare the repeated critic trainings of benchmarks/critic_repeat.sh."""
+    out: str                            # the folder critic_repeat.sh wrote (collect/, SETTING-I/)
+    task: str = "overcooked/cramped_room"   # the runs' task
+    labels: bool = False                # also compare the collecting run's ranking labels with ones made in turn
+    json: Optional[str] = None          # also write the comparison as JSON here
 
 
 def run_record(d: Path, env) -> dict:
+    from readjax.critic import score
     m = json.loads((d / "metrics.json").read_text())
     leaves = [np.asarray(x) for x in jax.tree.leaves(score.load(d, env).params)]
     return {"curve": m["heldout_curve"], "kept": m["best_step"], "train_seconds": m["train_seconds"],
@@ -37,6 +46,9 @@ def compare(first: dict, other: dict) -> dict:
 
 def labels_in_turn(collected: Path, env) -> dict:
     """The collecting run's label sets against those made in turn into an empty cache: equal arrays?"""
+    from readjax.critic import pipeline, ranking, training_run
+    from readjax.critic.collect import CollectConfig
+    from readjax.critic.config import TrainCriticConfig
     metrics = json.loads((collected / "metrics.json").read_text())
     fields = TrainCriticConfig.__dataclass_fields__
     cfg = TrainCriticConfig(**{k: tuple(v) if isinstance(v, list) else v
@@ -53,14 +65,10 @@ def labels_in_turn(collected: Path, env) -> dict:
     return out
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("out")
-    ap.add_argument("--task", default="overcooked/cramped_room")
-    ap.add_argument("--labels", action="store_true")
-    ap.add_argument("--json", default=None)
-    args = ap.parse_args()
-    env, out, report = readjax.envs.make_task(args.task), Path(args.out), {"device": jax.devices()[0].device_kind}
+def main(argv=None) -> int:
+    cfg = parse(Config, argv, description=__doc__.split("\n")[0])
+    import readjax.envs
+    env, out, report = readjax.envs.make_task(cfg.task), Path(cfg.out), {"device": jax.devices()[0].device_kind}
     for setting in ("default", "autotune0", "deterministic"):
         runs = sorted((d for d in out.glob(f"{setting}-*") if d.is_dir() and d.name.rsplit("-", 1)[1].isdigit()),
                       key=lambda p: int(p.name.rsplit("-", 1)[1]))
@@ -70,12 +78,13 @@ def main():
         report[setting] = {"runs": len(recs), "train_seconds": [r["train_seconds"] for r in recs],
                            "kept": [r["kept"] for r in recs], "rank_accuracy": [r["rank_accuracy"] for r in recs],
                            "against_first": [compare(recs[0], r) for r in recs[1:]]}
-    if args.labels:
+    if cfg.labels:
         report["labels_equal_in_turn"] = labels_in_turn(out / "collect", env)
     print(json.dumps(report, indent=1))
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1))
+    if cfg.json:
+        Path(cfg.json).write_text(json.dumps(report, indent=1))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(guard(main))

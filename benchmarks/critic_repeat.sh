@@ -26,5 +26,5 @@ for setting in ${SETTINGS:-default autotune0 deterministic}; do
     rm -rf "$out/$setting-$i-jax"
   done
 done
-labels=$([ "${LABELS:-1}" = 0 ] || echo --labels)
-$py "$(dirname "$0")/critic_repeat.py" "$out" --task "$task" $labels --json "$out/repeat.json"
+labels=$([ "${LABELS:-1}" = 0 ] && echo false || echo true)
+$py "$(dirname "$0")/critic_repeat.py" --out "$out" --task "$task" --labels "$labels" --json "$out/repeat.json"

@@ -64,7 +64,7 @@ def test_train_critic_with_arms_trains_on_the_task_with_them_and_its_critic_scor
     from readjax.critic.dataset import Dataset, DatasetError
     out = tmp_path / "armed"
     small = ["--task", "sort/sort1", "--episodes", "12", "--steps", "20", "--batch", "8", "--chunk", "10",
-             "--hidden", "16", "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "2", "--agreement-rollouts", "1", "--progress", "false",
+             "--hidden", "16", "--ranking-states", "8", "--ranking-rollouts", "2", "--progress", "false",
              "--wandb-mode", "disabled"]
     train_critic.main(small + ["--out", str(out), "--arms", "true"])
     assert json.loads((out / "config.json").read_text())["arms"] is True

@@ -83,7 +83,7 @@ def test_a_critic_retrained_into_the_same_folder_is_another_run(tmp_path):
     from experiments import train_critic
     critic = tmp_path / "critic"
     train_critic.main(["--task", TASK, "--out", str(critic), "--episodes", "64", "--steps", "20", "--batch", "32",
-                       "--chunk", "20", "--hidden", "16", "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "4", "--agreement-rollouts", "2",
+                       "--chunk", "20", "--hidden", "16", "--ranking-states", "8", "--ranking-rollouts", "2",
                        "--progress", "false", "--wandb-mode", "disabled"])
     cfg = _cfg(tmp_path / "eval", method=("read-j-single",), critic=(str(critic),), seeds=1, max_replans=0)
     evaluation.run(cfg)

@@ -21,7 +21,7 @@ from readjax.errors import UserError
 
 LLM = "noisy-oracle:eps=0.3"
 SMALL = ["--steps", "20", "--batch", "16", "--hidden", "32", "--ranking-states", "8", "--ranking-rollouts", "2",
-         "--ranking-llm-episodes", "2", "--agreement-states", "8", "--agreement-rollouts", "2",
+         "--ranking-llm-episodes", "2",
          "--wandb-mode", "disabled", "--progress", "false"]
 
 

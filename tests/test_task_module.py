@@ -124,7 +124,7 @@ def test_an_installed_package_registers_through_its_entry_point(tasks_dir, tmp_p
 def test_a_module_family_from_the_shell_end_to_end(tasks_dir, tmp_path):
     critic, out = tmp_path / "critic", tmp_path / "eval"
     ok(run(tasks_dir, "-m", "experiments.train_critic", "--task", SPEC, "--out", str(critic), "--episodes", "200",
-           "--steps", "1000", "--batch", "64", "--ranking-states", "8", "--ranking-rollouts", "2", "--agreement-states", "32", "--agreement-rollouts", "4",
+           "--steps", "1000", "--batch", "64", "--ranking-states", "8", "--ranking-rollouts", "2",
            "--progress", "false", "--wandb-mode", "disabled"))
     meta = json.loads((critic / "critic.json").read_text())
     assert meta["task"] == SPEC and meta["env_params"] == {"horizon": 6}

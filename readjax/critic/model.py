@@ -28,7 +28,7 @@ from flax import nnx
 
 
 # XLA options of every program that runs the critic's network (training, the held-out and ranking
-# measures, the scores): deterministic GPU kernels. XLA's GPU autotuner otherwise picks kernels by
+# measures): deterministic GPU kernels. XLA's GPU autotuner otherwise picks kernels by
 # timing, so two cold runs (empty compilation caches) of one training on one dataset gave different
 # parameters (one H100, 1e5 steps: largest difference 2.35, ranking accuracy 0.798 against 0.867);
 # with this option they are equal bit for bit (three cold runs of the paper's schedule too). It

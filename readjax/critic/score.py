@@ -64,7 +64,7 @@ class CriticArrays:
         return model.subset_masks(self.n_agents)
 
 
-@functools.partial(model.jit, static_argnums=2)
+@functools.partial(jax.jit, static_argnums=2)
 def first_layer_kernel(params, table, n_agents: int) -> jax.Array:
     """Every head's first-layer kernel (`model.first_layer_kernel`) of a critic of `n_agents` agents."""
     return model.first_layer_kernel(params, table, model.subset_masks(n_agents))
@@ -79,7 +79,7 @@ def head_values(critic: CriticArrays, heads: tuple[int, ...], features, actions)
                                model.first_layer_input(features, actions, critic.table))
 
 
-@model.jit
+@jax.jit
 def joint_advantages(critic: CriticArrays, features, joint_actions) -> jax.Array:
     """(K,) ReAd-J scores of K joint actions (K, n_agents) at a state's features (F,)."""
     n = critic.n_agents
@@ -91,13 +91,13 @@ def joint_advantages(critic: CriticArrays, features, joint_actions) -> jax.Array
     return q[:k] - q[k] / critic.gamma
 
 
-@model.jit
+@jax.jit
 def pair_advantages(critic: CriticArrays, features, joint_actions) -> jax.Array:
     """(n,) the ReAd-J score of each pair of a state's features (n, F) and a joint action (n, n_agents)."""
     return jax.vmap(lambda f, a: joint_advantages(critic, f, a[None])[0])(features, joint_actions)
 
 
-@functools.partial(model.jit, static_argnames="order")
+@functools.partial(jax.jit, static_argnames="order")
 def local_advantages(critic: CriticArrays, features, prefix, actions, order: tuple[int, ...]) -> jax.Array:
     """(K,) ReAd-S scores of K candidate actions (K,) of agent order[len(prefix)] after the earlier
     agents' actions `prefix` (in `order`, a static permutation of the agents), at features (F,)."""
@@ -114,7 +114,7 @@ def local_advantages(critic: CriticArrays, features, prefix, actions, order: tup
     return q[0] - q[1]
 
 
-@model.jit
+@jax.jit
 def values(critic: CriticArrays, features, joint_action) -> jax.Array:
     """(2**n,) every head's value at features (F,) and one joint action (n,): V(s) first, the joint Q last."""
     q = head_values(critic, tuple(range(2 ** critic.n_agents)), features[None],
