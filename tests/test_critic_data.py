@@ -141,3 +141,22 @@ def test_critic_arrays_are_a_pytree_with_the_static_facts_as_aux_data(saved):
     doubled = jax.tree.map(lambda x: 2 * x, a)
     assert isinstance(doubled, score.CriticArrays) and doubled.gamma == a.gamma
     np.testing.assert_array_equal(doubled.table, 2 * a.table)
+
+
+def test_the_scores_trace_inside_a_callers_jit(saved):
+    """The planner's and the checks' programs call the scores inside jits of their own
+    (`score.pair_advantages`, a vmapped rollout): the scores must be plain nested jits there, the
+    same numbers as called alone (JAX refuses compiler_options on a nested jit)."""
+    env, (d1, _) = saved
+    critic = readjax.critic.load(d1, env)
+    f = jnp.asarray(env.features(env.reset(jax.random.key(0))))
+    cands = jnp.array([[0, 0], [4, 4], [5, 1]], jnp.int32)
+    a = critic.arrays
+    outer = jax.jit(lambda a, f, c: (score.joint_advantages(a, f, c),
+                                     score.local_advantages(a, f, c[0, :1], c[:, 1], order=(0, 1)),
+                                     score.values(a, f, c[0]), score.pair_advantages(a, jnp.stack([f, f, f]), c)))
+    joint, local, values, pairs = outer(a, f, cands)
+    np.testing.assert_allclose(joint, score.joint_advantages(a, f, cands), rtol=1e-6)
+    np.testing.assert_allclose(local, score.local_advantages(a, f, cands[0, :1], cands[:, 1], order=(0, 1)), rtol=1e-6)
+    np.testing.assert_allclose(values, score.values(a, f, cands[0]), rtol=1e-6)
+    np.testing.assert_allclose(pairs, joint, rtol=1e-5, atol=1e-6)
