@@ -140,7 +140,7 @@ def add_logged(cfg: TrainCriticConfig, env, coll: CollectConfig, made, sets: dic
 
 
 def labels_ahead(cfg: TrainCriticConfig, env, coll: CollectConfig) -> Future | None:
-    """The ranking check's label sets (`ranking_sets`, with new `agreement.Programs`) made on a
+    """The ranking check's label sets (`labelled` without an `ahead`: new `agreement.Programs`) made on a
     thread of their own, so that a run that collects its data makes them meanwhile (compiles and
     rollouts of the two overlap; the results are those made one after the other); the future of
     (programs, (sets, seconds)). None (made in turn, by `labelled`) without a ranking check, on
@@ -148,12 +148,8 @@ def labels_ahead(cfg: TrainCriticConfig, env, coll: CollectConfig) -> Future | N
     host-stepped task (its Python stepping would only share the interpreter)."""
     if not cfg.ranking_states or sharding.size() > 1 or jax.process_count() > 1 or compiled_lib.host_stepping(env):
         return None
-
-    def make():
-        made = agreement.programs(env, coll)
-        return made, ranking_sets(cfg, env, coll, made)
     pool = ThreadPoolExecutor(1, thread_name_prefix="ranking-labels")
-    future = pool.submit(make)
+    future = pool.submit(labelled, cfg, env, coll, None, None)
     pool.shutdown(wait=False)
     return future
 
@@ -298,19 +294,16 @@ def save_critic(out: Path, params, table, meta: dict) -> None:
 
 def train_seeds(cfg: TrainCriticConfig, env, out: Path, data: Dataset, table, run, coll: CollectConfig,
                 behavior: str, t0: float, train_cfg: TrainConfig, model_cfg: ModelConfig, rate,
-                ranked: tuple = (None, 0.0), made=None, data_seconds: float | None = None,
-                beside_data: bool = False) -> dict:
+                ranked: tuple, made, data_seconds: float, beside_data: bool) -> dict:
     """--seeds K: the K critics in one program, each saved and checked into OUT/seed_i; OUT/seeds.json.
     `ranked`: (the ranking check's label sets, shared by the seeds, and their seconds: `ranking_sets`);
     `made`: the checks' `agreement.Programs`, shared by the seeds' sign checks; `data_seconds`: the
-    data's (from `t0` to now when not given); `beside_data`: the labels were made beside the data
-    (`labels_ahead`)."""
+    data's (collected, compile included, or read); `beside_data`: the labels were made beside the
+    data (`labels_ahead`)."""
     made = agreement.programs_of(env, coll, made)
     sets, ranking_seconds = ranked
     values = seeds_lib.seed_values(cfg.seed, cfg.seeds)
     log = (lambda d: run.log(d)) if run else None
-    if data_seconds is None:
-        data_seconds = time.perf_counter() - t0       # the data: collected (compile included) or read
     every, metrics = seeds_lib.fit_seeds_all(data, table, model_cfg, train_cfg, values, out, log=log,
                                              progress=cfg.progress, ranking=select_measure(sets, table, env))
     params = []
