@@ -13,7 +13,10 @@ MuJoCo) for one env.
          the first step (jit of the rules, the verifier's set-up) is reported as compile.
 
 Usage: python benchmarks/arm_throughput.py [--tasks sweep/Y3_G3,sandwich/recipe4,sort/sort4]
-       [--batches 1,8,32] [--steps 2] [--reps 3] [--host-steps 20] [--json FILE]
+       [--batches 1,8,32] [--steps 2] [--reps 3] [--host-steps 20] [--shares none,0.125] [--json FILE]
+
+The jit rows are timed for each of `shares` (the planner's sub-batch, `batched.cond_some`; "none"
+is `cond_any`: the skippable work for every lane as soon as one lane needs it), side by side.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ class Config:
     steps: int = arg(2, lo=1, help="high-level steps per jitted call under lax.scan")
     reps: int = arg(3, lo=1, help="timed calls per row (median)")
     host_steps: int = arg(20, lo=0, help="timed step_host transitions per task (0 skips the host rows)")
+    shares: str = "0.125"       # comma-separated sub-batch shares of the jitted planner (`batched.cond_some`); "none": `cond_any`
     json: Optional[str] = None  # also write the rows as JSON here
 
 
@@ -75,6 +79,8 @@ def main(argv=None) -> int:
     from rocobench_throughput import host_row
 
     import readjax.envs
+    from readjax.envs.rocobench.arms import armed
+    shares = [None if x.strip() == "none" else float(x) for x in cfg.shares.split(",") if x.strip()]
 
     gpu = jax.default_backend() == "gpu"
     batches = tuple(int(b) for b in cfg.batches.split(",") if b.strip()) or (GPU_BATCHES if gpu else CPU_BATCHES)
@@ -85,6 +91,7 @@ def main(argv=None) -> int:
 
     def add(task, backend, batch, tps, compile_s, **extra):
         rows.append(dict(task=task, backend=backend, batch=batch, transitions_per_s=tps, compile_s=compile_s, **extra))
+        backend = backend + (f" {extra['share']}" if "share" in extra else "")
         if cfg.json:
             with open(cfg.json, "w") as f:
                 json.dump(dict(device=device, jax=jax.__version__, steps=cfg.steps, reps=cfg.reps, rows=rows), f, indent=1)
@@ -94,18 +101,21 @@ def main(argv=None) -> int:
         env = readjax.envs.make(name, arms=True)
         if cfg.host_steps:
             t0 = time.perf_counter()
-            tps, first, share = host_row(env, cfg.host_steps)
-            add(name, "host", 1, tps, first, physics_share=share, wall_s=time.perf_counter() - t0)
-        for b in batches:
-            med, first = peers.time_jitted(rollout_fn(env, b, cfg.steps), cfg.reps)
-            add(name, "jit", b, b * cfg.steps / med, first - med, run_s=med, first_call_s=first)
+            tps, first, physics = host_row(env, cfg.host_steps)
+            add(name, "host", 1, tps, first, physics_share=physics, wall_s=time.perf_counter() - t0)
+        for share in shares:
+            armed_env = armed.ArmedTask(env.task, env.params, share=share)
+            for b in batches:
+                med, first = peers.time_jitted(rollout_fn(armed_env, b, cfg.steps), cfg.reps)
+                add(name, "jit", b, b * cfg.steps / med, first - med, run_s=med, first_call_s=first, share=share)
 
     print(f"\n## Tasks with arms, transitions/s, device {device}, jax {jax.__version__}; jit: expert actions "
           f"from reset, {cfg.steps} steps under lax.scan, reset on done, median of {cfg.reps}\n")
-    print("| task | backend | batch | transitions/s | compile s |")
-    print("|---|---|---|---|---|")
+    print("| task | backend | share | batch | transitions/s | compile s |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['task']} | {r['backend']} | {r['batch']} | {r['transitions_per_s']:,.2f} | {r['compile_s']:.1f} |")
+        print(f"| {r['task']} | {r['backend']} | {r.get('share', '')} | {r['batch']} | {r['transitions_per_s']:,.2f} | "
+              f"{r['compile_s']:.1f} |")
     return 0
 
 

@@ -12,7 +12,7 @@ import pytest
 import readjax.envs
 from readjax.envs.rocobench import base
 from readjax.envs.rocobench.arms import collision, ik, motion
-from readjax.envs.rocobench.arms.batched import IDENTITY, cond_any
+from readjax.envs.rocobench.arms.batched import IDENTITY, cond_any, cond_some
 
 QPOS_TOL = 0.02      # m / quaternion units: MJX float32 physics against C MuJoCo float64 (test_rocobench's)
 ARM_Q_TOL = 1e-3     # rad / m: the jitted plan's end against the host's (float32 IK; sort1 seed 0: 4e-7)
@@ -208,3 +208,39 @@ def test_cond_any_runs_its_branch_for_every_lane_or_none():
     np.testing.assert_array_equal(out[0], [[-4.0, -1.0], [-8.0, -3.0]])
     unbatched = jax.jit(lambda x: cond_any(x[0] > 0, true_fn, false_fn, x, 1.0))
     np.testing.assert_array_equal(np.asarray(unbatched(mixed[0])[0]), [3.0, 5.0])
+
+
+def test_cond_some_runs_its_branch_for_the_true_lanes_only():
+    """`cond_some` gives `lax.cond`'s results lane by lane under a vmapped scan, and its true branch
+    runs on the lanes whose predicate holds, in sub-batches of `share` of the batch (the last one
+    padded), not on the whole batch."""
+    lanes = []
+
+    def true_fn(x, y):
+        jax.debug.callback(lambda v: lanes.append(1), x)      # batched: once per lane the branch runs on
+        return 2 * x + y, x.sum()
+
+    false_fn = lambda x, y: (x - 1, jnp.zeros(()))
+    x = np.random.default_rng(0).normal(size=(16, 2)).astype(np.float32)
+    run = lambda branch: jax.device_get(jax.jit(jax.vmap(lambda c: jax.lax.scan(
+        lambda c, i: branch(c[0] > 0, true_fn, false_fn, c, i), c, jnp.arange(3.0))))(x))
+    want = run(jax.lax.cond)
+    c, true_per_step = x.copy(), []
+    for t in range(3):                                          # the lanes that take the branch, step by step
+        on = c[:, 0] > 0
+        true_per_step.append(int(on.sum()))
+        c = np.where(on[:, None], 2 * c + t, c - 1)
+    assert 0 < sum(true_per_step) < 3 * 16
+    for share in (0.125, 0.5, 1.0):
+        lanes.clear()
+        got = run(lambda *a: cond_some(*a, share=share))
+        jax.effects_barrier()
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_array_equal(a, b)
+        m = int(np.ceil(share * 16))
+        assert len(lanes) == sum(-(-n // m) * m for n in true_per_step), share
+    lanes.clear()
+    jax.block_until_ready(jax.jit(jax.vmap(lambda c: cond_some(c[0] > 1e9, true_fn, false_fn, c, 1.0)))(x))
+    jax.effects_barrier()
+    assert not lanes                                            # no lane: the branch never runs
+    np.testing.assert_array_equal(np.asarray(cond_some(jnp.array(True), true_fn, false_fn, x[0], 1.0)[0]), 2 * x[0] + 1)

@@ -28,9 +28,10 @@ from readjax.envs.rocobench.codes import OK
 
 
 class ArmedTask:
-    """`task` (a base.RocoEnv without arms) with its robot arms; see the module docstring."""
+    """`task` (a base.RocoEnv without arms) with its robot arms; see the module docstring. `share`:
+    the jitted planner's sub-batch (`batched.cond_some`; None: `cond_any`, every lane)."""
 
-    def __init__(self, task: base.RocoEnv, params: base.ArmParams):
+    def __init__(self, task: base.RocoEnv, params: base.ArmParams, share: float | None = 0.125):
         if task.params.horizon != params.horizon:
             raise ValueError(f"{task.name}: the task's horizon {task.params.horizon} is not the arms' {params.horizon}")
         self.task, self.params = task, params
@@ -38,7 +39,7 @@ class ArmedTask:
         if "profile" in vars(task):          # `readjax.envs.make` sets it on the task it returns
             self.profile = task.profile
         self.arms = ArmVerifier(task)
-        self.arm_planner = BatchedArmPlanner(task, self.arms)
+        self.arm_planner = BatchedArmPlanner(task, self.arms, share=share)
         self.host = host.HostStepper(task, self.arms)
         self.rest_q = jnp.asarray(self.arms.rest_q, jnp.float32)
 

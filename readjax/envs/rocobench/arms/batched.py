@@ -26,11 +26,13 @@ Departures from the host, measured in docs/arms-jitted-planner.md: float32 MJX k
 and collisions; its own random restarts and vias (from `key`); at most `via_segments` rescued
 segments per joint action (the host tries every colliding one) and `n_vias` = 16 by default (host
 64); the IK collision retry over the 12 restarts only (the host draws 8 more when all collide);
-every slot solved and every configuration checked, masked at the end, except what no env of a
-batch needs (`cond_any`: a waypoint slot no agent has, a chunk of segments none of which moves, the
-vias when nothing collides); the host stops at the first failure and restarts IK only when the
-seed fails. Rule failures and all-WAIT plan nothing
-(codes 0): the rules' codes come from `env.check`, as on the host.
+every slot solved and every configuration checked, masked at the end, except what an env does
+not need (`cond_some`: a waypoint slot it has no agent in, a chunk of segments none of which
+moves, the vias when nothing collides, every restart's check when each agent's first choice is
+free), run for the envs that need it `share` of the batch at a time (with `share=None`,
+`cond_any`: for the whole batch as soon as one env needs it); the host stops at the first failure
+and restarts IK only when the seed fails. Rule failures and all-WAIT plan nothing (codes 0; the
+rules' codes come from `env.check`, as on the host), so their lanes solve and check nothing.
 """
 
 from __future__ import annotations
@@ -119,12 +121,10 @@ def _replay(fn, operands):
     return lambda *ops: jax.tree.unflatten(tree, run(*jax.tree.leaves(ops)))
 
 
-def cond_any(pred, true_fn, false_fn, *operands):
-    """`lax.cond(pred, true_fn, false_fn, *operands)` that stays a branch under vmap: batched, it runs
-    `true_fn` for every lane when any lane's `pred` holds (and keeps `false_fn`'s result where it
-    does not), and only `false_fn` when none does, where `lax.cond` would run both for every lane
-    (it becomes a select). The branches must take everything batched through `operands`; each is
-    traced once."""
+def _branch(pred, true_fn, false_fn, operands, batched):
+    """`lax.cond(pred, true_fn, false_fn, *operands)` whose rule under vmap is
+    `batched(axis_size, lanes, v_true, v_false, ops)`: the lanes' (axis_size,) predicates, the
+    vmapped branches and the operands, every one batched. Each branch is traced once."""
     fns = {}
 
     @jax.custom_batching.custom_vmap
@@ -134,19 +134,50 @@ def cond_any(pred, true_fn, false_fn, *operands):
 
     @branch.def_vmap
     def rule(axis_size, in_batched, pred, *ops):
-        ops_b = tuple(in_batched[1:])
-        ops = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), ops, ops_b)
+        ops = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), ops,
+                           tuple(in_batched[1:]))
         lanes = pred if in_batched[0] else jnp.broadcast_to(pred, (axis_size,))
-        v_true, v_false = jax.vmap(fns["t"]), jax.vmap(fns["f"])
+        out = batched(axis_size, lanes, jax.vmap(fns["t"]), jax.vmap(fns["f"]), ops)
+        return out, jax.tree.map(lambda _: True, out)
 
+    return branch(pred, *operands)
+
+
+def cond_any(pred, true_fn, false_fn, *operands):
+    """`lax.cond(pred, true_fn, false_fn, *operands)` that stays a branch under vmap: batched, it runs
+    `true_fn` for every lane when any lane's `pred` holds (and keeps `false_fn`'s result where it
+    does not), and only `false_fn` when none does, where `lax.cond` would run both for every lane
+    (it becomes a select). The branches must take everything batched through `operands`; each is
+    traced once."""
+    def batched(axis_size, lanes, v_true, v_false, ops):
         def some(*ops):
             t, f = v_true(*ops), v_false(*ops)
             return jax.tree.map(lambda a, b: jnp.where(lanes.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), t, f)
 
-        out = jax.lax.cond(lanes.any(), some, v_false, *ops)
-        return out, jax.tree.map(lambda _: True, out)
+        return jax.lax.cond(lanes.any(), some, v_false, *ops)
 
-    return branch(pred, *operands)
+    return _branch(pred, true_fn, false_fn, operands, batched)
+
+
+def cond_some(pred, true_fn, false_fn, *operands, share: float = 0.125):
+    """`cond_any` that runs `true_fn` only for the lanes whose `pred` holds: batched, `false_fn`
+    runs for every lane, then the lanes whose `pred` holds are gathered, `ceil(share * batch)` at
+    a time (a `lax.while_loop` until none is left), through `true_fn`, and their results scattered
+    back. A lane's result is what `lax.cond` gives it; the work is the true lanes' (rounded up to
+    whole sub-batches), not the batch's as soon as one lane needs it. Unbatched, `lax.cond`."""
+    def batched(axis_size, lanes, v_true, v_false, ops):
+        m = max(1, min(axis_size, int(np.ceil(share * axis_size))))
+
+        def body(carry):
+            out, todo = carry
+            idx = jnp.nonzero(todo, size=m, fill_value=axis_size)[0]
+            got = v_true(*jax.tree.map(lambda x: x[jnp.minimum(idx, axis_size - 1)], ops))
+            out = jax.tree.map(lambda o, r: o.at[idx].set(r, mode="drop"), out, got)
+            return out, todo.at[idx].set(False, mode="drop")
+
+        return jax.lax.while_loop(lambda c: c[1].any(), body, (v_false(*ops), lanes))[0]
+
+    return _branch(pred, true_fn, false_fn, operands, batched)
 
 
 def _pair(L, a, b, on):
@@ -164,11 +195,12 @@ class BatchedArmPlanner:
     memory grows with it by about one collision check each (0.43 MiB on the CPU)."""
 
     def __init__(self, env: TabletopTask, verifier: ArmVerifier, samples: int = 12, n_vias: int = 16,
-                 via_segments: int = 2, via_scale=(0.3, 0.6, 1.0), chunk: int = 4):
+                 via_segments: int = 2, via_scale=(0.3, 0.6, 1.0), chunk: int = 4, share: float | None = 0.125):
         v = verifier
         sp = v.space
         self.env, self.space = env, sp
         self.samples, self.n_vias, self.via_segments, self.chunk = samples, n_vias, via_segments, chunk
+        self.share = share
         self.n = len(env.agents)
         self.host_ik = v.planner.ik                        # their configs, limits and start draws
         self.cfg = self.host_ik[0].cfg
@@ -195,6 +227,13 @@ class BatchedArmPlanner:
         self.col_scale = jnp.where(jnp.asarray(slide), 1.0 / 3.0, 1.0)        # via noise: a third in m on the slides
         reps = -(-n_vias // len(via_scale))
         self.via_scales = jnp.asarray(np.repeat(np.asarray(via_scale, float), reps)[:n_vias], jnp.float32)
+
+    def branch(self, pred, true_fn, false_fn, *operands):
+        """The planner's skippable work: `cond_some` (only the lanes that need it, `share` of the
+        batch at a time), or with `share=None` `cond_any` (every lane as soon as one needs it)."""
+        if self.share is None:
+            return cond_any(pred, true_fn, false_fn, *operands)
+        return cond_some(pred, true_fn, false_fn, *operands, share=self.share)
 
     # ---------------------------------------------------------------- kinematics and IK
     def site_poses(self, q, jacobians: bool = False):
@@ -241,24 +280,62 @@ class BatchedArmPlanner:
         (q, p, R, err), _ = jax.lax.scan(it, init, jnp.arange(cfg.iters + 1))
         return q, p, R, jnp.linalg.norm(err[:, :3], axis=-1), jnp.linalg.norm(err[:, 3:], axis=-1)
 
-    def free_restarts(self, Q, first, q, q_plan, valid, ctx):
-        """(n, K) bool: each agent's K restart configurations Q (K, nq_arms) free of collisions, the
-        agents before it at their first choices `first`, the later ones at `q_plan`, under `ctx`
-        (held, rel, obj, allowed). The n K configurations go through `chunk` at a time (one traced
-        `MjxChecker.one`, under `lax.map`): what one env holds at once stays `chunk` checks."""
-        held, rel, obj, allowed = ctx
+    def restart_configs(self, Q, first, q, q_plan, valid):
+        """(n, K, nq_arms): each agent's K restart configurations Q (K, nq_arms), the agents before
+        it at their first choices `first`, the later ones at `q_plan` (the host's agent order)."""
         configs, row = [], q_plan
         for i, s in enumerate(self.slices):
             configs.append(jnp.broadcast_to(row, Q.shape).at[:, s].set(Q[:, s]))
             row = row.at[s].set(jnp.where(valid[i], Q[first[i], s], q[s]))
-        Qs = jnp.concatenate(configs)
-        n_chunks = -(-len(Qs) // self.chunk)
-        Qs = jnp.concatenate([Qs, jnp.broadcast_to(Qs[-1], (n_chunks * self.chunk - len(Qs), Qs.shape[1]))])
+        return jnp.stack(configs)
+
+    def free_of(self, Qs, held, rel, obj, allowed):
+        """(N,) bool: the configurations Qs (N, nq_arms) free of collisions under the plan's context,
+        `chunk` at a time (one traced `MjxChecker.one` under `lax.map`: what one env holds at once
+        stays `chunk` checks)."""
+        N = len(Qs)
+        n_chunks = -(-N // self.chunk)
+        Qs = jnp.concatenate([Qs, jnp.broadcast_to(Qs[-1], (n_chunks * self.chunk - N, Qs.shape[1]))])
         check = jax.vmap(self.checker.one, (0, None, None, None, None))
         hits = jax.lax.map(lambda Qc: check(Qc, obj, held, rel, allowed).any((1, 2)), Qs.reshape(n_chunks, self.chunk, -1))
-        return ~hits.reshape(-1)[:len(configs) * len(Q)].reshape(self.n, -1)
+        return ~hits.reshape(-1)[:N]
+
+    def free_restarts(self, Q, first, q, q_plan, valid, ctx):
+        """(n, K) bool: which of each agent's restarts (`restart_configs`) are free under `ctx`
+        (held, rel, obj, allowed). Each agent's first choice is checked; every restart only where
+        a valid first choice collides (`branch`: with `share=None` every restart of every lane)."""
+        configs = self.restart_configs(Q, first, q, q_plan, valid)
+        n, K = configs.shape[:2]
+        every = lambda c, *cx: self.free_of(c.reshape(n * K, -1), *cx).reshape(n, K)
+        if self.share is None:
+            return every(configs, *ctx)
+        at = (jnp.arange(n), jnp.stack(first))
+        first_free = self.free_of(configs[at], *ctx)
+        free = self.branch((valid & ~first_free).any(), every, lambda c, *cx: jnp.ones((n, K), bool), configs, *ctx)
+        return free.at[at].set(first_free)
 
     def solve_waypoint(self, q, pos, quat, valid, key, q_plan=None, ctx=None):
+        """`solve_restarts`, whose restarts only the host's choice needs when the seeded run fails
+        or (with `ctx`) its configuration collides for some agent with a valid waypoint: the seed
+        (restart 0) runs first, and `solve_restarts` only where it fails or collides (`branch`).
+        Otherwise the seeded run is that choice: the same result. With `share=None` or without
+        `ctx`, `solve_restarts` itself."""
+        if self.share is None or ctx is None:
+            return self.solve_restarts(q, pos, quat, valid, key, q_plan, ctx)
+        cfg = self.cfg
+        seed = self.starts(q, pos, key)[0]
+        Q1, P1, R1, pe, re = self.descend(seed, pos, jax.vmap(ik.quat_to_mat)(quat))
+        ok = (pe < cfg.pos_tol) & (re < cfg.rot_tol)
+        zeros = [jnp.zeros((), jnp.int32)] * self.n
+        free = self.free_of(self.restart_configs(Q1[None], zeros, q, q_plan, valid)[:, 0], *ctx)
+        q1 = jnp.concatenate([jnp.where(valid[i], Q1[s], q[s]) for i, s in enumerate(self.slices)])
+        seeded = (q1, ok | ~valid, P1, R1)
+        restarts = lambda q, pos, quat, valid, key, q_plan, held, rel, obj, allowed, *_: self.solve_restarts(
+            q, pos, quat, valid, key, q_plan, (held, rel, obj, allowed))
+        keep = lambda *ops: tuple(ops[-4:])
+        return self.branch((valid & ~(ok & free)).any(), restarts, keep, q, pos, quat, valid, key, q_plan, *ctx, *seeded)
+
+    def solve_restarts(self, q, pos, quat, valid, key, q_plan=None, ctx=None):
         """One waypoint of every agent (pos (n, 3), quat (n, 4), valid (n,)) from the arm
         configuration q: the restarts of `starts` (the seed first) vmapped through `descend`, and
         the host's choice per agent (the seeded run if it succeeds, else `ik.select_restart` over
@@ -402,7 +479,7 @@ class BatchedArmPlanner:
             q, p, R, q_plan, held, rel, obj = carry
             pos, quat, valid, key, k, w = x
             q_plan = jnp.where(w == 0, q, q_plan)
-            q, ok, p_new, R_new = cond_any(valid.any(), self.solve_waypoint, skip, q, pos, quat, valid, key, q_plan,
+            q, ok, p_new, R_new = self.branch(valid.any(), self.solve_waypoint, skip, q, pos, quat, valid, key, q_plan,
                                            (held, rel, obj, allowed[k]))
             p = jnp.where(valid[:, None], p_new, p)
             R = jnp.where(valid[:, None, None], R_new, R)
@@ -480,7 +557,7 @@ class BatchedArmPlanner:
             held, rel, obj, allowed = jax.tree.map(lambda x: x[plan], ctx)
             at = c + jnp.arange(C)
             live = ~jnp.append(trivial, True)[jnp.minimum(at // S, n_seg)]       # its segments that move
-            hits = cond_any(jnp.where(is_via, colliding.any(), live.any()), jax.vmap(self.checker.one),
+            hits = self.branch(jnp.where(is_via, colliding.any(), live.any()), jax.vmap(self.checker.one),
                             lambda *_: jnp.zeros((C,) + seg_hits.shape[1:], bool), Q, obj, held, rel, allowed)
             seg_hits = jnp.where(is_via, seg_hits, seg_hits.at[at // S].max(hits, mode="drop"))
             via_hit = jnp.where(is_via, via_hit.at[at // (2 * S)].max(hits.any((1, 2)), mode="drop"), via_hit)
@@ -517,7 +594,8 @@ class BatchedArmPlanner:
         # Everything is computed and then masked (no lax.cond: under vmap it runs both branches
         # anyway, and nested batched conds multiplied the trace time).
         k_ik, k_via = jax.random.split(key)
-        path, ok, ctx = self.solve(q0, p, R, plans, held, rel, state.qpos, k_ik)
+        # a joint action that does not pass the rules moves nothing (the step runs none of it)
+        path, ok, ctx = self.solve(q0, p, R, dict(plans, way=plans["way"] & planned), held, rel, state.qpos, k_ik)
         fail = ~jnp.moveaxis(ok, 0, 1).reshape(self.n, N_SLOTS, N_WAY)
         i, k, w = jnp.meshgrid(jnp.arange(self.n), jnp.arange(N_SLOTS), jnp.arange(N_WAY), indexing="ij")
         order = ((k * self.n + i) * N_WAY + w).ravel()
