@@ -28,8 +28,8 @@ segments per joint action (the host tries every colliding one) and `n_vias` = 16
 64); the IK collision retry over the 12 restarts only (the host draws 8 more when all collide);
 every slot solved and every configuration checked, masked at the end, except what an env does
 not need (`cond_some`: a waypoint slot it has no agent in, a chunk of segments none of which
-moves, the vias when nothing collides, every restart's check when each agent's first choice is
-free), run for the envs that need it `share` of the batch at a time (with `share=None`,
+moves, the vias when nothing collides, the 12 restarts and their checks when every agent's
+seeded run succeeds and is free), run for the envs that need it `share` of the batch at a time (with `share=None`,
 `cond_any`: for the whole batch as soon as one env needs it); the host stops at the first failure
 and restarts IK only when the seed fails. Rule failures and all-WAIT plan nothing (codes 0; the
 rules' codes come from `env.check`, as on the host), so their lanes solve and check nothing.
@@ -302,17 +302,11 @@ class BatchedArmPlanner:
 
     def free_restarts(self, Q, first, q, q_plan, valid, ctx):
         """(n, K) bool: which of each agent's restarts (`restart_configs`) are free under `ctx`
-        (held, rel, obj, allowed). Each agent's first choice is checked; every restart only where
-        a valid first choice collides (`branch`: with `share=None` every restart of every lane)."""
+        (held, rel, obj, allowed), every restart of every agent checked (`solve_waypoint` comes
+        here only where a seeded run fails or collides)."""
         configs = self.restart_configs(Q, first, q, q_plan, valid)
         n, K = configs.shape[:2]
-        every = lambda c, *cx: self.free_of(c.reshape(n * K, -1), *cx).reshape(n, K)
-        if self.share is None:
-            return every(configs, *ctx)
-        at = (jnp.arange(n), jnp.stack(first))
-        first_free = self.free_of(configs[at], *ctx)
-        free = self.branch((valid & ~first_free).any(), every, lambda c, *cx: jnp.ones((n, K), bool), configs, *ctx)
-        return free.at[at].set(first_free)
+        return self.free_of(configs.reshape(n * K, -1), *ctx).reshape(n, K)
 
     def solve_waypoint(self, q, pos, quat, valid, key, q_plan=None, ctx=None):
         """`solve_restarts`, whose restarts only the host's choice needs when the seeded run fails
