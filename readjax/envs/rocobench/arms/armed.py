@@ -29,9 +29,10 @@ from readjax.envs.rocobench.codes import OK
 
 class ArmedTask:
     """`task` (a base.RocoEnv without arms) with its robot arms; see the module docstring. `share`:
-    the jitted planner's sub-batch (`batched.cond_some`; None: `cond_any`, every lane)."""
+    the jitted planner's sub-batch (`batched.cond_some`; None: `cond_any`, every lane; "auto":
+    `batched.default_share`, 1/8 on an accelerator, None on the CPU)."""
 
-    def __init__(self, task: base.RocoEnv, params: base.ArmParams, share: float | None = 0.125):
+    def __init__(self, task: base.RocoEnv, params: base.ArmParams, share: float | None | str = "auto"):
         if task.params.horizon != params.horizon:
             raise ValueError(f"{task.name}: the task's horizon {task.params.horizon} is not the arms' {params.horizon}")
         self.task, self.params = task, params

@@ -180,6 +180,14 @@ def cond_some(pred, true_fn, false_fn, *operands, share: float = 0.125):
     return _branch(pred, true_fn, false_fn, operands, batched)
 
 
+def default_share() -> float | None:
+    """The planner's default sub-batch: 1/8 of the batch on an accelerator (measured on one H100:
+    docs/measurements/2026-12-25-arm-planner-sub-batches.md), None (`cond_any`) on the CPU, where
+    the episodes step the host planner and lever 2's larger program compiles ~1.6x longer (sort1,
+    batch 8) while giving the same outputs (`benchmarks/arm_shares.py`)."""
+    return None if jax.default_backend() == "cpu" else 0.125
+
+
 def _pair(L, a, b, on):
     """(L, L) bool with the pair (a, b) both ways where `on` (a label of -1 or beyond L drops)."""
     a = jnp.where((a < 0) | ~on, L, a)
@@ -195,12 +203,12 @@ class BatchedArmPlanner:
     memory grows with it by about one collision check each (0.43 MiB on the CPU)."""
 
     def __init__(self, env: TabletopTask, verifier: ArmVerifier, samples: int = 12, n_vias: int = 16,
-                 via_segments: int = 2, via_scale=(0.3, 0.6, 1.0), chunk: int = 4, share: float | None = 0.125):
+                 via_segments: int = 2, via_scale=(0.3, 0.6, 1.0), chunk: int = 4, share: float | None | str = "auto"):
         v = verifier
         sp = v.space
         self.env, self.space = env, sp
         self.samples, self.n_vias, self.via_segments, self.chunk = samples, n_vias, via_segments, chunk
-        self.share = share
+        self.share = default_share() if share == "auto" else share
         self.n = len(env.agents)
         self.host_ik = v.planner.ik                        # their configs, limits and start draws
         self.cfg = self.host_ik[0].cfg
