@@ -1,0 +1,107 @@
+"""Where a command's wall time goes: JAX's tracing, lowering and XLA compiles summed per thread,
+and a profile of the main thread's Python (what is not compiling: running, waiting, host work).
+
+    python benchmarks/where_time_goes.py [--json FILE] [--top 25] -- -m experiments.train_critic --task overcooked/cramped_room ...
+
+Everything after `--` is what `python` would be given (`-m MODULE args...` or `SCRIPT args...`);
+it runs in this process (`runpy`), so its threads' compiles are counted too (train_critic's
+ranking labels run on a thread of their own). Compile events are JAX's own
+(`jax.monitoring` durations: jaxpr trace, jaxpr to MLIR, backend compile), summed by event and
+thread; a persistent compilation cache hit makes a backend compile short. The profile is
+cProfile's, main thread only: the project's `top` functions by cumulative time, and
+every function's by its own time (waiting on a device shows as the call that blocks).
+"""
+
+from __future__ import annotations
+
+import cProfile
+import collections
+import json
+import pstats
+import runpy
+import sys
+import threading
+import time
+
+import jax.monitoring
+
+EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+          "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+          "/jax/core/compile/backend_compile_duration": "compile"}
+
+
+def listen(totals: dict, counts: dict) -> None:
+    """Sum JAX's compile-stage durations into totals[(stage, thread)] (and counts)."""
+    lock = threading.Lock()
+
+    def on_duration(event: str, seconds: float, **_):
+        stage = EVENTS.get(event)
+        if stage is None:
+            return
+        key = (stage, threading.current_thread().name)
+        with lock:
+            totals[key] += seconds
+            counts[key] += 1
+
+    jax.monitoring.register_event_duration_secs_listener(on_duration)
+
+
+def run_target(args: list[str]) -> None:
+    """Run `args` as `python args...` would, in this process."""
+    if not args:
+        raise SystemExit("where_time_goes: give the command after `--` (-m MODULE ... or SCRIPT ...)")
+    if args[0] == "-m":
+        sys.argv = [args[1]] + args[2:]
+        runpy.run_module(args[1], run_name="__main__", alter_sys=True)
+    else:
+        sys.argv = list(args)
+        runpy.run_path(args[0], run_name="__main__")
+
+
+def top_functions(prof: cProfile.Profile, n: int, by: str, ours: bool) -> list[dict]:
+    """The `n` functions of the profile with the most `by` ("cumulative_s" or "own_s") time;
+    `ours`: only the project's (readjax/, experiments/)."""
+    stats = pstats.Stats(prof)
+    rows = [dict(function=f"{path}:{line}({name})", calls=nc, own_s=round(tt, 3), cumulative_s=round(ct, 3))
+            for (path, line, name), (_, nc, tt, ct, _) in stats.stats.items()
+            if not ours or "/readjax/" in path or "/experiments/" in path]
+    return sorted(rows, key=lambda r: -r[by])[:n]
+
+
+def main(argv: list[str]) -> int:
+    own, target = (argv[:argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
+    out = own[own.index("--json") + 1] if "--json" in own else None
+    top = int(own[own.index("--top") + 1]) if "--top" in own else 25
+    totals, counts = collections.defaultdict(float), collections.defaultdict(int)
+    listen(totals, counts)
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    code = 0
+    prof.enable()
+    try:
+        run_target(target)
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    finally:
+        prof.disable()
+    wall = time.perf_counter() - t0
+    stages = [dict(stage=s, thread=t, seconds=round(v, 3), events=counts[(s, t)]) for (s, t), v in sorted(totals.items())]
+    report = dict(command=target, wall_s=round(wall, 3), exit_code=code, compile_stages=stages,
+                  main_thread_ours=top_functions(prof, top, "cumulative_s", True),
+                  main_thread_own=top_functions(prof, top, "own_s", False))
+    print(f"\n## where the time went: wall {wall:.1f} s, exit {code}")
+    for r in stages:
+        print(f"  {r['stage']:8s} {r['thread']:24s} {r['seconds']:8.1f} s  ({r['events']} events)")
+    for title, key in (("the project's functions, by cumulative time", "main_thread_ours"),
+                       ("every function, by its own time", "main_thread_own")):
+        print(f"  main thread, {title}:")
+        for r in report[key]:
+            print(f"  {r['cumulative_s']:8.1f} s cum  {r['own_s']:8.1f} s own  {r['calls']:>8}  {r['function']}")
+    if out:
+        with open(out, "w") as f:
+            json.dump(report, f, indent=1)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
