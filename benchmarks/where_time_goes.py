@@ -16,22 +16,32 @@ from __future__ import annotations
 
 import cProfile
 import collections
+import dataclasses
 import json
 import pstats
 import runpy
 import sys
 import threading
 import time
+from typing import Optional
 
-import jax.monitoring
+from readjax.config import arg, guard, parse
 
 EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
           "/jax/core/compile/backend_compile_duration": "compile"}
 
 
+@dataclasses.dataclass
+class Config:
+    """Where a command's time goes (the command after `--`)."""
+    json: Optional[str] = None   # also write the report as JSON here
+    top: int = arg(25, lo=1, hi=1000, help="functions listed per profile view")
+
+
 def listen(totals: dict, counts: dict) -> None:
     """Sum JAX's compile-stage durations into totals[(stage, thread)] (and counts)."""
+    import jax.monitoring
     lock = threading.Lock()
 
     def on_duration(event: str, seconds: float, **_):
@@ -68,10 +78,11 @@ def top_functions(prof: cProfile.Profile, n: int, by: str, ours: bool) -> list[d
     return sorted(rows, key=lambda r: -r[by])[:n]
 
 
-def main(argv: list[str]) -> int:
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
     own, target = (argv[:argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
-    out = own[own.index("--json") + 1] if "--json" in own else None
-    top = int(own[own.index("--top") + 1]) if "--top" in own else 25
+    cfg = parse(Config, own, description=__doc__.split("\n")[0])
+    out, top = cfg.json, cfg.top
     totals, counts = collections.defaultdict(float), collections.defaultdict(int)
     listen(totals, counts)
     prof = cProfile.Profile()
@@ -104,4 +115,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    sys.exit(guard(main))
