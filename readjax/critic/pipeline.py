@@ -232,6 +232,7 @@ def start(job: Job) -> dict:
     run = wandb_run(cfg, job.mode) if main_process else None
     if main_process:
         save_json(out / "config.json", job.config)       # the run starts here: every check of the input has passed
+    saving = None
     try:
         ahead = None
         if data is None:
@@ -239,14 +240,17 @@ def start(job: Job) -> dict:
             data = collect(job, llm)
             if cfg.arms:
                 data.meta["arms"] = True    # dataset.npz says so: --data refuses it for a run without arms
-            if main_process:
-                data.save(out / run_dir.DATASET)
             data.validate(*vocabulary(env)).check_split(cfg.held_out)
+            if main_process:
+                saving = data.save_in_background(out / run_dir.DATASET)    # written while training runs
         logged = check_states(cfg, env, out, llm) if llm is not None else None
         return training_run.train(cfg, env, out, data, table, run, job.coll, job.behavior, t0, logged, ahead)
     except BaseException:
         wandb_log.fail(run)
         raise
+    finally:
+        if saving is not None:
+            saving.result()         # the run's dataset.npz is whole before the command returns
 
 
 def wandb_run(cfg: TrainCriticConfig, mode: str):
