@@ -8,7 +8,7 @@ it runs in this process (`runpy`), so its threads' compiles are counted too (tra
 ranking labels run on a thread of their own). Compile events are JAX's own
 (`jax.monitoring` durations: jaxpr trace, jaxpr to MLIR, backend compile), summed by event and
 thread; a persistent compilation cache hit makes a backend compile short. The profile is
-cProfile's, main thread only: the project's `top` functions by cumulative time, and
+cProfile's (the main thread; the device's Python 3.12 also counted a worker thread's calls): the project's `top` functions by cumulative time, and
 every function's by its own time (waiting on a device shows as the call that blocks).
 """
 
