@@ -90,7 +90,7 @@ def main(argv=None) -> int:
                    success=float(np.asarray(success).any(0).mean()), device=jax.devices()[0].device_kind)
         if cfg.host_seeds:
             host = host_finals(cfg.task, ls, cfg.host_seeds)
-            host_ref = host_ref if rows else host
+            host_ref = host_ref or host          # the first count's episodes, the reference
             row.update(host_max_dxyz_mm=1000 * max(float(np.abs(a[1] - b[1]).max()) for a, b in zip(host, host_ref)),
                        host_same_steps=all(a[0] == b[0] and a[0] is not None for a, b in zip(host, host_ref)))
         rows.append(row)
