@@ -64,6 +64,22 @@ def test_collection_is_consistent_and_covers_random_starts(cramped):
         collect.behavior_policy(env, "greedy")
 
 
+def test_the_padded_last_chunk_gives_the_unpadded_episodes(cramped, monkeypatch):
+    """On the device `collect` runs its shorter last chunk at the chunk's width and cuts it back
+    (one compiled shape): the dataset is the one of chunks run at their own widths."""
+    env, cfg = cramped.env, collect.CollectConfig(behavior="eps-expert", eps=0.3, random_start=0.5, explore=0.5)
+    assert collect.padded_width(env, 10, 4) == 4 and collect.padded_width(env, 4, 4) is None
+    padded = collect.collect(env, jax.random.key(5), 10, cfg, chunk=4, progress=False)
+    monkeypatch.setattr(collect, "padded_width", lambda *_: None)
+    plain = collect.collect(env, jax.random.key(5), 10, cfg, chunk=4, progress=False)
+    assert padded.meta == plain.meta and set(plain.episode) == set(range(10))
+    for f in ("features", "actions", "reward", "done", "ret", "episode"):
+        np.testing.assert_array_equal(getattr(padded, f), getattr(plain, f), err_msg=f)
+    monkeypatch.undo()
+    monkeypatch.setattr(collect, "host_stepping", lambda _: True)
+    assert collect.padded_width(env, 10, 4) is None     # on the host the padding would be stepped
+
+
 def test_dataset_files_and_logged_episodes(tmp_path, cramped):
     env = cramped.env
     data = collect.collect(env, jax.random.key(1), 8, collect.CollectConfig(behavior="random"))

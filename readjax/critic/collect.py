@@ -38,6 +38,7 @@ from flax import struct
 from readjax.critic.dataset import Dataset
 from readjax.envs import rollout
 from readjax.envs.base import Task
+from readjax.envs.compiled import host_stepping
 from readjax.envs.rollout import Starts, Transition, random_joint_action, returns_to_go
 from readjax.progress import bar as progress_bar
 
@@ -194,20 +195,36 @@ def with_wait_twins(rows: tuple, as_wait: np.ndarray, wait: int) -> tuple:
     return tuple(out)
 
 
+def padded_width(env: Task, episodes: int, chunk: int) -> int | None:
+    """The episodes `collect` runs per chunk when its last chunk is padded (None: each chunk as it
+    is). On the device a shorter last chunk would compile the start-state and rollout programs
+    again at its shape (300,000 episodes in chunks of 4,096 end with 992: on the 2-core CPU two
+    programs, 6.6 s of XLA); run at `chunk` episodes and cut back to its own, it reuses them. Its
+    episodes are those of an unpadded call: a chunk's episode i starts from the i-th key of
+    `split(k, n)`, the same for every n when JAX's threefry keys are partitionable (its default),
+    so padding is skipped where they are not. On the host (`host_stepping`) the padding episodes
+    would be stepped one by one, so the last chunk runs as it is."""
+    if episodes <= chunk or host_stepping(env) or not jax.config.jax_threefry_partitionable:
+        return None
+    return chunk
+
+
 def collect(env: Task, key: jax.Array, episodes: int, cfg: CollectConfig = CollectConfig(), task: str | None = None,
             chunk: int = 4096, progress: bool = True) -> Dataset:
-    """Roll out `episodes` episodes (in chunks of at most `chunk`, each a step of the progress bar)
-    into a flat Dataset. Each chunk is cut to its kept steps as it arrives: the padded (episodes,
-    horizon) arrays of a large collection would be several times the dataset's size."""
+    """Roll out `episodes` episodes (in chunks of at most `chunk`, each a step of the progress bar;
+    on the device the last one padded to `chunk` and cut back, `padded_width`) into a flat Dataset.
+    Each chunk is cut to its kept steps as it arrives: the padded (episodes, horizon) arrays of a
+    large collection would be several times the dataset's size."""
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise ValueError(f"collect needs a whole number of episodes >= 1, got {episodes!r}")
     run = behavior_rollouts(env, cfg)
+    width = padded_width(env, episodes, chunk)
     parts, solved, twinned = [], [], False
     with progress_bar(f"collecting {cfg.behavior} episodes", episodes, unit="episode", enabled=progress) as bar:
         for start in range(0, episodes, chunk):
             n = min(chunk, episodes - start)
             key, k = jax.random.split(key)
-            out = jax.device_get(run(k, n))
+            out = jax.tree.map(lambda x: x[:n], jax.device_get(run(k, width or n)))
             m, s = out.kept, out.steps
             ep = np.broadcast_to(np.arange(start, start + n)[:, None], m.shape)
             rows = (s.features[m].astype(np.float32), s.action[m].astype(np.int32),
