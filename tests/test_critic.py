@@ -64,6 +64,7 @@ def test_collection_is_consistent_and_covers_random_starts(cramped):
         collect.behavior_policy(env, "greedy")
 
 
+@pytest.mark.slow       # 12 s on the 2-core CPU (its own programs' compiles): the full suite only
 def test_the_padded_last_chunk_gives_the_unpadded_episodes(cramped, monkeypatch):
     """On the device `collect` runs its shorter last chunk at the chunk's width and cuts it back
     (one compiled shape): the dataset is the one of chunks run at their own widths."""

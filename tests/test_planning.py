@@ -183,11 +183,13 @@ def test_history_line_records_the_executed_actions_score(critic, oracle):
     assert "Advantage scores: " + ", ".join(f"{k} {v:.4f}" for k, v in plan.executed_scores.items()) in planner.rounds[-1].outcome
 
 
-def _fisher_one_sided(a_succ, a_n, b_succ, b_n) -> float:
-    """P(A's successes >= a_succ) under no difference, for the total successes fixed."""
-    k, n = a_succ + b_succ, a_n + b_n
-    total = math.comb(n, k)
-    return sum(math.comb(a_n, i) * math.comb(b_n, k - i) for i in range(a_succ, min(a_n, k) + 1)) / total
+def _mcnemar_one_sided(a_eps, b_eps) -> float:
+    """The exact McNemar test, one-sided, of A succeeding more often than B on the same seeds (the
+    episodes paired by seed): P(at least A's count of the discordant seeds | half each)."""
+    only_a = sum(bool(a["success"]) and not b["success"] for a, b in zip(a_eps, b_eps, strict=True))
+    only_b = sum(bool(b["success"]) and not a["success"] for a, b in zip(a_eps, b_eps, strict=True))
+    n = only_a + only_b
+    return sum(math.comb(n, i) for i in range(only_a, n + 1)) / 2 ** n
 
 
 def _episodes(method, critic, oracle, seeds):
@@ -197,8 +199,10 @@ def _episodes(method, critic, oracle, seeds):
 
 
 def _sr(method, critic, oracle, seeds):
+    """(episodes, successes, mean ES, mean NQ) of `method` on seeds 0 .. seeds - 1."""
     eps = _episodes(method, critic, oracle, seeds)
-    return sum(e["success"] for e in eps), float(np.mean([e["es"] for e in eps])), float(np.mean([e["nq"] for e in eps]))
+    return (eps, sum(e["success"] for e in eps), float(np.mean([e["es"] for e in eps])),
+            float(np.mean([e["nq"] for e in eps])))
 
 
 SEEDS = 40
@@ -214,12 +218,14 @@ def random_critic(critic):
 
 @pytest.mark.slow       # 59 s on the 2-core CPU: the full suite only
 def test_read_j_beats_central_plan(critic, oracle):
-    """The paper's first claim on the same simulated LLM (eps = 0.3 per action), one-sided Fisher test."""
-    j, j_es, j_nq = _sr("read-j", critic, oracle, SEEDS)
-    c, c_es, c_nq = _sr("central", critic, oracle, SEEDS)
+    """The paper's first claim on the same simulated LLM (eps = 0.3 per action), on the same seeds:
+    one-sided exact McNemar test."""
+    j_eps, j, j_es, j_nq = _sr("read-j", critic, oracle, SEEDS)
+    c_eps, c, c_es, c_nq = _sr("central", critic, oracle, SEEDS)
+    p = _mcnemar_one_sided(j_eps, c_eps)
     print(f"\nSR over {SEEDS} seeds: read-j {j} (ES {j_es:.1f}, NQ {j_nq:.1f}), central {c} (ES {c_es:.1f}, "
-          f"NQ {c_nq:.1f})")
-    assert _fisher_one_sided(j, SEEDS, c, SEEDS) < 0.05
+          f"NQ {c_nq:.1f}); McNemar p {p:.2g}")
+    assert p < 0.05
 
 
 ABLATION_SEEDS = 80
@@ -230,8 +236,9 @@ def test_critic_refinement_beats_single_step_and_a_random_critic_does_not(critic
     """Table 2's ablation measures the critic's refinement, not the physical check: single-step
     keeps the check and its re-plans (it plans exactly as Central Plan on this oracle, whose
     answers ignore the prompt text), so ReAd-J beats it only through the scores. With the trained
-    critic the margin is significant (one-sided Fisher p < 0.05); with a random critic of the same
-    shape it is not, and the trained critic beats the random one significantly."""
+    critic the margin is significant (one-sided exact McNemar on the same seeds, p < 0.05); with a
+    random critic of the same shape it is not, and the trained critic beats the random one
+    significantly."""
     n = ABLATION_SEEDS
     single_eps = _episodes("read-j-single", critic, oracle, n)
     central_eps = _episodes("central", critic, oracle, n)
@@ -239,10 +246,10 @@ def test_critic_refinement_beats_single_step_and_a_random_critic_does_not(critic
         assert [s["joint_action"] for s in a["steps"]] == [s["joint_action"] for s in b["steps"]]
     assert any(f.startswith("[Environment Feedback]") for e in single_eps for s in e["steps"] for f in s["feedback"])
     single = sum(e["success"] for e in single_eps)
-    j, j_es, _ = _sr("read-j", critic, oracle, n)
-    r, r_es, _ = _sr("read-j", random_critic, oracle, n)
-    p_trained, p_random, p_vs = (_fisher_one_sided(j, n, single, n), _fisher_one_sided(r, n, single, n),
-                                 _fisher_one_sided(j, n, r, n))
+    j_eps, j, j_es, _ = _sr("read-j", critic, oracle, n)
+    r_eps, r, r_es, _ = _sr("read-j", random_critic, oracle, n)
+    p_trained, p_random, p_vs = (_mcnemar_one_sided(j_eps, single_eps), _mcnemar_one_sided(r_eps, single_eps),
+                                 _mcnemar_one_sided(j_eps, r_eps))
     print(f"\nSR over {n} seeds: read-j {j} (ES {j_es:.1f}), read-j with a random critic {r} (ES {r_es:.1f}), "
           f"read-j-single {single}; p trained vs single {p_trained:.2g}, random vs single {p_random:.2g}, "
           f"trained vs random {p_vs:.2g}")
