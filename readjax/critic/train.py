@@ -145,8 +145,8 @@ def scan_chunk(tx, loss_grads: Callable, batch: Callable, arrays, n: int, cfg: T
         return (state, losses, window_mean(curves)) if heads else (state, losses)
 
     # The data is an argument, not a closed-over constant: XLA would fold a constant into the program,
-    # and the compile time grows with the dataset (docs/benchmarks.md: "The H100, the one-GEMM first
-    # layer and the fused kernel").
+    # and the compile time grows with the dataset (docs/benchmarks.md: "Where the critic step's time
+    # goes (GPU), and the one-GEMM first layer").
     jitted = model.jit(chunk, static_argnums=2, donate_argnums=0)
     if mesh is not None:
         arrays = sharding.replicate(arrays, mesh)
