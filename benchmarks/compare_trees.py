@@ -66,6 +66,16 @@ def compare_episodes(cfg: Config) -> list[str]:
     return [] if same else ["episodes differ"]
 
 
+def compare_table(cfg: Config, rel: str = "quick/single-step/table.csv") -> list[str]:
+    """The `--quick` table's cells, row for row (the folders' names replaced)."""
+    a, b = ((Path(d) / rel).read_text().replace(d, "DIR") for d in (cfg.old, cfg.new))
+    rows_a, rows_b = a.splitlines(), b.splitlines()
+    bad = [f"{rel} row {i}: {x!r} != {y!r}"[:300] for i, (x, y) in enumerate(zip(rows_a, rows_b)) if x != y]
+    bad += [f"{rel}: {len(rows_a)} rows != {len(rows_b)}"] if len(rows_a) != len(rows_b) else []
+    print(f"{rel}: {'same' if not bad else 'DIFFERS'} ({len(rows_b)} rows)")
+    return bad
+
+
 def compare_logs(cfg: Config) -> list[str]:
     bad = []
     for rel in LOGS:
@@ -79,7 +89,8 @@ def compare_logs(cfg: Config) -> list[str]:
 def main(argv=None) -> int:
     cfg = parse(Config, argv, description=__doc__.split("\n")[0])
     bad = [x for rel in JSON for x in compare_json(cfg, rel)]
-    bad += compare_params(cfg, "crit") + compare_params(cfg, "crit_sort") + compare_episodes(cfg) + compare_logs(cfg)
+    bad += compare_params(cfg, "crit") + compare_params(cfg, "crit_sort") + compare_episodes(cfg) + compare_table(cfg)
+    bad += compare_logs(cfg)
     for line in bad:
         print("  " + line)
     return 1 if bad else 0

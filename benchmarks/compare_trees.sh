@@ -3,7 +3,8 @@
 # critic, calibrate, evaluate with the SIMULATED noisy-oracle, a bad --task) run from a worktree of
 # OLD and of NEW, then compared (benchmarks/compare_trees.py): metrics.json / critic.json /
 # summary.json field by field (timings left out), the critics' parameters bit for bit, the episodes,
-# the logs with the folders' names replaced, exit codes. Then short tabletop episodes of both trees
+# the logs with the folders' names replaced, exit codes; one `--quick` table (`reproduce single-step
+# --quick true`: its own small critic, calibration and episodes) cell for cell. Then short tabletop episodes of both trees
 # (benchmarks/tabletop_episodes.py, this tree's script against each tree's library: the jitted
 # step, step_host, with and without arms) compared array for array.
 #
@@ -28,6 +29,7 @@ for side in old new; do
     $py -m experiments.evaluate --task overcooked/cramped_room --method read-j read-s central --critic "$o/crit" \
       --llm noisy-oracle --seeds 3 --out "$o/eval" --progress false > "$o/eval.log" 2>&1; echo "evaluate $?"
     $py -m experiments.evaluate --task nosuch/task --llm noisy-oracle --out "$o/bad" > "$o/bad.log" 2>&1; echo "bad-task $?"
+    $py -m experiments.reproduce single-step --quick true --out "$o/quick" --progress false > "$o/quick.log" 2>&1; echo "quick-table $?"
     # shellcheck disable=SC2086
     PYTHONPATH="$out/tree-$side" $py "$root/benchmarks/tabletop_episodes.py" --out "$o/tabletop" \
       --steppers ${STEPPERS:-jit host host-arms jit-arms} > "$o/tabletop.log" 2>&1; echo "tabletop $?"
