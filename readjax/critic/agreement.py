@@ -196,7 +196,7 @@ def in_chunks(q: Callable, keys, states, actions, size: int, bar) -> np.ndarray:
     out = []
     for lo in range(0, n, size):
         idx = np.arange(lo, min(lo + size, n))
-        out.append(np.asarray(q(keys[idx], jax.tree.map(lambda x: x[idx], states), actions[idx])))
+        out.append(np.asarray(q(*rollout.take((keys, states, actions), idx))))
         bar.update(len(idx))
     return np.concatenate(out)
 

@@ -55,6 +55,7 @@ import numpy as np
 from readjax import user_cache
 from readjax.critic import agreement, collect, model
 from readjax.critic.collect import CollectConfig, behavior_policy
+from readjax.envs import rollout
 from readjax.envs.base import Task
 from readjax.envs.compiled import compiled
 from readjax.progress import bar as progress_bar
@@ -185,9 +186,7 @@ def build_many(env: Task, coll: CollectConfig, rcfg: RankingConfig, keys: list, 
     made = agreement.programs_of(env, coll, made)
     rows = [draw(env, coll, rcfg, k, made, None if states is None else states[i]) for i, k in enumerate(keys)]
     picks = [np.nonzero(r.valid) for r in rows]
-    q_keys = jnp.concatenate([r.keys[s] for r, (s, _) in zip(rows, picks)])
-    q_states = jax.tree.map(lambda *x: jnp.concatenate(x), *(jax.tree.map(lambda x: x[s], r.states)
-                                                            for r, (s, _) in zip(rows, picks)))
+    q_keys, q_states = rollout.take_concat(tuple((r.keys, r.states) for r in rows), tuple(s for s, _ in picks))
     q_first = np.concatenate([r.first[s, c] for r, (s, c) in zip(rows, picks)])
     with progress_bar(f"ranking rollouts (x{rcfg.rollouts})", len(q_first), unit="candidate", enabled=progress) as bar:
         ret = agreement.in_chunks(made.q(rcfg.rollouts), q_keys, q_states, q_first,

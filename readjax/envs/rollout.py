@@ -238,6 +238,20 @@ def returns_runner(env: Task, policy: Policy, gamma: float, slots: int, capacity
     return lambda starts: _in_pieces(starts, starts.keys.shape[0] if host else slots, not host, scan)
 
 
+@jax.jit
+def take(tree, idx):
+    """The rows `idx` of every leaf of `tree` (leading axis), as one jitted program per tree
+    structure, shapes and index length: indexing each leaf eagerly compiles a gather per leaf
+    shape and index length (the ranking labels' thread compiled ~30 such programs)."""
+    return jax.tree.map(lambda x: x[idx], tree)
+
+
+@jax.jit
+def take_concat(trees: tuple, idxs: tuple):
+    """The rows `idxs[i]` of `trees[i]`, concatenated leaf by leaf (one jitted program)."""
+    return jax.tree.map(lambda *x: jnp.concatenate(x), *(jax.tree.map(lambda x: x[i], t) for t, i in zip(trees, idxs)))
+
+
 def _in_pieces(starts: Starts, size: int, pad: bool, fn: Callable) -> np.ndarray:
     """np.concatenate of fn(piece, count) over pieces of `size` episodes of `starts` (each padded to
     `size` by repeating its final episode where `pad`), each cut to its count."""
@@ -245,7 +259,7 @@ def _in_pieces(starts: Starts, size: int, pad: bool, fn: Callable) -> np.ndarray
     for lo in range(0, total, max(size, 1)):
         m = min(size, total - lo)
         idx = np.minimum(np.arange(lo, lo + size), total - 1) if pad else np.arange(lo, lo + m)
-        out.append(np.asarray(fn(jax.tree.map(lambda x: x[idx], starts), m))[:m])
+        out.append(np.asarray(fn(take(starts, idx) if pad else jax.tree.map(lambda x: x[idx], starts), m))[:m])
     return np.concatenate(out)
 
 
