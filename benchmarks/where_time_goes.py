@@ -10,8 +10,9 @@ ranking labels run on a thread of their own). Compile events are JAX's own
 thread; a persistent compilation cache hit makes a backend compile short. `--programs N` also
 lists the N programs with the most XLA seconds (the events' `fun_name`: the jitted function's
 name, per thread, with how many times it compiled, e.g. once per input shape). The profile is
-cProfile's (the main thread; the device's Python 3.12 also counted a worker thread's calls): the project's `top` functions by cumulative time, and
-every function's by its own time (waiting on a device shows as the call that blocks).
+cProfile's (the main thread; the device's Python 3.12 also counted a worker thread's calls): the
+project's `top` functions by cumulative time, and every function's by its own time (waiting on a
+device shows as the call that blocks).
 """
 
 from __future__ import annotations

@@ -259,7 +259,7 @@ def _in_pieces(starts: Starts, size: int, pad: bool, fn: Callable) -> np.ndarray
     for lo in range(0, total, max(size, 1)):
         m = min(size, total - lo)
         idx = np.minimum(np.arange(lo, lo + size), total - 1) if pad else np.arange(lo, lo + m)
-        out.append(np.asarray(fn(take(starts, idx) if pad else jax.tree.map(lambda x: x[idx], starts), m))[:m])
+        out.append(np.asarray(fn(take(starts, idx), m))[:m])
     return np.concatenate(out)
 
 
